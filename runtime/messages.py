@@ -1,0 +1,513 @@
+"""Wire messages: frozen dataclasses, MessagePack maps on the wire, strict validation on decode.
+
+Every message is a msgpack *map* from field name to value, with the extra key ``"_v"`` holding the
+schema version (DESIGN §2). Nested messages are maps too; tuples travel as arrays; numeric arrays
+(scan ranges) travel as raw little-endian float32 ``bin``. Decoding checks everything msgpack does
+not: the version, missing and unknown fields, types, finiteness of floats, lengths of arrays, enum
+values. A failure raises :class:`MessageError` naming the key and the field path, e.g.
+``hs/r1/robot/0/cmd: .v: expected a finite float, got nan``.
+
+docs/PROTOCOL.md documents the same schema for clients in other languages.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from collections.abc import Callable
+from typing import Any, ClassVar, Literal
+
+import msgpack
+import numpy as np
+
+SCHEMA_VERSION = 1
+VERSION_KEY = "_v"
+MAX_LIST = 4096  # longest array accepted in any field unless the field says otherwise
+MAX_BYTES = 1 << 20  # largest message accepted, and largest bin field
+MAX_STR = 256
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid message. ``key`` is the Zenoh key, ``path`` the field path."""
+
+    def __init__(self, reason: str, path: str = "", key: str = ""):
+        self.reason = reason
+        self.path = path
+        self.key = key
+        super().__init__(self._text())
+
+    def _text(self) -> str:
+        where = f"{self.key}: " if self.key else ""
+        return f"{where}{self.path or '.'}: {self.reason}"
+
+    def at(self, key: str) -> MessageError:
+        self.key = key
+        self.args = (self._text(),)
+        return self
+
+
+class F32:
+    """Marker type: a 1-D float32 numpy array, carried as raw little-endian bytes."""
+
+
+Sensor = Literal["wide", "accurate"]
+Mode = Literal["explore", "exploit", "avoid", "idle"]
+Point = tuple[float, float]
+Pose = tuple[float, float, float]
+
+
+def _fail(reason: str, path: str) -> typing.NoReturn:
+    raise MessageError(reason, path)
+
+
+# ---------------------------------------------------------------- compiled codecs per type
+
+_Decoder = Callable[[Any, str], Any]
+_Encoder = Callable[[Any], Any]
+
+
+def _dec_float(x: Any, path: str) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        _fail(f"expected a float, got {type(x).__name__}", path)
+    f = float(x)
+    if not math.isfinite(f):
+        _fail(f"expected a finite float, got {f}", path)
+    return f
+
+
+def _dec_int(x: Any, path: str) -> int:
+    if isinstance(x, bool) or not isinstance(x, int):
+        _fail(f"expected an int, got {type(x).__name__}", path)
+    if not -(2**62) <= x <= 2**62:
+        _fail("int out of range", path)
+    return x
+
+
+def _dec_str(x: Any, path: str) -> str:
+    if not isinstance(x, str):
+        _fail(f"expected a string, got {type(x).__name__}", path)
+    if len(x) > MAX_STR:
+        _fail(f"string longer than {MAX_STR}", path)
+    return x
+
+
+def _dec_bool(x: Any, path: str) -> bool:
+    if not isinstance(x, bool):
+        _fail(f"expected a bool, got {type(x).__name__}", path)
+    return x
+
+
+def _dec_f32(x: Any, path: str) -> np.ndarray:
+    if not isinstance(x, (bytes, bytearray)):
+        _fail(f"expected float32 bytes, got {type(x).__name__}", path)
+    if len(x) % 4:
+        _fail(f"float32 bytes of length {len(x)} (not a multiple of 4)", path)
+    if len(x) > 4 * MAX_LIST:
+        _fail(f"array longer than {MAX_LIST}", path)
+    a = np.frombuffer(bytes(x), dtype="<f4")
+    if not np.all(np.isfinite(a)):
+        _fail("array holds a non-finite value", path)
+    return a
+
+
+def _enc_f32(a: Any) -> bytes:
+    return np.ascontiguousarray(a, dtype="<f4").tobytes()
+
+
+def _ident(x: Any) -> Any:
+    return x
+
+
+def _compile(tp: Any, max_len: int = MAX_LIST) -> tuple[_Decoder, _Encoder]:
+    """Build (decoder, encoder) for a field type annotation."""
+    if tp is float:
+        return _dec_float, float
+    if tp is int:
+        return _dec_int, int
+    if tp is str:
+        return _dec_str, str
+    if tp is bool:
+        return _dec_bool, bool
+    if tp is F32:
+        return _dec_f32, _enc_f32
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        codec = _codec_of(tp)
+        return codec.decode_obj, codec.encode_obj
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin is Literal:
+        allowed = set(args)
+
+        def dec_lit(x: Any, path: str) -> Any:
+            if isinstance(x, bool) or x not in allowed:
+                _fail(f"expected one of {sorted(map(str, allowed))}, got {x!r}", path)
+            return x
+
+        return dec_lit, _ident
+    if origin in (typing.Union, types.UnionType):
+        inner = [a for a in args if a is not type(None)]
+        if len(inner) != 1:
+            raise TypeError(f"unsupported union {tp}")
+        d, e = _compile(inner[0], max_len)
+
+        def dec_opt(x: Any, path: str) -> Any:
+            return None if x is None else d(x, path)
+
+        def enc_opt(x: Any) -> Any:
+            return None if x is None else e(x)
+
+        return dec_opt, enc_opt
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return _compile(list[args[0]], max_len)  # type: ignore[valid-type]
+        parts = [_compile(a) for a in args]
+        n = len(parts)
+
+        def dec_tup(x: Any, path: str) -> tuple:
+            if not isinstance(x, (list, tuple)):
+                _fail(f"expected an array of {n}, got {type(x).__name__}", path)
+            if len(x) != n:
+                _fail(f"expected an array of {n}, got {len(x)}", path)
+            return tuple(p[0](v, f"{path}[{i}]") for i, (p, v) in enumerate(zip(parts, x, strict=True)))
+
+        def enc_tup(x: Any) -> list:
+            return [p[1](v) for p, v in zip(parts, x, strict=True)]
+
+        return dec_tup, enc_tup
+    if origin is list:
+        d, e = _compile(args[0])
+
+        def dec_list(x: Any, path: str) -> tuple:
+            if not isinstance(x, (list, tuple)):
+                _fail(f"expected an array, got {type(x).__name__}", path)
+            if len(x) > max_len:
+                _fail(f"array longer than {max_len}", path)
+            return tuple(d(v, f"{path}[{i}]") for i, v in enumerate(x))
+
+        def enc_list(x: Any) -> list:
+            return [e(v) for v in x]
+
+        return dec_list, enc_list
+    if origin is dict:
+        dk, ek = _compile(args[0])
+        dv, ev = _compile(args[1])
+
+        def dec_dict(x: Any, path: str) -> dict:
+            if not isinstance(x, dict):
+                _fail(f"expected a map, got {type(x).__name__}", path)
+            if len(x) > max_len:
+                _fail(f"map larger than {max_len}", path)
+            return {dk(k, f"{path}.<key>"): dv(v, f"{path}[{k!r}]") for k, v in x.items()}
+
+        def enc_dict(x: Any) -> dict:
+            return {ek(k): ev(v) for k, v in x.items()}
+
+        return dec_dict, enc_dict
+    raise TypeError(f"unsupported field type {tp!r}")
+
+
+class _Codec:
+    def __init__(self, cls: type):
+        hints = typing.get_type_hints(cls)
+        self.cls = cls
+        self.fields: list[tuple[str, _Decoder, _Encoder]] = []
+        for f in dataclasses.fields(cls):
+            max_len = f.metadata.get("max", MAX_LIST)
+            d, e = _compile(hints[f.name], max_len)
+            self.fields.append((f.name, d, e))
+        self.names = {name for name, _, _ in self.fields}
+        self.check: Callable[[Any], str | None] | None = getattr(cls, "check", None)
+
+    def decode_obj(self, x: Any, path: str) -> Any:
+        if not isinstance(x, dict):
+            _fail(f"expected a map ({self.cls.__name__}), got {type(x).__name__}", path)
+        values = {}
+        for name, d, _ in self.fields:
+            if name not in x:
+                _fail("missing field", f"{path}.{name}")
+            values[name] = d(x[name], f"{path}.{name}")
+        extra = set(x) - self.names - {VERSION_KEY}
+        if extra:
+            _fail(f"unknown field(s) {sorted(map(str, extra))}", path)
+        obj = self.cls(**values)
+        if self.check is not None:
+            problem = obj.check()
+            if problem:
+                _fail(problem, path)
+        return obj
+
+    def encode_obj(self, obj: Any) -> dict:
+        return {name: e(getattr(obj, name)) for name, _, e in self.fields}
+
+
+_CODECS: dict[type, _Codec] = {}
+
+
+def _codec_of(cls: type) -> _Codec:
+    c = _CODECS.get(cls)
+    if c is None:
+        c = _CODECS[cls] = _Codec(cls)
+    return c
+
+
+class Message:
+    """Base of every top-level message. Subclasses are frozen dataclasses."""
+
+    VERSION: ClassVar[int] = SCHEMA_VERSION
+    MAX_SIZE: ClassVar[int] = MAX_BYTES  # largest payload accepted for this message
+
+    def encode(self) -> bytes:
+        d = _codec_of(type(self)).encode_obj(self)
+        d[VERSION_KEY] = self.VERSION
+        return msgpack.packb(d, use_bin_type=True)
+
+    @classmethod
+    def decode(cls, payload: bytes | bytearray | memoryview, key: str = "") -> typing.Self:
+        """Decode and validate; raises MessageError naming ``key`` and the field path."""
+        try:
+            raw = bytes(payload)
+            if len(raw) > cls.MAX_SIZE:
+                raise MessageError(f"message of {len(raw)} bytes exceeds {cls.MAX_SIZE}")
+            try:
+                x = msgpack.unpackb(raw, raw=False, strict_map_key=False, use_list=True,
+                                    max_bin_len=MAX_BYTES, max_str_len=MAX_BYTES,
+                                    max_array_len=cls.MAX_SIZE, max_map_len=cls.MAX_SIZE)
+            except Exception as exc:  # msgpack raises ValueError subclasses, TypeError, etc.
+                raise MessageError(f"not msgpack: {type(exc).__name__}: {exc}") from None
+            if not isinstance(x, dict):
+                raise MessageError(f"expected a map, got {type(x).__name__}")
+            v = x.get(VERSION_KEY)
+            if v != cls.VERSION or isinstance(v, bool):
+                raise MessageError(f"schema version {v!r}, expected {cls.VERSION}", "." + VERSION_KEY)
+            return _codec_of(cls).decode_obj(x, "")
+        except MessageError as err:
+            raise err.at(key) from None
+        except RecursionError:
+            raise MessageError("nesting too deep").at(key) from None
+
+
+# ---------------------------------------------------------------- the messages (DESIGN §2)
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Tick(Message):
+    """``world/tick``: tick k covers sim time [t, t + dt)."""
+
+    k: int
+    t: float
+    robots_live: list[int]
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class ObstacleInfo:
+    id: int
+    polygon: list[Point] = dataclasses.field(metadata={"max": 64})
+
+    def check(self) -> str | None:
+        return None if len(self.polygon) >= 3 else "polygon needs at least 3 vertices"
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class TargetInfo:
+    id: int
+    polygon: list[Point] = dataclasses.field(metadata={"max": 64})
+    z_range: tuple[float, float]
+
+    def check(self) -> str | None:
+        if len(self.polygon) < 3:
+            return "polygon needs at least 3 vertices"
+        if self.z_range[0] > self.z_range[1]:
+            return "z_range must be [low, high]"
+        return None
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Neighbor:
+    id: int
+    pose: Pose
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Measurement:
+    """One class measurement z of one target, by one robot's sensor, under condition λ (1).
+
+    ``id`` = (robot, seq) is assigned by the world and unique for the whole run.
+    """
+
+    id: tuple[int, int]
+    robot: int
+    target: int
+    sensor: Sensor
+    z: int
+    condition: int
+    k: int
+    t: float
+
+    def check(self) -> str | None:
+        if self.z < 0 or self.condition < 0:
+            return "z and condition are class/condition indices (>= 0)"
+        if self.id[0] != self.robot:
+            return "id[0] must equal robot"
+        return None
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Observation(Message):
+    """``robot/{id}/obs``: what robot ``robot`` senses at tick k (world → agent)."""
+
+    k: int
+    t: float
+    robot: int
+    pose: Pose
+    vel: tuple[float, float]
+    scan_angles: F32  # rad, robot frame, over the wide FOV
+    scan_ranges: F32  # m, clipped to the range sensor's reach ("no reflex" = range)
+    seen_obstacles: list[ObstacleInfo]
+    seen_targets: list[TargetInfo]
+    measurements: list[Measurement]
+    neighbors: list[Neighbor]
+
+    def check(self) -> str | None:
+        if len(self.scan_angles) != len(self.scan_ranges):
+            return (f"scan_angles ({len(self.scan_angles)}) and scan_ranges "
+                    f"({len(self.scan_ranges)}) differ in length")
+        return None
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Command(Message):
+    """``robot/{id}/cmd``: velocity reference for the low-level controller (agent → world)."""
+
+    k: int
+    robot: int
+    incarnation: int
+    v: float  # m/s
+    w: float  # rad/s
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Report(Message):
+    """``robot/{id}/report``: what agent ``robot`` learnt at tick k (agent → coordinator)."""
+
+    k: int
+    robot: int
+    incarnation: int
+    pose: Pose
+    vel: tuple[float, float]
+    mode: Mode
+    distance: float  # m travelled, by the agent's own odometry
+    new_obstacles: list[ObstacleInfo]
+    new_targets: list[TargetInfo]
+    measurements: list[Measurement]
+    goal: tuple[float, float] | None = None  # the milestone being approached, for the viewer
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class PlanTarget:
+    id: int
+    polygon: list[Point] = dataclasses.field(metadata={"max": 64})
+    z_range: tuple[float, float]
+    belief: list[float]
+    value: float  # V_j, bits
+    entropy: float  # H(X_j), bits
+    classified: bool
+    condition: int | None = None  # λ_j once observed
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Plan(Message):
+    """``coord/plan``: assignments and target beliefs (coordinator → agents, world)."""
+
+    k: int
+    version: int
+    incarnation: int
+    assignments: dict[int, list[int]]
+    targets: list[PlanTarget]
+    obstacles_version: int
+    robot_modes: dict[int, str]
+    classified: int
+    goal: int
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class KnownMap(Message):
+    """``coord/map``: every obstacle known to the team (prior and detected), latched."""
+
+    version: int
+    obstacles: list[ObstacleInfo]
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Done(Message):
+    """``coord/done``: the mission is over."""
+
+    k: int
+    t: float
+    reason: Literal["goal", "time_limit", "shutdown"]
+    classified: int
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Status(Message):
+    """``coord/status``: live metrics for the launcher's progress line."""
+
+    k: int
+    t: float
+    classified: int
+    goal: int
+    distance: float
+    measurements_wide: int
+    measurements_accurate: int
+    detected: int
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Control(Message):
+    """``control``: launcher → all."""
+
+    cmd: Literal["shutdown"]
+    reason: str = ""
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class AgentLog(Message):
+    """Reply of the ``robot/{id}/log`` queryable: everything agent ``robot`` ever reported."""
+
+    MAX_SIZE: ClassVar[int] = 64 << 20
+
+    robot: int
+    incarnation: int
+    measurements: list[Measurement] = dataclasses.field(metadata={"max": 200_000})
+    obstacles: list[ObstacleInfo] = dataclasses.field(metadata={"max": 4096})
+    targets: list[TargetInfo] = dataclasses.field(metadata={"max": 4096})
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class RobotTruth:
+    id: int
+    distance: float
+    collisions: dict[str, int]
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Truth(Message):
+    """Reply of ``world/truth`` (end of run only)."""
+
+    k: int
+    t: float
+    classes: dict[int, int]  # target id -> true class index
+    conditions: dict[int, int]  # target id -> λ index
+    robots: list[RobotTruth]
+    collisions: dict[str, int]  # pair type -> count
+    trajectory_hash: str
+    measurements_wide: int
+    measurements_accurate: int
+    ignored_commands: int  # commands refused for a stale incarnation
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    Tick, Observation, Command, Report, Plan, KnownMap, Done, Status, Control, AgentLog, Truth,
+)

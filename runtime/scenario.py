@@ -1,0 +1,714 @@
+"""Scenario files: TOML (or the resolved JSON the launcher writes), validated before anything starts.
+
+``load_scenario(path, seed=None, overrides=[...])`` reads the file, applies ``--set`` overrides
+(``planner.l0=1.5``), checks every field, draws what the seed decides (a generated map, random start
+poses, true classes) and returns a frozen :class:`Scenario`. The same (file, seed, overrides) give the
+same scenario in every process, on every machine. ``Scenario.public()`` is the view for agents and
+the coordinator: no true classes, and only the targets known a priori.
+
+Every section and key is documented with its unit and default in docs/SCENARIO.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+import typing
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from runtime import geometry as geo
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot run: names the file, the field and what was expected."""
+
+    def __init__(self, source: str, field: str, expected: str):
+        self.source, self.field, self.expected = source, field, expected
+        super().__init__(f"{source}: {field}: {expected}")
+
+
+# ------------------------------------------------------------------------------ sections
+
+
+@dataclasses.dataclass(frozen=True)
+class WorldCfg:
+    size: tuple[float, float] = (50.0, 50.0)  # m, workspace [0, W] × [0, H]
+    dt: float = 0.1  # s, one tick (control period, Δt of (9))
+    substeps: int = 2  # physics steps per tick
+    time_limit: float = 900.0  # s of sim time
+    seed: int = 0
+    step_timeout: float = 2.0  # s of wall time a lockstep barrier waits before holding
+    startup_timeout: float = 60.0  # s of wall time the world waits for every participant
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotsCfg:
+    count: int = 3
+    radius: float = 0.3  # m, disc footprint of the platform A (Pioneer 2DX ≈ 0.44 × 0.38 m)
+    mass: float = 9.0  # kg
+    v_max: float = 1.0  # m/s
+    w_max: float = 1.5  # rad/s
+    a_max: float = 1.0  # m/s², linear acceleration limit of the low-level controller
+    alpha_max: float = 4.0  # rad/s², angular acceleration limit
+    tau_v: float = 0.2  # s, time constant of the first-order velocity tracking
+    starts: str | list[tuple[float, float, float]] = "random"  # "random" or [[x, y, θ], …]
+    start_clearance: float = 1.5  # m from obstacles, targets and other robots for random starts
+
+
+@dataclasses.dataclass(frozen=True)
+class WideCfg:
+    """G: a half disc of radius ``range`` ahead of the robot, with a range fan of ``rays`` rays."""
+
+    range: float = 10.0  # m, R_G
+    fov: float = math.pi  # rad, full angle (π = the paper's half circle)
+    rays: int = 16  # n of (12)
+    interval: float = 1.0  # s, at most one wide measurement per (robot, target) per interval
+
+
+@dataclasses.dataclass(frozen=True)
+class AccurateCfg:
+    """S: a cone with apex ``apex_height`` above the robot's centre, axis along the heading tilted
+    ``elevation`` above the horizontal, half angle ``half_angle``, reach ``range`` from the apex."""
+
+    apex_height: float = 1.0  # m
+    apex_forward: float = 0.0  # m, apex offset ahead of the robot centre
+    elevation: float = 0.0  # rad, axis above the horizontal (negative looks down)
+    half_angle: float = 0.45  # rad
+    range: float = 7.0  # m, slant distance from the apex
+    interval: float = 1.0  # s, at most one accurate measurement per (robot, target) per interval
+
+
+@dataclasses.dataclass(frozen=True)
+class SensorModelCfg:
+    """(1): X → Z ← λ. ``wide[λ][x][z]`` and ``accurate[λ][x][z]`` are p(z | x, λ)."""
+
+    classes: list[str] = ("clutter", "mine_a", "mine_b")  # type: ignore[assignment]
+    prior: list[float] = (1 / 3, 1 / 3, 1 / 3)  # type: ignore[assignment]
+    conditions: list[str] = ("good", "poor")  # type: ignore[assignment]
+    condition_prior: list[float] = (0.7, 0.3)  # type: ignore[assignment]
+    wide: list[list[list[float]]] = (  # type: ignore[assignment]
+        ((0.50, 0.25, 0.25), (0.25, 0.50, 0.25), (0.25, 0.25, 0.50)),
+        ((0.45, 0.275, 0.275), (0.275, 0.45, 0.275), (0.275, 0.275, 0.45)),
+    )
+    accurate: list[list[list[float]]] = (  # type: ignore[assignment]
+        ((0.92, 0.04, 0.04), (0.03, 0.90, 0.07), (0.03, 0.07, 0.90)),
+        ((0.80, 0.10, 0.10), (0.06, 0.75, 0.19), (0.06, 0.19, 0.75)),
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerCfg:
+    """Parameters of the agent: (5)–(22). Letters are the paper's; where the paper reuses a letter
+    for a different constant, the second use has a suffix (``a_w`` for (21), ``e_r``/``f_r`` for (17))."""
+
+    a: float = 0.6  # (13) spread numerator, rad
+    b: float = 0.5  # (13) spread offset (× v_max)
+    c: float = 3.0  # (15) radial spread, m
+    d: float = 0.5  # (15) offset (× v_max)
+    a_w: float = 1.5  # (21) heading gain, 1/s
+    e: float = 1.0  # (22) numerator; e/f is the upper bound of v_c, m/s
+    f: float = 1.0  # (22)
+    h: float = 2.0  # (22) heading-error weight
+    l: float = 0.5  # (22)
+    m: float = 1.0  # (22) distance weight, 1/m
+    g: float = 1.0  # centrifugal limit |v·w| ≤ g, m/s²
+    k1: float = 1.0  # (17) weight of the targets term
+    k2: float = 0.3  # (17) weight of the distance term
+    e_r: float = 25.0  # (17) target influence scale: ρ^t* = sqrt(e_r)·V(j) … (19)
+    f_r: float = 16.0  # (17) distance influence: ρ* = sqrt(f_r), m²
+    eta1: float = 1.0  # (5) repulsion scale, m²
+    rho0: float = 2.0  # (5) influence distance, m
+    k: float = 0.3  # (10) force gain
+    l0: float = 1.0  # (14) safety distance, m
+    epsilon: float = 0.6  # tree update when within ε of the new root, m
+    samples: int = 24  # milestones sampled per update
+    horizon: float = 8.0  # s, forward-simulation horizon per milestone
+    sim_dt: float = 0.1  # s, forward-simulation step
+    min_step: float = 0.8  # m, milestones closer than this are not added (|l| + l0 ≥ …)
+    replan_period: float = 3.0  # s, at most this long on one milestone before the tree re-grows
+
+
+@dataclasses.dataclass(frozen=True)
+class CoordinatorCfg:
+    tau: float = 0.95  # a target is classified when max_x b(x) ≥ τ
+    goal: int = 6  # targets to classify
+    assignment: Literal["paper", "hungarian"] = "paper"
+    beta: float = 0.02  # bits per metre traded against distance (hungarian; and the paper rule's V weight)
+    hysteresis: float = 0.05  # bits: a new assignment must beat the current one by this much
+    max_per_robot: int = 2  # targets assigned to one robot at once
+
+
+@dataclasses.dataclass(frozen=True)
+class MissionCfg:
+    policy: Literal["info", "random", "lawnmower", "greedy-nearest"] = "info"
+
+
+@dataclasses.dataclass(frozen=True)
+class PriorCfg:
+    """Table I's columns: which targets and obstacles are known a priori."""
+
+    targets: str | list[int] = "all"  # "all", "none" or a list of target ids
+    obstacles: str | list[int] = "all"
+
+
+@dataclasses.dataclass(frozen=True)
+class GenerateCfg:
+    """Draw a whole map from the seed instead of ``[[obstacles]]``/``[[targets]]``."""
+
+    obstacles: int = 11
+    targets: int = 12
+    airborne: float = 0.4  # fraction of targets that are airborne
+    obstacle_size: tuple[float, float] = (2.0, 5.0)  # m, circumradius range
+    target_size: tuple[float, float] = (0.5, 1.0)  # m, circumradius range
+    clearance: float = 2.5  # m between any two objects and from the boundary
+    grounded_z: tuple[float, float] = (0.0, 1.0)
+    airborne_z: tuple[float, float] = (2.5, 3.5)
+
+
+@dataclasses.dataclass(frozen=True)
+class Obstacle:
+    id: int
+    polygon: tuple[tuple[float, float], ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    id: int
+    polygon: tuple[tuple[float, float], ...]
+    z_range: tuple[float, float]  # m, height band; grounded when z_range[0] < robot height
+    true_class: int | None = None  # None in the public view; drawn from the prior if unset
+
+    @property
+    def grounded(self) -> bool:
+        return self.z_range[0] < GROUND_CLEARANCE
+
+
+GROUND_CLEARANCE = 0.5  # m: a target whose band starts below this collides with robots
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    name: str
+    source: str
+    seed: int
+    world: WorldCfg
+    robots: RobotsCfg
+    wide: WideCfg
+    accurate: AccurateCfg
+    sensor_model: SensorModelCfg
+    planner: PlannerCfg
+    coordinator: CoordinatorCfg
+    mission: MissionCfg
+    prior: PriorCfg
+    obstacles: tuple[Obstacle, ...]
+    targets: tuple[Target, ...]
+    starts: tuple[tuple[float, float, float], ...]
+    faults: tuple[str, ...] = ()
+    generate: GenerateCfg | None = None
+    public_view: bool = False
+
+    # ---- derived
+    def known_target_ids(self) -> list[int]:
+        return _ids(self.prior.targets, [t.id for t in self.targets])
+
+    def known_obstacle_ids(self) -> list[int]:
+        return _ids(self.prior.obstacles, [o.id for o in self.obstacles])
+
+    def public(self) -> Scenario:
+        """The view for agents and the coordinator: no truth (DESIGN §1)."""
+        known_t = set(self.known_target_ids())
+        targets = tuple(dataclasses.replace(t, true_class=None) for t in self.targets if t.id in known_t)
+        known_o = set(self.known_obstacle_ids())
+        obstacles = tuple(o for o in self.obstacles if o.id in known_o)
+        return dataclasses.replace(self, targets=targets, obstacles=obstacles, public_view=True,
+                                   prior=PriorCfg(targets="all", obstacles="all"))
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-able dict that ``load_scenario`` reads back to an equal Scenario."""
+        d = _to_plain(dataclasses.asdict(self))
+        d["robots"]["starts"] = [list(s) for s in self.starts]
+        for key in ("starts", "public_view", "source", "generate", "seed"):
+            d.pop(key, None)
+        d["sensors"] = {"wide": d.pop("wide"), "accurate": d.pop("accurate")}
+        d["world"]["seed"] = self.seed
+        for t in d["targets"]:
+            if t["true_class"] is None:
+                del t["true_class"]
+            t["class"] = t.pop("true_class", None)
+            if t["class"] is None:
+                del t["class"]
+        d["public"] = self.public_view
+        return d
+
+    def write_json(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1))
+
+
+def _ids(spec: str | list[int], all_ids: list[int]) -> list[int]:
+    if spec == "all":
+        return list(all_ids)
+    if spec == "none":
+        return []
+    return [i for i in all_ids if i in set(spec)]  # type: ignore[arg-type]
+
+
+def _to_plain(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _to_plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_to_plain(v) for v in x]
+    return x
+
+
+# ------------------------------------------------------------------------------ parsing
+
+_SECTIONS: dict[str, type] = {
+    "world": WorldCfg,
+    "robots": RobotsCfg,
+    "sensors.wide": WideCfg,
+    "sensors.accurate": AccurateCfg,
+    "sensor_model": SensorModelCfg,
+    "planner": PlannerCfg,
+    "coordinator": CoordinatorCfg,
+    "mission": MissionCfg,
+    "prior": PriorCfg,
+    "generate": GenerateCfg,
+}
+_TOP_KEYS = {"name", "world", "robots", "sensors", "sensor_model", "planner", "coordinator", "mission",
+             "prior", "generate", "obstacles", "targets", "faults", "public", "description"}
+
+
+def _describe(tp: Any) -> str:
+    if tp is float:
+        return "a number"
+    if tp is int:
+        return "an integer"
+    if tp is str:
+        return "a string"
+    if tp is bool:
+        return "true or false"
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in args)
+    if origin in (typing.Union, __import__("types").UnionType):
+        return " or ".join(_describe(a) for a in args if a is not type(None))
+    if origin is tuple:
+        return f"a list of {len(args)} numbers"
+    if origin is list:
+        return f"a list of {_describe(args[0])}s".replace("as ", "")
+    return str(tp)
+
+
+def _coerce(tp: Any, x: Any, src: str, path: str) -> Any:
+    """Check ``x`` against annotation ``tp``; return it normalised (tuples for lists)."""
+    bad = ScenarioError(src, path, f"expected {_describe(tp)}, got {x!r}"[:300])
+    if tp is float:
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise bad
+        return float(x)
+    if tp is int:
+        if isinstance(x, bool) or not isinstance(x, int):
+            if isinstance(x, float) and x.is_integer():
+                return int(x)
+            raise bad
+        return x
+    if tp is str:
+        if not isinstance(x, str):
+            raise bad
+        return x
+    if tp is bool:
+        if not isinstance(x, bool):
+            raise bad
+        return x
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin is Literal:
+        if x not in args:
+            raise bad
+        return x
+    if origin in (typing.Union, __import__("types").UnionType):
+        if x is None and type(None) in args:
+            return None
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(a, x, src, path)
+            except ScenarioError:
+                continue
+        raise bad
+    if origin is tuple:
+        if not isinstance(x, (list, tuple)) or len(x) != len(args):
+            raise bad
+        return tuple(_coerce(a, v, src, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, x, strict=True)))
+    if origin is list:
+        if not isinstance(x, (list, tuple)):
+            raise bad
+        return tuple(_coerce(args[0], v, src, f"{path}[{i}]") for i, v in enumerate(x))
+    raise TypeError(tp)
+
+
+def _build(cls: type, data: Any, src: str, path: str) -> Any:
+    if not isinstance(data, dict):
+        raise ScenarioError(src, path, f"expected a table, got {data!r}"[:200])
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in names:
+            raise ScenarioError(src, f"{path}.{key}", f"unknown key; expected one of {', '.join(sorted(names))}")
+    values = {k: _coerce(hints[k], v, src, f"{path}.{k}") for k, v in data.items()}
+    return cls(**values)
+
+
+def _get_path(d: dict, dotted: str) -> Any:
+    cur: Any = d
+    for part in dotted.split("."):
+        cur = cur[part]
+    return cur
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``planner.l0=1.5`` → ("planner.l0", 1.5). Values are TOML values; bare words are strings."""
+    if "=" not in text:
+        raise ScenarioError("--set", text, "expected KEY=VALUE, e.g. planner.l0=1.5")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    try:
+        value = tomllib.loads(f"x = {raw}")["x"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key, value
+
+
+def _apply_override(raw: dict, key: str, value: Any) -> None:
+    parts = key.split(".")
+    section = ".".join(parts[:-1])
+    leaf = parts[-1]
+    if section == "" and leaf in ("name",):
+        raw[leaf] = value
+        return
+    cls = _SECTIONS.get(section)
+    if cls is None or leaf not in {f.name for f in dataclasses.fields(cls)}:
+        valid = sorted(f"{s}.{f.name}" for s, c in _SECTIONS.items() for f in dataclasses.fields(c))
+        raise ScenarioError("--set", key, "no such scenario key; expected one of: " + ", ".join(valid))
+    cur = raw
+    for p in parts[:-1]:
+        cur = cur.setdefault(p, {})
+    cur[leaf] = value
+
+
+def valid_keys() -> list[str]:
+    """Every ``section.key`` that ``--set`` accepts."""
+    return sorted(f"{s}.{f.name}" for s, c in _SECTIONS.items() for f in dataclasses.fields(c))
+
+
+def read_raw(path: str | Path) -> dict:
+    p = Path(path)
+    src = str(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ScenarioError(src, "(file)", f"cannot read: {exc.strerror or exc}") from None
+    try:
+        if p.suffix == ".json":
+            return json.loads(text)
+        return tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise ScenarioError(src, "(syntax)", f"not valid {'JSON' if p.suffix == '.json' else 'TOML'}: {exc}") \
+            from None
+
+
+def load_scenario(path: str | Path, seed: int | None = None, overrides: list[str] | None = None) -> Scenario:
+    """Read, override, validate and resolve a scenario. Raises ScenarioError on any problem."""
+    raw = read_raw(path)
+    for text in overrides or []:
+        key, value = parse_override(text)
+        _apply_override(raw, key, value)
+    return build_scenario(raw, str(path), seed)
+
+
+def build_scenario(raw: dict, src: str, seed: int | None = None) -> Scenario:
+    for key in raw:
+        if key not in _TOP_KEYS:
+            raise ScenarioError(src, key, f"unknown section; expected one of {', '.join(sorted(_TOP_KEYS))}")
+    sections: dict[str, Any] = {}
+    for name, cls in _SECTIONS.items():
+        try:
+            data = _get_path(raw, name)
+        except (KeyError, TypeError):
+            data = None
+        if name == "generate":
+            sections[name] = None if data is None else _build(cls, data, src, name)
+        else:
+            sections[name] = _build(cls, data if data is not None else {}, src, name)
+    sensors = raw.get("sensors", {})
+    if isinstance(sensors, dict):
+        for k in sensors:
+            if k not in ("wide", "accurate"):
+                raise ScenarioError(src, f"sensors.{k}", "unknown sensor; expected wide or accurate")
+    world: WorldCfg = sections["world"]
+    if seed is not None:
+        world = dataclasses.replace(world, seed=int(seed))
+    seed_v = world.seed
+    _check_sections(sections, world, src)
+
+    gen: GenerateCfg | None = sections["generate"]
+    rng_map = np.random.default_rng(np.random.SeedSequence([seed_v, 1]))
+    if gen is not None and ("obstacles" in raw or "targets" in raw) and not raw.get("public"):
+        raise ScenarioError(src, "generate", "a generated map cannot also list [[obstacles]] or [[targets]]")
+    if gen is not None and not raw.get("public"):
+        from runtime.mapgen import generate_map
+
+        obstacles, targets = generate_map(gen, world.size, rng_map)
+    else:
+        obstacles = _parse_obstacles(raw.get("obstacles", []), src)
+        targets = _parse_targets(raw.get("targets", []), src, sections["sensor_model"])
+    robots: RobotsCfg = sections["robots"]
+    _check_map(obstacles, targets, world, src)
+    prior: PriorCfg = sections["prior"]
+    for fld, objs in (("targets", targets), ("obstacles", obstacles)):
+        spec = getattr(prior, fld)
+        if isinstance(spec, str) and spec not in ("all", "none"):
+            raise ScenarioError(src, f"prior.{fld}", f"expected \"all\", \"none\" or a list of ids, got {spec!r}")
+        if not isinstance(spec, str):
+            ids = {o.id for o in objs}
+            for i in spec:
+                if i not in ids:
+                    raise ScenarioError(src, f"prior.{fld}", f"id {i} is not a {fld[:-1]} of this scenario")
+    coord: CoordinatorCfg = sections["coordinator"]
+    if not raw.get("public") and coord.goal > len(targets):
+        raise ScenarioError(src, "coordinator.goal", f"goal {coord.goal} exceeds the {len(targets)} targets")
+    # truth drawn from the seed: classes of targets that do not fix theirs
+    sm: SensorModelCfg = sections["sensor_model"]
+    rng_cls = np.random.default_rng(np.random.SeedSequence([seed_v, 2]))
+    drawn = rng_cls.choice(len(sm.classes), size=max(len(targets), 1), p=np.asarray(sm.prior))
+    if not raw.get("public"):
+        targets = tuple(t if t.true_class is not None else dataclasses.replace(t, true_class=int(drawn[i]))
+                        for i, t in enumerate(targets))
+    starts = _resolve_starts(robots, obstacles, targets, world, src, seed_v)
+    faults = raw.get("faults", [])
+    if not isinstance(faults, list):
+        raise ScenarioError(src, "faults", "expected an array of tables [[faults]] with key spec")
+    fault_specs = []
+    for i, f in enumerate(faults):
+        if isinstance(f, dict) and isinstance(f.get("spec"), str) and set(f) == {"spec"}:
+            fault_specs.append(f["spec"])
+        elif isinstance(f, str):
+            fault_specs.append(f)
+        else:
+            raise ScenarioError(src, f"faults[{i}]", "expected a table with one key spec = \"kill:agent:1@30\"")
+    name = raw.get("name", Path(src).stem)
+    if not isinstance(name, str):
+        raise ScenarioError(src, "name", "expected a string")
+    return Scenario(
+        name=name, source=src, seed=seed_v, world=world, robots=robots, wide=sections["sensors.wide"],
+        accurate=sections["sensors.accurate"], sensor_model=sm, planner=sections["planner"],
+        coordinator=coord, mission=sections["mission"], prior=prior, obstacles=obstacles,
+        targets=targets, starts=starts, faults=tuple(fault_specs), generate=gen,
+        public_view=bool(raw.get("public", False)),
+    )
+
+
+def _check_positive(src: str, section: str, obj: Any, names: list[str], allow_zero: bool = False) -> None:
+    for n in names:
+        v = getattr(obj, n)
+        if v < 0 or (v == 0 and not allow_zero):
+            raise ScenarioError(src, f"{section}.{n}", f"expected a {'non-negative' if allow_zero else 'positive'} "
+                                                       f"value, got {v}")
+
+
+def _check_table(src: str, field: str, table: Any, nl: int, nx: int, nz: int) -> None:
+    a = np.asarray(table, dtype=float)
+    if a.shape != (nl, nx, nz):
+        raise ScenarioError(src, field, f"expected shape [conditions={nl}][classes={nx}][z={nz}], got "
+                                        f"{list(a.shape)}")
+    if np.any(a < 0):
+        raise ScenarioError(src, field, "probabilities must be ≥ 0")
+    sums = a.sum(axis=2)
+    if not np.allclose(sums, 1.0, atol=1e-6):
+        li, xi = np.argwhere(~np.isclose(sums, 1.0, atol=1e-6))[0]
+        raise ScenarioError(src, f"{field}[{li}][{xi}]", f"p(z | x, λ) must sum to 1, sums to {sums[li, xi]:.6g}")
+
+
+def _check_sections(s: dict[str, Any], world: WorldCfg, src: str) -> None:
+    _check_positive(src, "world", world, ["dt", "time_limit", "step_timeout", "startup_timeout"])
+    if world.substeps < 1:
+        raise ScenarioError(src, "world.substeps", "expected an integer ≥ 1")
+    if world.size[0] <= 0 or world.size[1] <= 0:
+        raise ScenarioError(src, "world.size", "expected two positive lengths [W, H] in m")
+    r: RobotsCfg = s["robots"]
+    _check_positive(src, "robots", r, ["radius", "mass", "v_max", "w_max", "a_max", "alpha_max", "tau_v"])
+    if r.count < 1 or r.count > 4096:
+        raise ScenarioError(src, "robots.count", f"expected 1 to 4096 robots, got {r.count}")
+    _check_positive(src, "sensors.wide", s["sensors.wide"], ["range", "fov", "interval"])
+    if s["sensors.wide"].rays < 1:
+        raise ScenarioError(src, "sensors.wide.rays", "expected at least 1 ray")
+    if s["sensors.wide"].fov > 2 * math.pi:
+        raise ScenarioError(src, "sensors.wide.fov", "expected at most 2π rad")
+    acc: AccurateCfg = s["sensors.accurate"]
+    _check_positive(src, "sensors.accurate", acc, ["range", "interval", "half_angle"])
+    if not acc.half_angle < math.pi / 2:
+        raise ScenarioError(src, "sensors.accurate.half_angle", "expected a half angle below π/2")
+    if abs(acc.elevation) >= math.pi / 2:
+        raise ScenarioError(src, "sensors.accurate.elevation", "expected |elevation| < π/2")
+    sm: SensorModelCfg = s["sensor_model"]
+    nx, nl = len(sm.classes), len(sm.conditions)
+    if nx < 2:
+        raise ScenarioError(src, "sensor_model.classes", "expected at least 2 classes")
+    if nl < 1:
+        raise ScenarioError(src, "sensor_model.conditions", "expected at least 1 condition")
+    for fld, n in (("prior", nx), ("condition_prior", nl)):
+        p = np.asarray(getattr(sm, fld), dtype=float)
+        if p.shape != (n,):
+            raise ScenarioError(src, f"sensor_model.{fld}", f"expected {n} probabilities, got {len(p)}")
+        if np.any(p < 0) or not math.isclose(p.sum(), 1.0, abs_tol=1e-6):
+            raise ScenarioError(src, f"sensor_model.{fld}", f"expected probabilities ≥ 0 summing to 1, sums to "
+                                                            f"{p.sum():.6g}")
+    nz = np.asarray(sm.accurate).shape[-1] if np.asarray(sm.accurate).ndim == 3 else nx
+    for fld in ("wide", "accurate"):
+        _check_table(src, f"sensor_model.{fld}", getattr(sm, fld), nl, nx, nz)
+    pl: PlannerCfg = s["planner"]
+    _check_positive(src, "planner", pl, ["a", "c", "a_w", "e", "f", "h", "l", "g", "e_r", "f_r", "eta1", "rho0",
+                                         "epsilon", "horizon", "sim_dt", "replan_period"])
+    _check_positive(src, "planner", pl, ["b", "d", "m", "k", "k1", "k2", "l0", "min_step"], allow_zero=True)
+    if pl.samples < 1:
+        raise ScenarioError(src, "planner.samples", "expected at least 1 sample per update")
+    c: CoordinatorCfg = s["coordinator"]
+    if not 0.5 <= c.tau < 1.0:
+        raise ScenarioError(src, "coordinator.tau", f"expected 0.5 ≤ τ < 1, got {c.tau}")
+    if c.goal < 1:
+        raise ScenarioError(src, "coordinator.goal", "expected a goal of at least 1 target")
+    if c.max_per_robot < 1:
+        raise ScenarioError(src, "coordinator.max_per_robot", "expected at least 1")
+    _check_positive(src, "coordinator", c, ["beta", "hysteresis"], allow_zero=True)
+
+
+def _parse_poly(src: str, path: str, pts: Any) -> tuple[tuple[float, float], ...]:
+    problem = geo.polygon_problem(pts)
+    if problem:
+        raise ScenarioError(src, path, problem)
+    return tuple((float(x), float(y)) for x, y in geo.as_poly(pts))
+
+
+def _parse_obstacles(items: Any, src: str) -> tuple[Obstacle, ...]:
+    if not isinstance(items, list):
+        raise ScenarioError(src, "obstacles", "expected an array of tables [[obstacles]]")
+    out = []
+    for i, o in enumerate(items):
+        path = f"obstacles[{i}]"
+        if not isinstance(o, dict):
+            raise ScenarioError(src, path, "expected a table with polygon")
+        extra = set(o) - {"id", "polygon"}
+        if extra:
+            raise ScenarioError(src, f"{path}.{sorted(extra)[0]}", "unknown key; expected id, polygon")
+        if "polygon" not in o:
+            raise ScenarioError(src, f"{path}.polygon", "missing; expected [[x, y], …] in m")
+        oid = _coerce(int, o.get("id", i), src, f"{path}.id")
+        out.append(Obstacle(oid, _parse_poly(src, f"{path}.polygon", o["polygon"])))
+    _unique(src, "obstacles", [o.id for o in out])
+    return tuple(out)
+
+
+def _parse_targets(items: Any, src: str, sm: SensorModelCfg) -> tuple[Target, ...]:
+    if not isinstance(items, list):
+        raise ScenarioError(src, "targets", "expected an array of tables [[targets]]")
+    out = []
+    for i, t in enumerate(items):
+        path = f"targets[{i}]"
+        if not isinstance(t, dict):
+            raise ScenarioError(src, path, "expected a table with polygon and z_range")
+        extra = set(t) - {"id", "polygon", "z_range", "class"}
+        if extra:
+            raise ScenarioError(src, f"{path}.{sorted(extra)[0]}", "unknown key; expected id, polygon, z_range, class")
+        if "polygon" not in t:
+            raise ScenarioError(src, f"{path}.polygon", "missing; expected [[x, y], …] in m")
+        tid = _coerce(int, t.get("id", i), src, f"{path}.id")
+        z = _coerce(tuple[float, float], t.get("z_range", [0.0, 1.0]), src, f"{path}.z_range")
+        if not 0 <= z[0] < z[1]:
+            raise ScenarioError(src, f"{path}.z_range", f"expected 0 ≤ low < high in m, got {list(z)}")
+        cls = t.get("class")
+        if cls is not None:
+            if isinstance(cls, str):
+                if cls not in sm.classes:
+                    raise ScenarioError(src, f"{path}.class", f"expected one of {list(sm.classes)}, got {cls!r}")
+                cls = list(sm.classes).index(cls)
+            elif isinstance(cls, bool) or not isinstance(cls, int) or not 0 <= cls < len(sm.classes):
+                raise ScenarioError(src, f"{path}.class", f"expected a class name or index < {len(sm.classes)}")
+        out.append(Target(tid, _parse_poly(src, f"{path}.polygon", t["polygon"]), z, cls))
+    _unique(src, "targets", [t.id for t in out])
+    return tuple(out)
+
+
+def _unique(src: str, field: str, ids: list[int]) -> None:
+    seen: set[int] = set()
+    for i, x in enumerate(ids):
+        if x in seen:
+            raise ScenarioError(src, f"{field}[{i}].id", f"duplicate id {x}")
+        seen.add(x)
+
+
+def _check_map(obstacles: tuple[Obstacle, ...], targets: tuple[Target, ...], world: WorldCfg, src: str) -> None:
+    w, h = world.size
+    polys = [(f"obstacles[{i}]", geo.as_poly(o.polygon)) for i, o in enumerate(obstacles)]
+    polys += [(f"targets[{i}]", geo.as_poly(t.polygon)) for i, t in enumerate(targets)]
+    for name, p in polys:
+        if p[:, 0].min() < 0 or p[:, 1].min() < 0 or p[:, 0].max() > w or p[:, 1].max() > h:
+            raise ScenarioError(src, f"{name}.polygon", f"lies outside the workspace [0, {w}] × [0, {h}]")
+    for i in range(len(polys)):
+        for j in range(i + 1, len(polys)):
+            if geo.convex_overlap(polys[i][1], polys[j][1]):
+                a, b = polys[i][0], polys[j][0]
+                what = "target inside or overlapping an obstacle" if a.startswith("obst") and b.startswith("targ") \
+                    else "overlaps"
+                raise ScenarioError(src, f"{b}.polygon", f"{what} {a}")
+
+
+def _free(pt: np.ndarray, r: float, obstacles: tuple[Obstacle, ...], targets: tuple[Target, ...],
+          others: list[np.ndarray], world: WorldCfg) -> bool:
+    w, h = world.size
+    if not (r <= pt[0] <= w - r and r <= pt[1] <= h - r):
+        return False
+    for o in obstacles:
+        if geo.point_polygon_distance(geo.as_poly(o.polygon), pt[None])[0] < r:
+            return False
+    for t in targets:
+        if t.grounded and geo.point_polygon_distance(geo.as_poly(t.polygon), pt[None])[0] < r:
+            return False
+    return all(np.hypot(*(pt - q)) >= 2 * r for q in others)
+
+
+def _resolve_starts(robots: RobotsCfg, obstacles: tuple[Obstacle, ...], targets: tuple[Target, ...],
+                    world: WorldCfg, src: str, seed: int) -> tuple[tuple[float, float, float], ...]:
+    if isinstance(robots.starts, str):
+        if robots.starts != "random":
+            raise ScenarioError(src, "robots.starts", "expected \"random\" or a list of [x, y, θ]")
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 3]))
+        out: list[np.ndarray] = []
+        poses = []
+        clear = robots.radius + robots.start_clearance
+        for i in range(robots.count):
+            for _ in range(10_000):
+                pt = rng.uniform([0, 0], world.size)
+                if _free(pt, clear, obstacles, targets, out, world):
+                    break
+            else:
+                raise ScenarioError(src, "robots.starts", f"no free start pose for robot {i} with clearance {clear} m")
+            out.append(pt)
+            poses.append((float(pt[0]), float(pt[1]), float(rng.uniform(-math.pi, math.pi))))
+        return tuple(poses)
+    starts = tuple(robots.starts)
+    if len(starts) < robots.count:
+        raise ScenarioError(src, "robots.starts", f"{len(starts)} start poses for {robots.count} robots")
+    placed: list[np.ndarray] = []
+    for i, s in enumerate(starts[: robots.count]):
+        pt = np.array(s[:2])
+        if not _free(pt, robots.radius, obstacles, targets, placed, world):
+            raise ScenarioError(src, f"robots.starts[{i}]", f"robot {i} starts in collision at ({s[0]}, {s[1]})")
+        placed.append(pt)
+    return tuple(tuple(map(float, s)) for s in starts[: robots.count])  # type: ignore[misc]
