@@ -61,6 +61,11 @@ def status(run: str) -> str:
     return f"{prefix(run)}/coord/status"
 
 
+def coord_state(run: str) -> str:
+    """Queryable of the coordinator: fused measurement ids and beliefs (CoordState)."""
+    return f"{prefix(run)}/coord/state"
+
+
 def truth(run: str) -> str:
     return f"{prefix(run)}/world/truth"
 

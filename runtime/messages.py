@@ -508,6 +508,26 @@ class Truth(Message):
     ignored_commands: int  # commands refused for a stale incarnation
 
 
+@dataclasses.dataclass(frozen=True, slots=True)
+class CoordState(Message):
+    """Reply of ``coord/state``: what the coordinator has fused, for the end-of-run audit.
+
+    ``fused`` lists every measurement id fused into the beliefs; ``refusion_error`` is the largest
+    absolute difference between the incremental beliefs and a from-scratch fusion of those same
+    measurements (0 when recovery rebuilt the state exactly)."""
+
+    MAX_SIZE: ClassVar[int] = 64 << 20
+
+    k: int
+    incarnation: int
+    fused: list[tuple[int, int]] = dataclasses.field(metadata={"max": 1_000_000})
+    beliefs: dict[int, list[float]]
+    classified: list[int]
+    refusion_error: float
+    recovered_from: int  # measurements pulled from agent logs at (re)start
+    restarts_seen: int
+
+
 ALL_MESSAGES: tuple[type[Message], ...] = (
-    Tick, Observation, Command, Report, Plan, KnownMap, Done, Status, Control, AgentLog, Truth,
+    Tick, Observation, Command, Report, Plan, KnownMap, Done, Status, Control, AgentLog, Truth, CoordState,
 )
