@@ -1,0 +1,217 @@
+"""The ``hysense`` command: run, node, bench (and sweep, report, inspect where installed).
+
+Exit status: 0 for a completed mission, 1 with a one-line reason for a mission that failed,
+2 for bad input (nothing is started).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import logging
+import os
+import sys
+from pathlib import Path
+
+from runtime.scenario import ScenarioError, load_scenario
+
+POLICIES = ("info", "random", "lawnmower", "greedy-nearest")
+ROLES = {"world": "world", "coordinator": "coordinator", "agent": "agents", "router": "runtime.router"}
+BENCHES = {"bus": "bench.bench_bus", "world": "bench.bench_world", "planner": "bench.bench_planner",
+           "scale": "bench.bench_scale"}
+
+
+class UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one clear line, exit status 2
+        sys.stderr.write(f"hysense: {message}\n")
+        raise SystemExit(2)
+
+
+def _add_run_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario file (.toml)")
+    p.add_argument("--robots", type=int, help="number of robots (robots.count)")
+    p.add_argument("--seed", type=int, help="seed: map (if generated), starts, true classes, noise")
+    p.add_argument("--policy", choices=POLICIES, help="mission.policy (default: the scenario's)")
+    p.add_argument("--assignment", choices=("paper", "hungarian"), help="coordinator.assignment")
+    p.add_argument("--known-targets", choices=("all", "none"), help="prior.targets")
+    p.add_argument("--known-obstacles", choices=("all", "none"), help="prior.obstacles")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any scenario value, e.g. --set planner.l0=1.5 (repeatable)")
+    p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
+    p.add_argument("--topology", choices=("client", "peer"), default="client",
+                   help="zenoh topology: every process a client of the router (default), or peers meshing")
+    p.add_argument("--zenoh-config", metavar="FILE", help="JSON5 zenoh configuration merged over the defaults")
+    p.add_argument("--no-record", action="store_true", help="do not write Rerun recordings")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="hysense", description="Coordinated robotic sensor planning: a fleet of processes over Zenoh.")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    r = sub.add_parser("run", help="run one mission and score it")
+    _add_run_args(r)
+    r.add_argument("--out", metavar="DIR", help="run directory (default runs/RUN_ID)")
+    r.add_argument("--realtime", type=float, default=0.0, metavar="X",
+                   help="run at X × wall clock instead of lockstep")
+    r.add_argument("--timeout", type=float, metavar="SEC", help="wall-clock limit for the whole run")
+    r.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault (repeatable): kill:ROLE[:ID]@T, stop:ROLE[:ID]@T+D, drop:KEY:P, "
+                        "delay:KEY:MS, duplicate:KEY:P, garbage:KEY:RATE, kill:router@T")
+    r.add_argument("--restart", action="append", default=[], metavar="ROLE=POLICY",
+                   help="restart policy per role: never | on-failure[,delay=S][,cap=N]")
+    r.add_argument("--quiet", action="store_true", help="no progress line")
+    r.add_argument("--run-id", help="run id (default: derived from scenario, seed and a random suffix)")
+    r.add_argument("--viewer", action="store_true", help="spawn the Rerun viewer and stream to it live")
+    r.add_argument("--connect-viewer", metavar="URL", help="stream to a running Rerun viewer (gRPC URL)")
+    r.add_argument("--secure", action="store_true",
+                   help="per-process credentials and an access-control policy on the router")
+
+    n = sub.add_parser("node", help="start one process of a run by hand (for fleets across machines)",
+                       description="Runs `python -m ROLE ARGS…`; see docs/INTERNALS.md for the node arguments.")
+    n.add_argument("role", choices=sorted(ROLES))
+    n.add_argument("args", nargs=argparse.REMAINDER, help="node arguments (--run, --scenario, --connect, …)")
+
+    b = sub.add_parser("bench", help="benchmarks (results go in BENCHMARKS.md)")
+    b.add_argument("which", choices=sorted(BENCHES))
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.add_argument("rest", nargs=argparse.REMAINDER)
+
+    for module in ("launch.sweep", "launch.report", "launch.inspect"):
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as exc:
+            if exc.name != module:
+                raise
+            continue
+        mod.add_parser(sub)
+    return ap
+
+
+def scenario_from_args(a: argparse.Namespace):  # -> Scenario
+    overrides = list(a.set)
+    if a.robots is not None:
+        if a.robots < 1:
+            raise UsageError(f"--robots: expected a positive number, got {a.robots}")
+        overrides.append(f"robots.count={a.robots}")
+    if a.policy:
+        overrides.append(f'mission.policy="{a.policy}"')
+    if getattr(a, "assignment", None):
+        overrides.append(f'coordinator.assignment="{a.assignment}"')
+    if a.known_targets:
+        overrides.append(f'prior.targets="{a.known_targets}"')
+    if a.known_obstacles:
+        overrides.append(f'prior.obstacles="{a.known_obstacles}"')
+    return load_scenario(a.scenario, seed=a.seed, overrides=overrides)
+
+
+def _cmd_run(a: argparse.Namespace) -> int:
+    from launch.run import DEFAULT_RESTART, RunOptions, new_run_id, run_mission
+    from launch.supervisor import RestartPolicy
+
+    scen = scenario_from_args(a)
+    restart = {}
+    for item in a.restart:
+        role, _, pol = item.partition("=")
+        if role not in DEFAULT_RESTART:
+            raise UsageError(f"--restart {item}: unknown role {role!r}; expected one of {', '.join(DEFAULT_RESTART)}")
+        try:
+            RestartPolicy.parse(pol)
+        except ValueError as exc:
+            raise UsageError(f"--restart: {exc}") from None
+        restart[role] = pol
+    faults = list(scen.faults) + list(a.fault)
+    if faults:
+        try:
+            from launch.faults import FaultPlan
+        except ModuleNotFoundError:
+            raise UsageError("--fault: fault injection is not available in this build") from None
+        try:
+            FaultPlan.from_specs(faults, scen)
+        except ValueError as exc:
+            raise UsageError(f"--fault: {exc}") from None
+    if a.realtime < 0:
+        raise UsageError(f"--realtime: expected X > 0 (or 0 for lockstep), got {a.realtime}")
+    if a.timeout is not None and a.timeout <= 0:
+        raise UsageError(f"--timeout: expected a positive number of seconds, got {a.timeout}")
+    from runtime.keys import check_run_id
+
+    run_id = a.run_id or new_run_id(scen.name, scen.seed)
+    try:
+        check_run_id(run_id)
+    except ValueError as exc:
+        raise UsageError(f"--run-id: {exc}") from None
+    out = Path(a.out) if a.out else Path("runs") / run_id
+    viewer_url = a.connect_viewer
+    viewer_proc = None
+    if a.viewer:
+        from launch.viewer import spawn_viewer
+
+        viewer_proc, viewer_url = spawn_viewer()
+    opts = RunOptions(scenario=scen, out=out, run_id=run_id, realtime=a.realtime, timeout=a.timeout,
+                      log_level=a.log_level, mode=a.topology, zenoh_config=a.zenoh_config, faults=faults,
+                      restart=restart, record=not a.no_record, progress=not a.quiet, viewer_url=viewer_url,
+                      secure=a.secure)
+    try:
+        code, result = run_mission(opts)
+    finally:
+        if viewer_proc is not None and viewer_proc.poll() is None:
+            print(f"the Rerun viewer (pid {viewer_proc.pid}) stays open; close it when done", file=sys.stderr)
+    summary = (f"{'completed' if result['completed'] else 'FAILED'}: {result['reason']}; "
+               f"W1={result['W1']} wrong={result['wrong']} D={result['distance']:.1f} m "
+               f"eta={result['eta']:.4f} collisions={result['collisions']} "
+               f"sim {result['sim_time']:.1f} s in {result['wall_time']:.1f} s wall")
+    print(summary)
+    print(f"result:    {out / 'result.json'}")
+    print(f"recording: {result['rrd'] or '(none)'}")
+    print(f"logs:      {out / 'logs'}")
+    if code != 0:
+        print(f"hysense: mission failed: {result['reason']}", file=sys.stderr)
+    return code
+
+
+def _cmd_node(a: argparse.Namespace) -> int:
+    module = ROLES[a.role]
+    argv = [sys.executable, "-m", module, *[x for x in a.args if x != "--"]]
+    os.execv(sys.executable, argv)
+    return 0  # not reached
+
+
+def _cmd_bench(a: argparse.Namespace) -> int:
+    try:
+        mod = importlib.import_module(BENCHES[a.which])
+    except ModuleNotFoundError as exc:
+        raise UsageError(f"bench {a.which}: not available ({exc.name} is missing)") from None
+    result = mod.run(json_out=a.json, argv=[x for x in a.rest if x != "--"])
+    if a.json:
+        print(json.dumps(result))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=getattr(logging, str(getattr(a, "log_level", "warning")).upper(), logging.WARNING),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    try:
+        if a.command == "run":
+            return _cmd_run(a)
+        if a.command == "node":
+            return _cmd_node(a)
+        if a.command == "bench":
+            return _cmd_bench(a)
+        return int(a.func(a))
+    except (ScenarioError, UsageError) as exc:
+        print(f"hysense: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hysense: interrupted", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,242 @@
+"""Fault injection by the launcher (DESIGN §4; issue 8).
+
+Specs, on the command line (``--fault SPEC``, repeatable) or in the scenario (``[[faults]]``):
+
+- ``kill:ROLE[:ID]@T``     SIGKILL the process at sim time T (ROLE: world, coordinator, agent, router)
+- ``stop:ROLE[:ID]@T+D``   SIGSTOP at sim time T, SIGCONT D wall seconds later (a hung process)
+- ``drop:KEY:P``           the bus drops each matching put with probability P   (applied in the nodes)
+- ``delay:KEY:MS``         the bus delays each matching put by MS milliseconds   (applied in the nodes)
+- ``duplicate:KEY:P``      the bus sends each matching put twice with probability P (in the nodes)
+- ``garbage:KEY:RATE``     a rogue process publishes random bytes and wrong-schema msgpack on KEY at RATE/s
+
+KEY is a key expression relative to ``hs/{run}/`` (``robot/*/report``). What follows a kill is the
+role's restart policy (``--restart ROLE=never|on-failure``). Each fault's time injected, detected
+(the process's liveliness token vanished, or a reject counted) and recovered (its work moved on or
+it came back) go to ``result.json`` under ``faults`` and to the Rerun ``events`` log.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import signal
+import sys
+import time
+from typing import Any
+
+from runtime.scenario import Scenario
+
+SIGNAL_KINDS = ("kill", "stop")
+BUS_KINDS = ("drop", "delay", "duplicate")
+ROLES = ("world", "coordinator", "agent", "router")
+_SIG_RE = re.compile(r"^(kill|stop):(world|coordinator|agent|router)(?::(\d+))?@([0-9.]+)(?:\+([0-9.]+))?$")
+
+
+@dataclasses.dataclass
+class Fault:
+    spec: str
+    kind: str
+    role: str | None = None
+    node_id: str | None = None
+    at: float | None = None  # sim time
+    duration: float | None = None  # wall seconds (stop)
+    key: str | None = None
+    value: float | None = None
+    injected_sim: float | None = None
+    injected_wall: float | None = None
+    detected_sim: float | None = None
+    detected_wall: float | None = None
+    recovered_sim: float | None = None
+    recovered_wall: float | None = None
+    cont_at: float | None = None  # wall time of SIGCONT
+    victim_incarnation: int | None = None
+    note: str = ""
+
+    def record(self, t0: float) -> dict[str, Any]:
+        def rel(x: float | None) -> float | None:
+            return None if x is None else round(x - t0, 4)
+
+        out = {"spec": self.spec, "kind": self.kind, "injected": self.injected_sim, "detected": self.detected_sim,
+               "recovered": self.recovered_sim, "injected_wall": rel(self.injected_wall),
+               "detected_wall": rel(self.detected_wall), "recovered_wall": rel(self.recovered_wall)}
+        if self.detected_wall is not None and self.injected_wall is not None:
+            out["detect_latency_s"] = round(self.detected_wall - self.injected_wall, 4)
+        if self.recovered_wall is not None and self.injected_wall is not None:
+            out["recover_latency_s"] = round(self.recovered_wall - self.injected_wall, 4)
+        if self.note:
+            out["note"] = self.note
+        return out
+
+
+def parse_fault(spec: str, scenario: Scenario) -> Fault:
+    """Parse and check one spec; ValueError with a one-line reason."""
+    text = spec.strip()
+    kind = text.split(":", 1)[0]
+    if kind in SIGNAL_KINDS:
+        m = _SIG_RE.match(text)
+        if not m:
+            form = "kill:ROLE[:ID]@T" if kind == "kill" else "stop:ROLE[:ID]@T+D"
+            raise ValueError(f"{spec!r}: expected {form} with ROLE one of {', '.join(ROLES)} and T in sim seconds")
+        _, role, nid, at, dur = m.groups()
+        if kind == "stop" and dur is None:
+            raise ValueError(f"{spec!r}: expected stop:ROLE[:ID]@T+D (D: seconds stopped)")
+        if kind == "kill" and dur is not None:
+            raise ValueError(f"{spec!r}: kill takes no +D")
+        if role == "agent":
+            nid = nid if nid is not None else "0"
+            if int(nid) >= scenario.robots.count:
+                raise ValueError(f"{spec!r}: robot {nid} does not exist ({scenario.robots.count} robots)")
+        elif nid not in (None, "0"):
+            raise ValueError(f"{spec!r}: there is one {role}; its id is 0")
+        return Fault(spec, kind, role, nid or "0", float(at), float(dur) if dur else None)
+    if kind in BUS_KINDS or kind == "garbage":
+        parts = text.split(":")
+        if len(parts) != 3 or not parts[1]:
+            unit = {"delay": "MS", "garbage": "RATE"}.get(kind, "P")
+            raise ValueError(f"{spec!r}: expected {kind}:KEYPATTERN:{unit}")
+        try:
+            value = float(parts[2])
+        except ValueError:
+            raise ValueError(f"{spec!r}: {parts[2]!r} is not a number") from None
+        if kind in ("drop", "duplicate") and not 0 <= value <= 1:
+            raise ValueError(f"{spec!r}: a probability must be in [0, 1]")
+        if kind in ("delay", "garbage") and value < 0:
+            raise ValueError(f"{spec!r}: expected a non-negative number")
+        try:
+            import zenoh
+
+            zenoh.KeyExpr(f"hs/x/{parts[1]}")
+        except Exception as exc:
+            raise ValueError(f"{spec!r}: {parts[1]!r} is not a key expression ({exc})") from None
+        return Fault(spec, kind, key=parts[1], value=value)
+    raise ValueError(f"{spec!r}: unknown fault kind {kind!r}; expected kill, stop, drop, delay, duplicate or garbage")
+
+
+class FaultPlan:
+    """The faults of one run: injects signal faults at their sim time, watches for their detection
+    and recovery through the launcher's liveliness view and the coordinator's plans."""
+
+    def __init__(self, faults: list[Fault], scenario: Scenario):
+        self.faults = faults
+        self.scenario = scenario
+        self._t0 = time.monotonic()
+        self._started_rogues = False
+        self._watching = False
+        self._last_plan: Any = None
+        self._plans_after: dict[int, Any] = {}
+
+    @classmethod
+    def from_specs(cls, specs: list[str], scenario: Scenario) -> FaultPlan:
+        return cls([parse_fault(s, scenario) for s in specs], scenario)
+
+    # --------------------------------------------------------------- called by the launcher loop
+    def _watch(self, m: Any) -> None:
+        from runtime.messages import Plan
+
+        self._t0 = m.t_wall0
+        m.bus.watch_alive(lambda peer, alive: self._on_alive(m, peer, alive))
+        m.bus.subscribe(f"hs/{m.o.run_id}/coord/plan", Plan, lambda k, p: self._on_plan(m, p))
+        self._watching = True
+
+    def _on_alive(self, m: Any, peer: Any, alive: bool) -> None:
+        now = time.monotonic()
+        for f in self.faults:
+            if f.kind not in SIGNAL_KINDS or f.injected_wall is None:
+                continue
+            role = "agent" if f.role == "agent" else f.role
+            if f.role == "router":
+                # the router carries no token: its loss shows as every token vanishing at once
+                if not alive and f.detected_wall is None:
+                    f.detected_wall, f.detected_sim = now, m.sim_t
+                elif alive and f.detected_wall is not None and f.recovered_wall is None and peer.role == "world":
+                    f.recovered_wall, f.recovered_sim = now, m.sim_t
+                continue
+            if peer.role != role or peer.id != f.node_id:
+                continue
+            if not alive and f.detected_wall is None and (f.victim_incarnation is None
+                                                         or peer.incarnation == f.victim_incarnation):
+                f.detected_wall, f.detected_sim = now, m.sim_t
+                m.log_event(f"fault detected: {f.spec} ({peer.role} {peer.id} token gone)")
+            elif alive and f.detected_wall is not None and f.recovered_wall is None and f.role != "agent":
+                f.recovered_wall, f.recovered_sim = now, m.sim_t
+                m.log_event(f"fault recovered: {f.spec} ({peer.role} {peer.id} back, incarnation "
+                            f"{peer.incarnation})")
+            elif alive and f.kind == "stop" and f.role == "agent" and f.detected_wall is not None \
+                    and f.recovered_wall is None:
+                f.recovered_wall, f.recovered_sim = now, m.sim_t
+                m.log_event(f"fault recovered: {f.spec} (agent {peer.id} back)")
+
+    def _on_plan(self, m: Any, plan: Any) -> None:
+        now = time.monotonic()
+        for f in self.faults:
+            if f.kind != "kill" or f.role != "agent" or f.detected_wall is None or f.recovered_wall is not None:
+                continue
+            rid = int(f.node_id or 0)
+            if not plan.assignments.get(rid):
+                f.recovered_wall, f.recovered_sim = now, m.sim_t
+                m.log_event(f"fault recovered: {f.spec} (robot {rid} holds no targets; its work moved on)")
+
+    def step(self, m: Any) -> None:
+        if m.bus is None:
+            return
+        if not self._watching:
+            self._watch(m)
+        if not self._started_rogues:
+            self._started_rogues = True
+            for f in self.faults:
+                if f.kind == "garbage":
+                    self._start_rogue(m, f)
+                elif f.kind in BUS_KINDS:
+                    f.injected_wall, f.injected_sim = time.monotonic(), 0.0
+                    f.note = "applied by every node's bus on matching puts for the whole run"
+        now = time.monotonic()
+        for f in self.faults:
+            if f.kind in SIGNAL_KINDS and f.injected_wall is None and m.sim_t >= (f.at or 0.0):
+                self._inject(m, f)
+            if f.kind == "stop" and f.cont_at is not None and now >= f.cont_at:
+                f.cont_at = None
+                for c in m.sup.children:
+                    if c.role == f.role and c.node_id == f.node_id:
+                        m.sup.signal(c, signal.SIGCONT)
+                m.log_event(f"SIGCONT {f.role} {f.node_id}")
+
+    def _inject(self, m: Any, f: Fault) -> None:
+        target = [c for c in m.sup.children if c.role == f.role and c.node_id == f.node_id]
+        if not target:
+            f.note = "no such process"
+            f.injected_wall = time.monotonic()
+            return
+        c = target[0]
+        f.victim_incarnation = c.incarnation
+        sig = signal.SIGKILL if f.kind == "kill" else signal.SIGSTOP
+        ok = m.sup.signal(c, sig)
+        f.injected_wall, f.injected_sim = time.monotonic(), m.sim_t
+        if not ok:
+            f.note = "the process was not running"
+        if f.kind == "stop":
+            f.cont_at = f.injected_wall + (f.duration or 0.0)
+        m.log_event(f"fault injected: {f.spec} ({signal.Signals(sig).name} to {c.name} pid {c.pid})")
+
+    def _start_rogue(self, m: Any, f: Fault) -> None:
+        from launch.supervisor import RestartPolicy
+
+        args = ["-m", "launch.rogue", "--run", m.o.run_id, "--connect", m.router_ep, "--key", f.key or "",
+                "--rate", str(f.value or 0.0), "--robots", str(self.scenario.robots.count),
+                "--seed", str(self.scenario.seed)]
+        if m.secure_dir is not None:
+            args += ["--zenoh-config", str(m.secure_dir / "rogue-0.json5")]
+        c = m.sup.add("rogue", str(len([x for x in m.sup.children if x.role == "rogue"])),
+                      lambda inc: [sys.executable, *args], RestartPolicy("never"))
+        m.sup.start(c)
+        f.injected_wall, f.injected_sim = time.monotonic(), m.sim_t
+        m.log_event(f"fault injected: {f.spec} (rogue publisher pid {c.pid})")
+
+    # --------------------------------------------------------------- at the end
+    def report(self, m: Any, result: dict[str, Any]) -> dict[str, Any]:
+        out = [f.record(m.t_wall0) for f in self.faults]
+        for f, rec in zip(self.faults, out, strict=True):
+            if f.kind in ("garbage",) and f.detected_sim is None:
+                total = sum(result.get("rejected", {}).values()) if isinstance(result.get("rejected"), dict) else 0
+                if total:
+                    rec["detected"] = "rejected by the subscribers (see rejected)"
+        return {"faults": out}

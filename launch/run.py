@@ -1,0 +1,460 @@
+"""``hysense run``: one command, one mission, one result, one recording.
+
+Starts a router, the world, the coordinator and N agents as separate OS processes, waits for
+``Done``, asks the world for the truth, scores, shuts everything down, merges the recordings and
+writes ``DIR/result.json``. Nothing is left running, whatever happens (Ctrl-C, SIGTERM to the
+launcher, a crash of any child).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from launch.supervisor import Child, RestartPolicy, Supervisor, python_module_argv
+from runtime import keys
+from runtime.scenario import Scenario
+
+log = logging.getLogger("hysense.run")
+
+DEFAULT_RESTART = {"router": "on-failure", "world": "never", "coordinator": "on-failure", "agent": "never"}
+
+
+@dataclasses.dataclass
+class RunOptions:
+    scenario: Scenario
+    out: Path
+    run_id: str
+    realtime: float = 0.0
+    timeout: float | None = None
+    log_level: str = "warning"
+    mode: str = "client"  # zenoh topology: every process a client of the router, or peers meshing
+    zenoh_config: str | None = None
+    faults: list[str] = dataclasses.field(default_factory=list)
+    restart: dict[str, str] = dataclasses.field(default_factory=dict)
+    record: bool = True
+    progress: bool = True
+    viewer_url: str | None = None
+    spawn_viewer: bool = False
+    secure: bool = False
+    listen_host: str = "127.0.0.1"
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def wait_port(host: str, port: int, timeout: float, proc: Child | None = None) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if proc is not None and proc.proc is not None and proc.proc.poll() is not None:
+            return False
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.02)
+    return False
+
+
+def new_run_id(name: str, seed: int) -> str:
+    safe = "".join(ch if ch.isalnum() or ch in "-_" else "-" for ch in name)[:24]
+    return f"{safe}-s{seed}-{secrets.token_hex(3)}"
+
+
+class Mission:
+    """The launcher's side of one run."""
+
+    def __init__(self, opts: RunOptions):
+        self.o = opts
+        self.s = opts.scenario
+        self.out = opts.out
+        self.t_wall0 = time.monotonic()
+        self.sim_t = 0.0
+        self.tick_k = -1
+        self.done: Any = None
+        self.status: Any = None
+        self.stop_reason: str | None = None
+        self.fail_reason: str | None = None
+        self._lock = threading.Lock()
+        self.bus: Any = None
+        self.sup = Supervisor(self.out / "logs")
+        self.router_ep = ""
+        self.fault_plan: Any = None
+        self.events: list[dict] = []
+        self.rec: Any = None
+
+    def log_event(self, text: str) -> None:
+        """An event of the launcher's (faults, exits, restarts): result.json and the Rerun ``events`` log."""
+        ev = {"what": "event", "text": text, "sim_time": round(self.sim_t, 3),
+              "wall": round(time.monotonic() - self.t_wall0, 4)}
+        self.events.append(ev)
+        log.info("%s", text)
+        if self.rec:
+            import rerun as rr
+
+            from runtime.recording import set_time
+
+            set_time(self.rec, max(self.tick_k, 0), self.sim_t)
+            self.rec.log("events", rr.TextLog(f"[launch] {text}", level="WARN"))
+
+    # ------------------------------------------------------------------ set-up
+    def _restart_policy(self, role: str) -> RestartPolicy:
+        return RestartPolicy.parse(self.o.restart.get(role, DEFAULT_RESTART[role]))
+
+    def _common(self, role: str, node_id: str, incarnation: int) -> list[str]:
+        a = ["--run", self.o.run_id, "--scenario", str(self.out / "scenario.json"),
+             "--connect", self.router_ep, "--out", str(self.out), "--incarnation", str(incarnation),
+             "--log-level", self.o.log_level, "--launcher-token", "--mode", self.o.mode]
+        if self.o.mode == "peer":
+            a += ["--listen", f"tcp/{self.o.listen_host}:{free_port(self.o.listen_host)}"]
+        if self.o.realtime > 0:
+            a += ["--realtime", str(self.o.realtime)]
+        if self.o.zenoh_config:
+            a += ["--zenoh-config", self.o.zenoh_config]
+        if not self.o.record:
+            a += ["--no-record"]
+        if self.o.viewer_url:
+            a += ["--connect-viewer", self.o.viewer_url]
+        for f in self.o.faults:
+            a += ["--fault", f]
+        if self.secure_dir is not None:
+            a += ["--zenoh-config", str(self.secure_dir / f"{role}-{node_id}.json5")]
+        return a
+
+    secure_dir: Path | None = None
+
+    def start(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "rrd").mkdir(exist_ok=True)
+        (self.out / "state").mkdir(exist_ok=True)
+        self.s.write_json(self.out / "scenario.json")
+        from runtime.recording import open_recording
+
+        self.rec = open_recording(self.o.run_id, "launch", "0", 1, self.out, enabled=self.o.record,
+                                  connect_viewer=self.o.viewer_url)
+        host = self.o.listen_host
+        port = free_port(host)
+        self.router_ep = f"tcp/{host}:{port}"
+        if self.o.secure:
+            from launch.secure import make_credentials
+
+            self.secure_dir = make_credentials(self.out / "secure", self.o.run_id, self.s.robots.count)
+        router_args = ["--listen", self.router_ep]
+        if self.secure_dir is not None:
+            router_args += ["--zenoh-config", str(self.secure_dir / "router-0.json5")]
+        router = self.sup.add("router", "0", lambda inc: python_module_argv("runtime.router", *router_args),
+                              self._restart_policy("router"))
+        self.sup.start(router)
+        if not wait_port(host, port, 20.0, router):
+            raise RuntimeError(f"the router did not start on {self.router_ep} (see {router.log_path})")
+        self._open_bus()
+        s = self.s
+        w = self.sup.add("world", "0", lambda inc: python_module_argv("world", *self._common("world", "0", inc)),
+                         self._restart_policy("world"))
+        c = self.sup.add("coordinator", "0",
+                         lambda inc: python_module_argv("coordinator", *self._common("coordinator", "0", inc)),
+                         self._restart_policy("coordinator"))
+        agents = []
+        for i in range(s.robots.count):
+            agents.append(self.sup.add(
+                "agent", str(i),
+                lambda inc, i=i: python_module_argv("agents", "--id", str(i), *self._common("agent", str(i), inc)),
+                self._restart_policy("agent")))
+        for ch in [w, c, *agents]:
+            self.sup.start(ch)
+        self.sup.on_event = self._on_sup_event
+
+    def _open_bus(self) -> None:
+        from runtime.bus import Bus, BusConfig
+        from runtime.messages import Done, Status, Tick
+
+        cfg_file = str(self.secure_dir / "launch-0.json5") if self.secure_dir is not None else self.o.zenoh_config
+        self.bus = Bus(BusConfig(self.o.run_id, connect=[self.router_ep], listen=[], mode="client",
+                                 zenoh_config=cfg_file), role="launch", node_id="0",
+                       incarnation=int(time.time() * 1000) % (1 << 40))
+        self.bus.declare_alive()
+        self.bus.subscribe(keys.done(self.o.run_id), Done, self._on_done)
+        self.bus.subscribe(keys.status(self.o.run_id), Status, self._on_status)
+        self.bus.subscribe(keys.tick(self.o.run_id), Tick, self._on_tick)
+
+    def _on_done(self, key: str, msg: Any) -> None:
+        with self._lock:
+            if self.done is None:
+                self.done = msg
+
+    def _on_status(self, key: str, msg: Any) -> None:
+        self.status = msg
+
+    def _on_tick(self, key: str, msg: Any) -> None:
+        if msg.k > self.tick_k:
+            self.tick_k = msg.k
+            self.sim_t = msg.t
+
+    def _on_sup_event(self, ev: dict) -> None:
+        if ev["what"] == "exit":
+            if not ev.get("expected"):
+                self.log_event(f"{ev['process']} (pid {ev['pid']}, incarnation {ev['incarnation']}) exited with "
+                               f"code {ev['exit_code']}")
+        elif ev["what"] == "restart":
+            self.log_event(f"{ev['process']} restarted: pid {ev['pid']}, incarnation {ev['incarnation']}")
+
+    # ------------------------------------------------------------------ the loop
+    def wait(self) -> None:
+        s = self.s
+        limit = self.o.timeout
+        if limit is None:
+            pace = self.o.realtime if self.o.realtime > 0 else 5.0
+            limit = max(300.0, 3.0 * s.world.time_limit / pace + s.world.startup_timeout)
+        last_line = 0.0
+        tty = sys.stderr.isatty()
+        while True:
+            exited = self.sup.poll()
+            for c in exited:
+                if c.gone and c.role in ("world", "router") and not c.expected_exit:
+                    self.fail_reason = f"the {c.name} process exited with code {c.exit_code}"
+                if c.gone and c.role == "coordinator" and not c.expected_exit:
+                    self.fail_reason = f"the coordinator exited with code {c.exit_code} and is not restarted"
+            if self.fault_plan is not None:
+                self.fault_plan.step(self)
+            if self.done is not None:
+                break
+            if self.fail_reason or self.stop_reason:
+                break
+            if time.monotonic() - self.t_wall0 > limit:
+                self.fail_reason = f"wall-clock timeout after {limit:.0f} s (sim time {self.sim_t:.1f} s)"
+                break
+            if self.o.progress:
+                now = time.monotonic()
+                if now - last_line >= (0.5 if tty else 10.0):
+                    last_line = now
+                    self._progress(tty)
+            time.sleep(0.05)
+        if self.o.progress:
+            self._progress(tty, final=True)
+
+    def _progress(self, tty: bool, final: bool = False) -> None:
+        st = self.status
+        cls = f"{st.classified}/{st.goal}" if st else f"0/{self.s.coordinator.goal}"
+        eta = f"{st.classified / st.distance:.3f}" if st and st.distance > 0 else "-"
+        dist = f"{st.distance:.0f} m" if st else "0 m"
+        line = (f"sim {self.sim_t:7.1f} s | classified {cls} | η≈{eta} (assuming correct) | distance {dist} | "
+                f"wall {time.monotonic() - self.t_wall0:5.1f} s")
+        if tty:
+            sys.stderr.write("\r" + line + ("\n" if final else ""))
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+    # ------------------------------------------------------------------ the end
+    def collect(self) -> dict[str, Any]:
+        """Ask the world for the truth, the coordinator for its state and every agent for its log."""
+        from runtime.messages import AgentLog, CoordState, Truth
+
+        run = self.o.run_id
+        got: dict[str, Any] = {"truth": None, "coord": None, "logs": {}}
+        for _ in range(3):
+            r = self.bus.query(keys.truth(run), Truth, timeout=5.0)
+            if r:
+                got["truth"] = r[0]
+                break
+        for _ in range(3):
+            r = self.bus.query(keys.coord_state(run), CoordState, timeout=10.0)
+            if r:
+                got["coord"] = r[0]
+                break
+        for i in range(self.s.robots.count):
+            r = self.bus.query(keys.log(run, i), AgentLog, timeout=5.0)
+            if r:
+                got["logs"][i] = r[0]
+        return got
+
+    def shutdown(self) -> None:
+        from runtime.messages import Control
+
+        if self.bus is not None:
+            try:
+                self.bus.put(keys.control(self.o.run_id), Control(cmd="shutdown", reason="mission over"))
+            except Exception as exc:  # the bus may be gone; supervision escalates anyway
+                log.warning("could not publish shutdown: %s", exc)
+        self.sup.shutdown(grace=8.0, order=["router"])
+        if self.rec:
+            from runtime.recording import close_recording
+
+            close_recording(self.rec)
+        if self.bus is not None:
+            try:
+                self.bus.close()
+            except Exception:
+                pass
+            self.bus = None
+
+
+def merge_recordings(out: Path, blueprint: Path | None = None) -> tuple[Path | None, str]:
+    """``rerun rrd merge --continue-on-error`` of every process's file into DIR/run.rrd."""
+    parts = sorted((out / "rrd").glob("*.rrd"))
+    if not parts:
+        return None, "no recordings"
+    exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+    if exe is None:
+        return None, "the rerun command is not installed"
+    dst = out / "run.rrd"
+    inputs = [str(p) for p in parts] + ([str(blueprint)] if blueprint is not None else [])
+    env = dict(os.environ, CI=os.environ.get("CI", "true"))
+    r = subprocess.run([exe, "rrd", "merge", "--continue-on-error", "-o", str(dst), *inputs],
+                       capture_output=True, text=True, timeout=300, env=env)
+    if r.returncode != 0 or not dst.exists():
+        return None, (r.stderr or r.stdout).strip().splitlines()[-1:] and (r.stderr or r.stdout).strip()[-300:]
+    return dst, "ok"
+
+
+def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None) -> dict[str, Any]:
+    from launch.score import correct_and_wrong, eta, lost_measurements
+
+    s = m.s
+    truth = got.get("truth")
+    coord = got.get("coord")
+    beliefs = {int(k): list(v) for k, v in (coord.beliefs.items() if coord else [])}
+    tclasses = dict(truth.classes) if truth else {}
+    w1, wrong, classified = correct_and_wrong(beliefs, tclasses, s.coordinator.tau)
+    w0 = 0  # every belief starts at the prior: nothing is classified at the beginning (checked below)
+    prior = list(s.sensor_model.prior)
+    if max(prior) >= s.coordinator.tau:
+        w0 = sum(1 for t in s.targets if t.true_class == prior.index(max(prior)))
+    distance = sum(r.distance for r in truth.robots) if truth else 0.0
+    held: set[tuple[int, int]] = set()
+    for lg in got["logs"].values():
+        held.update(tuple(mm.id) for mm in lg.measurements)
+    held.update(read_persisted_logs(m.out / "state"))
+    fused = [tuple(x) for x in coord.fused] if coord else []
+    done = m.done
+    completed = bool(done is not None and done.reason == "goal" and m.fail_reason is None)
+    if done is not None and done.reason != "goal":
+        reason = f"the time limit of {s.world.time_limit:.0f} s passed with {done.classified}/" \
+                 f"{s.coordinator.goal} targets classified"
+    elif m.fail_reason:
+        reason = m.fail_reason
+    elif m.stop_reason:
+        reason = m.stop_reason
+    elif truth is None:
+        reason = "the world did not answer the truth query"
+    else:
+        reason = f"goal reached: {classified} targets classified"
+    processes = [c.record() for c in m.sup.children]
+    result: dict[str, Any] = {
+        "run_id": m.o.run_id,
+        "scenario": s.name,
+        "scenario_file": s.source,
+        "seed": s.seed,
+        "robots": s.robots.count,
+        "policy": s.mission.policy,
+        "assignment": s.coordinator.assignment,
+        "known_targets": "all" if s.prior.targets == "all" else s.prior.targets,
+        "known_obstacles": "all" if s.prior.obstacles == "all" else s.prior.obstacles,
+        "mode": "realtime" if m.o.realtime > 0 else "lockstep",
+        "realtime": m.o.realtime,
+        "topology": m.o.mode,
+        "completed": completed,
+        "reason": reason,
+        "ticks": (truth.k if truth else max(m.tick_k, 0)),
+        "sim_time": round(truth.t if truth else m.sim_t, 3),
+        "wall_time": round(wall, 3),
+        "W0": w0,
+        "W1": w1,
+        "classified": classified,
+        "goal": s.coordinator.goal,
+        "wrong": wrong,
+        "distance": round(distance, 3),
+        "distance_per_robot": {str(r.id): round(r.distance, 3) for r in truth.robots} if truth else {},
+        "eta": round(eta(w1, w0, distance), 6),
+        "collisions": sum(truth.collisions.values()) if truth else None,
+        "collisions_by_type": dict(truth.collisions) if truth else {},
+        "measurements": {"wide": truth.measurements_wide if truth else 0,
+                         "accurate": truth.measurements_accurate if truth else 0},
+        "lost_measurements": lost_measurements(held, fused) if coord else None,
+        "refusion_error": coord.refusion_error if coord else None,
+        "ignored_commands": truth.ignored_commands if truth else None,
+        "processes": processes,
+        "trajectory_hash": truth.trajectory_hash if truth else None,
+        "rrd": str(rrd) if rrd else None,
+        "events": m.events,
+        "beliefs": {str(k): [round(x, 6) for x in v] for k, v in sorted(beliefs.items())},
+        "true_classes": {str(k): v for k, v in sorted(tclasses.items())},
+    }
+    if m.fault_plan is not None:
+        result.update(m.fault_plan.report(m, result))
+    return result
+
+
+def read_persisted_logs(state_dir: Path) -> set[tuple[int, int]]:
+    """Measurement ids in the agents' persisted logs (DIR/state/agent-*.log), dead agents' included."""
+    import msgpack
+
+    ids: set[tuple[int, int]] = set()
+    for p in sorted(state_dir.glob("agent-*.log")):
+        try:
+            with open(p, "rb") as fh:
+                for rec in msgpack.Unpacker(fh, raw=False, strict_map_key=False):
+                    if isinstance(rec, dict) and rec.get("kind") == "measurement":
+                        mid = rec.get("id")
+                        if isinstance(mid, (list, tuple)) and len(mid) == 2:
+                            ids.add((int(mid[0]), int(mid[1])))
+        except (OSError, ValueError) as exc:  # a file cut short by a kill: keep what was read
+            log.debug("reading %s: %s", p, exc)
+    return ids
+
+
+def run_mission(opts: RunOptions) -> tuple[int, dict[str, Any]]:
+    """Run one mission to its end. Returns (exit status, result)."""
+    m = Mission(opts)
+    prev: dict[int, Any] = {}
+
+    def on_signal(signum: int, frame: Any) -> None:
+        m.stop_reason = f"interrupted by {signal.Signals(signum).name}"
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            prev[sig] = signal.signal(sig, on_signal)
+    got: dict[str, Any] = {"truth": None, "coord": None, "logs": {}}
+    rrd = None
+    try:
+        if opts.faults:
+            from launch.faults import FaultPlan
+
+            m.fault_plan = FaultPlan.from_specs(opts.faults, opts.scenario)
+        m.start()
+        m.wait()
+        if m.bus is not None and not m.stop_reason:
+            got = m.collect()
+    except Exception as exc:
+        m.fail_reason = m.fail_reason or f"launcher error: {type(exc).__name__}: {exc}"
+        log.exception("launcher error")
+    finally:
+        m.shutdown()
+        for sig, h in prev.items():
+            signal.signal(sig, h)
+    wall = time.monotonic() - m.t_wall0
+    if opts.record:
+        from launch.blueprint import write_blueprint
+
+        bp = write_blueprint(m.out, opts.run_id, opts.scenario)
+        rrd, why = merge_recordings(m.out, bp)
+        if rrd is None:
+            log.warning("recordings not merged: %s", why)
+    result = build_result(m, got, wall, rrd)
+    (m.out / "result.json").write_text(json.dumps(result, indent=1, default=str))
+    return (0 if result["completed"] else 1), result

@@ -1,0 +1,35 @@
+"""Scoring a finished run: (30) and the audit of measurements. Pure functions, no processes."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+
+
+def correct_and_wrong(beliefs: Mapping[int, Sequence[float]], truth: Mapping[int, int], tau: float
+                      ) -> tuple[int, int, int]:
+    """(correct, wrong, classified) over targets whose largest posterior is ≥ τ.
+
+    A target counts for W (30) when it is classified (max_x b(x) ≥ τ) with the true class; a target
+    classified with another class counts as wrong; an unclassified one counts for neither.
+    """
+    correct = wrong = classified = 0
+    for tid, b in beliefs.items():
+        if not b or max(b) < tau:
+            continue
+        classified += 1
+        x = max(range(len(b)), key=lambda i: b[i])
+        if truth.get(tid) == x:
+            correct += 1
+        else:
+            wrong += 1
+    return correct, wrong, classified
+
+
+def eta(w1: int, w0: int, distance: float) -> float:
+    """(30): η = (W1 − W0) / D, D the group's total distance (0 when nobody moved)."""
+    return (w1 - w0) / distance if distance > 0 else 0.0
+
+
+def lost_measurements(held: Iterable[tuple[int, int]], fused: Iterable[tuple[int, int]]) -> int:
+    """Measurements some agent holds (reported) that the coordinator has not fused."""
+    return len(set(map(tuple, held)) - set(map(tuple, fused)))
