@@ -68,6 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--run-id", help="run id (default: derived from scenario, seed and a random suffix)")
     r.add_argument("--viewer", action="store_true", help="spawn the Rerun viewer and stream to it live")
     r.add_argument("--connect-viewer", metavar="URL", help="stream to a running Rerun viewer (gRPC URL)")
+    r.add_argument("--listen", metavar="ENDPOINT",
+                   help="where the run's router listens (default: a free port on 127.0.0.1), e.g. tcp/127.0.0.1:7447")
+    r.add_argument("--connect", metavar="ENDPOINT",
+                   help="join an existing Zenoh router (e.g. zenohd on another host) instead of starting one")
     r.add_argument("--secure", action="store_true",
                    help="per-process credentials and an access-control policy on the router")
 
@@ -155,7 +159,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
     opts = RunOptions(scenario=scen, out=out, run_id=run_id, realtime=a.realtime, timeout=a.timeout,
                       log_level=a.log_level, mode=a.topology, zenoh_config=a.zenoh_config, faults=faults,
                       restart=restart, record=not a.no_record, progress=not a.quiet, viewer_url=viewer_url,
-                      secure=a.secure)
+                      secure=a.secure, router_listen=a.listen, connect=a.connect)
     try:
         code, result = run_mission(opts)
     finally:

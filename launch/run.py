@@ -50,6 +50,8 @@ class RunOptions:
     spawn_viewer: bool = False
     secure: bool = False
     listen_host: str = "127.0.0.1"
+    router_listen: str | None = None  # where our router listens (default: a free loopback port)
+    connect: str | None = None  # join an existing router here instead of starting one
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -150,6 +152,14 @@ class Mission:
         host = self.o.listen_host
         port = free_port(host)
         self.router_ep = f"tcp/{host}:{port}"
+        if self.o.connect:
+            self.router_ep = self.o.connect
+            self._open_bus()
+            return self._start_nodes()
+        if self.o.router_listen:
+            self.router_ep = self.o.router_listen
+            host, _, p = self.router_ep.split("/", 1)[1].rpartition(":")
+            host, port = host.strip("[]"), int(p)
         if self.o.secure:
             from launch.secure import make_credentials
 
@@ -163,6 +173,9 @@ class Mission:
         if not wait_port(host, port, 20.0, router):
             raise RuntimeError(f"the router did not start on {self.router_ep} (see {router.log_path})")
         self._open_bus()
+        self._start_nodes()
+
+    def _start_nodes(self) -> None:
         s = self.s
         w = self.sup.add("world", "0", lambda inc: python_module_argv("world", *self._common("world", "0", inc)),
                          self._restart_policy("world"))

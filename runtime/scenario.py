@@ -394,8 +394,10 @@ def _apply_override(raw: dict, key: str, value: Any) -> None:
         raw[leaf] = value
         return
     cls = _SECTIONS.get(section)
-    if cls is None or leaf not in {f.name for f in dataclasses.fields(cls)}:
-        valid = sorted(f"{s}.{f.name}" for s, c in _SECTIONS.items() for f in dataclasses.fields(c))
+    if cls is None:
+        raise ScenarioError("--set", key, "no such scenario section; expected one of: " + ", ".join(_SECTIONS))
+    if leaf not in {f.name for f in dataclasses.fields(cls)}:
+        valid = sorted(f"{section}.{f.name}" for f in dataclasses.fields(cls))
         raise ScenarioError("--set", key, "no such scenario key; expected one of: " + ", ".join(valid))
     cur = raw
     for p in parts[:-1]:

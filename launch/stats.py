@@ -1,0 +1,272 @@
+"""Statistics of a sweep (Table I, EVALUATION.md "Protocol"). Pure functions, no processes.
+
+One row per (condition, seed) run. A run that reached the goal is a success; a run that hit the time
+limit (or failed otherwise after it was scored) is a failure whose η still counts, with W at the end
+(EVALUATION.md); a run that produced no result (bad input, a crash of the launcher) is an *error* row:
+it is reported and counted, but it has no η and is left out of every statistic.
+
+Per condition: mean, standard deviation and 95 % percentile-bootstrap interval of η (30), success
+rate, collisions, wrongly classified targets, mean distance D and sim time. Against the baseline
+(``random-known``, the paper's row 3): the ratio of mean η, and the p-value of a paired two-sided
+Wilcoxon signed-rank test over the seeds both conditions have (``scipy.stats.wilcoxon``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+BASELINE = "random-known"
+
+# The paper's Table I (§VI, 10 runs each): η by condition (EVALUATION.md).
+PAPER_TABLE1: dict[str, float] = {"info-known": 0.043, "info-unknown": 0.038, "random-known": 0.020}
+
+STATUSES = ("ok", "failed", "error")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunRow:
+    """One run of a sweep: the columns of ``runs.csv``."""
+
+    condition: str
+    seed: int
+    status: str  # "ok" (goal reached), "failed" (scored, goal not reached), "error" (no result)
+    eta: float = math.nan
+    W1: int = 0
+    W0: int = 0
+    classified: int = 0
+    wrong: int = 0
+    collisions: int = 0
+    distance: float = math.nan
+    sim_time: float = math.nan
+    wall_time: float = math.nan
+    exit_code: int | None = None
+    reason: str = ""
+    run_dir: str = ""
+
+    @property
+    def success(self) -> bool:
+        return self.status == "ok"
+
+    @property
+    def scored(self) -> bool:
+        return self.status != "error"
+
+    def to_csv(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["success"] = self.success
+        return {k: d[k] for k in CSV_COLUMNS}
+
+    @classmethod
+    def from_csv(cls, d: Mapping[str, str]) -> RunRow:
+        def num(key: str) -> float:
+            v = d.get(key, "")
+            return float(v) if v not in ("", None) else math.nan
+
+        def integer(key: str) -> int:
+            v = d.get(key, "")
+            return int(float(v)) if v not in ("", None) else 0
+
+        code = d.get("exit_code", "")
+        return cls(condition=d["condition"], seed=int(d["seed"]), status=d["status"], eta=num("eta"),
+                   W1=integer("W1"), W0=integer("W0"), classified=integer("classified"),
+                   wrong=integer("wrong"),
+                   collisions=integer("collisions"), distance=num("distance"), sim_time=num("sim_time"),
+                   wall_time=num("wall_time"), exit_code=int(code) if code not in ("", None) else None,
+                   reason=d.get("reason", ""), run_dir=d.get("run_dir", ""))
+
+
+CSV_COLUMNS = ("condition", "seed", "status", "success", "eta", "W1", "W0", "classified", "wrong",
+               "collisions", "distance", "sim_time", "wall_time", "exit_code", "reason", "run_dir")
+
+
+def row_from_result(condition: str, seed: int, result: Mapping[str, Any], exit_code: int | None,
+                    run_dir: str = "") -> RunRow:
+    """A row from a run's ``result.json`` (written by ``hysense run``, see ``launch.run.build_result``)."""
+    collisions = result.get("collisions")
+    return RunRow(condition=condition, seed=seed, status="ok" if result.get("completed") else "failed",
+                  eta=float(result.get("eta", math.nan)), W1=int(result.get("W1", 0)),
+                  W0=int(result.get("W0", 0)),
+                  classified=int(result.get("classified", 0)), wrong=int(result.get("wrong", 0)),
+                  collisions=int(collisions) if collisions is not None else 0,
+                  distance=float(result.get("distance", math.nan)),
+                  sim_time=float(result.get("sim_time", math.nan)),
+                  wall_time=float(result.get("wall_time", math.nan)), exit_code=exit_code,
+                  reason=str(result.get("reason", "")), run_dir=run_dir)
+
+
+# ------------------------------------------------------------------------------ statistics
+
+
+def bootstrap_ci(x: Sequence[float] | np.ndarray, level: float = 0.95, n_boot: int = 10_000,
+                 seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean of ``x``: resample x with replacement ``n_boot``
+    times and take the (1 − level)/2 and (1 + level)/2 quantiles of the resampled means.
+
+    Deterministic for a given ``seed``. An empty sample gives (nan, nan); one value v gives (v, v).
+    """
+    a = np.asarray(x, dtype=float)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return (math.nan, math.nan)
+    if a.size == 1:
+        return (float(a[0]), float(a[0]))
+    rng = np.random.default_rng(seed)
+    means = a[rng.integers(0, a.size, size=(n_boot, a.size))].mean(axis=1)
+    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return (float(lo), float(hi))
+
+
+def paired_wilcoxon(a: Sequence[float] | np.ndarray, b: Sequence[float] | np.ndarray) -> float | None:
+    """Two-sided p-value of the Wilcoxon signed-rank test of the paired differences a − b.
+
+    Pairs with a non-finite member are dropped. Zero differences are dropped before ranking
+    (Wilcoxon's own treatment, scipy's ``zero_method="wilcox"``). Fewer than two pairs: None (no
+    test). Every difference zero: 1.0 (no evidence of any difference).
+    """
+    x = np.asarray(a, dtype=float)
+    y = np.asarray(b, dtype=float)
+    if x.shape != y.shape:
+        raise ValueError(f"paired samples differ in length: {x.shape} vs {y.shape}")
+    keep = np.isfinite(x) & np.isfinite(y)
+    d = x[keep] - y[keep]
+    if d.size < 2:
+        return None
+    if not np.any(d != 0):
+        return 1.0
+    from scipy.stats import wilcoxon
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # one non-zero difference: scipy divides 0 by 0
+        p = float(wilcoxon(d, zero_method="wilcox", alternative="two-sided").pvalue)
+    return p if math.isfinite(p) else 1.0
+
+
+def _mean(v: Iterable[float]) -> float:
+    a = np.asarray(list(v), dtype=float)
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if a.size else math.nan
+
+
+def condition_stats(rows: Sequence[RunRow], n_boot: int = 10_000) -> dict[str, Any]:
+    """Statistics of one condition's rows (error rows are counted in ``errors`` and nothing else).
+
+    ``collisions`` and ``wrong`` are totals over the condition's runs; ``success`` is the fraction
+    of scored runs that reached the goal.
+    """
+    scored = [r for r in rows if r.scored]
+    eta = np.array([r.eta for r in scored], dtype=float)
+    eta = eta[np.isfinite(eta)]
+    n = len(scored)
+    return {
+        "n": n,
+        "errors": len(rows) - n,
+        "eta_mean": float(eta.mean()) if eta.size else math.nan,
+        "eta_std": float(eta.std(ddof=1)) if eta.size >= 2 else (0.0 if eta.size == 1 else math.nan),
+        "eta_ci": list(bootstrap_ci(eta, n_boot=n_boot)),
+        "success": (sum(r.success for r in scored) / n) if n else math.nan,
+        "collisions": int(sum(r.collisions for r in scored)),
+        "wrong": int(sum(r.wrong for r in scored)),
+        "W1_mean": _mean(r.W1 for r in scored),
+        "distance_mean": _mean(r.distance for r in scored),
+        "sim_time_mean": _mean(r.sim_time for r in scored),
+        "wall_time_mean": _mean(r.wall_time for r in scored),
+    }
+
+
+def eta_ratio(eta_mean: float, baseline_mean: float) -> float | None:
+    """Mean η over the baseline's mean η; None when the baseline's mean is 0 or unknown."""
+    if not (math.isfinite(eta_mean) and math.isfinite(baseline_mean)) or baseline_mean == 0:
+        return None
+    return eta_mean / baseline_mean
+
+
+def paired_etas(rows: Sequence[RunRow], condition: str, baseline: str
+                ) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """Seeds both conditions scored, with their η values in seed order."""
+    a = {r.seed: r.eta for r in rows if r.condition == condition and r.scored}
+    b = {r.seed: r.eta for r in rows if r.condition == baseline and r.scored}
+    seeds = sorted(set(a) & set(b))
+    return seeds, np.array([a[s] for s in seeds], dtype=float), np.array([b[s] for s in seeds], dtype=float)
+
+
+def summarize(rows: Sequence[RunRow], baseline: str = BASELINE, conditions: Sequence[str] | None = None,
+              n_boot: int = 10_000) -> dict[str, Any]:
+    """``summary.json``: ``conditions`` (name → statistics), ``ratios`` (name → η mean over the
+    baseline's) and ``p_values`` (name → paired Wilcoxon p against the baseline; None for the
+    baseline itself, for a missing baseline, or with fewer than two paired seeds)."""
+    names = list(conditions) if conditions is not None else list(dict.fromkeys(r.condition for r in rows))
+    stats = {c: condition_stats([r for r in rows if r.condition == c], n_boot=n_boot) for c in names}
+    have_base = baseline in stats
+    base_mean = stats[baseline]["eta_mean"] if have_base else math.nan
+    ratios: dict[str, float | None] = {}
+    p_values: dict[str, float | None] = {}
+    for c in names:
+        ratios[c] = eta_ratio(stats[c]["eta_mean"], base_mean) if have_base else None
+        if c == baseline or not have_base:
+            p_values[c] = None
+        else:
+            _, a, b = paired_etas(rows, c, baseline)
+            p_values[c] = paired_wilcoxon(a, b)
+    return {"baseline": baseline, "conditions": stats, "ratios": ratios, "p_values": p_values,
+            "errors": [{"condition": r.condition, "seed": r.seed, "exit_code": r.exit_code,
+                        "reason": r.reason} for r in rows if not r.scored]}
+
+
+def json_safe(x: Any) -> Any:
+    """NaN and ±inf → None, recursively (JSON has no NaN)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    if isinstance(x, np.generic):
+        return json_safe(x.item())
+    return x
+
+
+# ------------------------------------------------------------------------------ the table
+
+
+def _f(x: float | None, digits: int = 4) -> str:
+    return "–" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def _p(p: float | None) -> str:
+    if p is None:
+        return "–"
+    return f"{p:.2g}" if p >= 0.001 else f"{p:.1e}"
+
+
+def render_table(summary: Mapping[str, Any], paper: Mapping[str, float] = PAPER_TABLE1) -> str:
+    """``table.md``: one row per condition, our η beside the paper's, and the ratios over the baseline."""
+    base = summary.get("baseline", BASELINE)
+    paper_base = paper.get(base)
+    lines = [
+        f"| condition | n | η mean ± sd | η 95% CI | ratio over {base} | p (Wilcoxon) | paper η "
+        "| paper ratio | success | collisions | wrong | D mean (m) | sim time mean (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in summary["conditions"].items():
+        ci = s.get("eta_ci") or [None, None]
+        pe = paper.get(name)
+        pr = pe / paper_base if pe is not None and paper_base else None
+        succ = s.get("success")
+        n = s.get("n", 0)
+        errors = s.get("errors", 0)
+        ntxt = f"{n}" + (f" (+{errors} error{'s' if errors != 1 else ''})" if errors else "")
+        success = "–" if succ is None or not math.isfinite(succ) else f"{100 * succ:.0f}%"
+        cells = [name, ntxt, f"{_f(s.get('eta_mean'))} ± {_f(s.get('eta_std'))}",
+                 f"[{_f(ci[0])}, {_f(ci[1])}]",
+                 _f(summary["ratios"].get(name), 2), _p(summary["p_values"].get(name)),
+                 _f(pe, 3) if pe is not None else "–", _f(pr, 2) if pr is not None else "–", success,
+                 str(s.get("collisions", 0)), str(s.get("wrong", 0)), _f(s.get("distance_mean"), 1),
+                 _f(s.get("sim_time_mean"), 1)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
