@@ -99,6 +99,8 @@ class Mission:
         self.fault_plan: Any = None
         self.events: list[dict] = []
         self.rec: Any = None
+        self.first_tick_wall: float | None = None
+        self.done_wall: float | None = None
 
     def log_event(self, text: str) -> None:
         """An event of the launcher's (faults, exits, restarts): result.json and the Rerun ``events`` log."""
@@ -209,11 +211,14 @@ class Mission:
         with self._lock:
             if self.done is None:
                 self.done = msg
+                self.done_wall = time.monotonic()
 
     def _on_status(self, key: str, msg: Any) -> None:
         self.status = msg
 
     def _on_tick(self, key: str, msg: Any) -> None:
+        if self.first_tick_wall is None:
+            self.first_tick_wall = time.monotonic()
         if msg.k > self.tick_k:
             self.tick_k = msg.k
             self.sim_t = msg.t
@@ -386,6 +391,8 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "ticks": (truth.k if truth else max(m.tick_k, 0)),
         "sim_time": round(truth.t if truth else m.sim_t, 3),
         "wall_time": round(wall, 3),
+        "startup_wall": round(m.first_tick_wall - m.t_wall0, 3) if m.first_tick_wall else None,
+        "mission_wall": round(m.done_wall - m.first_tick_wall, 3) if m.done_wall and m.first_tick_wall else None,
         "W0": w0,
         "W1": w1,
         "classified": classified,

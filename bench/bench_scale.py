@@ -1,0 +1,87 @@
+"""``hysense bench scale``: lockstep real-time factor of the paper scenario against robot count.
+
+For each robot count (1, 3, 8, 16) and each topology (every process a client of the router, or
+peers meshing directly), one ``hysense run`` of the paper scenario in lockstep, for a fixed stretch
+of sim time (goal set out of reach so that every run covers the same sim time). The factor is sim
+seconds over wall seconds from the first tick to Done (start-up excluded, reported apart); memory
+is each role's peak resident set (from wait4's rusage), the largest over processes of that role.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def one_run(robots: int, topology: str, sim_time: float, seed: int, record: bool, out: Path) -> dict:
+    args = [sys.executable, "-m", "launch", "run", str(REPO / "scenarios" / "paper.toml"), "--robots", str(robots),
+            "--seed", str(seed), "--quiet", "--topology", topology, "--out", str(out),
+            "--set", f"world.time_limit={sim_time}", "--set", "coordinator.goal=12"]
+    if not record:
+        args.append("--no-record")
+    t0 = time.monotonic()
+    p = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=3600,
+                       env=dict(os.environ, PYTHONPATH=str(REPO)))
+    wall = time.monotonic() - t0
+    res = json.loads((out / "result.json").read_text()) if (out / "result.json").exists() else {}
+    if not res:
+        raise RuntimeError(f"run failed ({p.returncode}): {p.stderr[-2000:]}")
+    rss: dict[str, float] = {}
+    for proc in res["processes"]:
+        rss[proc["role"]] = max(rss.get(proc["role"], 0.0), proc.get("max_rss_mb", 0.0))
+    mission = res.get("mission_wall") or res["wall_time"]
+    return {"robots": robots, "topology": topology, "sim_time": res["sim_time"], "mission_wall": mission,
+            "startup_wall": res.get("startup_wall"), "total_wall": round(wall, 2),
+            "rtf": round(res["sim_time"] / mission, 2) if mission else None, "rss_mb": rss,
+            "ticks": res["ticks"], "collisions": res["collisions"]}
+
+
+def run(json_out: bool = False, argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(prog="hysense bench scale")
+    ap.add_argument("--robots", default="1,3,8,16")
+    ap.add_argument("--topologies", default="client,peer")
+    ap.add_argument("--sim-time", type=float, default=60.0)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--record", action="store_true", help="keep Rerun recording on (default off)")
+    a = ap.parse_args(argv or [])
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="hs-scale-") as tmp:
+        for topo in a.topologies.split(","):
+            for n in map(int, a.robots.split(",")):
+                r = one_run(n, topo, a.sim_time, a.seed, a.record, Path(tmp) / f"{topo}-{n}")
+                rows.append(r)
+                if not json_out:
+                    print(f"{topo:6s} {n:3d} robots: rtf {r['rtf']:6.1f}  mission {r['mission_wall']:6.1f} s  "
+                          f"start-up {r['startup_wall']} s  rss {r['rss_mb']}", file=sys.stderr)
+    first = a.topologies.split(",")[0]
+    out = {
+        "rtf": {str(r["robots"]): r["rtf"] for r in rows if r["topology"] == first},
+        "rss_mb": {},
+        "by_topology": {t: {str(r["robots"]): r["rtf"] for r in rows if r["topology"] == t}
+                        for t in a.topologies.split(",")},
+        "topology": first,
+        "sim_time": a.sim_time,
+        "record": a.record,
+        "runs": rows,
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
+        "date": time.strftime("%Y-%m-%d"),
+    }
+    for r in rows:
+        if r["topology"] == first:
+            for role, mb in r["rss_mb"].items():
+                out["rss_mb"][role] = max(out["rss_mb"].get(role, 0.0), mb)
+    return out
+
+
+if __name__ == "__main__":
+    res = run(json_out="--json" in sys.argv, argv=[x for x in sys.argv[1:] if x != "--json"])
+    print(json.dumps(res, indent=None if "--json" in sys.argv else 1))
