@@ -1,0 +1,461 @@
+"""The Zenoh bus of one process: session set-up, typed pub/sub, liveliness, queries, bus faults.
+
+``Bus(BusConfig(run_id, ...), role, node_id, incarnation)`` opens one Zenoh session with our
+defaults (docs/INTERNALS.md, DESIGN §4): loopback endpoints, multicast scouting off, a short scouting
+delay, a lease of about 1 s, and BLOCK congestion control for everything we publish unless a call
+asks otherwise. ``--zenoh-config FILE`` (JSON5) is merged over those defaults.
+
+Threads: every handler given to :meth:`Bus.subscribe`, :meth:`Bus.watch_alive` and :meth:`Bus.serve`
+runs on one of Zenoh's callback threads, holding the GIL. Handlers must be quick: copy what you need
+into a ``queue.Queue`` (or a :class:`runtime.lockstep.Gate`) and return; a slow handler delays every
+other message of the session. A handler that raises is logged (rate-limited) and does not stop the bus.
+
+A payload that fails validation (``MessageError``) is counted in ``bus.rejected[key]``, logged at most
+once per key per second, and never reaches the handler.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any, NamedTuple, TypeVar
+
+import zenoh
+
+from runtime import keys
+from runtime.faults import FaultInjector, KeyFaults
+from runtime.messages import Message, MessageError
+
+M = TypeVar("M", bound=Message)
+log = logging.getLogger("hysense.bus")
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+_BLOCK = zenoh.CongestionControl.BLOCK
+_DROP = zenoh.CongestionControl.DROP
+
+
+@dataclasses.dataclass(frozen=True)
+class BusConfig:
+    """How to join the run's Zenoh network.
+
+    mode "client": every process is a client of the router at ``connect`` (the router relays).
+    mode "peer": the process also listens on its own loopback port (``tcp/127.0.0.1:0`` unless
+    ``listen`` says otherwise) and gossip is on, so peers that meet at the router mesh directly.
+    ``zenoh_config`` is a JSON5 file merged over our defaults: a key it sets wins over ours (a key it
+    sets to Zenoh's own default value is indistinguishable from an unset key, and ours wins).
+    Explicit ``connect``/``listen`` endpoints win over the file's.
+    """
+
+    run_id: str
+    connect: tuple[str, ...] | list[str] = ()
+    listen: tuple[str, ...] | list[str] = ()
+    mode: str = "client"
+    zenoh_config: str | Path | None = None
+    lease_ms: int = 1000
+    keep_alive: int = 4
+    connect_timeout_ms: int = 10_000  # a client waits this long for its router (-1: forever)
+    faults: tuple[str, ...] | list[str] = ()  # --fault specs; non-bus kinds are ignored
+    fault_seed: int = 0
+
+    def __post_init__(self) -> None:
+        keys.check_run_id(self.run_id)
+        if self.mode not in ("client", "peer", "router"):
+            raise ValueError(f"mode {self.mode!r}: expected client, peer or router")
+
+
+def _set(cfg: zenoh.Config, key: str, value: Any) -> None:
+    cfg.insert_json5(key, json.dumps(value))
+
+
+def _user_set(user: zenoh.Config, base: zenoh.Config, key: str) -> bool:
+    try:
+        return user.get_json(key) != base.get_json(key)
+    except Exception:  # a key this zenoh version does not know
+        return False
+
+
+def make_zenoh_config(cfg: BusConfig) -> zenoh.Config:
+    """Our defaults for ``cfg`` with the user's JSON5 file (if any) merged over them."""
+    if cfg.mode == "client":
+        listen = list(cfg.listen)
+        connect = list(cfg.connect) or [DEFAULT_ENDPOINT]
+    elif cfg.mode == "peer":
+        listen = list(cfg.listen) or ["tcp/127.0.0.1:0"]
+        connect = list(cfg.connect) or [DEFAULT_ENDPOINT]
+    else:  # router
+        listen = list(cfg.listen) or [DEFAULT_ENDPOINT]
+        connect = list(cfg.connect)
+    ours: dict[str, Any] = {
+        "mode": cfg.mode,
+        "scouting/multicast/enabled": False,
+        "scouting/delay": 0,
+        "scouting/gossip/enabled": cfg.mode != "client",
+        "transport/link/tx/lease": int(cfg.lease_ms),
+        "transport/link/tx/keep_alive": int(cfg.keep_alive),
+    }
+    if cfg.mode == "client":
+        ours["connect/timeout_ms"] = int(cfg.connect_timeout_ms)
+    if cfg.zenoh_config is None:
+        zc = zenoh.Config()
+        for k, v in ours.items():
+            _set(zc, k, v)
+        _set(zc, "listen/endpoints", listen)
+        _set(zc, "connect/endpoints", connect)
+        return zc
+    base = zenoh.Config()
+    zc = zenoh.Config.from_file(str(cfg.zenoh_config))
+    for k, v in ours.items():
+        if not _user_set(zc, base, k):
+            _set(zc, k, v)
+    if cfg.listen or not _user_set(zc, base, "listen/endpoints"):
+        _set(zc, "listen/endpoints", listen)
+    if cfg.connect or not _user_set(zc, base, "connect/endpoints"):
+        _set(zc, "connect/endpoints", connect)
+    return zc
+
+
+def start_router(listen_endpoint: str = DEFAULT_ENDPOINT, lease_ms: int = 1000,
+                 zenoh_config: str | Path | None = None) -> zenoh.Session:
+    """A Zenoh session in router mode on ``listen_endpoint``, multicast off. Keep the reference."""
+    cfg = BusConfig("router", listen=[listen_endpoint], mode="router", lease_ms=lease_ms,
+                    zenoh_config=zenoh_config)
+    return zenoh.open(make_zenoh_config(cfg))
+
+
+class Peer(NamedTuple):
+    """A live process of the run, from its liveliness token ``alive/{role}/{id}/{incarnation}``."""
+
+    role: str
+    id: str
+    incarnation: int
+
+
+class RateLimitedLog:
+    """At most one line per key per ``period`` seconds; suppressed lines are counted into the next."""
+
+    def __init__(self, logger: logging.Logger, period: float = 1.0):
+        self.logger = logger
+        self.period = period
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def __call__(self, level: int, key: str, msg: str, *args: Any) -> bool:
+        now = time.monotonic()
+        with self._lock:
+            last = self._last.get(key)
+            if last is not None and now - last < self.period:
+                self._suppressed[key] = self._suppressed.get(key, 0) + 1
+                return False
+            self._last[key] = now
+            n = self._suppressed.pop(key, 0)
+        if n:
+            msg = f"{msg} ({n} more suppressed)"
+        self.logger.log(level, msg, *args)
+        return True
+
+
+class Publisher:
+    """A declared publisher for one key: ``put(msg)`` encodes and sends (faults applied)."""
+
+    __slots__ = ("key", "_pub", "_faults", "_send")
+
+    def __init__(self, key: str, pub: zenoh.Publisher, faults: KeyFaults | None):
+        self.key = key
+        self._pub = pub
+        self._faults = faults
+        self._send = pub.put
+
+    def put(self, msg: Message | bytes) -> None:
+        payload = msg if isinstance(msg, bytes) else msg.encode()
+        if self._faults is None:
+            self._send(payload)
+        else:
+            self._faults.apply(payload, self._send)
+
+    def undeclare(self) -> None:
+        try:
+            self._pub.undeclare()
+        except Exception as exc:
+            log.debug("undeclare %s: %s", self.key, exc)
+
+
+Handler = Callable[[str, Any], None]
+AliveHandler = Callable[[Peer, bool], None]
+ServeHandler = Callable[[bytes | None], "Message | bytes | None"]
+
+
+class Bus:
+    """One process's Zenoh session (docs/INTERNALS.md): see the module docstring for threading."""
+
+    def __init__(self, cfg: BusConfig, role: str, node_id: int | str = 0, incarnation: int = 0):
+        self.cfg = cfg
+        self.run = cfg.run_id
+        self.role = role
+        self.node_id = str(node_id)
+        self.incarnation = int(incarnation)
+        self.rejected: dict[str, int] = {}
+        self.handler_errors: dict[str, int] = {}
+        self._ratelog = RateLimitedLog(log)
+        # Lock discipline: _lock guards publishers/entities and is never taken on a Zenoh callback
+        # thread; _live_lock and _rej_lock are taken on callback threads and never held while calling
+        # into Zenoh (except the alive handlers, which must not block).
+        self._lock = threading.RLock()
+        self._live_lock = threading.RLock()
+        self._rej_lock = threading.Lock()
+        self._closed = False
+        self._faults = FaultInjector.from_specs(cfg.faults, cfg.run_id, cfg.fault_seed)
+        self._publishers: dict[tuple[str, bool], Publisher] = {}
+        self._entities: list[Any] = []  # subscribers and queryables: kept alive with the bus
+        self._token: Any = None
+        self._live: dict[Peer, None] = {}
+        self._alive_handlers: list[AliveHandler] = []
+        self._live_cv = threading.Condition(self._live_lock)
+        self.session = zenoh.open(make_zenoh_config(cfg))
+        self._alive_sub = self.session.liveliness().declare_subscriber(
+            keys.alive_all(self.run), self._on_alive, history=True)
+
+    # ------------------------------------------------------------------ publishing
+
+    def publisher(self, key: str, block: bool = True) -> Publisher:
+        """A declared publisher for ``key`` (cached: the same key gives the same publisher)."""
+        with self._lock:
+            pub = self._publishers.get((key, block))
+            if pub is None:
+                self._check_open()
+                zp = self.session.declare_publisher(key, congestion_control=_BLOCK if block else _DROP)
+                pub = self._publishers[(key, block)] = Publisher(key, zp, self._faults.for_key(key))
+            return pub
+
+    def put(self, key: str, msg: Message | bytes, block: bool = True) -> None:
+        """Encode and publish ``msg`` on ``key`` (BLOCK congestion control unless ``block=False``)."""
+        pub = self._publishers.get((key, block))
+        if pub is None:
+            pub = self.publisher(key, block)
+        pub.put(msg)
+
+    @property
+    def faults(self) -> FaultInjector:
+        return self._faults
+
+    # ------------------------------------------------------------------ subscribing
+
+    def subscribe(self, key: str, msg_type: type[M], handler: Callable[[str, M], None]) -> Any:
+        """Deliver every valid ``msg_type`` on ``key`` (a key expression) as ``handler(key, msg)``.
+
+        Runs on Zenoh's thread: keep the handler quick. Returns the Zenoh subscriber (``undeclare()``).
+        """
+        decode = msg_type.decode
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            k = str(sample.key_expr)
+            try:
+                msg = decode(sample.payload.to_bytes(), k)
+            except MessageError as err:
+                self._reject(k, err)
+                return
+            try:
+                handler(k, msg)
+            except Exception as exc:
+                with self._rej_lock:
+                    self.handler_errors[k] = self.handler_errors.get(k, 0) + 1
+                self._ratelog(logging.ERROR, "handler:" + k, "handler for %s raised %s: %s", k,
+                              type(exc).__name__, exc)
+
+        with self._lock:
+            self._check_open()
+            sub = self.session.declare_subscriber(key, on_sample)
+            self._entities.append(sub)
+        return sub
+
+    def _reject(self, key: str, err: MessageError) -> None:
+        with self._rej_lock:
+            self.rejected[key] = self.rejected.get(key, 0) + 1
+        self._ratelog(logging.WARNING, key, "rejected message: %s", err)
+
+    # ------------------------------------------------------------------ liveliness
+
+    def declare_alive(self) -> str:
+        """Declare ``alive/{role}/{id}/{incarnation}``; the bus holds the token until close()."""
+        key = keys.alive(self.run, self.role, self.node_id, self.incarnation)
+        with self._lock:
+            self._check_open()
+            if self._token is None:
+                self._token = self.session.liveliness().declare_token(key)
+        return key
+
+    def withdraw_alive(self) -> None:
+        """Undeclare this process's token (before a clean shutdown, so others see it at once)."""
+        with self._lock:
+            tok, self._token = self._token, None
+        if tok is not None:
+            try:
+                tok.undeclare()
+            except Exception as exc:
+                log.debug("undeclare token: %s", exc)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        parsed = keys.parse_alive(self.run, str(sample.key_expr))
+        if parsed is None:
+            return
+        peer = Peer(*parsed)
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._live_lock:
+            known = peer in self._live
+            if alive == known:
+                return
+            if alive:
+                self._live[peer] = None
+            else:
+                del self._live[peer]
+            handlers = list(self._alive_handlers)
+            self._live_cv.notify_all()
+            for h in handlers:  # under the lock: a handler sees events in order, never twice
+                try:
+                    h(peer, alive)
+                except Exception as exc:
+                    self._ratelog(logging.ERROR, "alive-handler", "alive handler raised %s: %s",
+                                  type(exc).__name__, exc)
+
+    def watch_alive(self, handler: AliveHandler) -> None:
+        """Call ``handler(peer, alive)`` on every token that appears or vanishes.
+
+        Peers already known are replayed as ``alive=True`` first (the subscription uses history).
+        Runs on Zenoh's thread: keep it quick.
+        """
+        with self._live_lock:
+            self._alive_handlers.append(handler)
+            for peer in list(self._live):
+                handler(peer, True)
+
+    def live(self, role: str | None = None) -> list[Peer]:
+        """Live peers (this process included once it declared itself), sorted."""
+        with self._live_lock:
+            return sorted(p for p in self._live if role is None or p.role == role)
+
+    def newest(self, role: str, node_id: int | str) -> Peer | None:
+        """The live peer of (role, id) with the highest incarnation, if any."""
+        nid = str(node_id)
+        with self._live_lock:
+            peers = [p for p in self._live if p.role == role and p.id == nid]
+        return max(peers, key=lambda p: p.incarnation) if peers else None
+
+    def wait_live(self, predicate: Callable[[list[Peer]], bool], timeout: float,
+                  stop: threading.Event | None = None) -> bool:
+        """Wait until ``predicate(live peers)`` holds; False on timeout (or when ``stop`` is set)."""
+        deadline = time.monotonic() + timeout
+        with self._live_cv:
+            while not predicate(sorted(self._live)):
+                left = deadline - time.monotonic()
+                if left <= 0 or (stop is not None and stop.is_set()) or self._closed:
+                    return False
+                self._live_cv.wait(min(left, 0.1))
+            return True
+
+    # ------------------------------------------------------------------ queries
+
+    def serve(self, key: str, handler: ServeHandler) -> Any:
+        """A queryable on ``key``: ``handler(query payload or None) -> Message | bytes | None``.
+
+        None sends no reply. A handler that raises sends an error reply with the exception's text.
+        Runs on Zenoh's thread. Returns the Zenoh queryable.
+        """
+
+        def on_query(query: zenoh.Query) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            try:
+                out = handler(payload)
+            except Exception as exc:
+                self._ratelog(logging.ERROR, "serve:" + key, "queryable %s raised %s: %s", key,
+                              type(exc).__name__, exc)
+                query.reply_err(f"{type(exc).__name__}: {exc}".encode())
+                return
+            if out is None:
+                return
+            query.reply(key, out if isinstance(out, bytes) else out.encode())
+
+        with self._lock:
+            self._check_open()
+            q = self.session.declare_queryable(key, on_query)
+            self._entities.append(q)
+        return q
+
+    def query(self, key: str, msg_type: type[M], timeout: float = 2.0,
+              payload: Message | bytes | None = None) -> list[M]:
+        """Ask every queryable matching ``key``; the decoded replies (bad ones counted, error replies
+        logged). Blocks the calling thread up to ``timeout`` seconds: never call it from a handler."""
+        return [m for _, m in self.query_keyed(key, msg_type, timeout, payload)]
+
+    def query_keyed(self, key: str, msg_type: type[M], timeout: float = 2.0,
+                    payload: Message | bytes | None = None) -> list[tuple[str, M]]:
+        """Like :meth:`query`, with the key of each reply."""
+        self._check_open()
+        body = payload.encode() if isinstance(payload, Message) else payload
+        out: list[tuple[str, M]] = []
+        for reply in self.session.get(key, payload=body, timeout=timeout):
+            if reply.ok is None:
+                err = reply.err
+                text = err.payload.to_bytes()[:200] if err is not None else b""
+                self._ratelog(logging.WARNING, "query:" + key, "query %s: error reply %r", key, text)
+                continue
+            k = str(reply.ok.key_expr)
+            try:
+                out.append((k, msg_type.decode(reply.ok.payload.to_bytes(), k)))
+            except MessageError as err:
+                self._reject(k, err)
+        return out
+
+    # ------------------------------------------------------------------ lifetime
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("bus is closed")
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def close(self) -> None:
+        """Withdraw the token, undeclare everything, close the session. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        with self._live_cv:
+            self._live_cv.notify_all()
+        self._faults.close()
+        self.withdraw_alive()
+        for ent in [*self._entities, self._alive_sub]:
+            try:
+                ent.undeclare()
+            except Exception as exc:
+                log.debug("undeclare: %s", exc)
+        for pub in self._publishers.values():
+            pub.undeclare()
+        self._entities.clear()
+        self._publishers.clear()
+        try:
+            self.session.close()
+        except Exception as exc:
+            log.debug("session close: %s", exc)
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def endpoints(items: Iterable[str] | None) -> tuple[str, ...]:
+    """Normalize a list of endpoints from the command line (comma-separated lists allowed)."""
+    out: list[str] = []
+    for it in items or ():
+        out.extend(e.strip() for e in it.split(",") if e.strip())
+    return tuple(out)

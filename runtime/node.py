@@ -1,0 +1,325 @@
+"""The common node command line and lifecycle (docs/INTERNALS.md "Command line of every node").
+
+A role's process shell subclasses :class:`Node`::
+
+    class WorldNode(Node):
+        role = "world"
+        needs_truth = True           # the world gets the full scenario; others get Scenario.public()
+
+        def setup(self) -> None:     # subscriptions, queryables (the bus is open, not yet alive)
+            self.bus.subscribe(keys.cmd(self.run_id, "*"), Command, self.on_cmd)
+
+        def loop(self) -> None:      # the role's work; return when self.stopping
+            while not self.stopping:
+                ...
+
+    def main(argv=None) -> int:
+        return WorldNode.main(argv)
+
+``Node.run()`` does, in order: logging to stderr with a ``role/id`` prefix, load the scenario, open
+the bus, open the recording, subscribe to ``control`` and watch liveliness, ``setup()``, declare the
+liveliness token (ready), ``loop()``, then ``teardown()``, close the recording (flushed, with footer)
+and the bus. It stops (``self.stop_event`` set, ``loop`` should return) on ``Control(cmd="shutdown")``,
+on SIGTERM/SIGINT, or when the launcher's token ``alive/launch/0/*`` vanishes (once one was seen; with
+``--launcher-token`` one is also expected within world.startup_timeout). Exit code 0 on a clean
+shutdown, 1 if the loop raised, 2 for a bad scenario or command line, 3 if the bus could not open.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, ClassVar
+
+from runtime import keys
+from runtime.bus import Bus, BusConfig, Peer, endpoints
+from runtime.faults import FaultSpecError, parse_faults
+from runtime.messages import Control
+from runtime.recording import close_recording, open_recording
+from runtime.scenario import Scenario, ScenarioError, load_scenario
+
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_BUS = 0, 1, 2, 3
+
+
+def add_node_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the common node arguments to ``parser`` (``--id`` too, unless the parser already has it)."""
+    g = parser.add_argument_group("node")
+    if "--id" not in parser._option_string_actions:  # noqa: SLF001 - argparse has no public lookup
+        g.add_argument("--id", dest="node_id", default="0", help="node id (robot id for agents; default 0)")
+    g.add_argument("--run", required=True, help="run id: every key lives under hs/RUN/")
+    g.add_argument("--scenario", type=Path, help="resolved scenario (.json from the launcher) or a .toml")
+    g.add_argument("--seed", type=int, default=None, help="seed (only with a .toml)")
+    g.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="scenario override, repeatable (only with a .toml)")
+    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="zenoh endpoint to connect to, repeatable (default tcp/127.0.0.1:7447)")
+    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="zenoh endpoint to listen on, repeatable (peers listen so that they can mesh)")
+    g.add_argument("--mode", choices=("client", "peer"), default="client", help="zenoh session mode")
+    g.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
+                   help="JSON5 zenoh config merged over the defaults (auth, TLS, remote router)")
+    g.add_argument("--incarnation", type=int, default=None,
+                   help="grows with each restart (default: derived from the clock)")
+    g.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="run directory: DIR/rrd/{role}-{id}-{inc}.rrd, DIR/state/...")
+    g.add_argument("--realtime", type=float, default=0.0, metavar="X",
+                   help="0 = lockstep (default); X > 0 = realtime at X times wall clock")
+    g.add_argument("--log-level", default="INFO", type=str.upper,
+                   choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="stderr log level")
+    g.add_argument("--no-record", action="store_true", help="do not write a Rerun file")
+    g.add_argument("--connect-viewer", default=None, metavar="URL",
+                   help="also stream the recording to a Rerun viewer at this gRPC URL")
+    g.add_argument("--launcher-token", action="store_true",
+                   help="expect the launcher's liveliness token and exit when it disappears")
+    g.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
+                   help="fault spec, repeatable: drop|delay|duplicate:KEYPATTERN:VALUE apply here; "
+                        "other kinds (kill:...) are the launcher's and are ignored")
+    return parser
+
+
+@dataclasses.dataclass(frozen=True)
+class NodeArgs:
+    """The parsed common node arguments."""
+
+    run: str
+    node_id: str = "0"
+    scenario: Path | None = None
+    seed: int | None = None
+    overrides: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    mode: str = "client"
+    zenoh_config: Path | None = None
+    incarnation: int = 0
+    out: Path | None = None
+    realtime: float = 0.0
+    log_level: str = "INFO"
+    no_record: bool = False
+    connect_viewer: str | None = None
+    launcher_token: bool = False
+    faults: tuple[str, ...] = ()
+
+    @classmethod
+    def from_namespace(cls, ns: argparse.Namespace) -> NodeArgs:
+        inc = ns.incarnation if ns.incarnation is not None else default_incarnation()
+        return cls(
+            run=keys.check_run_id(ns.run), node_id=str(getattr(ns, "node_id", getattr(ns, "id", "0"))),
+            scenario=ns.scenario, seed=ns.seed, overrides=tuple(ns.overrides),
+            connect=endpoints(ns.connect), listen=endpoints(ns.listen), mode=ns.mode,
+            zenoh_config=ns.zenoh_config, incarnation=inc, out=ns.out, realtime=ns.realtime,
+            log_level=ns.log_level, no_record=ns.no_record, connect_viewer=ns.connect_viewer,
+            launcher_token=ns.launcher_token, faults=tuple(ns.faults))
+
+    @property
+    def lockstep(self) -> bool:
+        return self.realtime <= 0
+
+    def bus_config(self, fault_seed: int = 0) -> BusConfig:
+        return BusConfig(self.run, connect=self.connect, listen=self.listen, mode=self.mode,
+                         zenoh_config=self.zenoh_config, faults=self.faults, fault_seed=fault_seed)
+
+
+def default_incarnation() -> int:
+    """A start stamp in microseconds: grows with each restart of the same node."""
+    return time.time_ns() // 1000
+
+
+def parse_node_args(argv: Sequence[str] | None = None, prog: str | None = None,
+                    description: str | None = None) -> NodeArgs:
+    p = argparse.ArgumentParser(prog=prog, description=description)
+    add_node_args(p)
+    ns = p.parse_args(argv)
+    try:
+        return NodeArgs.from_namespace(ns)
+    except ValueError as exc:
+        p.error(str(exc))
+        raise  # p.error exits; this line keeps type checkers content
+
+
+def setup_logging(role: str, node_id: str, level: str = "INFO") -> None:
+    """Log to stderr as ``HH:MM:SS.mmm role/id LEVEL name: message`` (the launcher captures stderr)."""
+    fmt = f"%(asctime)s.%(msecs)03d {role}/{node_id} %(levelname)s %(name)s: %(message)s"
+    root = logging.getLogger()
+    for h in list(root.handlers):
+        root.removeHandler(h)
+    h = logging.StreamHandler(sys.stderr)
+    h.setFormatter(logging.Formatter(fmt, datefmt="%H:%M:%S"))
+    root.addHandler(h)
+    root.setLevel(level)
+
+
+def fault_seed(scenario: Scenario | None, role: str, node_id: str) -> int:
+    """A seed for this node's bus faults: the scenario seed mixed with role and id."""
+    import zlib
+
+    base = scenario.seed if scenario is not None else 0
+    return (int(base) * 1_000_003 + zlib.crc32(f"{role}/{node_id}".encode())) % (2**63)
+
+
+class Node:
+    """Base of a process shell: see the module docstring for the lifecycle."""
+
+    role: ClassVar[str] = "node"
+    needs_truth: ClassVar[bool] = False  # True: self.scenario is the full scenario (world only)
+
+    def __init__(self, args: NodeArgs, extra: argparse.Namespace | None = None):
+        self.args = args
+        self.extra = extra  # the role's own arguments, if its parser added any
+        self.run_id = args.run
+        self.node_id = args.node_id
+        self.incarnation = args.incarnation
+        self.log = logging.getLogger(f"hysense.{self.role}")
+        self.stop_event = threading.Event()
+        self.stop_reason = ""
+        self.scenario: Any = None
+        self.bus: Bus = None  # type: ignore[assignment]  # set in run()
+        self.rec: Any = None
+        self._launcher_seen = False
+
+    # --------------------------------------------------------------- hooks for subclasses
+
+    def setup(self) -> None:
+        """Declare subscriptions and queryables. The bus is open; the token is not declared yet."""
+
+    def loop(self) -> None:
+        """The role's work. Return when ``self.stopping``. The default just waits for shutdown."""
+        while not self.stop_event.wait(0.5):
+            pass
+
+    def teardown(self) -> None:
+        """Runs after loop() returned (or raised), before the recording and the bus close."""
+
+    def on_peer(self, peer: Peer, alive: bool) -> None:
+        """A liveliness token appeared or vanished (Zenoh's thread: keep it quick)."""
+
+    # --------------------------------------------------------------- services
+
+    @property
+    def stopping(self) -> bool:
+        return self.stop_event.is_set()
+
+    def stop(self, reason: str) -> None:
+        """Ask the loop to end (thread-safe, idempotent)."""
+        if not self.stop_event.is_set():
+            self.stop_reason = reason
+            self.log.info("stopping: %s", reason)
+            self.stop_event.set()
+
+    def sleep(self, seconds: float) -> bool:
+        """Sleep up to ``seconds``; True if the node is stopping."""
+        return self.stop_event.wait(seconds)
+
+    def load_scenario(self) -> Any:
+        if self.args.scenario is None:
+            return None
+        sc = load_scenario(self.args.scenario, self.args.seed, list(self.args.overrides))
+        return sc if self.needs_truth else sc.public()
+
+    # --------------------------------------------------------------- lifecycle
+
+    def _on_control(self, key: str, msg: Control) -> None:
+        if msg.cmd == "shutdown":
+            self.stop(f"shutdown requested{': ' + msg.reason if msg.reason else ''}")
+
+    def _on_peer(self, peer: Peer, alive: bool) -> None:
+        if peer.role == "launch":
+            if alive:
+                self._launcher_seen = True
+            elif self._launcher_seen and not self.bus.live("launch"):
+                self.stop("launcher token vanished")
+        try:
+            self.on_peer(peer, alive)
+        except Exception:
+            self.log.exception("on_peer failed")
+
+    def _install_signals(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return
+
+        def handler(signum: int, frame: object) -> None:
+            self.stop(f"signal {signal.Signals(signum).name}")
+
+        signal.signal(signal.SIGTERM, handler)
+        signal.signal(signal.SIGINT, handler)
+
+    def _launcher_deadline(self) -> float | None:
+        if not self.args.launcher_token:
+            return None
+        wait = 60.0
+        if self.scenario is not None:
+            wait = float(getattr(getattr(self.scenario, "world", None), "startup_timeout", wait))
+        return time.monotonic() + wait
+
+    def _watch_launcher(self, deadline: float) -> None:
+        while not self.stop_event.wait(0.2):
+            if self._launcher_seen:
+                return
+            if time.monotonic() > deadline:
+                self.stop("no launcher token appeared (--launcher-token)")
+                return
+
+    def run(self) -> int:
+        setup_logging(self.role, self.node_id, self.args.log_level)
+        self._install_signals()
+        try:
+            self.scenario = self.load_scenario()
+        except (ScenarioError, OSError) as exc:
+            self.log.error("bad scenario: %s", exc)
+            return EXIT_USAGE
+        try:
+            parse_faults(self.args.faults)
+        except FaultSpecError as exc:
+            self.log.error("%s", exc)
+            return EXIT_USAGE
+        seed = fault_seed(self.scenario, self.role, self.node_id)
+        try:
+            self.bus = Bus(self.args.bus_config(seed), self.role, self.node_id, self.incarnation)
+        except Exception as exc:  # zenoh.ZError: no router, bad config, bad endpoint
+            self.log.error("cannot open the bus: %s: %s", type(exc).__name__, exc)
+            return EXIT_BUS
+        code = EXIT_OK
+        try:
+            self.rec = open_recording(self.run_id, self.role, self.node_id, self.incarnation, self.args.out,
+                                      enabled=not self.args.no_record,
+                                      connect_viewer=self.args.connect_viewer)
+            self.bus.subscribe(keys.control(self.run_id), Control, self._on_control)
+            self.bus.watch_alive(self._on_peer)
+            self.setup()
+            self.bus.declare_alive()
+            self.log.info("ready (incarnation %d, %s mode)", self.incarnation,
+                          "lockstep" if self.args.lockstep else f"realtime x{self.args.realtime:g}")
+            deadline = self._launcher_deadline()
+            if deadline is not None:
+                threading.Thread(target=self._watch_launcher, args=(deadline,), daemon=True,
+                                 name="hysense-launcher-watch").start()
+            if not self.stopping:
+                self.loop()
+        except Exception:
+            self.log.exception("%s/%s failed", self.role, self.node_id)
+            code = EXIT_ERROR
+        finally:
+            self.stop_event.set()
+            try:
+                self.teardown()
+            except Exception:
+                self.log.exception("teardown failed")
+                code = code or EXIT_ERROR
+            close_recording(self.rec)
+            self.bus.close()
+            if self.bus.rejected:
+                self.log.info("rejected messages: %s", dict(self.bus.rejected))
+            self.log.info("exit %d%s", code, f" ({self.stop_reason})" if self.stop_reason else "")
+        return code
+
+    @classmethod
+    def main(cls, argv: Sequence[str] | None = None) -> int:
+        """Parse the common arguments and run; a subclass with extra arguments overrides this."""
+        args = parse_node_args(argv, prog=f"python -m {cls.role}")
+        return cls(args).run()
