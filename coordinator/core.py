@@ -1,0 +1,344 @@
+"""The coordinator's state machine, without any bus: reports in, plans out.
+
+``Coordinator`` holds the registry (targets, beliefs, known map), the robots as reported, the current
+assignment and the mission's end. The process shell (``coordinator/node.py``) calls
+
+- ``on_report(report)`` for every ``Report`` (returns whether the agent's log must be pulled: a gap in k),
+- ``on_log(log, recovery)`` with every ``AgentLog`` pulled (at start, after a restart, on a gap),
+- ``on_robot_joined(id, incarnation)`` / ``on_robot_lost(id)`` from the liveliness tokens,
+- ``make_plan(k)`` once per tick (assignments are recomputed only when an event happened since the
+  last plan: a detection, a new obstacle, a fused measurement, a robot lost or joined — §IV-A),
+- ``done(k)``, ``status(k)``, ``state(k)``, ``known_map()`` for the other messages,
+
+and drains ``events`` (text lines for the log and the Rerun TextLog).
+
+Time is the lockstep tick: t = k · world.dt. Distances are Euclidean from the robot's last reported
+position (its start pose before its first report) to the target polygon.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from coordinator import assign as asg
+from coordinator import info
+from coordinator.registry import AddResult, Registry, TargetStatus
+from runtime.messages import AgentLog, CoordState, Done, KnownMap, Plan, PlanTarget, Report, Status
+from runtime.scenario import Scenario
+from runtime.sensor_model import SensorModel
+
+RNG_KEY = 0xC00D  # spawn key of the coordinator's own stream under SeedSequence(scenario.seed)
+MAX_SLOTS = 4  # robots per target the Hungarian rule values (marginal information of the 1st … 4th)
+
+
+@dataclasses.dataclass
+class RobotInfo:
+    id: int
+    incarnation: int = -1
+    live: bool = False
+    pose: tuple[float, float, float] | None = None
+    mode: str = "idle"
+    last_k: int | None = None  # k of the last report of this incarnation
+    odometry: float = 0.0  # last reported distance (this incarnation's counter)
+    distance: float = 0.0  # total distance credited to this robot over all incarnations
+
+
+@dataclasses.dataclass(frozen=True)
+class Event:
+    k: int
+    level: str  # "info" | "warn" | "debug"
+    text: str
+
+
+@dataclasses.dataclass(frozen=True)
+class TargetView:
+    """One target's numbers for plans and the viewer."""
+
+    id: int
+    belief: np.ndarray
+    entropy: float
+    value: float
+    status: TargetStatus
+    condition: int | None
+
+
+class Coordinator:
+    """Pure coordinator state (module docstring)."""
+
+    def __init__(self, scenario: Scenario, incarnation: int = 0):
+        self.scenario = scenario if scenario.public_view else scenario.public()
+        sc = self.scenario
+        self.incarnation = incarnation
+        self.model = SensorModel.from_cfg(sc.sensor_model)
+        self.reg = Registry.from_scenario(sc, self.model)
+        self.cfg = sc.coordinator
+        self.policy = sc.mission.policy
+        self.dt = sc.world.dt
+        self.time_limit = sc.world.time_limit
+        self.table = self.model.table("accurate")
+        self.robots: dict[int, RobotInfo] = {}
+        self.assignments: asg.Assignment = {}
+        self.events: list[Event] = []
+        self.k = -1
+        self.plan_version = 0
+        self._plan_key: object = None
+        self._dirty = True
+        self._done: Done | None = None
+        self.recovered_from = 0
+        self.repaired = 0
+        self.restarts_seen = 0
+        self.stale_reports = 0
+        self._values: dict[int, tuple[tuple[int, bool], TargetView, np.ndarray]] = {}
+        self.rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(RNG_KEY,)))
+
+    # ------------------------------------------------------------------ inputs
+
+    def _event(self, k: int, text: str, level: str = "info") -> None:
+        self.events.append(Event(k, level, text))
+
+    def _robot(self, rid: int) -> RobotInfo:
+        r = self.robots.get(rid)
+        if r is None:
+            r = self.robots[rid] = RobotInfo(rid)
+        return r
+
+    def _absorb(self, res: AddResult, k: int, who: str) -> None:
+        for j in res.detected:
+            self._event(k, f"target {j} detected ({who})")
+        for j in res.new_targets:
+            if j not in res.detected:
+                self._event(k, f"target {j} geometry known ({who})")
+        for o in res.new_obstacles:
+            self._event(k, f"obstacle {o} detected ({who})")
+        for j in res.newly_classified:
+            b = self.reg.belief(j)
+            cls = self.model.classes[int(np.argmax(b))]
+            self._event(k, f"target {j} classified as {cls} (p = {b.max():.3f}, {who})")
+        if res.rejected:
+            self._event(k, f"{res.rejected} measurement(s) from {who} do not fit the sensor model", "warn")
+        if res.changed:
+            self._dirty = True
+
+    def on_report(self, rep: Report) -> bool:
+        """Merge one report. Returns True when the agent's log should be pulled (a gap in k: a report
+        of this incarnation was lost). A report from an older incarnation than one already seen (a
+        zombie) still contributes its detections and measurements (they are real), not its pose."""
+        self.k = max(self.k, rep.k)
+        r = self._robot(rep.robot)
+        gap = False
+        if rep.incarnation < r.incarnation:
+            self.stale_reports += 1
+        else:
+            if rep.incarnation > r.incarnation:
+                if r.incarnation >= 0:
+                    self.restarts_seen += 1
+                    self._event(rep.k, f"robot {rep.robot} incarnation {rep.incarnation} reports")
+                r.incarnation = rep.incarnation
+                r.last_k = None
+                r.odometry = 0.0
+            elif r.last_k is not None and rep.k > r.last_k + 1:
+                gap = True
+                self._event(rep.k, f"robot {rep.robot}: reports {r.last_k + 1}..{rep.k - 1} missing; "
+                                   f"pulling its log", "warn")
+            if r.last_k is None or rep.k > r.last_k:
+                r.last_k = rep.k
+                r.pose = rep.pose
+                r.mode = rep.mode
+                # odometry: credit increments; a counter that restarted from 0 is credited from 0
+                d = rep.distance
+                r.distance += d - r.odometry if d >= r.odometry else d
+                r.odometry = d
+            if not r.live:
+                r.live = True
+                self._dirty = True
+        res = self.reg.add(rep.new_targets, rep.new_obstacles, rep.measurements, k=rep.k)
+        self._absorb(res, rep.k, f"robot {rep.robot}")
+        for mid in res.fused:
+            m = self.reg.measurements[mid]
+            if m.sensor == "accurate":
+                self._event(rep.k, f"robot {m.robot} measured target {m.target}: z = {m.z}, "
+                                   f"λ = {m.condition}", "debug")
+        return gap
+
+    def on_log(self, log: AgentLog, recovery: bool = False) -> int:
+        """Merge an agent's log (recovery at start, or repair of a gap). Returns measurements newly
+        fused from it."""
+        k = max(self.k, 0)
+        res = self.reg.add_log(log, k=k)
+        self._absorb(res, k, f"log of robot {log.robot}")
+        n = len(res.fused)
+        if recovery:
+            self.recovered_from += n
+        else:
+            self.repaired += n
+        if n or recovery:
+            what = "recovered" if recovery else "repaired"
+            self._event(k, f"{what} {n} measurement(s) from the log of robot {log.robot} "
+                           f"({len(log.measurements)} held)")
+        return n
+
+    def on_robot_joined(self, rid: int, incarnation: int) -> None:
+        r = self._robot(rid)
+        if incarnation < r.incarnation:
+            return
+        if incarnation > r.incarnation:
+            if r.incarnation >= 0:
+                self.restarts_seen += 1
+            r.incarnation = incarnation
+            r.last_k = None
+            r.odometry = 0.0
+        if not r.live:
+            r.live = True
+            self._dirty = True
+            self._event(max(self.k, 0), f"robot {rid} joined (incarnation {incarnation})")
+
+    def on_robot_lost(self, rid: int, incarnation: int | None = None) -> None:
+        """The robot's token vanished: it loses its assignments at the next plan (and they go to the
+        others). A token of an older incarnation vanishing does not concern the current one."""
+        r = self.robots.get(rid)
+        if r is None or not r.live or (incarnation is not None and incarnation < r.incarnation):
+            return
+        r.live = False
+        held = self.assignments.pop(rid, [])
+        self._dirty = True
+        self._event(max(self.k, 0), f"robot {rid} lost; its targets {held} are reassigned", "warn")
+
+    # ------------------------------------------------------------------ derived numbers
+
+    def view(self, tid: int) -> TargetView:
+        """Belief, H(X_j), V_j and status of one target (cached until the next fusion into it)."""
+        return self._cached(tid)[0]
+
+    def _cached(self, tid: int) -> tuple[TargetView, np.ndarray]:
+        rec = self.reg.targets[tid]
+        n = (rec.belief.n, rec.detected)
+        hit = self._values.get(tid)
+        if hit is not None and hit[0] == n:
+            return hit[1], hit[2]
+        b = rec.belief.belief
+        cond = rec.belief.condition
+        slots = info.slot_values(b, self.table, cond, self.model.cond_prior, MAX_SLOTS)
+        v = TargetView(tid, b, float(info.entropy(b)), float(slots[0]), self.reg.status(tid), cond)
+        self._values[tid] = (n, v, slots)
+        return v, slots
+
+    def live_robots(self) -> list[int]:
+        return sorted(r.id for r in self.robots.values() if r.live)
+
+    def position(self, rid: int) -> tuple[float, float] | None:
+        r = self.robots.get(rid)
+        if r is not None and r.pose is not None:
+            return (r.pose[0], r.pose[1])
+        if 0 <= rid < len(self.scenario.starts):
+            s = self.scenario.starts[rid]
+            return (s[0], s[1])
+        return None
+
+    def total_distance(self) -> float:
+        return float(sum(r.distance for r in self.robots.values()))
+
+    def classified_per_metre(self) -> float:
+        """Classified targets per metre travelled so far (the live stand-in for η (30): the truth, and
+        so W, is unknown to the coordinator)."""
+        d = self.total_distance()
+        return len(self.reg.classified()) / d if d > 0 else 0.0
+
+    # ------------------------------------------------------------------ assignment and plan
+
+    def update_assignments(self) -> asg.Assignment:
+        """Recompute the assignment with the mission's policy (module docstring of assign.py)."""
+        robots = [r for r in self.live_robots() if self.position(r) is not None]
+        cands = self.reg.candidates()
+        prev = self.assignments
+        if self.policy == "lawnmower" or not robots:
+            new: asg.Assignment = {r: [] for r in robots}
+        else:
+            pos = np.array([self.position(r) for r in robots], dtype=float).reshape(-1, 2)
+            polys = [self.reg.targets[j].polygon for j in cands]
+            dist = asg.distance_matrix(pos, polys)  # type: ignore[arg-type]
+            if self.policy == "random":
+                new = asg.assign_random(robots, cands, prev, self.rng)
+            elif self.policy == "greedy-nearest":
+                new = asg.assign_greedy_nearest(robots, cands, dist)
+            elif self.cfg.assignment == "hungarian":
+                sv = np.array([self._cached(j)[1] for j in cands]).reshape(len(cands), MAX_SLOTS)
+                new = asg.assign_hungarian(robots, cands, dist, sv, self.cfg.beta, self.cfg.max_per_robot,
+                                           prev, self.cfg.hysteresis)
+            else:
+                values = np.array([self.view(j).value for j in cands])
+                new = asg.assign_paper(robots, cands, dist, values, self.cfg.beta, self.cfg.max_per_robot)
+        changes = [f"{r}→{new[r]}" for r in robots if new[r] != prev.get(r, [])]
+        if changes:
+            self._event(max(self.k, 0), "assignments: " + ", ".join(changes))
+        self.assignments = new
+        self._dirty = False
+        return new
+
+    def make_plan(self, k: int) -> Plan:
+        """Plan k: assignments (recomputed if an event happened), every target with known geometry,
+        robot modes. ``version`` bumps whenever anything but k changed."""
+        self.k = max(self.k, k)
+        if self._dirty:
+            self.update_assignments()
+        live = self.live_robots()
+        assignments = {r: list(self.assignments.get(r, [])) for r in live}
+        targets = []
+        for j in self.reg.with_geometry():
+            rec = self.reg.targets[j]
+            v = self.view(j)
+            targets.append(PlanTarget(
+                id=j, polygon=[(float(x), float(y)) for x, y in rec.polygon],  # type: ignore[union-attr]
+                z_range=rec.z_range or (0.0, 0.0), belief=[float(p) for p in v.belief], value=v.value,
+                entropy=v.entropy, classified=v.status == TargetStatus.CLASSIFIED, condition=v.condition))
+        modes = {r: self.robots[r].mode for r in live}
+        classified = len(self.reg.classified())
+        key = (tuple(sorted((r, tuple(a)) for r, a in assignments.items())), tuple(targets),
+               self.reg.map_version, tuple(sorted(modes.items())), classified)
+        if key != self._plan_key:
+            self._plan_key = key
+            self.plan_version += 1
+        return Plan(k=k, version=self.plan_version, incarnation=self.incarnation, assignments=assignments,
+                    targets=targets, obstacles_version=self.reg.map_version, robot_modes=modes,
+                    classified=classified, goal=self.cfg.goal)
+
+    # ------------------------------------------------------------------ other messages
+
+    def known_map(self) -> KnownMap:
+        return KnownMap(version=self.reg.map_version, obstacles=self.reg.obstacle_list())
+
+    def done(self, k: int) -> Done | None:
+        """``Done`` once the goal number of targets is classified or t = k·dt reaches the time limit;
+        the same message from then on."""
+        if self._done is not None:
+            return self._done
+        t = k * self.dt
+        n = len(self.reg.classified())
+        reason = None
+        if n >= self.cfg.goal:
+            reason = "goal"
+        elif t >= self.time_limit - 1e-9:
+            reason = "time_limit"
+        if reason is not None:
+            self._done = Done(k=k, t=t, reason=reason, classified=n)  # type: ignore[arg-type]
+            self._event(k, f"done: {reason} at t = {t:.1f} s, {n}/{self.cfg.goal} classified")
+        return self._done
+
+    def status(self, k: int) -> Status:
+        wide, acc = self.reg.counts()
+        return Status(k=k, t=k * self.dt, classified=len(self.reg.classified()), goal=self.cfg.goal,
+                      distance=self.total_distance(), measurements_wide=wide, measurements_accurate=acc,
+                      detected=self.reg.detected_count())
+
+    def state(self, k: int) -> CoordState:
+        err = self.reg.refusion_error()
+        return CoordState(k=k, incarnation=self.incarnation, fused=self.reg.fused_ids(),
+                          beliefs={j: [float(p) for p in b] for j, b in self.reg.beliefs().items()},
+                          classified=self.reg.classified(), refusion_error=err if math.isfinite(err) else 1.0,
+                          recovered_from=self.recovered_from, restarts_seen=self.restarts_seen)
+
+    def drain_events(self) -> list[Event]:
+        ev, self.events = self.events, []
+        return ev

@@ -1,0 +1,133 @@
+"""Exact Bayesian fusion of class measurements, in log space, idempotent by measurement id.
+
+For one target with class X and the sensor model (1), X → Z ← λ, the posterior after measurements
+z_1 … z_n taken under conditions λ_i with sensors s_i is
+
+    b(x) ∝ p(x) Π_i p(z_i | x, λ_i, s_i)                                              (1)
+
+kept as a sum of log-likelihoods per target (probabilities floored at ``LOG_FLOOR`` so that a zero in a
+table cannot make the belief undefined). Each measurement carries a run-unique id (robot, seq): adding
+the same id twice changes nothing, so beliefs do not depend on duplicates, on the order of arrival, or on
+whether a measurement came live or was pulled back from an agent's log.
+
+Pure: numpy only, no bus, no rerun.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable
+
+import numpy as np
+
+from runtime.messages import Measurement
+from runtime.sensor_model import SensorModel
+
+LOG_FLOOR = 1e-12  # smallest probability taken into a log
+
+MeasId = tuple[int, int]
+
+
+def log_floor(p: np.ndarray) -> np.ndarray:
+    """log(max(p, LOG_FLOOR)), elementwise (natural log)."""
+    return np.log(np.maximum(np.asarray(p, dtype=float), LOG_FLOOR))
+
+
+def measurement_problem(model: SensorModel, m: Measurement) -> str | None:
+    """Why ``m`` cannot be fused with ``model`` (unknown sensor, z or λ out of range), or None."""
+    if m.sensor not in model.tables:
+        return f"unknown sensor {m.sensor!r}"
+    table = model.table(m.sensor)
+    if not 0 <= m.condition < table.shape[0]:
+        return f"condition {m.condition} out of range (model has {table.shape[0]})"
+    if not 0 <= m.z < table.shape[2]:
+        return f"z {m.z} out of range (model has {table.shape[2]} outcomes)"
+    return None
+
+
+def log_likelihood(model: SensorModel, sensor: str, condition: int, z: int) -> np.ndarray:
+    """(K,) log p(z | x, λ=condition, sensor) over x, floored: one factor of (1)."""
+    return log_floor(model.likelihood(sensor, condition, z))
+
+
+def normalize_log(logp: np.ndarray) -> np.ndarray:
+    """exp(logp) / Σ exp(logp), computed stably (subtract the max first)."""
+    a = np.asarray(logp, dtype=float)
+    e = np.exp(a - a.max())
+    return e / e.sum()
+
+
+@dataclasses.dataclass
+class TargetBelief:
+    """The fused belief of one target: log p(x) + Σ_i log p(z_i | x, λ_i, s_i) over x, (1).
+
+    ``condition`` is λ_j, known from the first measurement carrying it (the world draws it once per
+    target); ``conflicts`` counts later measurements that reported a different λ (they are still fused
+    with their own λ, which is what the likelihood of that measurement is)."""
+
+    log_prior: np.ndarray
+    log_lik: np.ndarray
+    ids: set[MeasId] = dataclasses.field(default_factory=set)
+    condition: int | None = None
+    conflicts: int = 0
+    n_wide: int = 0
+    n_accurate: int = 0
+
+    @classmethod
+    def from_prior(cls, prior: np.ndarray) -> TargetBelief:
+        lp = log_floor(prior)
+        return cls(log_prior=lp, log_lik=np.zeros_like(lp))
+
+    def add(self, model: SensorModel, m: Measurement) -> bool:
+        """Fuse ``m``; False (and no change) if its id was fused before. ``m`` must be valid for
+        ``model`` (see :func:`measurement_problem`)."""
+        if m.id in self.ids:
+            return False
+        self.ids.add(m.id)
+        self.log_lik = self.log_lik + log_likelihood(model, m.sensor, m.condition, m.z)
+        if self.condition is None:
+            self.condition = m.condition
+        elif self.condition != m.condition:
+            self.conflicts += 1
+        if m.sensor == "accurate":
+            self.n_accurate += 1
+        else:
+            self.n_wide += 1
+        return True
+
+    @property
+    def belief(self) -> np.ndarray:
+        """(K,) b(x), normalised."""
+        return normalize_log(self.log_prior + self.log_lik)
+
+    @property
+    def n(self) -> int:
+        return len(self.ids)
+
+
+def fuse_all(model: SensorModel, measurements: Iterable[Measurement]) -> dict[int, TargetBelief]:
+    """From-scratch fusion: every distinct measurement id once, in id order, per target; measurements
+    invalid for ``model`` are skipped. The reference the incremental beliefs are audited against."""
+    unique: dict[MeasId, Measurement] = {}
+    for m in measurements:
+        if measurement_problem(model, m) is None:
+            unique.setdefault(m.id, m)
+    out: dict[int, TargetBelief] = {}
+    for mid in sorted(unique):
+        m = unique[mid]
+        b = out.get(m.target)
+        if b is None:
+            b = out[m.target] = TargetBelief.from_prior(model.prior)
+        b.add(model, m)
+    return out
+
+
+def max_belief_difference(a: dict[int, np.ndarray], b: dict[int, np.ndarray]) -> float:
+    """max |a_j(x) − b_j(x)| over targets and classes; a target present on one side only counts as 1.0
+    (a belief missing on one side is as wrong as a belief can be)."""
+    err = 0.0
+    for j in set(a) | set(b):
+        if j not in a or j not in b:
+            return 1.0
+        err = max(err, float(np.max(np.abs(np.asarray(a[j]) - np.asarray(b[j])))))
+    return err

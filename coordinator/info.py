@@ -1,0 +1,115 @@
+"""Information of a target's class: entropy, the paper's information value, and marginal values.
+
+With a belief b(x) over K classes and a sensor table p(z | x, λ) (L × K × M) of the sensor model (1):
+
+- entropy H(X) = −Σ_x b(x) log2 b(x);
+- predictive p(z | λ) = Σ_x b(x) p(z | x, λ);
+- the information value of the next measurement, the paper's conditional mutual information
+  V = I(X; Z | λ) = H(p(z | λ)) − Σ_x b(x) H(p(· | x, λ)), O(K·M) and exact; while the target's λ is
+  still unknown, V = Σ_λ p(λ) I(X; Z | λ) (λ is observed with the measurement, so this is I(X; Z | Λ));
+- the marginal value of one more measurement given n others of the same target already committed,
+  E_{z_1..z_n}[V(b_{z_1..z_n})] = I(X; Z_{n+1} | Z_1..Z_n, λ), by exact enumeration of the outcome
+  multisets (the n committed measurements are exchangeable).
+
+All in bits. Pure: numpy only.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+
+
+def entropy(p: np.ndarray, axis: int = -1) -> np.ndarray | float:
+    """Shannon entropy in bits along ``axis`` (0 log 0 = 0)."""
+    q = np.asarray(p, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(q > 0, -q * np.log2(np.where(q > 0, q, 1.0)), 0.0)
+    h = t.sum(axis=axis)
+    return float(h) if np.ndim(h) == 0 else h
+
+
+def predictive(belief: np.ndarray, table_l: np.ndarray) -> np.ndarray:
+    """(M,) p(z | λ) = Σ_x b(x) p(z | x, λ) for one condition's (K, M) table."""
+    return np.asarray(belief, dtype=float) @ np.asarray(table_l, dtype=float)
+
+
+def mutual_information(belief: np.ndarray, table_l: np.ndarray) -> float:
+    """I(X; Z | λ) = H(p(z | λ)) − Σ_x b(x) H(p(· | x, λ)), bits, for one condition's (K, M) table.
+
+    Clipped at 0 against rounding (I is non-negative)."""
+    b = np.asarray(belief, dtype=float)
+    t = np.asarray(table_l, dtype=float)
+    v = float(entropy(b @ t)) - float(b @ entropy(t, axis=1))
+    return max(v, 0.0)
+
+
+def info_value(belief: np.ndarray, table: np.ndarray, condition: int | None,
+               cond_prior: np.ndarray) -> float:
+    """The paper's information value V_j = I(X_j; Z | λ_j) of the next measurement with ``table``
+    (L, K, M); averaged over p(λ) while ``condition`` is None. Bits."""
+    t = np.asarray(table, dtype=float)
+    if condition is not None:
+        return mutual_information(belief, t[condition])
+    w = np.asarray(cond_prior, dtype=float)
+    return float(sum(w[lam] * mutual_information(belief, t[lam]) for lam in range(t.shape[0])))
+
+
+def _multisets(m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Count vectors (C, m) of every multiset of n outcomes out of m, and their multinomial
+    coefficients (C,) (the number of ordered tuples with those counts)."""
+    counts = []
+    coef = []
+    for combo in itertools.combinations_with_replacement(range(m), n):
+        c = np.bincount(np.asarray(combo, dtype=int), minlength=m)
+        counts.append(c)
+        coef.append(math.factorial(n) / math.prod(math.factorial(int(k)) for k in c))
+    if n == 0:
+        return np.zeros((1, m), dtype=int), np.ones(1)
+    return np.asarray(counts), np.asarray(coef, dtype=float)
+
+
+def marginal_value_given(belief: np.ndarray, table_l: np.ndarray, committed: int) -> float:
+    """E_{z_S}[I(X; Z | b_{z_S})] for ``committed`` = |S| measurements already planned of the same
+    target under the same condition (one (K, M) table): the value of one more robot on it. Bits.
+
+    Exact: sums over outcome multisets c with weight multinomial(c) · Σ_x b(x) Π_z p(z|x)^{c_z}."""
+    b = np.asarray(belief, dtype=float)
+    t = np.asarray(table_l, dtype=float)
+    if committed <= 0:
+        return mutual_information(b, t)
+    counts, coef = _multisets(t.shape[1], committed)
+    with np.errstate(divide="ignore"):
+        logt = np.log(t)  # (K, M); -inf where a table entry is 0
+    total = 0.0
+    for c, w in zip(counts, coef, strict=True):
+        mask = c > 0
+        loglik = (logt[:, mask] * c[mask]).sum(axis=1)  # (K,) log Π_z p(z|x)^{c_z} of one ordered tuple
+        lik = np.exp(loglik)
+        joint = b * lik
+        pz = float(joint.sum())  # p(one ordered tuple with counts c)
+        if pz <= 0:
+            continue
+        total += w * pz * mutual_information(joint / pz, t)
+    return max(total, 0.0)
+
+
+def marginal_value(belief: np.ndarray, table: np.ndarray, condition: int | None, cond_prior: np.ndarray,
+                   committed: int) -> float:
+    """Marginal value of one more measurement given ``committed`` others (see
+    :func:`marginal_value_given`), averaged over p(λ) while ``condition`` is None. Bits.
+    ``committed = 0`` gives :func:`info_value`."""
+    t = np.asarray(table, dtype=float)
+    if condition is not None:
+        return marginal_value_given(belief, t[condition], committed)
+    w = np.asarray(cond_prior, dtype=float)
+    return float(sum(w[lam] * marginal_value_given(belief, t[lam], committed) for lam in range(t.shape[0])))
+
+
+def slot_values(belief: np.ndarray, table: np.ndarray, condition: int | None, cond_prior: np.ndarray,
+                slots: int) -> np.ndarray:
+    """(slots,) the value of the 1st, 2nd, … robot on one target: marginal_value with 0, 1, … committed.
+    Non-increasing in expectation (information is submodular)."""
+    return np.array([marginal_value(belief, table, condition, cond_prior, s) for s in range(slots)])
