@@ -201,6 +201,7 @@ class Bus:
         self.incarnation = int(incarnation)
         self.rejected: dict[str, int] = {}
         self.handler_errors: dict[str, int] = {}
+        self.query_errors: dict[str, int] = {}  # error replies received, per queried key
         self._ratelog = RateLimitedLog(log)
         # Lock discipline: _lock guards publishers/entities and is never taken on a Zenoh callback
         # thread; _live_lock and _rej_lock are taken on callback threads and never held while calling
@@ -267,7 +268,7 @@ class Bus:
                 with self._rej_lock:
                     self.handler_errors[k] = self.handler_errors.get(k, 0) + 1
                 self._ratelog(logging.ERROR, "handler:" + k, "handler for %s raised %s: %s", k,
-                              type(exc).__name__, exc)
+                              type(exc).__name__, str(exc))
 
         with self._lock:
             self._check_open()
@@ -278,7 +279,7 @@ class Bus:
     def _reject(self, key: str, err: MessageError) -> None:
         with self._rej_lock:
             self.rejected[key] = self.rejected.get(key, 0) + 1
-        self._ratelog(logging.WARNING, key, "rejected message: %s", err)
+        self._ratelog(logging.WARNING, key, "rejected message: %s", str(err))
 
     # ------------------------------------------------------------------ liveliness
 
@@ -322,7 +323,7 @@ class Bus:
                     h(peer, alive)
                 except Exception as exc:
                     self._ratelog(logging.ERROR, "alive-handler", "alive handler raised %s: %s",
-                                  type(exc).__name__, exc)
+                                  type(exc).__name__, str(exc))
 
     def watch_alive(self, handler: AliveHandler) -> None:
         """Call ``handler(peer, alive)`` on every token that appears or vanishes.
@@ -369,17 +370,22 @@ class Bus:
         """
 
         def on_query(query: zenoh.Query) -> None:
-            payload = query.payload.to_bytes() if query.payload is not None else None
             try:
-                out = handler(payload)
-            except Exception as exc:
-                self._ratelog(logging.ERROR, "serve:" + key, "queryable %s raised %s: %s", key,
-                              type(exc).__name__, exc)
-                query.reply_err(f"{type(exc).__name__}: {exc}".encode())
-                return
-            if out is None:
-                return
-            query.reply(key, out if isinstance(out, bytes) else out.encode())
+                payload = query.payload.to_bytes() if query.payload is not None else None
+                try:
+                    out = handler(payload)
+                except Exception as exc:
+                    text = f"{type(exc).__name__}: {exc}"
+                    del exc  # no reference to the query may outlive the call (see below)
+                    self._ratelog(logging.ERROR, "serve:" + key, "queryable %s raised %s", key, text)
+                    query.reply_err(text.encode())
+                    return
+                if out is not None:
+                    query.reply(key, out if isinstance(out, bytes) else out.encode())
+            finally:
+                # the final reply goes out when the query is dropped: do it now, not when the GC
+                # gets to it (else the asker waits for its timeout and gets an extra "Timeout" error)
+                query.drop()
 
         with self._lock:
             self._check_open()
@@ -403,6 +409,8 @@ class Bus:
             if reply.ok is None:
                 err = reply.err
                 text = err.payload.to_bytes()[:200] if err is not None else b""
+                with self._rej_lock:
+                    self.query_errors[key] = self.query_errors.get(key, 0) + 1
                 self._ratelog(logging.WARNING, "query:" + key, "query %s: error reply %r", key, text)
                 continue
             k = str(reply.ok.key_expr)

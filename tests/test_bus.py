@@ -188,9 +188,8 @@ def test_query_serve_large_agent_log(ep: str) -> None:
     run = run_id()
     agent, coord = _bus(run, ep, "agent", "1"), _bus(run, ep, "coordinator")
     try:
-        big = _big_log(60_000)
-        encoded = big.encode()
-        assert len(encoded) > 3_000_000  # a few MB, as in a long run
+        big = _big_log(40_000)
+        assert len(big.encode()) > 2_500_000  # a few MB, as in a long run
         asked: list[bytes | None] = []
 
         def handler(payload: bytes | None) -> AgentLog:
@@ -202,8 +201,10 @@ def test_query_serve_large_agent_log(ep: str) -> None:
         replies: list[AgentLog] = []
         assert wait_until(lambda: bool(replies.extend(coord.query(keys.log(run, 1), AgentLog, 10.0))
                                        or replies), timeout=15.0, interval=0.05)
-        assert replies[0] == AgentLog.decode(encoded)
-        assert len(replies[0].measurements) == 60_000
+        got = replies[0]
+        assert (got.robot, got.incarnation) == (1, 4)
+        assert got.measurements == tuple(big.measurements)
+        assert got.encode() == big.encode()
         keyed = coord.query_keyed(keys.log(run, "*"), AgentLog, timeout=10.0, payload=b"since=0")
         assert [k for k, _ in keyed] == [keys.log(run, 1)]
         assert asked[-1] == b"since=0"
@@ -218,15 +219,23 @@ def test_query_without_queryable_and_failing_queryable(ep: str) -> None:
     try:
         assert a.query(keys.truth(run), AgentLog, timeout=1.0) == []
 
+        called: list[bytes | None] = []
+
         def broken(payload: bytes | None) -> AgentLog:
+            called.append(payload)
             raise RuntimeError("truth not ready")
 
         b.serve(keys.truth(run), broken)
         b.serve(keys.log(run, 5), lambda p: b"\x93garbage")
-        time.sleep(0.2)
-        assert a.query(keys.truth(run), AgentLog, timeout=2.0) == []
-        assert a.query(keys.log(run, 5), AgentLog, timeout=2.0) == []
-        assert wait_until(lambda: a.rejected.get(keys.log(run, 5), 0) >= 1)
+        truth = keys.truth(run)
+        # until the router knows the queryable a query is simply empty: ask until the handler runs
+        assert wait_until(lambda: a.query(truth, AgentLog, timeout=2.0) == [] and called,
+                          timeout=10.0, interval=0.05)
+        errors = a.query_errors.get(truth, 0)
+        assert a.query(truth, AgentLog, timeout=2.0) == []  # the handler's failure is an error reply
+        assert a.query_errors[truth] == errors + 1 and len(called) >= 2
+        assert wait_until(lambda: a.query(keys.log(run, 5), AgentLog, timeout=2.0) == []
+                          and a.rejected.get(keys.log(run, 5), 0) >= 1, timeout=10.0, interval=0.05)
     finally:
         a.close()
         b.close()
