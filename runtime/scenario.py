@@ -104,33 +104,38 @@ class SensorModelCfg:
 @dataclasses.dataclass(frozen=True)
 class PlannerCfg:
     """Parameters of the agent: (5)–(22). Letters are the paper's; where the paper reuses a letter
-    for a different constant, the second use has a suffix (``a_w`` for (21), ``e_r``/``f_r`` for (17))."""
+    for a different constant, the second use has a suffix (``a_w`` for (21), ``e_r``/``f_r`` for (17)).
+    Keys without a letter in the paper (margin, kappa, sim_dt, min_step, replan_period) are this
+    implementation's and say so."""
 
-    a: float = 0.6  # (13) spread numerator, rad
-    b: float = 0.5  # (13) spread offset (× v_max)
-    c: float = 3.0  # (15) radial spread, m
-    d: float = 0.5  # (15) offset (× v_max)
-    a_w: float = 1.5  # (21) heading gain, 1/s
-    e: float = 1.0  # (22) numerator; e/f is the upper bound of v_c, m/s
-    f: float = 1.0  # (22)
-    h: float = 2.0  # (22) heading-error weight
-    l: float = 0.5  # (22)
-    m: float = 1.0  # (22) distance weight, 1/m
-    g: float = 1.0  # centrifugal limit |v·w| ≤ g, m/s²
+    a: float = 0.6  # (13) σ1 = a·v_max/(v + b·v_max), rad: orientation spread of the milestone sampler
+    b: float = 0.5  # (13) speed offset (× v_max): σ1 is a/b = 1.2 rad at rest, 0.4 rad at v_max
+    c: float = 3.0  # (15) σ2 = c·v/(v + d·v_max), m: spread of the sample distance |l| + l0 of (2)
+    d: float = 0.5  # (15) speed offset (× v_max): σ2 is 0 at rest, 2 m at v_max
+    a_w: float = 1.5  # (21) heading gain w_c = a·γ, 1/s (saturated at robots.w_max)
+    e: float = 1.0  # (22) numerator, m/s; e/f is the upper bound of v_c (also capped at robots.v_max)
+    f: float = 1.0  # (22) v_c = e/(f + h·|γ|/(l + m·ρ))
+    h: float = 2.0  # (22) heading-error weight: slows down while turning
+    l: float = 0.5  # (22) offset of the distance term, m
+    m: float = 1.0  # (22) distance weight: faster toward far milestones
+    g: float = 1.0  # centrifugal limit |v·w| ≤ g, m/s² (the paper's g after (22))
     k1: float = 1.0  # (17) weight of the targets term
     k2: float = 0.3  # (17) weight of the distance term
-    e_r: float = 25.0  # (17) target influence scale: ρ^t* = sqrt(e_r)·V(j) … (19)
-    f_r: float = 16.0  # (17) distance influence: ρ* = sqrt(f_r), m²
-    eta1: float = 1.0  # (5) repulsion scale, m²
-    rho0: float = 2.0  # (5) influence distance, m
-    k: float = 0.3  # (10) force gain
-    l0: float = 1.0  # (14) safety distance, m
-    epsilon: float = 0.6  # tree update when within ε of the new root, m
-    samples: int = 24  # milestones sampled per update
-    horizon: float = 8.0  # s, forward-simulation horizon per milestone
-    sim_dt: float = 0.1  # s, forward-simulation step
-    min_step: float = 0.8  # m, milestones closer than this are not added (|l| + l0 ≥ …)
-    replan_period: float = 3.0  # s, at most this long on one milestone before the tree re-grows
+    e_r: float = 25.0  # (17) e: target j's influence distance is √e·V(j) by (19): 5 m per bit
+    f_r: float = 16.0  # (17) f: the distance term's scale, √f = 4 m
+    eta1: float = 1.0  # (5) repulsion scale η1, m (the force reaches 1, the tracking pull, at ρ ≈ 0.8 m)
+    rho0: float = 2.0  # (5) influence distance ρ0 between C-obstacles, m: the potential field takes over
+    k: float = 0.3  # (10) speed gain of the field's force, v_c = v + k‖F‖·cos(∠F − θ)
+    kappa: float = 0.5  # not in the paper: tangential share of the neighbour repulsion (both veer right,
+    # so a head-on pair passes instead of stalling); 0 is the paper's field (6)
+    l0: float = 1.0  # (14) safety distance, m: reflexes at or below it get zero weight; (2) offset
+    epsilon: float = 0.6  # tree update when the robot is within ε of the new root, m
+    samples: int = 24  # milestones sampled per tree update
+    horizon: float = 8.0  # s, forward-simulation horizon: a milestone not reached by then is infeasible
+    sim_dt: float = 0.2  # s, not in the paper: control period of the forward simulation (zero-order hold)
+    min_step: float = 0.8  # m, not in the paper: milestones closer than this are not added
+    replan_period: float = 3.0  # s, not in the paper: at most this long on one milestone before regrowing
+    margin: float = 0.1  # m, not in the paper: added to the robot radius when inflating the known map
 
 
 @dataclasses.dataclass(frozen=True)
@@ -578,7 +583,8 @@ def _check_sections(s: dict[str, Any], world: WorldCfg, src: str) -> None:
     pl: PlannerCfg = s["planner"]
     _check_positive(src, "planner", pl, ["a", "c", "a_w", "e", "f", "h", "l", "g", "e_r", "f_r", "eta1", "rho0",
                                          "epsilon", "horizon", "sim_dt", "replan_period"])
-    _check_positive(src, "planner", pl, ["b", "d", "m", "k", "k1", "k2", "l0", "min_step"], allow_zero=True)
+    _check_positive(src, "planner", pl, ["b", "d", "m", "k", "k1", "k2", "l0", "min_step", "kappa", "margin"],
+                    allow_zero=True)
     if pl.samples < 1:
         raise ScenarioError(src, "planner.samples", "expected at least 1 sample per update")
     c: CoordinatorCfg = s["coordinator"]

@@ -1,0 +1,240 @@
+"""The hybrid automaton of one robot (paper Fig. 2, IV-A): modes, transitions, and the controls.
+
+Modes: EXPLORE (no assigned target) and EXPLOIT (targets assigned), and IDLE once the mission is over.
+Transitions happen on events: targets assigned or released (the plan), new detections (the known map
+changed), the mission goal reached (Done). Within either mode:
+
+- with neighbours within ρ0 (an explorer counts every neighbour (7); an exploiter only exploiting ones,
+  (11): explorers yield to exploiters) the robot drives by the potential field, (5)–(10);
+- otherwise it follows its local tree: when the robot is within ε of the node being approached (or it
+  has none, or the committed path got blocked by a new obstacle, or it has spent ``replan_period`` on
+  it) the tree updates (``agents.tree.expand``); the controls are (21)–(22) toward the current node;
+- if every direction is blocked (no reflex beyond l0) or no sample is feasible, the robot rotates in
+  place (toward the more open side) and tries again on the next tick.
+
+``step(state, inputs, ctx) -> (state, decision)`` is a pure function of its arguments: the known map,
+the random stream and the caches are in ``ctx``; every change is in the returned state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from agents.control import Gains, Limits, tracking_controls
+from agents.geodesic import DetourCache
+from agents.known_map import KnownMap
+from agents.potential import Neighbour, field_controls, field_force, neighbours_in_range
+from agents.sampler import rotate_direction
+from agents.tree import Expansion, LocalTree, expand
+from agents.value import exploit_key, exploit_rho_t, explore_value
+from runtime import geometry as geo
+from runtime.fov import reduced_fov
+
+EXPLORE, EXPLOIT, IDLE = "explore", "exploit", "idle"
+
+
+@dataclasses.dataclass(frozen=True)
+class TargetView:
+    """An assigned target as the plan describes it."""
+
+    id: int
+    polygon: np.ndarray
+    z_range: tuple[float, float]
+    value: float  # V(j) as used in (17) (already 1 for the baselines)
+
+
+@dataclasses.dataclass(frozen=True)
+class Inputs:
+    t: float
+    pose: tuple[float, float, float]
+    vel: tuple[float, float]
+    scan_angles: np.ndarray
+    scan_ranges: np.ndarray
+    neighbours: Sequence[Neighbour] = ()
+    assigned: Sequence[TargetView] = ()
+    done: bool = False
+    map_changed: bool = False
+
+
+@dataclasses.dataclass
+class Context:
+    """What ``step`` reads besides state and inputs (the robot's own map, stream and caches)."""
+
+    planner: object  # PlannerCfg
+    accurate: object  # AccurateCfg
+    gains: Gains
+    limits: Limits
+    dt: float
+    radius: float
+    km: KnownMap
+    rng: np.random.Generator
+    policy: str = "info"
+    waypoints: np.ndarray | None = None  # lawnmower
+    detours: DetourCache = dataclasses.field(default_factory=DetourCache)
+    fov_vertices: int = 24
+    _fovs: dict[tuple[float, float], np.ndarray | None] = dataclasses.field(default_factory=dict)
+
+    def fov(self, z_range: tuple[float, float]) -> np.ndarray | None:
+        key = (float(z_range[0]), float(z_range[1]))
+        if key not in self._fovs:
+            rf = reduced_fov(self.accurate, key, self.fov_vertices)  # type: ignore[arg-type]
+            self._fovs[key] = None if rf.empty else rf.polygon_local
+        return self._fovs[key]
+
+
+@dataclasses.dataclass
+class AgentState:
+    mode: str = EXPLORE
+    tree: LocalTree = dataclasses.field(default_factory=LocalTree)
+    assigned: tuple[int, ...] = ()
+    avoiding: bool = False
+    rotating: bool = False
+    waypoint: int = 0  # lawnmower: index of the next waypoint
+    last_expansion: Expansion | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Decision:
+    v: float
+    w: float
+    mode: str
+    goal: tuple[float, float] | None
+    avoiding: bool
+    rotating: bool
+    tree_updated: bool
+    events: tuple[str, ...]
+
+
+def _value_fn(state: AgentState, inputs: Inputs, ctx: Context):  # noqa: ANN202 - closure
+    pose = inputs.pose
+    km = ctx.km
+    if ctx.policy == "lawnmower" and ctx.waypoints is not None and len(ctx.waypoints):
+        wp = ctx.waypoints[state.waypoint % len(ctx.waypoints)]
+        field = ctx.detours.get(km, ("wp", state.waypoint % len(ctx.waypoints)), wp[None], reach=0.5)
+
+        def lawn(end: np.ndarray, xy: np.ndarray) -> np.ndarray:
+            return -(np.hypot(xy[:, 0] - wp[0], xy[:, 1] - wp[1]) + field(xy))
+
+        return lawn
+    if state.mode == EXPLOIT and inputs.assigned:
+        pl = ctx.planner
+        targets = []
+        for tv in inputs.assigned:
+            targets.append((ctx.fov(tv.z_range), tv.polygon,
+                            ctx.detours.get(km, ("t", tv.id), tv.polygon, reach=1.0)))
+        values = np.array([tv.value for tv in inputs.assigned])
+        here = exploit_rho_t(targets, np.asarray([pose]))[:, 0]
+
+        def exploit(end: np.ndarray, xy: np.ndarray) -> np.ndarray:
+            rho_i = np.hypot(xy[:, 0] - pose[0], xy[:, 1] - pose[1])
+            rho_t = exploit_rho_t(targets, end)
+            return exploit_key(rho_i, rho_t, values, here, k1=pl.k1, k2=pl.k2,  # type: ignore[attr-defined]
+                               e=pl.e_r, f=pl.f_r)  # type: ignore[attr-defined]
+
+        return exploit
+
+    def explore(end: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        return explore_value(xy, pose)  # (16)
+
+    return explore
+
+
+def _advance_waypoint(state: AgentState, inputs: Inputs, ctx: Context) -> None:
+    wps = ctx.waypoints
+    if ctx.policy != "lawnmower" or wps is None or len(wps) == 0:
+        return
+    reach = max(2.0 * ctx.planner.epsilon, 1.5)  # type: ignore[attr-defined]
+    for _ in range(len(wps)):
+        wp = wps[state.waypoint % len(wps)]
+        near = math.hypot(wp[0] - inputs.pose[0], wp[1] - inputs.pose[1]) <= reach
+        blocked = ctx.km.clearance(wp) < 0
+        if not (near or blocked):
+            return
+        state.waypoint += 1
+        state.tree.clear()
+
+
+def step(state: AgentState, inputs: Inputs, ctx: Context) -> tuple[AgentState, Decision]:
+    """One tick of the automaton (see the module doc)."""
+    s = dataclasses.replace(state)
+    events: list[str] = []
+    pose = inputs.pose
+    xy = (float(pose[0]), float(pose[1]))
+    pl = ctx.planner
+    if inputs.done:
+        if s.mode != IDLE:
+            events.append("goal reached")
+        s.mode = IDLE
+        s.tree = LocalTree()
+        return s, Decision(0.0, 0.0, IDLE, None, False, False, False, tuple(events))
+    # ---- mode transitions on assignments (the plan)
+    ids = tuple(sorted(tv.id for tv in inputs.assigned)) if ctx.policy != "lawnmower" else ()
+    if ids != s.assigned:
+        gained = set(ids) - set(s.assigned)
+        lost = set(s.assigned) - set(ids)
+        if gained:
+            events.append(f"assigned {sorted(gained)}")
+        if lost:
+            events.append(f"released {sorted(lost)}")
+        s.assigned = ids
+        s.tree = LocalTree()
+    mode = EXPLOIT if ids else EXPLORE
+    if mode != s.mode:
+        events.append(f"{s.mode} -> {mode}")
+        s.mode = mode
+        s.tree = LocalTree()
+    # ---- new detections: the committed path must still be clear
+    if inputs.map_changed:
+        events.append("map changed")
+        rest = s.tree.remaining_path(xy)
+        if rest is not None and not ctx.km.polyline_free(rest):
+            events.append("path blocked")
+            s.tree = LocalTree()
+    _advance_waypoint(s, inputs, ctx)
+    # ---- potential field among neighbours, (7)/(11)
+    exploiting = s.mode == EXPLOIT
+    near = neighbours_in_range(xy, inputs.neighbours, ctx.radius, pl.rho0, exploiting)  # type: ignore[attr-defined]
+    if near:
+        if not s.avoiding:
+            events.append("avoid")
+        s.avoiding = True
+        obstacles = [p for p in ctx.km.polygons.values()
+                     if geo.point_polygon_distance(p, np.asarray([xy]))[0] - ctx.radius <= pl.rho0]  # type: ignore[attr-defined]
+        goal = s.tree.goal
+        force = field_force(xy, near, obstacles, ctx.radius, pl.eta1, pl.rho0,  # type: ignore[attr-defined]
+                            kappa=pl.kappa, goal=goal)  # type: ignore[attr-defined]
+        v, w = field_controls(pose[2], inputs.vel[0], force, ctx.dt, ctx.limits.w_max, ctx.limits.v_max,
+                              pl.k)  # type: ignore[attr-defined]
+        return s, Decision(v, w, s.mode, goal, True, False, False, tuple(events))
+    if s.avoiding:
+        s.avoiding = False
+        s.tree = LocalTree()  # regrow from where the field left the robot
+    # ---- the local tree
+    updated = False
+    stale = s.tree.goal is not None and inputs.t - s.tree.committed_at > pl.replan_period  # type: ignore[attr-defined]
+    if s.tree.due(xy, pl.epsilon) or stale:  # type: ignore[attr-defined]
+        exp = expand(pose, inputs.vel, inputs.scan_angles, inputs.scan_ranges, ctx.km,
+                     _value_fn(s, inputs, ctx), ctx.rng, cfg=pl, gains=ctx.gains, lim=ctx.limits)
+        s.last_expansion = exp
+        keep_old = exp.best is None and stale and not s.tree.due(xy, pl.epsilon)  # type: ignore[attr-defined]
+        if not keep_old:
+            tree = dataclasses.replace(s.tree, nodes=list(s.tree.nodes))
+            tree.commit(pose, exp, inputs.t)
+            s.tree = tree
+        updated = True
+    goal = s.tree.goal
+    if goal is None:
+        sign = rotate_direction(inputs.scan_angles, inputs.scan_ranges)
+        if not s.rotating:
+            events.append("rotate in place")
+        s.rotating = True
+        return s, Decision(0.0, sign * 0.5 * ctx.limits.w_max, s.mode, None, False, True, updated, tuple(events))
+    s.rotating = False
+    v, w = tracking_controls(np.float64(pose[0]), np.float64(pose[1]), np.float64(pose[2]),
+                             np.float64(inputs.vel[0]), np.float64(inputs.vel[1]),
+                             np.float64(goal[0]), np.float64(goal[1]), ctx.gains, ctx.limits)
+    return s, Decision(float(v), float(w), s.mode, goal, False, False, updated, tuple(events))

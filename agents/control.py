@@ -1,0 +1,206 @@
+"""Closed-loop control (20)–(22) toward a milestone, and the forward simulation of the unicycle (4)
+under that law, vectorised over a batch of milestones (pure numpy).
+
+(20) γ is the signed shortest rotation from the heading θ to the bearing of the milestone;
+(21) w_c = a·γ, saturated at ±w_max; (22) v_c = e / (f + h|γ| / (l + m·ρ)), bounded by e/f; then the
+centrifugal limit g: v_c ≤ g/|w| and w_c ≤ g/|v| with the current (w, v), as the paper prunes, and in
+addition the pair itself is kept within |v_c·w_c| ≤ g by lowering v_c (slowing down rather than
+turning less keeps the predicted path inside the checked corridor).
+
+The forward model optionally includes the low-level velocity tracking of the platform (a first-order
+lag with time constant τ and acceleration limits, as the world's controller); with ``tau = 0`` and
+infinite accelerations the robot follows the commands exactly, which is the paper's "v_c and w_c are
+used as the control commands for (4)". Between control steps the pose is integrated exactly (a
+circular arc for constant v, w), so the only discretisation is the zero-order hold of the controls.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class Gains:
+    """The constants of (21)–(22) and the centrifugal limit g (PlannerCfg letters)."""
+
+    a_w: float = 1.5
+    e: float = 1.0
+    f: float = 1.0
+    h: float = 2.0
+    l: float = 0.5
+    m: float = 1.0
+    g: float = 1.0
+
+    @classmethod
+    def from_cfg(cls, cfg: object) -> Gains:
+        return cls(**{f.name: float(getattr(cfg, f.name)) for f in dataclasses.fields(cls)})
+
+
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    """Platform limits and low-level tracking model (RobotsCfg)."""
+
+    v_max: float = 1.0
+    w_max: float = 1.5
+    a_max: float = math.inf  # m/s²
+    alpha_max: float = math.inf  # rad/s²
+    tau: float = 0.0  # s, first-order lag of the velocity tracking (0 = ideal)
+
+    @classmethod
+    def from_robots(cls, robots: object) -> Limits:
+        return cls(float(robots.v_max), float(robots.w_max), float(robots.a_max),  # type: ignore[attr-defined]
+                   float(robots.alpha_max), float(robots.tau_v))  # type: ignore[attr-defined]
+
+
+def wrap(a: np.ndarray | float) -> np.ndarray:
+    """Angle(s) in [−π, π)."""
+    return (np.asarray(a, dtype=float) + math.pi) % (2 * math.pi) - math.pi
+
+
+def heading_error(x: np.ndarray, y: np.ndarray, th: np.ndarray, gx: np.ndarray, gy: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(20): γ, the signed shortest rotation from θ to the bearing of the goal, and ρ, the distance."""
+    dx = np.asarray(gx) - x
+    dy = np.asarray(gy) - y
+    return wrap(np.arctan2(dy, dx) - th), np.hypot(dx, dy)
+
+
+def controls_from_error(gamma: np.ndarray, rho: np.ndarray, v: np.ndarray, w: np.ndarray, gains: Gains,
+                        lim: Limits) -> tuple[np.ndarray, np.ndarray]:
+    """(21)–(22) and the centrifugal limit from the heading error γ (20) and the distance ρ."""
+    w_c = np.minimum(np.maximum(gains.a_w * gamma, -lim.w_max), lim.w_max)  # (21)
+    v_c = gains.e / (gains.f + gains.h * np.abs(gamma) / (gains.l + gains.m * rho))  # (22)
+    g = gains.g
+    # v_max; then the paper's pruning with the current velocities: v_c ≤ g/|w|, |w_c| ≤ g/|v|
+    v_c = np.minimum(np.minimum(v_c, lim.v_max), g / np.maximum(np.abs(w), 1e-12))
+    w_lim = g / np.maximum(np.abs(v), 1e-12)
+    w_c = np.minimum(np.maximum(w_c, -w_lim), w_lim)
+    # and the commanded pair itself within the limit
+    v_c = np.minimum(v_c, g / np.maximum(np.abs(w_c), 1e-12))
+    return v_c, w_c
+
+
+def tracking_controls(x: np.ndarray, y: np.ndarray, th: np.ndarray, v: np.ndarray, w: np.ndarray,
+                      gx: np.ndarray, gy: np.ndarray, gains: Gains, lim: Limits
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """(20)–(22) with the centrifugal limit: commands (v_c, w_c) toward goal (gx, gy) from pose
+    (x, y, θ) moving at (v, w). Vectorised over any broadcastable shapes."""
+    gamma, rho = heading_error(x, y, th, gx, gy)
+    return controls_from_error(gamma, rho, v, w, gains, lim)
+
+
+def track(v: np.ndarray, v_c: np.ndarray, dt: float, tau: float, acc: float) -> np.ndarray:
+    """One step of the low-level tracking model: first-order lag τ, acceleration limit ``acc``."""
+    gain = 1.0 if tau <= 0 else min(1.0, dt / tau)
+    dv = (v_c - v) * gain
+    if math.isfinite(acc):
+        dv = np.clip(dv, -acc * dt, acc * dt)
+    return v + dv
+
+
+def arc_step(x: np.ndarray, y: np.ndarray, th: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact integration of (4) over dt for constant (v, w): a circular arc (a line when w = 0)."""
+    th1 = th + w * dt
+    small = np.abs(w) < 1e-9
+    ws = np.where(small, 1.0, w)
+    x_arc = x + v / ws * (np.sin(th1) - np.sin(th))
+    y_arc = y - v / ws * (np.cos(th1) - np.cos(th))
+    mid = th + 0.5 * w * dt
+    x_lin = x + v * dt * np.cos(mid)
+    y_lin = y + v * dt * np.sin(mid)
+    return np.where(small, x_lin, x_arc), np.where(small, y_lin, y_arc), th1
+
+
+@dataclasses.dataclass(frozen=True)
+class Rollout:
+    """Predicted paths of a batch: ``pose[s, i]`` is sample i's pose after s control steps."""
+
+    pose: np.ndarray  # (S+1, N, 3)
+    speed: np.ndarray  # (S+1, N) linear speed
+    reached: np.ndarray  # (N,) bool: came within ``reach`` of its goal within the horizon
+    steps: np.ndarray  # (N,) index of the last meaningful pose (reached or horizon)
+
+    @property
+    def end(self) -> np.ndarray:
+        """(N, 3) pose at ``steps``."""
+        n = self.pose.shape[1]
+        return self.pose[self.steps, np.arange(n)]
+
+    @property
+    def end_speed(self) -> np.ndarray:
+        return self.speed[self.steps, np.arange(self.pose.shape[1])]
+
+    def path(self, i: int) -> np.ndarray:
+        """(k, 3) poses of sample i up to its end."""
+        return self.pose[: self.steps[i] + 1, i]
+
+
+def forward_simulate(pose0: tuple[float, float, float], vel0: tuple[float, float], goals: np.ndarray,
+                     gains: Gains, lim: Limits, horizon: float, dt: float, reach: float) -> Rollout:
+    """Forward-simulate (4) under the closed-loop law (20)–(22) toward each goal (N, 2) at once.
+
+    Controls are recomputed every ``dt`` (zero-order hold), the velocities follow them through the
+    tracking model of ``lim``, the pose moves along exact arcs. A sample stops (its pose is frozen)
+    once within ``reach`` of its goal; ``reached`` tells which did within ``horizon``.
+
+    Positions and headings are complex numbers (z = x + iy, u = e^{iθ}) so that one numpy call moves
+    the whole batch: over one step z += v·dt·u·e^{iwdt/2}·sinc(wdt/2), u *= e^{iwdt}, the exact arc."""
+    goals = np.asarray(goals, dtype=float).reshape(-1, 2)
+    n = len(goals)
+    steps_max = max(1, int(math.ceil(horizon / dt - 1e-9)))
+    zs = np.empty((steps_max + 1, n), dtype=complex)
+    ths = np.empty((steps_max + 1, n))
+    speed = np.empty((steps_max + 1, n))
+    g = goals[:, 0] + 1j * goals[:, 1]
+    z = np.full(n, complex(pose0[0], pose0[1]))
+    th = np.full(n, float(pose0[2]))
+    u = np.exp(1j * th)
+    v = np.full(n, float(vel0[0]))
+    w = np.full(n, float(vel0[1]))
+    zs[0], ths[0], speed[0] = z, th, v
+    reach2 = reach * reach
+    d = g - z
+    reached = (d.real ** 2 + d.imag ** 2) <= reach2
+    steps = np.zeros(n, dtype=int)
+    gain_v = 1.0 if lim.tau <= 0 else min(1.0, dt / lim.tau)
+    acc_v = lim.a_max * dt
+    acc_w = lim.alpha_max * dt
+    half = 0.5 * dt
+    last = 0
+    for s in range(1, steps_max + 1):
+        if reached.all():
+            break
+        act = ~reached
+        gamma = np.angle(d * u.conj())  # (20)
+        v_c, w_c = controls_from_error(gamma, np.abs(d), v, w, gains, lim)
+        dv = np.minimum(np.maximum((v_c - v) * gain_v, -acc_v), acc_v) * act
+        dw = np.minimum(np.maximum((w_c - w) * gain_v, -acc_w), acc_w) * act
+        v = v + dv
+        w = w + dw
+        va = v * act
+        hw = w * (half * act)
+        rot = np.exp(1j * hw)
+        h2 = hw * hw  # sin(x)/x by its series: |x| ≤ w·dt/2 is small (error < x⁸/9! ≈ 1e-7 at x = 0.5)
+        sinc = 1.0 - h2 * (1.0 / 6.0 - h2 * (1.0 / 120.0 - h2 / 5040.0))
+        z = z + (va * dt) * sinc * u * rot
+        u = u * rot * rot
+        th = th + 2.0 * hw
+        zs[s], ths[s], speed[s] = z, th, v
+        steps[act] = s
+        d = g - z
+        reached = reached | ((d.real ** 2 + d.imag ** 2) <= reach2)
+        last = s
+    zs = zs[: last + 1]
+    pose = np.stack([zs.real, zs.imag, ths[: last + 1]], axis=-1)
+    return Rollout(pose, speed[: last + 1], reached, steps)
+
+
+def stopping_distance(v: np.ndarray | float, lim: Limits) -> np.ndarray:
+    """Distance to stop from speed v with the tracking model: lag τ plus braking at a_max."""
+    v = np.abs(np.asarray(v, dtype=float))
+    brake = 0.0 if not math.isfinite(lim.a_max) else v * v / (2 * lim.a_max)
+    return v * lim.tau + brake

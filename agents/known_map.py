@@ -1,0 +1,208 @@
+"""The robot's own known map: prior and detected obstacles, grounded targets and the workspace
+boundary, in a pymunk space of its own, inflated by the robot's radius (plus a margin).
+
+Never the world's truth: only what the scenario's public view, the coordinator's map and the robot's
+own detections say. Collision checks are exact pymunk segment queries (the robot's radius as the
+query radius, the margin as the shapes' radius: together the Minkowski sum of each polygon with a disc
+of radius r + margin). A precomputed clearance grid answers most queries at once: a segment whose
+midpoint lies far enough from every obstacle (the grid value at the nearest cell centre, less the
+cell's half diagonal and half the segment) is free without asking pymunk; only the rest go to the
+exact query.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+import pymunk
+
+from runtime import geometry as geo
+
+GROUND_CLEARANCE = 0.5  # m, as runtime.scenario.GROUND_CLEARANCE: a lower band below it collides
+_CAT = 0x1
+_FILTER = pymunk.ShapeFilter(categories=_CAT, mask=_CAT)
+
+
+class KnownMap:
+    """Obstacles known to one robot. ``version`` grows with every change."""
+
+    def __init__(self, size: tuple[float, float], radius: float, margin: float = 0.1, cell: float = 0.1,
+                 cap: float = 3.0):
+        self.size = (float(size[0]), float(size[1]))
+        self.radius = float(radius)
+        self.margin = float(margin)
+        self.inflation = self.radius + self.margin
+        self.cell = float(cell)
+        self.cap = float(cap)
+        self.version = 0
+        self.polygons: dict[tuple[str, int], np.ndarray] = {}
+        self.space = pymunk.Space()
+        self._shapes: dict[tuple[str, int], pymunk.Shape] = {}
+        w, h = self.size
+        self.nx = int(math.ceil(w / self.cell))
+        self.ny = int(math.ceil(h / self.cell))
+        xs = (np.arange(self.nx) + 0.5) * self.cell
+        ys = (np.arange(self.ny) + 0.5) * self.cell
+        self._cx, self._cy = np.meshgrid(xs, ys, indexing="ij")
+        # distance of each cell centre to the nearest obstacle or boundary, capped
+        bound = np.minimum(np.minimum(self._cx, w - self._cx), np.minimum(self._cy, h - self._cy))
+        self.dist = np.minimum(bound, self.cap)
+        body = self.space.static_body
+        corners = [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)]
+        for i in range(4):
+            seg = pymunk.Segment(body, corners[i], corners[(i + 1) % 4], self.margin)
+            seg.filter = _FILTER
+            self.space.add(seg)
+        self._slack = self.cell * math.sqrt(0.5)
+
+    # ------------------------------------------------------------------ contents
+
+    def has(self, kind: str, oid: int) -> bool:
+        return (kind, int(oid)) in self.polygons
+
+    def add_obstacle(self, oid: int, polygon: Sequence[Sequence[float]]) -> bool:
+        """Add (or ignore a repeat of) obstacle ``oid``. True if the map changed."""
+        return self._add(("obstacle", int(oid)), polygon)
+
+    def add_target(self, tid: int, polygon: Sequence[Sequence[float]], z_range: Sequence[float]) -> bool:
+        """A grounded target (lower band below the platform) is an obstacle; an airborne one is not."""
+        if float(z_range[0]) >= GROUND_CLEARANCE:
+            return False
+        return self._add(("target", int(tid)), polygon)
+
+    def add_many(self, obstacles: Iterable[tuple[int, Sequence[Sequence[float]]]] = (),
+                 targets: Iterable[tuple[int, Sequence[Sequence[float]], Sequence[float]]] = ()) -> bool:
+        changed = False
+        for oid, poly in obstacles:
+            changed |= self.add_obstacle(oid, poly)
+        for tid, poly, z in targets:
+            changed |= self.add_target(tid, poly, z)
+        return changed
+
+    def _add(self, key: tuple[str, int], polygon: Sequence[Sequence[float]]) -> bool:
+        if key in self.polygons:
+            return False
+        p = geo.as_poly(polygon)
+        self.polygons[key] = p
+        shape = pymunk.Poly(self.space.static_body, [tuple(map(float, q)) for q in p], radius=self.margin)
+        shape.filter = _FILTER
+        self.space.add(shape)
+        self._shapes[key] = shape
+        self._update_grid(p)
+        self.version += 1
+        return True
+
+    def _update_grid(self, p: np.ndarray) -> None:
+        lo = p.min(axis=0) - self.cap
+        hi = p.max(axis=0) + self.cap
+        i0 = max(0, int(lo[0] / self.cell))
+        i1 = min(self.nx, int(math.ceil(hi[0] / self.cell)) + 1)
+        j0 = max(0, int(lo[1] / self.cell))
+        j1 = min(self.ny, int(math.ceil(hi[1] / self.cell)) + 1)
+        if i0 >= i1 or j0 >= j1:
+            return
+        cx = self._cx[i0:i1, j0:j1]
+        cy = self._cy[i0:i1, j0:j1]
+        pts = np.stack([cx.ravel(), cy.ravel()], axis=1)
+        d = geo.point_polygon_distance(p, pts).reshape(cx.shape)
+        self.dist[i0:i1, j0:j1] = np.minimum(self.dist[i0:i1, j0:j1], d)
+
+    # ------------------------------------------------------------------ queries
+
+    def _grid(self, pts: np.ndarray) -> np.ndarray:
+        i = np.clip((pts[..., 0] / self.cell).astype(int), 0, self.nx - 1)
+        j = np.clip((pts[..., 1] / self.cell).astype(int), 0, self.ny - 1)
+        return self.dist[i, j]
+
+    def clearance_lower(self, pts: np.ndarray) -> np.ndarray:
+        """A lower bound of each point's clearance (distance to the nearest obstacle less r + margin)."""
+        pts = np.asarray(pts, dtype=float)
+        d = self._grid(pts) - self._slack - self.inflation
+        w, h = self.size
+        outside = (pts[..., 0] < 0) | (pts[..., 1] < 0) | (pts[..., 0] > w) | (pts[..., 1] > h)
+        return np.where(outside, -self.inflation, d)
+
+    def clearance(self, pt: Sequence[float]) -> float:
+        """Exact clearance of one point: distance to the nearest obstacle or boundary less r + margin."""
+        x, y = float(pt[0]), float(pt[1])
+        w, h = self.size
+        best = min(x, y, w - x, h - y)
+        for p in self.polygons.values():
+            best = min(best, float(geo.point_polygon_distance(p, np.array([[x, y]]))[0]))
+            if best <= 0:
+                break
+        return best - self.inflation
+
+    def obstacle_distance(self, pt: Sequence[float]) -> float:
+        """Distance from a point to the nearest known obstacle polygon (no inflation, no boundary)."""
+        q = np.array([[float(pt[0]), float(pt[1])]])
+        return min((float(geo.point_polygon_distance(p, q)[0]) for p in self.polygons.values()), default=math.inf)
+
+    def segment_free(self, a: Sequence[float], b: Sequence[float]) -> bool:
+        """Exact: the disc of radius r swept from a to b touches no inflated obstacle."""
+        hit = self.space.segment_query_first((float(a[0]), float(a[1])), (float(b[0]), float(b[1])),
+                                             self.radius, _FILTER)
+        return hit is None
+
+    def segments_free(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(M,) for segments a[i]→b[i]: grid screening, then exact queries for the doubtful ones."""
+        a = np.asarray(a, dtype=float).reshape(-1, 2)
+        b = np.asarray(b, dtype=float).reshape(-1, 2)
+        mid = 0.5 * (a + b)
+        half = 0.5 * np.hypot(*(b - a).T)
+        ok = self.clearance_lower(mid) - half > 0.0
+        for i in np.flatnonzero(~ok):
+            ok[i] = self.segment_free(a[i], b[i])
+        return ok
+
+    def polyline_free(self, pts: np.ndarray) -> bool:
+        """The disc swept along the polyline pts (k, 2) touches no inflated obstacle."""
+        pts = np.asarray(pts, dtype=float)
+        if len(pts) < 2:
+            return bool(self.clearance(pts[0]) >= 0) if len(pts) else True
+        return bool(self.segments_free(pts[:-1], pts[1:]).all())
+
+    def paths_free(self, xy: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """For a batch of paths xy (S+1, N, 2), valid up to index steps[i]: is each collision free?
+
+        Segments are screened all at once on the grid; doubtful ones go to pymunk. A path that starts
+        inside the inflation zone (the robot was pushed closer than r + margin) is allowed to leave it:
+        its first segments count as free while the clearance does not decrease and the disc does not
+        touch the obstacle itself."""
+        xy = np.asarray(xy, dtype=float)
+        s1, n = xy.shape[0], xy.shape[1]
+        if s1 < 2:
+            return np.array([self.clearance(xy[0, i]) >= 0 for i in range(n)], dtype=bool)
+        a = xy[:-1]
+        b = xy[1:]
+        valid = np.arange(s1 - 1)[:, None] < steps[None, :]
+        mid = 0.5 * (a + b)
+        half = 0.5 * np.linalg.norm(b - a, axis=-1)
+        ok = (self.clearance_lower(mid) - half > 0.0) | ~valid
+        free = ok.all(axis=0)
+        start_c = self.clearance(xy[0, 0])
+        for i in np.flatnonzero(~free):
+            bad = np.flatnonzero(~ok[:, i])
+            good = True
+            c_prev = start_c
+            escaping = start_c < 0
+            for s in range(int(bad[0]) if not escaping else 0, int(steps[i])):
+                if escaping:
+                    c = self.clearance(xy[s + 1, i])
+                    if c >= 0:
+                        escaping = False
+                        continue
+                    if c < c_prev - 1e-9 or c <= -self.margin:
+                        good = False
+                        break
+                    c_prev = c
+                    continue
+                if ok[s, i]:
+                    continue
+                if not self.segment_free(xy[s, i], xy[s + 1, i]):
+                    good = False
+                    break
+            free[i] = good
+        return free
