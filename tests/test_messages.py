@@ -1,0 +1,257 @@
+"""The wire codec: round trips of every message in ALL_MESSAGES, and every kind of bad payload refused
+with a MessageError that names the key and the field path."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from typing import Any, Literal
+
+import msgpack
+import numpy as np
+import pytest
+
+from runtime import messages as m
+from runtime.messages import ALL_MESSAGES, F32, MessageError
+
+KEY = "hs/r1/robot/0/cmd"
+
+
+# ------------------------------------------------------------------ a generator of valid instances
+
+
+def _value(tp: Any, rng: np.random.Generator, depth: int = 0) -> Any:
+    """A random valid value of field type ``tp`` (lists of 3 so that polygons are polygons)."""
+    if tp is float:
+        return float(rng.uniform(-100, 100))
+    if tp is int:
+        return int(rng.integers(0, 1000))
+    if tp is str:
+        return "s" + str(int(rng.integers(0, 99)))
+    if tp is bool:
+        return bool(rng.integers(0, 2))
+    if tp is F32:
+        return rng.uniform(0, 10, size=7).astype("<f4")
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        return _instance(tp, rng, depth + 1)
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is Literal:
+        return args[int(rng.integers(0, len(args)))]
+    if origin in (typing.Union, types.UnionType):
+        inner = [a for a in args if a is not type(None)][0]
+        return None if rng.random() < 0.3 else _value(inner, rng, depth)
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_value(args[0], rng, depth) for _ in range(3))
+        return tuple(_value(a, rng, depth) for a in args)
+    if origin is list:
+        return [_value(args[0], rng, depth) for _ in range(3)]
+    if origin is dict:
+        return {_value(args[0], rng, depth): _value(args[1], rng, depth) for _ in range(3)}
+    raise TypeError(f"no generator for {tp!r}")
+
+
+def _instance(cls: type, rng: np.random.Generator, depth: int = 0) -> Any:
+    hints = typing.get_type_hints(cls)
+    vals = {f.name: _value(hints[f.name], rng, depth) for f in dataclasses.fields(cls)}
+    if "z_range" in vals:  # [low, high]
+        vals["z_range"] = tuple(sorted(vals["z_range"]))
+    if cls is m.Measurement:
+        vals["id"] = (vals["robot"], vals["id"][1])
+    if "scan_angles" in vals:
+        vals["scan_ranges"] = rng.uniform(0, 10, size=len(vals["scan_angles"])).astype("<f4")
+    obj = cls(**vals)
+    check = getattr(obj, "check", None)
+    assert check is None or check() is None, f"generator made an invalid {cls.__name__}: {check()}"
+    return obj
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Structural equality that treats lists and tuples alike and compares float32 arrays by value."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.array_equal(np.asarray(a, dtype="<f4"), np.asarray(b, dtype="<f4"))
+    if dataclasses.is_dataclass(a) and not isinstance(a, type):
+        return type(a) is type(b) and all(_same(getattr(a, f.name), getattr(b, f.name))
+                                          for f in dataclasses.fields(a))
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    return type(a) is type(b) and a == b
+
+
+@pytest.mark.parametrize("cls", ALL_MESSAGES, ids=lambda c: c.__name__)
+def test_round_trip_every_message(cls: type[m.Message]) -> None:
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        msg = _instance(cls, rng)
+        payload = msg.encode()
+        back = cls.decode(payload, KEY)
+        assert _same(msg, back), (msg, back)
+        assert back.encode() == payload  # decoding then encoding is the identity on the wire
+        raw = msgpack.unpackb(payload, strict_map_key=False)
+        assert raw[m.VERSION_KEY] == cls.VERSION
+        assert set(raw) == {f.name for f in dataclasses.fields(cls)} | {m.VERSION_KEY}
+
+
+def test_f32_travels_as_little_endian_bin() -> None:
+    obs = _instance(m.Observation, np.random.default_rng(2))
+    raw = msgpack.unpackb(obs.encode(), strict_map_key=False)
+    assert isinstance(raw["scan_ranges"], bytes)
+    assert raw["scan_ranges"] == np.asarray(obs.scan_ranges, dtype="<f4").tobytes()
+
+
+def test_decoded_messages_are_immutable() -> None:
+    cmd = m.Command.decode(m.Command(1, 0, 2, 0.5, 0.1).encode(), KEY)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cmd.v = 3.0  # type: ignore[misc]
+
+
+# ------------------------------------------------------------------ rejections
+
+
+def _cmd_map(**changes: Any) -> dict[str, Any]:
+    d: dict[str, Any] = {"k": 3, "robot": 0, "incarnation": 1, "v": 0.5, "w": -0.1, "_v": 1}
+    d.update(changes)
+    return {k: v for k, v in d.items() if v is not _DEL}
+
+
+_DEL = object()
+
+
+def _refused(payload: bytes, cls: type[m.Message] = m.Command) -> MessageError:
+    with pytest.raises(MessageError) as ei:
+        cls.decode(payload, KEY)
+    err = ei.value
+    assert err.key == KEY and str(err).startswith(KEY + ": ")
+    return err
+
+
+def test_random_bytes_refused() -> None:
+    rng = np.random.default_rng(5)
+    for n in (0, 1, 7, 64, 500):
+        for _ in range(20):
+            _refused(rng.bytes(n))
+
+
+def test_truncated_msgpack_refused() -> None:
+    payload = m.Command(1, 0, 2, 0.5, 0.1).encode()
+    for cut in range(len(payload)):
+        _refused(payload[:cut])
+    err = _refused(payload + b"\x00")  # trailing bytes
+    assert "not msgpack" in err.reason
+
+
+def test_not_a_map_refused() -> None:
+    assert "expected a map" in _refused(msgpack.packb([1, 2, 3])).reason
+
+
+@pytest.mark.parametrize(("field", "value", "path"), [
+    ("v", "fast", ".v"), ("k", 1.5, ".k"), ("k", True, ".k"), ("robot", None, ".robot"),
+    ("w", [1.0], ".w"), ("incarnation", 2**63, ".incarnation"),
+])
+def test_wrong_types_refused_with_field_path(field: str, value: Any, path: str) -> None:
+    err = _refused(msgpack.packb(_cmd_map(**{field: value})))
+    assert err.path == path, err
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_floats_refused(bad: float) -> None:
+    err = _refused(msgpack.packb(_cmd_map(v=bad)))
+    assert err.path == ".v" and "finite" in err.reason
+
+
+def test_non_finite_in_nested_and_f32_fields_refused() -> None:
+    obs = _instance(m.Observation, np.random.default_rng(3))
+    raw = msgpack.unpackb(obs.encode(), strict_map_key=False)
+    ranges = np.frombuffer(raw["scan_ranges"], dtype="<f4").copy()
+    ranges[2] = np.nan
+    err = _refused(msgpack.packb({**raw, "scan_ranges": ranges.tobytes()}), m.Observation)
+    assert err.path == ".scan_ranges"
+    raw2 = msgpack.unpackb(obs.encode(), strict_map_key=False)
+    raw2["neighbors"][1]["pose"][2] = math.inf
+    err = _refused(msgpack.packb(raw2), m.Observation)
+    assert err.path == ".neighbors[1].pose[2]"
+
+
+def test_oversized_arrays_refused() -> None:
+    obs = _instance(m.Observation, np.random.default_rng(4))
+    raw = msgpack.unpackb(obs.encode(), strict_map_key=False)
+    huge = np.zeros(m.MAX_LIST + 1, dtype="<f4").tobytes()
+    err = _refused(msgpack.packb({**raw, "scan_angles": huge, "scan_ranges": huge}), m.Observation)
+    assert err.path == ".scan_angles" and "longer" in err.reason
+    raw["neighbors"] = [{"id": 1, "pose": [0.0, 0.0, 0.0]}] * (m.MAX_LIST + 1)
+    err = _refused(msgpack.packb(raw), m.Observation)
+    assert err.path == ".neighbors"
+    poly = [[0.0, 0.0]] * 65  # polygons hold at most 64 vertices
+    raw = msgpack.unpackb(obs.encode(), strict_map_key=False)
+    raw["seen_obstacles"][0]["polygon"] = poly
+    err = _refused(msgpack.packb(raw), m.Observation)
+    assert err.path == ".seen_obstacles[0].polygon"
+    # a payload bigger than the message's size limit is refused before parsing
+    err = _refused(b"\x00" * (m.Command.MAX_SIZE + 1))
+    assert "exceeds" in err.reason
+
+
+def test_f32_length_mismatch_and_odd_bytes_refused() -> None:
+    obs = _instance(m.Observation, np.random.default_rng(6))
+    raw = msgpack.unpackb(obs.encode(), strict_map_key=False)
+    err = _refused(msgpack.packb({**raw, "scan_ranges": raw["scan_ranges"][:-4]}), m.Observation)
+    assert "differ in length" in err.reason
+    err = _refused(msgpack.packb({**raw, "scan_ranges": raw["scan_ranges"][:-1]}), m.Observation)
+    assert err.path == ".scan_ranges" and "multiple of 4" in err.reason
+
+
+def test_missing_and_unknown_fields_refused() -> None:
+    err = _refused(msgpack.packb(_cmd_map(w=_DEL)))
+    assert err.path == ".w" and "missing" in err.reason
+    err = _refused(msgpack.packb(_cmd_map(colour="red")))
+    assert "unknown field" in err.reason and "colour" in err.reason
+    rep = _instance(m.Report, np.random.default_rng(7))
+    raw = msgpack.unpackb(rep.encode(), strict_map_key=False)
+    del raw["measurements"][0]["sensor"]
+    err = _refused(msgpack.packb(raw), m.Report)
+    assert err.path == ".measurements[0].sensor"
+
+
+@pytest.mark.parametrize("version", [_DEL, 0, 2, "1", True, None])
+def test_wrong_version_refused(version: Any) -> None:
+    err = _refused(msgpack.packb(_cmd_map(_v=version)))
+    assert err.path == "._v" and "version" in err.reason
+
+
+def test_enum_and_check_constraints_refused() -> None:
+    rep = _instance(m.Report, np.random.default_rng(8))
+    raw = msgpack.unpackb(rep.encode(), strict_map_key=False)
+    err = _refused(msgpack.packb({**raw, "mode": "dance"}), m.Report)
+    assert err.path == ".mode"
+    raw = msgpack.unpackb(rep.encode(), strict_map_key=False)
+    raw["measurements"][0]["sensor"] = "sonar"
+    assert _refused(msgpack.packb(raw), m.Report).path == ".measurements[0].sensor"
+    raw = msgpack.unpackb(rep.encode(), strict_map_key=False)
+    raw["measurements"][0]["id"][0] = raw["measurements"][0]["robot"] + 1  # id must be (robot, seq)
+    assert _refused(msgpack.packb(raw), m.Report).path == ".measurements[0]"
+    raw = msgpack.unpackb(rep.encode(), strict_map_key=False)
+    raw["new_targets"][0]["z_range"] = [2.0, 1.0]
+    assert _refused(msgpack.packb(raw), m.Report).path == ".new_targets[0]"
+    raw = msgpack.unpackb(rep.encode(), strict_map_key=False)
+    raw["new_obstacles"][0]["polygon"] = [[0.0, 0.0], [1.0, 1.0]]
+    assert _refused(msgpack.packb(raw), m.Report).path == ".new_obstacles[0]"
+
+
+def test_deep_nesting_refused_without_crash() -> None:
+    # {"v": [[[[...1...]]]]}, 100,000 levels deep, written byte by byte
+    blob = b"\x81\xa1v" + b"\x91" * 100_000 + b"\x01"
+    _refused(blob)
+
+
+def test_map_keys_must_have_the_declared_type() -> None:
+    plan = _instance(m.Plan, np.random.default_rng(9))
+    raw = msgpack.unpackb(plan.encode(), strict_map_key=False)
+    raw["assignments"] = {"zero": [1, 2]}
+    err = _refused(msgpack.packb(raw), m.Plan)
+    assert err.path == ".assignments.<key>"
