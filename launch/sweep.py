@@ -1,0 +1,594 @@
+"""``hysense sweep``: the paper's Table I (and the baselines beyond it) on paired seeds.
+
+Every condition runs on the same seeds, so on the same maps, start poses, true classes and noise
+streams (the seed fixes them all, DESIGN §3). Each (condition, seed) is one ``hysense run`` in its
+own subprocess, ``DIR/runs/{condition}/s{seed}/``; the sweep reads each ``result.json`` and writes
+
+- ``DIR/runs.csv``      one row per run (``launch.stats.CSV_COLUMNS``),
+- ``DIR/summary.json``  per-condition statistics, ratios and p-values against ``random-known``,
+- ``DIR/table.md``      the table beside the paper's,
+- ``DIR/eta.png``       η per seed and condition, means with their 95 % intervals, the paper's η.
+
+A run that exits 1 (mission failed: time limit, a lost process) still has a result and counts as a
+failure with its η; exit 2 (bad input) or a crash without a result is an error row, reported and left
+out of the statistics. A (condition, seed) whose ``result.json`` exists, from the same command line,
+is not run again unless ``--force``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from pathlib import Path
+from typing import Any
+
+from launch import stats
+from launch.stats import CSV_COLUMNS, RunRow, row_from_result
+
+REPO = Path(__file__).resolve().parent.parent
+
+# name → the ``hysense run`` options that make it (launch/cli.py). Every option is explicit, so that a
+# scenario's own defaults cannot leak into a condition.
+CONDITIONS: dict[str, dict[str, str]] = {
+    # the paper's Table I
+    "info-known": {"policy": "info", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
+    "info-unknown": {
+        "policy": "info",
+        "known-targets": "none",
+        "known-obstacles": "all",
+        "assignment": "paper",
+    },
+    "random-known": {
+        "policy": "random",
+        "known-targets": "all",
+        "known-obstacles": "all",
+        "assignment": "paper",
+    },
+    # beyond the paper (EVALUATION.md "Baselines to beat"), and the coordinator's better rule
+    "lawnmower": {
+        "policy": "lawnmower",
+        "known-targets": "all",
+        "known-obstacles": "all",
+        "assignment": "paper",
+    },
+    "greedy-nearest": {
+        "policy": "greedy-nearest",
+        "known-targets": "all",
+        "known-obstacles": "all",
+        "assignment": "paper",
+    },
+    "info-hungarian": {
+        "policy": "info",
+        "known-targets": "all",
+        "known-obstacles": "all",
+        "assignment": "hungarian",
+    },
+}
+CONDITION_SETS: dict[str, tuple[str, ...]] = {
+    "table1": ("info-known", "info-unknown", "random-known"),
+    "all": tuple(CONDITIONS),
+}
+HARD_TIMEOUT = 3600.0  # s of wall time per run when --run-timeout is not given (hysense run has its own)
+KILL_GRACE = 30.0  # s between SIGTERM and SIGKILL of a run that overstays
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    condition: str
+    seed: int
+    run_dir: Path
+    args: tuple[str, ...]  # the ``hysense run`` arguments (after ``run``)
+    timeout: float  # s of wall time before the sweep stops the run
+
+
+def resolve_conditions(spec: str) -> list[str]:
+    """``table1``, ``all`` or a comma-separated list of condition names."""
+    if spec in CONDITION_SETS:
+        return list(CONDITION_SETS[spec])
+    names = [s.strip() for s in spec.split(",") if s.strip()]
+    bad = [n for n in names if n not in CONDITIONS]
+    if bad or not names:
+        raise ValueError(
+            f"unknown condition {bad[0] if bad else spec!r}; expected table1, all or a comma-separated "
+            f"list of {', '.join(CONDITIONS)}"
+        )
+    return list(dict.fromkeys(names))
+
+
+def condition_args(name: str) -> list[str]:
+    return [x for k, v in CONDITIONS[name].items() for x in (f"--{k}", v)]
+
+
+def build_jobs(
+    scenario: str,
+    seeds: Sequence[int],
+    conditions: Sequence[str],
+    out: Path,
+    robots: int | None = None,
+    overrides: Sequence[str] = (),
+    run_timeout: float | None = None,
+    record: bool = True,
+) -> list[Job]:
+    """Seed-major order, so that a sweep cut short still has paired seeds."""
+    jobs = []
+    for seed in seeds:
+        for c in conditions:
+            run_dir = out / "runs" / c / f"s{seed}"
+            args = [scenario, "--seed", str(seed), "--quiet", "--out", str(run_dir), *condition_args(c)]
+            if robots is not None:
+                args += ["--robots", str(robots)]
+            for o in overrides:
+                args += ["--set", o]
+            if run_timeout is not None:
+                args += ["--timeout", str(run_timeout)]
+            if not record:
+                args += ["--no-record"]
+            timeout = run_timeout + 120.0 if run_timeout is not None else HARD_TIMEOUT
+            jobs.append(Job(c, seed, run_dir, tuple(args), timeout))
+    return jobs
+
+
+# ------------------------------------------------------------------------------ one run
+
+
+_LIVE: set[subprocess.Popen] = set()
+_LIVE_LOCK = threading.Lock()
+
+
+def launch_run(job: Job, argv: Sequence[str] | None = None) -> int:
+    """Run ``python -m launch run …`` (or ``argv``) for one job, its output in ``run_dir/sweep.log``;
+    its exit status.
+
+    A run that overstays ``job.timeout`` gets SIGTERM (the launcher then shuts its processes down),
+    then SIGKILL after a grace period; the status is then −SIGTERM (or the signal that ended it).
+    """
+    job.run_dir.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, CI=os.environ.get("CI", "true"))
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])
+    with open(job.run_dir / "sweep.log", "w") as log:
+        proc = subprocess.Popen(
+            list(argv) if argv is not None else [sys.executable, "-m", "launch", "run", *job.args],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+        )
+        with _LIVE_LOCK:
+            _LIVE.add(proc)
+        try:
+            return proc.wait(timeout=job.timeout)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=KILL_GRACE)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            return proc.returncode if proc.returncode < 0 else -int(signal.SIGTERM)
+        finally:
+            if proc.poll() is None:  # an exception while waiting: never leave a run behind
+                proc.kill()
+                proc.wait()
+            with _LIVE_LOCK:
+                _LIVE.discard(proc)
+
+
+def interrupt_live_runs() -> None:
+    """SIGINT to every run still going: each launcher then shuts its processes down and exits."""
+    with _LIVE_LOCK:
+        procs = list(_LIVE)
+    for p in procs:
+        if p.poll() is None:
+            try:
+                p.send_signal(signal.SIGINT)
+            except OSError:
+                pass
+
+
+def _last_line(path: Path) -> str:
+    try:
+        lines = [ln.strip() for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return ""
+    return lines[-1][:300] if lines else ""
+
+
+def _read_result(run_dir: Path) -> dict[str, Any] | None:
+    try:
+        r = json.loads((run_dir / "result.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return r if isinstance(r, dict) else None
+
+
+def _interrupted(result: dict[str, Any]) -> bool:
+    return str(result.get("reason", "")).startswith("interrupted")
+
+
+def row_for(job: Job, code: int) -> RunRow:
+    """Classify a finished run: exit 0/1 with a result is a scored row (a failure still counts);
+    anything else is an error row, with the last line of its output as the reason."""
+    result = _read_result(job.run_dir) if code in (0, 1) else None
+    if result is not None and not _interrupted(result):
+        return row_from_result(job.condition, job.seed, result, code, str(job.run_dir))
+    if result is not None:
+        why = str(result.get("reason"))
+    else:
+        last = _last_line(job.run_dir / "sweep.log")
+        if code in (0, 1):
+            why = f"exit {code} without a result.json: {last}"
+        elif code < 0:
+            why = f"ended by signal {-code} (after the {job.timeout:.0f} s limit?): {last}"
+        else:
+            why = f"exit {code}: {last}"
+    return RunRow(
+        condition=job.condition,
+        seed=job.seed,
+        status="error",
+        exit_code=code,
+        reason=why,
+        run_dir=str(job.run_dir),
+    )
+
+
+def cached_row(job: Job) -> RunRow | None:
+    """The row of an earlier run of exactly this job (same arguments), if it finished with a result."""
+    result = _read_result(job.run_dir)
+    if result is None or _interrupted(result):
+        return None
+    try:
+        meta = json.loads((job.run_dir / "sweep.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(meta, dict) or list(meta.get("args", [])) != list(job.args):
+        return None
+    if meta.get("exit_code") not in (0, 1):
+        return None
+    return row_from_result(job.condition, job.seed, result, int(meta["exit_code"]), str(job.run_dir))
+
+
+def execute(job: Job, runner: Callable[[Job], int]) -> RunRow:
+    """Run one job from a clean directory and remember its arguments for resuming."""
+    if job.run_dir.exists():
+        shutil.rmtree(job.run_dir)  # stale recordings of an earlier run would be merged into this one
+    job.run_dir.mkdir(parents=True)
+    code = runner(job)
+    row = row_for(job, code)
+    (job.run_dir / "sweep.json").write_text(json.dumps({"args": list(job.args), "exit_code": code}))
+    return row
+
+
+# ------------------------------------------------------------------------------ the sweep
+
+
+def run_sweep(
+    jobs: Sequence[Job],
+    runner: Callable[[Job], int] | None = None,
+    parallel: int = 1,
+    force: bool = False,
+    progress: bool = True,
+    on_row: Callable[[RunRow], None] | None = None,
+) -> tuple[list[RunRow], dict[str, Any]]:
+    """Run every job not already done (one at a time unless ``parallel`` > 1). Returns the rows (in
+    job order) and counts. A KeyboardInterrupt stops launching, lets running jobs end (they get the
+    signal too and score what they have), and returns what is done with ``interrupted`` set."""
+    from tqdm import tqdm
+
+    run = runner or launch_run
+    rows: dict[int, RunRow] = {}
+    todo: list[int] = []
+    for i, j in enumerate(jobs):
+        r = None if force else cached_row(j)
+        if r is None:
+            todo.append(i)
+        else:
+            rows[i] = r
+    info: dict[str, Any] = {"cached": len(rows), "executed": 0, "interrupted": False}
+    bar = tqdm(
+        total=len(jobs),
+        initial=len(rows),
+        unit="run",
+        disable=not progress,
+        dynamic_ncols=True,
+        desc="sweep",
+        file=sys.stderr,
+    )
+    lock = threading.Lock()
+    stop = threading.Event()
+
+    def finish(i: int, r: RunRow) -> None:
+        with lock:
+            rows[i] = r
+            info["executed"] += 1
+            bad = sum(1 for x in rows.values() if not x.success)
+            eta = "–" if not math.isfinite(r.eta) else f"{r.eta:.4f}"
+            bar.set_postfix_str(f"{r.condition} s{r.seed}: {r.status} η={eta} | not ok so far: {bad}")
+            bar.update(1)
+            if on_row is not None:
+                on_row(r)
+
+    try:
+        with ThreadPoolExecutor(max_workers=max(1, parallel)) as pool:
+            pending: dict[Future, int] = {}
+            queue = list(todo)
+            try:
+                while queue or pending:
+                    while queue and len(pending) < max(1, parallel) and not stop.is_set():
+                        i = queue.pop(0)
+                        pending[pool.submit(execute, jobs[i], run)] = i
+                    if not pending:
+                        break
+                    done, _ = wait(list(pending), timeout=1.0, return_when=FIRST_COMPLETED)
+                    for f in done:
+                        finish(pending.pop(f), f.result())
+            except KeyboardInterrupt:
+                info["interrupted"] = True
+                stop.set()
+                interrupt_live_runs()
+                for f, i in list(pending.items()):
+                    try:
+                        finish(i, f.result())
+                    except KeyboardInterrupt:
+                        pass
+    finally:
+        bar.close()
+    return [rows[i] for i in sorted(rows)], info
+
+
+def write_outputs(
+    out: Path, rows: Sequence[RunRow], conditions: Sequence[str], meta: dict[str, Any]
+) -> dict[str, Any]:
+    """runs.csv, summary.json, table.md, eta.png; returns the summary."""
+    out.mkdir(parents=True, exist_ok=True)
+    order = {c: k for k, c in enumerate(conditions)}
+    rows = sorted(rows, key=lambda r: (order.get(r.condition, len(order)), r.seed))
+    with open(out / "runs.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(CSV_COLUMNS))
+        w.writeheader()
+        for r in rows:
+            w.writerow(
+                {
+                    k: ("" if isinstance(v, float) and not math.isfinite(v) else v)
+                    for k, v in r.to_csv().items()
+                }
+            )
+    summary = stats.json_safe(stats.summarize(rows, conditions=list(conditions)))
+    summary["paper"] = dict(stats.PAPER_TABLE1)
+    summary["meta"] = stats.json_safe(meta)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
+    (out / "table.md").write_text(render_report_table(summary, meta))
+    plot_eta(rows, summary, out / "eta.png", title=meta.get("title"))
+    return summary
+
+
+def render_report_table(summary: dict[str, Any], meta: dict[str, Any]) -> str:
+    seeds = meta.get("seeds") or []
+    head = [
+        f"# Sweep: {meta.get('scenario', '?')}, seeds {seeds[0]}–{seeds[-1]} ({len(seeds)} per condition)"
+        if seeds
+        else "# Sweep",
+        "",
+        f"Command: `{meta.get('command', '')}`",
+        "",
+        "η = (W1 − W0) / D (30), D the group's total distance; ratio and p (paired two-sided Wilcoxon "
+        f"signed-rank) against `{summary.get('baseline')}` on the same seeds; paper: Table I of Lu, Zhang, "
+        "Ferrari; success = goal reached; collisions and wrong (classified with a wrong class) are totals.",
+        "",
+    ]
+    errors = summary.get("errors") or []
+    tail = []
+    if errors:
+        tail = ["", f"Error rows (no result, left out of the statistics): {len(errors)}", ""]
+        tail += [f"- {e['condition']} seed {e['seed']}: exit {e['exit_code']}: {e['reason']}" for e in errors]
+    return "\n".join(head) + "\n" + stats.render_table(summary) + ("\n".join(tail) + "\n" if tail else "")
+
+
+def plot_eta(rows: Sequence[RunRow], summary: dict[str, Any], path: Path, title: str | None = None) -> None:
+    """η of every run (filled: goal reached, hollow: failed), one grey line per seed across the
+    conditions, the mean with its 95 % bootstrap interval, and the paper's η."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    names = list(summary["conditions"])
+    xs = {c: k for k, c in enumerate(names)}
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.5 * len(names) + 1.5), 4.0), dpi=110)
+    by_seed: dict[int, dict[str, float]] = {}
+    for r in rows:
+        if r.scored and r.condition in xs and math.isfinite(r.eta):
+            by_seed.setdefault(r.seed, {})[r.condition] = r.eta
+    for vals in by_seed.values():
+        pts = sorted((xs[c], v) for c, v in vals.items())
+        if len(pts) > 1:
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], color="0.85", lw=0.8, zorder=1)
+    rng = np.random.default_rng(0)
+    for r in rows:
+        if not (r.scored and r.condition in xs and math.isfinite(r.eta)):
+            continue
+        x = xs[r.condition] + rng.uniform(-0.08, 0.08)
+        ax.scatter([x], [r.eta], s=22, zorder=3, facecolors="C0" if r.success else "none", edgecolors="C0")
+    for c in names:
+        s = summary["conditions"][c]
+        m, ci = s.get("eta_mean"), s.get("eta_ci") or [None, None]
+        if m is not None and ci[0] is not None:
+            ax.errorbar(
+                [xs[c] + 0.22],
+                [m],
+                yerr=[[m - ci[0]], [ci[1] - m]],
+                fmt="s",
+                color="k",
+                ms=5,
+                capsize=4,
+                zorder=4,
+                label="mean, 95% CI" if c == names[0] else None,
+            )
+        pe = summary.get("paper", {}).get(c)
+        if pe is not None:
+            ax.scatter(
+                [xs[c] + 0.22],
+                [pe],
+                marker="D",
+                color="C3",
+                s=30,
+                zorder=5,
+                label="paper (Table I)"
+                if not any(t.get_label() == "paper (Table I)" for t in ax.collections)
+                else None,
+            )
+    ax.set_xticks(range(len(names)), names)
+    ax.set_ylabel("η = (W1 − W0) / D  (targets per m)")
+    ax.set_ylim(bottom=0)
+    ax.grid(axis="y", alpha=0.3)
+    ax.scatter([], [], s=22, facecolors="C0", edgecolors="C0", label="run: goal reached")
+    ax.scatter([], [], s=22, facecolors="none", edgecolors="C0", label="run: failed")
+    ax.legend(fontsize=7, loc="best")
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------ the command
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "sweep",
+        help="run conditions × seeds (the paper's Table I) and aggregate",
+        description=__doc__.split("\n\n")[0],
+    )
+    p.add_argument("scenario", help="scenario file (.toml)")
+    p.add_argument("--seeds", type=int, required=True, metavar="N", help="number of seeds per condition")
+    p.add_argument("--first-seed", type=int, default=0, metavar="S", help="first seed (default 0)")
+    p.add_argument(
+        "--conditions",
+        default="table1",
+        help=f"table1 (the paper's rows), all, or a comma-separated list of {', '.join(CONDITIONS)}",
+    )
+    p.add_argument("--robots", type=int, metavar="R", help="number of robots (default: the scenario's)")
+    p.add_argument("--out", metavar="DIR", help="sweep directory (default runs/sweep-SCENARIO)")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        metavar="J",
+        help="runs at once (default 1: a run uses several processes already)",
+    )
+    p.add_argument("--force", action="store_true", help="run again even where a result exists")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="scenario override passed to every run (repeatable)",
+    )
+    p.add_argument(
+        "--run-timeout", type=float, metavar="SEC", help="wall-clock limit per run (hysense run --timeout)"
+    )
+    p.add_argument(
+        "--no-record", action="store_true", help="runs write no Rerun recordings (faster, smaller)"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_sweep)
+
+
+def cmd_sweep(a: argparse.Namespace) -> int:
+    from launch.cli import UsageError
+    from runtime.scenario import load_scenario
+
+    if a.seeds < 1:
+        raise UsageError(f"--seeds: expected at least 1, got {a.seeds}")
+    if a.jobs < 1:
+        raise UsageError(f"--jobs: expected at least 1, got {a.jobs}")
+    if a.robots is not None and a.robots < 1:
+        raise UsageError(f"--robots: expected a positive number, got {a.robots}")
+    if a.run_timeout is not None and a.run_timeout <= 0:
+        raise UsageError(f"--run-timeout: expected a positive number of seconds, got {a.run_timeout}")
+    try:
+        conditions = resolve_conditions(a.conditions)
+    except ValueError as exc:
+        raise UsageError(f"--conditions: {exc}") from None
+    # refuse a bad scenario, override or condition before anything starts (ScenarioError → exit 2)
+    seeds = list(range(a.first_seed, a.first_seed + a.seeds))
+    scen = None
+    for c in conditions:
+        o = CONDITIONS[c]
+        ov = [
+            *a.set,
+            f'mission.policy="{o["policy"]}"',
+            f'prior.targets="{o["known-targets"]}"',
+            f'prior.obstacles="{o["known-obstacles"]}"',
+            f'coordinator.assignment="{o["assignment"]}"',
+        ]
+        if a.robots is not None:
+            ov.append(f"robots.count={a.robots}")
+        scen = load_scenario(a.scenario, seed=seeds[0], overrides=ov)
+    assert scen is not None
+    out = Path(a.out) if a.out else Path("runs") / f"sweep-{Path(a.scenario).stem}"
+    jobs = build_jobs(
+        a.scenario,
+        seeds,
+        conditions,
+        out,
+        robots=a.robots,
+        overrides=a.set,
+        run_timeout=a.run_timeout,
+        record=not a.no_record,
+    )
+    command = (
+        " ".join(["hysense", "sweep", *sys.argv[2:]])
+        if len(sys.argv) > 2 and sys.argv[1] == "sweep"
+        else f"hysense sweep {a.scenario} --seeds {a.seeds}"
+    )
+    meta: dict[str, Any] = {
+        "scenario": scen.name,
+        "scenario_file": a.scenario,
+        "seeds": seeds,
+        "conditions": conditions,
+        "robots": scen.robots.count,
+        "overrides": list(a.set),
+        "command": command,
+        "jobs": a.jobs,
+        "title": f"{scen.name}: {len(seeds)} seeds × {len(conditions)} conditions, "
+        f"{scen.robots.count} robots",
+    }
+    t0 = time.monotonic()
+    rows, info = run_sweep(jobs, parallel=a.jobs, force=a.force, progress=not a.quiet)
+    meta.update(
+        info,
+        wall_time=round(time.monotonic() - t0, 1),
+        run_wall_time_total=round(sum(r.wall_time for r in rows if math.isfinite(r.wall_time)), 1),
+    )
+    summary = write_outputs(out, rows, conditions, meta)
+    print((out / "table.md").read_text())
+    print(
+        f"runs:    {out / 'runs.csv'} ({info['executed']} run now, {info['cached']} from earlier runs, "
+        f"{meta['wall_time']:.0f} s wall)"
+    )
+    print(f"summary: {out / 'summary.json'}")
+    print(f"plot:    {out / 'eta.png'}")
+    errors = summary.get("errors") or []
+    if errors:
+        print(
+            f"hysense: {len(errors)} run(s) produced no result; see table.md and their sweep.log",
+            file=sys.stderr,
+        )
+    if info["interrupted"]:
+        print("hysense: sweep interrupted; run the same command again to resume", file=sys.stderr)
+        return 1
+    return 1 if errors else 0

@@ -1,0 +1,250 @@
+"""Sweep orchestration against fake runs (a unit test of aggregation and resuming, not a claim that
+the system runs), plus the real subprocess path for a run that is refused or overstays."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from launch import cli, sweep
+from launch.sweep import CONDITION_SETS, CONDITIONS, Job, build_jobs, resolve_conditions
+
+REPO = Path(__file__).resolve().parent.parent
+PAPER = str(REPO / "scenarios" / "paper.toml")
+
+# synthetic η per condition (the true means of the fake runs)
+FAKE_ETA = {"info-known": 0.045, "info-unknown": 0.038, "random-known": 0.020}
+
+
+def fake_result(
+    job: Job, completed: bool = True, eta: float | None = None, reason: str = "goal reached"
+) -> dict:
+    e = FAKE_ETA[job.condition] * (1 + 0.05 * (job.seed % 3)) if eta is None else eta
+    return {
+        "completed": completed,
+        "eta": e,
+        "W1": 6,
+        "W0": 0,
+        "classified": 6,
+        "wrong": 0,
+        "collisions": 0,
+        "distance": 6 / e,
+        "sim_time": 300.0 + job.seed,
+        "wall_time": 12.0,
+        "reason": reason,
+        "seed": job.seed,
+    }
+
+
+class FakeRunner:
+    """Writes result.json as ``hysense run`` would and returns its exit status."""
+
+    def __init__(self, fail: set[tuple[str, int]] = frozenset(), crash: set[tuple[str, int]] = frozenset()):
+        self.calls: list[tuple[str, int]] = []
+        self.fail, self.crash = fail, crash
+
+    def __call__(self, job: Job) -> int:
+        key = (job.condition, job.seed)
+        self.calls.append(key)
+        assert job.run_dir.is_dir() and not (job.run_dir / "result.json").exists()  # a clean run directory
+        if key in self.crash:
+            (job.run_dir / "sweep.log").write_text(
+                "Traceback …\nhysense: scenario.json: world.dt: expected > 0\n"
+            )
+            return 2
+        failed = key in self.fail
+        res = fake_result(
+            job,
+            completed=not failed,
+            eta=0.004 if failed else None,
+            reason="the time limit of 900 s passed with 2/6 targets classified" if failed else "goal",
+        )
+        (job.run_dir / "result.json").write_text(json.dumps(res))
+        return 1 if failed else 0
+
+
+def run_cli(argv: list[str]) -> int:
+    return cli.main(argv)
+
+
+def test_conditions_resolve_and_are_valid_run_options(tmp_path: Path) -> None:
+    assert resolve_conditions("table1") == ["info-known", "info-unknown", "random-known"]
+    assert resolve_conditions("all") == list(CONDITIONS)
+    assert set(CONDITION_SETS["all"]) >= {"lawnmower", "greedy-nearest", "info-hungarian"}
+    assert resolve_conditions("lawnmower, random-known") == ["lawnmower", "random-known"]
+    with pytest.raises(ValueError, match="unknown condition 'nope'"):
+        resolve_conditions("info-known,nope")
+    parser = cli.build_parser()
+    jobs = build_jobs(PAPER, [3, 4], list(CONDITIONS), tmp_path, robots=2, overrides=["world.time_limit=60"])
+    assert [(j.condition, j.seed) for j in jobs[:2]] == [("info-known", 3), ("info-unknown", 3)]  # seed-major
+    assert len({j.run_dir for j in jobs}) == len(jobs)
+    for j in jobs:
+        a = parser.parse_args(["run", *j.args])  # every condition is a set of real `hysense run` options
+        want = CONDITIONS[j.condition]
+        assert (a.policy, a.known_targets, a.known_obstacles, a.assignment) == (
+            want["policy"],
+            want["known-targets"],
+            want["known-obstacles"],
+            want["assignment"],
+        )
+        assert (a.seed, a.robots, a.quiet, a.set, Path(a.out)) == (
+            j.seed,
+            2,
+            True,
+            ["world.time_limit=60"],
+            j.run_dir,
+        )
+        scen = cli.scenario_from_args(a)  # and the scenario accepts them
+        assert scen.mission.policy == want["policy"] and scen.robots.count == 2
+        assert scen.known_target_ids() == ([] if want["known-targets"] == "none" else list(range(12)))
+    # the three paper rows differ only in what Table I varies
+    assert CONDITIONS["info-known"] == dict(CONDITIONS["info-unknown"], **{"known-targets": "all"})
+    assert CONDITIONS["info-known"] == dict(CONDITIONS["random-known"], policy="info")
+
+
+def test_sweep_aggregates_runs_and_writes_every_output(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    runner = FakeRunner(fail={("info-unknown", 2)}, crash={("random-known", 3)})
+    monkeypatch.setattr(sweep, "launch_run", runner)
+    out = tmp_path / "sw"
+    code = run_cli(["sweep", PAPER, "--seeds", "5", "--first-seed", "1", "--out", str(out), "--quiet"])
+    assert code == 1  # an error row is reported in the exit status
+    assert len(runner.calls) == 15
+    with open(out / "runs.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 15
+    assert [r["condition"] for r in rows[:5]] == ["info-known"] * 5  # grouped by condition, seeds in order
+    assert [int(r["seed"]) for r in rows[:5]] == [1, 2, 3, 4, 5]
+    bad = {(r["condition"], int(r["seed"])): r for r in rows if r["status"] != "ok"}
+    assert set(bad) == {("info-unknown", 2), ("random-known", 3)}
+    assert bad[("info-unknown", 2)]["status"] == "failed" and bad[("info-unknown", 2)]["exit_code"] == "1"
+    assert bad[("random-known", 3)]["status"] == "error" and "world.dt" in bad[("random-known", 3)]["reason"]
+
+    s = json.loads((out / "summary.json").read_text())
+    c = s["conditions"]
+    assert set(c) == {"info-known", "info-unknown", "random-known"}
+    for name in c:
+        assert {
+            "eta_mean",
+            "eta_ci",
+            "success",
+            "collisions",
+            "wrong",
+            "distance_mean",
+            "eta_std",
+            "sim_time_mean",
+            "n",
+        } <= set(c[name])
+    assert c["info-known"]["n"] == 5 and c["info-known"]["success"] == 1.0
+    assert c["info-unknown"]["n"] == 5 and c["info-unknown"]["success"] == pytest.approx(
+        0.8
+    )  # η still counts
+    assert c["random-known"]["n"] == 4 and c["random-known"]["errors"] == 1
+    eta = {k: [fake_result(Job(k, sd, Path(), (), 1.0))["eta"] for sd in range(1, 6)] for k in FAKE_ETA}
+    eta["info-unknown"][1] = 0.004
+    mean_rk = sum(eta["random-known"][i] for i in (0, 1, 3, 4)) / 4
+    assert c["info-known"]["eta_mean"] == pytest.approx(sum(eta["info-known"]) / 5)
+    assert s["ratios"]["info-known"] == pytest.approx(sum(eta["info-known"]) / 5 / mean_rk)
+    assert s["ratios"]["random-known"] == pytest.approx(1.0)
+    assert s["p_values"]["random-known"] is None
+    assert s["p_values"]["info-known"] == pytest.approx(2 / 16)  # 4 paired seeds, all positive: exact p
+    assert s["meta"]["seeds"] == [1, 2, 3, 4, 5] and s["meta"]["executed"] == 15
+    assert s["errors"][0]["condition"] == "random-known"
+
+    table = (out / "table.md").read_text()
+    assert "| info-known | 5 |" in table and "| random-known | 4 (+1 error) |" in table
+    assert "0.043" in table and "Error rows" in table and "random-known seed 3: exit 2" in table
+    png = (out / "eta.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+
+
+def test_resume_skips_finished_runs_and_reruns_the_rest(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "sw"
+    argv = [
+        "sweep",
+        PAPER,
+        "--seeds",
+        "2",
+        "--out",
+        str(out),
+        "--quiet",
+        "--conditions",
+        "info-known,random-known",
+    ]
+    first = FakeRunner(crash={("random-known", 1)})
+    monkeypatch.setattr(sweep, "launch_run", first)
+    assert run_cli(argv) == 1
+    assert len(first.calls) == 4
+
+    again = FakeRunner()
+    monkeypatch.setattr(sweep, "launch_run", again)
+    assert run_cli(argv) == 0
+    assert again.calls == [("random-known", 1)]  # only the error row runs again
+    s = json.loads((out / "summary.json").read_text())
+    assert s["meta"]["cached"] == 3 and s["conditions"]["random-known"]["n"] == 2 and not s["errors"]
+
+    # an interrupted run's result is not a measurement: it runs again
+    rd = out / "runs" / "info-known" / "s0"
+    res = json.loads((rd / "result.json").read_text())
+    (rd / "result.json").write_text(json.dumps(dict(res, completed=False, reason="interrupted by SIGINT")))
+    third = FakeRunner()
+    monkeypatch.setattr(sweep, "launch_run", third)
+    assert run_cli(argv) == 0
+    assert third.calls == [("info-known", 0)]
+
+    # other arguments (another robot count) are another experiment: everything runs again
+    fourth = FakeRunner()
+    monkeypatch.setattr(sweep, "launch_run", fourth)
+    assert run_cli([*argv, "--robots", "2"]) == 0
+    assert len(fourth.calls) == 4
+
+    forced = FakeRunner()
+    monkeypatch.setattr(sweep, "launch_run", forced)
+    assert run_cli([*argv, "--robots", "2", "--force"]) == 0
+    assert len(forced.calls) == 4
+
+
+def test_bad_input_is_refused_before_any_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    runner = FakeRunner()
+    monkeypatch.setattr(sweep, "launch_run", runner)
+    out = str(tmp_path / "sw")
+    assert run_cli(["sweep", PAPER, "--seeds", "2", "--out", out, "--conditions", "table2"]) == 2
+    assert "--conditions" in capsys.readouterr().err
+    assert run_cli(["sweep", PAPER, "--seeds", "0", "--out", out]) == 2
+    assert run_cli(["sweep", PAPER, "--seeds", "2", "--out", out, "--set", "world.dt=-1"]) == 2
+    assert "world.dt" in capsys.readouterr().err
+    assert run_cli(["sweep", str(tmp_path / "missing.toml"), "--seeds", "2", "--out", out]) == 2
+    assert runner.calls == [] and not (tmp_path / "sw").exists()
+
+
+def test_a_refused_run_is_an_error_row(tmp_path: Path) -> None:
+    """The real subprocess path: ``hysense run`` refuses the input (exit 2) → an error row with its reason."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\n[world]\ndt = -1.0\n')
+    job = build_jobs(str(bad), [0], ["info-known"], tmp_path)[0]
+    row = sweep.execute(job, sweep.launch_run)
+    assert row.status == "error" and row.exit_code == 2
+    assert "world.dt" in row.reason
+    assert json.loads((job.run_dir / "sweep.json").read_text())["exit_code"] == 2
+    assert sweep.cached_row(job) is None
+
+
+def test_a_run_that_overstays_is_stopped_and_reaped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(sweep, "KILL_GRACE", 2.0)
+    job = Job("info-known", 0, tmp_path / "r", (), timeout=0.5)
+    code = sweep.launch_run(
+        job, argv=[sys.executable, "-c", "import time; print('working', flush=True); time.sleep(120)"]
+    )
+    assert code < 0
+    assert not sweep._LIVE  # nothing left behind
+    row = sweep.row_for(job, code)
+    assert row.status == "error" and "signal" in row.reason and "working" in row.reason
