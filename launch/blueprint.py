@@ -1,48 +1,77 @@
 """The default Rerun layout of a run (DESIGN §9): written as ``DIR/blueprint.rbl`` and merged into
 ``run.rrd`` so that the viewer opens on a ready layout.
 
-Map on the left (world, robots, FOVs, trees, assignments; the truth hidden by default), time series
-on the right (entropy and V per target, η so far, classified count), the event log and each robot's
-mode below.
+Left: the 2-D map (world, robots, FOVs, trees, assignments; ``/truth`` is in the view but hidden by
+default, one click in the viewer shows it), and below it the event log and each robot's mode.
+Right: time series (entropy H and information value V per target, classified count, η so far) and,
+in a second tab, each target's belief as a bar chart. The time panel opens on the ``tick`` timeline.
+
+``Blueprint.save`` writes a blueprint store for the application id "hysense" followed by a
+``BlueprintActivationCommand(make_active, make_default)``; ``rerun rrd merge`` keeps both, so the
+merged ``run.rrd`` carries it as the default blueprint of the application (checked in
+tests/test_blueprint.py).
+
+Entity path filters: only a trailing ``/**`` is a wildcard in rerun 0.41 (``/robots/*/mode`` is not),
+so per-robot paths are listed one by one.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
-from runtime.recording import APP_ID
+from runtime.recording import APP_ID, TICK
 from runtime.scenario import Scenario
 
+MAX_BELIEF_VIEWS = 24  # one bar chart per target; a generated map with more targets gets none
 
-def make_blueprint(scenario: Scenario):  # -> rrb.Blueprint
+
+def map_contents(robots: int) -> list[str]:
+    """Entity path filter of the map view: everything spatial, nothing textual."""
+    rules = ["+ /world/**", "+ /robots/**", "+ /coordinator/assignments/**", "+ /truth/**"]
+    rules += [f"- /robots/{i}/mode/**" for i in range(robots)]
+    return rules
+
+
+def make_blueprint(scenario: Scenario) -> Any:  # -> rrb.Blueprint
     import rerun.blueprint as rrb
 
-    robots = range(scenario.robots.count)
+    n = scenario.robots.count
+    w, h = scenario.world.size
     map_view = rrb.Spatial2DView(
-        name="Map", origin="/",
-        contents=["+ /world/**", "+ /robots/**", "+ /coordinator/assignments/**", "+ /truth/**",
-                  "- /robots/*/mode/**"],
-        overrides={"/truth": rrb.EntityBehavior(visible=False)} if hasattr(rrb, "EntityBehavior") else None,
+        name="Map", origin="/", contents=map_contents(n),
+        overrides={"/truth": rrb.EntityBehavior(visible=False)},  # hides the whole subtree
+        visual_bounds=rrb.VisualBounds2D(x_range=[-1.0, w + 1.0], y_range=[-1.0, h + 1.0]),
     )
+    events = rrb.TextLogView(name="Events", origin="/events")
+    modes = rrb.TextLogView(name="Robot modes", origin="/robots",
+                            contents=[f"+ /robots/{i}/mode/**" for i in range(n)])
+    left = rrb.Vertical(map_view, rrb.Horizontal(events, modes, column_shares=[3, 2]), row_shares=[3, 1])
     series = rrb.Vertical(
         rrb.TimeSeriesView(name="Entropy H(X) per target", origin="/coordinator/entropy"),
         rrb.TimeSeriesView(name="Information value V per target", origin="/coordinator/value"),
-        rrb.TimeSeriesView(name="Classified and η", origin="/metrics"),
+        rrb.TimeSeriesView(name="Classified targets", origin="/metrics",
+                           contents=["+ /metrics/classified/**"]),
+        rrb.TimeSeriesView(name="η so far (classified / distance)", origin="/metrics",
+                           contents=["+ /metrics/eta/**"]),
+        name="Series",
     )
-    bottom = rrb.Horizontal(
-        rrb.TextLogView(name="Events", origin="/events"),
-        *[rrb.TextLogView(name=f"Robot {i} mode", origin=f"/robots/{i}/mode") for i in robots][:8],
-    )
-    return rrb.Blueprint(rrb.Vertical(rrb.Horizontal(map_view, series, column_shares=[3, 2]), bottom,
-                                      row_shares=[4, 1]),
-                         collapse_panels=False)
+    tabs: list[Any] = [series]
+    targets = [t.id for t in scenario.targets]
+    if 0 < len(targets) <= MAX_BELIEF_VIEWS:
+        tabs.append(rrb.Grid(*[rrb.BarChartView(name=f"Belief of target {t}", origin=f"/coordinator/beliefs/{t}")
+                               for t in targets], name="Beliefs"))
+    right = rrb.Tabs(*tabs, active_tab=0)
+    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[3, 2]),
+                         rrb.TimePanel(timeline=TICK), collapse_panels=False)
 
 
 def write_blueprint(out: Path, run_id: str, scenario: Scenario) -> Path | None:
-    """Save the blueprint next to the recordings; None if rerun cannot make one."""
-    path = out / "blueprint.rbl"
+    """Save the blueprint next to the recordings; None if rerun cannot make one (a run never fails
+    for its layout)."""
+    path = Path(out) / "blueprint.rbl"
     try:
         make_blueprint(scenario).save(APP_ID, str(path))
-    except Exception:  # never fail a run for a layout
+    except Exception:
         return None
     return path if path.exists() else None

@@ -9,11 +9,17 @@ supports several sinks at once: ``set_sinks(FileSink, GrpcSink)``).
 Use the stream's methods (``rec.log(...)``, ``rec.send_columns(...)``, ``set_time(rec, k, t)``),
 never the global ``rr.log``. A disabled recording is a :class:`NullRecording`: it accepts the same
 calls and does nothing (test ``if rec:`` to skip building expensive archetypes).
+
+Every stream announces its process on opening (:func:`announce_process`): a static entity
+``processes/{role}/{id}/{incarnation}`` with ``role, id, incarnation, pid, host`` (``rr.AnyValues``),
+so that a merged recording tells which processes logged to it (``hysense inspect``).
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import socket
 from pathlib import Path
 from typing import Any
 
@@ -68,8 +74,26 @@ def open_recording(run_id: str, role: str, node_id: int | str, incarnation: int,
         sinks.append(rr.GrpcSink(connect_viewer))
     rec.set_sinks(*sinks)
     rec.path = path  # type: ignore[attr-defined]  # where the file goes (None: viewer only)
+    announce_process(rec, role, node_id, incarnation, os.getpid())
     log.debug("recording %s to %s%s", run_id, path, f" and {connect_viewer}" if connect_viewer else "")
     return rec
+
+
+def process_entity(role: str, node_id: int | str, incarnation: int) -> str:
+    return f"processes/{role}/{node_id}/{incarnation}"
+
+
+def announce_process(rec: Any, role: str, node_id: int | str, incarnation: int, pid: int) -> None:
+    """Log the static entity ``processes/{role}/{id}/{incarnation}`` (role, id, incarnation, pid,
+    host) so that the merged recording tells who logged to it. Each incarnation gets its own entity:
+    a restarted process does not hide its predecessor. No-op on a NullRecording."""
+    if not rec:
+        return
+    import rerun as rr
+
+    rec.log(process_entity(role, node_id, incarnation),
+            rr.AnyValues(role=str(role), id=str(node_id), incarnation=int(incarnation), pid=int(pid),
+                         host=socket.gethostname()), static=True)
 
 
 def set_time(rec: Any, k: int, t: float) -> None:

@@ -1,0 +1,144 @@
+"""The default blueprint (issue 6, item 1): written by ``launch.blueprint``, merged into ``run.rrd`` by
+``launch.run.merge_recordings``, and read back from the merged file with rerun.chunk.RrdReader."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from launch.blueprint import map_contents, write_blueprint
+from launch.inspect import inspect_rrd
+from launch.run import merge_recordings
+from runtime.recording import close_recording, open_recording, set_time
+from runtime.scenario import load_scenario
+from tests.helpers import REPO, run_id
+
+PAPER = REPO / "scenarios" / "paper.toml"
+
+
+def _rerun_exe() -> str:
+    exe = Path(sys.executable).parent / "rerun"
+    return str(exe) if exe.exists() else "rerun"
+
+
+@pytest.fixture(scope="module")
+def merged(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    import rerun as rr
+
+    out = tmp_path_factory.mktemp("bp")
+    run = run_id("bp")
+    rec = open_recording(run, "world", "0", 1, out)
+    for k in range(3):
+        set_time(rec, k, 0.1 * k)
+        rec.log("world/robots/0", rr.Points2D([[k, 0.0]]))
+        rec.log("truth/targets/0", rr.Points2D([[1.0, 1.0]]))
+    close_recording(rec)
+    bp = write_blueprint(out, run, load_scenario(PAPER, seed=2))
+    assert bp is not None and bp.name == "blueprint.rbl"
+    rrd, why = merge_recordings(out, bp)
+    assert rrd is not None, why
+    return rrd, run
+
+
+def _blueprint_chunks(rrd: Path) -> list:
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(rrd))
+    stores = reader.blueprints()
+    assert [s.application_id for s in stores] == ["hysense"], stores
+    return list(reader.stream(store=stores[0]).to_chunks())
+
+
+def test_merged_file_carries_a_blueprint_store_for_hysense(merged: tuple[Path, str]) -> None:
+    from rerun.chunk import RrdReader
+
+    rrd, run = merged
+    reader = RrdReader(str(rrd))
+    assert [(r.application_id, r.recording_id) for r in reader.recordings()] == [("hysense", run)]
+    assert [b.kind for b in reader.blueprints()] == ["blueprint"]
+    paths = {str(c.entity_path) for c in _blueprint_chunks(rrd)}
+    assert "/viewport" in paths and "/time_panel" in paths
+
+
+def test_blueprint_is_the_default_one(merged: tuple[Path, str]) -> None:
+    """RrdReader lists stores, not the activation command that follows a blueprint; ``rerun rrd
+    print`` shows it: the merged file makes the blueprint active and the application's default."""
+    rrd, _ = merged
+    r = subprocess.run([_rerun_exe(), "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, CI="true"))
+    assert r.returncode == 0, r.stderr[-2000:]
+    cmds = [ln for ln in r.stdout.splitlines() if ln.startswith("BlueprintActivationCommand")]
+    assert len(cmds) == 1, cmds
+    assert '"hysense"' in cmds[0] and "make_default: true" in cmds[0] and "make_active: true" in cmds[0]
+
+
+def test_truth_is_hidden_by_default_in_the_map(merged: tuple[Path, str]) -> None:
+    rrd, _ = merged
+    hidden = []
+    for ch in _blueprint_chunks(rrd):
+        path = str(ch.entity_path)
+        if path.endswith("/ViewContents/overrides/truth/visualizers"):
+            rb = ch.to_record_batch()
+            hidden.append((path.split("/")[2], rb.column(rb.schema.get_field_index("EntityBehavior:visible"))
+                           .to_pylist()))
+    assert len(hidden) == 1 and hidden[0][1] == [[False]], hidden
+    info = inspect_rrd(rrd)
+    views = info["blueprint"]["views"]
+    (map_view,) = [v for v in views if v["name"] == "Map"]
+    assert map_view["class"] == "2D" and map_view["origin"] == "/"
+    assert info["blueprint"]["hidden"] == ["/truth"]
+    # the truth is in the map's contents (one click shows it), only hidden
+    assert "+ /truth/**" in map_contents(3)
+
+
+def test_views_cover_map_series_events_and_modes(merged: tuple[Path, str]) -> None:
+    rrd, _ = merged
+    views = {(v["class"], v["origin"]) for v in inspect_rrd(rrd)["blueprint"]["views"]}
+    for want in [("2D", "/"), ("TimeSeries", "/coordinator/entropy"), ("TimeSeries", "/coordinator/value"),
+                 ("TimeSeries", "/metrics"), ("TextLog", "/events"), ("TextLog", "/robots"),
+                 ("BarChart", "/coordinator/beliefs/0")]:
+        assert want in views, (want, sorted(views))
+    names = {v["name"] for v in inspect_rrd(rrd)["blueprint"]["views"]}
+    assert {"Classified targets", "Robot modes", "Events"} <= names
+
+
+def test_entity_filters_use_only_supported_wildcards() -> None:
+    """rerun 0.41 entity path filters support ``/**`` at the end only; a ``*`` elsewhere matches
+    nothing (the mode text would leak into the map)."""
+    for n in (1, 3, 20):
+        rules = map_contents(n)
+        assert sum(r.startswith("- /robots/") and r.endswith("/mode/**") for r in rules) == n
+        for r in rules:
+            op, path = r.split(" ", 1)
+            assert op in "+-" and "*" not in path.removesuffix("/**"), r
+
+
+def _view_queries(rbl: Path) -> dict[str, list[str]]:
+    """View name -> its entity path filter, read back from a blueprint file."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(rbl))
+    names: dict[str, str] = {}
+    queries: dict[str, list[str]] = {}
+    for ch in reader.stream(store=reader.blueprints()[0]).to_chunks():
+        parts = str(ch.entity_path).split("/")
+        rb = ch.to_record_batch()
+        if len(parts) == 3 and parts[1] == "view":
+            names[parts[2]] = rb.column(rb.schema.get_field_index("ViewBlueprint:display_name")).to_pylist()[0][0]
+        elif len(parts) == 4 and parts[1] == "view" and parts[3] == "ViewContents":
+            queries[parts[2]] = rb.column(rb.schema.get_field_index("ViewContents:query")).to_pylist()[0]
+    return {names[k]: v for k, v in queries.items()}
+
+
+@pytest.mark.parametrize("robots", [1, 5])
+def test_layout_follows_the_scenario(tmp_path: Path, robots: int) -> None:
+    scen = load_scenario(PAPER, seed=1, overrides=[f"robots.count={robots}"])
+    q = _view_queries(write_blueprint(tmp_path, "r", scen))
+    assert q["Robot modes"] == [f"+ /robots/{i}/mode/**" for i in range(robots)]
+    assert q["Map"] == map_contents(robots)
+    beliefs = sorted(k for k in q if k.startswith("Belief of target "))
+    assert len(beliefs) == len(scen.targets) and q[beliefs[0]] == ["$origin/**"]

@@ -1,0 +1,254 @@
+"""``hysense inspect``: a run's merged recording read back with rerun.chunk.RrdReader (issue 6).
+
+The recordings here are made the way a run makes them: one ``runtime.recording.open_recording``
+stream per process (same application id and recording id), each saved to ``DIR/rrd/…``, merged by
+``launch.run.merge_recordings`` with the blueprint of ``launch.blueprint``. A process killed
+mid-run is a subprocess writing its stream that gets SIGKILL. The end-to-end tests at the bottom
+run the real system (``hysense run`` with a fault) once it is complete.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from launch.blueprint import write_blueprint
+from launch.inspect import InspectError, format_report, inspect_rrd
+from launch.run import merge_recordings
+from runtime.recording import close_recording, open_recording, set_time
+from runtime.scenario import load_scenario
+from tests.helpers import REPO, Children, child_env, run_id, wait_until
+
+PAPER = REPO / "scenarios" / "paper.toml"
+DT = 0.1
+
+
+def _world(out: Path, run: str, ticks: int) -> None:
+    import rerun as rr
+
+    rec = open_recording(run, "world", "0", 11, out)
+    rec.log("world/obstacles", rr.LineStrips2D([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]]), static=True)
+    ks = np.arange(ticks)
+    rec.send_columns("world/robots/0", indexes=[rr.TimeColumn("tick", sequence=ks),
+                                                rr.TimeColumn("sim_time", duration=ks * DT)],
+                     columns=rr.Points2D.columns(positions=np.stack([ks * 0.1, ks * 0.0], axis=1)))
+    set_time(rec, 5, 5 * DT)
+    rec.log("events", rr.TextLog("[world] detection: target 3 by robot 0", level="INFO"))
+    close_recording(rec)
+
+
+def _coordinator(out: Path, run: str, ticks: int) -> None:
+    import rerun as rr
+
+    rec = open_recording(run, "coordinator", "0", 22, out)
+    ks = np.arange(ticks)
+    rec.send_columns("coordinator/entropy/3", indexes=[rr.TimeColumn("tick", sequence=ks),
+                                                       rr.TimeColumn("sim_time", duration=ks * DT)],
+                     columns=rr.Scalars.columns(scalars=np.linspace(1.1, 0.2, ticks)))
+    for k, text in ((9, "[coordinator] classified: target 3 as mine_a"),
+                    (2, "[coordinator] assigned: robot 0 -> target 3")):  # logged out of order
+        set_time(rec, k, k * DT)
+        rec.log("events", rr.TextLog(text, level="INFO"))
+    close_recording(rec)
+
+
+def _agent(out: Path, run: str) -> None:
+    import rerun as rr
+
+    rec = open_recording(run, "agent", "0", 33, out)
+    for k, mode in ((0, "EXPLORE"), (1, "EXPLORE"), (6, "EXPLOIT"), (8, "EXPLOIT")):
+        set_time(rec, k, k * DT)
+        rec.log("robots/0/mode", rr.TextLog(mode))
+    close_recording(rec)
+
+
+def _launcher(out: Path, run: str) -> None:
+    import rerun as rr
+
+    rec = open_recording(run, "launch", "0", 1, out)
+    set_time(rec, 7, 7 * DT)
+    rec.log("events", rr.TextLog("[launch] fault injected: kill:agent:1@0.7 (SIGKILL to agent-1)", level="WARN"))
+    close_recording(rec)
+
+
+def _merged(tmp: Path, run: str, ticks: int = 12) -> Path:
+    _world(tmp, run, ticks)
+    _coordinator(tmp, run, ticks)
+    _agent(tmp, run)
+    _launcher(tmp, run)
+    scen = load_scenario(PAPER, seed=1, overrides=[])
+    bp = write_blueprint(tmp, run, scen)
+    assert bp is not None
+    rrd, why = merge_recordings(tmp, bp)
+    assert rrd is not None, why
+    return rrd
+
+
+def test_merged_recording_lists_processes_entities_ticks_and_sorted_events(tmp_path: Path) -> None:
+    run = run_id("insp")
+    info = inspect_rrd(_merged(tmp_path, run, ticks=12))
+    assert info["recording_id"] == run and info["application_id"] == "hysense"
+    procs = {(p["role"], p["id"], p["incarnation"]) for p in info["processes"]}
+    assert procs == {("launch", "0", 1), ("world", "0", 11), ("coordinator", "0", 22), ("agent", "0", 33)}
+    assert all(p["pid"] == os.getpid() for p in info["processes"])
+    ents = info["entities"]
+    assert ents["/world/robots/0"] == 12 and ents["/coordinator/entropy/3"] == 12
+    assert ents["/world/obstacles"] == 1 and ents["/robots/0/mode"] == 4
+    assert ents["/events"] == 4
+    assert not any(e.startswith("/__") for e in ents)
+    assert info["ticks"] == [0, 11]
+    assert info["sim_time"] == pytest.approx([0.0, 1.1])
+    got = [(e["tick"], e["text"]) for e in info["events"]]
+    assert got == [
+        (0, "EXPLORE"),
+        (2, "[coordinator] assigned: robot 0 -> target 3"),
+        (5, "[world] detection: target 3 by robot 0"),
+        (6, "EXPLOIT"),  # the repeated EXPLORE at tick 1 and EXPLOIT at tick 8 are not changes
+        (7, "[launch] fault injected: kill:agent:1@0.7 (SIGKILL to agent-1)"),
+        (9, "[coordinator] classified: target 3 as mine_a"),
+    ]
+    by_tick = {e["tick"]: e for e in info["events"]}
+    assert by_tick[7]["source"] == "launch" and by_tick[7]["level"] == "WARN"
+    assert by_tick[6]["source"] == "agent/0" and by_tick[6]["entity"] == "/robots/0/mode"
+    assert by_tick[5]["sim_time"] == pytest.approx(0.5)
+    assert info["blueprint"] is not None and info["blueprint"]["application_id"] == "hysense"
+    assert info["blueprint"]["hidden"] == ["/truth"]
+
+
+def test_cli_json_and_text(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from launch.cli import main
+
+    run = run_id("insp")
+    rrd = _merged(tmp_path, run, ticks=5)
+    assert main(["inspect", str(rrd), "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert {"recording_id", "processes", "entities", "ticks", "events"} <= set(obj)
+    assert obj["recording_id"] == run and obj["ticks"] == [0, 9]  # events reach tick 9
+    assert main(["inspect", str(rrd)]) == 0
+    text = capsys.readouterr().out
+    assert run in text and "processes (4)" in text and "/coordinator/entropy/3" in text
+    assert "fault injected: kill:agent:1" in text
+    assert text.strip() == format_report(inspect_rrd(rrd)).strip()
+
+
+def test_not_a_recording_is_refused_with_status_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from launch.cli import main
+
+    bad = tmp_path / "notes.rrd"
+    bad.write_text("not a recording\n")
+    with pytest.raises(InspectError):
+        inspect_rrd(bad)
+    assert main(["inspect", str(bad)]) == 2
+    assert main(["inspect", str(tmp_path / "missing.rrd")]) == 2
+    err = capsys.readouterr().err
+    assert "not a readable Rerun file" in err and "no such file" in err
+
+
+_WRITER = textwrap.dedent("""
+    import sys, time
+    import rerun as rr
+    from runtime.recording import open_recording, set_time
+    out, run = sys.argv[1], sys.argv[2]
+    rec = open_recording(run, "agent", "1", 44, out)
+    k = 0
+    while True:
+        set_time(rec, k, k * 0.1)
+        rec.log("robots/1/pose", rr.Points2D([[k * 0.1, 1.0]]))
+        if k == 40:
+            rec.flush()
+            print("ready", flush=True)
+        k += 1
+        time.sleep(0.002)
+""")
+
+
+def _killed_writer(out: Path, run: str) -> None:
+    """A process writing its recording, SIGKILLed mid-run (its file has no footer)."""
+    with Children() as kids:
+        p = kids.spawn(["-c", _WRITER, str(out), run], env=child_env())
+        assert p.stdout is not None
+        line = p.stdout.readline()
+        assert line.strip() == b"ready", kids.stderr(p)
+        p.send_signal(signal.SIGKILL)
+        assert p.wait(10) == -signal.SIGKILL
+
+
+def _rerun_exe() -> str:
+    exe = Path(sys.executable).parent / "rerun"
+    return str(exe) if exe.exists() else "rerun"
+
+
+def test_recording_with_a_killed_process_is_merged_and_inspectable(tmp_path: Path) -> None:
+    run = run_id("insp")
+    _killed_writer(tmp_path, run)
+    part = tmp_path / "rrd" / "agent-1-44.rrd"
+    alone = inspect_rrd(part)  # the cut file itself can be read
+    assert any("footer" in n for n in alone["notes"])
+    assert alone["entities"]["/robots/1/pose"] >= 41
+    _world(tmp_path, run, 30)
+    rrd, why = merge_recordings(tmp_path, write_blueprint(tmp_path, run, load_scenario(PAPER, seed=1)))
+    assert rrd is not None, why
+    v = subprocess.run([_rerun_exe(), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, CI="true"))
+    assert v.returncode == 0, v.stderr[-2000:]
+    info = inspect_rrd(rrd)
+    assert info["recording_id"] == run
+    assert {(p["role"], p["id"]) for p in info["processes"]} == {("agent", "1"), ("world", "0")}
+    assert info["entities"]["/robots/1/pose"] >= 41  # what was flushed before the kill survives
+    assert info["entities"]["/world/robots/0"] == 30
+    assert info["ticks"][0] == 0 and info["ticks"][1] >= 40
+    assert info["blueprint"] is not None
+
+
+def test_connect_viewer_streams_to_a_grpc_server(tmp_path: Path) -> None:
+    """``--connect-viewer URL``: a node's stream reaches a headless Rerun gRPC server on loopback
+    (the server saves what it receives; the viewer itself cannot run here)."""
+    from tests.helpers import free_port
+
+    port = free_port()
+    saved = tmp_path / "received.rrd"
+    run = run_id("view")
+    with Children() as kids:
+        srv = kids.spawn([_rerun_exe(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
+                          "--save", str(saved)], python=False, env=dict(os.environ, CI="true"))
+
+        def listening() -> bool:
+            import socket
+
+            with socket.socket() as s:
+                return s.connect_ex(("127.0.0.1", port)) == 0
+
+        assert wait_until(listening, timeout=20, interval=0.05), kids.stderr(srv)
+        code = textwrap.dedent(f"""
+            import rerun as rr
+            from runtime.recording import open_recording, set_time, close_recording
+            rec = open_recording({run!r}, "world", "0", 5, None,
+                                 connect_viewer="rerun+http://127.0.0.1:{port}/proxy")
+            for k in range(25):
+                set_time(rec, k, k * 0.1)
+                rec.log("world/robots/0", rr.Points2D([[k, 0.0]]))
+            close_recording(rec)
+        """)
+        w = kids.spawn(["-c", code])
+        assert w.wait(60) == 0, kids.stderr(w)
+
+        def arrived() -> dict[str, Any] | None:
+            try:
+                info = inspect_rrd(saved)
+            except InspectError:
+                return None
+            return info if info["entities"].get("/world/robots/0") == 25 else None
+
+        assert wait_until(arrived, timeout=20, interval=0.1), kids.stderr(srv)
+        info = inspect_rrd(saved)
+        assert info["recording_id"] == run and info["ticks"] == [0, 24]
+        assert [(p["role"], p["id"], p["incarnation"]) for p in info["processes"]] == [("world", "0", 5)]
