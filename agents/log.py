@@ -1,0 +1,116 @@
+"""The agent's measurement log: every Measurement and every detection the robot reported, kept in
+memory, persisted append-only and reloaded at start (no bus, no rerun here).
+
+The file ``DIR/state/agent-{id}.log`` is a stream of msgpack maps, each one a
+``runtime.messages.AgentLog`` holding the items appended at that moment; reading it back merges them
+all. A record cut short by a kill (the tail of the file) is ignored and truncated away on reopening,
+so a restarted agent holds exactly what its predecessor wrote in full. Measurements are unique by id,
+detections by (kind, id); adding one twice changes nothing.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+import msgpack
+
+from runtime.messages import AgentLog, Measurement, MessageError, ObstacleInfo, TargetInfo
+
+
+def log_path(out_dir: str | Path, robot: int) -> Path:
+    return Path(out_dir) / "state" / f"agent-{robot}.log"
+
+
+class MeasurementLog:
+    """What robot ``robot`` reported, optionally persisted to ``path``."""
+
+    def __init__(self, robot: int, path: str | Path | None = None):
+        self.robot = int(robot)
+        self.path = Path(path) if path is not None else None
+        self.measurements: dict[tuple[int, int], Measurement] = {}
+        self.obstacles: dict[int, ObstacleInfo] = {}
+        self.targets: dict[int, TargetInfo] = {}
+        self.reloaded = 0  # items read back from the file at start
+        self.dropped_tail = 0  # bytes of a cut-short last record that were discarded
+        self._fh = None
+        if self.path is not None:
+            self._reload()
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = open(self.path, "ab")  # noqa: SIM115 - kept open for appends
+
+    # ------------------------------------------------------------------ persistence
+
+    def _reload(self) -> None:
+        assert self.path is not None
+        if not self.path.exists():
+            return
+        data = self.path.read_bytes()
+        up = msgpack.Unpacker(raw=False, strict_map_key=False, max_buffer_size=max(len(data), 1 << 20))
+        up.feed(data)
+        good = 0
+        try:
+            for obj in up:
+                try:
+                    rec = AgentLog.decode(msgpack.packb(obj, use_bin_type=True))
+                except MessageError:
+                    break
+                self._merge(rec.measurements, rec.obstacles, rec.targets)
+                self.reloaded += len(rec.measurements) + len(rec.obstacles) + len(rec.targets)
+                good = up.tell()
+        except (ValueError, msgpack.exceptions.ExtraData):
+            pass
+        if good < len(data):
+            self.dropped_tail = len(data) - good
+            with open(self.path, "r+b") as fh:
+                fh.truncate(good)
+
+    def _merge(self, ms: Iterable[Measurement], obs: Iterable[ObstacleInfo], tgs: Iterable[TargetInfo]
+               ) -> tuple[list[Measurement], list[ObstacleInfo], list[TargetInfo]]:
+        new_m = [m for m in ms if m.id not in self.measurements]
+        for m in new_m:
+            self.measurements[m.id] = m
+        new_o = [o for o in obs if o.id not in self.obstacles]
+        for o in new_o:
+            self.obstacles[o.id] = o
+        new_t = [t for t in tgs if t.id not in self.targets]
+        for t in new_t:
+            self.targets[t.id] = t
+        return new_m, new_o, new_t
+
+    # ------------------------------------------------------------------ API
+
+    def add(self, measurements: Iterable[Measurement] = (), obstacles: Iterable[ObstacleInfo] = (),
+            targets: Iterable[TargetInfo] = (), incarnation: int = 0) -> int:
+        """Add what was just reported; append the new items to the file (flushed). Returns how many
+        items were new."""
+        new_m, new_o, new_t = self._merge(measurements, obstacles, targets)
+        n = len(new_m) + len(new_o) + len(new_t)
+        if n and self._fh is not None:
+            rec = AgentLog(robot=self.robot, incarnation=int(incarnation), measurements=new_m, obstacles=new_o,
+                           targets=new_t)
+            self._fh.write(rec.encode())
+            self._fh.flush()
+        return n
+
+    def sync(self) -> None:
+        """Make the appended records durable (fsync)."""
+        if self._fh is not None:
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+
+    def snapshot(self, incarnation: int = 0) -> AgentLog:
+        """Everything, as the ``robot/{id}/log`` reply."""
+        return AgentLog(robot=self.robot, incarnation=int(incarnation),
+                        measurements=sorted(self.measurements.values(), key=lambda m: m.id),
+                        obstacles=sorted(self.obstacles.values(), key=lambda o: o.id),
+                        targets=sorted(self.targets.values(), key=lambda t: t.id))
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+    def __len__(self) -> int:
+        return len(self.measurements)

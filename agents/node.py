@@ -1,0 +1,298 @@
+"""The agent process of one robot: wires the bus to the automaton (``python -m agents --id I …``).
+
+Loop (DESIGN §3, lockstep): on ``Observation k`` (and, when a coordinator is live and in step, ``Plan
+k−1``: waited for up to world.step_timeout, else the last plan is used) → update the known map (own
+detections, the coordinator's latched ``coord/map``, targets of the plan) → automaton → controls →
+publish ``Report k`` (pose, vel, mode, distance, new detections, the observation's measurements, goal)
+THEN ``Command k``. In realtime mode each observation is acted on as it comes, with the latest plan.
+
+The measurement log (``agents.log``) is written before a report goes out, served on
+``robot/{id}/log`` and re-reported in full (chunked over the next reports) whenever a new coordinator
+incarnation appears.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import queue
+import threading
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from agents import automaton as am
+from agents import policies
+from agents.control import Gains, Limits
+from agents.known_map import KnownMap
+from agents.log import MeasurementLog, log_path
+from agents.potential import Neighbour
+from agents.viz import AgentViz
+from runtime import geometry as geo
+from runtime import keys
+from runtime.bus import Peer
+from runtime.fov import reduced_fov
+from runtime.lockstep import Gate
+from runtime.messages import Command, Done, Observation, Plan, Report
+from runtime.messages import KnownMap as KnownMapMsg
+from runtime.node import Node, NodeArgs, add_node_args
+from runtime.recording import set_time
+
+RESEND_CHUNK = 1000  # measurements re-reported per Report after a coordinator (re)start
+
+
+class AgentNode(Node):
+    role = "agent"
+
+    def __init__(self, args: NodeArgs, extra: argparse.Namespace | None = None):
+        super().__init__(args, extra)
+        self.robot = int(args.node_id)
+        self.obs_q: queue.Queue[Observation] = queue.Queue()
+        self.plan_gate: Gate[str, Plan] = Gate(keep=8)
+        self.plan: Plan | None = None
+        self._lock = threading.Lock()
+        self._maps: list[KnownMapMsg] = []
+        self._done = False
+        self._coord_incs: set[int] = set()
+        self._resend = False
+        self._resend_queue: list = []
+        self._resend_det: tuple[list, list] = ([], [])
+        self.reported_obstacles: set[int] = set()
+        self.reported_targets: set[int] = set()
+        self.distance = 0.0
+        self._last_xy: tuple[float, float] | None = None
+        self.ticks = 0
+        self.plan_waits = 0
+
+    # ------------------------------------------------------------------ set-up
+
+    def setup(self) -> None:
+        sc = self.scenario
+        if sc is None:
+            raise RuntimeError("the agent needs --scenario")
+        pl = sc.planner
+        self.km = KnownMap(sc.world.size, sc.robots.radius, margin=pl.margin)
+        self.km.add_many(((o.id, o.polygon) for o in sc.obstacles),
+                         ((t.id, t.polygon, t.z_range) for t in sc.targets))
+        policy = sc.mission.policy
+        waypoints = None
+        if policy == "lawnmower":
+            spacing = policies.fov_width(reduced_fov(sc.accurate, (0.0, 1.0)).polygon_local)
+            waypoints = policies.lawnmower_waypoints(sc.world.size, sc.robots.count, self.robot,
+                                                     spacing or 2 * sc.wide.range)
+            start = sc.starts[self.robot] if self.robot < len(sc.starts) else (0.0, 0.0, 0.0)
+            waypoints, _ = policies.lawnmower_start(waypoints, (start[0], start[1]))
+        seq = np.random.SeedSequence([int(sc.seed), 0xA6E, self.robot])
+        self.ctx = am.Context(planner=pl, accurate=sc.accurate, gains=Gains.from_cfg(pl),
+                              limits=Limits.from_robots(sc.robots), dt=sc.world.dt, radius=sc.robots.radius,
+                              km=self.km, rng=np.random.default_rng(seq), policy=policy, waypoints=waypoints)
+        self.state = am.AgentState()
+        path = log_path(self.args.out, self.robot) if self.args.out is not None else None
+        self.mlog = MeasurementLog(self.robot, path)
+        if self.mlog.reloaded:
+            self.log.info("reloaded %d logged items from %s", self.mlog.reloaded, path)
+            self.reported_obstacles |= set(self.mlog.obstacles)
+            self.reported_targets |= set(self.mlog.targets)
+            for o in self.mlog.obstacles.values():
+                self.km.add_obstacle(o.id, o.polygon)
+            for t in self.mlog.targets.values():
+                self.km.add_target(t.id, t.polygon, t.z_range)
+        self.viz = AgentViz(self.rec, self.robot)
+        run = self.run_id
+        self.report_pub = self.bus.publisher(keys.report(run, self.robot))
+        self.cmd_pub = self.bus.publisher(keys.cmd(run, self.robot))
+        self.bus.subscribe(keys.obs(run, self.robot), Observation, self._on_obs)
+        self.bus.subscribe(keys.plan(run), Plan, self._on_plan)
+        self.bus.subscribe(keys.known_map(run), KnownMapMsg, self._on_map)
+        self.bus.subscribe(keys.done(run), Done, self._on_done)
+        self.bus.serve(keys.log(run, self.robot), self._serve_log)
+
+    # ------------------------------------------------------------------ handlers (zenoh's threads)
+
+    def _on_obs(self, key: str, msg: Observation) -> None:
+        if msg.robot == self.robot:
+            self.obs_q.put(msg)
+
+    def _on_plan(self, key: str, msg: Plan) -> None:
+        with self._lock:
+            if self.plan is None or (msg.incarnation, msg.k) >= (self.plan.incarnation, self.plan.k) \
+                    or msg.incarnation != self.plan.incarnation:
+                self.plan = msg
+        self.plan_gate.offer(msg.k, "coordinator", msg)
+
+    def _on_map(self, key: str, msg: KnownMapMsg) -> None:
+        with self._lock:
+            self._maps.append(msg)
+
+    def _on_done(self, key: str, msg: Done) -> None:
+        self._done = True
+
+    def _serve_log(self, payload: bytes | None) -> object:
+        with self._lock:
+            return self.mlog.snapshot(self.incarnation)
+
+    def on_peer(self, peer: Peer, alive: bool) -> None:
+        if peer.role == "coordinator" and alive and peer.incarnation not in self._coord_incs:
+            first = not self._coord_incs
+            self._coord_incs.add(peer.incarnation)
+            if not first or self.mlog_size() > 0:
+                self._resend = True
+        self.plan_gate.poke()
+
+    def mlog_size(self) -> int:
+        mlog = getattr(self, "mlog", None)
+        if mlog is None:
+            return 0
+        with self._lock:
+            return len(mlog.measurements) + len(mlog.obstacles) + len(mlog.targets)
+
+    # ------------------------------------------------------------------ loop
+
+    def loop(self) -> None:
+        try:
+            for m in self.bus.query(keys.known_map(self.run_id), KnownMapMsg, timeout=1.0):
+                self._on_map("", m)
+        except Exception as exc:  # no coordinator yet: the subscription will bring the map
+            self.log.debug("known-map query: %s", exc)
+        step_timeout = float(self.scenario.world.step_timeout)
+        while not self.stopping:
+            try:
+                obs = self.obs_q.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if not self.args.lockstep:
+                while True:  # realtime: act on the newest observation
+                    try:
+                        obs = self.obs_q.get_nowait()
+                    except queue.Empty:
+                        break
+            elif self._coordinator_in_step(obs.k):
+                got, missing = self.plan_gate.wait(obs.k - 1, self._coord_participants, step_timeout,
+                                                   stop=self.stop_event)
+                if missing:
+                    self.plan_waits += 1
+                    self.log.warning("no plan %d within %.1f s: acting on the last one", obs.k - 1, step_timeout)
+            self.act(obs)
+
+    def _coord_participants(self) -> list[str]:
+        return ["coordinator"] if self.bus.live("coordinator") else []
+
+    def _coordinator_in_step(self, k: int) -> bool:
+        with self._lock:
+            plan = self.plan
+        return k > 0 and plan is not None and plan.k >= k - 2 and bool(self.bus.live("coordinator"))
+
+    # ------------------------------------------------------------------ one tick
+
+    def act(self, obs: Observation) -> None:
+        t0 = time.perf_counter()
+        changed = self._update_map(obs)
+        with self._lock:
+            plan = self.plan
+        inputs = am.Inputs(
+            t=obs.t, pose=tuple(map(float, obs.pose)), vel=tuple(map(float, obs.vel)),  # type: ignore[arg-type]
+            scan_angles=np.asarray(obs.scan_angles, dtype=float),
+            scan_ranges=np.asarray(obs.scan_ranges, dtype=float),
+            neighbours=self._neighbours(obs, plan), assigned=self._assigned(plan), done=self._done,
+            map_changed=changed)
+        self.state, dec = am.step(self.state, inputs, self.ctx)
+        xy = (float(obs.pose[0]), float(obs.pose[1]))
+        if self._last_xy is not None:
+            self.distance += math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1])
+        self._last_xy = xy
+        new_o = [o for o in obs.seen_obstacles if o.id not in self.reported_obstacles]
+        new_t = [t for t in obs.seen_targets if t.id not in self.reported_targets]
+        measurements = list(obs.measurements)
+        with self._lock:
+            self.mlog.add(measurements, new_o, new_t, self.incarnation)
+        self.reported_obstacles |= {o.id for o in new_o}
+        self.reported_targets |= {t.id for t in new_t}
+        extra_m, extra_o, extra_t = self._resend_chunk()
+        if extra_m or extra_o or extra_t:
+            seen = {m.id for m in measurements}
+            measurements += [m for m in extra_m if m.id not in seen]
+            new_o = new_o + [o for o in extra_o if o.id not in {x.id for x in new_o}]
+            new_t = new_t + [t for t in extra_t if t.id not in {x.id for x in new_t}]
+        mode = dec.mode if dec.mode in ("explore", "exploit", "idle") else "explore"
+        self.report_pub.put(Report(k=obs.k, robot=self.robot, incarnation=self.incarnation, pose=obs.pose,
+                                   vel=obs.vel, mode=mode, distance=self.distance, new_obstacles=new_o,  # type: ignore[arg-type]
+                                   new_targets=new_t, measurements=measurements, goal=dec.goal))
+        self.cmd_pub.put(Command(k=obs.k, robot=self.robot, incarnation=self.incarnation, v=float(dec.v),
+                                 w=float(dec.w)))
+        self.ticks += 1
+        if self.rec:
+            set_time(self.rec, obs.k, obs.t)
+            self.viz.tick(obs.pose, dec, self.state.tree, self.state.last_expansion if dec.tree_updated else None)
+        if dec.events:
+            self.log.debug("k=%d %s: %s (%.1f ms)", obs.k, dec.mode, "; ".join(dec.events),
+                           1e3 * (time.perf_counter() - t0))
+
+    def _update_map(self, obs: Observation) -> bool:
+        changed = False
+        with self._lock:
+            maps, self._maps = self._maps, []
+            plan = self.plan
+        for m in maps:
+            for o in m.obstacles:
+                changed |= self.km.add_obstacle(o.id, o.polygon)
+        for o in obs.seen_obstacles:
+            changed |= self.km.add_obstacle(o.id, o.polygon)
+        for t in obs.seen_targets:
+            changed |= self.km.add_target(t.id, t.polygon, t.z_range)
+        if plan is not None:
+            for pt in plan.targets:
+                if not self.km.has("target", pt.id):
+                    changed |= self.km.add_target(pt.id, pt.polygon, pt.z_range)
+        return changed
+
+    def _neighbours(self, obs: Observation, plan: Plan | None) -> list[Neighbour]:
+        modes = plan.robot_modes if plan is not None else {}
+        return [Neighbour((float(n.pose[0]), float(n.pose[1])), modes.get(n.id) == "exploit")
+                for n in obs.neighbors if n.id != self.robot]
+
+    def _assigned(self, plan: Plan | None) -> list[am.TargetView]:
+        if plan is None or self.ctx.policy == "lawnmower":
+            return []
+        ids = set(plan.assignments.get(self.robot, ()))
+        out = []
+        for pt in plan.targets:
+            if pt.id in ids and not pt.classified:
+                out.append(am.TargetView(pt.id, geo.as_poly(pt.polygon), (float(pt.z_range[0]), float(pt.z_range[1])),
+                                         policies.target_value(self.ctx.policy, pt.value)))
+        return out
+
+    def _resend_chunk(self) -> tuple[list, list, list]:
+        if self._resend:
+            self._resend = False
+            with self._lock:
+                snap = self.mlog.snapshot(self.incarnation)
+            self._resend_queue = list(snap.measurements)
+            self._resend_det = (list(snap.obstacles), list(snap.targets))
+            self.log.info("new coordinator: re-reporting %d measurements, %d obstacles, %d targets",
+                          len(snap.measurements), len(snap.obstacles), len(snap.targets))
+        chunk, self._resend_queue = self._resend_queue[:RESEND_CHUNK], self._resend_queue[RESEND_CHUNK:]
+        obs_, tgs = self._resend_det
+        self._resend_det = ([], [])
+        return chunk, obs_[:RESEND_CHUNK], tgs[:RESEND_CHUNK]
+
+    def teardown(self) -> None:
+        if hasattr(self, "mlog"):
+            try:
+                self.mlog.sync()
+            finally:
+                self.mlog.close()
+        self.plan_gate.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m agents", description="hysense agent: one robot's planner")
+    parser.add_argument("--id", dest="node_id", required=True, help="robot id (0 … N−1)")
+    add_node_args(parser)
+    ns = parser.parse_args(argv)
+    try:
+        args = NodeArgs.from_namespace(ns)
+    except ValueError as exc:
+        parser.error(str(exc))
+        return 2
+    return AgentNode(args).run()
