@@ -3,7 +3,8 @@
 
 Left: the 2-D map (world, robots, FOVs, trees, assignments; ``/truth`` is in the view but hidden by
 default, one click in the viewer shows it), and below it the event log and each robot's mode.
-Right: time series (entropy H and information value V per target, classified count, η so far) and,
+Right: time series (entropy H and information value V per target, classified count, η so far: the
+coordinator's ``metrics/classified_per_metre``, since the truth is unknown during the run) and,
 in a second tab, each target's belief as a bar chart. The time panel opens on the ``tick`` timeline.
 
 ``Blueprint.save`` writes a blueprint store for the application id "hysense" followed by a
@@ -52,8 +53,8 @@ def make_blueprint(scenario: Scenario) -> Any:  # -> rrb.Blueprint
         rrb.TimeSeriesView(name="Information value V per target", origin="/coordinator/value"),
         rrb.TimeSeriesView(name="Classified targets", origin="/metrics",
                            contents=["+ /metrics/classified/**"]),
-        rrb.TimeSeriesView(name="η so far (classified / distance)", origin="/metrics",
-                           contents=["+ /metrics/eta/**"]),
+        rrb.TimeSeriesView(name="η so far (classified per metre; truth unknown during the run)",
+                           origin="/metrics", contents=["+ /metrics/classified_per_metre/**", "+ /metrics/eta/**"]),
         name="Series",
     )
     tabs: list[Any] = [series]

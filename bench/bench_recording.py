@@ -1,0 +1,158 @@
+"""``python -m bench.bench_recording [--json] [--seed S] [--pairs N] [--set K=V …]``: what recording costs.
+
+The same lockstep mission (``hysense run scenarios/paper.toml --seed S --quiet``, each a fresh
+``sys.executable -m launch run`` subprocess) with recording and with ``--no-record``, ``--pairs``
+times, alternating which goes first so that load from elsewhere on the machine hits both alike.
+Reported, as medians over the pairs:
+
+- ``mission_record_s`` / ``mission_norecord_s``: the launcher's mission wall time (result.json
+  ``wall_time``: start-up to the end of the shutdown, the merge excluded);
+- ``total_record_s`` / ``total_norecord_s``: the whole command, start to exit (the merge of the
+  recordings included: that too is recording's cost);
+- ``overhead`` = total_record / total_norecord − 1 (the headline; target ≤ 0.10) and
+  ``mission_overhead`` likewise;
+- ``same_result``: lockstep runs are repeatable, so recording must not change the trajectory hash;
+- ``per_process``: for the recorded run, each process's file (bytes, rows, the entities with most
+  rows) — where to look when the overhead is too high.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import secrets
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+SCENARIO = str(REPO / "scenarios" / "paper.toml")
+
+
+def one_run(out: Path, seed: int, record: bool, extra: list[str], timeout: float) -> dict[str, Any]:
+    """One ``hysense run`` in a subprocess; its result.json plus the command's own wall time."""
+    run_id = f"bench-rec-{'r' if record else 'n'}-{secrets.token_hex(4)}"
+    d = out / run_id
+    argv = [sys.executable, "-m", "launch", "run", SCENARIO, "--seed", str(seed), "--quiet",
+            "--out", str(d), "--run-id", run_id, *extra] + ([] if record else ["--no-record"])
+    env = dict(os.environ, PYTHONPATH=str(REPO), CI=os.environ.get("CI", "true"))
+    t0 = time.perf_counter()
+    p = subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
+    total = time.perf_counter() - t0
+    res_path = d / "result.json"
+    if not res_path.exists():
+        raise RuntimeError(f"hysense run wrote no result (exit {p.returncode}): {p.stderr[-2000:]}")
+    result = json.loads(res_path.read_text())
+    return {"dir": d, "total_s": total, "exit": p.returncode, "result": result}
+
+
+def per_process(run_dir: Path, top: int = 5) -> dict[str, Any]:
+    """Bytes, rows and the biggest entities (by rows) of each process's recording file."""
+    from launch.inspect import inspect_rrd
+
+    out: dict[str, Any] = {}
+    for f in sorted((run_dir / "rrd").glob("*.rrd")):
+        try:
+            info = inspect_rrd(f)
+        except Exception as exc:  # a file cut short or unreadable: say so, go on
+            out[f.stem] = {"bytes": f.stat().st_size, "error": str(exc)}
+            continue
+        ents = sorted(info["entities"].items(), key=lambda kv: -kv[1])
+        out[f.stem] = {"bytes": f.stat().st_size, "rows": sum(info["entities"].values()),
+                       "entities": len(ents), "top": dict(ents[:top])}
+    merged = run_dir / "run.rrd"
+    if merged.exists():
+        out["merged"] = {"bytes": merged.stat().st_size}
+    return out
+
+
+def run(json_out: bool = False, argv: list[str] | None = None) -> dict[str, Any]:
+    ap = argparse.ArgumentParser(prog="python -m bench.bench_recording", description=__doc__.split("\n")[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--pairs", type=int, default=2, help="recorded/unrecorded pairs (medians are reported)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override")
+    ap.add_argument("--robots", type=int, default=None)
+    ap.add_argument("--timeout", type=float, default=1800.0, help="per run, seconds")
+    ap.add_argument("--keep", metavar="DIR", help="keep the run directories here (default: a temp dir, removed)")
+    a = ap.parse_args(argv or [])
+    extra: list[str] = []
+    for s in a.set:
+        extra += ["--set", s]
+    if a.robots is not None:
+        extra += ["--robots", str(a.robots)]
+    base = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="hysense-bench-rec-"))
+    base.mkdir(parents=True, exist_ok=True)
+    runs: dict[bool, list[dict[str, Any]]] = {True: [], False: []}
+    try:
+        for i in range(max(1, a.pairs)):
+            order = (True, False) if i % 2 == 0 else (False, True)
+            for record in order:
+                r = one_run(base, a.seed, record, extra, a.timeout)
+                runs[record].append(r)
+                if not json_out:
+                    res = r["result"]
+                    print(f"{'record   ' if record else 'no-record'}: total {r['total_s']:7.2f} s, mission "
+                          f"{res['wall_time']:7.2f} s, sim {res['sim_time']:.1f} s, exit {r['exit']}, "
+                          f"{res['reason']}", file=sys.stderr)
+        prof = per_process(runs[True][0]["dir"])
+    finally:
+        if not a.keep:
+            shutil.rmtree(base, ignore_errors=True)
+
+    def med(record: bool, key: str) -> float:
+        vals = [r["total_s"] if key == "total" else float(r["result"]["wall_time"]) for r in runs[record]]
+        return statistics.median(vals)
+
+    rec_total, nor_total = med(True, "total"), med(False, "total")
+    rec_mission, nor_mission = med(True, "mission"), med(False, "mission")
+    hashes = {r["result"].get("trajectory_hash") for rs in runs.values() for r in rs}
+    res0 = runs[True][0]["result"]
+    out = {
+        "scenario": "scenarios/paper.toml",
+        "seed": a.seed,
+        "overrides": a.set,
+        "robots": res0.get("robots"),
+        "mode": res0.get("mode"),
+        "pairs": len(runs[True]),
+        "ticks": res0.get("ticks"),
+        "sim_time": res0.get("sim_time"),
+        "completed": [r["result"].get("completed") for r in runs[True] + runs[False]],
+        "total_record_s": round(rec_total, 3),
+        "total_norecord_s": round(nor_total, 3),
+        "mission_record_s": round(rec_mission, 3),
+        "mission_norecord_s": round(nor_mission, 3),
+        "overhead": round(rec_total / nor_total - 1.0, 4),
+        "mission_overhead": round(rec_mission / nor_mission - 1.0, 4),
+        "totals_record_s": [round(r["total_s"], 3) for r in runs[True]],
+        "totals_norecord_s": [round(r["total_s"], 3) for r in runs[False]],
+        "same_result": len(hashes) == 1 and None not in hashes,
+        "per_process": prof,
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
+    }
+    if not json_out:
+        print(f"recording overhead: {out['overhead']:+.1%} of the whole command "
+              f"({rec_total:.2f} s vs {nor_total:.2f} s), {out['mission_overhead']:+.1%} of the mission; "
+              f"same result: {out['same_result']}", file=sys.stderr)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    res = run(json_out="--json" in argv, argv=argv)
+    print(json.dumps(res, default=str) if "--json" in argv else json.dumps(res, indent=1, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
