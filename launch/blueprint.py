@@ -18,6 +18,7 @@ so per-robot paths are listed one by one.
 
 from __future__ import annotations
 
+import socket
 from pathlib import Path
 from typing import Any
 
@@ -76,3 +77,19 @@ def write_blueprint(out: Path, run_id: str, scenario: Scenario) -> Path | None:
     except Exception:
         return None
     return path if path.exists() else None
+
+
+def send_blueprint(url: str, scenario: Scenario) -> bool:
+    """Send the blueprint to a live viewer at ``url`` (``--viewer`` / ``--connect-viewer``) as the
+    application's default and active one. False if nothing listens there (checked first: rerun would
+    otherwise block about 10 s retrying) or it could not be sent; never fails a run."""
+    from urllib.parse import urlparse
+
+    try:
+        u = urlparse(url)
+        with socket.create_connection((u.hostname or "127.0.0.1", u.port or 9876), timeout=1.0):
+            pass
+        make_blueprint(scenario).connect_grpc(APP_ID, url=url, make_active=True, make_default=True)
+    except Exception:
+        return False
+    return True

@@ -142,3 +142,36 @@ def test_layout_follows_the_scenario(tmp_path: Path, robots: int) -> None:
     assert q["Map"] == map_contents(robots)
     beliefs = sorted(k for k in q if k.startswith("Belief of target "))
     assert len(beliefs) == len(scen.targets) and q[beliefs[0]] == ["$origin/**"]
+
+
+def test_blueprint_reaches_a_live_viewer(tmp_path: Path) -> None:
+    """``send_blueprint``: what ``--viewer``/``--connect-viewer`` use so that the live view opens on
+    the layout too; checked against a headless gRPC server that saves what it receives."""
+    import socket
+
+    from launch.blueprint import send_blueprint
+    from tests.helpers import Children, free_port, wait_until
+
+    scen = load_scenario(PAPER, seed=1)
+    assert send_blueprint(f"rerun+http://127.0.0.1:{free_port()}/proxy", scen) is False  # nobody there
+    port = free_port()
+    saved = tmp_path / "received.rrd"
+    with Children() as kids:
+        srv = kids.spawn([_rerun_exe(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
+                          "--save", str(saved)], python=False, env=dict(os.environ, CI="true"))
+
+        def listening() -> bool:
+            with socket.socket() as s:
+                return s.connect_ex(("127.0.0.1", port)) == 0
+
+        assert wait_until(listening, timeout=20, interval=0.05), kids.stderr(srv)
+        assert send_blueprint(f"rerun+http://127.0.0.1:{port}/proxy", scen) is True
+
+        def received() -> bool:
+            try:
+                bp = inspect_rrd(saved)["blueprint"]
+            except Exception:
+                return False
+            return bp is not None and bp.get("hidden") == ["/truth"]
+
+        assert wait_until(received, timeout=20, interval=0.1), kids.stderr(srv)
