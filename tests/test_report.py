@@ -1,0 +1,200 @@
+"""``hysense report``: Fig. 7 of one run from result.json, scenario.json, the recording and the logs."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from launch import cli
+from launch.report import (
+    MeasurementRec,
+    Track,
+    accurate_footprints,
+    heading_from_motion,
+    read_measurement_logs,
+    read_tracks_npz,
+    read_tracks_rrd,
+    target_verdicts,
+)
+from runtime.fov import fov_polygon_world, reduced_fov, to_local
+from runtime.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parent.parent
+PAPER = REPO / "scenarios" / "paper.toml"
+
+
+def _paths(scen) -> dict[int, np.ndarray]:
+    """Robot 0 drives straight east from its start, robot 1 straight north; 40 ticks."""
+    out = {}
+    for i, (x0, y0, _) in enumerate(scen.starts[:2]):
+        s = np.linspace(0.0, 4.0, 40)
+        out[i] = (
+            np.column_stack([x0 + s, np.full(40, y0)])
+            if i == 0
+            else np.column_stack([np.full(40, x0), y0 + s])
+        )
+    return out
+
+
+def _write_rrd(path: Path, paths: dict[int, np.ndarray]) -> None:
+    import rerun as rr
+
+    rec = rr.RecordingStream("hysense", recording_id="test-report")
+    rec.save(str(path))
+    for k in range(40):
+        rec.set_time("tick", sequence=k)
+        rec.set_time("sim_time", duration=0.1 * k)
+        for i, xy in paths.items():
+            rec.log(f"world/robots/{i}", rr.Points2D([xy[k]], radii=0.3))
+            if i == 0:  # robot 0 also logs its heading as an arrow (robot 1 leaves it to the motion)
+                rec.log(f"world/robots/{i}/heading", rr.Arrows2D(origins=[xy[k]], vectors=[[0.0, 0.5]]))
+        rec.log("world/robots/0/scan", rr.LineStrips2D([[[0, 0], [1, 1]]]))  # other children are ignored
+    rec.flush()
+    rec.disconnect()
+
+
+def _write_log(state: Path, robot: int, records: list[dict]) -> None:
+    state.mkdir(parents=True, exist_ok=True)
+    with open(state / f"agent-{robot}.log", "wb") as fh:
+        for r in records:
+            fh.write(msgpack.packb(r))
+        fh.write(b"\x93\x01")  # a record cut short by a kill at the end
+
+
+def _meas(robot: int, seq: int, target: int, sensor: str, k: int) -> dict:
+    return {
+        "kind": "measurement",
+        "id": [robot, seq],
+        "robot": robot,
+        "target": target,
+        "sensor": sensor,
+        "z": 1,
+        "condition": 0,
+        "k": k,
+        "t": 0.1 * k,
+    }
+
+
+def _run_dir(tmp_path: Path) -> tuple[Path, object]:
+    scen = load_scenario(PAPER, seed=4, overrides=["robots.count=2"])
+    rd = tmp_path / "run"
+    rd.mkdir()
+    scen.write_json(rd / "scenario.json")
+    beliefs = {str(t.id): [1 / 3, 1 / 3, 1 / 3] for t in scen.targets}
+    beliefs["0"] = [0.97, 0.02, 0.01]  # classified, correct
+    beliefs["1"] = [0.01, 0.02, 0.97]  # classified, wrong
+    beliefs["2"] = [0.2, 0.7, 0.1]  # not classified
+    truth = {str(t.id): t.true_class for t in scen.targets}
+    truth["0"], truth["1"] = 0, 1
+    result = {
+        "beliefs": beliefs,
+        "true_classes": truth,
+        "eta": 0.012,
+        "W1": 1,
+        "distance": 8.0,
+        "policy": "info",
+        "known_targets": "all",
+    }
+    (rd / "result.json").write_text(json.dumps(result))
+    paths = _paths(scen)
+    _write_rrd(rd / "run.rrd", paths)
+    _write_log(
+        rd / "state",
+        0,
+        [
+            _meas(0, 0, 6, "accurate", 10),
+            _meas(0, 1, 6, "wide", 10),
+            {"kind": "detection", "target": 6},
+            _meas(0, 0, 6, "accurate", 10),
+        ],
+    )  # duplicate
+    _write_log(rd / "state", 1, [_meas(1, 0, 1, "accurate", 25), _meas(1, 1, 11, "accurate", 39)])
+    return rd, scen
+
+
+def test_tracks_come_from_the_worlds_robot_entities(tmp_path: Path) -> None:
+    rd, scen = _run_dir(tmp_path)
+    tracks = read_tracks_rrd(rd / "run.rrd")
+    assert sorted(tracks) == [0, 1]
+    paths = _paths(scen)
+    for i, tr in tracks.items():
+        assert list(tr.k) == list(range(40))
+        np.testing.assert_allclose(tr.pose[:, :2], paths[i], atol=1e-5)  # float32 in the recording
+        assert tr.length() == pytest.approx(4.0, abs=1e-4)
+    np.testing.assert_allclose(tracks[0].pose[:, 2], math.pi / 2)  # the logged arrow, not the motion (east)
+    np.testing.assert_allclose(tracks[1].pose[:, 2], math.pi / 2, atol=1e-6)  # from the motion (north)
+
+
+def test_heading_from_motion_and_pose_lookup() -> None:
+    xy = np.array([[0, 0], [1, 0], [1, 0], [1, 1], [0, 1]], dtype=float)  # east, stand, north, west
+    np.testing.assert_allclose(heading_from_motion(xy), [0, 0, math.pi / 2, math.pi, math.pi])
+    assert heading_from_motion(np.zeros((1, 2))).tolist() == [0.0]
+    tr = Track(0, np.array([2, 5, 9]), np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0]], dtype=float))
+    assert tr.at(5)[0] == 1 and tr.at(8)[0] == 1 and tr.at(100)[0] == 2 and tr.at(0)[0] == 0
+
+
+def test_measurements_from_the_agents_logs(tmp_path: Path) -> None:
+    rd, _ = _run_dir(tmp_path)
+    ms = read_measurement_logs(rd / "state")
+    assert ms == [
+        MeasurementRec(0, 6, "accurate", 10),
+        MeasurementRec(0, 6, "wide", 10),
+        MeasurementRec(1, 1, "accurate", 25),
+        MeasurementRec(1, 11, "accurate", 39),
+    ]
+
+
+def test_footprints_are_the_reduced_fov_at_the_measuring_pose(tmp_path: Path) -> None:
+    rd, scen = _run_dir(tmp_path)
+    tracks = read_tracks_rrd(rd / "run.rrd")
+    ms = read_measurement_logs(rd / "state") + [MeasurementRec(7, 0, "accurate", 3)]  # unknown robot: skipped
+    feet = accurate_footprints(scen, tracks, ms)
+    assert [(r, t) for r, t, _ in feet] == [(0, 6), (1, 1), (1, 11)]  # accurate ones only
+    bands = {t.id: t.z_range for t in scen.targets}
+    for (r, t, poly), k in zip(feet, (10, 25, 39), strict=True):
+        pose = tracks[r].at(k)
+        np.testing.assert_allclose(poly, fov_polygon_world(reduced_fov(scen.accurate, bands[t]), pose))
+        local = to_local(pose, poly)
+        assert local[:, 0].mean() > 0.5  # the footprint lies ahead of the robot
+    # grounded and airborne targets have different reduced FOVs (Fig. 4)
+    assert bands[6] != bands[1]
+    assert not np.allclose(
+        to_local(tracks[0].at(10), feet[0][2]).mean(0), to_local(tracks[1].at(25), feet[1][2]).mean(0)
+    )
+
+
+def test_target_verdicts() -> None:
+    v = target_verdicts(
+        {"0": [0.97, 0.02, 0.01], "1": [0.01, 0.02, 0.97], "2": [0.2, 0.7, 0.1], "3": []},
+        {"0": 0, "1": 1, "2": 1},
+        tau=0.95,
+    )
+    assert v[0] == (0, 0.97, "correct") and v[1] == (2, 0.97, "wrong") and v[2] == (1, 0.7, "open")
+    assert 3 not in v
+
+
+def test_report_command_draws_paths_png(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    rd, _ = _run_dir(tmp_path)
+    assert cli.main(["report", str(rd)]) == 0
+    out = capsys.readouterr().out
+    assert "2 robots from run.rrd" in out and "3 accurate-FOV footprints of 3 accurate measurements" in out
+    png = (rd / "paths.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_report_prefers_a_trajectory_file_and_refuses_a_non_run(tmp_path: Path, capsys) -> None:
+    rd, scen = _run_dir(tmp_path)
+    poses = np.zeros((3, 2, 3))
+    poses[:, 0, 0] = [1.0, 2.0, 3.0]
+    np.savez(rd / "trajectory.npz", k=np.array([0, 5, 10]), poses=poses)
+    tracks = read_tracks_npz(rd / "trajectory.npz")
+    assert sorted(tracks) == [0, 1] and tracks[0].at(7)[0] == 2.0
+    assert cli.main(["report", str(rd), "--out", str(tmp_path / "f.png")]) == 0
+    assert "from trajectory.npz" in capsys.readouterr().out and (tmp_path / "f.png").exists()
+    assert cli.main(["report", str(tmp_path / "nothing")]) == 2
+    assert "result.json: missing" in capsys.readouterr().err
