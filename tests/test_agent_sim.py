@@ -114,9 +114,10 @@ def run(bots: list[Bot], polys: list[np.ndarray], size: tuple[float, float], tic
 
 
 def test_ray_cast_hits_the_nearest_edge_or_the_boundary() -> None:
-    box = geo.rect(4.0, -1.0, 6.0, 1.0)
-    angles = np.array([0.0, math.pi, math.pi / 2])
-    r = ray_cast(np.array([1.0, 0.0]), angles, [box], (10.0, 10.0), 20.0)
-    # ahead: the box's face at x = 4; behind: the boundary x = 0; up: the boundary y = 10
-    np.testing.assert_allclose(r, [3.0, 1.0, 10.0])
-    assert ray_cast(np.array([1.0, 0.0]), np.array([0.0]), [box], (10.0, 10.0), 2.5)[0] == 2.5
+    box = geo.rect(4.0, 2.0, 6.0, 4.0)
+    angles = np.array([0.0, math.pi, math.pi / 2, math.atan2(-1.0, 4.0)])
+    r = ray_cast(np.array([1.0, 3.0]), angles, [box], (10.0, 10.0), 20.0)
+    # ahead: the box's face x = 4; behind: the boundary x = 0; up: the boundary y = 10; toward the
+    # box's lower corner (5, 2): the face x = 4 at y = 2.25
+    np.testing.assert_allclose(r, [3.0, 1.0, 7.0, math.hypot(3.0, 0.75)])
+    assert ray_cast(np.array([1.0, 3.0]), np.array([0.0]), [box], (10.0, 10.0), 2.5)[0] == 2.5

@@ -1,0 +1,106 @@
+"""The closed-loop law (20)–(22) and the forward simulation of (4), checked against scipy's solve_ivp."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from agents.control import Gains, Limits, forward_simulate, heading_error, tracking_controls
+
+G = Gains(a_w=1.5, e=0.9, f=1.0, h=2.0, l=0.5, m=1.0, g=0.6)
+IDEAL = Limits(v_max=1.0, w_max=1.5)
+
+
+def _closed_loop_rhs(goal: np.ndarray, gains: Gains, lim: Limits):  # noqa: ANN202
+    """The continuous closed loop, written out again from the paper: (20) γ, (21) w, (22) v, the
+    centrifugal limit on the pair, and the unicycle (4)."""
+
+    def rhs(t: float, s: np.ndarray) -> list[float]:
+        x, y, th = s
+        gamma = (math.atan2(goal[1] - y, goal[0] - x) - th + math.pi) % (2 * math.pi) - math.pi
+        rho = math.hypot(goal[0] - x, goal[1] - y)
+        w = max(-lim.w_max, min(lim.w_max, gains.a_w * gamma))
+        v = min(gains.e / (gains.f + gains.h * abs(gamma) / (gains.l + gains.m * rho)), lim.v_max)
+        if abs(v * w) > gains.g:  # at a fixed point of the loop, v_c·w_c is what must obey g
+            v = gains.g / abs(w)
+        return [v * math.cos(th), v * math.sin(th), w]
+
+    return rhs
+
+
+def test_forward_simulation_converges_to_the_continuous_closed_loop() -> None:
+    goals = np.array([[4.0, 3.0], [-2.0, 1.0], [0.5, -3.5]])
+    pose0 = (0.0, 0.0, 0.3)
+    horizon = 6.0
+    # the ODE reference stops nowhere: compare at times before any sample comes near its goal
+    roll = forward_simulate(pose0, (0.0, 0.0), goals, G, IDEAL, horizon, 0.005, reach=0.0)
+    for i, g in enumerate(goals):
+        ref = solve_ivp(_closed_loop_rhs(g, G, IDEAL), (0, horizon), pose0, rtol=1e-10, atol=1e-10,
+                        dense_output=True)
+        for t in (1.0, 2.5, 4.0):
+            s = int(round(t / 0.005))
+            want = ref.sol(t)
+            if math.hypot(want[0] - g[0], want[1] - g[1]) < 0.3:
+                continue  # near the goal the heading is ill-conditioned
+            got = roll.pose[s, i]
+            assert math.hypot(got[0] - want[0], got[1] - want[1]) < 0.02, (i, t, got, want)
+
+
+def test_each_step_integrates_4_exactly_under_the_held_controls() -> None:
+    lim = Limits(v_max=1.0, w_max=1.5, a_max=1.0, alpha_max=4.0, tau=0.2)
+    goals = np.array([[3.0, 2.0], [-1.0, 2.5]])
+    dt = 0.2
+    roll = forward_simulate((1.0, 1.0, -0.5), (0.3, 0.2), goals, G, lim, 5.0, dt, reach=0.3)
+    for i in range(len(goals)):
+        path = roll.path(i)
+        for s in range(len(path) - 1):
+            # the speed held over step s is the one recorded after it; ω from the heading change
+            v = roll.speed[s + 1, i]
+            w = (path[s + 1, 2] - path[s, 2]) / dt
+            sol = solve_ivp(lambda t, q, v=v, w=w: [v * math.cos(q[2]), v * math.sin(q[2]), w], (0, dt), path[s],
+                            rtol=1e-11, atol=1e-12)
+            np.testing.assert_allclose(sol.y[:, -1], path[s + 1], atol=1e-8)
+
+
+def test_22_never_exceeds_e_over_f_nor_the_centrifugal_limit() -> None:
+    rng = np.random.default_rng(0)
+    n = 20_000
+    x, y = rng.uniform(-5, 5, (2, n))
+    th = rng.uniform(-math.pi, math.pi, n)
+    v = rng.uniform(0, 1.2, n)
+    w = rng.uniform(-2, 2, n)
+    gx, gy = rng.uniform(-5, 5, (2, n))
+    for gains in (G, Gains(e=1.0, f=0.8, g=1.0), Gains(e=0.5, f=1.0, g=0.3)):
+        v_c, w_c = tracking_controls(x, y, th, v, w, gx, gy, gains, IDEAL)
+        assert np.all(v_c <= gains.e / gains.f + 1e-12) and np.all(v_c >= 0)
+        assert np.all(np.abs(v_c * w_c) <= gains.g + 1e-9)
+        assert np.all(np.abs(v_c * w) <= gains.g + 1e-9)  # the paper's pruning with the current w
+        assert np.all(np.abs(w_c * v) <= gains.g + 1e-9)  # ... and with the current v
+        assert np.all(np.abs(w_c) <= IDEAL.w_max)
+    # (22) decreases with |γ| and increases with ρ (far from the centrifugal limit)
+    big_g = Gains(g=100.0)
+    gam = np.linspace(0, math.pi * 0.99, 50)
+    v1, _ = tracking_controls(0.0, 0.0, -gam, 0.0, 0.0, 3.0, 0.0, big_g, IDEAL)
+    assert np.all(np.diff(v1) < 0)
+    v2, _ = tracking_controls(0.0, 0.0, 0.8, 0.0, 0.0, np.linspace(0.5, 8, 50), 0.0, big_g, IDEAL)
+    assert np.all(np.diff(v2) > 0)
+
+
+def test_20_takes_the_shorter_rotation() -> None:
+    gamma, rho = heading_error(np.array([0.0]), np.array([0.0]), np.array([3.0]), np.array([-1.0]), np.array([-0.1]))
+    # bearing ≈ −π + 0.1 from a heading of 3.0: turning left by ≈ 0.24 is shorter than turning right
+    assert 0 < gamma[0] < 0.3 and rho[0] == math.hypot(1.0, 0.1)
+    _, w_c = tracking_controls(0.0, 0.0, 3.0, 0.0, 0.0, -1.0, -0.1, G, IDEAL)
+    assert w_c > 0
+
+
+def test_rollout_reaches_and_stops_at_its_goal() -> None:
+    lim = Limits(v_max=1.0, w_max=1.5, a_max=1.0, alpha_max=4.0, tau=0.2)
+    goals = np.array([[3.0, 0.0], [0.0, 3.0], [-2.0, 0.0], [30.0, 0.0]])
+    roll = forward_simulate((0.0, 0.0, 0.0), (0.0, 0.0), goals, Gains(), lim, 8.0, 0.2, reach=0.5)
+    assert roll.reached.tolist() == [True, True, True, False]
+    end = roll.end
+    assert np.all(np.hypot(*(end[:3, :2] - goals[:3]).T) <= 0.5)
+    assert np.all(roll.speed <= 1.0 + 1e-12)

@@ -1,0 +1,61 @@
+"""The potential field (5)–(11) and its controls (9)–(10)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agents.potential import (Neighbour, field_controls, field_force, neighbours_in_range, potential,
+                              total_potential)
+from runtime import geometry as geo
+
+R = 0.3
+ETA, RHO0 = 1.0, 2.0
+
+
+def test_force_is_minus_the_gradient_of_the_potential_6_8() -> None:
+    nbs = [Neighbour((1.6, 0.4), True), Neighbour((-0.5, 1.7), False)]
+    obst = [geo.rect(-2.5, -2.0, -1.2, -0.6)]
+    for xy in ((0.0, 0.0), (0.3, -0.2), (-0.4, 0.3)):
+        f = field_force(xy, nbs, obst, R, ETA, RHO0)
+        h = 1e-6
+        grad = np.array([
+            (total_potential((xy[0] + h, xy[1]), nbs, obst, R, ETA, RHO0)
+             - total_potential((xy[0] - h, xy[1]), nbs, obst, R, ETA, RHO0)) / (2 * h),
+            (total_potential((xy[0], xy[1] + h), nbs, obst, R, ETA, RHO0)
+             - total_potential((xy[0], xy[1] - h), nbs, obst, R, ETA, RHO0)) / (2 * h)])
+        np.testing.assert_allclose(f, -grad, rtol=1e-5, atol=1e-7)
+    assert potential(RHO0 + 0.01, ETA, RHO0) == 0.0 and potential(RHO0, ETA, RHO0) == 0.0
+    assert potential(0.5, ETA, RHO0) == 0.5 * ETA * (1 / 0.5 - 1 / RHO0) ** 2
+
+
+def test_explorers_yield_to_exploiters_7_11() -> None:
+    nbs = [Neighbour((1.5, 0.0), True), Neighbour((0.0, 1.5), False), Neighbour((9.0, 0.0), True)]
+    explorer = neighbours_in_range((0.0, 0.0), nbs, R, RHO0, exploiting=False)
+    exploiter = neighbours_in_range((0.0, 0.0), nbs, R, RHO0, exploiting=True)
+    assert [n.xy for n in explorer] == [(1.5, 0.0), (0.0, 1.5)]  # (7): every neighbour within ρ0
+    assert [n.xy for n in exploiter] == [(1.5, 0.0)]  # (11): exploiting neighbours only
+
+
+def test_controls_turn_the_shorter_way_and_speed_follows_the_force_9_10() -> None:
+    dt, w_max, v_max, k = 0.1, 1.5, 1.0, 0.3
+    v, w = field_controls(0.0, 0.5, np.array([0.0, 2.0]), dt, w_max, v_max, k)
+    assert w == w_max  # +90° is the shorter way: left, saturated (9)
+    v, w = field_controls(0.0, 0.5, np.array([math.cos(-0.05), math.sin(-0.05)]), dt, w_max, v_max, k)
+    assert abs(w - (-0.05 / dt)) < 1e-9  # within w_max: (∠F − θ)/Δt
+    assert abs(v - (0.5 + k * math.cos(0.05))) < 1e-12  # (10), projected on the heading
+    v, _ = field_controls(0.0, 0.5, np.array([-3.0, 0.0]), dt, w_max, v_max, k)
+    assert v == 0.0  # the force points back: brake instead of accelerating into the neighbour
+    v, _ = field_controls(0.0, 0.9, np.array([5.0, 0.0]), dt, w_max, v_max, k)
+    assert v == v_max  # pruned to v_max
+
+
+def test_head_on_repulsion_has_a_sideways_share() -> None:
+    # exactly head on, the pure field pushes straight back; with kappa both veer to their right
+    a = field_force((0.0, 0.0), [Neighbour((1.5, 0.0), False)], [], R, ETA, RHO0, kappa=0.5)
+    b = field_force((1.5, 0.0), [Neighbour((0.0, 0.0), False)], [], R, ETA, RHO0, kappa=0.5)
+    assert a[0] < 0 and a[1] < 0  # robot a heads +x: its right is −y
+    assert b[0] > 0 and b[1] > 0  # robot b heads −x: its right is +y
+    pure = field_force((0.0, 0.0), [Neighbour((1.5, 0.0), False)], [], R, ETA, RHO0, kappa=0.0)
+    assert pure[1] == 0.0

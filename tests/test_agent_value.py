@@ -1,0 +1,97 @@
+"""Ordering of milestones: (16), (17)–(19), the C-target distance and the refinements for far targets."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agents.value import (convex_distance_batch, ctarget_distance, exploit_key, exploit_value_paper,
+                          explore_value, influence_distance)
+from runtime import geometry as geo
+from runtime.fov import reduced_fov
+from runtime.scenario import AccurateCfg
+
+K = dict(k1=1.0, k2=0.3, e=25.0, f=16.0)
+
+
+def test_explore_value_is_the_distance_16() -> None:
+    r = explore_value(np.array([[3.0, 4.0], [1.0, 1.0]]), (0.0, 0.0, 2.0))
+    np.testing.assert_allclose(r, [5.0, math.sqrt(2)])
+
+
+def test_batched_polygon_distance_matches_brute_force() -> None:
+    rng = np.random.default_rng(4)
+    p = geo.regular_polygon(0.0, 0.0, 2.0, 9, 0.3)
+    qs = np.stack([geo.regular_polygon(*rng.uniform(-6, 6, 2), rng.uniform(0.3, 1.5), 4, rng.uniform(0, 3))
+                   for _ in range(200)])
+    got = convex_distance_batch(p, qs)
+    want = np.array([geo.polygon_distance(p, geo.as_poly(q)) for q in qs])
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    assert (want == 0).any() and (want > 0).any()
+
+
+def test_ctarget_distance_uses_the_reduced_fov_at_the_sample() -> None:
+    acc = AccurateCfg()
+    target = geo.rect(9.5, -0.5, 10.5, 0.5)
+    grounded = reduced_fov(acc, (0.0, 1.0), 24)
+    airborne = reduced_fov(acc, (2.5, 3.5), 24)
+    poses = np.array([[5.0, 0.0, 0.0],  # facing the target from 4.5 m: seen
+                      [5.0, 0.0, math.pi],  # facing away: not seen
+                      [9.0, 0.0, 0.0],  # on top of it
+                      [0.0, 0.0, 0.0]])  # 9.5 m away, beyond the 7 m reach
+    g = ctarget_distance(grounded.polygon_local, target, poses)
+    assert g[0] == 0.0 and g[1] > 0.0 and g[3] > 2.0
+    a = ctarget_distance(airborne.polygon_local, target, poses)
+    # an airborne target right above the robot is in the near blind zone: it must stand off
+    assert a[2] > 0.0 and a[0] == 0.0
+    for d, rf in ((g, grounded), (a, airborne)):
+        for pose, di in zip(poses, d, strict=True):
+            fov_w = geo.as_poly(rf.polygon_local @ np.array([[math.cos(pose[2]), math.sin(pose[2])],
+                                                             [-math.sin(pose[2]), math.cos(pose[2])]]) + pose[:2])
+            assert abs(di - geo.polygon_distance(fov_w, target)) < 1e-9
+
+
+def test_influence_distance_is_the_inflection_19() -> None:
+    for e, v in ((25.0, 0.8), (9.0, 1.3)):
+        rho = np.linspace(0.01, 20, 200_001)
+        term = np.exp(-rho ** 2 / (2 * e * v * v))
+        second = np.gradient(np.gradient(term, rho), rho)  # (18)
+        i = np.flatnonzero(np.diff(np.sign(second)))[0]
+        assert abs(rho[i] - influence_distance(e, v)) < 1e-3
+
+
+def test_exploit_prefers_samples_near_high_value_targets() -> None:
+    # two targets far apart; a sample 1 m from either: the one near the higher V ranks higher
+    rho_i = np.array([3.0, 3.0])
+    rho_t = np.array([[1.0, 15.0],  # target A: near sample 0
+                      [15.0, 1.0]])  # target B: near sample 1
+    for va, vb, best in ((1.2, 0.4, 0), (0.3, 0.9, 1)):
+        r = exploit_value_paper(rho_i, rho_t, np.array([va, vb]), **K)
+        assert int(np.argmax(r)) == best
+        key = exploit_key(rho_i, rho_t, np.array([va, vb]), np.array([8.0, 8.0]), **K)
+        assert int(np.argmax(key)) == best
+    # R grows with V and shrinks with ρ^t; with equal ρ^t, the farther sample wins (the k2 term)
+    r = exploit_value_paper(np.array([1.0, 4.0]), np.array([[2.0, 2.0]]), np.array([1.0]), **K)
+    assert r[1] > r[0]
+    v = np.linspace(0.1, 1.5, 20)
+    rv = [exploit_value_paper(np.array([2.0]), np.array([[3.0]]), np.array([x]), **K)[0] for x in v]
+    assert np.all(np.diff(rv) > 0)
+
+
+def test_exploit_key_orders_as_17_within_influence_and_still_ranks_far_targets() -> None:
+    rng = np.random.default_rng(2)
+    rho_i = rng.uniform(1, 5, 50)
+    rho_t = rng.uniform(0, 3, (2, 50))
+    vals = np.array([0.9, 0.6])
+    here = np.array([0.0, 0.5])  # the robot already sees target 0: s = 1
+    paper = exploit_value_paper(rho_i, rho_t, vals, **K)
+    key = exploit_key(rho_i, rho_t, vals, here, **K)
+    assert np.array_equal(np.argsort(paper), np.argsort(key))
+    # a target 20–30 m away: (17) as written is flat (the k2 term decides), the key follows the target
+    far_t = np.array([[25.0, 22.0, 27.0]])
+    far_i = np.array([4.0, 1.5, 4.5])
+    lit = exploit_value_paper(far_i, far_t, np.array([0.7]), **K)
+    assert int(np.argmax(lit)) == 2  # the farthest sample, wherever it goes
+    key = exploit_key(far_i, far_t, np.array([0.7]), np.array([24.0]), **K)
+    assert int(np.argmax(key)) == 1 and np.all(np.isfinite(key))
