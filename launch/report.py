@@ -12,8 +12,8 @@ Inputs, all in the run directory:
 - ``scenario.json``: the resolved scenario (``runtime.scenario.load_scenario``);
 - the robots' poses per tick: the world's Rerun entities ``world/robots/{id}`` in ``run.rrd``
   (read with ``rerun.chunk.RrdReader``), or ``trajectory.npz`` (``k`` (T,), ``poses`` (T, N, 3));
-- the measurements: the agents' persisted logs ``state/agent-{id}.log`` (msgpack records of kind
-  ``measurement``: robot, target, sensor, k).
+- the measurements: the agents' persisted logs ``state/agent-{id}.log`` (msgpack ``AgentLog``
+  records: robot, target, sensor, k of each measurement).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ import numpy as np
 
 from runtime.scenario import Scenario, load_scenario
 
-ROBOT_ENTITY = re.compile(r"^/?world/robots/(\d+)(/.*)?$")
+ROBOT_ENTITY = re.compile(r"^/?world/robots(?:/(\d+))?(/.*)?$")
 # component columns that hold a robot's position, in order of preference
 POSITION_COLUMNS = ("Points2D:positions", "Arrows2D:origins", "Boxes2D:centers", "Transform3D:translation")
 HEADING_COLUMNS = ("Arrows2D:vectors",)
@@ -129,45 +129,32 @@ def target_verdicts(
 
 
 def read_measurement_logs(state_dir: Path) -> list[MeasurementRec]:
-    """Measurements in the agents' persisted logs (``state/agent-*.log``), deduplicated by id."""
+    """Measurements in the agents' persisted logs (``state/agent-*.log``: a msgpack stream of
+    ``runtime.messages.AgentLog`` records, agents/log.py), deduplicated by measurement id. A record
+    that does not decode (the tail of a file cut short by a kill) ends that file."""
     import msgpack
+
+    from runtime.messages import AgentLog, MessageError
 
     seen: set[tuple[int, int]] = set()
     out: list[MeasurementRec] = []
     for p in sorted(Path(state_dir).glob("agent-*.log")):
         try:
             with open(p, "rb") as fh:
-                for rec in msgpack.Unpacker(fh, raw=False, strict_map_key=False):
-                    m = _measurement_of(rec)
-                    if m is None:
-                        continue
-                    mid, mr = m
-                    if mid in seen:
-                        continue
-                    seen.add(mid)
-                    out.append(mr)
-        except (OSError, ValueError):  # a file cut short by a kill: keep what was read
+                for obj in msgpack.Unpacker(fh, raw=False, strict_map_key=False):
+                    try:
+                        rec = AgentLog.decode(msgpack.packb(obj, use_bin_type=True))
+                    except MessageError:
+                        break
+                    for m in rec.measurements:
+                        mid = (int(m.id[0]), int(m.id[1]))
+                        if mid not in seen:
+                            seen.add(mid)
+                            out.append(MeasurementRec(int(m.robot), int(m.target), str(m.sensor), int(m.k)))
+        except (OSError, ValueError):  # a truncated record at the end: keep what was read
             continue
     out.sort(key=lambda m: (m.k, m.robot))
     return out
-
-
-def _measurement_of(rec: Any) -> tuple[tuple[int, int], MeasurementRec] | None:
-    if not isinstance(rec, dict) or rec.get("kind") != "measurement":
-        return None
-    body = rec
-    for key in ("measurement", "m", "msg", "data"):  # the record may wrap the Measurement's fields
-        if isinstance(rec.get(key), dict):
-            body = rec[key]
-            break
-    try:
-        mid = body.get("id", rec.get("id"))
-        robot = int(body.get("robot", mid[0]))
-        sensor = body.get("sensor")
-        sensor = {0: "wide", 1: "accurate"}.get(sensor, sensor) if isinstance(sensor, int) else str(sensor)
-        return (int(mid[0]), int(mid[1])), MeasurementRec(robot, int(body["target"]), sensor, int(body["k"]))
-    except (KeyError, TypeError, ValueError, IndexError):
-        return None
 
 
 def read_tracks_npz(path: Path) -> dict[int, Track]:
@@ -180,21 +167,29 @@ def read_tracks_npz(path: Path) -> dict[int, Track]:
 
 
 def read_tracks_rrd(path: Path) -> dict[int, Track]:
-    """Robot poses from the world's ``world/robots/{id}`` entities (and their children) of a recording.
+    """Robot poses from the world's entities of a recording: ``world/robots/{id}`` (one robot each, or
+    a child such as ``world/robots/{id}/heading``) or ``world/robots`` logging every robot at once
+    (instance i = robot i).
 
-    Position: the first of ``POSITION_COLUMNS`` logged; heading: an ``Arrows2D:vectors`` column if the
-    world logs one, else from the direction of motion. One pose per tick (the last one logged).
+    Position: the first of ``POSITION_COLUMNS`` logged (the robot's own entity before its children);
+    heading: an ``Arrows2D:vectors`` column if the world logs one for every tick, else from the
+    direction of motion. One pose per tick (the last one logged).
     """
     from rerun.chunk import RrdReader
 
     pos: dict[int, dict[int, tuple[tuple[bool, int], np.ndarray]]] = {}
     head: dict[int, dict[int, float]] = {}
-    stream = RrdReader(str(path)).stream().filter(content="/world/robots/**", has_timeline="tick")
+    stream = (
+        RrdReader(str(path))
+        .stream()
+        .filter(content=["/world/robots", "/world/robots/**"], has_timeline="tick")
+    )
     for ch in stream:
         m = ROBOT_ENTITY.match(str(ch.entity_path))
         if m is None:
             continue
-        rid = int(m.group(1))
+        rid = int(m.group(1)) if m.group(1) is not None else None
+        child = bool(m.group(2))
         rb = ch.to_record_batch()
         names = set(rb.schema.names)
         if "tick" not in names:
@@ -202,22 +197,23 @@ def read_tracks_rrd(path: Path) -> dict[int, Track]:
         ticks = rb.column("tick").to_pylist()
         for col in POSITION_COLUMNS:
             if col in names:
-                vals = rb.column(col).to_pylist()
-                rank = (bool(m.group(2)), POSITION_COLUMNS.index(col))  # the robot's own entity first
-                for k, v in zip(ticks, vals, strict=True):
-                    xy = _first_xy(v)
-                    if k is None or xy is None:
+                rank = (child, POSITION_COLUMNS.index(col))
+                for k, v in zip(ticks, rb.column(col).to_pylist(), strict=True):
+                    if k is None:
                         continue
-                    have = pos.setdefault(rid, {}).get(int(k))
-                    if have is None or rank <= have[0]:
-                        pos[rid][int(k)] = (rank, xy)
+                    for r, xy in _per_robot(v, rid):
+                        have = pos.setdefault(r, {}).get(int(k))
+                        if have is None or rank <= have[0]:
+                            pos[r][int(k)] = (rank, xy)
                 break
         for col in HEADING_COLUMNS:
             if col in names:
                 for k, v in zip(ticks, rb.column(col).to_pylist(), strict=True):
-                    xy = _first_xy(v)
-                    if k is not None and xy is not None and np.hypot(*xy) > 1e-9:
-                        head.setdefault(rid, {})[int(k)] = math.atan2(float(xy[1]), float(xy[0]))
+                    if k is None:
+                        continue
+                    for r, xy in _per_robot(v, rid):
+                        if np.hypot(*xy) > 1e-9:
+                            head.setdefault(r, {})[int(k)] = math.atan2(float(xy[1]), float(xy[0]))
     tracks = {}
     for rid, by_k in pos.items():
         ks = np.array(sorted(by_k), dtype=np.int64)
@@ -231,16 +227,19 @@ def read_tracks_rrd(path: Path) -> dict[int, Track]:
     return tracks
 
 
-def _first_xy(v: Any) -> np.ndarray | None:
-    """The first (x, y) of a component cell: [[x, y], …] or [[x, y, z]] (a list of one or more)."""
+def _per_robot(v: Any, rid: int | None) -> list[tuple[int, np.ndarray]]:
+    """(robot, xy) pairs of one component cell: robot ``rid``'s first point, or, for a batch entity
+    (rid None), instance i as robot i."""
     if v is None:
-        return None
+        return []
     a = np.asarray(v, dtype=float)
-    if a.ndim == 1 and a.size >= 2:
-        return a[:2]
-    if a.ndim == 2 and a.shape[0] >= 1 and a.shape[1] >= 2:
-        return a[0, :2]
-    return None
+    if a.ndim == 1:
+        a = a[None]
+    if a.ndim != 2 or a.shape[1] < 2 or a.shape[0] == 0:
+        return []
+    if rid is not None:
+        return [(rid, a[0, :2])]
+    return [(i, a[i, :2]) for i in range(a.shape[0])]
 
 
 def load_tracks(run_dir: Path) -> tuple[dict[int, Track], str]:

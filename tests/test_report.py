@@ -6,7 +6,6 @@ import json
 import math
 from pathlib import Path
 
-import msgpack
 import numpy as np
 import pytest
 
@@ -22,6 +21,7 @@ from launch.report import (
     target_verdicts,
 )
 from runtime.fov import fov_polygon_world, reduced_fov, to_local
+from runtime.messages import AgentLog, Measurement
 from runtime.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parent.parent
@@ -58,26 +58,23 @@ def _write_rrd(path: Path, paths: dict[int, np.ndarray]) -> None:
     rec.disconnect()
 
 
-def _write_log(state: Path, robot: int, records: list[dict]) -> None:
+def _write_log(state: Path, robot: int, batches: list[list[Measurement]]) -> None:
+    """As agents/log.py persists it: one AgentLog record per append."""
     state.mkdir(parents=True, exist_ok=True)
     with open(state / f"agent-{robot}.log", "wb") as fh:
-        for r in records:
-            fh.write(msgpack.packb(r))
-        fh.write(b"\x93\x01")  # a record cut short by a kill at the end
+        for ms in batches:
+            fh.write(AgentLog(robot=robot, incarnation=1, measurements=ms, obstacles=[], targets=[]).encode())
+        fh.write(
+            AgentLog(robot=robot, incarnation=1, measurements=batches[0], obstacles=[], targets=[]).encode()[
+                :9
+            ]
+        )
 
 
-def _meas(robot: int, seq: int, target: int, sensor: str, k: int) -> dict:
-    return {
-        "kind": "measurement",
-        "id": [robot, seq],
-        "robot": robot,
-        "target": target,
-        "sensor": sensor,
-        "z": 1,
-        "condition": 0,
-        "k": k,
-        "t": 0.1 * k,
-    }
+def _meas(robot: int, seq: int, target: int, sensor: str, k: int) -> Measurement:
+    return Measurement(
+        id=(robot, seq), robot=robot, target=target, sensor=sensor, z=1, condition=0, k=k, t=0.1 * k
+    )
 
 
 def _run_dir(tmp_path: Path) -> tuple[Path, object]:
@@ -103,17 +100,13 @@ def _run_dir(tmp_path: Path) -> tuple[Path, object]:
     (rd / "result.json").write_text(json.dumps(result))
     paths = _paths(scen)
     _write_rrd(rd / "run.rrd", paths)
+    # robot 0 reports the same measurement twice (a re-report after a coordinator restart): counted once
     _write_log(
         rd / "state",
         0,
-        [
-            _meas(0, 0, 6, "accurate", 10),
-            _meas(0, 1, 6, "wide", 10),
-            {"kind": "detection", "target": 6},
-            _meas(0, 0, 6, "accurate", 10),
-        ],
-    )  # duplicate
-    _write_log(rd / "state", 1, [_meas(1, 0, 1, "accurate", 25), _meas(1, 1, 11, "accurate", 39)])
+        [[_meas(0, 0, 6, "accurate", 10), _meas(0, 1, 6, "wide", 10)], [_meas(0, 0, 6, "accurate", 10)]],
+    )
+    _write_log(rd / "state", 1, [[_meas(1, 0, 1, "accurate", 25)], [_meas(1, 1, 11, "accurate", 39)]])
     return rd, scen
 
 
@@ -198,3 +191,24 @@ def test_report_prefers_a_trajectory_file_and_refuses_a_non_run(tmp_path: Path, 
     assert "from trajectory.npz" in capsys.readouterr().out and (tmp_path / "f.png").exists()
     assert cli.main(["report", str(tmp_path / "nothing")]) == 2
     assert "result.json: missing" in capsys.readouterr().err
+
+
+def test_tracks_from_a_batched_robots_entity(tmp_path: Path) -> None:
+    """The world may log every robot at once on ``world/robots`` (instance i = robot i)."""
+    import rerun as rr
+
+    path = tmp_path / "batch.rrd"
+    rec = rr.RecordingStream("hysense", recording_id="test-batch")
+    rec.save(str(path))
+    for k in range(0, 30, 3):
+        rec.set_time("tick", sequence=k)
+        xy = [[1.0 + 0.1 * k, 2.0], [5.0, 6.0 - 0.1 * k], [9.0, 9.0]]
+        rec.log("world/robots", rr.Points2D(xy))
+        rec.log("world/robots/heading", rr.Arrows2D(origins=xy, vectors=[[1, 0], [0, -1], [-1, 0]]))
+    rec.flush()
+    rec.disconnect()
+    tracks = read_tracks_rrd(path)
+    assert sorted(tracks) == [0, 1, 2]
+    assert list(tracks[1].k) == list(range(0, 30, 3))
+    np.testing.assert_allclose(tracks[0].at(7)[:2], [1.6, 2.0], atol=1e-5)
+    np.testing.assert_allclose([tracks[i].pose[0, 2] for i in range(3)], [0.0, -math.pi / 2, math.pi])
