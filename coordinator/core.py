@@ -44,6 +44,7 @@ class RobotInfo:
     last_k: int | None = None  # k of the last report of this incarnation
     odometry: float = 0.0  # last reported distance (this incarnation's counter)
     distance: float = 0.0  # total distance credited to this robot over all incarnations
+    lost_incarnation: int = -1  # the newest incarnation whose token vanished: its reports do not revive it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,7 +152,7 @@ class Coordinator:
                 d = rep.distance
                 r.distance += d - r.odometry if d >= r.odometry else d
                 r.odometry = d
-            if not r.live:
+            if not r.live and rep.incarnation > r.lost_incarnation:
                 r.live = True
                 self._dirty = True
         res = self.reg.add(rep.new_targets, rep.new_obstacles, rep.measurements, k=rep.k)
@@ -182,7 +183,7 @@ class Coordinator:
 
     def on_robot_joined(self, rid: int, incarnation: int) -> None:
         r = self._robot(rid)
-        if incarnation < r.incarnation:
+        if incarnation < r.incarnation or incarnation <= r.lost_incarnation:
             return
         if incarnation > r.incarnation:
             if r.incarnation >= 0:
@@ -202,6 +203,7 @@ class Coordinator:
         if r is None or not r.live or (incarnation is not None and incarnation < r.incarnation):
             return
         r.live = False
+        r.lost_incarnation = max(r.lost_incarnation, r.incarnation)
         held = self.assignments.pop(rid, [])
         self._dirty = True
         self._event(max(self.k, 0), f"robot {rid} lost; its targets {held} are reassigned", "warn")

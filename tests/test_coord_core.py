@@ -252,3 +252,15 @@ def test_registry_rejects_measurements_that_do_not_fit_the_model(scenario: Scena
     c.on_report(report(0, 0, ms=(meas(0, 0, 1, 5), meas(0, 1, 1, 0, cond=4), meas(0, 2, 1, 1))))
     assert c.reg.rejected == 2 and c.reg.fused_ids() == [(0, 2)]
     assert any(e.level == "warn" for e in c.drain_events())
+
+
+def test_a_late_report_of_a_lost_robot_does_not_revive_it(scenario: Scenario) -> None:
+    c = Coordinator(scenario, incarnation=1)
+    c.on_robot_joined(0, 3)
+    c.on_report(report(0, 0, (4.0, 2.0, 0.0), inc=3))
+    c.on_robot_lost(0, incarnation=3)
+    c.on_report(report(0, 1, (4.0, 2.0, 0.0), inc=3, ms=(meas(0, 0, 0, 0),)))  # delayed on the way
+    assert c.make_plan(1).assignments == {}
+    assert c.reg.fused_ids() == [(0, 0)]  # its measurement still counts
+    c.on_robot_joined(0, 4)
+    assert c.make_plan(2).assignments[0]

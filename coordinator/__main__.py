@@ -1,0 +1,3 @@
+from coordinator.node import main
+
+raise SystemExit(main())

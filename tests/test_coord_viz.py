@@ -1,0 +1,57 @@
+"""The coordinator's Rerun logging: the entities of DESIGN §9, read back from the file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from coordinator.core import Coordinator
+from coordinator.viz import CoordViz
+from runtime.messages import Measurement, Report
+from runtime.recording import close_recording, open_recording
+from runtime.scenario import load_scenario
+
+PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
+
+
+def read_entities(path: Path) -> dict[str, list]:
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    out: dict[str, list] = {}
+    for chunk in reader.store().stream().to_chunks():
+        out.setdefault(str(chunk.entity_path), []).append(chunk.to_record_batch())
+    return out
+
+
+def test_viz_logs_beliefs_series_assignments_metrics_and_events(tmp_path: Path) -> None:
+    sc = load_scenario(PAPER, seed=0).public()
+    core = Coordinator(sc, incarnation=1)
+    rec = open_recording("viztest", "coordinator", "0", 1, tmp_path)
+    viz = CoordViz(rec, core, flush_every=7)
+    core.on_robot_joined(0, 1)
+    for k in range(30):
+        ms = [Measurement(id=(0, k), robot=0, target=2, sensor="accurate", z=1, condition=0, k=k, t=k * 0.1)] \
+            if k % 10 == 0 else []
+        core.on_report(Report(k=k, robot=0, incarnation=1, pose=(27.0, 2.0 + 0.1 * k, 0.0), vel=(1.0, 0.0),
+                              mode="exploit", distance=0.1 * k, new_obstacles=[], new_targets=[],
+                              measurements=ms))
+        plan = core.make_plan(k)
+        viz.log_tick(k, plan, core.drain_events())
+    viz.flush()
+    close_recording(rec)
+    ents = read_entities(tmp_path / "rrd" / "coordinator-0-1.rrd")
+    names = set(ents)
+    for e in ("/coordinator/beliefs/2", "/coordinator/entropy/2", "/coordinator/value/2",
+              "/coordinator/assignments", "/metrics/classified", "/metrics/classified_per_metre", "/events"):
+        assert e in names, sorted(names)
+    assert core.reg.classified() == [2]
+    # the classified series ends at 1 and has one row per tick
+    rows = [b for b in ents["/metrics/classified"] if any("Scalars:scalars" in c for c in b.schema.names)]
+    vals = np.concatenate([np.concatenate(b.column("Scalars:scalars").to_pylist()) for b in rows])
+    assert len(vals) == 30 and vals[0] == 0 and vals[-1] == 1
+    # target 2's belief changed three times (k = 0, 10, 20): three entropy points, decreasing
+    rows = [b for b in ents["/coordinator/entropy/2"] if any("Scalars:scalars" in c for c in b.schema.names)]
+    h = np.concatenate([np.concatenate(b.column("Scalars:scalars").to_pylist()) for b in rows])
+    assert len(h) == 3 and np.all(np.diff(h) < 0)
