@@ -48,6 +48,7 @@ class Bot:
     state: am.AgentState
     ctx: am.Context
     travelled: float = 0.0
+    t: float = 0.0  # sim time, across calls of run()
     collided: bool = False
     min_clear: float = math.inf
 
@@ -83,7 +84,7 @@ def run(bots: list[Bot], polys: list[np.ndarray], size: tuple[float, float], tic
             ranges = ray_cast(b.pose[:2], b.pose[2] + SCAN, polys, size, sensor_range)
             nbs = [Neighbour((float(o.pose[0]), float(o.pose[1])), o.state.mode == am.EXPLOIT)
                    for j, o in enumerate(bots) if j != i and np.hypot(*(o.pose[:2] - b.pose[:2])) < sensor_range]
-            inp = am.Inputs(t=k * dt, pose=tuple(b.pose), vel=tuple(b.vel), scan_angles=SCAN, scan_ranges=ranges,
+            inp = am.Inputs(t=b.t, pose=tuple(b.pose), vel=tuple(b.vel), scan_angles=SCAN, scan_ranges=ranges,
                             neighbours=nbs, assigned=assigned.get(i, ()))
             b.state, dec = am.step(b.state, inp, b.ctx)
             decisions.append(dec)
@@ -95,6 +96,7 @@ def run(bots: list[Bot], polys: list[np.ndarray], size: tuple[float, float], tic
             x, y, th = arc_step(np.float64(b.pose[0]), np.float64(b.pose[1]), np.float64(b.pose[2]), v, w, dt)
             b.travelled += math.hypot(float(x) - b.pose[0], float(y) - b.pose[1])
             b.pose = np.array([float(x), float(y), float(th)])
+            b.t += dt
             b.vel = np.array([v, w])
             w_, h_ = size
             c = min(b.pose[0], b.pose[1], w_ - b.pose[0], h_ - b.pose[1])
