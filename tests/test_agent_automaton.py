@@ -1,0 +1,75 @@
+"""Modes and transitions of the hybrid automaton (Fig. 2) on events, one step at a time."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agents import automaton as am
+from agents.potential import Neighbour
+from runtime import geometry as geo
+from tests.test_agent_sim import SCAN, make_bot
+
+OPEN = np.full(16, 10.0)
+
+
+def _inputs(t: float = 0.0, pose: tuple[float, float, float] = (10.0, 10.0, 0.0), **kw: object) -> am.Inputs:
+    base = dict(t=t, pose=pose, vel=(0.0, 0.0), scan_angles=SCAN, scan_ranges=OPEN)
+    base.update(kw)
+    return am.Inputs(**base)  # type: ignore[arg-type]
+
+
+def test_assignment_switches_to_exploit_and_release_back_to_explore() -> None:
+    bot = make_bot((10.0, 10.0, 0.0), (30.0, 30.0), [])
+    tv = am.TargetView(3, geo.rect(20, 20, 21, 21), (0.0, 1.0), 0.7)
+    s, d = am.step(bot.state, _inputs(), bot.ctx)
+    assert d.mode == am.EXPLORE and d.tree_updated and d.goal is not None
+    s, d = am.step(s, _inputs(0.1, assigned=[tv]), bot.ctx)
+    assert d.mode == am.EXPLOIT and "assigned [3]" in d.events and d.tree_updated
+    s, d = am.step(s, _inputs(0.2, assigned=[tv]), bot.ctx)
+    assert d.mode == am.EXPLOIT and not d.tree_updated  # the tree only updates near its new root
+    s, d = am.step(s, _inputs(0.3), bot.ctx)
+    assert d.mode == am.EXPLORE and "released [3]" in d.events
+    s, d = am.step(s, _inputs(0.4, done=True), bot.ctx)
+    assert d.mode == am.IDLE and d.v == 0.0 and d.w == 0.0 and "goal reached" in d.events
+
+
+def test_neighbour_priority_exploiters_ignore_explorers() -> None:
+    bot = make_bot((10.0, 10.0, 0.0), (30.0, 30.0), [])
+    tv = am.TargetView(3, geo.rect(20, 20, 21, 21), (0.0, 1.0), 0.7)
+    explorer_near = [Neighbour((11.2, 10.0), exploiting=False)]
+    s, d = am.step(bot.state, _inputs(neighbours=explorer_near), bot.ctx)
+    assert d.avoiding  # an explorer yields to everyone (7)
+    s, d = am.step(am.AgentState(), _inputs(neighbours=explorer_near, assigned=[tv]), bot.ctx)
+    assert not d.avoiding  # an exploiter ignores explorers (11) and follows its tree
+    s, d = am.step(s, _inputs(0.1, neighbours=[Neighbour((11.2, 10.0), exploiting=True)], assigned=[tv]),
+                   bot.ctx)
+    assert d.avoiding and d.v >= 0.0
+
+
+def test_blocked_everywhere_rotates_in_place_then_moves_on() -> None:
+    bot = make_bot((10.0, 10.0, 0.0), (30.0, 30.0), [])
+    blocked = np.full(16, 0.6)
+    blocked[:4] = 0.9  # the right side is a little more open
+    s, d = am.step(bot.state, _inputs(scan_ranges=blocked), bot.ctx)
+    assert d.rotating and d.v == 0.0 and d.w < 0 and "rotate in place" in d.events
+    s, d = am.step(s, _inputs(0.1, pose=(10.0, 10.0, -math.pi / 2)), bot.ctx)
+    assert not d.rotating and d.goal is not None
+
+
+def test_a_new_obstacle_across_the_committed_path_forces_a_new_tree() -> None:
+    bot = make_bot((5.0, 10.0, 0.0), (30.0, 30.0), [])
+    ahead = np.full(16, 10.0)
+    s, d = am.step(bot.state, _inputs(pose=(5.0, 10.0, 0.0), scan_ranges=ahead), bot.ctx)
+    goal = d.goal
+    assert goal is not None
+    # an obstacle detected right on the committed path
+    path = s.tree.committed_path
+    mid = path[len(path) // 2, :2]
+    bot.ctx.km.add_obstacle(99, geo.regular_polygon(mid[0], mid[1], 0.3, 6))
+    s, d = am.step(s, _inputs(0.1, pose=(5.0, 10.0, 0.0), scan_ranges=ahead, map_changed=True), bot.ctx)
+    assert "path blocked" in d.events and d.tree_updated
+    new_path = s.tree.committed_path
+    if new_path is not None:
+        assert bot.ctx.km.polyline_free(new_path[:, :2])
