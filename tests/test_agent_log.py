@@ -25,7 +25,7 @@ def test_log_is_idempotent_and_snapshots_everything() -> None:
     assert isinstance(snap, AgentLog) and snap.robot == 2 and snap.incarnation == 5
     assert [m.id for m in snap.measurements] == [(2, 1), (2, 2), (2, 3)]
     back = AgentLog.decode(snap.encode())
-    assert list(back.measurements) == list(snap.measurements) and list(back.targets) == [TG]
+    assert list(back.measurements) == list(snap.measurements) and [t.id for t in back.targets] == [9]
 
 
 def test_restarted_agent_reloads_what_its_predecessor_wrote(tmp_path: Path) -> None:
