@@ -472,7 +472,10 @@ def build_scenario(raw: dict, src: str, seed: int | None = None) -> Scenario:
     if gen is not None and not raw.get("public"):
         from runtime.mapgen import generate_map
 
-        obstacles, targets = generate_map(gen, world.size, rng_map)
+        try:
+            obstacles, targets = generate_map(gen, world.size, rng_map)
+        except ScenarioError as exc:  # name this file, not the generator
+            raise ScenarioError(src, exc.field, exc.expected) from None
     else:
         obstacles = _parse_obstacles(raw.get("obstacles", []), src)
         targets = _parse_targets(raw.get("targets", []), src, sections["sensor_model"])

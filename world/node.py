@@ -1,0 +1,208 @@
+"""The world process: the clock master of the run (DESIGN §3, §5), a thin shell around ``WorldSim``.
+
+Start-up: before tick 0 the world waits (up to world.startup_timeout of wall time) until the
+coordinator and all robots.count agents have liveliness tokens.
+
+Lockstep (default): for k = 0, 1, …: publish ``Tick k`` (robots_live), then each live robot's
+``Observation k``; wait for ``Command k`` of every live agent (agents wait for Plan k−1 themselves,
+so the world does not wait for plans); step the physics by dt; k+1. A barrier that waits longer than
+world.step_timeout holds the missing robots' last commands (zero-order hold) and logs a warning.
+
+Realtime (``--realtime X``): tick k at X × wall clock (runtime.lockstep.Pacer), never wait; each robot
+drives with the latest command that arrived.
+
+Either way: a robot whose agent is gone (its newest liveliness token vanished) gets v = w = 0 and
+stays in the world as an obstacle; commands from an older incarnation than the newest token seen
+for that robot are ignored and counted (``Truth.ignored_commands``). Ticking stops when ``Done``
+arrives on coord/done, or when sim time passes world.time_limit + TIME_MARGIN; the process then
+keeps serving ``world/truth`` (answered at any time) until it is shut down.
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from runtime import keys
+from runtime.bus import Peer, RateLimitedLog
+from runtime.lockstep import Gate, Pacer
+from runtime.messages import Command, Done, Tick, Truth
+from runtime.node import Node, NodeArgs
+from runtime.recording import set_time
+from world.sim import WorldSim
+from world.viz import WorldViz
+
+TIME_MARGIN = 5.0  # s of sim time past world.time_limit before the world stops ticking on its own
+
+
+class WorldNode(Node):
+    role = "world"
+    needs_truth = True
+
+    def __init__(self, args: NodeArgs, extra: argparse.Namespace | None = None):
+        super().__init__(args, extra)
+        # state touched by Zenoh handlers, which may run before setup()
+        self.n = 0
+        self.sim_lock = threading.Lock()
+        self.gate: Gate[int, Command] = Gate()
+        self.latest: dict[int, Command] = {}
+        self.newest_inc: dict[int, int] = {}
+        self._state_lock = threading.Lock()
+        self.ignored_commands = 0
+        self.done: Done | None = None
+        self.warn = RateLimitedLog(self.log, period=5.0)
+        self.held_ticks = 0
+
+    def setup(self) -> None:
+        if self.scenario is None:
+            raise ValueError("the world needs --scenario")
+        sc = self.scenario
+        run = self.run_id
+        self.sim = WorldSim(sc)
+        self.n = len(sc.starts)
+        self.tick_pub = self.bus.publisher(keys.tick(run))
+        self.obs_pubs = [self.bus.publisher(keys.obs(run, i)) for i in range(self.n)]
+        self.viz = WorldViz(self.rec, sc)
+        self.viz.static()
+        self.viz.truth_static(self.sim.model.conditions)
+        self.bus.subscribe(keys.cmd(run, "*"), Command, self._on_cmd)
+        self.bus.subscribe(keys.done(run), Done, self._on_done)
+        self.bus.serve(keys.truth(run), self._serve_truth)
+
+    # ------------------------------------------------------------------ handlers (zenoh threads)
+    def on_peer(self, peer: Peer, alive: bool) -> None:
+        if peer.role == "agent":
+            try:
+                r = int(peer.id)
+            except ValueError:
+                return
+            if alive and r >= 0:
+                with self._state_lock:
+                    self.newest_inc[r] = max(self.newest_inc.get(r, peer.incarnation), peer.incarnation)
+        self.gate.poke()
+
+    def _on_cmd(self, key: str, msg: Command) -> None:
+        r = keys.robot_of(self.run_id, key)
+        if r is None or r != msg.robot or not 0 <= r < self.n:
+            return
+        with self._state_lock:
+            newest = self.newest_inc.get(r)
+            if newest is not None and msg.incarnation < newest:
+                self.ignored_commands += 1
+                return
+            if self.args.lockstep:
+                self.gate.offer(msg.k, r, msg)
+            else:
+                self.latest[r] = msg
+
+    def _on_done(self, key: str, msg: Done) -> None:
+        if self.done is None:
+            self.done = msg
+            self.log.info("done at k=%d (%s, %d classified)", msg.k, msg.reason, msg.classified)
+            self.gate.close()
+
+    def _serve_truth(self, payload: bytes | None) -> Truth:
+        with self.sim_lock:
+            with self._state_lock:
+                ignored = self.ignored_commands
+            return self.sim.truth(ignored_commands=ignored)
+
+    # ------------------------------------------------------------------ liveness
+    def live_robots(self) -> list[int]:
+        """Robots whose newest agent incarnation holds a liveliness token."""
+        with self._state_lock:
+            newest = dict(self.newest_inc)
+        out = set()
+        for p in self.bus.live("agent"):
+            try:
+                r = int(p.id)
+            except ValueError:
+                continue
+            if 0 <= r < self.n and p.incarnation >= newest.get(r, p.incarnation):
+                out.add(r)
+        return sorted(out)
+
+    def _everyone_here(self, peers: Sequence[Peer]) -> bool:
+        agents = {p.id for p in peers if p.role == "agent"}
+        coord = any(p.role == "coordinator" for p in peers)
+        return coord and all(str(i) in agents for i in range(self.n))
+
+    # ------------------------------------------------------------------ the clock
+    def loop(self) -> None:
+        sc = self.scenario
+        t0 = time.monotonic()
+        if not self.bus.wait_live(self._everyone_here, sc.world.startup_timeout, stop=self.stop_event):
+            if self.stopping:
+                return
+            peers = self.bus.live()
+            self.log.warning("start-up: after %.0f s only %s are live; starting anyway",
+                             time.monotonic() - t0, sorted(f"{p.role}/{p.id}" for p in peers))
+        self.log.info("tick 0 (%d agents live)", len(self.live_robots()))
+        pacer = None if self.args.lockstep else Pacer(self.args.realtime, self.sim.dt, stop=self.stop_event)
+        limit = sc.world.time_limit + TIME_MARGIN
+        while not self.stopping and self.done is None and self.sim.t <= limit:
+            k = self.sim.k
+            if pacer is not None:
+                pacer.wait(k)
+                if self.stopping:
+                    break
+            live = self.live_robots()
+            self._publish(k, live)
+            if self.done is not None:
+                break
+            if pacer is None:
+                got, missing = self.gate.wait(k, self.live_robots, sc.world.step_timeout, stop=self.stop_event)
+                if self.stopping or (self.done is not None and missing):
+                    break
+                if missing:
+                    self.held_ticks += 1
+                    self.warn(30, "barrier", "tick %d: no command from %s within %.1f s: holding their last",
+                              k, sorted(missing), sc.world.step_timeout)
+                cmds = {r: (m.v, m.w) for r, m in got.items()}
+            else:
+                with self._state_lock:
+                    cmds = {r: (m.v, m.w) for r, m in self.latest.items()}
+            live_now = set(self.live_robots())
+            for r in range(self.n):
+                if r not in live_now:
+                    cmds[r] = (0.0, 0.0)  # the agent is gone: the robot stops and stays an obstacle
+            with self.sim_lock:
+                self.sim.step(cmds)
+        why = "done" if self.done is not None else ("time limit" if self.sim.t > limit else "stopped")
+        self.log.info("ticking ended at k=%d, t=%.1f s (%s); %d ticks held; serving truth", self.sim.k, self.sim.t,
+                      why, self.held_ticks)
+        self.viz.flush()
+        with self.sim_lock:
+            self.viz.truth(self.sim.truth(self.ignored_commands))
+        self.viz.flush()
+        while not self.stop_event.wait(0.5):
+            pass
+
+    def _publish(self, k: int, live: list[int]) -> None:
+        with self.sim_lock:
+            obs = self.sim.sense(live)
+            t = self.sim.t
+            poses = self.sim.poses()
+            res = self.sim.last
+            meas = self.sim.last_measurements
+        self.tick_pub.put(Tick(k=k, t=t, robots_live=live, mode="lockstep" if self.args.lockstep else "realtime"))
+        for o in obs:
+            self.obs_pubs[o.robot].put(o)
+        if self.rec:
+            set_time(self.rec, k, t)
+            self.viz.tick(k, t, poses, res.ranges if res else None, np.asarray(live, dtype=np.int64),
+                          self.sim.geom.angles, meas)
+
+    def teardown(self) -> None:
+        self.gate.close()
+        viz = getattr(self, "viz", None)
+        if viz is not None:
+            viz.flush()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return WorldNode.main(argv)

@@ -1,0 +1,376 @@
+"""The world's sensors, vectorised over robots (pure numpy/scipy; no bus, no rerun).
+
+- Range fan (part of G): ``rays`` rays at the centres of equal bins over the wide FOV, from the
+  robot's centre; the distance to the first obstacle, grounded target, workspace boundary or other
+  robot, clipped to the range ("no reflex" = range). Airborne targets (pymunk sensor shapes) and the
+  robot itself are never reported. The same query through pymunk is :func:`pymunk_range_fan`
+  (``segment_query_first`` with a ShapeFilter mask); the tests check that both agree.
+- Wide FOV G: the sector of radius R_G and full angle ``fov`` ahead of the robot (the paper's half
+  disc for fov = π). An object (obstacle or target, grounded or airborne) is *detected* when one of
+  its sample points (vertices pulled 2 cm inward, edge midpoints for targets, centroid) lies in G with
+  line of sight, or when a ray of the range fan ends on it.
+- Accurate FOV S: the cone reduced to each target's height band (runtime/fov.py, Fig. 4). A target
+  is *measurable* when its footprint meets the reduced FOV with line of sight: one of its sample
+  points lies in the reduced FOV (exact test), or a vertex of the reduced FOV polygon lies in the
+  footprint, and that point is in sight.
+- Line of sight: the segment from the robot's centre to the point crosses no obstacle or grounded
+  target other than the object itself (obstacles are taken as tall; robots and airborne targets do
+  not occlude).
+- Neighbours: every other robot whose centre is within R_G, all around.
+
+How it stays fast: candidate (robot, object) pairs come from k-d trees (scipy's cKDTree over the
+static objects' centroids and over the robots), are culled by bounding circles and angular intervals,
+and only the surviving (ray or sight line, polygon edge) pairs are intersected, in flat numpy arrays.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pymunk
+from scipy.spatial import cKDTree
+
+from runtime import fov as fovmod
+from runtime import geometry as geo
+from runtime.scenario import AccurateCfg, Scenario, WideCfg
+from world.physics import SOLID
+
+INSET = 0.02  # m, sample points at vertices are pulled this far toward the centroid
+
+
+def fan_angles(wide: WideCfg) -> np.ndarray:
+    """Ray angles in the robot frame: centres of ``rays`` equal bins over the wide FOV."""
+    n = wide.rays
+    return -wide.fov / 2 + (np.arange(n) + 0.5) * (wide.fov / n)
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _expand(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """CSR expansion: for counts c_i, the owner i and the local index 0..c_i−1 of each of Σc items."""
+    counts = np.asarray(counts, dtype=np.int64)
+    rep = np.repeat(np.arange(len(counts)), counts)
+    starts = np.cumsum(counts) - counts
+    return rep, np.arange(len(rep)) - starts[rep]
+
+
+def _half_width(radius: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Half the angle under which a disc of ``radius`` at ``dist`` is seen (π when inside it)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        hw = np.arcsin(np.clip(radius / np.where(dist > 0, dist, 1.0), 0.0, 1.0))
+    return np.where(dist > radius, hw, math.pi)
+
+
+def sample_points(poly: np.ndarray, midpoints: bool) -> np.ndarray:
+    """Points of a convex polygon used for detection: vertices pulled INSET toward the centroid,
+    edge midpoints (optionally, pulled likewise) and the centroid."""
+    c = geo.centroid(poly)
+    pts = [poly]
+    if midpoints:
+        pts.append((poly + np.roll(poly, -1, axis=0)) / 2)
+    p = np.vstack(pts)
+    v = c - p
+    n = np.hypot(v[:, 0], v[:, 1])
+    step = np.minimum(INSET, 0.5 * n)
+    p = p + v * (step / np.where(n > 0, n, 1.0))[:, None]
+    return np.vstack([p, c[None]])
+
+
+@dataclasses.dataclass
+class SenseResult:
+    """Everything the robots in ``robots`` sense at one instant (rows follow ``robots``)."""
+
+    robots: np.ndarray  # (A,) robot indices
+    ranges: np.ndarray  # (A, n) m
+    neighbors: list[np.ndarray]  # per robot: indices of the robots within R_G
+    detected: list[np.ndarray]  # per robot: object indices detected in G (sorted)
+    measurable: list[np.ndarray]  # per robot: object indices (targets) measurable in S (sorted)
+    rays: int  # rays cast
+
+
+class Geometry:
+    """The static scene in flat arrays and a k-d tree: obstacles (object indices 0..n_o−1) then targets."""
+
+    def __init__(self, scenario: Scenario):
+        self.size = (float(scenario.world.size[0]), float(scenario.world.size[1]))
+        self.wide: WideCfg = scenario.wide
+        self.acc: AccurateCfg = scenario.accurate
+        self.robot_radius = float(scenario.robots.radius)
+        self.angles = fan_angles(self.wide)
+        polys = [geo.as_poly(o.polygon) for o in scenario.obstacles] + \
+            [geo.as_poly(t.polygon) for t in scenario.targets]
+        self.polys = polys
+        self.n_obstacles = len(scenario.obstacles)
+        m = self.m = len(polys)
+        self.is_target = np.array([False] * self.n_obstacles + [True] * len(scenario.targets), dtype=bool)
+        self.ids = np.array([o.id for o in scenario.obstacles] + [t.id for t in scenario.targets], dtype=np.int64)
+        self.blocks = np.array([True] * self.n_obstacles + [t.grounded for t in scenario.targets], dtype=bool)
+        bands = sorted({t.z_range for t in scenario.targets})
+        self.bands = bands
+        self.rfs = [fovmod.reduced_fov(self.acc, b) for b in bands]
+        self.band = np.array([-1] * self.n_obstacles + [bands.index(t.z_range) for t in scenario.targets],
+                             dtype=np.int64)
+        self.centroid = np.array([geo.centroid(p) for p in polys]).reshape(m, 2)
+        self.radius = np.array([np.hypot(*(p - c).T).max() for p, c in zip(polys, self.centroid, strict=True)])
+        self.rmax = float(self.radius.max()) if m else 0.0
+        nv = np.array([len(p) for p in polys], dtype=np.int64)
+        self.edge_start = np.concatenate([[0], np.cumsum(nv)])[:-1] if m else np.zeros(0, dtype=np.int64)
+        self.n_edges = nv
+        self.edge_a = np.vstack(polys) if m else np.zeros((0, 2))
+        self.edge_d = np.vstack([np.roll(p, -1, axis=0) - p for p in polys]) if m else np.zeros((0, 2))
+        samples = [sample_points(p, midpoints=bool(self.is_target[i])) for i, p in enumerate(polys)]
+        ns = np.array([len(s) for s in samples], dtype=np.int64)
+        self.samp_start = np.concatenate([[0], np.cumsum(ns)])[:-1] if m else np.zeros(0, dtype=np.int64)
+        self.n_samp = ns
+        self.samp = np.vstack(samples) if m else np.zeros((0, 2))
+        kmax = int(nv.max()) if m else 3
+        self.padded = np.zeros((m, kmax, 2))
+        for i, p in enumerate(polys):
+            self.padded[i, : len(p)] = p
+            self.padded[i, len(p):] = p[-1]
+        self.tree = cKDTree(self.centroid) if m else None
+        reach = [abs(rf.center[0]) + rf.radius for rf in self.rfs if not rf.empty]
+        self.s_reach = max(reach) if reach else 0.0  # farthest a reduced FOV reaches from the centre
+        self.search = max(self.wide.range, self.s_reach)
+
+    # ------------------------------------------------------------------ the sensing pass
+    def sense(self, poses: np.ndarray, robots: np.ndarray) -> SenseResult:
+        """Sense for the robots ``robots`` (indices into ``poses``, (N, 3) of every robot)."""
+        robots = np.asarray(robots, dtype=np.int64)
+        a_n = len(robots)
+        n_rays = len(self.angles)
+        R = self.wide.range
+        o = poses[robots, :2]
+        th = poses[robots, 2]
+        ranges = np.full((a_n, n_rays), R)
+        empty = [np.zeros(0, dtype=np.int64) for _ in range(a_n)]
+        if a_n == 0:
+            return SenseResult(robots, ranges, [], [], [], 0)
+        amap = np.full(len(poses), -1, dtype=np.int64)
+        amap[robots] = np.arange(a_n)
+        gam = th[:, None] + self.angles[None, :]
+        dirx, diry = np.cos(gam), np.sin(gam)
+        # boundary: exit distance from the box [0, W] × [0, H]
+        w, h = self.size
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tx = np.where(dirx > 1e-15, (w - o[:, :1]) / dirx, np.where(dirx < -1e-15, -o[:, :1] / dirx, np.inf))
+            ty = np.where(diry > 1e-15, (h - o[:, 1:]) / diry, np.where(diry < -1e-15, -o[:, 1:] / diry, np.inf))
+        np.minimum(ranges, np.maximum(np.minimum(tx, ty), 0.0), out=ranges)
+        flat = ranges.reshape(-1)  # view: ray id = a * n_rays + k
+
+        # ---- robots: neighbours (within R_G) and ray blockers (within R_G + radius)
+        rr = self.robot_radius
+        neighbors = empty
+        if len(poses) > 1:
+            pr = cKDTree(poses[:, :2]).query_pairs(R + rr, output_type="ndarray")
+            ii = np.concatenate([pr[:, 0], pr[:, 1]])
+            jj = np.concatenate([pr[:, 1], pr[:, 0]])
+            ai = amap[ii]
+            keep = ai >= 0
+            ai, jj = ai[keep], jj[keep]
+            order = np.lexsort((jj, ai))
+            ai, jj = ai[order], jj[order]
+            rel = poses[jj, :2] - o[ai]
+            d = np.hypot(rel[:, 0], rel[:, 1])
+            nb = d <= R
+            cut = np.searchsorted(ai[nb], np.arange(a_n + 1))
+            jn = jj[nb]
+            neighbors = [jn[cut[i]:cut[i + 1]] for i in range(a_n)]
+            # ray vs disc
+            relang = np.arctan2(rel[:, 1], rel[:, 0]) - th[ai]
+            hw = _half_width(np.full(len(d), rr), d)
+            dd = np.abs(_wrap(self.angles[None, :] - relang[:, None]))  # (pairs, n)
+            pp, kk = np.nonzero(dd <= hw[:, None])
+            if len(pp):
+                delta = dd[pp, kk]
+                dist = d[pp]
+                perp = dist * np.sin(delta)
+                t = dist * np.cos(delta) - np.sqrt(np.maximum(rr * rr - perp * perp, 0.0))
+                ok = t >= 0
+                np.minimum.at(flat, (ai[pp] * n_rays + kk)[ok], t[ok])
+
+        if self.m == 0:
+            return SenseResult(robots, ranges, neighbors, empty, empty, a_n * n_rays)
+
+        # ---- candidate (robot, object) pairs within the sensing reach
+        sdm = cKDTree(o).sparse_distance_matrix(self.tree, self.search + self.rmax, output_type="ndarray")
+        pa, pj, pd = sdm["i"].astype(np.int64), sdm["j"].astype(np.int64), sdm["v"]
+        keep = pd <= self.search + self.radius[pj]
+        pa, pj, pd = pa[keep], pj[keep], pd[keep]
+        order = np.lexsort((pj, pa))
+        pa, pj, pd = pa[order], pj[order], pd[order]
+        prad = self.radius[pj]
+        rel = self.centroid[pj] - o[pa]
+        pang = np.arctan2(rel[:, 1], rel[:, 0])  # world bearing of the object's centre
+        prel = _wrap(pang - th[pa])
+        phw = _half_width(prad, pd)
+        front = (pd - prad <= R) & (np.abs(prel) <= self.wide.fov / 2 + phw)
+
+        # ---- rays vs blocking objects in front
+        hit_obj = np.full(a_n * n_rays, -1, dtype=np.int64)
+        fb = np.nonzero(front & self.blocks[pj])[0]
+        ray_t = ray_id = ray_obj = None
+        if len(fb):
+            dd = np.abs(_wrap(self.angles[None, :] - prel[fb, None]))
+            q, kk = np.nonzero(dd <= phw[fb, None])
+            p = fb[q]
+            rep, loc = _expand(self.n_edges[pj[p]])
+            p, kk = p[rep], kk[rep]
+            e = self.edge_start[pj[p]] + loc
+            rid = pa[p] * n_rays + kk
+            ox, oy = o[pa[p], 0], o[pa[p], 1]
+            dx, dy = dirx.reshape(-1)[rid], diry.reshape(-1)[rid]
+            ex, ey = self.edge_d[e, 0], self.edge_d[e, 1]
+            wx, wy = self.edge_a[e, 0] - ox, self.edge_a[e, 1] - oy
+            den = dx * ey - dy * ex
+            ok = np.abs(den) > 1e-12
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = (wx * ey - wy * ex) / den
+                s = (wx * dy - wy * dx) / den
+            ok &= (s >= 0.0) & (s <= 1.0) & (t >= 0.0)
+            ray_t, ray_id, ray_obj = t[ok], rid[ok], pj[p][ok]
+            np.minimum.at(flat, ray_id, ray_t)
+        if ray_t is not None and len(ray_t):
+            won = ray_t <= flat[ray_id]
+            hit_obj[ray_id[won]] = ray_obj[won]
+
+        # ---- sight-line queries: points of objects in G (wide) and in the reduced FOV (accurate)
+        qa_l, qo_l, qp_l, qk_l = [], [], [], []
+        fg = np.nonzero(front)[0]
+        if len(fg):
+            rep, loc = _expand(self.n_samp[pj[fg]])
+            p = fg[rep]
+            pts = self.samp[self.samp_start[pj[p]] + loc]
+            v = pts - o[pa[p]]
+            dist = np.hypot(v[:, 0], v[:, 1])
+            ang = _wrap(np.arctan2(v[:, 1], v[:, 0]) - th[pa[p]])
+            ing = (dist <= R) & (np.abs(ang) <= self.wide.fov / 2)
+            qa_l.append(pa[p][ing])
+            qo_l.append(pj[p][ing])
+            qp_l.append(pts[ing])
+            qk_l.append(np.zeros(int(ing.sum()), dtype=np.int64))
+        tg = np.nonzero(self.is_target[pj] & (pd - prad <= self.s_reach))[0]
+        for b, rf in enumerate(self.rfs):
+            if rf.empty or not len(tg):
+                continue
+            sel = tg[self.band[pj[tg]] == b]
+            if not len(sel):
+                continue
+            c, s = np.cos(th[pa[sel]]), np.sin(th[pa[sel]])
+            cw = o[pa[sel]] + np.stack([c, s], axis=1) * rf.center[0]
+            near = np.hypot(*(self.centroid[pj[sel]] - cw).T) <= rf.radius + prad[sel]
+            sel = sel[near]
+            if not len(sel):
+                continue
+            # the target's sample points in the reduced FOV (exact)
+            rep, loc = _expand(self.n_samp[pj[sel]])
+            p = sel[rep]
+            pts = self.samp[self.samp_start[pj[p]] + loc]
+            v = pts - o[pa[p]]
+            c, s = np.cos(th[pa[p]]), np.sin(th[pa[p]])
+            local = np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], axis=1)
+            inside = fovmod.in_reduced_fov(self.acc, rf.z_range, local)
+            qa_l.append(pa[p][inside])
+            qo_l.append(pj[p][inside])
+            qp_l.append(pts[inside])
+            qk_l.append(np.ones(int(inside.sum()), dtype=np.int64))
+            # the reduced FOV's vertices inside the footprint
+            c, s = np.cos(th[pa[sel]]), np.sin(th[pa[sel]])
+            lx, ly = rf.polygon_local[:, 0], rf.polygon_local[:, 1]
+            fx = o[pa[sel], 0][:, None] + c[:, None] * lx - s[:, None] * ly  # (S, nf)
+            fy = o[pa[sel], 1][:, None] + s[:, None] * lx + c[:, None] * ly
+            poly = self.padded[pj[sel]]  # (S, K, 2)
+            ea = poly
+            ed = np.roll(poly, -1, axis=1) - poly
+            cr = ed[:, None, :, 0] * (fy[:, :, None] - ea[:, None, :, 1]) \
+                - ed[:, None, :, 1] * (fx[:, :, None] - ea[:, None, :, 0])  # (S, nf, K)
+            si, vi = np.nonzero(np.all(cr >= -1e-12, axis=2))
+            if len(si):
+                qa_l.append(pa[sel][si])
+                qo_l.append(pj[sel][si])
+                qp_l.append(np.stack([fx[si, vi], fy[si, vi]], axis=1))
+                qk_l.append(np.ones(len(si), dtype=np.int64))
+
+        ray_a = np.nonzero(hit_obj >= 0)[0]
+        g_a = [ray_a // n_rays]
+        g_o = [hit_obj[ray_a]]
+        s_a: list[np.ndarray] = []
+        s_o: list[np.ndarray] = []
+        if qa_l:
+            qa = np.concatenate(qa_l)
+            qo = np.concatenate(qo_l)
+            qp = np.vstack(qp_l)
+            qk = np.concatenate(qk_l)
+            blocked = self._blocked(o, pa, pj, pd, prad, pang, phw, qa, qo, qp)
+            vis = ~blocked
+            g = vis & (qk == 0)
+            g_a.append(qa[g])
+            g_o.append(qo[g])
+            sv = vis & (qk == 1)
+            s_a.append(qa[sv])
+            s_o.append(qo[sv])
+        detected = self._group(np.concatenate(g_a), np.concatenate(g_o), a_n)
+        measurable = self._group(np.concatenate(s_a), np.concatenate(s_o), a_n) if s_a else empty
+        n_cast = a_n * n_rays
+        return SenseResult(robots, ranges, neighbors, detected, measurable, n_cast)
+
+    def _group(self, a: np.ndarray, obj: np.ndarray, a_n: int) -> list[np.ndarray]:
+        key = np.unique(a * self.m + obj)
+        ka = key // self.m
+        ko = key % self.m
+        cut = np.searchsorted(ka, np.arange(a_n + 1))
+        return [ko[cut[i]:cut[i + 1]] for i in range(a_n)]
+
+    def _blocked(self, o: np.ndarray, pa: np.ndarray, pj: np.ndarray, pd: np.ndarray, prad: np.ndarray,
+                 pang: np.ndarray, phw: np.ndarray, qa: np.ndarray, qo: np.ndarray,
+                 qp: np.ndarray) -> np.ndarray:
+        """For each sight line robot qa → point qp (on object qo): does an occluder cross it?"""
+        blocked = np.zeros(len(qa), dtype=bool)
+        occ = np.nonzero(self.blocks[pj])[0]  # candidate pairs whose object occludes, sorted by robot
+        if not len(occ) or not len(qa):
+            return blocked
+        oa = pa[occ]
+        lo = np.searchsorted(oa, qa, side="left")
+        hi = np.searchsorted(oa, qa, side="right")
+        rep, loc = _expand(hi - lo)
+        c = occ[lo[rep] + loc]  # candidate pair index of the occluder
+        v = qp[rep] - o[qa[rep]]
+        dist = np.hypot(v[:, 0], v[:, 1])
+        ang = np.arctan2(v[:, 1], v[:, 0])
+        ok = (pj[c] != qo[rep]) & (pd[c] - prad[c] < dist) & (np.abs(_wrap(ang - pang[c])) <= phw[c])
+        rep, c, v = rep[ok], c[ok], v[ok]
+        if not len(rep):
+            return blocked
+        r2, loc = _expand(self.n_edges[pj[c]])
+        q = rep[r2]
+        e = self.edge_start[pj[c[r2]]] + loc
+        dx, dy = v[r2, 0], v[r2, 1]
+        ox, oy = o[qa[q], 0], o[qa[q], 1]
+        ex, ey = self.edge_d[e, 0], self.edge_d[e, 1]
+        wx, wy = self.edge_a[e, 0] - ox, self.edge_a[e, 1] - oy
+        den = dx * ey - dy * ex
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (wx * ey - wy * ex) / den
+            s = (wx * dy - wy * dx) / den
+        hit = (np.abs(den) > 1e-12) & (s >= 0.0) & (s <= 1.0) & (t >= 0.0) & (t < 1.0)
+        blocked[q[hit]] = True
+        return blocked
+
+
+def pymunk_range_fan(space: pymunk.Space, pose: np.ndarray, robot: int, angles: np.ndarray,
+                     reach: float) -> np.ndarray:
+    """The range fan of robot ``robot`` at ``pose`` through pymunk's ``segment_query_first`` with the
+    world's ShapeFilter (own group excluded; only solid categories: no sensor shapes). Reference."""
+    filt = pymunk.ShapeFilter(group=robot + 1, mask=SOLID)
+    x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
+    out = np.full(len(angles), reach)
+    for k, a in enumerate(angles):
+        end = (x + reach * math.cos(th + a), y + reach * math.sin(th + a))
+        info = space.segment_query_first((x, y), end, 0.0, filt)
+        if info is not None:
+            out[k] = min(reach, info.alpha * reach)
+    return out

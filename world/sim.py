@@ -1,0 +1,128 @@
+"""``WorldSim``: physics, sensors and the sensor model of one scenario, stepped tick by tick (pure:
+no bus, no rerun — the process shell in world/node.py wires it to Zenoh).
+
+Tick k covers sim time [k·dt, (k+1)·dt): ``sense()`` returns the observations at t = k·dt, then
+``step(commands)`` applies Command k (held per robot until the next one: zero-order hold) and
+advances the physics by dt in ``world.substeps`` steps, to tick k+1.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+
+from runtime.messages import Measurement, Neighbor, Observation, ObstacleInfo, RobotTruth, TargetInfo, Truth
+from runtime.scenario import Scenario
+from runtime.sensor_model import SensorModel
+from world.model import MeasurementModel
+from world.physics import PAIR_TYPES, Physics
+from world.sensors import Geometry, SenseResult
+
+
+class WorldSim:
+    """The simulated world of one scenario. Robots are 0…N−1 in ``scenario.starts`` order."""
+
+    def __init__(self, scenario: Scenario):
+        if scenario.public_view:
+            raise ValueError("the world needs the full scenario (with truth), not its public view")
+        self.scenario = scenario
+        self.dt = float(scenario.world.dt)
+        self.substeps = int(scenario.world.substeps)
+        self.n = len(scenario.starts)
+        self.physics = Physics(scenario)
+        self.geom = Geometry(scenario)
+        self.model = MeasurementModel(
+            SensorModel.from_cfg(scenario.sensor_model), scenario.seed,
+            {t.id: int(t.true_class) for t in scenario.targets},  # type: ignore[arg-type]
+            {"wide": scenario.wide.interval, "accurate": scenario.accurate.interval})
+        self.k = 0
+        self.v_cmd = np.zeros(self.n)
+        self.w_cmd = np.zeros(self.n)
+        self._hash = hashlib.sha256()
+        self._hash_poses()
+        n_o = len(scenario.obstacles)
+        self.infos: list[ObstacleInfo | TargetInfo] = \
+            [ObstacleInfo(o.id, [tuple(p) for p in o.polygon]) for o in scenario.obstacles] + \
+            [TargetInfo(t.id, [tuple(p) for p in t.polygon], tuple(t.z_range)) for t in scenario.targets]
+        self._is_target = [False] * n_o + [True] * len(scenario.targets)
+        self._angles32 = self.geom.angles.astype(np.float32)
+        self.last: SenseResult | None = None
+        self.last_measurements: list[Measurement] = []
+
+    @property
+    def t(self) -> float:
+        return self.k * self.dt
+
+    def _hash_poses(self) -> None:
+        self._hash.update(np.round(self.physics.poses(), 9).astype("<f8").tobytes())
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, commands: Mapping[int, tuple[float, float]] | None = None) -> None:
+        """Apply the commands given (others hold their last one) and advance one tick."""
+        for r, (v, w) in (commands or {}).items():
+            self.v_cmd[r] = v
+            self.w_cmd[r] = w
+        self.physics.set_commands(self.v_cmd, self.w_cmd)
+        self.physics.step(self.dt, self.substeps)
+        self.k += 1
+        self._hash_poses()
+
+    def poses(self) -> np.ndarray:
+        return self.physics.poses()
+
+    # ------------------------------------------------------------------ sensing
+    def sense(self, robots: Iterable[int] | None = None) -> list[Observation]:
+        """Observation k of each robot in ``robots`` (default: all), in robot order; draws their
+        measurements (at most one per robot, target and sensor per interval)."""
+        idx = np.arange(self.n) if robots is None else np.array(sorted(set(robots)), dtype=np.int64)
+        poses = self.physics.poses()
+        res = self.geom.sense(poses, idx)
+        self.last = res
+        vel = self.physics.velocities().tolist()
+        plist = [tuple(p) for p in poses.tolist()]
+        k, t = self.k, self.t
+        infos = self.infos
+        is_t = self._is_target
+        tid = self.geom.ids.tolist()
+        out: list[Observation] = []
+        allm: list[Measurement] = []
+        measure = self.model.measure
+        for row, r in enumerate(idx.tolist()):
+            det = res.detected[row].tolist()
+            mes = res.measurable[row].tolist()
+            seen_o = [infos[j] for j in det if not is_t[j]]
+            tset = sorted(set(j for j in det if is_t[j]) | set(mes))
+            ms: list[Measurement] = []
+            for j in det:
+                if is_t[j]:
+                    m = measure(r, tid[j], "wide", k, t)
+                    if m is not None:
+                        ms.append(m)
+            for j in mes:
+                m = measure(r, tid[j], "accurate", k, t)
+                if m is not None:
+                    ms.append(m)
+            allm.extend(ms)
+            out.append(Observation(
+                k=k, t=t, robot=r, pose=plist[r], vel=tuple(vel[r]),  # type: ignore[arg-type]
+                scan_angles=self._angles32, scan_ranges=res.ranges[row].astype(np.float32),
+                seen_obstacles=seen_o, seen_targets=[infos[j] for j in tset],  # type: ignore[misc]
+                measurements=ms, neighbors=[Neighbor(j, plist[j]) for j in res.neighbors[row].tolist()]))
+        self.last_measurements = allm
+        return out
+
+    # ------------------------------------------------------------------ truth
+    def truth(self, ignored_commands: int = 0) -> Truth:
+        """The end-of-run truth: classes, conditions, distances, collisions, trajectory hash."""
+        ph = self.physics
+        robots = [RobotTruth(i, float(ph.distance[i]), dict(ph.robot_collisions[i])) for i in range(self.n)]
+        return Truth(
+            k=self.k, t=self.t,
+            classes={t.id: int(t.true_class) for t in self.scenario.targets},  # type: ignore[arg-type]
+            conditions=dict(self.model.conditions), robots=robots,
+            collisions={p: int(ph.collisions[p]) for p in PAIR_TYPES},
+            trajectory_hash=self._hash.hexdigest(),
+            measurements_wide=self.model.counts["wide"], measurements_accurate=self.model.counts["accurate"],
+            ignored_commands=int(ignored_commands))
