@@ -1,0 +1,110 @@
+"""The agent process against a stand-in world and coordinator on a private router: Report k then
+Command k per Observation k, the log queryable, persistence across a restart, and the full re-report
+when a new coordinator incarnation appears."""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from runtime import keys
+from runtime.bus import Bus, BusConfig
+from runtime.messages import AgentLog, Command, Measurement, Observation, Report, TargetInfo
+from tests.helpers import Children, router, run_id, wait_until
+
+ANGLES = np.linspace(-math.pi / 2, math.pi / 2, 16).astype(np.float32)
+
+
+def _obs(k: int, seq0: int, target: TargetInfo | None = None) -> Observation:
+    ms = [Measurement(id=(0, seq0 + i), robot=0, target=3, sensor="wide", z=i % 3, condition=0, k=k, t=0.1 * k)
+          for i in range(2)]
+    return Observation(k=k, t=0.1 * k, robot=0, pose=(5.0 + 0.05 * k, 5.0, 0.3), vel=(0.5, 0.0),
+                       scan_angles=ANGLES, scan_ranges=np.full(16, 10.0, dtype=np.float32), seen_obstacles=[],
+                       seen_targets=[target] if target else [], measurements=ms, neighbors=[])
+
+
+class Recorder:
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.events: list[tuple[str, int]] = []
+        self.reports: dict[int, Report] = {}
+        self.commands: dict[int, Command] = {}
+
+    def on_report(self, key: str, msg: Report) -> None:
+        with self.lock:
+            self.events.append(("report", msg.k))
+            self.reports.setdefault(msg.k, msg)
+
+    def on_cmd(self, key: str, msg: Command) -> None:
+        with self.lock:
+            self.events.append(("cmd", msg.k))
+            self.commands.setdefault(msg.k, msg)
+
+
+def _agent_args(run: str, ep: str, out: Path, inc: int) -> list[str]:
+    return ["-m", "agents", "--id", "0", "--run", run, "--scenario", "scenarios/paper.toml", "--connect", ep,
+            "--out", str(out), "--no-record", "--incarnation", str(inc)]
+
+
+def test_agent_reports_then_commands_logs_persists_and_re_reports() -> None:
+    run = run_id("agent")
+    with router() as ep, Children() as kids, tempfile.TemporaryDirectory() as out_dir:
+        out = Path(out_dir)
+        world = Bus(BusConfig(run, connect=[ep]), role="world", node_id="0", incarnation=1)
+        coord: Bus | None = None
+        try:
+            world.watch_alive(lambda peer, alive: None)
+            rec = Recorder()
+            world.subscribe(keys.report(run, 0), Report, rec.on_report)
+            world.subscribe(keys.cmd(run, 0), Command, rec.on_cmd)
+            order: list[str] = []  # one raw subscriber on both keys sees them in the order they were sent
+            raw_sub = world.session.declare_subscriber(  # noqa: F841 - kept alive by the reference
+                f"{keys.prefix(run)}/robot/0/*", lambda s: order.append(str(s.key_expr).rsplit("/", 1)[1]))
+            agent = kids.spawn(_agent_args(run, ep, out, 1))
+            assert wait_until(lambda: world.newest("agent", 0) is not None, 30.0), kids.stderr(agent)
+            target = TargetInfo(id=3, polygon=[(9.0, 6.0), (10.0, 6.0), (10.0, 7.0)], z_range=(0.0, 1.0))
+            for k in range(6):
+                world.put(keys.obs(run, 0), _obs(k, 2 * k, target if k == 0 else None))
+                assert wait_until(lambda k=k: k in rec.commands, 10.0), kids.stderr(agent)
+            with rec.lock:
+                assert [x for x in order if x != "obs"][:12] == ["report", "cmd"] * 6
+                for k in range(6):
+                    r = rec.reports[k]
+                    assert [m.id for m in r.measurements] == [(0, 2 * k), (0, 2 * k + 1)]
+                    assert rec.commands[k].incarnation == 1 and r.mode == "explore"
+                    assert 0.0 <= rec.commands[k].v <= 1.0
+                assert [t.id for t in rec.reports[0].new_targets] == [3]
+                assert rec.reports[1].new_targets == ()  # a detection is reported once
+            logs = world.query(keys.log(run, 0), AgentLog, timeout=5.0)
+            assert len(logs) == 1 and len(logs[0].measurements) == 12 and [t.id for t in logs[0].targets] == [3]
+
+            # kill -9 and restart: the successor holds what its predecessor reported
+            kids.procs.remove(agent)
+            from tests.helpers import kill
+
+            kill(agent)
+            assert wait_until(lambda: world.newest("agent", 0) is None, 10.0)
+            agent2 = kids.spawn(_agent_args(run, ep, out, 2))
+            assert wait_until(lambda: world.newest("agent", 0) is not None, 30.0), kids.stderr(agent2)
+            logs = world.query(keys.log(run, 0), AgentLog, timeout=5.0)
+            assert len(logs) == 1 and logs[0].incarnation == 2
+            assert {m.id for m in logs[0].measurements} == {(0, i) for i in range(12)}
+
+            # a coordinator incarnation appears: everything is re-reported in the next report
+            coord = Bus(BusConfig(run, connect=[ep]), role="coordinator", node_id="0", incarnation=77)
+            coord.declare_alive()
+            assert wait_until(lambda: True, 0.5)
+            world.put(keys.obs(run, 0), _obs(10, 100))
+            assert wait_until(lambda: 10 in rec.commands, 10.0), kids.stderr(agent2)
+            with rec.lock:
+                ids = {m.id for m in rec.reports[10].measurements}
+            assert {(0, i) for i in range(12)} | {(0, 100), (0, 101)} <= ids
+            assert rec.commands[10].incarnation == 2
+        finally:
+            if coord is not None:
+                coord.close()
+            world.close()
