@@ -6,8 +6,7 @@ import math
 
 import numpy as np
 
-from agents.potential import (Neighbour, field_controls, field_force, neighbours_in_range, potential,
-                              total_potential)
+from agents.potential import Neighbour, field_controls, field_force, neighbours_in_range, potential, total_potential
 from runtime import geometry as geo
 
 R = 0.3

@@ -6,8 +6,14 @@ import math
 
 import numpy as np
 
-from agents.value import (convex_distance_batch, ctarget_distance, exploit_key, exploit_value_paper,
-                          explore_value, influence_distance)
+from agents.value import (
+    convex_distance_batch,
+    ctarget_distance,
+    exploit_key,
+    exploit_value_paper,
+    explore_value,
+    influence_distance,
+)
 from runtime import geometry as geo
 from runtime.fov import reduced_fov
 from runtime.scenario import AccurateCfg
