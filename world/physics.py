@@ -15,8 +15,9 @@
 - Odometry: the true distance travelled by each body, summed over physics steps.
 
 Pymunk's step integrates positions with the velocities left by the previous step's solver and then
-calls ``velocity_func``; a command therefore acts from the second physics step of its tick (one
-physics substep of actuation delay, 0.05 s with the defaults).
+calls ``velocity_func``: the controller's output at the end of one physics step drives the next.
+Against the continuous-time controller this is an actuation delay of half a physics step (0.025 s
+with the defaults); tests/test_world_physics.py checks the trajectory against (4) integrated finely.
 """
 
 from __future__ import annotations
@@ -129,6 +130,7 @@ class Physics:
         for ct in (CT_OBSTACLE, CT_ROBOT, CT_TARGET, CT_BOUNDARY):
             s.on_collision(CT_ROBOT, ct, begin=self._on_begin)
         self.distance = np.zeros(self.n)
+        self._h = 0.0
         self._fields = pb.BodyFields.BODY_ID | pb.BodyFields.ANGLE | pb.BodyFields.POSITION \
             | pb.BodyFields.VELOCITY | pb.BodyFields.ANGULAR_VELOCITY
         self._buf = pb.Buffer()
@@ -201,7 +203,7 @@ class Physics:
 
     def step(self, dt: float, substeps: int) -> None:
         """Advance by dt in ``substeps`` physics steps; update odometry."""
-        h = dt / substeps
+        h = self._h = dt / substeps
         st = self._state
         for _ in range(substeps):
             # heading at velocity_func time: the coming step first integrates the current angular
@@ -226,9 +228,11 @@ class Physics:
         return np.stack([st[:, 0], st[:, 1], th], axis=1)
 
     def velocities(self) -> np.ndarray:
-        """(n, 2): the body's speed along its heading (m/s) and its angular velocity (rad/s)."""
+        """(n, 2): the body's speed along its direction of travel (the unicycle's heading over the
+        coming step; m/s, negative when reversing) and its angular velocity (rad/s)."""
         st = self._state
-        return np.stack([st[:, 3] * np.cos(st[:, 2]) + st[:, 4] * np.sin(st[:, 2]), st[:, 5]], axis=1)
+        phi = st[:, 2] + st[:, 5] * (self._h / 2)  # the mean heading of the coming step (see step)
+        return np.stack([st[:, 3] * np.cos(phi) + st[:, 4] * np.sin(phi), st[:, 5]], axis=1)
 
     def speeds(self) -> np.ndarray:
         """(n, 2): the controller's (v, w), the velocity the robot will drive with next."""

@@ -1,0 +1,91 @@
+"""WorldSim (world/sim.py): repeatable observation streams, the truth, zero-order hold."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+
+import numpy as np
+import pytest
+
+from runtime.messages import Observation, Truth
+from runtime.scenario import load_scenario
+from tests.helpers import REPO
+from world.sim import WorldSim
+
+PAPER = REPO / "scenarios" / "paper.toml"
+
+
+def run(seed: int, ticks: int = 150, robots=None) -> tuple[list[bytes], WorldSim, list[np.ndarray]]:
+    sim = WorldSim(load_scenario(PAPER, seed=seed))
+    rng = np.random.default_rng(100 + seed)
+    stream, poses = [], [sim.poses().copy()]
+    for _ in range(ticks):
+        stream += [o.encode() for o in sim.sense(robots)]
+        sim.step({i: (float(rng.uniform(0.2, 1.0)), float(rng.uniform(-1, 1))) for i in range(sim.n)})
+        poses.append(sim.poses().copy())
+    return stream, sim, poses
+
+
+def test_same_seed_gives_identical_observation_streams():
+    a, sa, _ = run(3)
+    b, sb, _ = run(3)
+    assert a == b
+    assert sa.truth().encode() == sb.truth().encode()
+    c, sc, _ = run(4)
+    assert c != a and sc.truth().trajectory_hash != sa.truth().trajectory_hash
+    decoded = [Observation.decode(x) for x in a]
+    assert sum(len(o.measurements) for o in decoded) > 0  # the streams carry measurements
+    assert sum(len(o.seen_obstacles) for o in decoded) > 0
+
+
+def test_truth_holds_classes_distances_and_the_trajectory_hash():
+    _, sim, poses = run(5, ticks=60)
+    tr = Truth.decode(sim.truth(ignored_commands=2).encode())
+    sc = sim.scenario
+    assert tr.k == 60 and tr.t == pytest.approx(6.0)
+    assert tr.classes == {t.id: t.true_class for t in sc.targets}
+    assert set(tr.conditions) == {t.id for t in sc.targets}
+    assert tr.ignored_commands == 2
+    h = hashlib.sha256()
+    for p in poses:
+        h.update(np.round(p, 9).astype("<f8").tobytes())
+    assert tr.trajectory_hash == h.hexdigest()
+    for r in tr.robots:
+        path = sum(np.hypot(*(poses[i + 1][r.id, :2] - poses[i][r.id, :2])) for i in range(len(poses) - 1))
+        # odometry sums physics substeps: at least the per-tick chords, and close to them
+        assert path - 1e-9 <= r.distance <= path * 1.01 + 1e-9
+        assert set(r.collisions) == set(tr.collisions)
+    total = tr.measurements_wide + tr.measurements_accurate
+    assert total == sum(sim.model.seq.values())
+
+
+def test_commands_are_held_until_changed():
+    sc = load_scenario(PAPER, seed=1)
+    a = WorldSim(sc)
+    b = WorldSim(sc)
+    a.step({0: (0.5, 0.2)})
+    b.step({0: (0.5, 0.2)})
+    for _ in range(20):
+        a.step()
+        b.step({0: (0.5, 0.2)})
+    assert np.array_equal(a.poses(), b.poses())
+    assert a.poses()[0, 0] != sc.starts[0][0]  # it did move
+    assert np.allclose(a.poses()[1:], np.array(sc.starts)[1:])  # the others never had a command
+
+
+def test_observations_only_for_the_robots_asked_and_consistent_with_the_state():
+    sc = load_scenario(PAPER, seed=2)
+    sim = WorldSim(dataclasses.replace(sc))
+    obs = sim.sense([2, 0])
+    assert [o.robot for o in obs] == [0, 2]
+    p = sim.poses()
+    for o in obs:
+        assert o.k == 0 and o.t == 0.0
+        assert np.allclose(o.pose, p[o.robot])
+        assert len(o.scan_angles) == len(o.scan_ranges) == sc.wide.rays
+        assert np.all(o.scan_ranges <= sc.wide.range)
+        assert all(m.robot == o.robot and m.k == 0 for m in o.measurements)
+        assert {m.target for m in o.measurements} <= {t.id for t in o.seen_targets}
+    with pytest.raises(ValueError):
+        WorldSim(sc.public())
