@@ -1,0 +1,152 @@
+"""``hysense run --secure``: per-process Zenoh credentials and the router's access-control policy.
+
+``make_credentials(dir, run_id, robots)`` writes, with mode 0600 in a 0700 directory:
+
+- ``{role}-{id}.json5`` for every process of the run (``world-0``, ``coordinator-0``, ``agent-0`` …
+  ``agent-{N-1}``, ``launch-0``, ``rogue-0``): a Zenoh configuration fragment holding that process's
+  user name and a random password (``transport/auth/usrpwd``), passed to it as ``--zenoh-config``;
+- ``usrpwd.txt``: the router's dictionary (``user:password`` lines);
+- ``router-0.json5``: the router's configuration: the dictionary (so that a session without valid
+  credentials cannot open a transport at all) and an ``access_control`` section, default deny.
+
+The policy (docs/SECURITY.md) follows the data flow of DESIGN §2. The router filters what a subject
+sends in (``ingress``) and what it sends out to a subject (``egress``):
+
+- every subject may declare subscribers, liveliness subscribers, queries and liveliness queries on
+  ``hs/{run}/**`` (ingress) and receive puts, replies, queries, and declarations on ``hs/{run}/**``
+  (egress), so that it gets what it subscribes to and its queries find their queryables;
+- put (ingress) only where the issue says: agent i on ``robot/i/cmd`` and ``robot/i/report``; the
+  world on ``world/tick`` and ``robot/*/obs``; the coordinator on ``coord/**``; the launcher on
+  ``control``;
+- declare a queryable and reply (ingress) only on one's own keys: agent i on ``robot/i/log``, the
+  world on ``world/truth``, the coordinator on ``coord/**``;
+- a liveliness token (ingress) only on one's own ``alive/{role}/{id}/*``;
+- the rogue publisher of the ``garbage`` fault gets the read rights and nothing else: every put it
+  makes is dropped at the router.
+
+Nothing here imports zenoh: the files are plain JSON (a subset of JSON5).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+from pathlib import Path
+from typing import Any
+
+from runtime import keys
+
+# message kinds of zenoh 1.10's access control (zenoh_config::AclMessage)
+PUT = "put"
+DELETE = "delete"
+DECLARE_SUBSCRIBER = "declare_subscriber"
+QUERY = "query"
+REPLY = "reply"
+DECLARE_QUERYABLE = "declare_queryable"
+LIVELINESS_TOKEN = "liveliness_token"
+DECLARE_LIVELINESS_SUBSCRIBER = "declare_liveliness_subscriber"
+LIVELINESS_QUERY = "liveliness_query"
+
+INGRESS = "ingress"
+EGRESS = "egress"
+
+DICTIONARY = "usrpwd.txt"
+ROUTER_FILE = "router-0.json5"
+
+
+def subjects(robots: int) -> list[tuple[str, str]]:
+    """(role, id) of every process that gets credentials, in a fixed order."""
+    if robots < 1:
+        raise ValueError(f"robots: expected at least 1, got {robots}")
+    return [("world", "0"), ("coordinator", "0"), *[("agent", str(i)) for i in range(robots)],
+            ("launch", "0"), ("rogue", "0")]
+
+
+def username(role: str, node_id: str) -> str:
+    return f"{role}-{node_id}"
+
+
+def grants(run_id: str, role: str, node_id: str) -> dict[str, list[str]]:
+    """What (role, id) may send in beyond the common read rights: message kind → key expressions."""
+    p = keys.prefix(run_id)
+    if role == "agent":
+        i = int(node_id)
+        return {PUT: [keys.cmd(run_id, i), keys.report(run_id, i)],
+                REPLY: [keys.log(run_id, i)], DECLARE_QUERYABLE: [keys.log(run_id, i)],
+                LIVELINESS_TOKEN: [f"{p}/alive/agent/{i}/*"]}
+    if role == "world":
+        return {PUT: [keys.tick(run_id), keys.obs(run_id, "*")],
+                REPLY: [keys.truth(run_id)], DECLARE_QUERYABLE: [keys.truth(run_id)],
+                LIVELINESS_TOKEN: [f"{p}/alive/world/{node_id}/*"]}
+    if role == "coordinator":
+        return {PUT: [f"{p}/coord/**"], REPLY: [f"{p}/coord/**"], DECLARE_QUERYABLE: [f"{p}/coord/**"],
+                LIVELINESS_TOKEN: [f"{p}/alive/coordinator/{node_id}/*"]}
+    if role == "launch":
+        return {PUT: [keys.control(run_id)], LIVELINESS_TOKEN: [f"{p}/alive/launch/{node_id}/*"]}
+    if role == "rogue":
+        return {}
+    raise ValueError(f"role {role!r}: expected world, coordinator, agent, launch or rogue")
+
+
+def acl_policy(run_id: str, robots: int) -> dict[str, Any]:
+    """The router's ``access_control`` section: default deny, one subject per process (by user name)."""
+    everything = [f"{keys.prefix(run_id)}/**"]
+    subs = subjects(robots)
+    rules: list[dict[str, Any]] = [
+        {"id": "read", "permission": "allow", "flows": [INGRESS],
+         "messages": [DECLARE_SUBSCRIBER, DECLARE_LIVELINESS_SUBSCRIBER, QUERY, LIVELINESS_QUERY],
+         "key_exprs": everything},
+        {"id": "receive", "permission": "allow", "flows": [EGRESS],
+         "messages": [PUT, REPLY, QUERY, DECLARE_SUBSCRIBER, DECLARE_QUERYABLE, LIVELINESS_TOKEN,
+                      DECLARE_LIVELINESS_SUBSCRIBER, LIVELINESS_QUERY],
+         "key_exprs": everything},
+    ]
+    subject_list: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = [{"id": "everyone", "rules": ["read", "receive"],
+                                       "subjects": [username(r, i) for r, i in subs]}]
+    for role, nid in subs:
+        user = username(role, nid)
+        subject_list.append({"id": user, "usernames": [user]})
+        own: list[str] = []
+        for kind, exprs in grants(run_id, role, nid).items():
+            rid = f"{user}:{kind}"
+            rules.append({"id": rid, "permission": "allow", "flows": [INGRESS], "messages": [kind],
+                          "key_exprs": exprs})
+            own.append(rid)
+        if own:
+            policies.append({"id": f"{user}:own", "rules": own, "subjects": [user]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subject_list,
+            "policies": policies}
+
+
+def _write_private(path: Path, text: str) -> None:
+    """Write ``text`` to ``path``, readable by the owner only (created 0600, never world-readable)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+    os.chmod(path, 0o600)  # an existing file keeps its old mode through O_CREAT
+
+
+def make_credentials(dir: str | Path, run_id: str, robots: int) -> Path:
+    """Write every process's credentials, the router's dictionary and its policy into ``dir``.
+
+    Returns ``dir``. A second call for the same directory replaces every password.
+    """
+    keys.check_run_id(run_id)
+    out = Path(dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    os.chmod(out, 0o700)
+    subs = subjects(robots)
+    passwords = {username(r, i): secrets.token_urlsafe(24) for r, i in subs}
+    for (role, nid) in subs:
+        user = username(role, nid)
+        cfg = {"transport": {"auth": {"usrpwd": {"user": user, "password": passwords[user]}}}}
+        _write_private(out / f"{user}.json5", json.dumps(cfg, indent=2) + "\n")
+    _write_private(out / DICTIONARY, "".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
+    router_cfg = {  # the router only checks others: it needs the dictionary, no credentials of its own
+        "transport": {"auth": {"usrpwd": {"dictionary_file": str(out / DICTIONARY)}}},
+        "access_control": acl_policy(run_id, robots),
+    }
+    _write_private(out / ROUTER_FILE, json.dumps(router_cfg, indent=2) + "\n")
+    return out
