@@ -64,6 +64,8 @@ class AgentNode(Node):
         self._last_xy: tuple[float, float] | None = None
         self.ticks = 0
         self.plan_waits = 0
+        self.t_act = 0.0  # s spent in act(), recording included
+        self.t_viz = 0.0  # s of it spent logging to Rerun
 
     # ------------------------------------------------------------------ set-up
 
@@ -222,8 +224,11 @@ class AgentNode(Node):
                                  w=float(dec.w)))
         self.ticks += 1
         if self.rec:
+            t1 = time.perf_counter()
             set_time(self.rec, obs.k, obs.t)
             self.viz.tick(obs.pose, dec, self.state.tree, self.state.last_expansion if dec.tree_updated else None)
+            self.t_viz += time.perf_counter() - t1
+        self.t_act += time.perf_counter() - t0
         if dec.events:
             self.log.debug("k=%d %s: %s (%.1f ms)", obs.k, dec.mode, "; ".join(dec.events),
                            1e3 * (time.perf_counter() - t0))
@@ -277,6 +282,10 @@ class AgentNode(Node):
         return chunk, obs_[:RESEND_CHUNK], tgs[:RESEND_CHUNK]
 
     def teardown(self) -> None:
+        if self.ticks:
+            self.log.info("%d ticks: %.2f ms per tick (%.0f%% of it Rerun logging), %d tree updates, "
+                          "%d plan waits timed out", self.ticks, 1e3 * self.t_act / self.ticks,
+                          100 * self.t_viz / max(self.t_act, 1e-9), self.state.tree.updates, self.plan_waits)
         if hasattr(self, "mlog"):
             try:
                 self.mlog.sync()

@@ -4,7 +4,7 @@
 - ``robots/{id}/milestones``: every sampled milestone, labelled with its R (−inf: infeasible), coloured
   feasible/infeasible (on tree updates);
 - ``robots/{id}/path``: the committed path, coloured by mode (on tree updates);
-- ``robots/{id}/trajectory``: the robot's trajectory so far (every ``every`` ticks, decimated);
+- ``robots/{id}/trajectory``: the robot's trajectory so far (every 4·``every`` ticks, decimated);
 - ``robots/{id}/mode``: the mode as text (TextLog, on change, with the events) and
   ``robots/{id}/position`` as a point in the mode's colour (every ``every`` ticks).
 
@@ -21,7 +21,7 @@ from agents.automaton import EXPLOIT, EXPLORE, IDLE, Decision
 from agents.tree import Expansion, LocalTree
 
 MODE_COLOURS = {EXPLORE: (60, 140, 255), EXPLOIT: (255, 120, 30), IDLE: (150, 150, 150), "avoid": (230, 40, 200)}
-MAX_TRAJ = 2000
+MAX_TRAJ = 1000
 
 
 class AgentViz:
@@ -59,8 +59,10 @@ class AgentViz:
             self._log_tree(tree, exp, colour)
         if self._ticks % self.every == 0:
             self.rec.log(f"{self.base}/position", rr.Points2D([pose[:2]], colors=[colour], radii=[0.35]))
-            self.rec.log(f"{self.base}/trajectory", rr.LineStrips2D([self.traj], colors=[colour], radii=[0.05]))
-            self.calls += 2
+            self.calls += 1
+        if self._ticks % (4 * self.every) == 0:
+            self.rec.log(f"{self.base}/trajectory", rr.LineStrips2D([self.traj], colors=[(90, 90, 90)], radii=[0.05]))
+            self.calls += 1
 
     def _log_tree(self, tree: LocalTree, exp: Expansion, colour: tuple[int, int, int]) -> None:
         rr = self.rr
