@@ -252,3 +252,68 @@ def test_connect_viewer_streams_to_a_grpc_server(tmp_path: Path) -> None:
         info = inspect_rrd(saved)
         assert info["recording_id"] == run and info["ticks"] == [0, 24]
         assert [(p["role"], p["id"], p["incarnation"]) for p in info["processes"]] == [("world", "0", 5)]
+
+
+# ---------------------------------------------------------------------------- end to end
+
+
+@pytest.fixture(scope="module")
+def faulted_run(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """A real lockstep run of the paper scenario (at most 30 s of sim time) in which agent 1 is
+    SIGKILLed at sim time 5 s."""
+    from tests import launchkit as lk
+
+    tmp = tmp_path_factory.mktemp("insp-e2e")
+    return lk.run([lk.PAPER, "--robots", "3", "--seed", "3", "--set", "world.time_limit=30",
+                   "--fault", "kill:agent:1@5"], tmp, "insp", timeout=400)
+
+
+@pytest.mark.e2e
+def test_fresh_run_lists_entities_of_every_process_and_the_fault(faulted_run: Any) -> None:
+    r = faulted_run
+    assert r.result.get("rrd"), r
+    info = inspect_rrd(r.result["rrd"])
+    assert info["recording_id"] == r.run_id
+    roles = sorted((p["role"], p["id"]) for p in info["processes"])
+    assert roles == [("agent", "0"), ("agent", "1"), ("agent", "2"), ("coordinator", "0"), ("launch", "0"),
+                     ("world", "0")], info["processes"]
+    pids = {(p["role"], p["id"]): p["pid"] for p in info["processes"]}
+    started = {(p["role"], p["id"]): p["pids"] for p in r.result["processes"]}
+    for key, pid in pids.items():
+        if key[0] != "launch":
+            assert pid in started[key], (key, pid, started)
+    ents = info["entities"]
+    for prefix in ("/world/", "/coordinator/", "/robots/0/", "/robots/1/", "/robots/2/", "/events"):
+        assert any(e.startswith(prefix) and n > 0 for e, n in ents.items()), (prefix, sorted(ents))
+    first, last = info["ticks"]
+    assert first == 0 and last >= 100  # well past the fault at 5 s (dt 0.1)
+    texts = [e["text"] for e in info["events"]]
+    injected = [e for e in info["events"] if "fault injected: kill:agent:1@5" in e["text"]]
+    assert len(injected) == 1, texts[-40:]
+    assert injected[0]["source"] == "launch" and injected[0]["sim_time"] >= 5.0
+    detected = [e for e in info["events"] if "fault detected: kill:agent:1@5" in e["text"]]
+    assert detected and detected[0]["tick"] >= injected[0]["tick"], texts[-40:]
+    keys = [(-1 if e["tick"] is None else e["tick"], -1.0 if e["sim_time"] is None else e["sim_time"])
+            for e in info["events"]]
+    assert keys == sorted(keys)
+    modes = [e for e in info["events"] if e["entity"].endswith("/mode")]
+    assert {e["entity"] for e in modes} >= {"/robots/0/mode", "/robots/1/mode", "/robots/2/mode"}
+
+
+@pytest.mark.e2e
+def test_run_with_a_killed_agent_is_merged_and_inspectable(faulted_run: Any) -> None:
+    r = faulted_run
+    parts = sorted((r.out / "rrd").glob("agent-1-*.rrd"))
+    assert len(parts) == 1
+    cut = inspect_rrd(parts[0])  # the killed agent's own file: no footer, still readable
+    assert any("footer" in n for n in cut["notes"]), cut["notes"]
+    v = subprocess.run([_rerun_exe(), "rrd", "verify", r.result["rrd"]], capture_output=True, text=True,
+                       timeout=120, env=dict(os.environ, CI="true"))
+    assert v.returncode == 0, v.stderr[-2000:]
+    info = inspect_rrd(r.result["rrd"])
+    assert info["blueprint"] is not None and info["blueprint"]["hidden"] == ["/truth"]
+    mine = {e: n for e, n in cut["entities"].items() if e.startswith("/robots/1/")}
+    assert mine
+    for e, n in mine.items():  # what the killed agent wrote before the kill is in the merged file
+        assert info["entities"].get(e, 0) >= n, (e, n, info["entities"].get(e))
+    assert cut["ticks"][1] < info["ticks"][1]  # and the others went on after it
