@@ -317,3 +317,45 @@ def test_run_with_a_killed_agent_is_merged_and_inspectable(faulted_run: Any) -> 
     for e, n in mine.items():  # what the killed agent wrote before the kill is in the merged file
         assert info["entities"].get(e, 0) >= n, (e, n, info["entities"].get(e))
     assert cut["ticks"][1] < info["ticks"][1]  # and the others went on after it
+
+
+@pytest.mark.e2e
+def test_hysense_run_connect_viewer_streams_every_process(tmp_path: Path) -> None:
+    """``hysense run --connect-viewer URL``: every process of a real run streams live to a Rerun gRPC
+    server on loopback (headless, saving what it receives), besides writing its own file."""
+    import socket
+
+    from tests import launchkit as lk
+    from tests.helpers import free_port
+
+    port = free_port()
+    saved = tmp_path / "live.rrd"
+    with Children() as kids:
+        srv = kids.spawn([_rerun_exe(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
+                          "--save", str(saved)], python=False, env=dict(os.environ, CI="true"))
+
+        def listening() -> bool:
+            with socket.socket() as s:
+                return s.connect_ex(("127.0.0.1", port)) == 0
+
+        assert wait_until(listening, timeout=20, interval=0.05), kids.stderr(srv)
+        r = lk.run([lk.PAPER, "--robots", "2", "--seed", "5", "--set", "world.time_limit=5",
+                    "--connect-viewer", f"rerun+http://127.0.0.1:{port}/proxy"], tmp_path, "live", timeout=300)
+        assert r.result.get("rrd"), r
+
+        def arrived() -> dict[str, Any] | None:
+            try:
+                info = inspect_rrd(saved)
+            except InspectError:
+                return None
+            return info if len(info["processes"]) >= 5 else None
+
+        assert wait_until(arrived, timeout=30, interval=0.2), kids.stderr(srv)
+        live = inspect_rrd(saved)
+    assert live["recording_id"] == r.run_id
+    assert sorted((p["role"], p["id"]) for p in live["processes"]) == [
+        ("agent", "0"), ("agent", "1"), ("coordinator", "0"), ("launch", "0"), ("world", "0")]
+    filed = inspect_rrd(r.result["rrd"])
+    for prefix in ("/world/", "/coordinator/", "/robots/0/", "/robots/1/"):
+        assert any(e.startswith(prefix) for e in live["entities"]), (prefix, sorted(live["entities"]))
+    assert live["ticks"] == filed["ticks"]  # the live stream got as far as the files
