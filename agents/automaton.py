@@ -93,7 +93,7 @@ class AgentState:
     assigned: tuple[int, ...] = ()
     avoiding: bool = False
     rotating: bool = False
-    waypoint: int = 0  # lawnmower: index of the next waypoint
+    waypoint: int = 0  # lawnmower: waypoints passed so far (waypoint_index maps it onto the sweep)
     last_expansion: Expansion | None = None
 
 
@@ -109,12 +109,21 @@ class Decision:
     events: tuple[str, ...]
 
 
+def waypoint_index(n: int, i: int) -> int:
+    """The i-th waypoint of a sweep over n waypoints that goes back and forth (0 … n−1 … 0 …)."""
+    if n <= 1:
+        return 0
+    p = i % (2 * n - 2)
+    return p if p < n else 2 * n - 2 - p
+
+
 def _value_fn(state: AgentState, inputs: Inputs, ctx: Context):  # noqa: ANN202 - closure
     pose = inputs.pose
     km = ctx.km
     if ctx.policy == "lawnmower" and ctx.waypoints is not None and len(ctx.waypoints):
-        wp = ctx.waypoints[state.waypoint % len(ctx.waypoints)]
-        field = ctx.detours.get(km, ("wp", state.waypoint % len(ctx.waypoints)), wp[None], reach=0.5)
+        j = waypoint_index(len(ctx.waypoints), state.waypoint)
+        wp = ctx.waypoints[j]
+        field = ctx.detours.get(km, ("wp", j), wp[None], reach=0.5)
 
         def lawn(end: np.ndarray, xy: np.ndarray) -> np.ndarray:
             return -(np.hypot(xy[:, 0] - wp[0], xy[:, 1] - wp[1]) + field(xy))
@@ -149,13 +158,13 @@ def _advance_waypoint(state: AgentState, inputs: Inputs, ctx: Context) -> None:
         return
     reach = max(2.0 * ctx.planner.epsilon, 1.5)  # type: ignore[attr-defined]
     for _ in range(len(wps)):
-        wp = wps[state.waypoint % len(wps)]
+        wp = wps[waypoint_index(len(wps), state.waypoint)]
         near = math.hypot(wp[0] - inputs.pose[0], wp[1] - inputs.pose[1]) <= reach
         blocked = ctx.km.clearance(wp) < 0
         if not (near or blocked):
             return
         state.waypoint += 1
-        state.tree.clear()
+        state.tree = LocalTree()
 
 
 def step(state: AgentState, inputs: Inputs, ctx: Context) -> tuple[AgentState, Decision]:
