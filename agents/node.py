@@ -183,7 +183,8 @@ class AgentNode(Node):
     def _coordinator_in_step(self, k: int) -> bool:
         with self._lock:
             plan = self.plan
-        return k > 0 and plan is not None and plan.k >= k - 2 and bool(self.bus.live("coordinator"))
+        # a live coordinator is in step unless its plans are stale (it is catching up after a restart)
+        return k > 0 and (plan is None or plan.k >= k - 2) and bool(self.bus.live("coordinator"))
 
     # ------------------------------------------------------------------ one tick
 

@@ -15,7 +15,8 @@ Each step, for the newest tick k:
 2. merge liveliness changes and every queued report; pull the log of an agent whose k jumped (a lost
    report) or that just joined;
 3. publish ``Plan k`` (every tick; its version bumps on change), ``KnownMap`` on ``coord/map`` when it
-   changed, ``Done`` on ``coord/done`` (three times, then kept available by query), and log to Rerun.
+   changed, ``Done`` on ``coord/done`` (three times 0.2 s apart, then kept available by query), and
+   log to Rerun.
 
 ``Status`` goes out on ``coord/status`` about twice per second of wall time. At start (so after a
 restart too) the node pulls every live agent's measurement log and rebuilds its state from it.
@@ -37,10 +38,11 @@ from runtime import keys
 from runtime.bus import Peer, RateLimitedLog
 from runtime.lockstep import Gate
 from runtime.messages import AgentLog, Report, Tick
-from runtime.node import Node, parse_node_args
+from runtime.node import Node, NodeArgs, parse_node_args
 
 STATUS_PERIOD = 0.5  # s of wall time between Status messages
-DONE_REPEATS = 3  # Done is published on this many steps (and stays available by query)
+DONE_REPEATS = 3  # Done is published this many times (and stays available by query) ...
+DONE_SPACING = 0.2  # ... this many seconds of wall time apart
 LOG_TIMEOUT = 2.0  # s to wait for an agent's log
 
 
@@ -49,22 +51,33 @@ class CoordinatorNode(Node):
 
     # ------------------------------------------------------------------ set-up
 
-    def setup(self) -> None:
-        if self.scenario is None:
-            raise RuntimeError("the coordinator needs --scenario")
-        self._run: str = self.args.run
-        self.core = Coordinator(self.scenario, self.incarnation)
-        self.lockstep = self.args.lockstep
-        self.step_timeout = float(self.scenario.world.step_timeout)
+    def __init__(self, args: NodeArgs, extra: argparse.Namespace | None = None):
+        super().__init__(args, extra)
+        # what the Zenoh handlers touch exists before the bus opens (on_peer runs before setup())
+        self._run: str = args.run
+        self.lockstep = args.lockstep
         self.gate: Gate[int, bool] = Gate()
         self.reports: queue.SimpleQueue[Report] = queue.SimpleQueue()
         self.peers: queue.SimpleQueue[tuple[Peer, bool]] = queue.SimpleQueue()
+        # live agent tokens as seen by on_peer: robot id -> incarnations. Kept here (own small lock)
+        # rather than asked from the bus, because the gate evaluates it under its own lock while the
+        # bus calls on_peer under the bus's lock (no lock-order cycle).
+        self._agents: dict[int, set[int]] = {}
+        self._agents_lock = threading.Lock()
+
+    def setup(self) -> None:
+        if self.scenario is None:
+            raise RuntimeError("the coordinator needs --scenario")
+        self.core = Coordinator(self.scenario, self.incarnation)
+        self.step_timeout = float(self.scenario.world.step_timeout)
         self._tick_cv = threading.Condition()
         self._tick: Tick | None = None
         self._lock = threading.Lock()  # guards self.core between the loop and the state queryable
         self._plan_bytes: bytes | None = None
         self._map_bytes: bytes = self.core.known_map().encode()
         self._done_bytes: bytes | None = None
+        self._done_sent = 0
+        self._done_last = -float("inf")
         self._ratelog = RateLimitedLog(self.log, period=5.0)
         self.viz = CoordViz(self.rec, self.core)
         run = self._run
@@ -78,6 +91,9 @@ class CoordinatorNode(Node):
         self.pub_map = self.bus.publisher(keys.known_map(run))
         self.pub_done = self.bus.publisher(keys.done(run))
         self.pub_status = self.bus.publisher(keys.status(run), block=False)
+        # recover before the token is declared: the world does not tick until the coordinator is
+        # ready, and a restarted coordinator rejoins with its beliefs rebuilt
+        self.recover()
 
     # ------------------------------------------------------------------ handlers (Zenoh threads)
 
@@ -96,9 +112,22 @@ class CoordinatorNode(Node):
                 self._tick_cv.notify_all()
 
     def on_peer(self, peer: Peer, alive: bool) -> None:
-        if peer.role == "agent":
-            self.peers.put((peer, alive))
-            self.gate.poke()
+        if peer.role != "agent":
+            return
+        try:
+            rid = int(peer.id)
+        except ValueError:
+            return
+        with self._agents_lock:
+            incs = self._agents.setdefault(rid, set())
+            if alive:
+                incs.add(peer.incarnation)
+            else:
+                incs.discard(peer.incarnation)
+                if not incs:
+                    del self._agents[rid]
+        self.peers.put((peer, alive))
+        self.gate.poke()
 
     def _serve_state(self, _payload: bytes | None) -> bytes:
         with self._lock:
@@ -107,13 +136,15 @@ class CoordinatorNode(Node):
     # ------------------------------------------------------------------ helpers
 
     def live_agents(self) -> set[int]:
-        out = set()
-        for p in self.bus.live("agent"):
-            try:
-                out.add(int(p.id))
-            except ValueError:
-                continue
-        return out
+        """Robot ids with a live agent token."""
+        with self._agents_lock:
+            return set(self._agents)
+
+    def newest_agent(self, rid: int) -> int | None:
+        """The newest live incarnation of robot ``rid``'s agent, if any."""
+        with self._agents_lock:
+            incs = self._agents.get(rid)
+            return max(incs) if incs else None
 
     def pull_log(self, robot: int, recovery: bool) -> int:
         """Query ``robot/{id}/log`` and merge it (under the lock). Returns measurements new to us."""
@@ -133,7 +164,8 @@ class CoordinatorNode(Node):
 
     def _absorb_inputs(self) -> None:
         """Liveliness changes, then every queued report; logs pulled for joins and gaps."""
-        pulls: set[int] = set()
+        joins: set[int] = set()
+        gaps: set[int] = set()
         while True:
             try:
                 peer, alive = self.peers.get_nowait()
@@ -147,12 +179,10 @@ class CoordinatorNode(Node):
                 if alive:
                     known = self.core.robots.get(rid)
                     if known is None or peer.incarnation > known.incarnation or not known.live:
-                        pulls.add(rid)
+                        joins.add(rid)
                     self.core.on_robot_joined(rid, peer.incarnation)
-                else:
-                    newest = self.bus.newest("agent", rid)
-                    if newest is None:
-                        self.core.on_robot_lost(rid, peer.incarnation)
+                elif self.newest_agent(rid) is None:
+                    self.core.on_robot_lost(rid, peer.incarnation)
         while True:
             try:
                 rep = self.reports.get_nowait()
@@ -160,8 +190,10 @@ class CoordinatorNode(Node):
                 break
             with self._lock:
                 if self.core.on_report(rep):
-                    pulls.add(rep.robot)
-        for rid in sorted(pulls):
+                    gaps.add(rep.robot)
+        for rid in sorted(joins):  # a new agent, or a new incarnation: rebuild from its log
+            self.pull_log(rid, recovery=True)
+        for rid in sorted(gaps - joins):  # a lost report: repair from the log
             self.pull_log(rid, recovery=False)
 
     def _wait_tick(self, after: int) -> Tick | None:
@@ -182,19 +214,17 @@ class CoordinatorNode(Node):
             total += self.pull_log(rid, recovery=True)
         with self._lock:
             for rid in agents:
-                p = self.bus.newest("agent", rid)
-                if p is not None:
-                    self.core.on_robot_joined(rid, p.incarnation)
+                inc = self.newest_agent(rid)
+                if inc is not None:
+                    self.core.on_robot_joined(rid, inc)
             self._map_bytes = self.core.known_map().encode()
         self.log.info("recovery: %d measurement(s) from %d agent log(s)", total, len(agents))
 
     def loop(self) -> None:
-        self.recover()
         self.pub_map.put(self._map_bytes)
         last_k = -1
         map_version = self.core.reg.map_version
         last_status = 0.0
-        done_sent = 0
         while not self.stopping:
             tick = self._wait_tick(last_k)
             now = time.monotonic()
@@ -204,8 +234,18 @@ class CoordinatorNode(Node):
                     last_status = now
                     with self._lock:
                         self.pub_status.put(self.core.status(max(self.core.k, 0)))
+                self._repeat_done(now)
                 continue
             k = tick.k
+            if self.lockstep:
+                # never skip a step in lockstep: the agents wait for Plan k-1 before Report k, so the
+                # newest Tick may already be ahead of the plan we owe. The first step is the earliest
+                # report held (all of them from k = 0 on a first start: the world waits for our token)
+                first = self.gate.earliest() if last_k < 0 else None
+                if last_k >= 0 and k > last_k + 1:
+                    k = last_k + 1
+                elif first is not None and first < k:
+                    k = first
             if self.lockstep:
                 got, missing = self.gate.wait(k, self.live_agents, self.step_timeout, stop=self.stop_event)
                 if missing and not self.stopping:
@@ -225,10 +265,9 @@ class CoordinatorNode(Node):
             self.pub_plan.put(self._plan_bytes)
             if new_map:
                 self.pub_map.put(self._map_bytes)
-            if done is not None and done_sent < DONE_REPEATS:
+            if done is not None and self._done_bytes is None:
                 self._done_bytes = done.encode()
-                self.pub_done.put(self._done_bytes)
-                done_sent += 1
+            self._repeat_done(now)
             if status is not None:
                 last_status = now
                 self.pub_status.put(status)
@@ -237,6 +276,14 @@ class CoordinatorNode(Node):
                 self.log.log(level, "k=%d %s", e.k, e.text)
             self.viz.log_tick(k, plan, events)
             last_k = k
+
+    def _repeat_done(self, now: float) -> None:
+        """Publish Done (once known) DONE_REPEATS times, DONE_SPACING apart."""
+        if self._done_bytes is None or self._done_sent >= DONE_REPEATS or now - self._done_last < DONE_SPACING:
+            return
+        self.pub_done.put(self._done_bytes)
+        self._done_sent += 1
+        self._done_last = now
 
     def teardown(self) -> None:
         core = getattr(self, "core", None)

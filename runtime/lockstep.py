@@ -88,6 +88,11 @@ class Gate(Generic[P, T]):
             for old in [j for j in self._by_k if j < k]:
                 del self._by_k[old]
 
+    def earliest(self) -> int | None:
+        """The smallest k that holds any message, or None."""
+        with self._cv:
+            return min(self._by_k) if self._by_k else None
+
     def peek(self, k: int) -> dict[P, T]:
         """What arrived for k so far (a copy)."""
         with self._cv:
