@@ -201,10 +201,12 @@ class Supervisor:
         last = set(order or [])
         first = [c for c in self.children if c.role not in last]
         final = [c for c in self.children if c.role in last]
-        for group in (first, final):
-            for c in group:
-                c.expected_exit = True
-            self._end(group, grace)
+        for c in self.children:
+            c.expected_exit = True
+        self._end(first, grace)
+        for c in final:  # the router is no node: it does not listen for Control; ask it at once
+            self.signal(c, signal.SIGTERM)
+        self._end(final, grace)
 
     def _end(self, group: list[Child], grace: float) -> None:
         deadline = time.monotonic() + grace
