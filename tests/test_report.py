@@ -42,18 +42,22 @@ def _paths(scen) -> dict[int, np.ndarray]:
 
 
 def _write_rrd(path: Path, paths: dict[int, np.ndarray]) -> None:
+    """Robot 0 as world/viz.py logs it (``world/robots/{id}``: Arrows2D columns, origin = position,
+    vector = heading, here always north); robot 1 as plain points (its heading is left to the motion)."""
     import rerun as rr
 
     rec = rr.RecordingStream("hysense", recording_id="test-report")
     rec.save(str(path))
-    for k in range(40):
-        rec.set_time("tick", sequence=k)
-        rec.set_time("sim_time", duration=0.1 * k)
-        for i, xy in paths.items():
-            rec.log(f"world/robots/{i}", rr.Points2D([xy[k]], radii=0.3))
-            if i == 0:  # robot 0 also logs its heading as an arrow (robot 1 leaves it to the motion)
-                rec.log(f"world/robots/{i}/heading", rr.Arrows2D(origins=[xy[k]], vectors=[[0.0, 0.5]]))
-        rec.log("world/robots/0/scan", rr.LineStrips2D([[[0, 0], [1, 1]]]))  # other children are ignored
+    for k0 in (0, 20):  # two flushes of 20 ticks
+        ks = list(range(k0, k0 + 20))
+        idx = [rr.TimeColumn("tick", sequence=ks), rr.TimeColumn("sim_time", duration=[0.1 * k for k in ks])]
+        xy = paths[0][k0 : k0 + 20]
+        vec = np.tile([[0.0, 0.6]], (20, 1))
+        rec.send_columns("world/robots/0", indexes=idx, columns=rr.Arrows2D.columns(origins=xy, vectors=vec))
+        for k in ks:
+            rec.set_time("tick", sequence=k)
+            rec.log("world/robots/1", rr.Points2D([paths[1][k]], radii=0.3))
+            rec.log("world/scan/0", rr.LineStrips2D([[[0, 0], [1, 1]]]))  # other entities are ignored
     rec.flush()
     rec.disconnect()
 
