@@ -30,7 +30,7 @@ from agents.known_map import KnownMap
 from agents.potential import Neighbour, field_controls, field_force, neighbours_in_range
 from agents.sampler import rotate_direction
 from agents.tree import Expansion, LocalTree, expand
-from agents.value import exploit_key, exploit_rho_t, explore_value
+from agents.value import ctarget_distance, exploit_key, exploit_rho_t, explore_value
 from runtime import geometry as geo
 from runtime.fov import reduced_fov
 
@@ -93,6 +93,7 @@ class AgentState:
     assigned: tuple[int, ...] = ()
     avoiding: bool = False
     rotating: bool = False
+    measuring: bool = False
     waypoint: int = 0  # lawnmower: waypoints passed so far (waypoint_index maps it onto the sweep)
     last_expansion: Expansion | None = None
 
@@ -167,6 +168,14 @@ def _advance_waypoint(state: AgentState, inputs: Inputs, ctx: Context) -> None:
         state.tree = LocalTree()
 
 
+def _in_view(inputs: Inputs, ctx: Context) -> bool:
+    """Does the accurate FOV, reduced to its band, meet an assigned target at the robot's pose, with a
+    line of sight past the known obstacles?"""
+    pose = np.asarray([inputs.pose], dtype=float)
+    return any(ctarget_distance(ctx.fov(tv.z_range), tv.polygon, pose)[0] == 0.0
+               and ctx.km.line_of_sight(inputs.pose, tv.polygon, ("target", tv.id)) for tv in inputs.assigned)
+
+
 def step(state: AgentState, inputs: Inputs, ctx: Context) -> tuple[AgentState, Decision]:
     """One tick of the automaton (see the module doc)."""
     s = dataclasses.replace(state)
@@ -222,6 +231,14 @@ def step(state: AgentState, inputs: Inputs, ctx: Context) -> tuple[AgentState, D
     if s.avoiding:
         s.avoiding = False
         s.tree = LocalTree()  # regrow from where the field left the robot
+    # ---- measuring: hold still while an assigned target is in the accurate FOV (PlannerCfg.dwell)
+    if exploiting and getattr(pl, "dwell", False) and _in_view(inputs, ctx):
+        if not s.measuring:
+            events.append("measuring")
+        s.measuring = True
+        s.tree = LocalTree()
+        return s, Decision(0.0, 0.0, s.mode, None, False, False, False, tuple(events))
+    s.measuring = False
     # ---- the local tree
     updated = False
     stale = s.tree.goal is not None and inputs.t - s.tree.committed_at > pl.replan_period  # type: ignore[attr-defined]

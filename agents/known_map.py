@@ -146,6 +146,19 @@ class KnownMap:
                                              self.radius, _FILTER)
         return hit is None
 
+    def line_of_sight(self, a: Sequence[float], polygon: np.ndarray, ignore: tuple[str, int] | None = None) -> bool:
+        """Is some point of ``polygon`` (its centroid, or a vertex pulled slightly inward) visible from
+        ``a`` past every known obstacle but ``ignore`` (the target itself, if it is on the map)?"""
+        skip = self._shapes.get(ignore) if ignore is not None else None
+        p = np.asarray(polygon, dtype=float)
+        c = geo.centroid(p)
+        pa = (float(a[0]), float(a[1]))
+        for q in (c, *(c + 0.9 * (p - c))):
+            hits = self.space.segment_query(pa, (float(q[0]), float(q[1])), 0.0, _FILTER)
+            if all(h.shape is skip or isinstance(h.shape, pymunk.Segment) for h in hits):
+                return True
+        return False
+
     def segments_free(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """(M,) for segments a[i]→b[i]: grid screening, then exact queries for the doubtful ones."""
         a = np.asarray(a, dtype=float).reshape(-1, 2)

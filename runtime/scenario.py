@@ -136,6 +136,8 @@ class PlannerCfg:
     min_step: float = 0.8  # m, not in the paper: milestones closer than this are not added
     replan_period: float = 3.0  # s, not in the paper: at most this long on one milestone before regrowing
     margin: float = 0.1  # m, not in the paper: added to the robot radius when inflating the known map
+    dwell: bool = True  # not in the paper: in EXPLOIT, hold still while the accurate FOV meets an assigned
+    # target (measurements keep coming at the sensor's interval; moving on would only add distance)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -73,3 +73,16 @@ def test_a_new_obstacle_across_the_committed_path_forces_a_new_tree() -> None:
     new_path = s.tree.committed_path
     if new_path is not None:
         assert bot.ctx.km.polyline_free(new_path[:, :2])
+
+
+def test_exploiter_holds_still_while_measuring_but_not_behind_a_wall() -> None:
+    tv = am.TargetView(3, geo.rect(14.5, 9.5, 15.5, 10.5), (0.0, 1.0), 0.7)
+    bot = make_bot((10.0, 10.0, 0.0), (30.0, 30.0), [])
+    bot.ctx.km.add_target(3, tv.polygon, tv.z_range)
+    s, d = am.step(bot.state, _inputs(assigned=[tv]), bot.ctx)
+    assert d.v == 0.0 and d.w == 0.0 and "measuring" in d.events  # 4.5 m ahead, in the accurate FOV
+    s, d = am.step(s, _inputs(0.1, pose=(10.0, 10.0, math.pi), assigned=[tv]), bot.ctx)
+    assert not s.measuring and d.goal is not None  # facing away: it moves to view it again
+    walled = make_bot((10.0, 10.0, 0.0), (30.0, 30.0), [geo.rect(12.0, 8.0, 12.5, 12.0)])
+    s, d = am.step(walled.state, _inputs(assigned=[tv]), walled.ctx)
+    assert not s.measuring  # in the FOV's reach but occluded: no measurement to wait for

@@ -20,11 +20,18 @@ MAZE = [geo.rect(0, 7.5, 22, 8.5), geo.rect(8, 15.5, 30, 16.5), geo.rect(0, 23.5
 def test_one_robot_crosses_a_maze_to_a_far_region_without_collision() -> None:
     size = (30.0, 30.0)
     target = am.TargetView(0, geo.rect(4, 27, 5, 28), (0.0, 1.0), 0.8)
+    rf = reduced_fov(AccurateCfg(), target.z_range)
     bot = make_bot((3.0, 3.0, 0.0), size, MAZE, seed=4)
-    ticks = run([bot], MAZE, size, 5000, assigned={0: [target]}, stop_at=(4.5, 27.5, 4.0))
-    assert ticks < 5000, f"stuck at {bot.pose}"
+    arrived = False
+    for _ in range(100):
+        run([bot], MAZE, size, 50, assigned={0: [target]})
+        # the far region: past the last wall, with the target in the accurate FOV
+        if bot.pose[1] > 24.5 and ctarget_distance(rf.polygon_local, target.polygon, bot.pose[None])[0] == 0:
+            arrived = True
+            break
+    assert arrived, f"stuck at {bot.pose}"
     assert not bot.collided and bot.min_clear > 0.0
-    assert bot.travelled > 60.0  # the serpentine, not a straight line of 24 m
+    assert bot.travelled > 50.0  # the serpentine, not a straight line of 24 m
 
 
 def test_exploring_robot_covers_the_paper_map_without_collision() -> None:
