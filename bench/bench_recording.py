@@ -1,8 +1,15 @@
-"""``python -m bench.bench_recording [--json] [--seed S] [--pairs N] [--set K=V …]``: what recording costs.
+"""``python -m bench.bench_recording [--json] [--seed S] [--pairs N] [--natural] [--set K=V …]``: what
+recording costs.
 
 The same lockstep mission (``hysense run scenarios/paper.toml --seed S --quiet``, each a fresh
 ``sys.executable -m launch run`` subprocess) with recording and with ``--no-record``, ``--pairs``
 times, alternating which goes first so that load from elsewhere on the machine hits both alike.
+
+By default every run has the same length: ``--set world.time_limit=40 --set coordinator.goal=12``
+(the goal is all 12 targets, so a run ends at the time limit, 400 ticks), because two runs that end
+at different ticks do different work and their wall times do not compare. ``--natural`` runs the
+scenario as it is (it ends at the goal, 6 targets).
+
 Reported, as medians over the pairs:
 
 - ``mission_record_s`` / ``mission_norecord_s``: the launcher's mission wall time (result.json
@@ -11,6 +18,14 @@ Reported, as medians over the pairs:
   recordings included: that too is recording's cost);
 - ``overhead`` = total_record / total_norecord − 1 (the headline; target ≤ 0.10) and
   ``mission_overhead`` likewise;
+- ``cpu_record_s`` / ``cpu_norecord_s`` and ``cpu_overhead``: user + system CPU time of the whole
+  process tree (launcher, router, world, coordinator, agents, merge), from ``RUSAGE_CHILDREN``: on a
+  machine that others load, CPU time is steadier than wall time;
+- ``ms_per_tick_record`` / ``ms_per_tick_norecord``: mission wall time per tick;
+- ``phases``: the launcher's ``startup_wall`` (start to the first tick) and ``mission_wall`` (the
+  ticks) with and without recording, where result.json has them: recording's fixed cost (every
+  process imports rerun, about 0.5 s of CPU each; the merge) shows in the first, its per-tick cost
+  in the second;
 - ``same_result``: lockstep runs are repeatable, so recording must not change the trajectory hash;
 - ``per_process``: for the recorded run, each process's file (bytes, rows, the entities with most
   rows) — where to look when the overhead is too high.
@@ -22,6 +37,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import secrets
 import shutil
 import statistics
@@ -46,14 +62,17 @@ def one_run(out: Path, seed: int, record: bool, extra: list[str], timeout: float
     argv = [sys.executable, "-m", "launch", "run", SCENARIO, "--seed", str(seed), "--quiet",
             "--out", str(d), "--run-id", run_id, *extra] + ([] if record else ["--no-record"])
     env = dict(os.environ, PYTHONPATH=str(REPO), CI=os.environ.get("CI", "true"))
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
     total = time.perf_counter() - t0
+    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
     res_path = d / "result.json"
     if not res_path.exists():
         raise RuntimeError(f"hysense run wrote no result (exit {p.returncode}): {p.stderr[-2000:]}")
     result = json.loads(res_path.read_text())
-    return {"dir": d, "total_s": total, "exit": p.returncode, "result": result}
+    return {"dir": d, "total_s": total, "cpu_s": cpu, "exit": p.returncode, "result": result}
 
 
 def per_process(run_dir: Path, top: int = 5) -> dict[str, Any]:
@@ -83,11 +102,14 @@ def run(json_out: bool = False, argv: list[str] | None = None) -> dict[str, Any]
     ap.add_argument("--pairs", type=int, default=2, help="recorded/unrecorded pairs (medians are reported)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override")
     ap.add_argument("--robots", type=int, default=None)
+    ap.add_argument("--natural", action="store_true",
+                    help="run the scenario as it is (ends at the goal) instead of a fixed 40 s of sim time")
     ap.add_argument("--timeout", type=float, default=1800.0, help="per run, seconds")
     ap.add_argument("--keep", metavar="DIR", help="keep the run directories here (default: a temp dir, removed)")
     a = ap.parse_args(argv or [])
     extra: list[str] = []
-    for s in a.set:
+    fixed = [] if a.natural else ["world.time_limit=40", "coordinator.goal=12"]
+    for s in [*fixed, *a.set]:
         extra += ["--set", s]
     if a.robots is not None:
         extra += ["--robots", str(a.robots)]
@@ -103,7 +125,8 @@ def run(json_out: bool = False, argv: list[str] | None = None) -> dict[str, Any]
                 if not json_out:
                     res = r["result"]
                     print(f"{'record   ' if record else 'no-record'}: total {r['total_s']:7.2f} s, mission "
-                          f"{res['wall_time']:7.2f} s, sim {res['sim_time']:.1f} s, exit {r['exit']}, "
+                          f"{res['wall_time']:7.2f} s, cpu {r['cpu_s']:7.2f} s, sim {res['sim_time']:.1f} s "
+                          f"({res['ticks']} ticks), exit {r['exit']}, "
                           f"{res['reason']}", file=sys.stderr)
         prof = per_process(runs[True][0]["dir"])
     finally:
@@ -111,21 +134,30 @@ def run(json_out: bool = False, argv: list[str] | None = None) -> dict[str, Any]
             shutil.rmtree(base, ignore_errors=True)
 
     def med(record: bool, key: str) -> float:
-        vals = [r["total_s"] if key == "total" else float(r["result"]["wall_time"]) for r in runs[record]]
-        return statistics.median(vals)
+        vals = {"total": lambda r: r["total_s"], "cpu": lambda r: r["cpu_s"],
+                "mission": lambda r: float(r["result"]["wall_time"]),
+                "per_tick": lambda r: 1000.0 * float(r["result"]["wall_time"]) / max(1, int(r["result"]["ticks"]))}
+        return statistics.median(vals[key](r) for r in runs[record])
 
     rec_total, nor_total = med(True, "total"), med(False, "total")
     rec_mission, nor_mission = med(True, "mission"), med(False, "mission")
+    rec_cpu, nor_cpu = med(True, "cpu"), med(False, "cpu")
+    phases: dict[str, Any] = {}
+    for key in ("startup_wall", "mission_wall"):
+        for record in (True, False):
+            vals = [float(r["result"][key]) for r in runs[record] if r["result"].get(key) is not None]
+            if vals:
+                phases[f"{key}_{'record' if record else 'norecord'}_s"] = round(statistics.median(vals), 3)
     hashes = {r["result"].get("trajectory_hash") for rs in runs.values() for r in rs}
     res0 = runs[True][0]["result"]
     out = {
         "scenario": "scenarios/paper.toml",
         "seed": a.seed,
-        "overrides": a.set,
+        "overrides": [*fixed, *a.set],
         "robots": res0.get("robots"),
         "mode": res0.get("mode"),
         "pairs": len(runs[True]),
-        "ticks": res0.get("ticks"),
+        "ticks": sorted({r["result"].get("ticks") for rs in runs.values() for r in rs}),
         "sim_time": res0.get("sim_time"),
         "completed": [r["result"].get("completed") for r in runs[True] + runs[False]],
         "total_record_s": round(rec_total, 3),
@@ -134,15 +166,22 @@ def run(json_out: bool = False, argv: list[str] | None = None) -> dict[str, Any]
         "mission_norecord_s": round(nor_mission, 3),
         "overhead": round(rec_total / nor_total - 1.0, 4),
         "mission_overhead": round(rec_mission / nor_mission - 1.0, 4),
+        "cpu_record_s": round(rec_cpu, 3),
+        "cpu_norecord_s": round(nor_cpu, 3),
+        "cpu_overhead": round(rec_cpu / nor_cpu - 1.0, 4),
+        "ms_per_tick_record": round(med(True, "per_tick"), 3),
+        "ms_per_tick_norecord": round(med(False, "per_tick"), 3),
         "totals_record_s": [round(r["total_s"], 3) for r in runs[True]],
         "totals_norecord_s": [round(r["total_s"], 3) for r in runs[False]],
+        "phases": phases,
         "same_result": len(hashes) == 1 and None not in hashes,
         "per_process": prof,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
     }
     if not json_out:
         print(f"recording overhead: {out['overhead']:+.1%} of the whole command "
-              f"({rec_total:.2f} s vs {nor_total:.2f} s), {out['mission_overhead']:+.1%} of the mission; "
+              f"({rec_total:.2f} s vs {nor_total:.2f} s), {out['mission_overhead']:+.1%} of the mission, "
+              f"{out['cpu_overhead']:+.1%} of the CPU time; "
               f"same result: {out['same_result']}", file=sys.stderr)
     return out
 
