@@ -73,38 +73,75 @@ class RunRow:
             return int(float(v)) if v not in ("", None) else 0
 
         code = d.get("exit_code", "")
-        return cls(condition=d["condition"], seed=int(d["seed"]), status=d["status"], eta=num("eta"),
-                   W1=integer("W1"), W0=integer("W0"), classified=integer("classified"),
-                   wrong=integer("wrong"),
-                   collisions=integer("collisions"), distance=num("distance"), sim_time=num("sim_time"),
-                   wall_time=num("wall_time"), exit_code=int(code) if code not in ("", None) else None,
-                   reason=d.get("reason", ""), run_dir=d.get("run_dir", ""))
+        return cls(
+            condition=d["condition"],
+            seed=int(d["seed"]),
+            status=d["status"],
+            eta=num("eta"),
+            W1=integer("W1"),
+            W0=integer("W0"),
+            classified=integer("classified"),
+            wrong=integer("wrong"),
+            collisions=integer("collisions"),
+            distance=num("distance"),
+            sim_time=num("sim_time"),
+            wall_time=num("wall_time"),
+            exit_code=int(code) if code not in ("", None) else None,
+            reason=d.get("reason", ""),
+            run_dir=d.get("run_dir", ""),
+        )
 
 
-CSV_COLUMNS = ("condition", "seed", "status", "success", "eta", "W1", "W0", "classified", "wrong",
-               "collisions", "distance", "sim_time", "wall_time", "exit_code", "reason", "run_dir")
+CSV_COLUMNS = (
+    "condition",
+    "seed",
+    "status",
+    "success",
+    "eta",
+    "W1",
+    "W0",
+    "classified",
+    "wrong",
+    "collisions",
+    "distance",
+    "sim_time",
+    "wall_time",
+    "exit_code",
+    "reason",
+    "run_dir",
+)
 
 
-def row_from_result(condition: str, seed: int, result: Mapping[str, Any], exit_code: int | None,
-                    run_dir: str = "") -> RunRow:
+def row_from_result(
+    condition: str, seed: int, result: Mapping[str, Any], exit_code: int | None, run_dir: str = ""
+) -> RunRow:
     """A row from a run's ``result.json`` (written by ``hysense run``, see ``launch.run.build_result``)."""
     collisions = result.get("collisions")
-    return RunRow(condition=condition, seed=seed, status="ok" if result.get("completed") else "failed",
-                  eta=float(result.get("eta", math.nan)), W1=int(result.get("W1", 0)),
-                  W0=int(result.get("W0", 0)),
-                  classified=int(result.get("classified", 0)), wrong=int(result.get("wrong", 0)),
-                  collisions=int(collisions) if collisions is not None else 0,
-                  distance=float(result.get("distance", math.nan)),
-                  sim_time=float(result.get("sim_time", math.nan)),
-                  wall_time=float(result.get("wall_time", math.nan)), exit_code=exit_code,
-                  reason=str(result.get("reason", "")), run_dir=run_dir)
+    return RunRow(
+        condition=condition,
+        seed=seed,
+        status="ok" if result.get("completed") else "failed",
+        eta=float(result.get("eta", math.nan)),
+        W1=int(result.get("W1", 0)),
+        W0=int(result.get("W0", 0)),
+        classified=int(result.get("classified", 0)),
+        wrong=int(result.get("wrong", 0)),
+        collisions=int(collisions) if collisions is not None else 0,
+        distance=float(result.get("distance", math.nan)),
+        sim_time=float(result.get("sim_time", math.nan)),
+        wall_time=float(result.get("wall_time", math.nan)),
+        exit_code=exit_code,
+        reason=str(result.get("reason", "")),
+        run_dir=run_dir,
+    )
 
 
 # ------------------------------------------------------------------------------ statistics
 
 
-def bootstrap_ci(x: Sequence[float] | np.ndarray, level: float = 0.95, n_boot: int = 10_000,
-                 seed: int = 0) -> tuple[float, float]:
+def bootstrap_ci(
+    x: Sequence[float] | np.ndarray, level: float = 0.95, n_boot: int = 10_000, seed: int = 0
+) -> tuple[float, float]:
     """Percentile bootstrap interval of the mean of ``x``: resample x with replacement ``n_boot``
     times and take the (1 − level)/2 and (1 + level)/2 quantiles of the resampled means.
 
@@ -119,6 +156,35 @@ def bootstrap_ci(x: Sequence[float] | np.ndarray, level: float = 0.95, n_boot: i
     rng = np.random.default_rng(seed)
     means = a[rng.integers(0, a.size, size=(n_boot, a.size))].mean(axis=1)
     lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return (float(lo), float(hi))
+
+
+def bootstrap_ratio_ci(
+    a: Sequence[float] | np.ndarray,
+    b: Sequence[float] | np.ndarray,
+    level: float = 0.95,
+    n_boot: int = 10_000,
+    seed: int = 0,
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of mean(a) / mean(b) for paired samples (the seeds are resampled
+    together, so that the pairing is kept). Pairs with a non-finite member are dropped; resamples
+    whose mean(b) is 0 are left out. (nan, nan) with no pair or when mean(b) is 0 in every resample."""
+    x = np.asarray(a, dtype=float)
+    y = np.asarray(b, dtype=float)
+    if x.shape != y.shape:
+        raise ValueError(f"paired samples differ in length: {x.shape} vs {y.shape}")
+    keep = np.isfinite(x) & np.isfinite(y)
+    x, y = x[keep], y[keep]
+    if x.size == 0:
+        return (math.nan, math.nan)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, x.size, size=(n_boot, x.size))
+    den = y[idx].mean(axis=1)
+    ok = den != 0
+    if not ok.any():
+        return (math.nan, math.nan)
+    r = x[idx].mean(axis=1)[ok] / den[ok]
+    lo, hi = np.quantile(r, [(1 - level) / 2, (1 + level) / 2])
     return (float(lo), float(hi))
 
 
@@ -186,8 +252,9 @@ def eta_ratio(eta_mean: float, baseline_mean: float) -> float | None:
     return eta_mean / baseline_mean
 
 
-def paired_etas(rows: Sequence[RunRow], condition: str, baseline: str
-                ) -> tuple[list[int], np.ndarray, np.ndarray]:
+def paired_etas(
+    rows: Sequence[RunRow], condition: str, baseline: str
+) -> tuple[list[int], np.ndarray, np.ndarray]:
     """Seeds both conditions scored, with their η values in seed order."""
     a = {r.seed: r.eta for r in rows if r.condition == condition and r.scored}
     b = {r.seed: r.eta for r in rows if r.condition == baseline and r.scored}
@@ -195,27 +262,44 @@ def paired_etas(rows: Sequence[RunRow], condition: str, baseline: str
     return seeds, np.array([a[s] for s in seeds], dtype=float), np.array([b[s] for s in seeds], dtype=float)
 
 
-def summarize(rows: Sequence[RunRow], baseline: str = BASELINE, conditions: Sequence[str] | None = None,
-              n_boot: int = 10_000) -> dict[str, Any]:
+def summarize(
+    rows: Sequence[RunRow],
+    baseline: str = BASELINE,
+    conditions: Sequence[str] | None = None,
+    n_boot: int = 10_000,
+) -> dict[str, Any]:
     """``summary.json``: ``conditions`` (name → statistics), ``ratios`` (name → η mean over the
-    baseline's) and ``p_values`` (name → paired Wilcoxon p against the baseline; None for the
-    baseline itself, for a missing baseline, or with fewer than two paired seeds)."""
+    baseline's), ``ratio_ci`` (its 95 % paired bootstrap interval over the seeds both have) and
+    ``p_values`` (name → paired Wilcoxon p against the baseline). Ratios, intervals and p are None
+    for the baseline itself and for a missing baseline; p is None with fewer than two paired seeds."""
     names = list(conditions) if conditions is not None else list(dict.fromkeys(r.condition for r in rows))
     stats = {c: condition_stats([r for r in rows if r.condition == c], n_boot=n_boot) for c in names}
     have_base = baseline in stats
     base_mean = stats[baseline]["eta_mean"] if have_base else math.nan
     ratios: dict[str, float | None] = {}
+    ratio_ci: dict[str, list[float] | None] = {}
     p_values: dict[str, float | None] = {}
     for c in names:
         ratios[c] = eta_ratio(stats[c]["eta_mean"], base_mean) if have_base else None
         if c == baseline or not have_base:
             p_values[c] = None
+            ratio_ci[c] = None
         else:
             _, a, b = paired_etas(rows, c, baseline)
             p_values[c] = paired_wilcoxon(a, b)
-    return {"baseline": baseline, "conditions": stats, "ratios": ratios, "p_values": p_values,
-            "errors": [{"condition": r.condition, "seed": r.seed, "exit_code": r.exit_code,
-                        "reason": r.reason} for r in rows if not r.scored]}
+            ratio_ci[c] = list(bootstrap_ratio_ci(a, b, n_boot=n_boot))
+    return {
+        "baseline": baseline,
+        "conditions": stats,
+        "ratios": ratios,
+        "ratio_ci": ratio_ci,
+        "p_values": p_values,
+        "errors": [
+            {"condition": r.condition, "seed": r.seed, "exit_code": r.exit_code, "reason": r.reason}
+            for r in rows
+            if not r.scored
+        ],
+    }
 
 
 def json_safe(x: Any) -> Any:
@@ -244,12 +328,19 @@ def _p(p: float | None) -> str:
     return f"{p:.2g}" if p >= 0.001 else f"{p:.1e}"
 
 
+def _ratio_cell(r: float | None, ci: Sequence[float | None] | None) -> str:
+    txt = _f(r, 2)
+    if ci and ci[0] is not None and ci[1] is not None and math.isfinite(ci[0]) and math.isfinite(ci[1]):
+        txt += f" [{ci[0]:.2f}, {ci[1]:.2f}]"
+    return txt
+
+
 def render_table(summary: Mapping[str, Any], paper: Mapping[str, float] = PAPER_TABLE1) -> str:
     """``table.md``: one row per condition, our η beside the paper's, and the ratios over the baseline."""
     base = summary.get("baseline", BASELINE)
     paper_base = paper.get(base)
     lines = [
-        f"| condition | n | η mean ± sd | η 95% CI | ratio over {base} | p (Wilcoxon) | paper η "
+        f"| condition | n | η mean ± sd | η 95% CI | ratio over {base} [95% CI] | p (Wilcoxon) | paper η "
         "| paper ratio | success | collisions | wrong | D mean (m) | sim time mean (s) |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -262,11 +353,20 @@ def render_table(summary: Mapping[str, Any], paper: Mapping[str, float] = PAPER_
         errors = s.get("errors", 0)
         ntxt = f"{n}" + (f" (+{errors} error{'s' if errors != 1 else ''})" if errors else "")
         success = "–" if succ is None or not math.isfinite(succ) else f"{100 * succ:.0f}%"
-        cells = [name, ntxt, f"{_f(s.get('eta_mean'))} ± {_f(s.get('eta_std'))}",
-                 f"[{_f(ci[0])}, {_f(ci[1])}]",
-                 _f(summary["ratios"].get(name), 2), _p(summary["p_values"].get(name)),
-                 _f(pe, 3) if pe is not None else "–", _f(pr, 2) if pr is not None else "–", success,
-                 str(s.get("collisions", 0)), str(s.get("wrong", 0)), _f(s.get("distance_mean"), 1),
-                 _f(s.get("sim_time_mean"), 1)]
+        cells = [
+            name,
+            ntxt,
+            f"{_f(s.get('eta_mean'))} ± {_f(s.get('eta_std'))}",
+            f"[{_f(ci[0])}, {_f(ci[1])}]",
+            _ratio_cell(summary["ratios"].get(name), (summary.get("ratio_ci") or {}).get(name)),
+            _p(summary["p_values"].get(name)),
+            _f(pe, 3) if pe is not None else "–",
+            _f(pr, 2) if pr is not None else "–",
+            success,
+            str(s.get("collisions", 0)),
+            str(s.get("wrong", 0)),
+            _f(s.get("distance_mean"), 1),
+            _f(s.get("sim_time_mean"), 1),
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -11,6 +11,7 @@ import pytest
 from launch.stats import (
     RunRow,
     bootstrap_ci,
+    bootstrap_ratio_ci,
     condition_stats,
     eta_ratio,
     json_safe,
@@ -46,6 +47,32 @@ def test_bootstrap_ci_narrows_with_more_data_and_handles_tiny_samples() -> None:
     assert bootstrap_ci([1.0, 2.0, float("nan")], seed=3) == bootstrap_ci([1.0, 2.0], seed=3)
 
 
+def test_ratio_ci_keeps_the_pairing() -> None:
+    rng = np.random.default_rng(5)
+    b = rng.uniform(0.01, 0.04, 10)  # seeds differ a lot ...
+    lo, hi = bootstrap_ratio_ci(2.5 * b, b)  # ... but every pair has the same ratio
+    assert lo == pytest.approx(2.5) and hi == pytest.approx(2.5)
+    a = 2.0 * b * rng.lognormal(0, 0.2, 10)
+    lo, hi = bootstrap_ratio_ci(a, b, n_boot=4000)
+    assert lo < a.mean() / b.mean() < hi and 1.3 < lo and hi < 3.0
+    # unpaired (independently shuffled) resampling would be wider: the pairing matters
+    lo_u, hi_u = bootstrap_ratio_ci(a, rng.permutation(b), n_boot=4000)
+    assert (hi_u - lo_u) > (hi - lo)
+    assert all(math.isnan(v) for v in bootstrap_ratio_ci([], []))
+    assert all(math.isnan(v) for v in bootstrap_ratio_ci([1.0, 2.0], [0.0, 0.0]))
+
+
+def test_ratio_ci_covers_the_true_ratio_at_about_the_nominal_rate() -> None:
+    rng = np.random.default_rng(2024)
+    reps, n, hits = 300, 30, 0
+    for i in range(reps):
+        b = rng.normal(0.02, 0.005, n)
+        a = 2.0 * b + rng.normal(0, 0.006, n)  # E[a] / E[b] = 2
+        lo, hi = bootstrap_ratio_ci(a, b, n_boot=1000, seed=i)
+        hits += lo <= 2.0 <= hi
+    assert 0.88 <= hits / reps <= 0.99
+
+
 def test_wilcoxon_small_for_a_consistent_shift_large_for_none() -> None:
     rng = np.random.default_rng(7)
     b = rng.normal(0.02, 0.005, 10)
@@ -79,8 +106,19 @@ def test_wilcoxon_edge_cases() -> None:
 
 
 def _rows(condition: str, etas: list[float], status: str = "ok", **kw) -> list[RunRow]:
-    return [RunRow(condition=condition, seed=i, status=status, eta=e, W1=6, distance=6 / e if e else 0.0,
-                   sim_time=100.0 + i, **kw) for i, e in enumerate(etas)]
+    return [
+        RunRow(
+            condition=condition,
+            seed=i,
+            status=status,
+            eta=e,
+            W1=6,
+            distance=6 / e if e else 0.0,
+            sim_time=100.0 + i,
+            **kw,
+        )
+        for i, e in enumerate(etas)
+    ]
 
 
 def test_ratios_and_p_values_against_the_baseline() -> None:
@@ -95,6 +133,8 @@ def test_ratios_and_p_values_against_the_baseline() -> None:
     assert s["p_values"]["random-known"] is None
     assert s["p_values"]["info-known"] == pytest.approx(2 / 1024)
     assert s["p_values"]["twin"] == 1.0
+    assert s["ratio_ci"]["random-known"] is None
+    assert s["ratio_ci"]["info-known"] == pytest.approx([2.5, 2.5])
     c = s["conditions"]["info-known"]
     assert c["n"] == 10 and c["errors"] == 0
     assert c["eta_mean"] == pytest.approx(np.mean(info))
@@ -121,8 +161,9 @@ def test_pairing_uses_only_seeds_both_conditions_scored() -> None:
 
 
 def test_failed_runs_count_for_eta_but_not_for_success() -> None:
-    rows = _rows("c", [0.04, 0.03]) + [RunRow("c", 7, "failed", eta=0.01, W1=2, wrong=1, collisions=2,
-                                                distance=200.0, sim_time=900.0)]
+    rows = _rows("c", [0.04, 0.03]) + [
+        RunRow("c", 7, "failed", eta=0.01, W1=2, wrong=1, collisions=2, distance=200.0, sim_time=900.0)
+    ]
     c = condition_stats(rows, n_boot=500)
     assert c["n"] == 3
     assert c["success"] == pytest.approx(2 / 3)
@@ -136,9 +177,19 @@ def test_missing_baseline_gives_no_ratio_and_no_p() -> None:
 
 
 def test_row_from_result_reads_the_launchers_result() -> None:
-    result = {"completed": False, "eta": 0.0123, "W1": 4, "W0": 0, "classified": 5, "wrong": 1,
-              "collisions": 0, "distance": 325.2, "sim_time": 900.0, "wall_time": 81.5,
-              "reason": "the time limit passed"}
+    result = {
+        "completed": False,
+        "eta": 0.0123,
+        "W1": 4,
+        "W0": 0,
+        "classified": 5,
+        "wrong": 1,
+        "collisions": 0,
+        "distance": 325.2,
+        "sim_time": 900.0,
+        "wall_time": 81.5,
+        "reason": "the time limit passed",
+    }
     r = row_from_result("info-known", 3, result, exit_code=1, run_dir="x/s3")
     assert r.status == "failed" and not r.success and r.scored
     assert (r.eta, r.W1, r.wrong, r.distance, r.exit_code) == (0.0123, 4, 1, 325.2, 1)
@@ -149,8 +200,11 @@ def test_row_from_result_reads_the_launchers_result() -> None:
 
 def test_summary_is_json_safe_and_the_table_renders() -> None:
     base = [0.020, 0.018, 0.022, 0.019]
-    rows = (_rows("info-known", [e * 2.2 for e in base]) + _rows("random-known", base)
-            + [RunRow("info-unknown", 0, "error", exit_code=2, reason="crash")])
+    rows = (
+        _rows("info-known", [e * 2.2 for e in base])
+        + _rows("random-known", base)
+        + [RunRow("info-unknown", 0, "error", exit_code=2, reason="crash")]
+    )
     s = json_safe(summarize(rows, conditions=["info-known", "info-unknown", "random-known"], n_boot=500))
     text = json.dumps(s, allow_nan=False)  # no NaN anywhere
     assert json.loads(text)["conditions"]["info-unknown"]["eta_mean"] is None
@@ -161,7 +215,7 @@ def test_summary_is_json_safe_and_the_table_renders() -> None:
     info = next(ln for ln in lines if ln.startswith("| info-known "))
     cells = [c.strip() for c in info.strip("|").split("|")]
     assert cells[1] == "4"
-    assert cells[4] == "2.20"  # our ratio
+    assert cells[4] == "2.20 [2.20, 2.20]"  # our ratio, with its paired interval (exact ratio: no spread)
     assert cells[6] == "0.043" and cells[7] == "2.15"  # the paper's η and ratio
     assert cells[8] == "100%"
     unknown = next(ln for ln in lines if ln.startswith("| info-unknown "))
