@@ -25,13 +25,18 @@ sends in (``ingress``) and what it sends out to a subject (``egress``):
   makes is dropped at the router.
 
 Nothing here imports zenoh: the files are plain JSON (a subset of JSON5).
+
+For fleets started by hand on several hosts (docs/SECURITY.md): ``python -m launch.secure DIR --run RUN
+--robots N`` writes the same files and prints which file goes to which process.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import secrets
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -150,3 +155,25 @@ def make_credentials(dir: str | Path, run_id: str, robots: int) -> Path:
     }
     _write_private(out / ROUTER_FILE, json.dumps(router_cfg, indent=2) + "\n")
     return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m launch.secure",
+                                 description="Write a run's Zenoh credentials and the router's access-control policy.")
+    ap.add_argument("dir", type=Path, help="directory for the files (created 0700)")
+    ap.add_argument("--run", required=True, help="run id: the policy covers hs/RUN/** only")
+    ap.add_argument("--robots", type=int, required=True, help="number of agents (ids 0 … N-1)")
+    a = ap.parse_args(argv)
+    try:
+        out = make_credentials(a.dir, a.run, a.robots)
+    except ValueError as exc:
+        print(f"launch.secure: {exc}", file=sys.stderr)
+        return 2
+    print(f"router:      python -m runtime.router --listen EP --zenoh-config {out / ROUTER_FILE}")
+    for role, nid in subjects(a.robots):
+        print(f"{role + ' ' + nid:14s} --zenoh-config {out / (username(role, nid) + '.json5')}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

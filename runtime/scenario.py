@@ -145,7 +145,9 @@ class CoordinatorCfg:
     tau: float = 0.95  # a target is classified when max_x b(x) ≥ τ
     goal: int = 6  # targets to classify
     assignment: Literal["paper", "hungarian"] = "paper"
-    beta: float = 0.02  # bits per metre traded against distance (hungarian; and the paper rule's V weight)
+    # bits per metre traded against distance (both rules). 0.08 measured best for η in the offline
+    # mission model (bench/bench_coordinator.py: paper rule 0.123 at 0.08 against 0.075 at 0.02)
+    beta: float = 0.08
     hysteresis: float = 0.05  # bits: a new assignment must beat the current one by this much
     max_per_robot: int = 2  # targets assigned to one robot at once
 

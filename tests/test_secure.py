@@ -390,3 +390,15 @@ def test_secure_mission_completes(tmp_path: Path) -> None:
     # world's log names every rejected payload)
     assert not any("rejected message" in text and "/cmd" in text for name, text in logs.items()
                    if name.startswith("world")), logs.get("world-0.log", "")[-2000:]
+
+
+def test_command_line_writes_the_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from launch.secure import main
+
+    assert main([str(tmp_path / "c"), "--run", "demo-1", "--robots", "2"]) == 0
+    text = capsys.readouterr().out
+    for u in ("router-0", "world-0", "coordinator-0", "agent-0", "agent-1", "launch-0"):
+        assert str(tmp_path / "c" / f"{u}.json5") in text
+        assert (tmp_path / "c" / f"{u}.json5").exists()
+    assert main([str(tmp_path / "d"), "--run", "a b", "--robots", "2"]) == 2
+    assert not (tmp_path / "d").exists()
