@@ -4,9 +4,10 @@ Start-up: before tick 0 the world waits (up to world.startup_timeout of wall tim
 coordinator and all robots.count agents have liveliness tokens.
 
 Lockstep (default): for k = 0, 1, …: publish ``Tick k`` (robots_live), then each live robot's
-``Observation k``; wait for ``Command k`` of every live agent (agents wait for Plan k−1 themselves,
-so the world does not wait for plans); step the physics by dt; k+1. A barrier that waits longer than
-world.step_timeout holds the missing robots' last commands (zero-order hold) and logs a warning.
+``Observation k``; wait for ``Command k`` of every agent that got Observation k and is still live
+(agents wait for Plan k−1 themselves, so the world does not wait for plans); step the physics by
+dt; k+1. A barrier that waits longer than world.step_timeout holds the missing robots' last
+commands (zero-order hold) and logs a warning.
 
 Realtime (``--realtime X``): tick k at X × wall clock (runtime.lockstep.Pacer), never wait; each robot
 drives with the latest command that arrived.
@@ -155,7 +156,10 @@ class WorldNode(Node):
             if self.done is not None:
                 break
             if pacer is None:
-                got, missing = self.gate.wait(k, self.live_robots, sc.world.step_timeout, stop=self.stop_event)
+                # wait for the robots observed at k that are still live (one that joins mid-tick got
+                # no Observation k and starts at k+1; one that dies stops being waited for)
+                got, missing = self.gate.wait(k, lambda live=frozenset(live): live & set(self.live_robots()),
+                                              sc.world.step_timeout, stop=self.stop_event)
                 if self.stopping or (self.done is not None and missing):
                     break
                 if missing:
