@@ -12,15 +12,16 @@ position to the target's polygon (0 inside it); see :func:`distance_matrix`.
   (V_j is the same for every robot); the capacity is where V trades against distance: a robot keeps
   the targets with the best V − β·d and the others go to the next nearest robot with room.
 - ``hungarian``: utility u_ij = m_j − β·d_ij (+ ``hysteresis`` bits for a pair already assigned),
-  where m_j is the marginal information of the robot on target j: V_j for its first robot, and
-  E_z[V(b_z)] given the n robots already committed for its (n+1)-th. One ``linear_sum_assignment``:
-  rows are robot slots (``max_per_robot`` per robot), columns are target slots (j, s) worth the
-  marginal information of an (s+1)-th robot, plus a zero-utility "explore" column per row (a robot
-  takes nothing rather than a target worth less than its trip). Slot values are non-increasing in s
-  (information is submodular), so the optimum fills a target's slots in order. A robot must not fill
-  two slots of one target: when the relaxation does that, only one designated slot-row of that robot
-  may take that target and the problem is solved again (exact while a robot has at most
-  ``max_per_robot`` such targets, which the tests check against brute force).
+  where m_j is the marginal information of the robot on target j, in two exact
+  ``linear_sum_assignment`` stages. Stage 1 (one robot per target): rows are robot slots
+  (``max_per_robot`` per robot: expanded), columns targets worth V_j; a robot's first target is
+  compulsory while some target has no robot (a robot left idle would explore, spending distance for
+  nothing when targets are known), its further targets are taken only for a positive utility (a
+  private zero-utility "explore" column per row). Stage 2: robots left with nothing (more robots than
+  targets) may join a covered target, one target each; the columns are target slots (j, s) for
+  s ≥ n_j, worth the marginal information of an (s+1)-th robot given the n_j committed,
+  E_z[V(b_z)] (non-increasing in s: information is submodular, so slots fill in order); a robot
+  joins only for a positive utility. Each stage is optimal (the tests check both against brute force).
 - ``random`` (Table I row 3, no information value): a robot keeps its target until it is classified,
   otherwise it draws one uniformly among the candidates not held by another robot (among all
   candidates if every one is held).
@@ -40,6 +41,7 @@ from runtime import geometry as geo
 Assignment = dict[int, list[int]]
 
 _FORBIDDEN = -1e9  # utility of a pair that must not be chosen
+PRIORITY = 1e4  # bits: more than any sum of utilities; makes "every robot employed" come first
 
 
 def distance_matrix(positions: np.ndarray, polygons: Sequence[np.ndarray]) -> np.ndarray:
@@ -77,23 +79,37 @@ def assign_paper(robots: Sequence[int], targets: Sequence[int], dist: np.ndarray
     return out
 
 
+def _lsa(utility: np.ndarray) -> list[tuple[int, int]]:
+    """Maximise Σ utility over (row, column) pairs, each row and column at most once, any row may take
+    nothing (a private zero-utility "explore" column per row). The chosen pairs of positive utility."""
+    n_rows, n_cols = utility.shape
+    if not n_rows or not n_cols:
+        return []
+    explore = np.full((n_rows, n_rows), _FORBIDDEN)
+    np.fill_diagonal(explore, 0.0)
+    full = np.concatenate([utility, explore], axis=1)
+    ri, ci = linear_sum_assignment(full, maximize=True)
+    return [(int(a), int(b)) for a, b in zip(ri, ci, strict=True) if b < n_cols and full[a, b] > 0]
+
+
 def assign_hungarian(robots: Sequence[int], targets: Sequence[int], dist: np.ndarray,
                      slot_values: np.ndarray, beta: float, max_per_robot: int,
                      current: Mapping[int, Sequence[int]] | None = None,
-                     hysteresis: float = 0.0) -> Assignment:
+                     hysteresis: float = 0.0, busy: bool = True) -> Assignment:
     """Marginal information minus β·distance, solved with linear_sum_assignment (module docstring).
 
     ``slot_values[j, s]`` is the value of an (s+1)-th robot on target j (s = 0: V_j), made
     non-increasing in s. ``current`` is the assignment in force: its pairs get ``hysteresis`` extra
     bits, so that a new plan must beat the old one by that much before robots switch (no flip-flop
-    between near-equal options)."""
+    between near-equal options). ``busy``: in stage 1 every robot takes a first target while there
+    are targets nobody has, whatever the distance (lexicographic: robots employed first, utility
+    second); without it a robot explores rather than take a trip worth less than its cost."""
     out = _empty(robots)
     n_r, n_t = len(robots), len(targets)
     if not n_r or not n_t:
         return out
     d = np.asarray(dist, dtype=float).reshape(n_r, n_t)
     sv = np.minimum.accumulate(np.asarray(slot_values, dtype=float).reshape(n_t, -1), axis=1)
-    n_s = min(sv.shape[1], n_r)
     pair = -beta * d
     if current:
         col = {t: j for j, t in enumerate(targets)}
@@ -102,41 +118,25 @@ def assign_hungarian(robots: Sequence[int], targets: Sequence[int], dist: np.nda
                 if t in col:
                     pair[i, col[t]] += hysteresis
     m = max(1, int(max_per_robot))
-    # rows: robot i's copies c = 0..m-1; columns: target slots (j, s), then one explore column per row
+    # stage 1: rows are robot slots (i, c), columns targets (each target at most one robot here)
     rows = [(i, c) for i in range(n_r) for c in range(m)]
-    cols = [(j, s) for j in range(n_t) for s in range(n_s)]
-    base = np.array([[sv[j, s] + pair[i, j] for (j, s) in cols] for (i, _c) in rows])
-    explore = np.full((len(rows), len(rows)), _FORBIDDEN)
-    np.fill_diagonal(explore, 0.0)
-    # designated[(i, j)] = the only copy of robot i allowed to take target j, once the relaxation
-    # put robot i on two slots of j (a robot cannot be two robots on one target)
-    designated: dict[tuple[int, int], int] = {}
-    while True:
-        u = base.copy()
-        for (i, j), c_ok in designated.items():
-            for c in range(m):
-                if c != c_ok:
-                    u[i * m + c, j * n_s:(j + 1) * n_s] = _FORBIDDEN
-        full = np.concatenate([u, explore], axis=1)
-        ri, ci = linear_sum_assignment(full, maximize=True)
-        chosen = [(rows[a][0], cols[b][0]) for a, b in zip(ri, ci, strict=True)
-                  if b < len(cols) and full[a, b] > 0]
-        seen: set[tuple[int, int]] = set()
-        doubles: list[tuple[int, int]] = []
-        for p in chosen:
-            if p in seen:
-                doubles.append(p)
-            seen.add(p)
-        if not doubles:
-            break
-        for i, j in doubles:
-            taken = {c for (ii, _jj), c in designated.items() if ii == i}
-            free = [c for c in range(m) if c not in taken]
-            designated[(i, j)] = free[0] if free else len(taken) % m
-    for i, j in sorted(set(chosen)):
-        out[robots[i]].append(int(targets[j]))
+    u1 = np.array([[sv[j, 0] + pair[i, j] + (PRIORITY if busy and c == 0 else 0.0) for j in range(n_t)]
+                   for (i, c) in rows])
+    committed = np.zeros(n_t, dtype=int)
+    held: list[list[int]] = [[] for _ in range(n_r)]
+    for a, j in _lsa(u1):
+        held[rows[a][0]].append(j)
+        committed[j] += 1
+    # stage 2: robots left with nothing help covered targets, one each, valued by the marginal
+    # information of one more robot given those committed; columns are target slots (j, s), s ≥ n_j
+    free = [i for i in range(n_r) if not held[i]]
+    cols = [(j, s) for j in range(n_t) if committed[j] for s in range(committed[j], sv.shape[1])]
+    if free and cols:
+        u2 = np.array([[sv[j, s] + pair[i, j] for (j, s) in cols] for i in free])
+        for a, b in _lsa(u2):
+            held[free[a]].append(cols[b][0])
     for i, r in enumerate(robots):
-        out[r].sort(key=lambda t, i=i: (d[i, list(targets).index(t)], t))
+        out[r] = sorted((int(targets[j]) for j in held[i]), key=lambda t, i=i: (d[i, list(targets).index(t)], t))
     return out
 
 

@@ -92,7 +92,8 @@ class Coordinator:
         self.repaired = 0
         self.restarts_seen = 0
         self.stale_reports = 0
-        self._values: dict[int, tuple[tuple[int, bool], TargetView, np.ndarray]] = {}
+        self._views: dict[int, tuple[tuple[int, bool], TargetView]] = {}
+        self._slots: dict[int, tuple[int, np.ndarray]] = {}
         self.rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(RNG_KEY,)))
 
     # ------------------------------------------------------------------ inputs
@@ -212,20 +213,28 @@ class Coordinator:
 
     def view(self, tid: int) -> TargetView:
         """Belief, H(X_j), V_j and status of one target (cached until the next fusion into it)."""
-        return self._cached(tid)[0]
-
-    def _cached(self, tid: int) -> tuple[TargetView, np.ndarray]:
         rec = self.reg.targets[tid]
-        n = (rec.belief.n, rec.detected)
-        hit = self._values.get(tid)
-        if hit is not None and hit[0] == n:
-            return hit[1], hit[2]
+        key = (rec.belief.n, rec.detected)
+        hit = self._views.get(tid)
+        if hit is not None and hit[0] == key:
+            return hit[1]
         b = rec.belief.belief
         cond = rec.belief.condition
-        slots = info.slot_values(b, self.table, cond, self.model.cond_prior, MAX_SLOTS)
-        v = TargetView(tid, b, float(info.entropy(b)), float(slots[0]), self.reg.status(tid), cond)
-        self._values[tid] = (n, v, slots)
-        return v, slots
+        value = info.info_value(b, self.table, cond, self.model.cond_prior)
+        v = TargetView(tid, b, float(info.entropy(b)), value, self.reg.status(tid), cond)
+        self._views[tid] = (key, v)
+        return v
+
+    def slot_values(self, tid: int) -> np.ndarray:
+        """(MAX_SLOTS,) the value of a 1st, 2nd, … robot on the target (cached like :meth:`view`)."""
+        rec = self.reg.targets[tid]
+        hit = self._slots.get(tid)
+        if hit is not None and hit[0] == rec.belief.n:
+            return hit[1]
+        sv = info.slot_values(rec.belief.belief, self.table, rec.belief.condition, self.model.cond_prior,
+                              MAX_SLOTS)
+        self._slots[tid] = (rec.belief.n, sv)
+        return sv
 
     def live_robots(self) -> list[int]:
         return sorted(r.id for r in self.robots.values() if r.live)
@@ -266,7 +275,7 @@ class Coordinator:
             elif self.policy == "greedy-nearest":
                 new = asg.assign_greedy_nearest(robots, cands, dist)
             elif self.cfg.assignment == "hungarian":
-                sv = np.array([self._cached(j)[1] for j in cands]).reshape(len(cands), MAX_SLOTS)
+                sv = np.array([self.slot_values(j) for j in cands]).reshape(len(cands), MAX_SLOTS)
                 new = asg.assign_hungarian(robots, cands, dist, sv, self.cfg.beta, self.cfg.max_per_robot,
                                            prev, self.cfg.hysteresis)
             else:

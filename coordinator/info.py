@@ -16,6 +16,7 @@ All in bits. Pure: numpy only.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 
@@ -25,9 +26,9 @@ import numpy as np
 def entropy(p: np.ndarray, axis: int = -1) -> np.ndarray | float:
     """Shannon entropy in bits along ``axis`` (0 log 0 = 0)."""
     q = np.asarray(p, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(q > 0, -q * np.log2(np.where(q > 0, q, 1.0)), 0.0)
-    h = t.sum(axis=axis)
+    lg = np.zeros_like(q)
+    np.log2(q, out=lg, where=q > 0)
+    h = -(q * lg).sum(axis=axis)
     return float(h) if np.ndim(h) == 0 else h
 
 
@@ -36,14 +37,19 @@ def predictive(belief: np.ndarray, table_l: np.ndarray) -> np.ndarray:
     return np.asarray(belief, dtype=float) @ np.asarray(table_l, dtype=float)
 
 
+def mutual_information_rows(beliefs: np.ndarray, table_l: np.ndarray) -> np.ndarray:
+    """I(X; Z | λ) for each row of ``beliefs`` (N, K) with one (K, M) table; bits, clipped at 0."""
+    b = np.asarray(beliefs, dtype=float)
+    t = np.asarray(table_l, dtype=float)
+    v = entropy(b @ t, axis=-1) - b @ entropy(t, axis=1)
+    return np.maximum(v, 0.0)
+
+
 def mutual_information(belief: np.ndarray, table_l: np.ndarray) -> float:
     """I(X; Z | λ) = H(p(z | λ)) − Σ_x b(x) H(p(· | x, λ)), bits, for one condition's (K, M) table.
 
     Clipped at 0 against rounding (I is non-negative)."""
-    b = np.asarray(belief, dtype=float)
-    t = np.asarray(table_l, dtype=float)
-    v = float(entropy(b @ t)) - float(b @ entropy(t, axis=1))
-    return max(v, 0.0)
+    return float(mutual_information_rows(np.asarray(belief, dtype=float)[None, :], table_l)[0])
 
 
 def info_value(belief: np.ndarray, table: np.ndarray, condition: int | None,
@@ -57,18 +63,22 @@ def info_value(belief: np.ndarray, table: np.ndarray, condition: int | None,
     return float(sum(w[lam] * mutual_information(belief, t[lam]) for lam in range(t.shape[0])))
 
 
+@functools.lru_cache(maxsize=64)
 def _multisets(m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Count vectors (C, m) of every multiset of n outcomes out of m, and their multinomial
     coefficients (C,) (the number of ordered tuples with those counts)."""
+    if n == 0:
+        return np.zeros((1, m), dtype=int), np.ones(1)
     counts = []
     coef = []
     for combo in itertools.combinations_with_replacement(range(m), n):
         c = np.bincount(np.asarray(combo, dtype=int), minlength=m)
         counts.append(c)
         coef.append(math.factorial(n) / math.prod(math.factorial(int(k)) for k in c))
-    if n == 0:
-        return np.zeros((1, m), dtype=int), np.ones(1)
-    return np.asarray(counts), np.asarray(coef, dtype=float)
+    out = np.asarray(counts), np.asarray(coef, dtype=float)
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 def marginal_value_given(belief: np.ndarray, table_l: np.ndarray, committed: int) -> float:
@@ -81,18 +91,12 @@ def marginal_value_given(belief: np.ndarray, table_l: np.ndarray, committed: int
     if committed <= 0:
         return mutual_information(b, t)
     counts, coef = _multisets(t.shape[1], committed)
-    with np.errstate(divide="ignore"):
-        logt = np.log(t)  # (K, M); -inf where a table entry is 0
-    total = 0.0
-    for c, w in zip(counts, coef, strict=True):
-        mask = c > 0
-        loglik = (logt[:, mask] * c[mask]).sum(axis=1)  # (K,) log Π_z p(z|x)^{c_z} of one ordered tuple
-        lik = np.exp(loglik)
-        joint = b * lik
-        pz = float(joint.sum())  # p(one ordered tuple with counts c)
-        if pz <= 0:
-            continue
-        total += w * pz * mutual_information(joint / pz, t)
+    logt = np.log(np.maximum(t, 1e-300))  # (K, M); a zero entry gives a likelihood that underflows to 0
+    joint = b[None, :] * np.exp(counts @ logt.T)  # (C, K): b(x) Π_z p(z|x)^{c_z}, one ordered tuple
+    pz = joint.sum(axis=1)  # (C,) p(one ordered tuple with counts c)
+    ok = pz > 0
+    post = joint[ok] / pz[ok, None]
+    total = float(np.sum(coef[ok] * pz[ok] * mutual_information_rows(post, t)))
     return max(total, 0.0)
 
 

@@ -47,47 +47,79 @@ def test_paper_rule_capacity_keeps_the_best_value_minus_distance() -> None:
     assert sorted(out[0]) == [5, 6] and out[1] == [7]
 
 
-def brute_force(n_r: int, n_t: int, d: np.ndarray, sv: np.ndarray, beta: float, m: int,
-                bonus: np.ndarray | None = None) -> float:
-    """Best objective over every valid assignment: each robot a set of at most m distinct targets."""
-    subsets = [c for k in range(m + 1) for c in itertools.combinations(range(n_t), k)]
-    best = -np.inf
-    b = np.zeros((n_r, n_t)) if bonus is None else bonus
-    for choice in itertools.product(subsets, repeat=n_r):
-        count = np.zeros(n_t, dtype=int)
-        total = 0.0
-        for i, ts in enumerate(choice):
-            for j in ts:
-                total += sv[j, count[j]] - beta * d[i, j] + b[i, j]
-                count[j] += 1
-        best = max(best, total)
+def brute_stage1(n_r: int, n_t: int, d: np.ndarray, v: np.ndarray, beta: float, m: int,
+                 busy: bool) -> list[list[int]]:
+    """Every target to one robot or none, at most m per robot; best (robots employed if busy, then
+    Σ V_j − β·d_ij) by enumeration. Returns each robot's targets."""
+    best_key: tuple[int, float] = (-1, -np.inf)
+    best: list[list[int]] = []
+    for owner in itertools.product([None, *range(n_r)], repeat=n_t):
+        held: list[list[int]] = [[] for _ in range(n_r)]
+        for j, i in enumerate(owner):
+            if i is not None:
+                held[i].append(j)
+        if any(len(h) > m for h in held):
+            continue
+        total = sum(v[j] - beta * d[i, j] for j, i in enumerate(owner) if i is not None)
+        key = (sum(1 for h in held if h) if busy else 0, total)
+        if key > best_key:
+            best_key, best = key, held
     return best
 
 
+def brute_stage2(held: list[list[int]], d: np.ndarray, sv: np.ndarray, beta: float) -> list[list[int]]:
+    """Robots with nothing join covered targets (one each) or not; best Σ marginal − β·d."""
+    n_t = sv.shape[0]
+    free = [i for i, h in enumerate(held) if not h]
+    covered = [j for j in range(n_t) if any(j in h for h in held)]
+    base = np.array([sum(j in h for h in held) for j in range(n_t)])
+    best_val, best = 0.0, [list(h) for h in held]
+    for pick in itertools.product([None, *covered], repeat=len(free)):
+        count = base.copy()
+        total = 0.0
+        ok = True
+        for i, j in zip(free, pick, strict=True):
+            if j is None:
+                continue
+            if count[j] >= sv.shape[1]:
+                ok = False
+                break
+            total += sv[j, count[j]] - beta * d[i, j]
+            count[j] += 1
+        if ok and total > best_val:
+            best_val = total
+            best = [list(h) for h in held]
+            for i, j in zip(free, pick, strict=True):
+                if j is not None:
+                    best[i].append(j)
+    return best
+
+
+@pytest.mark.parametrize("busy", [False, True])
 @pytest.mark.parametrize("m", [1, 2])
-def test_hungarian_matches_brute_force_optimum(m: int) -> None:
-    rng = np.random.default_rng(m)
-    for _ in range(60):
-        n_r, n_t = int(rng.integers(1, 4)), int(rng.integers(1, 5))
+def test_hungarian_matches_brute_force_optimum(m: int, busy: bool) -> None:
+    rng = np.random.default_rng(m + 2 * busy)
+    for _ in range(80):
+        n_r, n_t = int(rng.integers(1, 5)), int(rng.integers(1, 5))
         d = rng.uniform(0, 60, size=(n_r, n_t))
         v0 = rng.uniform(0.0, 1.6, size=n_t)
-        sv = np.stack([v0 * f for f in (1.0, 0.6, 0.3, 0.1)], axis=1)[:, :n_r]  # diminishing returns
-        beta = float(rng.choice([0.0, 0.01, 0.03]))
+        sv = np.stack([v0 * f for f in (1.0, 0.6, 0.3, 0.1)], axis=1)  # diminishing returns
+        beta = float(rng.choice([0.005, 0.01, 0.03]))  # β > 0: no ties between robots
         robots, targets = list(range(n_r)), list(range(100, 100 + n_t))
-        out = asg.assign_hungarian(robots, targets, d, sv, beta, m)
-        assert all(len(ts) <= m and len(set(ts)) == len(ts) for ts in out.values())
-        got = asg.assignment_utility(out, robots, targets, d, sv, beta)
-        assert got == pytest.approx(brute_force(n_r, n_t, d, sv, beta, m), abs=1e-9)
+        out = asg.assign_hungarian(robots, targets, d, sv, beta, m, busy=busy)
+        assert all(len(set(ts)) == len(ts) for ts in out.values())
+        ref = brute_stage2(brute_stage1(n_r, n_t, d, v0, beta, m, busy), d, sv, beta)
+        assert {r: sorted(out[r]) for r in robots} == {r: sorted(100 + j for j in ref[r]) for r in robots}
 
 
-def test_hungarian_never_puts_one_robot_twice_on_a_target() -> None:
-    # one robot next to one very valuable target: the relaxation would count it as two robots
-    d = np.array([[0.5, 40.0], [45.0, 45.0]])
+def test_hungarian_busy_robots_cover_targets_before_helping() -> None:
+    # robot 1 is nearer to the valuable target 1 than to target 2: when busy, it still takes target 2
+    # (nobody has it), otherwise it helps on target 1 (a second robot there is worth more)
+    d = np.array([[0.5, 50.0], [5.0, 45.0]])
     sv = np.array([[1.5, 1.4, 1.3], [0.2, 0.1, 0.05]])
-    out = asg.assign_hungarian([0, 1], [1, 2], d, sv, beta=0.02, max_per_robot=2)
-    assert out[0].count(1) == 1
-    got = asg.assignment_utility(out, [0, 1], [1, 2], d, sv, 0.02)
-    assert got == pytest.approx(brute_force(2, 2, d, sv, 0.02, 2), abs=1e-12)
+    assert asg.assign_hungarian([0, 1], [1, 2], d, sv, beta=0.02, max_per_robot=1) == {0: [1], 1: [2]}
+    assert asg.assign_hungarian([0, 1], [1, 2], d, sv, beta=0.02, max_per_robot=1, busy=False) == \
+        {0: [1], 1: [1]}
 
 
 def test_hungarian_sends_a_second_robot_by_marginal_information() -> None:
@@ -100,9 +132,13 @@ def test_hungarian_sends_a_second_robot_by_marginal_information() -> None:
         assert [out[0], out[1]] == expect
 
 
-def test_hungarian_explores_instead_of_a_trip_worth_less_than_its_cost() -> None:
-    out = asg.assign_hungarian([0], [3], np.array([[60.0]]), np.array([[1.0]]), beta=0.02, max_per_robot=1)
-    assert out == {0: []}
+def test_hungarian_idle_robot_takes_a_far_target_unless_told_to_explore() -> None:
+    d, sv = np.array([[60.0]]), np.array([[1.0]])
+    assert asg.assign_hungarian([0], [3], d, sv, beta=0.02, max_per_robot=1) == {0: [3]}
+    assert asg.assign_hungarian([0], [3], d, sv, beta=0.02, max_per_robot=1, busy=False) == {0: []}
+    # a second target for the same robot is never compulsory
+    d2, sv2 = np.array([[1.0, 60.0]]), np.array([[1.0], [1.0]])
+    assert asg.assign_hungarian([0], [3, 4], d2, sv2, beta=0.02, max_per_robot=2) == {0: [3]}
 
 
 def test_hysteresis_prevents_flip_flop() -> None:

@@ -135,8 +135,9 @@ def test_a_gap_in_k_asks_for_the_agents_log(scenario: Scenario) -> None:
 
 def test_lost_robot_targets_go_to_the_others(scenario: Scenario) -> None:
     for rule in ("paper", "hungarian"):
-        # room for every target: whatever robot 1 held must end up with robot 0 or 2
-        c = Coordinator(with_cfg(scenario, assignment=rule, max_per_robot=12), incarnation=1)
+        # room for every target, and every trip worth its cost (small β): whatever robot 1 held must
+        # end up with robot 0 or 2
+        c = Coordinator(with_cfg(scenario, assignment=rule, max_per_robot=12, beta=0.01), incarnation=1)
         poses = {0: (4.0, 2.0, 0.0), 1: (45.0, 6.0, 0.0), 2: (25.0, 30.0, 0.0)}
         for r, p in poses.items():
             c.on_robot_joined(r, 1)

@@ -1,0 +1,165 @@
+"""An offline mission model to compare assignment rules: the real :class:`Coordinator`, toy robots.
+
+Not the product's simulator (that is the world process with pymunk): a deliberately simple stand-in
+with the same sensor model, so that assignment rules and policies can be compared on many seeds in
+seconds, without processes. What is modelled:
+
+- robots are points moving at ``robots.v_max`` straight toward the nearest point of the nearest
+  target assigned to them, stopping ``standoff`` metres short of it; a robot with nothing assigned
+  explores toward random waypoints (seeded); obstacles are ignored (no collisions, no detours), so
+  distances are Euclidean, as the coordinator's own are;
+- a robot faces where it moves (and, standing at a target, the target); a target whose centroid is
+  within ``sensors.accurate.half_angle`` of the heading and whose polygon is within ``accurate_reach``
+  yields an accurate measurement at most once per ``sensors.accurate.interval`` per (robot, target);
+  one within ``sensors.wide.fov``/2 and ``sensors.wide.range`` a wide one at most once per
+  ``sensors.wide.interval`` (no occlusion); z ~ p(z | x_true, λ_j, sensor) (1), λ_j drawn once per
+  target from p(λ); a target not known a priori becomes known (a detection) on its first wide sighting;
+- the coordinator gets one ``Report`` per robot per step and plans every step; the mission ends at its
+  ``Done`` (goal or time limit);
+- scoring as the launcher does (``launch/score.py``): W1 = targets classified (max b ≥ τ) with the true
+  class, W0 = 0 (the prior is below τ), η = W1 / D with D the group's total distance (30).
+
+Pure: numpy only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from coordinator.core import Coordinator
+from runtime import geometry as geo
+from runtime.messages import Measurement, Report, TargetInfo
+from runtime.scenario import Scenario
+from runtime.sensor_model import SensorModel
+
+
+@dataclasses.dataclass(frozen=True)
+class OfflineResult:
+    seed: int
+    policy: str
+    assignment: str
+    reason: str
+    t: float
+    distance: float
+    classified: int
+    correct: int
+    wrong: int
+    measurements_accurate: int
+
+    @property
+    def eta(self) -> float:
+        """(30) with W0 = 0."""
+        return self.correct / self.distance if self.distance > 0 else 0.0
+
+
+def configure(scenario: Scenario, policy: str | None = None, assignment: str | None = None,
+              **coordinator: float | int) -> Scenario:
+    """The scenario with mission.policy, coordinator.assignment and other coordinator keys replaced."""
+    coord = dataclasses.replace(scenario.coordinator, **coordinator)  # type: ignore[arg-type]
+    if assignment is not None:
+        coord = dataclasses.replace(coord, assignment=assignment)  # type: ignore[arg-type]
+    mission = scenario.mission if policy is None else dataclasses.replace(scenario.mission, policy=policy)  # type: ignore[arg-type]
+    return dataclasses.replace(scenario, coordinator=coord, mission=mission)
+
+
+def simulate(scenario: Scenario, dt: float = 0.5, standoff: float = 2.0, accurate_reach: float = 4.0,
+             seed_offset: int = 0) -> OfflineResult:
+    """Run one mission of ``scenario`` (the full one, with true classes) in the offline model."""
+    if scenario.public_view:
+        raise ValueError("simulate needs the full scenario (true classes), not the public view")
+    sc = dataclasses.replace(scenario, world=dataclasses.replace(scenario.world, dt=dt))
+    model = SensorModel.from_cfg(sc.sensor_model)
+    rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(0x0FF, seed_offset)))
+    truth = {t.id: int(t.true_class) for t in sc.targets}  # type: ignore[arg-type]
+    cond = {t.id: int(rng.choice(model.n_conditions, p=model.cond_prior)) for t in sc.targets}
+    polys = {t.id: geo.as_poly(t.polygon) for t in sc.targets}
+    infos = {t.id: TargetInfo(t.id, list(t.polygon), t.z_range) for t in sc.targets}
+    coord = Coordinator(sc, incarnation=1)
+    n = sc.robots.count
+    pos = np.array([s[:2] for s in sc.starts], dtype=float)
+    heading = np.array([s[2] for s in sc.starts], dtype=float)
+    cents = {j: geo.centroid(p) for j, p in polys.items()}
+    dist = np.zeros(n)
+    seq = [0] * n
+    last: dict[tuple[int, int, str], float] = {}
+    intervals = {"wide": sc.wide.interval, "accurate": sc.accurate.interval}
+    reach = {"wide": sc.wide.range, "accurate": accurate_reach}
+    half = {"wide": sc.wide.fov / 2, "accurate": sc.accurate.half_angle}
+    waypoints = [rng.uniform((0, 0), sc.world.size) for _ in range(n)]
+    known = {t.id for t in sc.public().targets}
+    for r in range(n):
+        coord.on_robot_joined(r, 1)
+    speed = sc.robots.v_max
+    k = 0
+    done = None
+    while done is None:
+        t = k * dt
+        plan = coord.make_plan(k)
+        # move
+        for r in range(n):
+            goal_pt = None
+            mine = [j for j in plan.assignments.get(r, []) if j in polys]
+            if mine:
+                d = [float(geo.point_polygon_distance(polys[j], pos[r][None])[0]) for j in mine]
+                j = mine[int(np.argmin(d))]
+                if min(d) > standoff:
+                    near = geo.nearest_point_on_polygon(polys[j], pos[r])
+                    goal_pt = near + (pos[r] - near) * (standoff / max(min(d), 1e-9))
+                else:
+                    c = cents[j] - pos[r]
+                    heading[r] = math.atan2(c[1], c[0])
+            else:
+                if np.hypot(*(waypoints[r] - pos[r])) < 1.0:
+                    waypoints[r] = rng.uniform((0, 0), sc.world.size)
+                goal_pt = waypoints[r]
+            if goal_pt is not None:
+                step = goal_pt - pos[r]
+                length = float(np.hypot(*step))
+                move = min(length, speed * dt)
+                if length > 1e-9:
+                    heading[r] = math.atan2(step[1], step[0])
+                    pos[r] = pos[r] + step * (move / length)
+                    dist[r] += move
+        # sense and report
+        for r in range(n):
+            ms: list[Measurement] = []
+            seen: list[TargetInfo] = []
+            for j, poly in polys.items():
+                d = float(geo.point_polygon_distance(poly, pos[r][None])[0])
+                c = cents[j] - pos[r]
+                off = abs(float(geo.wrap_angle(math.atan2(c[1], c[0]) - heading[r])))
+                for sensor in ("wide", "accurate"):
+                    if d > reach[sensor] or (off > half[sensor] and d > 0) or \
+                            t - last.get((r, j, sensor), -math.inf) < intervals[sensor] - 1e-9:
+                        continue
+                    last[(r, j, sensor)] = t
+                    p = model.table(sensor)[cond[j], truth[j]]
+                    z = int(rng.choice(len(p), p=p))
+                    ms.append(Measurement(id=(r, seq[r]), robot=r, target=j, sensor=sensor,  # type: ignore[arg-type]
+                                          z=z, condition=cond[j], k=k, t=t))
+                    seq[r] += 1
+                    if sensor == "wide" and j not in known:
+                        known.add(j)
+                        seen.append(infos[j])
+            coord.on_report(Report(k=k, robot=r, incarnation=1, pose=(float(pos[r][0]), float(pos[r][1]), 0.0),
+                                   vel=(speed, 0.0), mode="exploit" if plan.assignments.get(r) else "explore",
+                                   distance=float(dist[r]), new_obstacles=[], new_targets=seen, measurements=ms))
+        coord.drain_events()
+        k += 1
+        done = coord.done(k)
+    beliefs = coord.reg.beliefs()
+    tau = sc.coordinator.tau
+    correct = wrong = classified = 0
+    for j, b in beliefs.items():
+        if b.max() >= tau:
+            classified += 1
+            if int(np.argmax(b)) == truth.get(j):
+                correct += 1
+            else:
+                wrong += 1
+    return OfflineResult(seed=sc.seed, policy=sc.mission.policy, assignment=sc.coordinator.assignment,
+                         reason=done.reason, t=done.t, distance=float(dist.sum()), classified=classified,
+                         correct=correct, wrong=wrong, measurements_accurate=coord.reg.counts()[1])
