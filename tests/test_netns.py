@@ -12,7 +12,7 @@ as soon as a launcher token it has seen vanishes (runtime/node.py), and from the
 link looks exactly like that, so with a token the agents would end themselves one lease (1 s) into
 the cut. The driver ends the run with ``Control(shutdown)`` instead; the test reaps everything.
 
-The run is in realtime mode (``--realtime 2``), as a fleet on real hosts runs: in lockstep a world
+The run is in realtime mode (``--realtime 4``), as a fleet on real hosts runs: in lockstep a world
 whose agents have all vanished steps as fast as it can, so a 2 s cut turns into hundreds of seconds
 of sim time with the robots parked, and the coordinator, which never skips a lockstep step, then
 waits a step timeout for each of those steps once the agents are back (reported to the lead).
@@ -47,7 +47,7 @@ PORT = 7447  # a fresh namespace: nothing else listens there
 ROBOTS = 3
 CUT_AT = 3.0  # s of sim time before the link is cut
 CUT_FOR = 2.0  # s of wall time the link stays down (the fault, not a measurement)
-REALTIME = 2.0  # the world paces ticks at 2 × wall clock (see the module docstring)
+REALTIME = 4.0  # the world paces ticks at 4 × wall clock (see the module docstring)
 PAPER = str(REPO / "scenarios" / "paper.toml")
 
 
