@@ -228,16 +228,25 @@ class Node:
         if msg.cmd == "shutdown":
             self.stop(f"shutdown requested{': ' + msg.reason if msg.reason else ''}")
 
+    LAUNCHER_GRACE: ClassVar[float] = 3.0  # s the launcher's token may be gone (a cut link) before we exit
+
     def _on_peer(self, peer: Peer, alive: bool) -> None:
         if peer.role == "launch":
             if alive:
                 self._launcher_seen = True
             elif self._launcher_seen and not self.bus.live("launch"):
-                self.stop("launcher token vanished")
+                # a launcher that died is gone for good; a link cut for a moment looks the same: wait
+                timer = threading.Timer(self.LAUNCHER_GRACE, self._launcher_check)
+                timer.daemon = True
+                timer.start()
         try:
             self.on_peer(peer, alive)
         except Exception:
             self.log.exception("on_peer failed")
+
+    def _launcher_check(self) -> None:
+        if not self.stopping and not self.bus.closed and not self.bus.live("launch"):
+            self.stop(f"launcher token vanished (gone for {self.LAUNCHER_GRACE:g} s)")
 
     def _install_signals(self) -> None:
         if threading.current_thread() is not threading.main_thread():
