@@ -72,6 +72,7 @@ class CoordinatorNode(Node):
         self.step_timeout = float(self.scenario.world.step_timeout)
         self._tick_cv = threading.Condition()
         self._tick: Tick | None = None
+        self._live_at: dict[int, frozenset[int]] = {}  # k -> robots the world had live at tick k
         self._lock = threading.Lock()  # guards self.core between the loop and the state queryable
         self._plan_bytes: bytes | None = None
         self._map_bytes: bytes = self.core.known_map().encode()
@@ -107,6 +108,10 @@ class CoordinatorNode(Node):
 
     def _on_tick(self, key: str, tick: Tick) -> None:
         with self._tick_cv:
+            self._live_at[tick.k] = frozenset(tick.robots_live)
+            if len(self._live_at) > 1024:
+                for old in sorted(self._live_at)[:512]:
+                    del self._live_at[old]
             if self._tick is None or tick.k > self._tick.k:
                 self._tick = tick
                 self._tick_cv.notify_all()
@@ -145,6 +150,14 @@ class CoordinatorNode(Node):
         with self._agents_lock:
             incs = self._agents.get(rid)
             return max(incs) if incs else None
+
+    def _owed(self, k: int) -> set[int]:
+        """Robots whose Report k we wait for: live now, and live in the world at tick k (an agent that
+        was away then, e.g. behind a cut link, never got Observation k and owes nothing)."""
+        with self._tick_cv:
+            at = self._live_at.get(k)
+        live = self.live_agents()
+        return live if at is None else live & at
 
     def pull_log(self, robot: int, recovery: bool) -> int:
         """Query ``robot/{id}/log`` and merge it (under the lock). Returns measurements new to us."""
@@ -247,7 +260,7 @@ class CoordinatorNode(Node):
                 elif first is not None and first < k:
                     k = first
             if self.lockstep:
-                got, missing = self.gate.wait(k, self.live_agents, self.step_timeout, stop=self.stop_event)
+                got, missing = self.gate.wait(k, lambda k=k: self._owed(k), self.step_timeout, stop=self.stop_event)
                 if missing and not self.stopping:
                     self._ratelog(30, "missing", "tick %d: no report from robot(s) %s within %.1f s; "
                                   "going on without", k, sorted(missing), self.step_timeout)
