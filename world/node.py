@@ -57,6 +57,7 @@ class WorldNode(Node):
         self.done: Done | None = None
         self.warn = RateLimitedLog(self.log, period=5.0)
         self.held_ticks = 0
+        self.viz_time = 0.0  # s of wall time spent logging to Rerun while ticking
 
     def setup(self) -> None:
         if self.scenario is None:
@@ -143,6 +144,7 @@ class WorldNode(Node):
             self.log.warning("start-up: after %.0f s only %s are live; starting anyway",
                              time.monotonic() - t0, sorted(f"{p.role}/{p.id}" for p in peers))
         self.log.info("tick 0 (%d agents live)", len(self.live_robots()))
+        wall0 = time.monotonic()
         pacer = None if self.args.lockstep else Pacer(self.args.realtime, self.sim.dt, stop=self.stop_event)
         limit = sc.world.time_limit + TIME_MARGIN
         while not self.stopping and self.done is None and self.sim.t <= limit:
@@ -179,7 +181,13 @@ class WorldNode(Node):
         why = "done" if self.done is not None else ("time limit" if self.sim.t > limit else "stopped")
         self.log.info("ticking ended at k=%d, t=%.1f s (%s); %d ticks held; serving truth", self.sim.k, self.sim.t,
                       why, self.held_ticks)
+        v0 = time.perf_counter()
         self.viz.flush()
+        self.viz_time += time.perf_counter() - v0
+        if self.rec:
+            wall = max(time.monotonic() - wall0, 1e-9)
+            self.log.info("recording cost %.2f ms per tick, %.1f%% of the wall time while ticking",
+                          1e3 * self.viz_time / max(self.sim.k, 1), 100 * self.viz_time / wall)
         with self.sim_lock:
             self.viz.truth(self.sim.truth(self.ignored_commands))
         self.viz.flush()
@@ -197,9 +205,11 @@ class WorldNode(Node):
         for o in obs:
             self.obs_pubs[o.robot].put(o)
         if self.rec:
+            v0 = time.perf_counter()
             set_time(self.rec, k, t)
             self.viz.tick(k, t, poses, res.ranges if res else None, np.asarray(live, dtype=np.int64),
                           self.sim.geom.angles, meas)
+            self.viz_time += time.perf_counter() - v0
 
     def teardown(self) -> None:
         self.gate.close()

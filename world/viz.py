@@ -8,8 +8,8 @@ Per tick, buffered and written every ``flush_every`` ticks with one ``send_colum
 ``log`` call costs about 0.1 ms; a column of ten ticks costs about the same):
 - ``world/robots/{id}``: Arrows2D, origin = position, vector = heading (length 2·radius);
 - ``world/scan/{id}``: the range fan as line segments from the robot to each ray's end;
-- ``world/fov/{id}``: the outline of G and of the accurate FOV reduced to each target band, every
-  ``fov_every`` ticks (they move with the robot; a lower rate is enough to see them);
+- ``world/fov/{id}``: the outlines of G and of the accurate FOV reduced to each target band (one
+  strip each), every ``fov_every`` ticks (they move with the robot; a lower rate is enough to see them);
 - ``world/measurements``: a point at each measuring robot's position, per tick with measurements.
 End of run: ``truth/collisions`` (TextLog summary) from :meth:`WorldViz.truth`.
 """
@@ -43,7 +43,7 @@ def _closed(poly: Any) -> np.ndarray:
 class WorldViz:
     """Buffers the world's per-tick state and writes it in columns. ``rec`` may be a NullRecording."""
 
-    def __init__(self, rec: Any, scenario: Scenario, flush_every: int = 10, fov_every: int = 10):
+    def __init__(self, rec: Any, scenario: Scenario, flush_every: int = 30, fov_every: int = 10):
         self.rec = rec
         self.sc = scenario
         self.flush_every = max(1, flush_every)
@@ -62,6 +62,11 @@ class WorldViz:
         bands = sorted({t.z_range for t in scenario.targets})
         self._s_local = [rf.polygon_local for rf in (fovmod.reduced_fov(scenario.accurate, b) for b in bands)
                          if not rf.empty]
+        # G's outline and each band's closed reduced-FOV polygon, padded to one length (the last vertex
+        # repeated) so that one numpy array carries them all
+        outlines = [self._g_local] + [np.vstack([q, q[:1]]) for q in self._s_local]
+        m = max(len(o) for o in outlines)
+        self._outlines = [np.vstack([o, np.repeat(o[-1:], m - len(o), axis=0)]) for o in outlines]
         if rec:
             import rerun as rr
 
@@ -122,7 +127,7 @@ class WorldViz:
         self._k.append(int(k))
         self._t.append(float(t))
         self._poses.append(np.array(poses, dtype=np.float32))
-        ends = np.full((self.n, len(angles), 2), np.nan, dtype=np.float32)
+        ends = np.repeat(np.asarray(poses[:, None, :2], dtype=np.float32), len(angles), axis=1)
         if ranges is not None and robots is not None and len(robots):
             p = poses[robots]
             a = p[:, 2:3] + angles[None, :]
@@ -140,7 +145,7 @@ class WorldViz:
             self.flush()
 
     def flush(self) -> None:
-        """Write the buffered ticks (one send_columns per entity)."""
+        """Write the buffered ticks: per entity one ``columns`` + ``send_columns`` (numpy fast paths)."""
         if not self.rec or not self._k:
             return
         rr = self.rr
@@ -148,34 +153,26 @@ class WorldViz:
         poses = np.stack(self._poses)  # (T, N, 3)
         ends = np.stack(self._ends)  # (T, N, n, 2)
         length = 2.0 * self.sc.robots.radius
-        n_rays = ends.shape[2]
+        T, n_rays = len(self._k), ends.shape[2]
+        seg = np.empty((T, n_rays, 2, 2), dtype=np.float32)
         for i in range(self.n):
             xy = poses[:, i, :2]
             vec = np.stack([np.cos(poses[:, i, 2]), np.sin(poses[:, i, 2])], axis=1) * length
             self.rec.send_columns(f"world/robots/{i}", indexes=idx,
                                   columns=rr.Arrows2D.columns(origins=xy, vectors=vec))
-            seen = ~np.isnan(ends[:, i, 0, 0])
-            if seen.any():
-                rows = np.nonzero(seen)[0]
-                seg = np.empty((len(rows), n_rays, 2, 2), dtype=np.float32)
-                seg[:, :, 0, :] = xy[rows, None, :]
-                seg[:, :, 1, :] = ends[rows, i]
-                sidx = [rr.TimeColumn(TICK, sequence=[self._k[r] for r in rows]),
-                        rr.TimeColumn(SIM_TIME, duration=[self._t[r] for r in rows])]
-                cols = rr.LineStrips2D.columns(strips=list(seg.reshape(-1, 2, 2))).partition([n_rays] * len(rows))
-                self.rec.send_columns(f"world/scan/{i}", indexes=sidx, columns=cols)
-                self.calls += 1
-        self.calls += self.n
+            seg[:, :, 0, :] = xy[:, None, :]
+            seg[:, :, 1, :] = ends[:, i]  # a robot that did not sense this tick: zero-length rays
+            self.rec.send_columns(f"world/scan/{i}", indexes=idx, columns=rr.LineStrips2D.columns(
+                strips=seg.reshape(-1, 2, 2)).partition(np.full(T, n_rays)))
+        self.calls += 2 * self.n
         if self._fov_k:
             fidx = [rr.TimeColumn(TICK, sequence=self._fov_k), rr.TimeColumn(SIM_TIME, duration=self._fov_t)]
+            fp = np.stack(self._fov_poses)  # (F, N, 3)
+            per = len(self._outlines)
             for i in range(self.n):
-                strips = []
-                for p in self._fov_poses:
-                    strips.append(fovmod.to_world(p[i], self._g_local))
-                    strips.extend(_closed(fovmod.to_world(p[i], s)) for s in self._s_local)
-                per = 1 + len(self._s_local)
+                strips = np.stack([_place(fp[:, i], o) for o in self._outlines], axis=1)  # (F, per, m, 2)
                 self.rec.send_columns(f"world/fov/{i}", indexes=fidx, columns=rr.LineStrips2D.columns(
-                    strips=strips).partition([per] * len(self._fov_k)))
+                    strips=strips.reshape(-1, strips.shape[2], 2)).partition(np.full(len(self._fov_k), per)))
             self.calls += self.n
         if self._meas:
             midx = [rr.TimeColumn(TICK, sequence=[m[0] for m in self._meas]),
@@ -186,3 +183,11 @@ class WorldViz:
             self.calls += 1
         self._k, self._t, self._poses, self._ends = [], [], [], []
         self._fov_k, self._fov_t, self._fov_poses, self._meas = [], [], [], []
+
+
+def _place(poses: np.ndarray, shape: np.ndarray) -> np.ndarray:
+    """A robot-frame outline (m, 2) placed at each pose (F, 3): (F, m, 2) float32."""
+    c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
+    x = poses[:, :1] + c * shape[None, :, 0] - s * shape[None, :, 1]
+    y = poses[:, 1:2] + s * shape[None, :, 0] + c * shape[None, :, 1]
+    return np.stack([x, y], axis=-1).astype(np.float32)

@@ -1,0 +1,69 @@
+"""The world's Rerun logging (world/viz.py): what a recording holds, read back with RrdReader."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from runtime.recording import close_recording, open_recording, set_time
+from runtime.scenario import load_scenario
+from tests.helpers import REPO
+from world.sim import WorldSim
+from world.viz import WorldViz
+
+
+def test_recording_holds_the_scene_poses_scans_fovs_and_truth(tmp_path):
+    rr_chunk = pytest.importorskip("rerun.chunk")
+    sc = load_scenario(REPO / "scenarios" / "paper.toml", seed=2)
+    sim = WorldSim(sc)
+    rec = open_recording("vizrun", "world", "0", 1, tmp_path)
+    viz = WorldViz(rec, sc, flush_every=7, fov_every=5)
+    viz.static()
+    viz.truth_static(sim.model.conditions)
+    poses = []
+    for k in range(23):
+        sim.sense([0, 2])  # robot 1's agent is gone: no scan, but its pose is logged
+        p = sim.poses()
+        poses.append(p.copy())
+        set_time(rec, k, sim.t)
+        viz.tick(k, sim.t, p, sim.last.ranges, sim.last.robots, sim.geom.angles, sim.last_measurements)
+        sim.step({0: (0.8, 0.3), 1: (0.5, -0.2), 2: (1.0, 0.0)})
+    viz.flush()
+    viz.truth(sim.truth())
+    close_recording(rec)
+    path = tmp_path / "rrd" / "world-0-1.rrd"
+    chunks = list(rr_chunk.RrdReader(str(path)).stream())
+    by_entity: dict[str, list] = {}
+    for ch in chunks:
+        by_entity.setdefault(str(ch.entity_path).lstrip("/"), []).append(ch.to_record_batch())
+    for e in ("world/map", "world/obstacles", "world/targets", "truth/targets", "truth/summary",
+              "world/robots/0", "world/robots/1", "world/robots/2", "world/scan/0", "world/fov/0"):
+        assert e in by_entity, (e, sorted(by_entity))
+    # robot poses: one Arrows2D per tick at the true position, pointing along the heading
+    rows = {}
+    for rb in by_entity["world/robots/1"]:
+        if "tick" not in rb.schema.names:
+            continue
+        for k, o, v in zip(rb.column("tick").to_pylist(), rb.column("Arrows2D:origins").to_pylist(),
+                           rb.column("Arrows2D:vectors").to_pylist(), strict=True):
+            rows[k] = (o[0], v[0])
+    assert sorted(rows) == list(range(23))
+    for k, (o, v) in rows.items():
+        assert np.allclose(o, poses[k][1, :2], atol=1e-4)
+        assert np.isclose(np.arctan2(v[1], v[0]), poses[k][1, 2], atol=1e-4)
+    # scans: 16 segments per tick from the robot, ending at the measured range
+    scan = [rb for rb in by_entity["world/scan/0"] if "tick" in rb.schema.names]
+    strips = [s for rb in scan for s in rb.column("LineStrips2D:strips").to_pylist()]
+    assert len(strips) == 23 and all(len(s) == 16 for s in strips)
+    # the FOV outlines every 5 ticks: G and one reduced FOV per target band
+    fov = [rb for rb in by_entity["world/fov/0"] if "tick" in rb.schema.names]
+    ticks = [k for rb in fov for k in rb.column("tick").to_pylist()]
+    assert ticks == [0, 5, 10, 15, 20]
+    per_tick = [len(s) for rb in fov for s in rb.column("LineStrips2D:strips").to_pylist()]
+    assert per_tick == [1 + len({t.z_range for t in sc.targets})] * 5
+    # the report's reader gets the same tracks back
+    from launch.report import read_tracks_rrd
+
+    tracks = read_tracks_rrd(path)
+    assert set(tracks) == {0, 1, 2}
+    assert np.allclose(tracks[2].pose[:, :2], np.array(poses)[:, 2, :2], atol=1e-4)
