@@ -138,6 +138,13 @@ def _cmd_run(a: argparse.Namespace) -> int:
             FaultPlan.from_specs(faults, scen)
         except ValueError as exc:
             raise UsageError(f"--fault: {exc}") from None
+    if a.secure and a.topology == "peer":
+        raise UsageError("--secure needs --topology client: peers mesh past the router, whose policy would not apply")
+    if a.secure and a.zenoh_config:
+        raise UsageError("--secure makes each process's zenoh configuration; it cannot be combined with --zenoh-config")
+    if a.secure and a.connect:
+        raise UsageError("--secure starts its own router with the policy; join an existing secured network with "
+                         "hysense node and the credentials of `python -m launch.secure` (docs/SECURITY.md)")
     if a.realtime < 0:
         raise UsageError(f"--realtime: expected X > 0 (or 0 for lockstep), got {a.realtime}")
     if a.timeout is not None and a.timeout <= 0:
