@@ -415,9 +415,48 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "beliefs": {str(k): [round(x, 6) for x in v] for k, v in sorted(beliefs.items())},
         "true_classes": {str(k): v for k, v in sorted(tclasses.items())},
     }
+    result["rejected"] = read_rejected(m.out / "state")
     if m.fault_plan is not None:
         result.update(m.fault_plan.report(m, result))
+    orphans = [pid for c in m.sup.children for pid in c.pids if pid_alive(pid)]
+    result["orphans"] = orphans
+    result["invariants"] = {
+        "mission_completed": completed,
+        "no_lost_measurements": result["lost_measurements"] == 0,
+        "no_collisions": result["collisions"] == 0,
+        "no_orphan_process": not orphans,
+        "no_stale_command_applied": bool(truth is not None and getattr(truth, "stale_applied", 0) == 0),
+        "beliefs_rebuilt_exactly": bool(coord is not None and coord.refusion_error < 1e-9),
+    }
     return result
+
+
+def pid_alive(pid: int) -> bool:
+    """True if ``pid`` runs (a zombie does not count)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(") ", 1)[1][0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def read_rejected(state_dir: Path) -> dict[str, int]:
+    """Bad messages refused by the nodes' subscribers, per key (DIR/state/rejected-*.json)."""
+    total: dict[str, int] = {}
+    for p in sorted(state_dir.glob("rejected-*.json")):
+        try:
+            counts = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue
+        for key, n in counts.items():
+            total[key] = total.get(key, 0) + int(n)
+    return dict(sorted(total.items()))
 
 
 def read_persisted_logs(state_dir: Path) -> set[tuple[int, int]]:

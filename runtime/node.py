@@ -244,6 +244,19 @@ class Node:
         except Exception:
             self.log.exception("on_peer failed")
 
+    def _write_rejected(self) -> None:
+        """Leave the per-key count of refused messages in DIR/state/ for the launcher's result.json."""
+        if self.args.out is None:
+            return
+        import json
+
+        path = Path(self.args.out) / "state" / f"rejected-{self.role}-{self.node_id}-{self.incarnation}.json"
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(dict(self.bus.rejected)))
+        except OSError as exc:
+            self.log.warning("could not write %s: %s", path, exc)
+
     def _launcher_check(self) -> None:
         if not self.stopping and not self.bus.closed and not self.bus.live("launch"):
             self.stop(f"launcher token vanished (gone for {self.LAUNCHER_GRACE:g} s)")
@@ -324,6 +337,7 @@ class Node:
             self.bus.close()
             if self.bus.rejected:
                 self.log.info("rejected messages: %s", dict(self.bus.rejected))
+            self._write_rejected()
             self.log.info("exit %d%s", code, f" ({self.stop_reason})" if self.stop_reason else "")
         return code
 
