@@ -64,6 +64,7 @@ class CoordinatorNode(Node):
         # bus calls on_peer under the bus's lock (no lock-order cycle).
         self._agents: dict[int, set[int]] = {}
         self._agents_lock = threading.Lock()
+        self._gaps: set[int] = set()  # robots whose reports jumped in k: their logs are to be pulled
 
     def setup(self) -> None:
         if self.scenario is None:
@@ -135,8 +136,21 @@ class CoordinatorNode(Node):
         self.gate.poke()
 
     def _serve_state(self, _payload: bytes | None) -> bytes:
+        """CoordState, after merging the reports already queued (an end-of-run audit should not
+        count a measurement that is here but not yet fused as lost). Gaps found are left to the loop."""
         with self._lock:
+            self._merge_queued_reports()
             return self.core.state(max(self.core.k, 0)).encode()
+
+    def _merge_queued_reports(self) -> None:
+        """Merge every queued report into the core (caller holds self._lock); remember gaps."""
+        while True:
+            try:
+                rep = self.reports.get_nowait()
+            except queue.Empty:
+                return
+            if self.core.on_report(rep):
+                self._gaps.add(rep.robot)
 
     # ------------------------------------------------------------------ helpers
 
@@ -178,7 +192,6 @@ class CoordinatorNode(Node):
     def _absorb_inputs(self) -> None:
         """Liveliness changes, then every queued report; logs pulled for joins and gaps."""
         joins: set[int] = set()
-        gaps: set[int] = set()
         while True:
             try:
                 peer, alive = self.peers.get_nowait()
@@ -196,14 +209,9 @@ class CoordinatorNode(Node):
                     self.core.on_robot_joined(rid, peer.incarnation)
                 elif self.newest_agent(rid) is None:
                     self.core.on_robot_lost(rid, peer.incarnation)
-        while True:
-            try:
-                rep = self.reports.get_nowait()
-            except queue.Empty:
-                break
-            with self._lock:
-                if self.core.on_report(rep):
-                    gaps.add(rep.robot)
+        with self._lock:
+            self._merge_queued_reports()
+            gaps, self._gaps = self._gaps, set()
         for rid in sorted(joins):  # a new agent, or a new incarnation: rebuild from its log
             self.pull_log(rid, recovery=True)
         for rid in sorted(gaps - joins):  # a lost report: repair from the log

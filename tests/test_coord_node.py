@@ -75,8 +75,8 @@ class Listener:
                 self._cv.notify_all()
         return handler
 
-    def tick(self, k: int) -> None:
-        self.bus.put(keys.tick(self.run), Tick(k=k, t=0.1 * k, robots_live=[]))
+    def tick(self, k: int, live: tuple[int, ...] = (0, 1)) -> None:
+        self.bus.put(keys.tick(self.run), Tick(k=k, t=0.1 * k, robots_live=list(live)))
 
     def plan(self, k: int, timeout: float = 10.0) -> Plan:
         with self._cv:
@@ -155,7 +155,7 @@ def test_lockstep_recovery_gap_repair_loss_done_and_restart(ep: str) -> None:
             # robot 1 vanishes: its targets go at the next plan
             a1.bus.close()
             assert wait_until(lambda: not lst.bus.newest("agent", 1), timeout=5.0)
-            lst.tick(5)
+            lst.tick(5, live=(0,))
             a0.report(5)
             p5 = lst.plan(5)
             assert set(p5.assignments) == {0}
@@ -175,7 +175,7 @@ def test_lockstep_recovery_gap_repair_loss_done_and_restart(ep: str) -> None:
             for j in (0,):
                 np.testing.assert_allclose(after.beliefs[j], before.beliefs[j], atol=1e-12)
             assert after.recovered_from == len(a0.log) and after.refusion_error < 1e-12
-            lst.tick(6)
+            lst.tick(6, live=(0,))
             a0.report(6)
             assert lst.plan(6).incarnation == 6
         finally:
