@@ -207,8 +207,7 @@ class AgentNode(Node):
         new_o = [o for o in obs.seen_obstacles if o.id not in self.reported_obstacles]
         new_t = [t for t in obs.seen_targets if t.id not in self.reported_targets]
         measurements = list(obs.measurements)
-        with self._lock:
-            self.mlog.add(measurements, new_o, new_t, self.incarnation)
+        fresh = (list(measurements), list(new_o), list(new_t))
         self.reported_obstacles |= {o.id for o in new_o}
         self.reported_targets |= {t.id for t in new_t}
         extra_m, extra_o, extra_t = self._resend_chunk()
@@ -221,6 +220,10 @@ class AgentNode(Node):
         self.report_pub.put(Report(k=obs.k, robot=self.robot, incarnation=self.incarnation, pose=obs.pose,
                                    vel=obs.vel, mode=mode, distance=self.distance, new_obstacles=new_o,  # type: ignore[arg-type]
                                    new_targets=new_t, measurements=measurements, goal=dec.goal))
+        # the log (and its file) holds what was reported: written after the put, so a kill between the
+        # two loses a measurement in flight (counted as unreported), never one the log claims to hold
+        with self._lock:
+            self.mlog.add(*fresh, self.incarnation)
         self.cmd_pub.put(Command(k=obs.k, robot=self.robot, incarnation=self.incarnation, v=float(dec.v),
                                  w=float(dec.w)))
         self.ticks += 1

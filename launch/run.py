@@ -144,6 +144,11 @@ class Mission:
 
     def start(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
+        for sub in ("rrd", "state", "secure"):  # a reused run directory: nothing of the last run may leak in
+            if (self.out / sub).exists():
+                shutil.rmtree(self.out / sub)
+        for name in ("result.json", "run.rrd", "blueprint.rbl"):
+            (self.out / name).unlink(missing_ok=True)
         (self.out / "rrd").mkdir(exist_ok=True)
         (self.out / "state").mkdir(exist_ok=True)
         self.s.write_json(self.out / "scenario.json")
@@ -406,6 +411,9 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "measurements": {"wide": truth.measurements_wide if truth else 0,
                          "accurate": truth.measurements_accurate if truth else 0},
         "lost_measurements": lost_measurements(held, fused) if coord else None,
+        # taken by the world but never fused: in flight when a process was killed, or after Done
+        "unreported_measurements": (truth.measurements_wide + truth.measurements_accurate - len(fused))
+        if truth and coord else None,
         "refusion_error": coord.refusion_error if coord else None,
         "ignored_commands": truth.ignored_commands if truth else None,
         "processes": processes,
@@ -460,7 +468,8 @@ def read_rejected(state_dir: Path) -> dict[str, int]:
 
 
 def read_persisted_logs(state_dir: Path) -> set[tuple[int, int]]:
-    """Measurement ids in the agents' persisted logs (DIR/state/agent-*.log), dead agents' included."""
+    """Measurement ids in the agents' persisted logs (DIR/state/agent-*.log: a stream of AgentLog
+    records, docs/PROTOCOL.md), dead agents' included."""
     import msgpack
 
     ids: set[tuple[int, int]] = set()
@@ -468,8 +477,8 @@ def read_persisted_logs(state_dir: Path) -> set[tuple[int, int]]:
         try:
             with open(p, "rb") as fh:
                 for rec in msgpack.Unpacker(fh, raw=False, strict_map_key=False):
-                    if isinstance(rec, dict) and rec.get("kind") == "measurement":
-                        mid = rec.get("id")
+                    for mm in rec.get("measurements", ()) if isinstance(rec, dict) else ():
+                        mid = mm.get("id") if isinstance(mm, dict) else None
                         if isinstance(mid, (list, tuple)) and len(mid) == 2:
                             ids.add((int(mid[0]), int(mid[1])))
         except (OSError, ValueError) as exc:  # a file cut short by a kill: keep what was read
