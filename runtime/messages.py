@@ -69,6 +69,8 @@ _Encoder = Callable[[Any], Any]
 
 
 def _dec_float(x: Any, path: str) -> float:
+    if type(x) is float and x - x == 0.0:  # fast path: a finite float (x - x is nan for inf and nan)
+        return x
     if isinstance(x, bool) or not isinstance(x, (int, float)):
         _fail(f"expected a float, got {type(x).__name__}", path)
     f = float(x)
@@ -78,6 +80,8 @@ def _dec_float(x: Any, path: str) -> float:
 
 
 def _dec_int(x: Any, path: str) -> int:
+    if type(x) is int and -(2**62) <= x <= 2**62:  # fast path
+        return x
     if isinstance(x, bool) or not isinstance(x, int):
         _fail(f"expected an int, got {type(x).__name__}", path)
     if not -(2**62) <= x <= 2**62:
@@ -218,18 +222,33 @@ class _Codec:
             d, e = _compile(hints[f.name], max_len)
             self.fields.append((f.name, d, e))
         self.names = {name for name, _, _ in self.fields}
+        self.top = [(name, d, "." + name) for name, d, _ in self.fields]  # field paths at the top level
         self.check: Callable[[Any], str | None] | None = getattr(cls, "check", None)
+        self.fast_decode, self.fast_encode = _gen_fast(cls, hints, self.fields)
 
     def decode_obj(self, x: Any, path: str) -> Any:
+        try:
+            obj = self.fast_decode(x, path)
+        except MessageError:
+            raise
+        except Exception:  # anything odd: the checked path below says what is wrong
+            obj = None
+        if obj is not None:
+            return obj
+        return self.decode_checked(x, path)
+
+    def decode_checked(self, x: Any, path: str) -> Any:
+        """The reference decoder: checks field by field, in order, and names the first problem."""
         if not isinstance(x, dict):
             _fail(f"expected a map ({self.cls.__name__}), got {type(x).__name__}", path)
         values = {}
-        for name, d, _ in self.fields:
+        for name, d, sub in self.top:
             if name not in x:
-                _fail("missing field", f"{path}.{name}")
-            values[name] = d(x[name], f"{path}.{name}")
-        extra = set(x) - self.names - {VERSION_KEY}
-        if extra:
+                _fail("missing field", path + sub)
+            values[name] = d(x[name], path + sub)
+        # every field is present: more keys than fields (plus "_v" if there) means unknown ones
+        if len(x) > len(self.top) + (VERSION_KEY in x):
+            extra = set(x) - self.names - {VERSION_KEY}
             _fail(f"unknown field(s) {sorted(map(str, extra))}", path)
         obj = self.cls(**values)
         if self.check is not None:
@@ -239,7 +258,79 @@ class _Codec:
         return obj
 
     def encode_obj(self, obj: Any) -> dict:
+        return self.fast_encode(obj)
+
+    def encode_checked(self, obj: Any) -> dict:
+        """The reference encoder (the generated one must agree with it)."""
         return {name: e(getattr(obj, name)) for name, _, e in self.fields}
+
+
+_INT_BOUND = 2**62
+
+
+def _gen_fast(cls: type, hints: dict[str, Any],
+              fields: list[tuple[str, _Decoder, _Encoder]]) -> tuple[Callable[[Any, str], Any], _Encoder]:
+    """Straight-line decoder and encoder for ``cls`` (generated code, as dataclasses does for __init__).
+
+    The decoder accepts only the common case (every field present and of exactly the wire type, no
+    unknown field) with the same checks as the reference decoder; anything else returns None and the
+    reference decoder :meth:`_Codec.decode_checked` runs, so errors and their paths are the same.
+    Fields of composite types use their compiled decoders (which raise with the right path). Fields
+    are checked in declaration order, as the reference does, so the first problem reported is the same.
+    """
+    ns: dict[str, Any] = {"CLS": cls, "B": _INT_BOUND, "_fail": _fail, "CHECK": getattr(cls, "check", None),
+                          "_enc_f32": _enc_f32}
+    n = len(fields)
+    dec = ["def fast_decode(x, path):",
+           "    if type(x) is not dict: return None",
+           "    n = len(x)",
+           f"    if n != {n} and (n != {n + 1} or {VERSION_KEY!r} not in x): return None",
+           "    try:"]
+    dec += [f"        f{i} = x[{name!r}]" for i, (name, _, _) in enumerate(fields)]
+    dec += ["    except KeyError:", "        return None"]
+    enc_items = []
+    for i, (name, d, e) in enumerate(fields):
+        tp = hints[name]
+        v = f"f{i}"
+        origin, args = typing.get_origin(tp), typing.get_args(tp)
+        if tp is int:
+            dec.append(f"    if type({v}) is not int or not -B <= {v} <= B: return None")
+            enc_items.append(f"{name!r}: int(o.{name})")
+        elif tp is float:
+            dec.append(f"    if type({v}) is not float or {v} - {v} != 0.0: return None")
+            enc_items.append(f"{name!r}: float(o.{name})")
+        elif tp is bool:
+            dec.append(f"    if type({v}) is not bool: return None")
+            enc_items.append(f"{name!r}: bool(o.{name})")
+        elif tp is str:
+            dec.append(f"    if type({v}) is not str or len({v}) > {MAX_STR}: return None")
+            enc_items.append(f"{name!r}: str(o.{name})")
+        elif origin is Literal and all(type(a) is str for a in args):
+            ns[f"A{i}"] = frozenset(args)
+            dec.append(f"    if type({v}) is not str or {v} not in A{i}: return None")
+            enc_items.append(f"{name!r}: o.{name}")
+        elif origin is tuple and args and all(a is float for a in args):
+            k = len(args)
+            conds = " or ".join(f"type({v}[{j}]) is not float or {v}[{j}] - {v}[{j}] != 0.0" for j in range(k))
+            dec.append(f"    if type({v}) is not list or len({v}) != {k} or {conds}: return None")
+            dec.append(f"    {v} = ({', '.join(f'{v}[{j}]' for j in range(k))},)")
+            ns[f"E{i}"] = e
+            enc_items.append(f"{name!r}: E{i}(o.{name})")
+        elif tp is F32:
+            ns[f"D{i}"] = d
+            dec.append(f"    {v} = D{i}({v}, path + {'.' + name!r})")
+            enc_items.append(f"{name!r}: _enc_f32(o.{name})")
+        else:
+            ns[f"D{i}"], ns[f"E{i}"] = d, e
+            dec.append(f"    {v} = D{i}({v}, path + {'.' + name!r})")
+            enc_items.append(f"{name!r}: E{i}(o.{name})")
+    dec.append(f"    obj = CLS({', '.join(f'f{i}' for i in range(n))})")
+    dec += ["    if CHECK is not None:", "        problem = obj.check()", "        if problem:",
+            "            _fail(problem, path)", "    return obj"]
+    enc = ["def fast_encode(o):", "    return {" + ", ".join(enc_items) + "}"]
+    exec("\n".join(dec), ns)  # generated from the class's own field types
+    exec("\n".join(enc), ns)
+    return ns["fast_decode"], ns["fast_encode"]
 
 
 _CODECS: dict[type, _Codec] = {}
@@ -267,7 +358,7 @@ class Message:
     def decode(cls, payload: bytes | bytearray | memoryview, key: str = "") -> typing.Self:
         """Decode and validate; raises MessageError naming ``key`` and the field path."""
         try:
-            raw = bytes(payload)
+            raw = payload if type(payload) is bytes else bytes(payload)
             if len(raw) > cls.MAX_SIZE:
                 raise MessageError(f"message of {len(raw)} bytes exceeds {cls.MAX_SIZE}")
             try:

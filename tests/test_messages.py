@@ -255,3 +255,52 @@ def test_map_keys_must_have_the_declared_type() -> None:
     raw["assignments"] = {"zero": [1, 2]}
     err = _refused(msgpack.packb(raw), m.Plan)
     assert err.path == ".assignments.<key>"
+
+
+# ------------------------------------------------------------------ the generated fast path
+
+
+def _all_codecs() -> list[type]:
+    seen: list[type] = []
+
+    def walk(cls: type) -> None:
+        if cls in seen:
+            return
+        seen.append(cls)
+        for tp in typing.get_type_hints(cls).values():
+            stack = [tp]
+            while stack:
+                t = stack.pop()
+                if isinstance(t, type) and dataclasses.is_dataclass(t):
+                    walk(t)
+                stack.extend(typing.get_args(t))
+
+    for c in ALL_MESSAGES:
+        walk(c)
+    return seen
+
+
+@pytest.mark.parametrize("cls", _all_codecs(), ids=lambda c: c.__name__)
+def test_generated_codec_agrees_with_reference(cls: type) -> None:
+    """The straight-line codec gives the same objects and the same wire maps as the reference one."""
+    codec = m._codec_of(cls)
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        obj = _instance(cls, rng)
+        assert msgpack.packb(codec.encode_obj(obj)) == msgpack.packb(codec.encode_checked(obj))
+        wire = msgpack.unpackb(msgpack.packb(codec.encode_obj(obj), use_bin_type=True), strict_map_key=False)
+        fast = codec.fast_decode(wire, "")
+        assert fast is not None  # the common case takes the fast path
+        assert _same(fast, codec.decode_checked(wire, ""))
+
+
+def test_fast_path_defers_on_anything_unusual() -> None:
+    """Ints in float fields, tuples sent as maps, extra keys: the reference decoder decides."""
+    codec = m._codec_of(m.Command)
+    wire = _cmd_map(v=1)  # an int where a float is expected: accepted, converted
+    assert codec.fast_decode(wire, "") is None
+    assert m.Command.decode(msgpack.packb(wire), KEY).v == 1.0
+    assert isinstance(m.Command.decode(msgpack.packb(wire), KEY).v, float)
+    assert codec.fast_decode(_cmd_map(extra=1), "") is None
+    assert codec.fast_decode(_cmd_map(k=_DEL), "") is None
+    assert codec.fast_decode(_cmd_map(w=math.nan), "") is None
