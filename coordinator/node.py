@@ -65,6 +65,7 @@ class CoordinatorNode(Node):
         self._agents: dict[int, set[int]] = {}
         self._agents_lock = threading.Lock()
         self._gaps: set[int] = set()  # robots whose reports jumped in k: their logs are to be pulled
+        self._planned = -1  # the last tick a plan was published for
 
     def setup(self) -> None:
         if self.scenario is None:
@@ -140,7 +141,8 @@ class CoordinatorNode(Node):
         count a measurement that is here but not yet fused as lost). Gaps found are left to the loop."""
         with self._lock:
             self._merge_queued_reports()
-            return self.core.state(max(self.core.k, 0)).encode()
+            # k = the last tick planned: every Report up to it was waited for (lockstep) and merged
+            return self.core.state(max(self._planned, 0)).encode()
 
     def _merge_queued_reports(self) -> None:
         """Merge every queued report into the core (caller holds self._lock); remember gaps."""
@@ -296,7 +298,7 @@ class CoordinatorNode(Node):
                 level = {"warn": 30, "debug": 10}.get(e.level, 20)
                 self.log.log(level, "k=%d %s", e.k, e.text)
             self.viz.log_tick(k, plan, events)
-            last_k = k
+            last_k = self._planned = k
 
     def _repeat_done(self, now: float) -> None:
         """Publish Done (once known) DONE_REPEATS times, DONE_SPACING apart."""

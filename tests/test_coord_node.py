@@ -163,6 +163,7 @@ def test_lockstep_recovery_gap_repair_loss_done_and_restart(ep: str) -> None:
             held = sorted({m.id for m in a0.log} | {m.id for m in a1.log})
             assert sorted(before.fused) == held
             assert before.refusion_error < 1e-12 and before.recovered_from == 3
+            assert before.k == 5  # the last tick planned: every report up to it is in
             # kill the coordinator; a new incarnation rebuilds from the live agents' logs
             pulls = a0.queries
             kill(coord)
