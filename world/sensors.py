@@ -82,14 +82,37 @@ def sample_points(poly: np.ndarray, midpoints: bool) -> np.ndarray:
 
 @dataclasses.dataclass
 class SenseResult:
-    """Everything the robots in ``robots`` sense at one instant (rows follow ``robots``)."""
+    """Everything the robots in ``robots`` sense at one instant (rows follow ``robots``).
+
+    Per-robot sets are flat, sorted arrays with cut points: row i's detected objects are
+    ``det_obj[det_cut[i]:det_cut[i + 1]]`` (object indices: obstacles 0..n_o−1, then targets); likewise
+    ``mes_*`` (targets measurable in S) and ``nb_*`` (neighbour robot indices)."""
 
     robots: np.ndarray  # (A,) robot indices
     ranges: np.ndarray  # (A, n) m
-    neighbors: list[np.ndarray]  # per robot: indices of the robots within R_G
-    detected: list[np.ndarray]  # per robot: object indices detected in G (sorted)
-    measurable: list[np.ndarray]  # per robot: object indices (targets) measurable in S (sorted)
+    nb_cut: np.ndarray
+    nb_idx: np.ndarray
+    det_cut: np.ndarray
+    det_obj: np.ndarray
+    mes_cut: np.ndarray
+    mes_obj: np.ndarray
     rays: int  # rays cast
+
+    @staticmethod
+    def _rows(cut: np.ndarray, flat: np.ndarray) -> list[np.ndarray]:
+        return [flat[cut[i]:cut[i + 1]] for i in range(len(cut) - 1)]
+
+    @property
+    def neighbors(self) -> list[np.ndarray]:
+        return self._rows(self.nb_cut, self.nb_idx)
+
+    @property
+    def detected(self) -> list[np.ndarray]:
+        return self._rows(self.det_cut, self.det_obj)
+
+    @property
+    def measurable(self) -> list[np.ndarray]:
+        return self._rows(self.mes_cut, self.mes_obj)
 
 
 class Geometry:
@@ -144,27 +167,30 @@ class Geometry:
         a_n = len(robots)
         n_rays = len(self.angles)
         R = self.wide.range
+        half_fov = self.wide.fov / 2
         o = poses[robots, :2]
         th = poses[robots, 2]
         ranges = np.full((a_n, n_rays), R)
-        empty = [np.zeros(0, dtype=np.int64) for _ in range(a_n)]
+        none = np.zeros(0, dtype=np.int64)
+        zero_cut = np.zeros(a_n + 1, dtype=np.int64)
         if a_n == 0:
-            return SenseResult(robots, ranges, [], [], [], 0)
+            return SenseResult(robots, ranges, zero_cut, none, zero_cut, none, zero_cut, none, 0)
         amap = np.full(len(poses), -1, dtype=np.int64)
         amap[robots] = np.arange(a_n)
         gam = th[:, None] + self.angles[None, :]
-        dirx, diry = np.cos(gam), np.sin(gam)
+        dirx, diry = np.cos(gam).reshape(-1), np.sin(gam).reshape(-1)  # ray id = a * n_rays + k
+        flat = ranges.reshape(-1)  # a view
         # boundary: exit distance from the box [0, W] × [0, H]
         w, h = self.size
+        ox_r, oy_r = np.repeat(o[:, 0], n_rays), np.repeat(o[:, 1], n_rays)
         with np.errstate(divide="ignore", invalid="ignore"):
-            tx = np.where(dirx > 1e-15, (w - o[:, :1]) / dirx, np.where(dirx < -1e-15, -o[:, :1] / dirx, np.inf))
-            ty = np.where(diry > 1e-15, (h - o[:, 1:]) / diry, np.where(diry < -1e-15, -o[:, 1:] / diry, np.inf))
-        np.minimum(ranges, np.maximum(np.minimum(tx, ty), 0.0), out=ranges)
-        flat = ranges.reshape(-1)  # view: ray id = a * n_rays + k
+            tx = np.where(dirx > 1e-15, (w - ox_r) / dirx, np.where(dirx < -1e-15, -ox_r / dirx, np.inf))
+            ty = np.where(diry > 1e-15, (h - oy_r) / diry, np.where(diry < -1e-15, -oy_r / diry, np.inf))
+        np.minimum(flat, np.maximum(np.minimum(tx, ty), 0.0), out=flat)
 
         # ---- robots: neighbours (within R_G) and ray blockers (within R_G + radius)
         rr = self.robot_radius
-        neighbors = empty
+        nb_cut, nb_idx = zero_cut, none
         if len(poses) > 1:
             pr = cKDTree(poses[:, :2]).query_pairs(R + rr, output_type="ndarray")
             ii = np.concatenate([pr[:, 0], pr[:, 1]])
@@ -177,9 +203,8 @@ class Geometry:
             rel = poses[jj, :2] - o[ai]
             d = np.hypot(rel[:, 0], rel[:, 1])
             nb = d <= R
-            cut = np.searchsorted(ai[nb], np.arange(a_n + 1))
-            jn = jj[nb]
-            neighbors = [jn[cut[i]:cut[i + 1]] for i in range(a_n)]
+            nb_idx = jj[nb]
+            nb_cut = np.searchsorted(ai[nb], np.arange(a_n + 1))
             # ray vs disc
             relang = np.arctan2(rel[:, 1], rel[:, 0]) - th[ai]
             hw = _half_width(np.full(len(d), rr), d)
@@ -194,9 +219,9 @@ class Geometry:
                 np.minimum.at(flat, (ai[pp] * n_rays + kk)[ok], t[ok])
 
         if self.m == 0:
-            return SenseResult(robots, ranges, neighbors, empty, empty, a_n * n_rays)
+            return SenseResult(robots, ranges, nb_cut, nb_idx, zero_cut, none, zero_cut, none, a_n * n_rays)
 
-        # ---- candidate (robot, object) pairs within the sensing reach
+        # ---- candidate (robot, object) pairs within the sensing reach, sorted by robot then object
         sdm = cKDTree(o).sparse_distance_matrix(self.tree, self.search + self.rmax, output_type="ndarray")
         pa, pj, pd = sdm["i"].astype(np.int64), sdm["j"].astype(np.int64), sdm["v"]
         keep = pd <= self.search + self.radius[pj]
@@ -208,12 +233,11 @@ class Geometry:
         pang = np.arctan2(rel[:, 1], rel[:, 0])  # world bearing of the object's centre
         prel = _wrap(pang - th[pa])
         phw = _half_width(prad, pd)
-        front = (pd - prad <= R) & (np.abs(prel) <= self.wide.fov / 2 + phw)
+        front = (pd - prad <= R) & (np.abs(prel) <= half_fov + phw)
 
-        # ---- rays vs blocking objects in front
+        # ---- rays vs blocking objects in front: nearest edge crossing per ray
         hit_obj = np.full(a_n * n_rays, -1, dtype=np.int64)
         fb = np.nonzero(front & self.blocks[pj])[0]
-        ray_t = ray_id = ray_obj = None
         if len(fb):
             dd = np.abs(_wrap(self.angles[None, :] - prel[fb, None]))
             q, kk = np.nonzero(dd <= phw[fb, None])
@@ -222,143 +246,157 @@ class Geometry:
             p, kk = p[rep], kk[rep]
             e = self.edge_start[pj[p]] + loc
             rid = pa[p] * n_rays + kk
-            ox, oy = o[pa[p], 0], o[pa[p], 1]
-            dx, dy = dirx.reshape(-1)[rid], diry.reshape(-1)[rid]
-            ex, ey = self.edge_d[e, 0], self.edge_d[e, 1]
-            wx, wy = self.edge_a[e, 0] - ox, self.edge_a[e, 1] - oy
-            den = dx * ey - dy * ex
-            ok = np.abs(den) > 1e-12
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = (wx * ey - wy * ex) / den
-                s = (wx * dy - wy * dx) / den
-            ok &= (s >= 0.0) & (s <= 1.0) & (t >= 0.0)
+            t = _cross_t(o[pa[p]], np.stack([dirx[rid], diry[rid]], axis=1), self.edge_a[e], self.edge_d[e])
+            ok = np.isfinite(t)
             ray_t, ray_id, ray_obj = t[ok], rid[ok], pj[p][ok]
             np.minimum.at(flat, ray_id, ray_t)
-        if ray_t is not None and len(ray_t):
             won = ray_t <= flat[ray_id]
             hit_obj[ray_id[won]] = ray_obj[won]
 
-        # ---- sight-line queries: points of objects in G (wide) and in the reduced FOV (accurate)
-        qa_l, qo_l, qp_l, qk_l = [], [], [], []
+        # ---- which pairs need sight lines at all: occluders nearer than the object, overlapping it in angle
+        occ_cut, occ_pair = self._occluders(pa, pj, pd, prad, pang, phw)
+        n_occ = np.diff(occ_cut)
+
+        # ---- wide FOV: objects whose bounding disc lies inside G with no possible occluder are detected
+        # outright; the others by their sample points in G (with a sight line if something may occlude)
+        det_a = [np.nonzero(hit_obj >= 0)[0] // n_rays]
+        det_o = [hit_obj[hit_obj >= 0]]
         fg = np.nonzero(front)[0]
-        if len(fg):
-            rep, loc = _expand(self.n_samp[pj[fg]])
-            p = fg[rep]
+        whole = (pd[fg] + prad[fg] <= R) & (np.abs(prel[fg]) + phw[fg] <= half_fov) & (n_occ[fg] == 0)
+        det_a.append(pa[fg[whole]])
+        det_o.append(pj[fg[whole]])
+        qpair: list[np.ndarray] = []
+        qpts: list[np.ndarray] = []
+        qkind: list[np.ndarray] = []
+        rest = fg[~whole]
+        if len(rest):
+            rep, loc = _expand(self.n_samp[pj[rest]])
+            p = rest[rep]
             pts = self.samp[self.samp_start[pj[p]] + loc]
             v = pts - o[pa[p]]
-            dist = np.hypot(v[:, 0], v[:, 1])
-            ang = _wrap(np.arctan2(v[:, 1], v[:, 0]) - th[pa[p]])
-            ing = (dist <= R) & (np.abs(ang) <= self.wide.fov / 2)
-            qa_l.append(pa[p][ing])
-            qo_l.append(pj[p][ing])
-            qp_l.append(pts[ing])
-            qk_l.append(np.zeros(int(ing.sum()), dtype=np.int64))
+            ing = (np.hypot(v[:, 0], v[:, 1]) <= R) & \
+                (np.abs(_wrap(np.arctan2(v[:, 1], v[:, 0]) - th[pa[p]])) <= half_fov)
+            clear = ing & (n_occ[p] == 0)
+            det_a.append(pa[p[clear]])
+            det_o.append(pj[p[clear]])
+            los = ing & (n_occ[p] > 0)
+            qpair.append(p[los])
+            qpts.append(pts[los])
+            qkind.append(np.zeros(int(los.sum()), dtype=np.int8))
+
+        # ---- accurate FOV: sample points in the reduced FOV (exact) and its vertices in the footprint
+        mes_a: list[np.ndarray] = []
+        mes_o: list[np.ndarray] = []
         tg = np.nonzero(self.is_target[pj] & (pd - prad <= self.s_reach))[0]
-        for b, rf in enumerate(self.rfs):
-            if rf.empty or not len(tg):
-                continue
-            sel = tg[self.band[pj[tg]] == b]
-            if not len(sel):
-                continue
-            c, s = np.cos(th[pa[sel]]), np.sin(th[pa[sel]])
-            cw = o[pa[sel]] + np.stack([c, s], axis=1) * rf.center[0]
-            near = np.hypot(*(self.centroid[pj[sel]] - cw).T) <= rf.radius + prad[sel]
-            sel = sel[near]
-            if not len(sel):
-                continue
-            # the target's sample points in the reduced FOV (exact)
-            rep, loc = _expand(self.n_samp[pj[sel]])
-            p = sel[rep]
-            pts = self.samp[self.samp_start[pj[p]] + loc]
-            v = pts - o[pa[p]]
-            c, s = np.cos(th[pa[p]]), np.sin(th[pa[p]])
-            local = np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], axis=1)
-            inside = fovmod.in_reduced_fov(self.acc, rf.z_range, local)
-            qa_l.append(pa[p][inside])
-            qo_l.append(pj[p][inside])
-            qp_l.append(pts[inside])
-            qk_l.append(np.ones(int(inside.sum()), dtype=np.int64))
-            # the reduced FOV's vertices inside the footprint
-            c, s = np.cos(th[pa[sel]]), np.sin(th[pa[sel]])
-            lx, ly = rf.polygon_local[:, 0], rf.polygon_local[:, 1]
-            fx = o[pa[sel], 0][:, None] + c[:, None] * lx - s[:, None] * ly  # (S, nf)
-            fy = o[pa[sel], 1][:, None] + s[:, None] * lx + c[:, None] * ly
-            poly = self.padded[pj[sel]]  # (S, K, 2)
-            ea = poly
-            ed = np.roll(poly, -1, axis=1) - poly
-            cr = ed[:, None, :, 0] * (fy[:, :, None] - ea[:, None, :, 1]) \
-                - ed[:, None, :, 1] * (fx[:, :, None] - ea[:, None, :, 0])  # (S, nf, K)
-            si, vi = np.nonzero(np.all(cr >= -1e-12, axis=2))
-            if len(si):
-                qa_l.append(pa[sel][si])
-                qo_l.append(pj[sel][si])
-                qp_l.append(np.stack([fx[si, vi], fy[si, vi]], axis=1))
-                qk_l.append(np.ones(len(si), dtype=np.int64))
+        if len(tg):
+            bands = self.band[pj[tg]]
+            for b, rf in enumerate(self.rfs):
+                sel = tg[bands == b]
+                if rf.empty or not len(sel):
+                    continue
+                c, s = np.cos(th[pa[sel]]), np.sin(th[pa[sel]])
+                cx = o[pa[sel], 0] + c * rf.center[0]
+                cy = o[pa[sel], 1] + s * rf.center[0]
+                cen = self.centroid[pj[sel]]
+                sel = sel[np.hypot(cen[:, 0] - cx, cen[:, 1] - cy) <= rf.radius + prad[sel]]
+                if not len(sel):
+                    continue
+                rep, loc = _expand(self.n_samp[pj[sel]])
+                p = sel[rep]
+                pts = self.samp[self.samp_start[pj[p]] + loc]
+                v = pts - o[pa[p]]
+                c, s = np.cos(th[pa[p]]), np.sin(th[pa[p]])
+                local = np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], axis=1)
+                inside = fovmod.in_reduced_fov(self.acc, rf.z_range, local)
+                c, s = np.cos(th[pa[sel]]), np.sin(th[pa[sel]])
+                lx, ly = rf.polygon_local[:, 0], rf.polygon_local[:, 1]
+                fx = o[pa[sel], 0][:, None] + c[:, None] * lx - s[:, None] * ly  # (S, nf)
+                fy = o[pa[sel], 1][:, None] + s[:, None] * lx + c[:, None] * ly
+                poly = self.padded[pj[sel]]  # (S, K, 2)
+                ed = np.roll(poly, -1, axis=1) - poly
+                cr = ed[:, None, :, 0] * (fy[:, :, None] - poly[:, None, :, 1]) \
+                    - ed[:, None, :, 1] * (fx[:, :, None] - poly[:, None, :, 0])  # (S, nf, K)
+                si, vi = np.nonzero(np.all(cr >= -1e-12, axis=2))
+                cand_p = np.concatenate([p[inside], sel[si]])
+                cand_pts = np.vstack([pts[inside], np.stack([fx[si, vi], fy[si, vi]], axis=1)])
+                clear = n_occ[cand_p] == 0
+                mes_a.append(pa[cand_p[clear]])
+                mes_o.append(pj[cand_p[clear]])
+                qpair.append(cand_p[~clear])
+                qpts.append(cand_pts[~clear])
+                qkind.append(np.ones(int((~clear).sum()), dtype=np.int8))
 
-        ray_a = np.nonzero(hit_obj >= 0)[0]
-        g_a = [ray_a // n_rays]
-        g_o = [hit_obj[ray_a]]
-        s_a: list[np.ndarray] = []
-        s_o: list[np.ndarray] = []
-        if qa_l:
-            qa = np.concatenate(qa_l)
-            qo = np.concatenate(qo_l)
-            qp = np.vstack(qp_l)
-            qk = np.concatenate(qk_l)
-            blocked = self._blocked(o, pa, pj, pd, prad, pang, phw, qa, qo, qp)
-            vis = ~blocked
-            g = vis & (qk == 0)
-            g_a.append(qa[g])
-            g_o.append(qo[g])
-            sv = vis & (qk == 1)
-            s_a.append(qa[sv])
-            s_o.append(qo[sv])
-        detected = self._group(np.concatenate(g_a), np.concatenate(g_o), a_n)
-        measurable = self._group(np.concatenate(s_a), np.concatenate(s_o), a_n) if s_a else empty
-        n_cast = a_n * n_rays
-        return SenseResult(robots, ranges, neighbors, detected, measurable, n_cast)
+        # ---- sight lines, against the possible occluders of their pair only
+        if qpair:
+            qp = np.concatenate(qpair)
+            if len(qp):
+                pts = np.vstack(qpts)
+                kind = np.concatenate(qkind)
+                vis = ~self._blocked(o, pa, pj, qp, pts, occ_cut, occ_pair)
+                g = vis & (kind == 0)
+                det_a.append(pa[qp[g]])
+                det_o.append(pj[qp[g]])
+                sv = vis & (kind == 1)
+                mes_a.append(pa[qp[sv]])
+                mes_o.append(pj[qp[sv]])
+        det_cut, det_obj = self._group(np.concatenate(det_a), np.concatenate(det_o), a_n)
+        if mes_a:
+            mes_cut, mes_obj = self._group(np.concatenate(mes_a), np.concatenate(mes_o), a_n)
+        else:
+            mes_cut, mes_obj = zero_cut, none
+        return SenseResult(robots, ranges, nb_cut, nb_idx, det_cut, det_obj, mes_cut, mes_obj, a_n * n_rays)
 
-    def _group(self, a: np.ndarray, obj: np.ndarray, a_n: int) -> list[np.ndarray]:
+    def _group(self, a: np.ndarray, obj: np.ndarray, a_n: int) -> tuple[np.ndarray, np.ndarray]:
         key = np.unique(a * self.m + obj)
-        ka = key // self.m
-        ko = key % self.m
-        cut = np.searchsorted(ka, np.arange(a_n + 1))
-        return [ko[cut[i]:cut[i + 1]] for i in range(a_n)]
+        return np.searchsorted(key // self.m, np.arange(a_n + 1)), key % self.m
 
-    def _blocked(self, o: np.ndarray, pa: np.ndarray, pj: np.ndarray, pd: np.ndarray, prad: np.ndarray,
-                 pang: np.ndarray, phw: np.ndarray, qa: np.ndarray, qo: np.ndarray,
-                 qp: np.ndarray) -> np.ndarray:
-        """For each sight line robot qa → point qp (on object qo): does an occluder cross it?"""
-        blocked = np.zeros(len(qa), dtype=bool)
-        occ = np.nonzero(self.blocks[pj])[0]  # candidate pairs whose object occludes, sorted by robot
-        if not len(occ) or not len(qa):
-            return blocked
+    def _occluders(self, pa: np.ndarray, pj: np.ndarray, pd: np.ndarray, prad: np.ndarray, pang: np.ndarray,
+                   phw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For each candidate pair (robot, object): the candidate pairs of the same robot whose object
+        may hide part of it — it occludes, it is another object, its near side is nearer than the
+        object's far side and their angular intervals overlap. CSR: (cut (P+1,), pair indices)."""
+        occ = np.nonzero(self.blocks[pj])[0]  # sorted by robot, like every candidate pair
+        n = len(pa)
+        if not len(occ):
+            return np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
         oa = pa[occ]
-        lo = np.searchsorted(oa, qa, side="left")
-        hi = np.searchsorted(oa, qa, side="right")
+        lo = np.searchsorted(oa, pa, side="left")
+        hi = np.searchsorted(oa, pa, side="right")
         rep, loc = _expand(hi - lo)
-        c = occ[lo[rep] + loc]  # candidate pair index of the occluder
-        v = qp[rep] - o[qa[rep]]
-        dist = np.hypot(v[:, 0], v[:, 1])
-        ang = np.arctan2(v[:, 1], v[:, 0])
-        ok = (pj[c] != qo[rep]) & (pd[c] - prad[c] < dist) & (np.abs(_wrap(ang - pang[c])) <= phw[c])
-        rep, c, v = rep[ok], c[ok], v[ok]
-        if not len(rep):
-            return blocked
+        c = occ[lo[rep] + loc]
+        ok = (pj[c] != pj[rep]) & (pd[c] - prad[c] < pd[rep] + prad[rep]) & \
+            (np.abs(_wrap(pang[c] - pang[rep])) <= phw[c] + phw[rep])
+        rep, c = rep[ok], c[ok]
+        return np.searchsorted(rep, np.arange(n + 1)), c
+
+    def _blocked(self, o: np.ndarray, pa: np.ndarray, pj: np.ndarray, qp: np.ndarray, pts: np.ndarray,
+                 occ_cut: np.ndarray, occ_pair: np.ndarray) -> np.ndarray:
+        """For each sight line (from pair qp's robot to point pts): does one of the pair's possible
+        occluders cross it?"""
+        blocked = np.zeros(len(qp), dtype=bool)
+        rep, loc = _expand(occ_cut[qp + 1] - occ_cut[qp])
+        c = occ_pair[occ_cut[qp[rep]] + loc]  # (sight line, occluder pair)
         r2, loc = _expand(self.n_edges[pj[c]])
         q = rep[r2]
         e = self.edge_start[pj[c[r2]]] + loc
-        dx, dy = v[r2, 0], v[r2, 1]
-        ox, oy = o[qa[q], 0], o[qa[q], 1]
-        ex, ey = self.edge_d[e, 0], self.edge_d[e, 1]
-        wx, wy = self.edge_a[e, 0] - ox, self.edge_a[e, 1] - oy
-        den = dx * ey - dy * ex
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (wx * ey - wy * ex) / den
-            s = (wx * dy - wy * dx) / den
-        hit = (np.abs(den) > 1e-12) & (s >= 0.0) & (s <= 1.0) & (t >= 0.0) & (t < 1.0)
-        blocked[q[hit]] = True
+        a = o[pa[qp[q]]]
+        t = _cross_t(a, pts[q] - a, self.edge_a[e], self.edge_d[e])
+        blocked[q[t < 1.0]] = True
         return blocked
+
+
+def _cross_t(origin: np.ndarray, d: np.ndarray, ea: np.ndarray, ed: np.ndarray) -> np.ndarray:
+    """Parameter t ≥ 0 where the ray origin + t·d crosses the segment ea + s·ed (s ∈ [0, 1]); inf where
+    it does not (parallel lines included). Arrays of shape (n, 2)."""
+    dx, dy = d[:, 0], d[:, 1]
+    ex, ey = ed[:, 0], ed[:, 1]
+    wx, wy = ea[:, 0] - origin[:, 0], ea[:, 1] - origin[:, 1]
+    den = dx * ey - dy * ex
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (wx * ey - wy * ex) / den
+        s = (wx * dy - wy * dx) / den
+    ok = (np.abs(den) > 1e-12) & (s >= 0.0) & (s <= 1.0) & (t >= 0.0)
+    return np.where(ok, t, np.inf)
 
 
 def pymunk_range_fan(space: pymunk.Space, pose: np.ndarray, robot: int, angles: np.ndarray,

@@ -80,36 +80,42 @@ class WorldSim:
         poses = self.physics.poses()
         res = self.geom.sense(poses, idx)
         self.last = res
-        vel = self.physics.velocities().tolist()
+        vel = [tuple(v) for v in self.physics.velocities().tolist()]
         plist = [tuple(p) for p in poses.tolist()]
         k, t = self.k, self.t
         infos = self.infos
         is_t = self._is_target
         tid = self.geom.ids.tolist()
+        det, det_cut = res.det_obj.tolist(), res.det_cut.tolist()
+        mes, mes_cut = res.mes_obj.tolist(), res.mes_cut.tolist()
+        nbs, nb_cut = res.nb_idx.tolist(), res.nb_cut.tolist()
+        ranges = res.ranges.astype(np.float32)
+        angles = self._angles32
         out: list[Observation] = []
         allm: list[Measurement] = []
         measure = self.model.measure
         for row, r in enumerate(idx.tolist()):
-            det = res.detected[row].tolist()
-            mes = res.measurable[row].tolist()
-            seen_o = [infos[j] for j in det if not is_t[j]]
-            tset = sorted(set(j for j in det if is_t[j]) | set(mes))
+            d = det[det_cut[row]:det_cut[row + 1]]
+            m_s = mes[mes_cut[row]:mes_cut[row + 1]]
+            seen_o = [infos[j] for j in d if not is_t[j]]
+            d_t = [j for j in d if is_t[j]]
             ms: list[Measurement] = []
-            for j in det:
-                if is_t[j]:
-                    m = measure(r, tid[j], "wide", k, t)
-                    if m is not None:
-                        ms.append(m)
-            for j in mes:
+            for j in d_t:
+                m = measure(r, tid[j], "wide", k, t)
+                if m is not None:
+                    ms.append(m)
+            for j in m_s:
                 m = measure(r, tid[j], "accurate", k, t)
                 if m is not None:
                     ms.append(m)
-            allm.extend(ms)
+            if ms:
+                allm.extend(ms)
+            seen_t = sorted(set(d_t).union(m_s)) if m_s else d_t
             out.append(Observation(
-                k=k, t=t, robot=r, pose=plist[r], vel=tuple(vel[r]),  # type: ignore[arg-type]
-                scan_angles=self._angles32, scan_ranges=res.ranges[row].astype(np.float32),
-                seen_obstacles=seen_o, seen_targets=[infos[j] for j in tset],  # type: ignore[misc]
-                measurements=ms, neighbors=[Neighbor(j, plist[j]) for j in res.neighbors[row].tolist()]))
+                k=k, t=t, robot=r, pose=plist[r], vel=vel[r],  # type: ignore[arg-type]
+                scan_angles=angles, scan_ranges=ranges[row],
+                seen_obstacles=seen_o, seen_targets=[infos[j] for j in seen_t],  # type: ignore[misc]
+                measurements=ms, neighbors=[Neighbor(j, plist[j]) for j in nbs[nb_cut[row]:nb_cut[row + 1]]]))
         self.last_measurements = allm
         return out
 
