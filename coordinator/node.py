@@ -8,10 +8,12 @@ Inputs (Zenoh threads only enqueue; the node's loop does the work):
 - liveliness: agents joining (a first start, or a new incarnation: its log is pulled) and vanishing
   (its assignments go to the others at the next plan).
 
-Each step, for the newest tick k:
+Each step k (lockstep: k by k, never skipping one, since the agents wait for Plan k−1, starting from
+the earliest report held; realtime: the newest tick):
 
-1. lockstep: wait for ``Report k`` of every live agent, up to world.step_timeout (then go on without
-   the missing ones, with a warning); realtime: no wait;
+1. lockstep: wait for ``Report k`` of every agent live now and live in the world at tick k
+   (``Tick.robots_live``), up to world.step_timeout (then go on without the missing ones, with a
+   warning); realtime: no wait;
 2. merge liveliness changes and every queued report; pull the log of an agent whose k jumped (a lost
    report) or that just joined;
 3. publish ``Plan k`` (every tick; its version bumps on change), ``KnownMap`` on ``coord/map`` when it
@@ -21,7 +23,9 @@ Each step, for the newest tick k:
 ``Status`` goes out on ``coord/status`` about twice per second of wall time. At start (so after a
 restart too) the node pulls every live agent's measurement log and rebuilds its state from it.
 Queryables: ``coord/map`` (latched map), ``coord/plan`` (latest plan), ``coord/done`` (once done) and
-``coord/state`` (``CoordState``: fused ids, beliefs, refusion error, for the end-of-run audit).
+``coord/state`` (``CoordState``: fused ids, beliefs, refusion error, for the end-of-run audit; its k
+is the last tick planned, every report up to it merged, and the reports already queued are merged
+before it answers).
 """
 
 from __future__ import annotations
