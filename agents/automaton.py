@@ -76,14 +76,22 @@ class Context:
     waypoints: np.ndarray | None = None  # lawnmower
     detours: DetourCache = dataclasses.field(default_factory=DetourCache)
     fov_vertices: int = 24
-    _fovs: dict[tuple[float, float], np.ndarray | None] = dataclasses.field(default_factory=dict)
+    _fovs: dict[tuple[float, float], tuple[np.ndarray | None, float]] = dataclasses.field(default_factory=dict)
 
-    def fov(self, z_range: tuple[float, float]) -> np.ndarray | None:
+    def _reduced(self, z_range: tuple[float, float]) -> tuple[np.ndarray | None, float]:
         key = (float(z_range[0]), float(z_range[1]))
         if key not in self._fovs:
             rf = reduced_fov(self.accurate, key, self.fov_vertices)  # type: ignore[arg-type]
-            self._fovs[key] = None if rf.empty else rf.polygon_local
+            self._fovs[key] = (None, math.inf) if rf.empty else (rf.polygon_local, float(rf.r_far))
         return self._fovs[key]
+
+    def fov(self, z_range: tuple[float, float]) -> np.ndarray | None:
+        """The accurate FOV reduced to ``z_range`` (robot frame), None if the band is out of reach."""
+        return self._reduced(z_range)[0]
+
+    def fov_reach(self, z_range: tuple[float, float]) -> float:
+        """r_far of the reduced FOV: no point of it is farther from the robot's centre."""
+        return self._reduced(z_range)[1]
 
 
 @dataclasses.dataclass
@@ -135,14 +143,13 @@ def _value_fn(state: AgentState, inputs: Inputs, ctx: Context):  # noqa: ANN202 
         targets = []
         for tv in inputs.assigned:
             targets.append((ctx.fov(tv.z_range), tv.polygon,
-                            ctx.detours.get(km, ("t", tv.id), tv.polygon, reach=1.0)))
+                            ctx.detours.get(km, ("t", tv.id), tv.polygon, reach=1.0), ctx.fov_reach(tv.z_range)))
         values = np.array([tv.value for tv in inputs.assigned])
-        here = exploit_rho_t(targets, np.asarray([pose]))[:, 0]
 
         def exploit(end: np.ndarray, xy: np.ndarray) -> np.ndarray:
             rho_i = np.hypot(xy[:, 0] - pose[0], xy[:, 1] - pose[1])
             rho_t = exploit_rho_t(targets, end)
-            return exploit_key(rho_i, rho_t, values, here, k1=pl.k1, k2=pl.k2,  # type: ignore[attr-defined]
+            return exploit_key(rho_i, rho_t, values, k1=pl.k1, k2=pl.k2,  # type: ignore[attr-defined]
                                e=pl.e_r, f=pl.f_r)  # type: ignore[attr-defined]
 
         return exploit

@@ -9,16 +9,21 @@ polygon (0 when the FOV at q meets the target). By (18)–(19) the influence dis
 samples by the k2 term alone, i.e. the robot would wander. Two documented refinements keep EXPLOIT
 moving toward far targets while leaving (17) unchanged near them:
 
-1. Scale of the k2 term. The k2 term is weighted by s = min(1, Σ_j exp(−ρ^t_j(q0)²/(2eV(j)²))), the
-   targets' term at the robot's own configuration q0, and the comparison is done in log space:
+1. Scale of the k2 term. The k2 term is weighted by s = min(1, max_q Σ_j exp(−ρ^t_j(q)²/(2eV(j)²))),
+   the targets' term of the best sample of the batch, and the comparison is done in log space:
    key(q) = log(s·k2·A(q) + k1·Σ_j B_j(q)) − log s, computed with log-sum-exp so no term underflows.
-   When the targets are within their influence distance (s = 1) this orders exactly as (17); far from
-   them the two terms stay commensurate and the sample closest to the targets (weighted by V) wins.
-2. Detour. ρ^t_j(q) adds to the FOV distance the detour the known map forces: max(0, D_j(p) − E_j(p)),
-   with D_j a path distance on the known map from the sample's position p to target j and E_j the
-   straight distance (``detour`` callables from ``agents.geodesic``). With a clear line to the target
-   the detour is 0 and ρ^t is the paper's; behind an obstacle the samples leading around it rank
-   higher than those leading into it.
+   When some sample is within the targets' influence distance (s = 1) this orders exactly as (17); far
+   from them the two terms stay commensurate and the sample closest to the targets (weighted by V)
+   wins, as it would if the targets were near.
+2. Detour. Where the known map stands between a sample and target j, the FOV at q cannot reach the
+   target before the robot has travelled the way around, and the heading at q says nothing about how
+   it will arrive: there ρ^t_j(q) = P_j(p) − r_far, with P_j(p) = E_j(p) + detour_j(p) the path length
+   from the sample's position p to the target on the known map (E_j the straight distance, the detour
+   the extra length the known obstacles force, ``agents.geodesic``) and r_far the reduced FOV's reach.
+   Where the straight way is clear (detour below ``DETOUR_CLEAR``) ρ^t_j(q) is the paper's FOV
+   distance. Since the FOV lies within r_far of the robot, the FOV distance is never below E − r_far,
+   so the two agree where they meet; behind an obstacle the samples leading around it rank higher
+   than those leading into it, whatever their heading.
 
 With ``policy = random`` (Table I, row 3) every V(j) is 1.
 """
@@ -30,6 +35,9 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from runtime import geometry as geo
+
+DETOUR_CLEAR = 1.0  # m: a detour below this (two cells of the path grid) counts as a clear straight way
 Detour = Callable[[np.ndarray], np.ndarray]  # (n, 2) points -> (n,) extra path length, m
 
 
@@ -125,35 +133,35 @@ def exploit_value_paper(rho_i: np.ndarray, rho_t: np.ndarray, values: np.ndarray
     return k2 * a + k1 * terms.sum(axis=0)
 
 
-def exploit_key(rho_i: np.ndarray, rho_t: np.ndarray, values: np.ndarray, rho_t_here: np.ndarray, *,
-                k1: float, k2: float, e: float, f: float) -> np.ndarray:
-    """The ordering key of EXPLOIT (refinement 1 in the module doc): log(s·k2·A + k1·Σ B_j) − log s with
-    s = min(1, Σ_j B_j(q0)), B_j(q0) from ``rho_t_here`` (n_targets,), the C-target distances at the
-    robot's own configuration. Orders as (17) whenever s = 1; never underflows."""
+def exploit_key(rho_i: np.ndarray, rho_t: np.ndarray, values: np.ndarray, *, k1: float, k2: float, e: float,
+                f: float) -> np.ndarray:
+    """The ordering key of EXPLOIT (refinement 1 in the module doc): log(s·k2·A + k1·Σ_j B_j) − log s with
+    s = min(1, max_q Σ_j B_j(q)), the targets' term of the best sample of this batch. Orders exactly as
+    (17) whenever some sample is within the targets' influence (s = 1); never underflows."""
     rho_i = np.asarray(rho_i, dtype=float)
     with np.errstate(divide="ignore"):
         log_a = -1.0 / (2.0 * f * rho_i ** 2)
     log_b = exploit_log_terms(rho_t, values, e)  # (T, n)
-    here = exploit_log_terms(np.asarray(rho_t_here, dtype=float).reshape(-1, 1), values, e)[:, 0]
-    log_s = min(0.0, float(np.logaddexp.reduce(here))) if len(here) else 0.0
-    if not math.isfinite(log_s):
-        log_s = 0.0
     out = (math.log(k2) if k2 > 0 else -np.inf) + log_a
-    if len(log_b):
-        tb = (math.log(k1) if k1 > 0 else -np.inf) + np.logaddexp.reduce(log_b, axis=0) - log_s
-        out = np.logaddexp(out, tb)
+    if len(log_b) and k1 > 0:
+        tb = np.logaddexp.reduce(log_b, axis=0)  # log Σ_j B_j(q), per sample
+        best = float(tb.max()) if tb.size else -np.inf
+        log_s = min(0.0, best) if math.isfinite(best) else 0.0
+        out = np.logaddexp(out, math.log(k1) + tb - log_s)
     return out
 
 
-def exploit_rho_t(targets: Sequence[tuple[np.ndarray | None, np.ndarray, Detour | None]], poses: np.ndarray
-                  ) -> np.ndarray:
-    """ρ^t_j at each pose (N, 3) for each target (fov_local, polygon, detour): (n_targets, N), with the
-    detour of refinement 2 added where a ``detour`` callable is given."""
+def exploit_rho_t(targets: Sequence[tuple[np.ndarray | None, np.ndarray, Detour | None, float]],
+                  poses: np.ndarray) -> np.ndarray:
+    """ρ^t_j at each pose (N, 3) for each target (fov_local, polygon, detour, r_far): (n_targets, N),
+    bounded below by the path term of refinement 2 where a ``detour`` callable is given."""
     poses = np.asarray(poses, dtype=float).reshape(-1, 3)
     out = np.empty((len(targets), len(poses)))
-    for j, (fov, poly, detour) in enumerate(targets):
+    for j, (fov, poly, detour, r_far) in enumerate(targets):
         r = ctarget_distance(fov, poly, poses)
-        if detour is not None:
-            r = r + detour(poses[:, :2])
+        if detour is not None and math.isfinite(r_far):
+            extra = detour(poses[:, :2])
+            path = geo.point_polygon_distance(np.asarray(poly, dtype=float), poses[:, :2]) + extra
+            r = np.where(extra > DETOUR_CLEAR, np.maximum(path - r_far, 0.0), r)
         out[j] = r
     return out

@@ -14,7 +14,7 @@ from runtime.fov import reduced_fov
 from runtime.scenario import AccurateCfg
 from tests.test_agent_sim import make_bot, run
 
-MAZE = [geo.rect(0, 7.5, 22, 8.5), geo.rect(8, 15.5, 30, 16.5), geo.rect(0, 23.5, 22, 24.5)]
+MAZE = [geo.rect(0, 7.5, 22, 8.5), geo.rect(8, 15.5, 30, 16.5), geo.rect(0, 23.5, 22, 24.5), geo.rect(14, 3, 15, 7.5)]
 
 
 def test_one_robot_crosses_a_maze_to_a_far_region_without_collision() -> None:

@@ -75,7 +75,7 @@ def test_exploit_prefers_samples_near_high_value_targets() -> None:
     for va, vb, best in ((1.2, 0.4, 0), (0.3, 0.9, 1)):
         r = exploit_value_paper(rho_i, rho_t, np.array([va, vb]), **K)
         assert int(np.argmax(r)) == best
-        key = exploit_key(rho_i, rho_t, np.array([va, vb]), np.array([8.0, 8.0]), **K)
+        key = exploit_key(rho_i, rho_t, np.array([va, vb]), **K)
         assert int(np.argmax(key)) == best
     # R grows with V and shrinks with ρ^t; with equal ρ^t, the farther sample wins (the k2 term)
     r = exploit_value_paper(np.array([1.0, 4.0]), np.array([[2.0, 2.0]]), np.array([1.0]), **K)
@@ -90,14 +90,38 @@ def test_exploit_key_orders_as_17_within_influence_and_still_ranks_far_targets()
     rho_i = rng.uniform(1, 5, 50)
     rho_t = rng.uniform(0, 3, (2, 50))
     vals = np.array([0.9, 0.6])
-    here = np.array([0.0, 0.5])  # the robot already sees target 0: s = 1
+    rho_t[0, 7] = 0.0  # one sample sees target 0: s = 1
     paper = exploit_value_paper(rho_i, rho_t, vals, **K)
-    key = exploit_key(rho_i, rho_t, vals, here, **K)
+    key = exploit_key(rho_i, rho_t, vals, **K)
     assert np.array_equal(np.argsort(paper), np.argsort(key))
     # a target 20–30 m away: (17) as written is flat (the k2 term decides), the key follows the target
     far_t = np.array([[25.0, 22.0, 27.0]])
     far_i = np.array([4.0, 1.5, 4.5])
     lit = exploit_value_paper(far_i, far_t, np.array([0.7]), **K)
     assert int(np.argmax(lit)) == 2  # the farthest sample, wherever it goes
-    key = exploit_key(far_i, far_t, np.array([0.7]), np.array([24.0]), **K)
+    key = exploit_key(far_i, far_t, np.array([0.7]), **K)
     assert int(np.argmax(key)) == 1 and np.all(np.isfinite(key))
+    # ... and so it does 60–70 m away, where every term of (17) underflows to 0
+    key = exploit_key(far_i, far_t + 45.0, np.array([0.7]), **K)
+    assert int(np.argmax(key)) == 1
+
+
+def test_behind_a_wall_the_way_around_ranks_higher_whatever_the_heading() -> None:
+    from agents.geodesic import DetourCache
+    from agents.known_map import KnownMap
+    from agents.value import exploit_rho_t
+
+    km = KnownMap((30.0, 30.0), 0.3)
+    km.add_obstacle(0, geo.rect(0.0, 14.0, 22.0, 15.0))  # a wall with its open end at x > 22
+    target = geo.rect(4.0, 20.0, 5.0, 21.0)  # beyond the wall
+    rf = reduced_fov(AccurateCfg(), (0.0, 1.0), 24)
+    field = DetourCache().get(km, "t", target)
+    spec = [(rf.polygon_local, target, field, rf.r_far)]
+    poses = np.array([[6.0, 12.0, math.pi / 2],  # below the target, facing it through the wall
+                      [21.0, 12.0, 0.0],  # toward the wall's end, facing away from the target
+                      [6.0, 18.0, math.pi / 2],  # beyond the wall, facing it: clear line, the paper's ρ^t
+                      [6.0, 18.0, -math.pi / 2]])  # same place facing away
+    r = exploit_rho_t(spec, poses)[0]
+    assert r[1] < r[0]  # the way around wins over the dead end
+    np.testing.assert_allclose(r[2:], ctarget_distance(rf.polygon_local, target, poses[2:]))
+    assert r[2] == 0.0 and r[3] > 0.0
