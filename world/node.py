@@ -33,7 +33,6 @@ from runtime.bus import Peer, RateLimitedLog
 from runtime.lockstep import Gate, Pacer
 from runtime.messages import Command, Done, Tick, Truth
 from runtime.node import Node, NodeArgs
-from runtime.recording import set_time
 from world.sim import WorldSim
 from world.viz import WorldViz
 
@@ -58,6 +57,7 @@ class WorldNode(Node):
         self.warn = RateLimitedLog(self.log, period=5.0)
         self.held_ticks = 0
         self.viz_time = 0.0  # s of wall time spent logging to Rerun while ticking
+        self.events: list[tuple[str, str]] = []  # (level, text) from handlers, logged by the loop
 
     def setup(self) -> None:
         if self.scenario is None:
@@ -85,6 +85,9 @@ class WorldNode(Node):
             if alive and r >= 0:
                 with self._state_lock:
                     self.newest_inc[r] = max(self.newest_inc.get(r, peer.incarnation), peer.incarnation)
+            with self._state_lock:
+                self.events.append(("INFO" if alive else "WARN",
+                                    f"agent {peer.id} incarnation {peer.incarnation} {'joined' if alive else 'lost'}"))
         self.gate.poke()
 
     def _on_cmd(self, key: str, msg: Command) -> None:
@@ -166,8 +169,10 @@ class WorldNode(Node):
                     break
                 if missing:
                     self.held_ticks += 1
-                    self.warn(30, "barrier", "tick %d: no command from %s within %.1f s: holding their last",
-                              k, sorted(missing), sc.world.step_timeout)
+                    if self.warn(30, "barrier", "tick %d: no command from %s within %.1f s: holding their last",
+                                 k, sorted(missing), sc.world.step_timeout):
+                        self.viz.event(k, self.sim.t, f"tick {k}: no command from {sorted(missing)}: holding their "
+                                       "last", "WARN")
                 cmds = {r: (m.v, m.w) for r, m in got.items()}
             else:
                 with self._state_lock:
@@ -204,9 +209,12 @@ class WorldNode(Node):
         self.tick_pub.put(Tick(k=k, t=t, robots_live=live, mode="lockstep" if self.args.lockstep else "realtime"))
         for o in obs:
             self.obs_pubs[o.robot].put(o)
-        if self.rec:
+        if self.rec:  # after publishing: the recording overlaps with the agents' work on tick k
             v0 = time.perf_counter()
-            set_time(self.rec, k, t)
+            with self._state_lock:
+                events, self.events = self.events, []
+            for level, text in events:
+                self.viz.event(k, t, text, level)
             self.viz.tick(k, t, poses, res.ranges if res else None, np.asarray(live, dtype=np.int64),
                           self.sim.geom.angles, meas)
             self.viz_time += time.perf_counter() - v0

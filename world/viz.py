@@ -11,7 +11,8 @@ Per tick, buffered and written every ``flush_every`` ticks with one ``send_colum
 - ``world/fov/{id}``: the outlines of G and of the accurate FOV reduced to each target band (one
   strip each), every ``fov_every`` ticks (they move with the robot; a lower rate is enough to see them);
 - ``world/measurements``: a point at each measuring robot's position, per tick with measurements.
-End of run: ``truth/collisions`` (TextLog summary) from :meth:`WorldViz.truth`.
+End of run: ``truth/summary`` (TextLog: collisions, distances, measurements) from :meth:`WorldViz.truth`.
+Rare events (an agent lost or joined, a barrier that held commands) go to ``events`` (TextLog).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 
 from runtime import fov as fovmod
 from runtime.messages import Measurement, Truth
-from runtime.recording import SIM_TIME, TICK
+from runtime.recording import SIM_TIME, TICK, set_time
 from runtime.scenario import Scenario
 
 CLASS_COLOURS = ((140, 140, 140), (230, 134, 46), (123, 79, 179), (42, 157, 143), (194, 24, 91), (21, 101, 192))
@@ -43,7 +44,7 @@ def _closed(poly: Any) -> np.ndarray:
 class WorldViz:
     """Buffers the world's per-tick state and writes it in columns. ``rec`` may be a NullRecording."""
 
-    def __init__(self, rec: Any, scenario: Scenario, flush_every: int = 30, fov_every: int = 10):
+    def __init__(self, rec: Any, scenario: Scenario, flush_every: int = 50, fov_every: int = 10):
         self.rec = rec
         self.sc = scenario
         self.flush_every = max(1, flush_every)
@@ -116,6 +117,14 @@ class WorldViz:
             f"k={truth.k} collisions {dict(truth.collisions)}; distance {dist}; "
             f"measurements wide {truth.measurements_wide}, accurate {truth.measurements_accurate}; "
             f"ignored commands {truth.ignored_commands}", level="INFO"))
+        self.calls += 1
+
+    def event(self, k: int, t: float, text: str, level: str = "INFO") -> None:
+        """A line in the ``events`` TextLog at tick k (rare: agents lost or joined, holds)."""
+        if not self.rec:
+            return
+        set_time(self.rec, k, t)
+        self.rec.log("events", self.rr.TextLog(f"world: {text}", level=level))
         self.calls += 1
 
     # ------------------------------------------------------------------ per tick
