@@ -182,8 +182,8 @@ class KnownMap:
 
         Segments are screened all at once on the grid; doubtful ones go to pymunk. A path that starts
         inside the inflation zone (the robot was pushed closer than r + margin) is allowed to leave it:
-        its first segments count as free while the clearance does not decrease and the disc does not
-        touch the obstacle itself."""
+        its first segments count as free while the clearance strictly grows and the disc does not touch
+        the obstacle itself."""
         xy = np.asarray(xy, dtype=float)
         s1, n = xy.shape[0], xy.shape[1]
         if s1 < 2:
@@ -207,7 +207,7 @@ class KnownMap:
                     if c >= 0:
                         escaping = False
                         continue
-                    if c < c_prev - 1e-9 or c <= -self.margin:
+                    if c <= c_prev + 1e-6 or c <= -self.margin:
                         good = False
                         break
                     c_prev = c

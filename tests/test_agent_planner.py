@@ -93,3 +93,14 @@ def test_planner_never_commits_to_a_path_that_crosses_the_known_map() -> None:
                 full = _densify(np.vstack([p, tip[None]]))
                 assert _true_clearance(full, polys, size).min() < infl + 1e-6
     assert committed >= 40
+
+
+def test_a_robot_pushed_into_the_inflation_zone_may_leave_it_but_not_go_deeper() -> None:
+    km = KnownMap((20.0, 20.0), 0.3, margin=0.1)
+    km.add_obstacle(0, geo.rect(10.0, 0.0, 11.0, 20.0))
+    start = np.array([9.65, 10.0])  # 0.35 m from the wall: inside r + margin = 0.4, not touching
+    away = np.stack([start - [0.1 * i, 0.0] for i in range(6)])[:, None, :]
+    along = np.stack([start + [0.0, 0.1 * i] for i in range(6)])[:, None, :]
+    closer = np.stack([start + [0.02 * i, 0.0] for i in range(6)])[:, None, :]
+    free = [bool(km.paths_free(p, np.array([5]))[0]) for p in (away, along, closer)]
+    assert free == [True, False, False]
