@@ -84,6 +84,8 @@ class WorldNode(Node):
                 return
             if alive and r >= 0:
                 with self._state_lock:
+                    if peer.incarnation > self.newest_inc.get(r, peer.incarnation - 1):
+                        self.latest.pop(r, None)  # realtime: a new incarnation starts from its own commands
                     self.newest_inc[r] = max(self.newest_inc.get(r, peer.incarnation), peer.incarnation)
             with self._state_lock:
                 self.events.append(("INFO" if alive else "WARN",

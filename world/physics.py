@@ -202,7 +202,9 @@ class Physics:
         self.w_cmd = np.asarray(w_c, dtype=float).copy()
 
     def step(self, dt: float, substeps: int) -> None:
-        """Advance by dt in ``substeps`` physics steps; update odometry."""
+        """Advance by dt in ``substeps`` physics steps: each step updates the controller, hands the
+        unicycle velocity of (4), v·(cos φ, sin φ) and w, to ``velocity_func`` (φ: the heading at the
+        middle of the coming step), lets pymunk solve the contacts; then adds the odometry."""
         h = self._h = dt / substeps
         st = self._state
         for _ in range(substeps):
