@@ -163,19 +163,22 @@ class AgentNode(Node):
                 obs = self.obs_q.get(timeout=0.2)
             except queue.Empty:
                 continue
+            skipped: list[Observation] = []
             if not self.args.lockstep:
-                while True:  # realtime: act on the newest observation
+                while True:  # realtime: act on the newest observation (keeping what the others carried)
                     try:
-                        obs = self.obs_q.get_nowait()
+                        newer = self.obs_q.get_nowait()
                     except queue.Empty:
                         break
+                    skipped.append(obs)
+                    obs = newer
             elif self._coordinator_in_step(obs.k):
                 got, missing = self.plan_gate.wait(obs.k - 1, self._coord_participants, step_timeout,
                                                    stop=self.stop_event)
                 if missing:
                     self.plan_waits += 1
                     self.log.warning("no plan %d within %.1f s: acting on the last one", obs.k - 1, step_timeout)
-            self.act(obs)
+            self.act(obs, skipped)
 
     def _coord_participants(self) -> list[str]:
         return ["coordinator"] if self.bus.live("coordinator") else []
@@ -188,9 +191,14 @@ class AgentNode(Node):
 
     # ------------------------------------------------------------------ one tick
 
-    def act(self, obs: Observation) -> None:
+    def act(self, obs: Observation, skipped: Sequence[Observation] = ()) -> None:
+        """One tick on ``obs``; ``skipped`` are older observations not acted on (realtime): their
+        detections and measurements are reported with this one, nothing is lost."""
         t0 = time.perf_counter()
-        changed = self._update_map(obs)
+        changed = False
+        for old in skipped:
+            changed |= self._update_map(old)
+        changed |= self._update_map(obs)
         with self._lock:
             plan = self.plan
         inputs = am.Inputs(
@@ -204,9 +212,11 @@ class AgentNode(Node):
         if self._last_xy is not None:
             self.distance += math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1])
         self._last_xy = xy
-        new_o = [o for o in obs.seen_obstacles if o.id not in self.reported_obstacles]
-        new_t = [t for t in obs.seen_targets if t.id not in self.reported_targets]
-        measurements = list(obs.measurements)
+        seen_o = {o.id: o for ob in (*skipped, obs) for o in ob.seen_obstacles}
+        seen_t = {t.id: t for ob in (*skipped, obs) for t in ob.seen_targets}
+        new_o = [o for i, o in seen_o.items() if i not in self.reported_obstacles]
+        new_t = [t for i, t in seen_t.items() if i not in self.reported_targets]
+        measurements = list({m.id: m for ob in (*skipped, obs) for m in ob.measurements}.values())
         fresh = (list(measurements), list(new_o), list(new_t))
         self.reported_obstacles |= {o.id for o in new_o}
         self.reported_targets |= {t.id for t in new_t}

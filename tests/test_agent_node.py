@@ -108,3 +108,24 @@ def test_agent_reports_then_commands_logs_persists_and_re_reports() -> None:
             if coord is not None:
                 coord.close()
             world.close()
+
+
+def test_realtime_agent_acts_on_the_newest_observation_and_loses_nothing() -> None:
+    run = run_id("agentrt")
+    with router() as ep, Children() as kids, tempfile.TemporaryDirectory() as out_dir:
+        world = Bus(BusConfig(run, connect=[ep]), role="world", node_id="0", incarnation=1)
+        try:
+            world.watch_alive(lambda peer, alive: None)
+            rec = Recorder()
+            world.subscribe(keys.report(run, 0), Report, rec.on_report)
+            world.subscribe(keys.cmd(run, 0), Command, rec.on_cmd)
+            agent = kids.spawn(_agent_args(run, ep, Path(out_dir), 1) + ["--realtime", "1"])
+            assert wait_until(lambda: world.newest("agent", 0) is not None, 30.0), kids.stderr(agent)
+            for k in range(20):  # a burst: faster than one act per observation is guaranteed
+                world.put(keys.obs(run, 0), _obs(k, 2 * k))
+            assert wait_until(lambda: 19 in rec.commands, 10.0), kids.stderr(agent)
+            with rec.lock:
+                ids = {m.id for r in rec.reports.values() for m in r.measurements}
+            assert ids == {(0, i) for i in range(40)}
+        finally:
+            world.close()
