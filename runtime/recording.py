@@ -4,7 +4,8 @@ Every process opens ``rr.RecordingStream("hysense", recording_id=RUN)`` (same ap
 recording id, so ``rerun rrd merge`` joins them into one recording) and writes its own file
 ``out_dir/rrd/{role}-{id}-{incarnation}.rrd``. With ``connect_viewer`` (a gRPC URL such as
 ``rerun+http://127.0.0.1:9876/proxy``) the same stream is also sent live to a viewer (rerun 0.41
-supports several sinks at once: ``set_sinks(FileSink, GrpcSink)``).
+supports several sinks at once: ``set_sinks(FileSink, GrpcSink)``). A viewer URL nobody answers costs
+about 5 s at start (rerun waits for the connection) and again at close; the file is written anyway.
 
 Use the stream's methods (``rec.log(...)``, ``rec.send_columns(...)``, ``set_time(rec, k, t)``),
 never the global ``rr.log``. A disabled recording is a :class:`NullRecording`: it accepts the same

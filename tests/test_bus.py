@@ -484,3 +484,70 @@ def test_node_refuses_a_bad_fault_spec() -> None:
 def test_unknown_zenoh_endpoint_is_a_bus_error() -> None:
     with pytest.raises(zenoh.ZError):
         Bus(BusConfig(run_id(), connect=[free_endpoint()], connect_timeout_ms=0), "agent", "0", 1)
+
+
+# ---------------------------------------------------------------------------- recording
+
+
+def _rrd_summary(path: object) -> tuple[list[tuple[str, str]], set[str], set[str]]:
+    from rerun.chunk import RrdReader
+
+    rd = RrdReader(str(path))
+    stores = [(e.application_id, e.recording_id) for e in rd.recordings()]
+    entities, columns = set(), set()
+    for c in rd.store().stream().to_chunks():
+        entities.add(str(c.entity_path))
+        columns.update(c.to_record_batch().schema.names)
+    return stores, entities, columns
+
+
+def test_recording_file_ids_and_timelines(tmp_path: object) -> None:
+    import rerun as rr
+
+    from runtime.recording import close_recording, open_recording, rrd_path, set_time
+
+    rec = open_recording("run-7", "agent", "2", 11, tmp_path)
+    assert rec and rec.path == rrd_path(tmp_path, "agent", "2", 11)
+    assert rec.path.name == "agent-2-11.rrd" and rec.path.parent.name == "rrd"
+    for k in range(5):
+        set_time(rec, k, 0.1 * k)
+        rec.log("robots/2/pose", rr.Points2D([[float(k), 0.0]]))
+    close_recording(rec)
+    close_recording(rec)  # twice is harmless
+    stores, entities, columns = _rrd_summary(rec.path)
+    assert stores == [("hysense", "run-7")]  # same app id and recording id in every process: one recording
+    assert "/robots/2/pose" in entities
+    assert {"tick", "sim_time", "Points2D:positions"} <= columns
+
+
+def test_disabled_recording_is_a_falsy_noop(tmp_path: object) -> None:
+    from runtime.recording import NullRecording, close_recording, open_recording, set_time
+
+    for rec in (open_recording("r", "world", 0, 1, tmp_path, enabled=False),
+                open_recording("r", "world", 0, 1, None)):
+        assert isinstance(rec, NullRecording) and not rec and not rec.is_enabled()
+        set_time(rec, 3, 0.3)
+        assert rec.log("world/x", object()) is None
+        assert rec.send_columns("x", indexes=[], columns=[]) is None
+        close_recording(rec)
+    from pathlib import Path
+
+    assert not (Path(str(tmp_path)) / "rrd").exists()
+
+
+def test_node_with_out_writes_a_complete_recording(ep: str, tmp_path: object) -> None:
+    run = run_id()
+    launcher = _bus(run, ep, "launch", "0", 1)
+    try:
+        with Children() as kids:
+            cmd = [a for a in _node_cmd(run, ep, "--id", "3") if a != "--no-record"]
+            p = kids.spawn([*cmd, "--out", str(tmp_path)])
+            assert launcher.wait_live(lambda ps: Peer("node", "3", 5) in ps, timeout=20.0), kids.stderr(p)
+            assert stop(p, signal.SIGINT) == 0, kids.stderr(p)
+        from pathlib import Path
+
+        path = Path(str(tmp_path)) / "rrd" / "node-3-5.rrd"
+        stores, _, _ = _rrd_summary(path)
+        assert stores == [("hysense", run)]
+    finally:
+        launcher.close()
