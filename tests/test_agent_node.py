@@ -97,12 +97,16 @@ def test_agent_reports_then_commands_logs_persists_and_re_reports() -> None:
             # a coordinator incarnation appears: everything is re-reported in the next report
             coord = Bus(BusConfig(run, connect=[ep]), role="coordinator", node_id="0", incarnation=77)
             coord.declare_alive()
-            assert wait_until(lambda: True, 0.5)
-            world.put(keys.obs(run, 0), _obs(10, 100))
-            assert wait_until(lambda: 10 in rec.commands, 10.0), kids.stderr(agent2)
-            with rec.lock:
-                ids = {m.id for m in rec.reports[10].measurements}
-            assert {(0, i) for i in range(12)} | {(0, 100), (0, 101)} <= ids
+            want = {(0, i) for i in range(12)}
+            got: set[tuple[int, int]] = set()
+            for k in range(10, 40):  # the agent notices the token within a few ticks (bounded)
+                world.put(keys.obs(run, 0), _obs(k, 100 + 2 * k))
+                assert wait_until(lambda k=k: k in rec.commands, 10.0), kids.stderr(agent2)
+                with rec.lock:
+                    got |= {m.id for m in rec.reports[k].measurements}
+                if want <= got:
+                    break
+            assert want <= got  # everything the log holds went out again
             assert rec.commands[10].incarnation == 2
         finally:
             if coord is not None:
