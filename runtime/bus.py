@@ -37,6 +37,7 @@ log = logging.getLogger("hysense.bus")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 _BLOCK = zenoh.CongestionControl.BLOCK
 _DROP = zenoh.CongestionControl.DROP
+_PUT = zenoh.SampleKind.PUT
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,15 +139,18 @@ class Peer(NamedTuple):
 class RateLimitedLog:
     """At most one line per key per ``period`` seconds; suppressed lines are counted into the next."""
 
-    def __init__(self, logger: logging.Logger, period: float = 1.0):
+    def __init__(self, logger: logging.Logger, period: float = 1.0,
+                 clock: Callable[[], float] = time.monotonic):
         self.logger = logger
         self.period = period
+        self.clock = clock
         self._last: dict[str, float] = {}
         self._suppressed: dict[str, int] = {}
         self._lock = threading.Lock()
 
     def __call__(self, level: int, key: str, msg: str, *args: Any) -> bool:
-        now = time.monotonic()
+        """Log unless ``key`` logged less than ``period`` ago; True if this line was written."""
+        now = self.clock()
         with self._lock:
             last = self._last.get(key)
             if last is not None and now - last < self.period:
@@ -254,7 +258,7 @@ class Bus:
         decode = msg_type.decode
 
         def on_sample(sample: zenoh.Sample) -> None:
-            if sample.kind != zenoh.SampleKind.PUT:
+            if sample.kind != _PUT:
                 return
             k = str(sample.key_expr)
             try:
@@ -307,7 +311,7 @@ class Bus:
         if parsed is None:
             return
         peer = Peer(*parsed)
-        alive = sample.kind == zenoh.SampleKind.PUT
+        alive = sample.kind == _PUT
         with self._live_lock:
             known = peer in self._live
             if alive == known:

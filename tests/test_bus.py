@@ -551,3 +551,23 @@ def test_node_with_out_writes_a_complete_recording(ep: str, tmp_path: object) ->
         assert stores == [("hysense", run)]
     finally:
         launcher.close()
+
+
+def test_rejections_are_logged_at_most_once_per_key_per_second(caplog: pytest.LogCaptureFixture) -> None:
+    import logging
+
+    from runtime.bus import RateLimitedLog
+
+    now = [0.0]
+    rl = RateLimitedLog(logging.getLogger("hysense.test.rl"), period=1.0, clock=lambda: now[0])
+    with caplog.at_level(logging.WARNING, logger="hysense.test.rl"):
+        written = []
+        for i in range(30):  # 30 bad messages on key a within 0.3 s, and one on key b
+            now[0] = i * 0.01
+            written.append(rl(logging.WARNING, "a", "rejected %d", i))
+        assert rl(logging.WARNING, "b", "rejected b")
+        now[0] = 1.2
+        assert rl(logging.WARNING, "a", "rejected later")
+    assert written == [True] + [False] * 29
+    lines = [r.getMessage() for r in caplog.records]
+    assert lines == ["rejected 0", "rejected b", "rejected later (29 more suppressed)"]
