@@ -222,8 +222,14 @@ class Bus:
         self._alive_handlers: list[AliveHandler] = []
         self._live_cv = threading.Condition(self._live_lock)
         self.session = zenoh.open(make_zenoh_config(cfg))
-        self._alive_sub = self.session.liveliness().declare_subscriber(
-            keys.alive_all(self.run), self._on_alive, history=True)
+        try:
+            self._alive_sub = self.session.liveliness().declare_subscriber(
+                keys.alive_all(self.run), self._on_alive, history=True)
+        except BaseException:
+            # an open session that is never closed keeps the interpreter from exiting
+            self.session.close()
+            self._faults.close()
+            raise
 
     # ------------------------------------------------------------------ publishing
 
