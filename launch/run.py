@@ -295,15 +295,17 @@ class Mission:
             if r:
                 got["truth"] = r[0]
                 break
+        # the agents' logs first, then the coordinator's state: whatever an agent held when asked was
+        # reported before, so a coordinator that lost nothing has fused it by the time it answers
+        for i in range(self.s.robots.count):
+            r = self.bus.query(keys.log(run, i), AgentLog, timeout=5.0)
+            if r:
+                got["logs"][i] = r[0]
         for _ in range(3):
             r = self.bus.query(keys.coord_state(run), CoordState, timeout=10.0)
             if r:
                 got["coord"] = r[0]
                 break
-        for i in range(self.s.robots.count):
-            r = self.bus.query(keys.log(run, i), AgentLog, timeout=5.0)
-            if r:
-                got["logs"][i] = r[0]
         return got
 
     def shutdown(self) -> None:

@@ -158,6 +158,13 @@ class WorldNode(Node):
                 pacer.wait(k)
                 if self.stopping:
                     break
+            if pacer is None and not self.bus.live("agent") and not self.bus.live("coordinator"):
+                # lockstep with nobody there (the router is gone, or a link is cut): stepping on alone
+                # would race sim time ahead of the fleet; wait for someone to come back
+                self.log.warning("tick %d: no agent and no coordinator live: pausing", k)
+                while not self.stopping and not self.bus.live("agent") and not self.bus.live("coordinator"):
+                    self.stop_event.wait(0.05)
+                continue
             live = self.live_robots()
             self._publish(k, live)
             if self.done is not None:
