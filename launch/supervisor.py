@@ -203,6 +203,8 @@ class Supervisor:
         final = [c for c in self.children if c.role in last]
         for c in self.children:
             c.expected_exit = True
+            if c.role == "rogue":  # a fault's rogue publisher is no node either
+                self.signal(c, signal.SIGTERM)
         self._end(first, grace)
         for c in final:  # the router is no node: it does not listen for Control; ask it at once
             self.signal(c, signal.SIGTERM)
