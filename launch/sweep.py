@@ -10,7 +10,8 @@ own subprocess, ``DIR/runs/{condition}/s{seed}/``; the sweep reads each ``result
 - ``DIR/eta.png``       η per seed and condition, means with their 95 % intervals, the paper's η.
 
 A run that exits 1 (mission failed: time limit, a lost process) still has a result and counts as a
-failure with its η; exit 2 (bad input) or a crash without a result is an error row, reported and left
+failure with its η; exit 2 (bad input), a crash without a result, or a result the world never scored
+(no truth: a hung world stopped by the launcher's wall-clock limit) is an error row, reported and left
 out of the statistics. A (condition, seed) whose ``result.json`` exists, from the same command line,
 is not run again unless ``--force``.
 """
@@ -213,18 +214,27 @@ def _read_result(run_dir: Path) -> dict[str, Any] | None:
     return r if isinstance(r, dict) else None
 
 
-def _interrupted(result: dict[str, Any]) -> bool:
-    return str(result.get("reason", "")).startswith("interrupted")
+def _unscored(result: dict[str, Any]) -> str | None:
+    """Why a result is not a measurement, or None if it is: the run was interrupted, or the world
+    never answered the truth query (no distance, no true classes: η was not measured, e.g. a hung
+    world stopped by the launcher's wall-clock limit)."""
+    reason = str(result.get("reason", ""))
+    if reason.startswith("interrupted"):
+        return reason
+    if "collisions" in result and result["collisions"] is None and not result.get("true_classes"):
+        return f"not scored (the world gave no truth): {reason}"
+    return None
 
 
 def row_for(job: Job, code: int) -> RunRow:
-    """Classify a finished run: exit 0/1 with a result is a scored row (a failure still counts);
-    anything else is an error row, with the last line of its output as the reason."""
+    """Classify a finished run: exit 0/1 with a scored result is a scored row (a failed mission still
+    counts); anything else is an error row, with the reason or the last line of the run's output."""
     result = _read_result(job.run_dir) if code in (0, 1) else None
-    if result is not None and not _interrupted(result):
+    why_not = _unscored(result) if result is not None else None
+    if result is not None and why_not is None:
         return row_from_result(job.condition, job.seed, result, code, str(job.run_dir))
-    if result is not None:
-        why = str(result.get("reason"))
+    if why_not is not None:
+        why = why_not
     else:
         last = _last_line(job.run_dir / "sweep.log")
         if code in (0, 1):
@@ -246,7 +256,7 @@ def row_for(job: Job, code: int) -> RunRow:
 def cached_row(job: Job) -> RunRow | None:
     """The row of an earlier run of exactly this job (same arguments), if it finished with a result."""
     result = _read_result(job.run_dir)
-    if result is None or _interrupted(result):
+    if result is None or _unscored(result) is not None:
         return None
     try:
         meta = json.loads((job.run_dir / "sweep.json").read_text())

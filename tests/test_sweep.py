@@ -43,9 +43,14 @@ def fake_result(
 class FakeRunner:
     """Writes result.json as ``hysense run`` would and returns its exit status."""
 
-    def __init__(self, fail: set[tuple[str, int]] = frozenset(), crash: set[tuple[str, int]] = frozenset()):
+    def __init__(
+        self,
+        fail: set[tuple[str, int]] = frozenset(),
+        crash: set[tuple[str, int]] = frozenset(),
+        hang: set[tuple[str, int]] = frozenset(),
+    ):
         self.calls: list[tuple[str, int]] = []
-        self.fail, self.crash = fail, crash
+        self.fail, self.crash, self.hang = fail, crash, hang
 
     def __call__(self, job: Job) -> int:
         key = (job.condition, job.seed)
@@ -56,6 +61,20 @@ class FakeRunner:
                 "Traceback …\nhysense: scenario.json: world.dt: expected > 0\n"
             )
             return 2
+        if key in self.hang:  # as hysense run scores a world that stopped ticking: no truth, exit 1
+            res = {
+                "completed": False,
+                "reason": "wall-clock timeout after 600 s (sim time 20.2 s)",
+                "eta": 0.0,
+                "W1": 0,
+                "wrong": 3,
+                "classified": 3,
+                "distance": 0.0,
+                "collisions": None,
+                "true_classes": {},
+            }
+            (job.run_dir / "result.json").write_text(json.dumps(res))
+            return 1
         failed = key in self.fail
         res = fake_result(
             job,
@@ -178,17 +197,21 @@ def test_resume_skips_finished_runs_and_reruns_the_rest(
         "--conditions",
         "info-known,random-known",
     ]
-    first = FakeRunner(crash={("random-known", 1)})
+    first = FakeRunner(crash={("random-known", 1)}, hang={("info-known", 1)})
     monkeypatch.setattr(sweep, "launch_run", first)
     assert run_cli(argv) == 1
     assert len(first.calls) == 4
+    s = json.loads((out / "summary.json").read_text())
+    assert [(e["condition"], e["seed"]) for e in s["errors"]] == [("info-known", 1), ("random-known", 1)]
+    assert "not scored (the world gave no truth)" in s["errors"][0]["reason"]
+    assert s["conditions"]["info-known"]["n"] == 1  # the unscored run's η = 0 does not count
 
     again = FakeRunner()
     monkeypatch.setattr(sweep, "launch_run", again)
     assert run_cli(argv) == 0
-    assert again.calls == [("random-known", 1)]  # only the error row runs again
+    assert again.calls == [("info-known", 1), ("random-known", 1)]  # only the error rows run again
     s = json.loads((out / "summary.json").read_text())
-    assert s["meta"]["cached"] == 3 and s["conditions"]["random-known"]["n"] == 2 and not s["errors"]
+    assert s["meta"]["cached"] == 2 and s["conditions"]["random-known"]["n"] == 2 and not s["errors"]
 
     # an interrupted run's result is not a measurement: it runs again
     rd = out / "runs" / "info-known" / "s0"
