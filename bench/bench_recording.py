@@ -29,6 +29,13 @@ Reported, as medians over the pairs:
 - ``same_result``: lockstep runs are repeatable, so recording must not change the trajectory hash;
 - ``per_process``: for the recorded run, each process's file (bytes, rows, the entities with most
   rows) — where to look when the overhead is too high.
+
+``--breakdown`` adds, for one more recorded and one more unrecorded run, ``breakdown``: each
+process's own CPU time (``RUSAGE_SELF`` at exit) and, in the recorded run, the wall time spent in
+each recording call site: the public methods of ``world.viz``, ``coordinator.viz`` and
+``agents.viz``, ``open_recording``, and the stream's ``log``/``send_columns``/``set_time``. It works
+by a ``sitecustomize`` module put first on the children's ``PYTHONPATH`` (the product is not
+changed); the timers themselves add a few microseconds per call.
 """
 
 from __future__ import annotations
@@ -55,13 +62,127 @@ if str(REPO) not in sys.path:
 SCENARIO = str(REPO / "scenarios" / "paper.toml")
 
 
-def one_run(out: Path, seed: int, record: bool, extra: list[str], timeout: float) -> dict[str, Any]:
+PROBE = r'''
+"""Written by bench/bench_recording.py --breakdown: per-process CPU and recording call timers."""
+import atexit, importlib.abc, importlib.util, json, os, resource, sys, time, types
+
+_OUT = os.environ["HS_PROBE_OUT"]
+_T = {}
+_VIZ = ("world.viz", "coordinator.viz", "agents.viz")
+
+
+def _timed(f, key):
+    def w(*a, **kw):
+        t0 = time.perf_counter()
+        try:
+            return f(*a, **kw)
+        finally:
+            dt = time.perf_counter() - t0
+            n, tot, mx = _T.get(key, (0, 0.0, 0.0))
+            _T[key] = (n + 1, tot + dt, max(mx, dt))
+    return w
+
+
+def _patch(module):
+    name = module.__name__
+    if name == "runtime.recording":
+        orig = module.open_recording
+
+        def open_recording(*a, **kw):
+            rec = _timed(orig, "open_recording")(*a, **kw)
+            if rec:
+                for m in ("log", "send_columns", "set_time"):
+                    setattr(rec, m, _timed(getattr(rec, m), "stream." + m))
+            return rec
+        module.open_recording = open_recording
+        return
+    for cname, cls in list(vars(module).items()):
+        if isinstance(cls, type) and cls.__module__ == name:
+            for m, f in list(vars(cls).items()):
+                if isinstance(f, types.FunctionType) and not m.startswith("_"):
+                    setattr(cls, m, _timed(f, f"{name}.{cname}.{m}"))
+
+
+class _Finder(importlib.abc.MetaPathFinder):
+    def find_spec(self, fullname, path, target=None):
+        if fullname not in _VIZ + ("runtime.recording",):
+            return None
+        sys.meta_path.remove(self)
+        try:
+            spec = importlib.util.find_spec(fullname)
+        finally:
+            sys.meta_path.insert(0, self)
+        if spec is None or spec.loader is None:
+            return spec
+        orig = spec.loader.exec_module
+
+        def exec_module(module, orig=orig):
+            orig(module)
+            _patch(module)
+        spec.loader.exec_module = exec_module
+        return spec
+
+
+sys.meta_path.insert(0, _Finder())
+
+
+def _dump():
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    with open(os.path.join(_OUT, f"{os.getpid()}.json"), "w") as fh:
+        json.dump({"argv": sys.orig_argv, "cpu_s": ru.ru_utime + ru.ru_stime, "calls": _T}, fh)
+
+
+atexit.register(_dump)
+'''
+
+
+def _process_name(argv: list[str]) -> str:
+    """world / coordinator / agent-1 / launch / router, from a child's original command line."""
+    mod = argv[argv.index("-m") + 1] if "-m" in argv else Path(argv[1] if len(argv) > 1 else argv[0]).name
+    mod = {"agents": "agent", "runtime.router": "router", "rerun_cli": "rerun"}.get(mod, mod)
+    if "--id" in argv:
+        mod += "-" + argv[argv.index("--id") + 1]
+    return mod
+
+
+def breakdown(base: Path, seed: int, extra: list[str], timeout: float) -> dict[str, Any]:
+    """Per-process CPU with and without recording, and the recording call sites' wall time."""
+    probe = Path(tempfile.mkdtemp(prefix="hysense-probe-"))
+    try:
+        (probe / "sitecustomize.py").write_text(PROBE)
+        out: dict[str, Any] = {}
+        for record in (True, False):
+            got = probe / ("rec" if record else "norec")
+            got.mkdir()
+            env = {"PYTHONPATH": f"{probe}{os.pathsep}{REPO}", "HS_PROBE_OUT": str(got)}
+            r = one_run(base, seed, record, extra, timeout, env=env)
+            cpu: dict[str, float] = {}
+            calls: dict[str, dict[str, float]] = {}
+            for f in sorted(got.glob("*.json")):
+                d = json.loads(f.read_text())
+                name = _process_name(d["argv"])
+                cpu[name] = round(cpu.get(name, 0.0) + d["cpu_s"], 3)
+                for key, (n, tot, mx) in d["calls"].items():
+                    calls[f"{name} {key}"] = {"calls": n, "total_ms": round(tot * 1e3, 1),
+                                              "mean_ms": round(tot * 1e3 / max(n, 1), 3), "max_ms": round(mx * 1e3, 1)}
+            tag = "record" if record else "norecord"
+            out[f"cpu_{tag}_s"] = cpu
+            out[f"ticks_{tag}"] = r["result"].get("ticks")
+            if record:
+                out["calls"] = dict(sorted(calls.items(), key=lambda kv: -kv[1]["total_ms"]))
+        return out
+    finally:
+        shutil.rmtree(probe, ignore_errors=True)
+
+
+def one_run(out: Path, seed: int, record: bool, extra: list[str], timeout: float,
+            env: dict[str, str] | None = None) -> dict[str, Any]:
     """One ``hysense run`` in a subprocess; its result.json plus the command's own wall time."""
     run_id = f"bench-rec-{'r' if record else 'n'}-{secrets.token_hex(4)}"
     d = out / run_id
     argv = [sys.executable, "-m", "launch", "run", SCENARIO, "--seed", str(seed), "--quiet",
             "--out", str(d), "--run-id", run_id, *extra] + ([] if record else ["--no-record"])
-    env = dict(os.environ, PYTHONPATH=str(REPO), CI=os.environ.get("CI", "true"))
+    env = {**os.environ, "PYTHONPATH": str(REPO), "CI": os.environ.get("CI", "true"), **(env or {})}
     ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
@@ -106,6 +227,8 @@ def run(json_out: bool = False, argv: list[str] | None = None) -> dict[str, Any]
                     help="run the scenario as it is (ends at the goal) instead of a fixed 40 s of sim time")
     ap.add_argument("--timeout", type=float, default=1800.0, help="per run, seconds")
     ap.add_argument("--keep", metavar="DIR", help="keep the run directories here (default: a temp dir, removed)")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="also: per-process CPU and the time spent in each recording call site (two more runs)")
     a = ap.parse_args(argv or [])
     extra: list[str] = []
     fixed = [] if a.natural else ["world.time_limit=40", "coordinator.goal=12"]
@@ -129,6 +252,7 @@ def run(json_out: bool = False, argv: list[str] | None = None) -> dict[str, Any]
                           f"({res['ticks']} ticks), exit {r['exit']}, "
                           f"{res['reason']}", file=sys.stderr)
         prof = per_process(runs[True][0]["dir"])
+        detail = breakdown(base, a.seed, extra, a.timeout) if a.breakdown else None
     finally:
         if not a.keep:
             shutil.rmtree(base, ignore_errors=True)
@@ -176,6 +300,7 @@ def run(json_out: bool = False, argv: list[str] | None = None) -> dict[str, Any]
         "phases": phases,
         "same_result": len(hashes) == 1 and None not in hashes,
         "per_process": prof,
+        **({"breakdown": detail} if detail is not None else {}),
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
     }
     if not json_out:
