@@ -120,7 +120,8 @@ class PlannerCfg:
     m: float = 1.0  # (22) distance weight: faster toward far milestones
     g: float = 1.0  # centrifugal limit |v·w| ≤ g, m/s² (the paper's g after (22))
     k1: float = 1.0  # (17) weight of the targets term
-    k2: float = 0.3  # (17) weight of the distance term
+    k2: float = 0.3  # (17) weight of the distance term (scaled down while every sample is beyond the targets'
+    # influence, so that far targets still pull: agents/value.py)
     e_r: float = 25.0  # (17) e: target j's influence distance is √e·V(j) by (19): 5 m per bit
     f_r: float = 16.0  # (17) f: the distance term's scale, √f = 4 m
     eta1: float = 1.0  # (5) repulsion scale η1, m (the force reaches 1, the tracking pull, at ρ ≈ 0.8 m)
