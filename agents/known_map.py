@@ -38,6 +38,7 @@ class KnownMap:
         self.cap = float(cap)
         self.version = 0
         self.polygons: dict[tuple[str, int], np.ndarray] = {}
+        self._bbox: dict[tuple[str, int], tuple[float, float, float, float]] = {}
         self.space = pymunk.Space()
         self._shapes: dict[tuple[str, int], pymunk.Shape] = {}
         w, h = self.size
@@ -86,6 +87,7 @@ class KnownMap:
             return False
         p = geo.as_poly(polygon)
         self.polygons[key] = p
+        self._bbox[key] = (float(p[:, 0].min()), float(p[:, 1].min()), float(p[:, 0].max()), float(p[:, 1].max()))
         shape = pymunk.Poly(self.space.static_body, [tuple(map(float, q)) for q in p], radius=self.margin)
         shape.filter = _FILTER
         self.space.add(shape)
@@ -129,8 +131,12 @@ class KnownMap:
         x, y = float(pt[0]), float(pt[1])
         w, h = self.size
         best = min(x, y, w - x, h - y)
-        for p in self.polygons.values():
-            best = min(best, float(geo.point_polygon_distance(p, np.array([[x, y]]))[0]))
+        q = np.array([[x, y]])
+        for key, p in self.polygons.items():
+            x0, y0, x1, y1 = self._bbox[key]
+            if math.hypot(max(x0 - x, 0.0, x - x1), max(y0 - y, 0.0, y - y1)) >= best:
+                continue  # its bounding box is already farther than the nearest so far
+            best = min(best, float(geo.point_polygon_distance(p, q)[0]))
             if best <= 0:
                 break
         return best - self.inflation
@@ -195,7 +201,9 @@ class KnownMap:
         half = 0.5 * np.linalg.norm(b - a, axis=-1)
         ok = (self.clearance_lower(mid) - half > 0.0) | ~valid
         free = ok.all(axis=0)
-        start_c = self.clearance(xy[0, 0])
+        if free.all():
+            return free
+        start_c = 0.0 if self.clearance_lower(xy[0, 0]) >= 0 else self.clearance(xy[0, 0])
         for i in np.flatnonzero(~free):
             bad = np.flatnonzero(~ok[:, i])
             good = True
