@@ -12,7 +12,9 @@ cut short by a kill) and reports:
 - ``ticks``: ``[first, last]`` on the ``tick`` timeline (``sim_time`` likewise, in seconds);
 - ``events``: every ``TextLog`` row on ``/events`` and every change of a robot's mode
   (``/robots/{id}/mode``), sorted by tick, sim time and log order, each with ``tick, sim_time, level,
-  text, entity, source`` (``source`` is the leading ``[tag]`` of the text, if any, e.g. ``launch``);
+  text, entity, source, kind`` (``source`` is the leading ``[tag]`` of the text, if any, e.g.
+  ``launch``; ``kind`` is one of :data:`KINDS`, from the entity and the words of the text, see
+  :func:`event_kind`);
 - ``blueprint``: the blueprint stores in the file (application id, view names and the entity paths
   hidden by default), or null.
 
@@ -36,6 +38,28 @@ _MODE_RE = re.compile(r"^/robots/([^/]+)/mode$")
 _PROC_RE = re.compile(r"^/processes/([^/]+)/([^/]+)(?:/([^/]+))?$")
 _TAG_RE = re.compile(r"^\[([^\]]{1,64})\]\s*")
 _HIDDEN_RE = re.compile(r"^/view/[^/]+/ViewContents/overrides/(.+)/visualizers$")
+
+
+KINDS = ("mode", "fault", "done", "classification", "detection", "measurement", "assignment", "other")
+_KIND_WORDS = (
+    ("fault", re.compile(r"\b(fault|lost|killed|exited|restart(ed)?|gone|timeout|timed out|SIG[A-Z]+)\b", re.I)),
+    ("done", re.compile(r"^(\[[^\]]*\]\s*)?done\b", re.I)),
+    ("classification", re.compile(r"\bclassified\b", re.I)),
+    ("detection", re.compile(r"\bdetect(ed|ion)\b", re.I)),
+    ("measurement", re.compile(r"\bmeasured\b", re.I)),
+    ("assignment", re.compile(r"\bassign(ed|ment|ments)?\b", re.I)),
+)
+
+
+def event_kind(entity: str, text: str) -> str:
+    """What an event is about: ``mode`` for a robot's mode entity, else the first of fault, done,
+    classification, detection, measurement, assignment whose words the text has, else ``other``."""
+    if _MODE_RE.match(entity):
+        return "mode"
+    for kind, rx in _KIND_WORDS:
+        if rx.search(text):
+            return kind
+    return "other"
 
 
 class InspectError(Exception):
@@ -200,7 +224,8 @@ def inspect_rrd(path: str | Path) -> dict[str, Any]:
                 k = ticks[i] if ticks else None
                 t = times[i] if times else None
                 ev = {"tick": k, "sim_time": None if t is None else round(t / 1e9, 6), "level": _first(levels[i]),
-                      "text": str(text), "entity": ep, "source": _source(str(text), mm)}
+                      "text": str(text), "entity": ep, "source": _source(str(text), mm),
+                      "kind": event_kind(ep, str(text))}
                 key = (-1 if k is None else int(k), -1 if t is None else int(t), order[i])
                 (modes if mm is not None else events).append((key, ev))
     events.extend(_mode_changes(modes))
@@ -289,7 +314,7 @@ def format_report(info: dict[str, Any]) -> str:
         k = "-" if ev["tick"] is None else str(ev["tick"])
         t = "-" if ev["sim_time"] is None else f"{ev['sim_time']:.2f}"
         where = "" if ev["entity"] == "/events" else f" ({ev['entity']})"
-        lines.append(f"  tick {k:>6}  t {t:>8} s  {str(ev['level'] or ''):<5} {ev['text']}{where}")
+        lines.append(f"  tick {k:>6}  t {t:>8} s  {str(ev['level'] or ''):<5} {ev['kind']:<14} {ev['text']}{where}")
     return "\n".join(lines)
 
 

@@ -120,6 +120,8 @@ def test_merged_recording_lists_processes_entities_ticks_and_sorted_events(tmp_p
     assert by_tick[7]["source"] == "launch" and by_tick[7]["level"] == "WARN"
     assert by_tick[6]["source"] == "agent/0" and by_tick[6]["entity"] == "/robots/0/mode"
     assert by_tick[5]["sim_time"] == pytest.approx(0.5)
+    assert [e["kind"] for e in info["events"]] == ["mode", "assignment", "detection", "mode", "fault",
+                                                   "classification"]
     assert info["blueprint"] is not None and info["blueprint"]["application_id"] == "hysense"
     assert info["blueprint"]["hidden"] == ["/truth"]
 
@@ -138,6 +140,24 @@ def test_cli_json_and_text(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert run in text and "processes (4)" in text and "/coordinator/entropy/3" in text
     assert "fault injected: kill:agent:1" in text
     assert text.strip() == format_report(inspect_rrd(rrd)).strip()
+
+
+@pytest.mark.parametrize(("entity", "text", "kind"), [
+    ("/robots/3/mode", "exploit: assigned [1]; explore -> exploit", "mode"),
+    ("/events", "robot 1 lost; its targets [9, 6] are reassigned", "fault"),
+    ("/events", "[launch] agent-1 (pid 7, incarnation 1) exited with code -9", "fault"),
+    ("/events", "[launch] SIGCONT agent 1", "fault"),
+    ("/events", "target 0 classified as clutter (p = 0.988, robot 0)", "classification"),
+    ("/events", "target 3 detected (robot 2)", "detection"),
+    ("/events", "assignments: 0→[1, 0], 1→[8, 5]", "assignment"),
+    ("/events", "done: goal at t = 18.4 s, 6/6 classified", "done"),
+    ("/events", "robot 1 measured target 5: z = 0, λ = 1", "measurement"),
+    ("/events", "robot 0 joined (incarnation 1)", "other"),
+])
+def test_event_kinds(entity: str, text: str, kind: str) -> None:
+    from launch.inspect import KINDS, event_kind
+
+    assert event_kind(entity, text) == kind and kind in KINDS
 
 
 def test_not_a_recording_is_refused_with_status_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -291,6 +311,7 @@ def test_fresh_run_lists_entities_of_every_process_and_the_fault(faulted_run: An
     injected = [e for e in info["events"] if "fault injected: kill:agent:1@5" in e["text"]]
     assert len(injected) == 1, texts[-40:]
     assert injected[0]["source"] == "launch" and injected[0]["sim_time"] >= 5.0
+    assert injected[0]["kind"] == "fault"
     detected = [e for e in info["events"] if "fault detected: kill:agent:1@5" in e["text"]]
     assert detected and detected[0]["tick"] >= injected[0]["tick"], texts[-40:]
     keys = [(-1 if e["tick"] is None else e["tick"], -1.0 if e["sim_time"] is None else e["sim_time"])
