@@ -42,6 +42,7 @@ class Gate(Generic[P, T]):
         self._floor = -(2**63)
         self._cv = threading.Condition()
         self._closed = False
+        self._gen = 0  # bumped by every offer and poke: a waiter re-evaluates when it changes
         self.refused_old = 0  # offers for a k older than the floor
         self.duplicates = 0
 
@@ -63,12 +64,14 @@ class Gate(Generic[P, T]):
                 self.duplicates += 1
                 return False
             slot[participant] = msg
+            self._gen += 1
             self._cv.notify_all()
             return True
 
     def poke(self) -> None:
         """Wake waiters so that they re-evaluate a callable ``participants`` (liveness changed)."""
         with self._cv:
+            self._gen += 1
             self._cv.notify_all()
 
     def close(self) -> None:
@@ -111,15 +114,25 @@ class Gate(Generic[P, T]):
         deadline = time.monotonic() + timeout
         with self._cv:
             self._release(k)
-            while True:
-                want = set(current())
+        while True:
+            with self._cv:
+                gen = self._gen
+            # evaluated without holding the gate's lock: the callable may take other locks (the bus's
+            # liveliness lock, whose handlers poke this gate), and holding ours would invert the order
+            want = set(current())
+            with self._cv:
                 slot = self._by_k.get(k, {})
                 missing = want - slot.keys()
-                left = deadline - time.monotonic()
-                if not missing or left <= 0 or self._closed or (stop is not None and stop.is_set()):
+                if not missing or self._closed or (stop is not None and stop.is_set()) \
+                        or deadline - time.monotonic() <= 0:
                     return {p: slot[p] for p in want if p in slot}, missing
-                # with a stop event, wake now and then to look at it (an Event cannot notify us)
-                self._cv.wait(left if stop is None else min(left, 0.05))
+                # sleep until an offer or a poke changes something (or the deadline); with a stop
+                # event, wake now and then to look at it (an Event cannot notify us)
+                while self._gen == gen and not self._closed:
+                    left = deadline - time.monotonic()
+                    if left <= 0 or (stop is not None and stop.is_set()):
+                        break
+                    self._cv.wait(left if stop is None else min(left, 0.05))
 
 
 class Pacer:

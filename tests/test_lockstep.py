@@ -179,3 +179,33 @@ def test_pacer_rejects_bad_rate() -> None:
         Pacer(x=0.0, dt=0.1)
     with pytest.raises(ValueError):
         Pacer(x=1.0, dt=-1.0)
+
+
+def test_participants_callable_may_take_a_lock_whose_holder_pokes_the_gate() -> None:
+    """The bus runs liveliness handlers under its own lock, and they poke the gate; the gate's
+    participants callable reads the live set under that same lock. No deadlock either way round."""
+    import threading
+
+    gate: Gate[str, int] = Gate()
+    bus_lock = threading.Lock()
+    live = {"a", "b"}
+
+    def participants() -> set[str]:
+        with bus_lock:
+            return set(live)
+
+    def liveliness_change() -> None:
+        for _ in range(200):
+            with bus_lock:  # a handler runs under the bus's lock and pokes the gate
+                gate.poke()
+        with bus_lock:
+            live.discard("b")
+            gate.poke()
+
+    t = threading.Thread(target=liveliness_change)
+    gate.offer(1, "a", 1)
+    t.start()
+    got, missing = gate.wait(1, participants, timeout=20.0)
+    t.join(timeout=20.0)
+    assert not t.is_alive(), "the poking thread is stuck: lock-order deadlock"
+    assert got == {"a": 1} and missing == set()
