@@ -188,24 +188,24 @@ def test_participants_callable_may_take_a_lock_whose_holder_pokes_the_gate() -> 
 
     gate: Gate[str, int] = Gate()
     bus_lock = threading.Lock()
+    inside = threading.Event()
     live = {"a", "b"}
 
     def participants() -> set[str]:
-        with bus_lock:
+        inside.set()  # the gate is evaluating us now...
+        with bus_lock:  # ...and we need the bus's lock, held by a handler that is about to poke
             return set(live)
 
-    def liveliness_change() -> None:
-        for _ in range(200):
-            with bus_lock:  # a handler runs under the bus's lock and pokes the gate
-                gate.poke()
+    def handler() -> None:
         with bus_lock:
+            inside.wait(10.0)
             live.discard("b")
             gate.poke()
 
-    t = threading.Thread(target=liveliness_change)
     gate.offer(1, "a", 1)
+    t = threading.Thread(target=handler, daemon=True)
     t.start()
-    got, missing = gate.wait(1, participants, timeout=20.0)
-    t.join(timeout=20.0)
-    assert not t.is_alive(), "the poking thread is stuck: lock-order deadlock"
+    got, missing = gate.wait(1, participants, timeout=5.0)
+    t.join(timeout=10.0)
+    assert not t.is_alive(), "the handler is stuck in poke(): lock-order deadlock"
     assert got == {"a": 1} and missing == set()
