@@ -151,10 +151,14 @@ class Geometry:
         self.n_samp = ns
         self.samp = np.vstack(samples) if m else np.zeros((0, 2))
         kmax = int(nv.max()) if m else 3
-        self.padded = np.zeros((m, kmax, 2))
+        self.padded = np.zeros((m, kmax, 2))  # vertices, the last one repeated up to kmax
         for i, p in enumerate(polys):
             self.padded[i, : len(p)] = p
             self.padded[i, len(p):] = p[-1]
+        self.padded_d = np.roll(self.padded, -1, axis=1) - self.padded  # edges (zero-length padding)
+        for i, p in enumerate(polys):
+            self.padded_d[i, len(p) - 1] = p[0] - p[-1]
+            self.padded_d[i, len(p):] = 0.0
         self.tree = cKDTree(self.centroid) if m else None
         reach = [abs(rf.center[0]) + rf.radius for rf in self.rfs if not rf.empty]
         self.s_reach = max(reach) if reach else 0.0  # farthest a reduced FOV reaches from the centre
@@ -308,17 +312,23 @@ class Geometry:
                 c, s = np.cos(th[pa[p]]), np.sin(th[pa[p]])
                 local = np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], axis=1)
                 inside = fovmod.in_reduced_fov(self.acc, rf.z_range, local)
+                # the reduced FOV's vertices in the footprint: only those within the target's disc
                 c, s = np.cos(th[pa[sel]]), np.sin(th[pa[sel]])
                 lx, ly = rf.polygon_local[:, 0], rf.polygon_local[:, 1]
                 fx = o[pa[sel], 0][:, None] + c[:, None] * lx - s[:, None] * ly  # (S, nf)
                 fy = o[pa[sel], 1][:, None] + s[:, None] * lx + c[:, None] * ly
-                poly = self.padded[pj[sel]]  # (S, K, 2)
-                ed = np.roll(poly, -1, axis=1) - poly
-                cr = ed[:, None, :, 0] * (fy[:, :, None] - poly[:, None, :, 1]) \
-                    - ed[:, None, :, 1] * (fx[:, :, None] - poly[:, None, :, 0])  # (S, nf, K)
-                si, vi = np.nonzero(np.all(cr >= -1e-12, axis=2))
+                cen = self.centroid[pj[sel]]
+                r2 = (prad[sel] * prad[sel])[:, None]
+                si, vi = np.nonzero((fx - cen[:, :1]) ** 2 + (fy - cen[:, 1:]) ** 2 <= r2 + 1e-12)
+                if len(si):
+                    vx, vy = fx[si, vi], fy[si, vi]
+                    poly = self.padded[pj[sel[si]]]  # (V, K, 2)
+                    ed = self.padded_d[pj[sel[si]]]
+                    cr = ed[:, :, 0] * (vy[:, None] - poly[:, :, 1]) - ed[:, :, 1] * (vx[:, None] - poly[:, :, 0])
+                    inn = np.all(cr >= -1e-12, axis=1)
+                    si, vx, vy = si[inn], vx[inn], vy[inn]
                 cand_p = np.concatenate([p[inside], sel[si]])
-                cand_pts = np.vstack([pts[inside], np.stack([fx[si, vi], fy[si, vi]], axis=1)])
+                cand_pts = np.vstack([pts[inside], np.stack([vx, vy], axis=1)]) if len(si) else pts[inside]
                 clear = n_occ[cand_p] == 0
                 mes_a.append(pa[cand_p[clear]])
                 mes_o.append(pj[cand_p[clear]])
