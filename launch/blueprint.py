@@ -2,10 +2,12 @@
 ``run.rrd`` so that the viewer opens on a ready layout.
 
 Left: the 2-D map (world, robots, FOVs, trees, assignments; ``/truth`` is in the view but hidden by
-default, one click in the viewer shows it), and below it the event log and each robot's mode.
+default, one click in the viewer shows it; the milestones' R labels off, shown on hover), and below
+it the event log and each robot's mode.
 Right: time series (entropy H and information value V per target, classified count, η so far: the
 coordinator's ``metrics/classified_per_metre``, since the truth is unknown during the run) and,
-in a second tab, each target's belief as a bar chart. The time panel opens on the ``tick`` timeline.
+in a second tab, each target's belief as a bar chart. The time panel opens on the ``tick`` timeline,
+collapsed to its play bar, and the selection panel is collapsed, so that the views get the room.
 
 ``Blueprint.save`` writes a blueprint store for the application id "hysense" followed by a
 ``BlueprintActivationCommand(make_active, make_default)``; ``rerun rrd merge`` keeps both, so the
@@ -22,7 +24,7 @@ import socket
 from pathlib import Path
 from typing import Any
 
-from runtime.recording import APP_ID, TICK
+from runtime.recording import APP_ID, SIM_TIME, TICK
 from runtime.scenario import Scenario
 
 MAX_BELIEF_VIEWS = 24  # one bar chart per target; a generated map with more targets gets none
@@ -35,6 +37,18 @@ def map_contents(robots: int) -> list[str]:
     return rules
 
 
+def map_overrides(rrb: Any, robots: int) -> dict[str, Any]:
+    """The map's overrides: ``/truth`` hidden (the whole subtree; one click shows it), and the
+    milestones' labels (their R values) off, since a dozen overlapping numbers per robot bury the map
+    (hovering a milestone still shows its R)."""
+    import rerun as rr
+
+    out: dict[str, Any] = {"/truth": rrb.EntityBehavior(visible=False)}
+    for i in range(robots):
+        out[f"/robots/{i}/milestones"] = rr.Points2D.from_fields(show_labels=False)
+    return out
+
+
 def make_blueprint(scenario: Scenario) -> Any:  # -> rrb.Blueprint
     import rerun.blueprint as rrb
 
@@ -42,12 +56,14 @@ def make_blueprint(scenario: Scenario) -> Any:  # -> rrb.Blueprint
     w, h = scenario.world.size
     map_view = rrb.Spatial2DView(
         name="Map", origin="/", contents=map_contents(n),
-        overrides={"/truth": rrb.EntityBehavior(visible=False)},  # hides the whole subtree
+        overrides=map_overrides(rrb, n),
         visual_bounds=rrb.VisualBounds2D(x_range=[-1.0, w + 1.0], y_range=[-1.0, h + 1.0]),
     )
-    events = rrb.TextLogView(name="Events", origin="/events")
+    events = rrb.TextLogView(name="Events", origin="/events",
+                             **_text_columns(rrb, entity=False, level=True))
     modes = rrb.TextLogView(name="Robot modes", origin="/robots",
-                            contents=[f"+ /robots/{i}/mode/**" for i in range(n)])
+                            contents=[f"+ /robots/{i}/mode/**" for i in range(n)],
+                            **_text_columns(rrb, entity=True, level=False, sim_time=False))
     left = rrb.Vertical(map_view, rrb.Horizontal(events, modes, column_shares=[3, 2]), row_shares=[3, 1])
     series = rrb.Vertical(
         rrb.TimeSeriesView(name="Entropy H(X) per target", origin="/coordinator/entropy"),
@@ -65,7 +81,25 @@ def make_blueprint(scenario: Scenario) -> Any:  # -> rrb.Blueprint
                                for t in targets], name="Beliefs"))
     right = rrb.Tabs(*tabs, active_tab=0)
     return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[3, 2]),
-                         rrb.TimePanel(timeline=TICK), collapse_panels=False)
+                         rrb.TimePanel(timeline=TICK, state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                         collapse_panels=False)
+
+
+def _text_columns(rrb: Any, entity: bool, level: bool, sim_time: bool = True) -> dict[str, Any]:
+    """Columns of a text log view: the tick and sim time, the entity path and level if asked, the
+    text. The column API is marked unstable in rerun 0.41: without it the view keeps its default
+    columns (the layout never fails for it)."""
+    try:
+        comps = rrb.components
+        cols = rrb.TextLogColumns(
+            timeline_columns=[comps.TimelineColumn(TICK), comps.TimelineColumn(SIM_TIME, visible=sim_time),
+                              comps.TimelineColumn("log_time", visible=False)],
+            text_log_columns=[comps.TextLogColumn("EntityPath", visible=entity),
+                              comps.TextLogColumn("LogLevel", visible=level),
+                              comps.TextLogColumn("Body")])
+    except Exception:
+        return {}
+    return {"columns": cols}
 
 
 def write_blueprint(out: Path, run_id: str, scenario: Scenario) -> Path | None:

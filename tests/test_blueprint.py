@@ -175,3 +175,20 @@ def test_blueprint_reaches_a_live_viewer(tmp_path: Path) -> None:
             return bp is not None and bp.get("hidden") == ["/truth"]
 
         assert wait_until(received, timeout=20, interval=0.1), kids.stderr(srv)
+
+
+def test_milestone_labels_are_off_in_the_map(merged: tuple[Path, str]) -> None:
+    """Every robot's milestones are drawn without their R labels (a dozen numbers per robot bury
+    the map); the truth stays the only entity hidden."""
+    rrd, _ = merged
+    off = set()
+    for ch in _blueprint_chunks(rrd):
+        parts = str(ch.entity_path).split("/")
+        rb = ch.to_record_batch()
+        i = rb.schema.get_field_index("Points2D:show_labels")
+        if i >= 0 and "overrides" in parts and rb.column(i).to_pylist() == [[False]]:
+            at = parts.index("overrides")
+            off.add("/" + "/".join(parts[at + 1:parts.index("visualizers")]))
+    robots = load_scenario(PAPER, seed=2).robots.count
+    assert off == {f"/robots/{i}/milestones" for i in range(robots)}
+    assert inspect_rrd(rrd)["blueprint"]["hidden"] == ["/truth"]
