@@ -269,6 +269,21 @@ def cached_row(job: Job) -> RunRow | None:
     return row_from_result(job.condition, job.seed, result, int(meta["exit_code"]), str(job.run_dir))
 
 
+def code_version() -> str | None:
+    """``git describe --always --dirty`` of the repository the runs execute (None outside a checkout):
+    the working tree can change during a long sweep, so every run records the code it ran."""
+    try:
+        r = subprocess.run(
+            ["git", "-C", str(REPO), "describe", "--always", "--dirty"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return r.stdout.strip() or None if r.returncode == 0 else None
+
+
 def execute(job: Job, runner: Callable[[Job], int]) -> RunRow:
     """Run one job from a clean directory and remember its arguments for resuming."""
     if job.run_dir.exists():
@@ -276,7 +291,8 @@ def execute(job: Job, runner: Callable[[Job], int]) -> RunRow:
     job.run_dir.mkdir(parents=True)
     code = runner(job)
     row = row_for(job, code)
-    (job.run_dir / "sweep.json").write_text(json.dumps({"args": list(job.args), "exit_code": code}))
+    meta = {"args": list(job.args), "exit_code": code, "code_version": code_version()}
+    (job.run_dir / "sweep.json").write_text(json.dumps(meta))
     return row
 
 
@@ -587,6 +603,18 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=cmd_sweep)
 
 
+def _run_code_versions(rows: Sequence[RunRow]) -> dict[str, int]:
+    """How many runs executed each code version (from their sweep.json)."""
+    out: dict[str, int] = {}
+    for r in rows:
+        try:
+            v = json.loads((Path(r.run_dir) / "sweep.json").read_text()).get("code_version")
+        except (OSError, ValueError, AttributeError):
+            v = None
+        out[str(v)] = out.get(str(v), 0) + 1
+    return out
+
+
 def cmd_sweep(a: argparse.Namespace) -> int:
     from launch.cli import UsageError
     from runtime.scenario import load_scenario
@@ -644,11 +672,13 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         "overrides": list(a.set),
         "command": command,
         "jobs": a.jobs,
+        "code_version": code_version(),
         "title": f"{scen.name}: {len(seeds)} seeds × {len(conditions)} conditions, "
         f"{scen.robots.count} robots",
     }
     t0 = time.monotonic()
     rows, info = run_sweep(jobs, parallel=a.jobs, force=a.force, progress=not a.quiet)
+    meta["run_code_versions"] = _run_code_versions(rows)
     meta.update(
         info,
         wall_time=round(time.monotonic() - t0, 1),

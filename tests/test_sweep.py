@@ -173,6 +173,7 @@ def test_sweep_aggregates_runs_and_writes_every_output(
     assert s["p_values"]["random-known"] is None
     assert s["p_values"]["info-known"] == pytest.approx(2 / 16)  # 4 paired seeds, all positive: exact p
     assert s["meta"]["seeds"] == [1, 2, 3, 4, 5] and s["meta"]["executed"] == 15
+    assert sum(s["meta"]["run_code_versions"].values()) == 15  # every run records the code it ran
     assert s["errors"][0]["condition"] == "random-known"
 
     table = (out / "table.md").read_text()
