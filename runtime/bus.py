@@ -101,6 +101,9 @@ def make_zenoh_config(cfg: BusConfig) -> zenoh.Config:
     }
     if cfg.mode == "client":
         ours["connect/timeout_ms"] = int(cfg.connect_timeout_ms)
+    if cfg.mode != "router":
+        # come back quickly after a router restart (zenoh's default retry starts at 1 s and backs off to 4 s)
+        ours["connect/retry"] = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
     if cfg.zenoh_config is None:
         zc = zenoh.Config()
         for k, v in ours.items():

@@ -228,14 +228,14 @@ class Node:
         if msg.cmd == "shutdown":
             self.stop(f"shutdown requested{': ' + msg.reason if msg.reason else ''}")
 
-    LAUNCHER_GRACE: ClassVar[float] = 3.0  # s the launcher's token may be gone (a cut link) before we exit
+    LAUNCHER_GRACE: ClassVar[float] = 10.0  # s the launcher's token may be gone (a cut link) before we exit
 
     def _on_peer(self, peer: Peer, alive: bool) -> None:
         if peer.role == "launch":
             if alive:
                 self._launcher_seen = True
             elif self._launcher_seen and not self.bus.live("launch"):
-                # a launcher that died is gone for good; a link cut for a moment looks the same: wait
+                # a launcher that died is gone for good; a router restart or a cut link looks the same: wait
                 timer = threading.Timer(self.LAUNCHER_GRACE, self._launcher_check)
                 timer.daemon = True
                 timer.start()
