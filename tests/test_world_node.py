@@ -19,6 +19,7 @@ from tests.helpers import REPO, Children, router, run_id, stop, wait_until
 
 PAPER = str(REPO / "scenarios" / "paper.toml")
 WAIT = 15.0  # s: generous bound for anything to arrive (a loaded 2-core machine)
+START = 60.0  # s: bound for the world process to import, load the scenario and publish tick 0
 
 
 class Watcher:
@@ -92,11 +93,12 @@ def test_lockstep_barrier_incarnations_dead_agent_done_and_truth():
         obsbus = bus(run, ep, "rogue", "obs", 1, alive=False)
         watch = Watcher(obsbus, run, 3)
         agents = {i: bus(run, ep, "agent", str(i), 5) for i in range(3)}
-        # start-up: every agent is here but no coordinator yet: no tick
+        # start-up: the world is ready (its token is up), every agent is here but no coordinator: no tick
+        assert obsbus.wait_live(lambda peers: any(p.role == "world" for p in peers), START)
         with pytest.raises(queue.Empty):
             watch.next_tick(timeout=1.5)
         coord = bus(run, ep, "coordinator", "0", 1)
-        t0 = watch.next_tick()
+        t0 = watch.next_tick(START)
         assert t0.k == 0 and list(t0.robots_live) == [0, 1, 2] and t0.mode == "lockstep"
         stale = 0
         k = 0
@@ -168,7 +170,7 @@ def test_step_timeout_holds_the_last_command_and_realtime_never_waits():
         agents = {i: bus(run, ep, "agent", str(i), 1) for i in range(3)}
         coord = bus(run, ep, "coordinator", "0", 1)
         for k in range(8):  # agent 2 never sends a command: every tick waits 0.3 s, then goes on
-            assert watch.next_tick().k == k
+            assert watch.next_tick(START if k == 0 else WAIT).k == k
             watch.wait_obs(k, [0, 1, 2])
             for i in (0, 1):
                 cmd(agents[i], run, None, k, i, inc=1)
@@ -179,7 +181,7 @@ def test_step_timeout_holds_the_last_command_and_realtime_never_waits():
         watch = Watcher(obsbus, run, 3)
         agents = {i: bus(run, ep, "agent", str(i), 1) for i in range(3)}
         coord = bus(run, ep, "coordinator", "0", 1)
-        ticks = [watch.next_tick() for _ in range(25)]  # nobody sends a command, the world ticks on
+        ticks = [watch.next_tick(START if i == 0 else WAIT) for i in range(25)]  # no commands: it ticks on
         assert [t.k for t in ticks] == list(range(25)) and all(t.mode == "realtime" for t in ticks)
         cmd(agents[0], run, None, 0, 0, inc=1, v=1.0)  # realtime: the latest command drives, whatever its k
         assert wait_until(lambda: any(o.robot == 0 and o.vel[0] > 0.5 for o in list(watch.obs.values())), WAIT)
