@@ -277,15 +277,49 @@ def test_connect_viewer_streams_to_a_grpc_server(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------- end to end
 
 
+def _serve_grpc(kids: Children, port: int, saved: Path) -> None:
+    """A headless Rerun gRPC server on loopback that saves what it receives (the viewer cannot run
+    here: no GPU)."""
+    import socket
+
+    srv = kids.spawn([_rerun_exe(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
+                      "--save", str(saved)], python=False, env=dict(os.environ, CI="true"))
+
+    def listening() -> bool:
+        with socket.socket() as s:
+            return s.connect_ex(("127.0.0.1", port)) == 0
+
+    assert wait_until(listening, timeout=20, interval=0.05), kids.stderr(srv)
+
+
 @pytest.fixture(scope="module")
 def faulted_run(tmp_path_factory: pytest.TempPathFactory) -> Any:
-    """A real lockstep run of the paper scenario (at most 30 s of sim time) in which agent 1 is
-    SIGKILLed at sim time 5 s."""
+    """A real lockstep run of the paper scenario (at most 15 s of sim time) in which agent 1 is
+    SIGKILLed at sim time 3 s, streamed live with ``--connect-viewer`` to a gRPC server as well;
+    the run carries the server's saved stream as ``r.live``."""
     from tests import launchkit as lk
+    from tests.helpers import free_port
 
     tmp = tmp_path_factory.mktemp("insp-e2e")
-    return lk.run([lk.PAPER, "--robots", "3", "--seed", "3", "--set", "world.time_limit=30",
-                   "--fault", "kill:agent:1@5"], tmp, "insp", timeout=400)
+    port = free_port()
+    saved = tmp / "live.rrd"
+    with Children() as kids:
+        _serve_grpc(kids, port, saved)
+        r = lk.run([lk.PAPER, "--robots", "3", "--seed", "3", "--set", "world.time_limit=15",
+                    "--fault", "kill:agent:1@3", "--connect-viewer", f"rerun+http://127.0.0.1:{port}/proxy"],
+                   tmp, "insp", timeout=400)
+
+        def arrived() -> bool:
+            try:
+                info = inspect_rrd(saved)
+            except InspectError:
+                return False
+            return len(info["processes"]) >= 6 and info["ticks"] is not None and r.result.get("ticks") is not None \
+                and info["ticks"][1] >= r.result["ticks"] - 1
+
+        wait_until(arrived, timeout=30, interval=0.2)  # asserted in the test, with what did arrive
+    r.live = saved
+    return r
 
 
 @pytest.mark.e2e
@@ -306,13 +340,13 @@ def test_fresh_run_lists_entities_of_every_process_and_the_fault(faulted_run: An
     for prefix in ("/world/", "/coordinator/", "/robots/0/", "/robots/1/", "/robots/2/", "/events"):
         assert any(e.startswith(prefix) and n > 0 for e, n in ents.items()), (prefix, sorted(ents))
     first, last = info["ticks"]
-    assert first == 0 and last >= 100  # well past the fault at 5 s (dt 0.1)
+    assert first == 0 and last >= 100  # well past the fault at 3 s (dt 0.1)
     texts = [e["text"] for e in info["events"]]
-    injected = [e for e in info["events"] if "fault injected: kill:agent:1@5" in e["text"]]
+    injected = [e for e in info["events"] if "fault injected: kill:agent:1@3" in e["text"]]
     assert len(injected) == 1, texts[-40:]
-    assert injected[0]["source"] == "launch" and injected[0]["sim_time"] >= 5.0
+    assert injected[0]["source"] == "launch" and injected[0]["sim_time"] >= 3.0
     assert injected[0]["kind"] == "fault"
-    detected = [e for e in info["events"] if "fault detected: kill:agent:1@5" in e["text"]]
+    detected = [e for e in info["events"] if "fault detected: kill:agent:1@3" in e["text"]]
     assert detected and detected[0]["tick"] >= injected[0]["tick"], texts[-40:]
     keys = [(-1 if e["tick"] is None else e["tick"], -1.0 if e["sim_time"] is None else e["sim_time"])
             for e in info["events"]]
@@ -341,42 +375,16 @@ def test_run_with_a_killed_agent_is_merged_and_inspectable(faulted_run: Any) -> 
 
 
 @pytest.mark.e2e
-def test_hysense_run_connect_viewer_streams_every_process(tmp_path: Path) -> None:
-    """``hysense run --connect-viewer URL``: every process of a real run streams live to a Rerun gRPC
-    server on loopback (headless, saving what it receives), besides writing its own file."""
-    import socket
-
-    from tests import launchkit as lk
-    from tests.helpers import free_port
-
-    port = free_port()
-    saved = tmp_path / "live.rrd"
-    with Children() as kids:
-        srv = kids.spawn([_rerun_exe(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
-                          "--save", str(saved)], python=False, env=dict(os.environ, CI="true"))
-
-        def listening() -> bool:
-            with socket.socket() as s:
-                return s.connect_ex(("127.0.0.1", port)) == 0
-
-        assert wait_until(listening, timeout=20, interval=0.05), kids.stderr(srv)
-        r = lk.run([lk.PAPER, "--robots", "2", "--seed", "5", "--set", "world.time_limit=5",
-                    "--connect-viewer", f"rerun+http://127.0.0.1:{port}/proxy"], tmp_path, "live", timeout=300)
-        assert r.result.get("rrd"), r
-
-        def arrived() -> dict[str, Any] | None:
-            try:
-                info = inspect_rrd(saved)
-            except InspectError:
-                return None
-            return info if len(info["processes"]) >= 5 else None
-
-        assert wait_until(arrived, timeout=30, interval=0.2), kids.stderr(srv)
-        live = inspect_rrd(saved)
+def test_hysense_run_connect_viewer_streams_every_process(faulted_run: Any) -> None:
+    """``hysense run --connect-viewer URL``: every process of the run streamed live to a Rerun gRPC
+    server on loopback, besides writing its own file; the killed agent up to its kill."""
+    r = faulted_run
+    live = inspect_rrd(r.live)
     assert live["recording_id"] == r.run_id
     assert sorted((p["role"], p["id"]) for p in live["processes"]) == [
-        ("agent", "0"), ("agent", "1"), ("coordinator", "0"), ("launch", "0"), ("world", "0")]
+        ("agent", "0"), ("agent", "1"), ("agent", "2"), ("coordinator", "0"), ("launch", "0"), ("world", "0")]
     filed = inspect_rrd(r.result["rrd"])
-    for prefix in ("/world/", "/coordinator/", "/robots/0/", "/robots/1/"):
+    for prefix in ("/world/", "/coordinator/", "/robots/0/", "/robots/1/", "/robots/2/"):
         assert any(e.startswith(prefix) for e in live["entities"]), (prefix, sorted(live["entities"]))
     assert live["ticks"] == filed["ticks"]  # the live stream got as far as the files
+    assert any("fault injected: kill:agent:1@3" in e["text"] for e in live["events"])
