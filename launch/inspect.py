@@ -151,8 +151,13 @@ def _blueprint_summary(reader: Any, entry: Any) -> dict[str, Any]:
 def inspect_rrd(path: str | Path) -> dict[str, Any]:
     """Summarise the recording in ``path``: see the module docstring for the keys.
 
-    Raises :class:`InspectError` if the file is missing or is not a Rerun file."""
+    ``path`` may also be a run directory (``runs/RUN``): its ``run.rrd`` is read. Raises
+    :class:`InspectError` if the file is missing or is not a Rerun file."""
     path = Path(path)
+    if path.is_dir():
+        if not (path / "run.rrd").exists():
+            raise InspectError(f"{path}: a directory without run.rrd (was the run recorded and merged?)")
+        path = path / "run.rrd"
     reader, notes = _open(path)
     recordings = reader.recordings()
     blueprints = reader.blueprints()
@@ -337,7 +342,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         description="Read RUN.rrd with rerun.chunk.RrdReader (no viewer needed) and print the recording id, "
                     "the processes that logged, every entity path with its row count, the tick range and "
                     "the timeline of events.")
-    p.add_argument("rrd", type=Path, help="a recording: DIR/run.rrd, or one process's DIR/rrd/*.rrd")
+    p.add_argument("rrd", type=Path, help="a recording: DIR/run.rrd (or the run directory DIR), or one "
+                                          "process's DIR/rrd/*.rrd")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_inspect)
     return p

@@ -140,6 +140,7 @@ def test_cli_json_and_text(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert run in text and "processes (4)" in text and "/coordinator/entropy/3" in text
     assert "fault injected: kill:agent:1" in text
     assert text.strip() == format_report(inspect_rrd(rrd)).strip()
+    assert inspect_rrd(rrd.parent)["entities"] == obj["entities"]  # the run directory names its run.rrd
 
 
 @pytest.mark.parametrize(("entity", "text", "kind"), [
@@ -169,6 +170,7 @@ def test_not_a_recording_is_refused_with_status_2(tmp_path: Path, capsys: pytest
         inspect_rrd(bad)
     assert main(["inspect", str(bad)]) == 2
     assert main(["inspect", str(tmp_path / "missing.rrd")]) == 2
+    assert main(["inspect", str(tmp_path)]) == 2  # a directory without run.rrd
     err = capsys.readouterr().err
     assert "not a readable Rerun file" in err and "no such file" in err
 
