@@ -36,7 +36,7 @@ from runtime.fov import reduced_fov
 from runtime.lockstep import Gate
 from runtime.messages import Command, Done, Observation, Plan, Report
 from runtime.messages import KnownMap as KnownMapMsg
-from runtime.node import Node, NodeArgs, add_node_args
+from runtime.node import Node, NodeArgs, add_node_args, profiled
 from runtime.recording import set_time
 
 RESEND_CHUNK = 1000  # measurements re-reported per Report after a coordinator (re)start
@@ -318,4 +318,4 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         parser.error(str(exc))
         return 2
-    return AgentNode(args).run()
+    return profiled(AgentNode(args))

@@ -42,7 +42,7 @@ from runtime import keys
 from runtime.bus import Peer, RateLimitedLog
 from runtime.lockstep import Gate
 from runtime.messages import AgentLog, Report, Tick
-from runtime.node import Node, NodeArgs, parse_node_args
+from runtime.node import Node, NodeArgs, parse_node_args, profiled
 
 STATUS_PERIOD = 0.5  # s of wall time between Status messages
 DONE_REPEATS = 3  # Done is published this many times (and stays available by query) ...
@@ -333,4 +333,4 @@ class CoordinatorNode(Node):
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_node_args(argv, prog="python -m coordinator",
                            description="The hysense coordinator: fusion, information value, assignment.")
-    return CoordinatorNode(args, argparse.Namespace()).run()
+    return profiled(CoordinatorNode(args, argparse.Namespace()))

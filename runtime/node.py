@@ -345,4 +345,21 @@ class Node:
     def main(cls, argv: Sequence[str] | None = None) -> int:
         """Parse the common arguments and run; a subclass with extra arguments overrides this."""
         args = parse_node_args(argv, prog=f"python -m {cls.role}")
-        return cls(args).run()
+        return profiled(cls(args))
+
+
+def profiled(node: Node) -> int:
+    """Run ``node``; with HYSENSE_PROFILE=DIR set, under cProfile, saved to DIR/{role}-{id}.prof."""
+    import os
+
+    where = os.environ.get("HYSENSE_PROFILE")
+    if not where:
+        return node.run()
+    import cProfile
+
+    prof = cProfile.Profile()
+    try:
+        return prof.runcall(node.run)
+    finally:
+        os.makedirs(where, exist_ok=True)
+        prof.dump_stats(str(Path(where) / f"{node.role}-{node.node_id}.prof"))
