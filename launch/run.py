@@ -152,17 +152,14 @@ class Mission:
         (self.out / "rrd").mkdir(exist_ok=True)
         (self.out / "state").mkdir(exist_ok=True)
         self.s.write_json(self.out / "scenario.json")
-        from runtime.recording import open_recording
-
-        self.rec = open_recording(self.o.run_id, "launch", "0", 1, self.out, enabled=self.o.record,
-                                  connect_viewer=self.o.viewer_url)
         host = self.o.listen_host
         port = free_port(host)
         self.router_ep = f"tcp/{host}:{port}"
         if self.o.connect:
             self.router_ep = self.o.connect
             self._open_bus()
-            return self._start_nodes()
+            self._start_nodes()
+            return
         if self.o.router_listen:
             self.router_ep = self.o.router_listen
             host, _, p = self.router_ep.split("/", 1)[1].rpartition(":")
@@ -198,6 +195,15 @@ class Mission:
         for ch in [w, c, *agents]:
             self.sup.start(ch)
         self.sup.on_event = self._on_sup_event
+        self._open_recording()
+
+    def _open_recording(self) -> None:
+        """The launcher's own stream (faults and exits on ``events``), opened once the fleet is starting:
+        importing rerun costs about half a second that should not delay the router and the nodes."""
+        from runtime.recording import open_recording
+
+        self.rec = open_recording(self.o.run_id, "launch", "0", 1, self.out, enabled=self.o.record,
+                                  connect_viewer=self.o.viewer_url)
 
     def _open_bus(self) -> None:
         from runtime.bus import Bus, BusConfig
