@@ -157,6 +157,9 @@ def _cmd_run(a: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UsageError(f"--run-id: {exc}") from None
     out = Path(a.out) if a.out else Path("runs") / run_id
+    for p in (out, out / "logs"):
+        if p.exists() and not p.is_dir():
+            raise UsageError(f"--out {out}: {p} exists and is not a directory")
     viewer_url = a.connect_viewer
     viewer_proc = None
     if a.viewer:
