@@ -150,7 +150,7 @@ def test_lockstep_barrier_incarnations_dead_agent_done_and_truth():
             r = obsbus.query(keys.truth(run), Truth, timeout=3.0)
             return r[0] if r else None
 
-        assert wait_until(lambda: (tr := truth()) is not None and tr.k >= k_done and tr.ignored_commands == stale,
+        assert wait_until(lambda: (tr := truth()) is not None and tr.k == k_done and tr.ignored_commands == stale,
                           WAIT)
         tr = truth()
         assert set(tr.classes) == set(range(12)) and len(tr.robots) == 3

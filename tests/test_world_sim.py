@@ -89,3 +89,21 @@ def test_observations_only_for_the_robots_asked_and_consistent_with_the_state():
         assert {m.target for m in o.measurements} <= {t.id for t in o.seen_targets}
     with pytest.raises(ValueError):
         WorldSim(sc.public())
+
+
+def test_truth_at_a_past_tick_is_what_it_was_then():
+    """The world may step past the coordinator's Done(k): its truth at k does not depend on how far."""
+    sc = load_scenario(PAPER, seed=6)
+    cmds = [{i: (0.9, 0.4 * (i - 1)) for i in range(3)} for _ in range(30)]
+    a, b = WorldSim(sc), WorldSim(sc)
+    for k in range(30):
+        a.sense()
+        a.step(cmds[k])
+    for k in range(20):
+        b.sense()
+        b.step(cmds[k])
+    b.sense()  # observation 20: the tick Done names
+    assert a.truth(at=20).encode() == b.truth().encode()
+    assert a.truth(at=20).k == 20 and a.truth().k == 30
+    assert a.truth(at=20).trajectory_hash != a.truth().trajectory_hash
+    assert a.truth(at=3).k == 30  # older than the snapshots kept: now

@@ -16,7 +16,9 @@ Either way: a robot whose agent is gone (its newest liveliness token vanished) g
 stays in the world as an obstacle; commands from an older incarnation than the newest token seen
 for that robot are ignored and counted (``Truth.ignored_commands``). Ticking stops when ``Done``
 arrives on coord/done, or when sim time passes world.time_limit + TIME_MARGIN; the process then
-keeps serving ``world/truth`` (answered at any time) until it is shut down.
+keeps serving ``world/truth`` (answered at any time) until it is shut down. Once Done(k) arrived
+the truth is reported as it stood at tick k (the world may have stepped past k meanwhile, by an
+amount that depends on timing), so a lockstep run's truth and trajectory hash are repeatable.
 """
 
 from __future__ import annotations
@@ -114,9 +116,14 @@ class WorldNode(Node):
 
     def _serve_truth(self, payload: bytes | None) -> Truth:
         with self.sim_lock:
-            with self._state_lock:
-                ignored = self.ignored_commands
-            return self.sim.truth(ignored_commands=ignored)
+            return self._truth()
+
+    def _truth(self) -> Truth:
+        """Now, or once Done arrived as things stood at the Done's tick (repeatable; see WorldSim.truth)."""
+        with self._state_lock:
+            ignored = self.ignored_commands
+        done = self.done
+        return self.sim.truth(ignored_commands=ignored, at=done.k if done is not None else None)
 
     # ------------------------------------------------------------------ liveness
     def live_robots(self) -> list[int]:
@@ -203,7 +210,7 @@ class WorldNode(Node):
             self.log.info("recording cost %.2f ms per tick, %.1f%% of the wall time while ticking",
                           1e3 * self.viz_time / max(self.sim.k, 1), 100 * self.viz_time / wall)
         with self.sim_lock:
-            self.viz.truth(self.sim.truth(self.ignored_commands))
+            self.viz.truth(self._truth())
         self.viz.flush()
         while not self.stop_event.wait(0.5):
             pass

@@ -37,8 +37,7 @@ CAT_ROBOT, CAT_OBSTACLE, CAT_TARGET, CAT_BOUNDARY, CAT_SENSOR = 1, 2, 4, 8, 16
 SOLID = CAT_ROBOT | CAT_OBSTACLE | CAT_TARGET | CAT_BOUNDARY  # what a range ray may report
 CT_ROBOT, CT_OBSTACLE, CT_TARGET, CT_BOUNDARY, CT_AIRBORNE = 1, 2, 3, 4, 5
 PAIR_TYPES = ("robot-obstacle", "robot-robot", "robot-target", "robot-boundary")
-_PAIR_OF = {CT_OBSTACLE: "robot-obstacle", CT_ROBOT: "robot-robot", CT_TARGET: "robot-target",
-            CT_BOUNDARY: "robot-boundary"}
+_PAIR_INDEX = {CT_OBSTACLE: 0, CT_ROBOT: 1, CT_TARGET: 2, CT_BOUNDARY: 3}  # into PAIR_TYPES
 WALL = 1.0  # m, thickness of the boundary boxes
 SLOP = 0.005  # m, allowed overlap before the solver pushes bodies apart
 
@@ -125,8 +124,8 @@ class Physics:
             s.add(b, c)
             self.bodies.append(b)
             self._robot_of_shape[c] = i
-        self.collisions: dict[str, int] = {p: 0 for p in PAIR_TYPES}
-        self.robot_collisions: list[dict[str, int]] = [{p: 0 for p in PAIR_TYPES} for _ in range(self.n)]
+        self.pair_counts = np.zeros(len(PAIR_TYPES), dtype=np.int64)  # collisions per pair type
+        self.robot_counts = np.zeros((self.n, len(PAIR_TYPES)), dtype=np.int64)  # per robot and pair type
         for ct in (CT_OBSTACLE, CT_ROBOT, CT_TARGET, CT_BOUNDARY):
             s.on_collision(CT_ROBOT, ct, begin=self._on_begin)
         self.distance = np.zeros(self.n)
@@ -168,11 +167,21 @@ class Physics:
             ra, rb, a, b = rb, ra, b, a
         if ra is None:
             return
-        pair = _PAIR_OF[b.collision_type]
-        self.collisions[pair] += 1
-        self.robot_collisions[ra][pair] += 1
+        pair = _PAIR_INDEX[b.collision_type]
+        self.pair_counts[pair] += 1
+        self.robot_counts[ra, pair] += 1
         if rb is not None:
-            self.robot_collisions[rb][pair] += 1
+            self.robot_counts[rb, pair] += 1
+
+    @property
+    def collisions(self) -> dict[str, int]:
+        """Collisions so far by pair type (each counted once per contact begin)."""
+        return dict(zip(PAIR_TYPES, self.pair_counts.tolist(), strict=True))
+
+    @property
+    def robot_collisions(self) -> list[dict[str, int]]:
+        """Per robot: its collisions so far by pair type (a robot–robot contact counts for both)."""
+        return [dict(zip(PAIR_TYPES, row, strict=True)) for row in self.robot_counts.tolist()]
 
     def _read_ids(self, ids: dict[int, int]) -> np.ndarray:
         """Record index of each robot in pymunk.batch's output (which also lists the static body)."""

@@ -8,7 +8,9 @@ advances the physics by dt in ``world.substeps`` steps, to tick k+1.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+from collections import deque
 from collections.abc import Iterable, Mapping
 
 import numpy as np
@@ -19,6 +21,21 @@ from runtime.sensor_model import SensorModel
 from world.model import MeasurementModel
 from world.physics import PAIR_TYPES, Physics
 from world.sensors import Geometry, SenseResult
+
+SNAPSHOTS = 16  # truth snapshots kept, one per sensed tick
+
+
+@dataclasses.dataclass(frozen=True)
+class Snapshot:
+    """What the truth reports, as it stood when observation k was taken."""
+
+    k: int
+    t: float
+    trajectory_hash: str  # over the poses of ticks 0..k
+    distance: np.ndarray  # (N,) m
+    robot_counts: np.ndarray  # (N, pair types)
+    pair_counts: np.ndarray  # (pair types,)
+    measurements: tuple[int, int]  # wide, accurate (those of observation k included)
 
 
 class WorldSim:
@@ -50,6 +67,7 @@ class WorldSim:
         self._angles32 = self.geom.angles.astype(np.float32)
         self.last: SenseResult | None = None
         self.last_measurements: list[Measurement] = []
+        self._snapshots: deque[Snapshot] = deque(maxlen=SNAPSHOTS)
 
     @property
     def t(self) -> float:
@@ -117,18 +135,33 @@ class WorldSim:
                 seen_obstacles=seen_o, seen_targets=[infos[j] for j in seen_t],  # type: ignore[misc]
                 measurements=ms, neighbors=[Neighbor(j, plist[j]) for j in nbs[nb_cut[row]:nb_cut[row + 1]]]))
         self.last_measurements = allm
+        self._snapshots.append(self.snapshot())
         return out
 
-    # ------------------------------------------------------------------ truth
-    def truth(self, ignored_commands: int = 0) -> Truth:
-        """The end-of-run truth: classes, conditions, distances, collisions, trajectory hash."""
+    def snapshot(self) -> Snapshot:
         ph = self.physics
-        robots = [RobotTruth(i, float(ph.distance[i]), dict(ph.robot_collisions[i])) for i in range(self.n)]
+        return Snapshot(self.k, self.t, self._hash.hexdigest(), ph.distance.copy(), ph.robot_counts.copy(),
+                        ph.pair_counts.copy(), (self.model.counts["wide"], self.model.counts["accurate"]))
+
+    # ------------------------------------------------------------------ truth
+    def truth(self, ignored_commands: int = 0, at: int | None = None) -> Truth:
+        """The end-of-run truth: classes, conditions, distances, collisions, trajectory hash.
+
+        ``at``: as it stood when observation ``at`` was taken (the tick a ``Done`` names), if that is
+        one of the last SNAPSHOTS sensed ticks; else (and by default) now. In lockstep the world may
+        have stepped a tick or two past the coordinator's Done by the time it arrives (how far
+        depends on timing); reporting the truth at the Done's tick keeps a run repeatable."""
+        snap = next((s for s in self._snapshots if s.k == at), None) if at is not None else None
+        if snap is None:
+            snap = self.snapshot()
+        robots = [RobotTruth(i, float(snap.distance[i]), dict(zip(PAIR_TYPES, snap.robot_counts[i].tolist(),
+                                                                   strict=True)))
+                  for i in range(self.n)]
         return Truth(
-            k=self.k, t=self.t,
+            k=snap.k, t=snap.t,
             classes={t.id: int(t.true_class) for t in self.scenario.targets},  # type: ignore[arg-type]
             conditions=dict(self.model.conditions), robots=robots,
-            collisions={p: int(ph.collisions[p]) for p in PAIR_TYPES},
-            trajectory_hash=self._hash.hexdigest(),
-            measurements_wide=self.model.counts["wide"], measurements_accurate=self.model.counts["accurate"],
+            collisions=dict(zip(PAIR_TYPES, snap.pair_counts.tolist(), strict=True)),
+            trajectory_hash=snap.trajectory_hash,
+            measurements_wide=snap.measurements[0], measurements_accurate=snap.measurements[1],
             ignored_commands=int(ignored_commands))
