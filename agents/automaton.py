@@ -222,7 +222,8 @@ def step(state: AgentState, inputs: Inputs, ctx: Context) -> tuple[AgentState, D
     _advance_waypoint(s, inputs, ctx)
     # ---- potential field among neighbours, (7)/(11)
     exploiting = s.mode == EXPLOIT
-    near = neighbours_in_range(xy, inputs.neighbours, ctx.radius, pl.rho0, exploiting)  # type: ignore[attr-defined]
+    near = neighbours_in_range(xy, inputs.neighbours, ctx.radius, pl.rho0, exploiting,  # type: ignore[attr-defined]
+                               getattr(pl, "rho_safe", 0.0))
     if near:
         if not s.avoiding:
             events.append("avoid")

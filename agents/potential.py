@@ -55,14 +55,16 @@ class Neighbour:
 
 
 def neighbours_in_range(xy: Sequence[float], neighbours: Sequence[Neighbour], radius: float, rho0: float,
-                        exploiting: bool) -> list[Neighbour]:
+                        exploiting: bool, rho_safe: float = 0.0) -> list[Neighbour]:
     """N_r of (7) (an explorer: every neighbour) or N_t of (11) (an exploiter: exploiting ones only),
-    with ρ(q, q_j) = centre distance − 2r < ρ0."""
+    with ρ(q, q_j) = centre distance − 2r < ρ0. An explorer closer than ``rho_safe`` counts for an
+    exploiter too (a safety net, not in the paper: an explorer that cannot get out of the way in time
+    is not run over)."""
     out = []
     for nb in neighbours:
-        if exploiting and not nb.exploiting:
-            continue
         rho = math.hypot(nb.xy[0] - xy[0], nb.xy[1] - xy[1]) - 2 * radius
+        if exploiting and not nb.exploiting and rho >= rho_safe:
+            continue
         if rho < rho0:
             out.append(nb)
     return out

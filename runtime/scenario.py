@@ -124,9 +124,11 @@ class PlannerCfg:
     # influence, so that far targets still pull: agents/value.py)
     e_r: float = 25.0  # (17) e: target j's influence distance is √e·V(j) by (19): 5 m per bit
     f_r: float = 16.0  # (17) f: the distance term's scale, √f = 4 m
-    eta1: float = 1.0  # (5) repulsion scale η1, m (the force reaches 1, the tracking pull, at ρ ≈ 0.8 m)
+    eta1: float = 4.0  # (5) repulsion scale η1, m: the force outweighs the unit tracking pull within ρ ≈ 1.2 m
     rho0: float = 2.0  # (5) influence distance ρ0 between C-obstacles, m: the potential field takes over
     k: float = 0.3  # (10) speed gain of the field's force, v_c = v + k‖F‖·cos(∠F − θ)
+    rho_safe: float = 0.6  # m, not in the paper: an explorer nearer than this (C-space distance) counts in an
+    # exploiter's field too, (11) otherwise ignores explorers; 0 is the paper's strict priority
     kappa: float = 0.5  # not in the paper: tangential share of the neighbour repulsion (both veer right,
     # so a head-on pair passes instead of stalling); 0 is the paper's field (6)
     l0: float = 1.0  # (14) safety distance, m: reflexes at or below it get zero weight; (2) offset
@@ -591,7 +593,8 @@ def _check_sections(s: dict[str, Any], world: WorldCfg, src: str) -> None:
     pl: PlannerCfg = s["planner"]
     _check_positive(src, "planner", pl, ["a", "c", "a_w", "e", "f", "h", "l", "g", "e_r", "f_r", "eta1", "rho0",
                                          "epsilon", "horizon", "sim_dt", "replan_period"])
-    _check_positive(src, "planner", pl, ["b", "d", "m", "k", "k1", "k2", "l0", "min_step", "kappa", "margin"],
+    _check_positive(src, "planner", pl, ["b", "d", "m", "k", "k1", "k2", "l0", "min_step", "kappa", "margin",
+                                         "rho_safe"],
                     allow_zero=True)
     if pl.samples < 1:
         raise ScenarioError(src, "planner.samples", "expected at least 1 sample per update")

@@ -38,11 +38,13 @@ def test_assignment_switches_to_exploit_and_release_back_to_explore() -> None:
 def test_neighbour_priority_exploiters_ignore_explorers() -> None:
     bot = make_bot((10.0, 10.0, 0.0), (30.0, 30.0), [])
     tv = am.TargetView(3, geo.rect(20, 20, 21, 21), (0.0, 1.0), 0.7)
-    explorer_near = [Neighbour((11.2, 10.0), exploiting=False)]
+    explorer_near = [Neighbour((11.5, 10.0), exploiting=False)]  # C-space distance 0.9 m < ρ0
     s, d = am.step(bot.state, _inputs(neighbours=explorer_near), bot.ctx)
     assert d.avoiding  # an explorer yields to everyone (7)
     s, d = am.step(am.AgentState(), _inputs(neighbours=explorer_near, assigned=[tv]), bot.ctx)
     assert not d.avoiding  # an exploiter ignores explorers (11) and follows its tree
+    s2, d2 = am.step(am.AgentState(), _inputs(neighbours=[Neighbour((11.0, 10.0), False)], assigned=[tv]), bot.ctx)
+    assert d2.avoiding  # ... unless one is within rho_safe (0.4 m < 0.6 m): the safety net
     s, d = am.step(s, _inputs(0.1, neighbours=[Neighbour((11.2, 10.0), exploiting=True)], assigned=[tv]),
                    bot.ctx)
     assert d.avoiding and d.v >= 0.0

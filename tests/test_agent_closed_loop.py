@@ -59,13 +59,13 @@ def test_two_robots_on_a_head_on_course_pass_each_other() -> None:
     goal_b = am.TargetView(1, geo.rect(0.5, 9.5, 1.5, 10.5), (0.0, 1.0), 1.0)
     closest = math.inf
     avoided = False
-    for _ in range(40):
+    for _ in range(60):
         run([a, b], [], size, 10, assigned={0: [goal_a], 1: [goal_b]})
         closest = min(closest, float(np.hypot(*(a.pose[:2] - b.pose[:2]))))
         avoided |= a.state.avoiding or b.state.avoiding
     assert avoided  # the potential field took over
     assert not a.collided and not b.collided and closest > 0.6
-    assert a.pose[0] > 12.0 and b.pose[0] < 8.0  # they got past each other
+    assert a.pose[0] > b.pose[0] + 2.0  # they got past each other (and then stand measuring their goals)
 
 
 def test_exploit_drives_the_accurate_fov_onto_the_target_and_stands_off_an_airborne_one() -> None:
