@@ -9,11 +9,12 @@ own subprocess, ``DIR/runs/{condition}/s{seed}/``; the sweep reads each ``result
 - ``DIR/table.md``      the table beside the paper's,
 - ``DIR/eta.png``       η per seed and condition, means with their 95 % intervals, the paper's η.
 
-A run that exits 1 (mission failed: time limit, a lost process) still has a result and counts as a
-failure with its η; exit 2 (bad input), a crash without a result, or a result the world never scored
-(no truth: a hung world stopped by the launcher's wall-clock limit) is an error row, reported and left
-out of the statistics. A (condition, seed) whose ``result.json`` exists, from the same command line,
-is not run again unless ``--force``.
+A run that exits 1 because the mission failed (the time limit passed) still has a result and counts
+as a failure with its η. Exit 2 (bad input), a crash without a result, a result the world never
+scored (no truth: a hung world stopped by the launcher's wall-clock limit) or a run in which a
+process crashed with no fault injected is an error row: reported, left out of the statistics and run
+again on resume. A (condition, seed) whose ``result.json`` exists, from the same command line, is not
+run again unless ``--force``.
 """
 
 from __future__ import annotations
@@ -215,14 +216,25 @@ def _read_result(run_dir: Path) -> dict[str, Any] | None:
 
 
 def _unscored(result: dict[str, Any]) -> str | None:
-    """Why a result is not a measurement, or None if it is: the run was interrupted, or the world
-    never answered the truth query (no distance, no true classes: η was not measured, e.g. a hung
-    world stopped by the launcher's wall-clock limit)."""
+    """Why a result is not a measurement, or None if it is: the run was interrupted; the world never
+    answered the truth query (no distance, no true classes: η was not measured, e.g. a hung world
+    stopped by the launcher's wall-clock limit); or, with no fault injected, a process exited on its
+    own (a crash, e.g. code that does not import: the robots never moved, η = 0 says nothing about
+    the policy)."""
     reason = str(result.get("reason", ""))
     if reason.startswith("interrupted"):
         return reason
     if "collisions" in result and result["collisions"] is None and not result.get("true_classes"):
         return f"not scored (the world gave no truth): {reason}"
+    if not result.get("faults"):  # no fault was injected, yet a process died: a crash, not an outcome
+        crashes = [
+            str(e.get("text"))
+            for e in result.get("events") or []
+            if isinstance(e, dict) and "exited with code" in str(e.get("text", ""))
+        ]
+        if crashes:
+            more = f" (and {len(crashes) - 1} more)" if len(crashes) > 1 else ""
+            return f"a process crashed: {crashes[0]}{more}; {reason}"
     return None
 
 

@@ -207,6 +207,19 @@ def test_resume_skips_finished_runs_and_reruns_the_rest(
     assert "not scored (the world gave no truth)" in s["errors"][0]["reason"]
     assert s["conditions"]["info-known"]["n"] == 1  # the unscored run's η = 0 does not count
 
+    # a run in which a process crashed (no fault injected) is not an outcome of the policy either
+    rd = out / "runs" / "random-known" / "s0"
+    res = json.loads((rd / "result.json").read_text())
+    crashed = dict(
+        res, completed=False, events=[{"what": "event", "text": "agent-1 (pid 9) exited with code 1"}]
+    )
+    (rd / "result.json").write_text(json.dumps(crashed))
+    row = sweep.row_for(build_jobs(PAPER, [0], ["random-known"], out)[0], 1)
+    assert row.status == "error" and "a process crashed: agent-1" in row.reason
+    (rd / "result.json").write_text(json.dumps(dict(crashed, faults=[{"spec": "kill:agent:1@5"}])))
+    assert sweep.row_for(build_jobs(PAPER, [0], ["random-known"], out)[0], 1).status == "failed"  # injected
+    (rd / "result.json").write_text(json.dumps(res))
+
     again = FakeRunner()
     monkeypatch.setattr(sweep, "launch_run", again)
     assert run_cli(argv) == 0
