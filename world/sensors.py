@@ -19,8 +19,12 @@
 - Neighbours: every other robot whose centre is within R_G, all around.
 
 How it stays fast: candidate (robot, object) pairs come from k-d trees (scipy's cKDTree over the
-static objects' centroids and over the robots), are culled by bounding circles and angular intervals,
-and only the surviving (ray or sight line, polygon edge) pairs are intersected, in flat numpy arrays.
+static objects' centroids and over the robots) and are culled by bounding circles and angular
+intervals. An object whose possible occluders (other blocking objects of the same robot, nearer than
+its far side and overlapping it in angle) are none is in sight outright; only the others get sight
+lines, tested against those occluders' edges. Everything runs on flat numpy arrays, with no Python
+loop over robots; tests/test_world_sensors.py checks the result against a brute-force reference
+without any culling.
 """
 
 from __future__ import annotations
