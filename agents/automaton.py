@@ -5,7 +5,10 @@ Transitions happen on events: targets assigned or released (the plan), new detec
 changed), the mission goal reached (Done). Within either mode:
 
 - with neighbours within ρ0 (an explorer counts every neighbour (7); an exploiter only exploiting ones,
-  (11): explorers yield to exploiters) the robot drives by the potential field, (5)–(10);
+  (11): explorers yield to exploiters, except an explorer nearer than ``rho_safe``) the robot drives by
+  the potential field, (5)–(10);
+- an exploiter whose accurate FOV meets an assigned target with line of sight holds still while it
+  measures (``dwell``, not in the paper: moving on would only add distance);
 - otherwise it follows its local tree: when the robot is within ε of the node being approached (or it
   has none, or the committed path got blocked by a new obstacle, or it has spent ``replan_period`` on
   it) the tree updates (``agents.tree.expand``); the controls are (21)–(22) toward the current node;
