@@ -57,22 +57,6 @@ def test_same_seed_same_hash_other_seed_other_hash(lockstep_runs: dict[str, lk.R
     assert c["trajectory_hash"] != a["trajectory_hash"]
 
 
-def _read_recording(path: Path) -> tuple[set[str], set[str]]:
-    from rerun.chunk import RrdReader
-
-    reader = RrdReader(str(path))
-    recs = reader.recordings()
-    ids = set()
-    entities: set[str] = set()
-    for rec in recs:
-        ids.add(str(getattr(rec, "recording_id", rec)))
-    for rec in recs:
-        store = reader.store(rec) if not hasattr(rec, "stream") else rec
-        for chunk in store.stream().to_chunks():
-            entities.add(str(chunk.entity_path))
-    return ids, entities
-
-
 def test_recording_verifies_and_holds_every_process(lockstep_runs: dict[str, lk.Run]) -> None:
     r = lockstep_runs["a"]
     rrd = Path(r.result["rrd"])
@@ -84,13 +68,16 @@ def test_recording_verifies_and_holds_every_process(lockstep_runs: dict[str, lk.
     from rerun.chunk import RrdReader
 
     reader = RrdReader(str(rrd))
-    recordings = [x for x in reader.recordings() if "blueprint" not in str(x).lower()]
-    assert len({str(getattr(x, "recording_id", x)) for x in recordings}) == 1, recordings
-    _, entities = _read_recording(rrd)
+    recordings = reader.recordings()
+    assert len(recordings) == 1, recordings
+    assert recordings[0].recording_id == r.run_id and recordings[0].application_id == "hysense"
+    entities = {str(ch.entity_path) for ch in reader.stream(store=recordings[0]).to_chunks()}
     assert any(e.startswith("/world") for e in entities), sorted(entities)[:50]
     assert any(e.startswith("/coordinator") for e in entities), sorted(entities)[:50]
     for i in range(3):
-        assert any(e.startswith(f"/robots/{i}") for e in entities), (i, sorted(entities)[:80])
+        assert any(e.startswith(f"/robots/{i}/") for e in entities), (i, sorted(entities)[:80])
+    for who in ("world/0", "coordinator/0", "agent/0", "agent/1", "agent/2"):
+        assert any(e.startswith(f"/processes/{who}/") for e in entities), (who, sorted(entities)[:80])
 
 
 def test_realtime_run_completes(tmp_path: Path) -> None:
