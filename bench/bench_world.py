@@ -130,7 +130,7 @@ def raw_rays(sim: WorldSim, n: int = 20000) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def run(json_out: bool = False, ticks_small: int = 200, ticks_large: int = 40) -> dict:
+def run(json_out: bool = False, ticks_small: int = 200, ticks_large: int = 60) -> dict:
     small = run_world(100, 16, ticks_small)
     large = run_world(1000, 8, ticks_large)
     raw = raw_rays(large.pop("sim"))
@@ -151,7 +151,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print the result as JSON")
     ap.add_argument("--ticks-small", type=int, default=200)
-    ap.add_argument("--ticks-large", type=int, default=40)
+    ap.add_argument("--ticks-large", type=int, default=60)
     a = ap.parse_args()
     r = run(json_out=a.json, ticks_small=a.ticks_small, ticks_large=a.ticks_large)
     if not a.json:
