@@ -19,7 +19,7 @@ from runtime.scenario import ScenarioError, load_scenario
 POLICIES = ("info", "random", "lawnmower", "greedy-nearest")
 ROLES = {"world": "world", "coordinator": "coordinator", "agent": "agents", "router": "runtime.router"}
 BENCHES = {"bus": "bench.bench_bus", "world": "bench.bench_world", "planner": "bench.bench_planner",
-           "scale": "bench.bench_scale"}
+           "scale": "bench.bench_scale", "recording": "bench.bench_recording"}
 
 
 class UsageError(Exception):
@@ -165,7 +165,10 @@ def _cmd_run(a: argparse.Namespace) -> int:
     if a.viewer:
         from launch.viewer import spawn_viewer
 
-        viewer_proc, viewer_url = spawn_viewer()
+        try:
+            viewer_proc, viewer_url = spawn_viewer()
+        except RuntimeError as exc:
+            raise UsageError(f"--viewer: {exc}") from None
     opts = RunOptions(scenario=scen, out=out, run_id=run_id, realtime=a.realtime, timeout=a.timeout,
                       log_level=a.log_level, mode=a.topology, zenoh_config=a.zenoh_config, faults=faults,
                       restart=restart, record=not a.no_record, progress=not a.quiet, viewer_url=viewer_url,

@@ -196,6 +196,10 @@ class Mission:
             self.sup.start(ch)
         self.sup.on_event = self._on_sup_event
         self._open_recording()
+        if self.o.viewer_url:
+            from launch.blueprint import send_blueprint
+
+            send_blueprint(self.o.viewer_url, self.s)  # a live viewer opens on the layout too
 
     def _open_recording(self) -> None:
         """The launcher's own stream (faults and exits on ``events``), opened once the fleet is starting:
@@ -264,6 +268,11 @@ class Mission:
                 break
             if self.fail_reason or self.stop_reason:
                 break
+            if self._ticking_ended(s.world.time_limit):
+                # the world stops at the time limit; a coordinator that was down then never says Done
+                self.fail_reason = (f"the time limit of {s.world.time_limit:.0f} s passed (the world stopped "
+                                    f"ticking at {self.sim_t:.1f} s and no Done came)")
+                break
             if time.monotonic() - self.t_wall0 > limit:
                 self.fail_reason = f"wall-clock timeout after {limit:.0f} s (sim time {self.sim_t:.1f} s)"
                 break
@@ -275,6 +284,16 @@ class Mission:
             time.sleep(0.05)
         if self.o.progress:
             self._progress(tty, final=True)
+
+    def _ticking_ended(self, time_limit: float, quiet: float = 10.0) -> bool:
+        """True once sim time is past the limit and no tick came for ``quiet`` wall seconds."""
+        now = time.monotonic()
+        if self.tick_k != self._last_k_seen:
+            self._last_k_seen, self._last_tick_wall = self.tick_k, now
+        return self.sim_t >= time_limit and now - self._last_tick_wall > quiet
+
+    _last_k_seen = -1
+    _last_tick_wall = 0.0
 
     def _progress(self, tty: bool, final: bool = False) -> None:
         st = self.status

@@ -91,8 +91,10 @@ class Job:
     condition: str
     seed: int
     run_dir: Path
-    args: tuple[str, ...]  # the ``hysense run`` arguments (after ``run``)
+    args: tuple[str, ...]  # the ``hysense run`` arguments (after ``run``), paths absolute
     timeout: float  # s of wall time before the sweep stops the run
+    code: Path | None = None  # the code the run executes (a snapshot, see snapshot_code); None: this checkout
+    code_id: str | None = None  # what that code is (git describe and content hash of the snapshot)
 
 
 def resolve_conditions(spec: str) -> list[str]:
@@ -122,12 +124,16 @@ def build_jobs(
     overrides: Sequence[str] = (),
     run_timeout: float | None = None,
     record: bool = True,
+    code: Path | None = None,
+    code_id: str | None = None,
 ) -> list[Job]:
-    """Seed-major order, so that a sweep cut short still has paired seeds."""
+    """Seed-major order, so that a sweep cut short still has paired seeds. Paths are made absolute
+    (a run may execute in a code snapshot's directory)."""
     jobs = []
+    scenario = str(Path(scenario).resolve())
     for seed in seeds:
         for c in conditions:
-            run_dir = out / "runs" / c / f"s{seed}"
+            run_dir = (out / "runs" / c / f"s{seed}").resolve()
             args = [scenario, "--seed", str(seed), "--quiet", "--out", str(run_dir), *condition_args(c)]
             if robots is not None:
                 args += ["--robots", str(robots)]
@@ -138,8 +144,36 @@ def build_jobs(
             if not record:
                 args += ["--no-record"]
             timeout = run_timeout + 120.0 if run_timeout is not None else HARD_TIMEOUT
-            jobs.append(Job(c, seed, run_dir, tuple(args), timeout))
+            jobs.append(Job(c, seed, run_dir, tuple(args), timeout, code, code_id))
     return jobs
+
+
+PACKAGES = ("runtime", "world", "agents", "coordinator", "launch", "bench")
+
+
+def snapshot_code(dst: Path, scenario: str | Path | None = None) -> tuple[Path, str, Path | None]:
+    """Copy the packages a run executes (and the scenario file) to ``dst``, so that every run of the
+    sweep executes the same code even while the working tree changes (it does, on a shared machine:
+    one 30-run sweep here executed 7 commits, and one run caught a half-edited file). Returns the
+    directory, a content hash of what was copied, and the scenario's copy."""
+    import hashlib
+
+    if dst.exists():
+        shutil.rmtree(dst)
+    dst.mkdir(parents=True)
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".pytest_cache")
+    for name in PACKAGES:
+        if (REPO / name).is_dir():
+            shutil.copytree(REPO / name, dst / name, ignore=ignore)
+    scen_copy = None
+    if scenario is not None:
+        (dst / "scenarios").mkdir()
+        scen_copy = dst / "scenarios" / Path(scenario).name
+        shutil.copy2(scenario, scen_copy)
+    h = hashlib.sha256()
+    for f in sorted(p for p in dst.rglob("*") if p.is_file()):
+        h.update(str(f.relative_to(dst)).encode() + b"\0" + f.read_bytes())
+    return dst, h.hexdigest()[:12], scen_copy
 
 
 # ------------------------------------------------------------------------------ one run
@@ -157,8 +191,9 @@ def launch_run(job: Job, argv: Sequence[str] | None = None) -> int:
     then SIGKILL after a grace period; the status is then −SIGTERM (or the signal that ended it).
     """
     job.run_dir.mkdir(parents=True, exist_ok=True)
+    code = job.code or REPO  # ``python -m`` puts the working directory first on sys.path: run in the code's
     env = dict(os.environ, CI=os.environ.get("CI", "true"))
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])
+    env["PYTHONPATH"] = os.pathsep.join([str(code), *filter(None, [os.environ.get("PYTHONPATH")])])
     with open(job.run_dir / "sweep.log", "w") as log:
         proc = subprocess.Popen(
             list(argv) if argv is not None else [sys.executable, "-m", "launch", "run", *job.args],
@@ -166,6 +201,7 @@ def launch_run(job: Job, argv: Sequence[str] | None = None) -> int:
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
             env=env,
+            cwd=str(code),
         )
         with _LIVE_LOCK:
             _LIVE.add(proc)
@@ -303,7 +339,7 @@ def execute(job: Job, runner: Callable[[Job], int]) -> RunRow:
     job.run_dir.mkdir(parents=True)
     code = runner(job)
     row = row_for(job, code)
-    meta = {"args": list(job.args), "exit_code": code, "code_version": code_version()}
+    meta = {"args": list(job.args), "exit_code": code, "code_version": job.code_id or code_version()}
     (job.run_dir / "sweep.json").write_text(json.dumps(meta))
     return row
 
@@ -611,6 +647,12 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--no-record", action="store_true", help="runs write no Rerun recordings (faster, smaller)"
     )
+    p.add_argument(
+        "--no-snapshot",
+        action="store_true",
+        help="run the working tree as it is at each run (default: every run executes a copy of the code and "
+        "the scenario taken when the sweep starts, DIR/code)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_sweep)
 
@@ -660,8 +702,15 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         scen = load_scenario(a.scenario, seed=seeds[0], overrides=ov)
     assert scen is not None
     out = Path(a.out) if a.out else Path("runs") / f"sweep-{Path(a.scenario).stem}"
+    code_dir: Path | None = None
+    code_id = code_version()
+    scenario_arg = a.scenario
+    if not a.no_snapshot:
+        code_dir, digest, scen_copy = snapshot_code(out.resolve() / "code", a.scenario)
+        code_id = f"{code_id or 'unknown'} snapshot {digest}"
+        scenario_arg = str(scen_copy)
     jobs = build_jobs(
-        a.scenario,
+        scenario_arg,
         seeds,
         conditions,
         out,
@@ -669,6 +718,8 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         overrides=a.set,
         run_timeout=a.run_timeout,
         record=not a.no_record,
+        code=code_dir,
+        code_id=code_id,
     )
     command = (
         " ".join(["hysense", "sweep", *sys.argv[2:]])
@@ -684,7 +735,7 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         "overrides": list(a.set),
         "command": command,
         "jobs": a.jobs,
-        "code_version": code_version(),
+        "code_version": code_id,
         "title": f"{scen.name}: {len(seeds)} seeds × {len(conditions)} conditions, "
         f"{scen.robots.count} robots",
     }

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -19,8 +21,22 @@ def spawn_viewer(host: str = "127.0.0.1") -> tuple[subprocess.Popen, str]:
     port = free_port(host)
     proc = subprocess.Popen([exe, "--bind", host, "--port", str(port)], stdin=subprocess.DEVNULL,
                             start_new_session=True)
-    if not wait_port(host, port, 20.0):
-        proc.terminate()
-        raise RuntimeError(f"the Rerun viewer did not open port {port} (does this machine have a GPU?)")
-    time.sleep(0.2)
+    ok = wait_port(host, port, 20.0)
+    time.sleep(1.0)  # a viewer without a display opens its port, then dies: look again
+    if not ok or proc.poll() is not None:
+        _end(proc)
+        raise RuntimeError(f"the Rerun viewer did not stay up on port {port} (it needs a display and a GPU); "
+                           "use --connect-viewer URL with a viewer running elsewhere, or open run.rrd afterwards")
     return proc, f"rerun+http://{host}:{port}/proxy"
+
+
+def _end(proc: subprocess.Popen) -> None:
+    """End the viewer's whole session (the ``rerun`` wrapper and the viewer binary it starts)."""
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=5)
+    except (ProcessLookupError, subprocess.TimeoutExpired):
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
