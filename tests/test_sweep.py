@@ -285,3 +285,39 @@ def test_a_run_that_overstays_is_stopped_and_reaped(tmp_path: Path, monkeypatch:
     assert not sweep._LIVE  # nothing left behind
     row = sweep.row_for(job, code)
     assert row.status == "error" and "signal" in row.reason and "working" in row.reason
+
+
+def test_runs_execute_a_snapshot_of_the_code(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    code, digest, scen = sweep.snapshot_code(tmp_path / "code", PAPER)
+    assert (code / "launch" / "__main__.py").exists() and (code / "runtime" / "scenario.py").exists()
+    assert not list(code.rglob("__pycache__"))
+    assert scen == code / "scenarios" / "paper.toml" and scen.read_text() == Path(PAPER).read_text()
+    # the run executes the copy, not the working tree: mark the copy and look for the mark
+    main = code / "launch" / "__main__.py"
+    main.write_text("print('running the snapshot', flush=True)\n" + main.read_text())
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\n[world]\ndt = -1.0\n')
+    job = build_jobs(str(bad), [0], ["info-known"], tmp_path / "sw", code=code, code_id="x snapshot y")[0]
+    row = sweep.execute(job, sweep.launch_run)
+    assert row.status == "error" and row.exit_code == 2
+    assert "running the snapshot" in (job.run_dir / "sweep.log").read_text()
+    assert json.loads((job.run_dir / "sweep.json").read_text())["code_version"] == "x snapshot y"
+    again = sweep.snapshot_code(tmp_path / "code", PAPER)  # a new snapshot replaces the old copy
+    assert "running the snapshot" not in main.read_text() and len(again[1]) == len(digest) == 12
+
+    seen: list[Path | None] = []
+
+    def runner(j: Job) -> int:
+        seen.append(j.code)
+        (j.run_dir / "result.json").write_text(json.dumps(fake_result(j)))
+        return 0
+
+    monkeypatch.setattr(sweep, "launch_run", runner)
+    out = tmp_path / "sw2"
+    argv = ["sweep", PAPER, "--seeds", "1", "--out", str(out), "--quiet", "--conditions", "info-known"]
+    assert run_cli(argv) == 0
+    assert seen == [(out / "code").resolve()]
+    meta = json.loads((out / "summary.json").read_text())["meta"]
+    assert "snapshot" in meta["code_version"]
+    assert run_cli([*argv, "--no-snapshot", "--force"]) == 0
+    assert seen[-1] is None
