@@ -11,9 +11,12 @@ Entities (docs/INTERNALS.md):
   is named so (SeriesLines name "classified per metre (truth unknown)");
 - ``events``: TextLog of detections, classifications, robots lost and joined, recovery, gaps, done.
 
-Cheap: the series are buffered and sent with ``send_columns`` every ``flush_every`` ticks and at close;
-bar charts and assignment lines are logged on change only. With a disabled recording (falsy ``rec``)
-every call returns at once.
+Cheap on the lockstep critical path: the series and the bar charts are buffered (a bar chart row per
+belief change, as before) and sent with ``send_columns`` every ``flush_every`` ticks and at close (the
+bar charts' tensor column is built straight as one Arrow array: a ``BarChart`` per row costs 0.3–0.4 ms,
+its first one over 50 ms); ``classified_per_metre`` is computed at the flush from the buffered counts and
+distances; the time is set only on ticks that log with ``rec.log`` (events, assignment lines). With a
+disabled recording (falsy ``rec``) every call returns at once.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from collections import defaultdict
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from coordinator.core import Coordinator, Event
 from runtime import geometry as geo
@@ -41,6 +45,8 @@ class CoordViz:
         self.flush_every = max(1, flush_every)
         self.lines_every = max(1, lines_every)
         self._series: dict[str, list[tuple[int, float, float]]] = defaultdict(list)
+        self._beliefs: dict[int, list[tuple[int, float, tuple[float, ...]]]] = defaultdict(list)
+        self._metrics: list[tuple[int, float, int, float]] = []  # (k, t, classified, distance so far)
         self._last_belief: dict[int, tuple[float, ...]] = {}
         self._last_assign: object = None
         self._last_lines_k = -(10**9)
@@ -67,23 +73,28 @@ class CoordViz:
             return
         rr = self._rr
         t = k * self.core.dt
-        set_time(self.rec, k, t)
-        for e in events:
-            self.rec.log("events", rr.TextLog(e.text, level=_LEVELS.get(e.level, "INFO")))
+        timed = False
+        if events:
+            set_time(self.rec, k, t)
+            timed = True
+            for e in events:
+                self.rec.log("events", rr.TextLog(e.text, level=_LEVELS.get(e.level, "INFO")))
+        last = self._last_belief
         for pt in plan.targets:
             key = tuple(round(p, 6) for p in pt.belief)
-            if self._last_belief.get(pt.id) != key:
-                self._last_belief[pt.id] = key
-                self.rec.log(f"coordinator/beliefs/{pt.id}", rr.BarChart(np.asarray(pt.belief)))
+            if last.get(pt.id) != key:
+                last[pt.id] = key
+                self._beliefs[pt.id].append((k, t, tuple(pt.belief)))
                 self._add(f"coordinator/entropy/{pt.id}", k, t, pt.entropy)
                 self._add(f"coordinator/value/{pt.id}", k, t, pt.value)
         assign_key = tuple(sorted((r, tuple(ts)) for r, ts in plan.assignments.items()))
         if assign_key != self._last_assign or k - self._last_lines_k >= self.lines_every:
             self._last_assign = assign_key
             self._last_lines_k = k
+            if not timed:
+                set_time(self.rec, k, t)
             self._log_lines(plan)
-        self._add("metrics/classified", k, t, plan.classified)
-        self._add("metrics/classified_per_metre", k, t, self.core.classified_per_metre())
+        self._metrics.append((k, t, int(plan.classified), self.core.total_distance()))
         self._since_flush += 1
         if self._since_flush >= self.flush_every:
             self.flush()
@@ -106,22 +117,86 @@ class CoordViz:
             self.rec.log("coordinator/assignments", rr.Clear(recursive=False))
 
     def flush(self) -> None:
-        """Send the buffered series with send_columns."""
+        """Send the buffered series and bar charts with send_columns."""
         self._since_flush = 0
         if not self.rec:
             self._series.clear()
+            self._beliefs.clear()
+            self._metrics.clear()
             return
         rr = self._rr
+        if self._metrics:
+            m = np.array(self._metrics, dtype=np.float64)
+            ks, ts, n, d = m[:, 0].astype(np.int64), m[:, 1], m[:, 2], m[:, 3]
+            per_metre = np.divide(n, d, out=np.zeros_like(n), where=d > 0)  # as Coordinator.classified_per_metre
+            self._send("metrics/classified", ks, ts, rr.Scalars.columns(scalars=n))
+            self._send("metrics/classified_per_metre", ks, ts, rr.Scalars.columns(scalars=per_metre))
+            self._metrics.clear()
         for path, rows in self._series.items():
             if not rows:
                 continue
             ks = np.array([r[0] for r in rows], dtype=np.int64)
             ts = np.array([r[1] for r in rows], dtype=np.float64)
             vs = np.array([r[2] for r in rows], dtype=np.float64)
-            try:
-                self.rec.send_columns(path, indexes=[rr.TimeColumn(TICK, sequence=ks),
-                                                     rr.TimeColumn(SIM_TIME, duration=ts)],
-                                      columns=rr.Scalars.columns(scalars=vs))
-            except Exception as exc:  # the viewer must never take the coordinator down
-                log.warning("send_columns %s failed: %s", path, exc)
+            self._send(path, ks, ts, rr.Scalars.columns(scalars=vs))
         self._series.clear()
+        for j, brows in self._beliefs.items():
+            if not brows:
+                continue
+            ks = np.array([r[0] for r in brows], dtype=np.int64)
+            ts = np.array([r[1] for r in brows], dtype=np.float64)
+            col = rr.ComponentColumn(rr.BarChart.descriptor_values(), _ArrowBatch(tensor_rows([r[2] for r in brows])))
+            self._send(f"coordinator/beliefs/{j}", ks, ts, [col])
+        self._beliefs.clear()
+
+    def _send(self, path: str, ks: npt.NDArray[np.int64], ts: npt.NDArray[np.float64], columns: Any) -> None:
+        rr = self._rr
+        try:
+            self.rec.send_columns(path, indexes=[rr.TimeColumn(TICK, sequence=ks),
+                                                 rr.TimeColumn(SIM_TIME, duration=ts)], columns=columns)
+        except Exception as exc:  # the viewer must never take the coordinator down
+            log.warning("send_columns %s failed: %s", path, exc)
+
+
+class _ArrowBatch:
+    """A ready Arrow array passed to ``rr.ComponentColumn`` (anything with ``as_arrow_array``)."""
+
+    def __init__(self, array: Any):
+        self.array = array
+
+    def as_arrow_array(self) -> Any:
+        return self.array
+
+
+_TENSOR_TYPE: Any = None
+
+
+def tensor_rows(rows: list[tuple[float, ...]]) -> Any:
+    """The Arrow array of Rerun's TensorData, one 1-D float64 tensor per row: what ``rr.BarChart(row)``
+    logs as ``BarChart:values``, for many rows at once (``rr.BarChart.columns`` takes one tensor only)."""
+    global _TENSOR_TYPE
+    import pyarrow as pa
+    import rerun.components as rc
+
+    if _TENSOR_TYPE is None:
+        _TENSOR_TYPE = rc.TensorDataBatch(np.zeros(1)).as_arrow_array().type
+    typ = _TENSOR_TYPE
+    ut = typ.field("buffer").type
+    n = len(rows)
+    lens = np.array([len(r) for r in rows], dtype=np.uint64)
+    shape = pa.ListArray.from_arrays(pa.array(np.arange(n + 1, dtype=np.int32)), pa.array(lens, pa.uint64()),
+                                     type=typ.field("shape").type)
+    names = pa.nulls(n, typ.field("names").type)
+    off = np.zeros(n + 1, dtype=np.int32)
+    off[1:] = np.cumsum(lens)
+    flat = np.fromiter((v for r in rows for v in r), dtype=np.float64, count=int(off[-1]))
+    children = []
+    for f in ut:
+        if f.name == "F64":
+            children.append(pa.ListArray.from_arrays(pa.array(off), pa.array(flat), type=f.type))
+        else:
+            children.append(pa.nulls(0, f.type) if f.name == "_null_markers" else pa.array([], type=f.type))
+    code = ut.type_codes[[f.name for f in ut].index("F64")]
+    buf = pa.Array.from_buffers(ut, n, [None, pa.py_buffer(np.full(n, code, np.int8).tobytes()),
+                                        pa.py_buffer(np.arange(n, dtype=np.int32).tobytes())], children=children)
+    return pa.StructArray.from_arrays([shape, names, buf], fields=list(typ))

@@ -55,3 +55,53 @@ def test_viz_logs_beliefs_series_assignments_metrics_and_events(tmp_path: Path) 
     rows = [b for b in ents["/coordinator/entropy/2"] if any("Scalars:scalars" in c for c in b.schema.names)]
     h = np.concatenate([np.concatenate(b.column("Scalars:scalars").to_pylist()) for b in rows])
     assert len(h) == 3 and np.all(np.diff(h) < 0)
+
+
+def test_tensor_rows_is_what_a_barchart_per_row_logs() -> None:
+    """The batched bar-chart column holds exactly the tensors rr.BarChart(row) would log, row by row."""
+    import pyarrow as pa
+    import rerun as rr
+
+    from coordinator.viz import tensor_rows
+
+    rows = [(0.1, 0.2, 0.7), (0.25, 0.25, 0.5, 0.0), (1.0, 0.0, 0.0)]
+    ref = pa.concat_arrays([rr.BarChart(np.asarray(r)).values.as_arrow_array() for r in rows])
+    got = tensor_rows(rows)
+    assert got.type == ref.type
+    assert got.equals(ref)
+
+
+def test_beliefs_are_one_bar_chart_row_per_change(tmp_path: Path) -> None:
+    sc = load_scenario(PAPER, seed=0).public()
+    core = Coordinator(sc, incarnation=1)
+    rec = open_recording("viztest2", "coordinator", "0", 1, tmp_path)
+    viz = CoordViz(rec, core, flush_every=4)
+    core.on_robot_joined(0, 1)
+    beliefs = []
+    for k in range(12):
+        ms = [Measurement(id=(0, k), robot=0, target=2, sensor="accurate", z=k % 2, condition=0, k=k, t=k * 0.1)] \
+            if k in (1, 5, 6) else []
+        core.on_report(Report(k=k, robot=0, incarnation=1, pose=(27.0, 2.0, 0.0), vel=(0.0, 0.0), mode="exploit",
+                              distance=0.0, new_obstacles=[], new_targets=[], measurements=ms))
+        plan = core.make_plan(k)
+        b = next(pt.belief for pt in plan.targets if pt.id == 2)
+        if not beliefs or beliefs[-1][1] != b:
+            beliefs.append((k, b))
+        viz.log_tick(k, plan, core.drain_events())
+    viz.flush()
+    close_recording(rec)
+    ents = read_entities(tmp_path / "rrd" / "coordinator-0-1.rrd")
+    got = []
+    for batch in ents["/coordinator/beliefs/2"]:
+        if "BarChart:values" not in batch.schema.names:
+            continue
+        for tick, vals in zip(batch.column("tick").to_pylist(), batch.column("BarChart:values").to_pylist(),
+                              strict=True):
+            got.append((tick, tuple(vals[0]["buffer"])))
+    assert [k for k, _ in sorted(got)] == [k for k, _ in beliefs] == [0, 1, 5, 6]
+    for (_, g), (_, b) in zip(sorted(got), beliefs, strict=True):
+        assert np.allclose(g, b)
+    # no robot moved: the per-metre metric is 0 on every tick (never a division by zero)
+    rows = [b for b in ents["/metrics/classified_per_metre"] if "Scalars:scalars" in b.schema.names]
+    vals = np.concatenate([np.concatenate(b.column("Scalars:scalars").to_pylist()) for b in rows])
+    assert len(vals) == 12 and np.all(vals == 0)
