@@ -37,7 +37,6 @@ from runtime.lockstep import Gate
 from runtime.messages import Command, Done, Observation, Plan, Report
 from runtime.messages import KnownMap as KnownMapMsg
 from runtime.node import Node, NodeArgs, add_node_args, profiled
-from runtime.recording import set_time
 
 RESEND_CHUNK = 1000  # measurements re-reported per Report after a coordinator (re)start
 
@@ -239,8 +238,8 @@ class AgentNode(Node):
         self.ticks += 1
         if self.rec:
             t1 = time.perf_counter()
-            set_time(self.rec, obs.k, obs.t)
-            self.viz.tick(obs.pose, dec, self.state.tree, self.state.last_expansion if dec.tree_updated else None)
+            self.viz.tick(obs.pose, dec, self.state.tree, self.state.last_expansion if dec.tree_updated else None,
+                          k=obs.k, t=obs.t)
             self.t_viz += time.perf_counter() - t1
         self.t_act += time.perf_counter() - t0
         if dec.events:
@@ -296,6 +295,9 @@ class AgentNode(Node):
         return chunk, obs_[:RESEND_CHUNK], tgs[:RESEND_CHUNK]
 
     def teardown(self) -> None:
+        viz = getattr(self, "viz", None)
+        if viz is not None:
+            viz.flush()
         if self.ticks:
             self.log.info("%d ticks: %.2f ms per tick (%.0f%% of it Rerun logging), %d tree updates, "
                           "%d plan waits timed out", self.ticks, 1e3 * self.t_act / self.ticks,
