@@ -124,6 +124,35 @@ def _ident(x: Any) -> Any:
     return x
 
 
+def _fast_float_list(elem: Any) -> Callable[[list], tuple | None] | None:
+    """For list[float] and list[tuple[float, ...]] (polygons, beliefs): a decoder of the common case
+    (msgpack lists of finite floats) that returns None on anything else, so that the checked decoder
+    runs and names the problem. Its result equals the checked decoder's."""
+    if elem is float:
+        def floats(x: list) -> tuple | None:
+            for v in x:
+                if type(v) is not float or v - v != 0.0:
+                    return None
+            return tuple(x)
+
+        return floats
+    eargs = typing.get_args(elem)
+    if typing.get_origin(elem) is tuple and eargs and all(a is float for a in eargs):
+        n = len(eargs)
+
+        def points(x: list) -> tuple | None:
+            for v in x:
+                if type(v) is not list or len(v) != n:
+                    return None
+                for f in v:
+                    if type(f) is not float or f - f != 0.0:
+                        return None
+            return tuple(map(tuple, x))
+
+        return points
+    return None
+
+
 def _compile(tp: Any, max_len: int = MAX_LIST) -> tuple[_Decoder, _Encoder]:
     """Build (decoder, encoder) for a field type annotation."""
     if tp is float:
@@ -182,8 +211,13 @@ def _compile(tp: Any, max_len: int = MAX_LIST) -> tuple[_Decoder, _Encoder]:
         return dec_tup, enc_tup
     if origin is list:
         d, e = _compile(args[0])
+        fast = _fast_float_list(args[0])
 
         def dec_list(x: Any, path: str) -> tuple:
+            if fast is not None and type(x) is list and len(x) <= max_len:
+                out = fast(x)  # the common case (floats or points of floats) in one tight loop
+                if out is not None:
+                    return out
             if not isinstance(x, (list, tuple)):
                 _fail(f"expected an array, got {type(x).__name__}", path)
             if len(x) > max_len:

@@ -3,6 +3,7 @@ with a MessageError that names the key and the field path."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import types
@@ -304,3 +305,26 @@ def test_fast_path_defers_on_anything_unusual() -> None:
     assert codec.fast_decode(_cmd_map(extra=1), "") is None
     assert codec.fast_decode(_cmd_map(k=_DEL), "") is None
     assert codec.fast_decode(_cmd_map(w=math.nan), "") is None
+
+
+def test_float_and_point_lists_fast_path_agrees_and_defers() -> None:
+    """list[float] and list[Point] decode in one loop in the common case; anything else (an int, a
+    non-finite float, a 3-vector, a tuple) goes to the checked decoder, with its error path."""
+    tgt = m.PlanTarget(id=1, polygon=[(0.0, 0.0), (1.0, 0.0), (1.0, 1.0)], z_range=(0.0, 1.0),
+                       belief=[0.25, 0.75], value=0.5, entropy=0.8, classified=False)
+    plan = m.Plan(k=3, version=1, incarnation=1, assignments={0: [1]}, targets=[tgt], obstacles_version=0,
+                  robot_modes={0: "exploit"}, classified=0, goal=2)
+    back = m.Plan.decode(plan.encode())
+    assert back.k == 3 and back.assignments == {0: (1,)} and back.targets[0].polygon == ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0))
+    assert type(back.targets[0].polygon[0]) is tuple and back.targets[0].belief == (0.25, 0.75)
+    raw = msgpack.unpackb(plan.encode(), strict_map_key=False)
+    for path, bad, why in [(("polygon", 1), [1.0, float("nan")], "finite"), (("polygon", 2), [1.0, 2.0, 3.0], "2"),
+                           (("belief", 0), "x", "float")]:
+        d = copy.deepcopy(raw)
+        d["targets"][0][path[0]][path[1]] = bad
+        with pytest.raises(m.MessageError, match=why) as err:
+            m.Plan.decode(msgpack.packb(d))
+        assert f".targets[0].{path[0]}[{path[1]}]" in str(err.value)
+    d = copy.deepcopy(raw)
+    d["targets"][0]["belief"][1] = 1  # an int where a float is due: accepted as the checked decoder does
+    assert m.Plan.decode(msgpack.packb(d)).targets[0].belief == (0.25, 1.0)
