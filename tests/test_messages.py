@@ -315,7 +315,8 @@ def test_float_and_point_lists_fast_path_agrees_and_defers() -> None:
     plan = m.Plan(k=3, version=1, incarnation=1, assignments={0: [1]}, targets=[tgt], obstacles_version=0,
                   robot_modes={0: "exploit"}, classified=0, goal=2)
     back = m.Plan.decode(plan.encode())
-    assert back.k == 3 and back.assignments == {0: (1,)} and back.targets[0].polygon == ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0))
+    assert back.k == 3 and back.assignments == {0: (1,)}
+    assert back.targets[0].polygon == ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0))
     assert type(back.targets[0].polygon[0]) is tuple and back.targets[0].belief == (0.25, 0.75)
     raw = msgpack.unpackb(plan.encode(), strict_map_key=False)
     for path, bad, why in [(("polygon", 1), [1.0, float("nan")], "finite"), (("polygon", 2), [1.0, 2.0, 3.0], "2"),
