@@ -65,6 +65,7 @@ class AgentNode(Node):
         self.plan_waits = 0
         self.t_act = 0.0  # s spent in act(), recording included
         self.t_viz = 0.0  # s of it spent logging to Rerun
+        self._polys: dict[tuple, np.ndarray] = {}  # (target id, plan polygon) -> geo.as_poly of it
 
     # ------------------------------------------------------------------ set-up
 
@@ -274,9 +275,17 @@ class AgentNode(Node):
             return []
         ids = set(plan.assignments.get(self.robot, ()))
         out = []
+        polys = self._polys
         for pt in plan.targets:
             if pt.id in ids and not pt.classified:
-                out.append(am.TargetView(pt.id, geo.as_poly(pt.polygon), (float(pt.z_range[0]), float(pt.z_range[1])),
+                key = (pt.id, pt.polygon)  # the plan repeats the same polygons every tick: convert once
+                poly = polys.get(key)
+                if poly is None:
+                    if len(polys) > 4096:
+                        polys.clear()
+                    poly = polys[key] = geo.as_poly(pt.polygon)
+                    poly.flags.writeable = False  # shared between ticks: nobody may change it
+                out.append(am.TargetView(pt.id, poly, (float(pt.z_range[0]), float(pt.z_range[1])),
                                          policies.target_value(self.ctx.policy, pt.value)))
         return out
 
