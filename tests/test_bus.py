@@ -16,6 +16,7 @@ from runtime import keys
 from runtime.bus import Bus, BusConfig, Peer, make_zenoh_config
 from runtime.faults import FaultInjector, FaultSpecError, parse_fault, parse_faults
 from runtime.messages import AgentLog, Command, Control, Measurement, ObstacleInfo, TargetInfo
+from runtime.node import Node
 from tests.helpers import Children, free_endpoint, router, run_id, stop, wait_until
 
 
@@ -466,7 +467,7 @@ def test_node_exits_on_sigterm_and_when_launcher_vanishes(ep: str) -> None:
                                      timeout=20.0), kids.stderr(term) + kids.stderr(orphan)
             assert stop(term, signal.SIGTERM) == 0, kids.stderr(term)
             launcher.close()  # the launcher dies: its token vanishes
-            assert orphan.wait(10.0) == 0, kids.stderr(orphan)
+            assert orphan.wait(Node.LAUNCHER_GRACE + 10.0) == 0, kids.stderr(orphan)
             assert "launcher token vanished" in kids.stderr(orphan)
     finally:
         launcher.close()

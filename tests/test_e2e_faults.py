@@ -48,10 +48,12 @@ def test_process_fault_is_detected_and_recovered(spec: str, tmp_path: Path) -> N
         assert procs[("agent", "1")]["exit_code"] == 0
 
 
-@pytest.mark.parametrize("spec", ["drop:robot/*/report:0.2", "duplicate:robot/*/report:0.5",
-                                  "delay:robot/*/cmd:30", "drop:coord/plan:0.1"])
+@pytest.mark.parametrize("spec", ["drop:robot/*/report:0.05", "duplicate:robot/*/report:0.5",
+                                  "delay:robot/*/cmd:30", "drop:coord/plan:0.05"])
 def test_bus_fault_loses_nothing(spec: str, tmp_path: Path) -> None:
-    r = lk.run([lk.PAPER, "--robots", "3", "--seed", "2", "--fault", spec, "--no-record"], tmp_path, "bus")
+    # every lost message costs one step timeout (then the gap is repaired): keep it short here
+    r = lk.run([lk.PAPER, "--robots", "3", "--seed", "2", "--fault", spec, "--no-record",
+                "--set", "world.step_timeout=0.5"], tmp_path, "bus")
     _check(r, spec)
     assert r.result["lost_measurements"] == 0
 

@@ -200,12 +200,14 @@ def drive(argv: Sequence[str]) -> int:
         result: dict[str, Any] = {"done": state["done"], "k": state["k"]}
         if state["done"] is not None:
             truth = next((r for _ in range(3) for r in bus.query(keys.truth(a.run), Truth, timeout=5.0)), None)
-            coord = next((r for _ in range(3) for r in bus.query(keys.coord_state(a.run), CoordState, timeout=10.0)),
-                         None)
+            # the agents' logs first, then the coordinator's state (as the launcher does): what an agent
+            # held when asked was reported before, so the coordinator has it by the time it answers
             held: list[list[int]] = []
             for i in range(a.robots):
                 for lg in bus.query(keys.log(a.run, i), AgentLog, timeout=5.0)[:1]:
                     held.extend([int(x) for x in m.id] for m in lg.measurements)
+            coord = next((r for _ in range(3) for r in bus.query(keys.coord_state(a.run), CoordState, timeout=10.0)),
+                         None)
             result.update(
                 truth_k=truth.k if truth else None,
                 distance=sum(r.distance for r in truth.robots) if truth else None,
