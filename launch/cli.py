@@ -203,9 +203,16 @@ def _cmd_bench(a: argparse.Namespace) -> int:
         mod = importlib.import_module(BENCHES[a.which])
     except ModuleNotFoundError as exc:
         raise UsageError(f"bench {a.which}: not available ({exc.name} is missing)") from None
-    result = mod.run(json_out=a.json, argv=[x for x in a.rest if x != "--"])
-    if a.json:
-        print(json.dumps(result))
+    import inspect
+
+    rest = [x for x in a.rest if x != "--"]
+    if "argv" in inspect.signature(mod.run).parameters:
+        result = mod.run(json_out=a.json, argv=rest)
+    elif rest:
+        raise UsageError(f"bench {a.which} takes no further arguments (got {' '.join(rest)})")
+    else:
+        result = mod.run(json_out=a.json)
+    print(json.dumps(result) if a.json else json.dumps(result, indent=1))
     return 0
 
 
