@@ -206,6 +206,9 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     import inspect
 
     rest = [x for x in a.rest if x != "--"]
+    if "--json" in rest:  # argparse's remainder swallows options after the bench's name
+        a.json = True
+        rest = [x for x in rest if x != "--json"]
     if "argv" in inspect.signature(mod.run).parameters:
         result = mod.run(json_out=a.json, argv=rest)
     elif rest:
