@@ -534,7 +534,7 @@ def plot_eta(rows: Sequence[RunRow], summary: dict[str, Any], path: Path, title:
             )
         if paper.get(c) is not None:
             ax.scatter(
-                [xs[c] + 0.25],
+                [xs[c] + 0.38],
                 [paper[c]],
                 marker="D",
                 color="C3",
@@ -582,7 +582,7 @@ def plot_eta(rows: Sequence[RunRow], summary: dict[str, Any], path: Path, title:
                 )
             if paper.get(c) is not None and paper.get(base):
                 ax2.scatter(
-                    [k + 0.25],
+                    [k + 0.38],
                     [paper[c] / paper[base]],
                     marker="D",
                     color="C3",
