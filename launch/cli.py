@@ -209,12 +209,14 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     if "--json" in rest:  # argparse's remainder swallows options after the bench's name
         a.json = True
         rest = [x for x in rest if x != "--json"]
-    if "argv" in inspect.signature(mod.run).parameters:
-        result = mod.run(json_out=a.json, argv=rest)
-    elif rest:
+    import contextlib
+
+    takes_argv = "argv" in inspect.signature(mod.run).parameters
+    if rest and not takes_argv:
         raise UsageError(f"bench {a.which} takes no further arguments (got {' '.join(rest)})")
-    else:
-        result = mod.run(json_out=a.json)
+    # whatever a benchmark prints itself goes to stderr: stdout carries exactly one JSON object
+    with contextlib.redirect_stdout(sys.stderr):
+        result = mod.run(json_out=False, argv=rest) if takes_argv else mod.run(json_out=False)
     print(json.dumps(result) if a.json else json.dumps(result, indent=1))
     return 0
 

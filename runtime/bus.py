@@ -265,11 +265,12 @@ class Bus:
         Runs on Zenoh's thread: keep the handler quick. Returns the Zenoh subscriber (``undeclare()``).
         """
         decode = msg_type.decode
+        fixed = key if "*" not in key and "$" not in key else None  # a plain key: no need to ask zenoh
 
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind != _PUT:
                 return
-            k = str(sample.key_expr)
+            k = fixed or str(sample.key_expr)
             try:
                 msg = decode(sample.payload.to_bytes(), k)
             except MessageError as err:
