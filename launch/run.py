@@ -257,6 +257,10 @@ class Mission:
         tty = sys.stderr.isatty()
         while True:
             exited = self.sup.poll()
+            agents = [c for c in self.sup.children if c.role == "agent"]
+            if agents and all(c.gone for c in agents):
+                self.fail_reason = "every agent process exited (" + ", ".join(
+                    f"{c.name}: code {c.exit_code}" for c in agents) + ")"
             for c in exited:
                 if c.gone and c.role in ("world", "router") and not c.expected_exit:
                     self.fail_reason = f"the {c.name} process exited with code {c.exit_code}"
@@ -381,6 +385,8 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
     beliefs = {int(k): list(v) for k, v in (coord.beliefs.items() if coord else [])}
     tclasses = dict(truth.classes) if truth else {}
     w1, wrong, classified = correct_and_wrong(beliefs, tclasses, s.coordinator.tau)
+    if truth is None:  # without the truth nothing can be scored right or wrong
+        w1, wrong = 0, None
     w0 = 0  # every belief starts at the prior: nothing is classified at the beginning (checked below)
     prior = list(s.sensor_model.prior)
     if max(prior) >= s.coordinator.tau:
