@@ -15,7 +15,8 @@ Cheap on the lockstep critical path: the series and the bar charts are buffered 
 belief change, as before) and sent with ``send_columns`` every ``flush_every`` ticks and at close (the
 bar charts' tensor column is built straight as one Arrow array: a ``BarChart`` per row costs 0.3–0.4 ms,
 its first one over 50 ms); ``classified_per_metre`` is computed at the flush from the buffered counts and
-distances; the time is set only on ticks that log with ``rec.log`` (events, assignment lines). With a
+distances; the events and the assignment lines are buffered likewise (a row each, as before); the time is set
+only for a ``Clear`` of the assignment lines, the one call left to ``rec.log``. With a
 disabled recording (falsy ``rec``) every call returns at once.
 """
 
@@ -39,7 +40,7 @@ _LEVELS = {"info": "INFO", "warn": "WARN", "debug": "DEBUG"}
 
 
 class CoordViz:
-    def __init__(self, rec: Any, core: Coordinator, flush_every: int = 20, lines_every: int = 10):
+    def __init__(self, rec: Any, core: Coordinator, flush_every: int = 50, lines_every: int = 10):
         self.rec = rec
         self.core = core
         self.flush_every = max(1, flush_every)
@@ -47,6 +48,8 @@ class CoordViz:
         self._series: dict[str, list[tuple[int, float, float]]] = defaultdict(list)
         self._beliefs: dict[int, list[tuple[int, float, tuple[float, ...]]]] = defaultdict(list)
         self._metrics: list[tuple[int, float, int, float]] = []  # (k, t, classified, distance so far)
+        self._events: list[tuple[int, float, str, str]] = []  # (k, t, text, level)
+        self._lines: list[tuple[int, float, list[list[list[float]]], list[str]]] = []  # (k, t, strips, labels)
         self._last_belief: dict[int, tuple[float, ...]] = {}
         self._last_assign: object = None
         self._last_lines_k = -(10**9)
@@ -71,14 +74,9 @@ class CoordViz:
         """Everything for tick k (the plan just published and the events drained since the last)."""
         if not self.rec:
             return
-        rr = self._rr
         t = k * self.core.dt
-        timed = False
-        if events:
-            set_time(self.rec, k, t)
-            timed = True
-            for e in events:
-                self.rec.log("events", rr.TextLog(e.text, level=_LEVELS.get(e.level, "INFO")))
+        for e in events:
+            self._events.append((k, t, e.text, _LEVELS.get(e.level, "INFO")))
         last = self._last_belief
         for pt in plan.targets:
             key = tuple(round(p, 6) for p in pt.belief)
@@ -91,16 +89,13 @@ class CoordViz:
         if assign_key != self._last_assign or k - self._last_lines_k >= self.lines_every:
             self._last_assign = assign_key
             self._last_lines_k = k
-            if not timed:
-                set_time(self.rec, k, t)
-            self._log_lines(plan)
+            self._log_lines(k, t, plan)
         self._metrics.append((k, t, int(plan.classified), self.core.total_distance()))
         self._since_flush += 1
         if self._since_flush >= self.flush_every:
             self.flush()
 
-    def _log_lines(self, plan: Plan) -> None:
-        rr = self._rr
+    def _log_lines(self, k: int, t: float, plan: Plan) -> None:
         polys = {pt.id: geo.centroid(np.asarray(pt.polygon, dtype=float)) for pt in plan.targets}
         strips, labels = [], []
         for r, ts in sorted(plan.assignments.items()):
@@ -112,9 +107,26 @@ class CoordViz:
                     strips.append([list(pos), polys[j].tolist()])
                     labels.append(f"{r}→{j}")
         if strips:
-            self.rec.log("coordinator/assignments", rr.LineStrips2D(strips, labels=labels, radii=0.08))
-        else:
-            self.rec.log("coordinator/assignments", rr.Clear(recursive=False))
+            self._lines.append((k, t, strips, labels))
+        else:  # a Clear row: logged now, after the lines buffered before it
+            self._send_lines()
+            set_time(self.rec, k, t)
+            self.rec.log("coordinator/assignments", self._rr.Clear(recursive=False))
+
+    def _send_lines(self) -> None:
+        """The buffered assignment lines, one row per logging tick as ``LineStrips2D(strips, labels=labels,
+        radii=0.08)`` would give (strips and labels per row, one radius per row)."""
+        if not self._lines:
+            return
+        rr = self._rr
+        rows, self._lines = self._lines, []
+        ks = np.array([r[0] for r in rows], dtype=np.int64)
+        ts = np.array([r[1] for r in rows], dtype=np.float64)
+        lengths = [len(r[2]) for r in rows]
+        strips = [np.asarray(s, dtype=np.float32) for r in rows for s in r[2]]
+        cols = [*rr.LineStrips2D.columns(strips=strips, labels=[lb for r in rows for lb in r[3]]).partition(lengths),
+                *rr.LineStrips2D.columns(radii=np.full(len(rows), 0.08, dtype=np.float32))]
+        self._send("coordinator/assignments", ks, ts, cols)
 
     def flush(self) -> None:
         """Send the buffered series and bar charts with send_columns."""
@@ -123,8 +135,15 @@ class CoordViz:
             self._series.clear()
             self._beliefs.clear()
             self._metrics.clear()
+            self._events.clear()
+            self._lines.clear()
             return
         rr = self._rr
+        self._send_lines()
+        if self._events:
+            ev, self._events = self._events, []
+            self._send("events", np.array([e[0] for e in ev], dtype=np.int64), np.array([e[1] for e in ev]),
+                       rr.TextLog.columns(text=[e[2] for e in ev], level=[e[3] for e in ev]))
         if self._metrics:
             m = np.array(self._metrics, dtype=np.float64)
             ks, ts, n, d = m[:, 0].astype(np.int64), m[:, 1], m[:, 2], m[:, 3]
