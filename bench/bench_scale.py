@@ -2,7 +2,9 @@
 
 For each robot count (1, 3, 8, 16) and each topology (every process a client of the router, or
 peers meshing directly), one ``hysense run`` of the paper scenario in lockstep, for a fixed stretch
-of sim time (goal set out of reach so that every run covers the same sim time). The factor is sim
+of sim time: the goal is every target and τ is set out of reach (``coordinator.tau=0.99999``), so that
+no run ends early at its goal and every run covers the same sim time (with τ = 0.95, 16 robots
+classify all 12 targets within 9 s of sim time and the figure would be that of the first seconds). The factor is sim
 seconds over wall seconds from the first tick to Done (start-up excluded, reported apart); memory
 is each role's peak resident set (from wait4's rusage), the largest over processes of that role.
 """
@@ -20,14 +22,16 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
+TAU = 0.99999  # classification threshold out of reach: no run ends before world.time_limit
 
 
 def one_run(robots: int, topology: str, sim_time: float, seed: int, record: bool, out: Path) -> dict:
     args = [sys.executable, "-m", "launch", "run", str(REPO / "scenarios" / "paper.toml"), "--robots", str(robots),
             "--seed", str(seed), "--quiet", "--topology", topology, "--out", str(out),
-            "--set", f"world.time_limit={sim_time}", "--set", "coordinator.goal=12"]
+            "--set", f"world.time_limit={sim_time}", "--set", "coordinator.goal=12", "--set", f"coordinator.tau={TAU}"]
     if not record:
         args.append("--no-record")
+    load0 = os.getloadavg()[0]
     t0 = time.monotonic()
     p = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=3600,
                        env=dict(os.environ, PYTHONPATH=str(REPO)))
@@ -42,7 +46,8 @@ def one_run(robots: int, topology: str, sim_time: float, seed: int, record: bool
     return {"robots": robots, "topology": topology, "sim_time": res["sim_time"], "mission_wall": mission,
             "startup_wall": res.get("startup_wall"), "total_wall": round(wall, 2),
             "rtf": round(res["sim_time"] / mission, 2) if mission else None, "rss_mb": rss,
-            "ticks": res["ticks"], "collisions": res["collisions"]}
+            "ticks": res["ticks"], "collisions": res["collisions"], "trajectory_hash": res.get("trajectory_hash"),
+            "load1_before": round(load0, 2), "load1_after": round(os.getloadavg()[0], 2)}
 
 
 def run(json_out: bool = False, argv: list[str] | None = None) -> dict:
@@ -61,7 +66,8 @@ def run(json_out: bool = False, argv: list[str] | None = None) -> dict:
                 rows.append(r)
                 if not json_out:
                     print(f"{topo:6s} {n:3d} robots: rtf {r['rtf']:6.1f}  mission {r['mission_wall']:6.1f} s  "
-                          f"start-up {r['startup_wall']} s  rss {r['rss_mb']}", file=sys.stderr)
+                          f"start-up {r['startup_wall']} s  rss {r['rss_mb']}  load {r['load1_before']}–"
+                          f"{r['load1_after']}", file=sys.stderr)
     first = a.topologies.split(",")[0]
     out = {
         "rtf": {str(r["robots"]): r["rtf"] for r in rows if r["topology"] == first},
