@@ -2,9 +2,11 @@
 
 For each robot count (1, 3, 8, 16) and each topology (every process a client of the router, or
 peers meshing directly), one ``hysense run`` of the paper scenario in lockstep, for a fixed stretch
-of sim time: the goal is every target and τ is set out of reach (``coordinator.tau=0.99999``), so that
-no run ends early at its goal and every run covers the same sim time (with τ = 0.95, 16 robots
-classify all 12 targets within 9 s of sim time and the figure would be that of the first seconds). The factor is sim
+of sim time: the goal is every target and τ is set as high as the scenario allows
+(``coordinator.tau=0.99999``) so that runs end at world.time_limit if they can (with τ = 0.95, 16
+robots classified all 12 targets within 9 s of sim time); with 8 and 16 robots the beliefs still
+reach τ within the time (the accurate sensor drives them to 1), so those runs end at the goal,
+after 27–33 s of sim time: each run's ``sim_time`` is reported. The factor is sim
 seconds over wall seconds from the first tick to Done (start-up excluded, reported apart); memory
 is each role's peak resident set (from wait4's rusage), the largest over processes of that role.
 """
@@ -22,7 +24,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-TAU = 0.99999  # classification threshold out of reach: no run ends before world.time_limit
+TAU = 0.99999  # classification threshold as high as allowed (τ < 1): runs last as long as they can
 
 
 def one_run(robots: int, topology: str, sim_time: float, seed: int, record: bool, out: Path) -> dict:
