@@ -17,26 +17,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+from launch.run import pid_alive  # noqa: F401  (re-exported for the tests)
+
 REPO = Path(__file__).resolve().parent.parent
 PAPER = str(REPO / "scenarios" / "paper.toml")
 
 
 def unique_run_id(tag: str) -> str:
     return f"t-{tag}-{secrets.token_hex(4)}"
-
-
-def pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:  # a zombie is not running
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().split(") ", 1)[1][0] != "Z"
-    except OSError:
-        return False
 
 
 def processes_of_run(run_id: str) -> list[int]:
