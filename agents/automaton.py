@@ -182,8 +182,19 @@ def _in_view(inputs: Inputs, ctx: Context) -> bool:
     """Does the accurate FOV, reduced to its band, meet an assigned target at the robot's pose, with a
     line of sight past the known obstacles?"""
     pose = np.asarray([inputs.pose], dtype=float)
-    return any(ctarget_distance(ctx.fov(tv.z_range), tv.polygon, pose)[0] == 0.0
-               and ctx.km.line_of_sight(inputs.pose, tv.polygon, ("target", tv.id)) for tv in inputs.assigned)
+    x, y = float(inputs.pose[0]), float(inputs.pose[1])
+    for tv in inputs.assigned:
+        # no point of the reduced FOV is farther than its reach from the robot: a target whose every
+        # vertex is farther than that (plus its own extent) cannot meet it; skip the exact test
+        poly = tv.polygon
+        cx, cy = float(poly[:, 0].mean()), float(poly[:, 1].mean())
+        extent = float(np.hypot(poly[:, 0] - cx, poly[:, 1] - cy).max())
+        if math.hypot(cx - x, cy - y) - extent > ctx.fov_reach(tv.z_range):
+            continue
+        if ctarget_distance(ctx.fov(tv.z_range), poly, pose)[0] == 0.0 \
+                and ctx.km.line_of_sight(inputs.pose, poly, ("target", tv.id)):
+            return True
+    return False
 
 
 def step(state: AgentState, inputs: Inputs, ctx: Context) -> tuple[AgentState, Decision]:
