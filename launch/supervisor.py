@@ -60,6 +60,11 @@ class RestartPolicy:
         return pol
 
 
+def child_name(role: str, node_id: str) -> str:
+    """``world``, ``coordinator``, ``router`` (one of each), else ``{role}-{id}`` (``agent-2``)."""
+    return role if role in ("world", "coordinator", "router") else f"{role}-{node_id}"
+
+
 @dataclasses.dataclass
 class Child:
     role: str
@@ -81,7 +86,7 @@ class Child:
 
     @property
     def name(self) -> str:
-        return self.role if self.role in ("world", "coordinator", "router") else f"{self.role}-{self.node_id}"
+        return child_name(self.role, self.node_id)
 
     def record(self) -> dict:
         return {"role": self.role, "id": self.node_id, "pid": self.pid, "pids": list(self.pids),
@@ -104,8 +109,7 @@ class Supervisor:
         self._closing = False
 
     def add(self, role: str, node_id: str, argv_for: Callable[[int], list[str]], policy: RestartPolicy) -> Child:
-        c = Child(role, node_id, argv_for, policy, self.log_dir / "placeholder")
-        c.log_path = self.log_dir / f"{c.name}.log"
+        c = Child(role, node_id, argv_for, policy, self.log_dir / f"{child_name(role, node_id)}.log")
         with self._lock:
             self.children.append(c)
         return c
