@@ -358,12 +358,17 @@ class Mission:
             self.bus = None
 
 
+def rerun_exe() -> str | None:
+    """The ``rerun`` command installed with this interpreter's rerun-sdk (else the one on PATH)."""
+    return shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+
+
 def merge_recordings(out: Path, blueprint: Path | None = None) -> tuple[Path | None, str]:
     """``rerun rrd merge --continue-on-error`` of every process's file into DIR/run.rrd."""
     parts = sorted((out / "rrd").glob("*.rrd"))
     if not parts:
         return None, "no recordings"
-    exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+    exe = rerun_exe()
     if exe is None:
         return None, "the rerun command is not installed"
     dst = out / "run.rrd"

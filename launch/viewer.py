@@ -3,19 +3,16 @@
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import subprocess
-import sys
 import time
-from pathlib import Path
 
-from launch.run import free_port, wait_port
+from launch.run import free_port, rerun_exe, wait_port
 
 
 def spawn_viewer(host: str = "127.0.0.1") -> tuple[subprocess.Popen, str]:
     """Start ``rerun --bind 127.0.0.1 --port P`` and return (process, gRPC URL to connect to)."""
-    exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+    exe = rerun_exe()
     if exe is None:
         raise RuntimeError("the rerun command is not installed")
     port = free_port(host)

@@ -159,3 +159,23 @@ def stop(p: subprocess.Popen[bytes], sig: int = signal.SIGTERM, timeout: float =
         return p.wait(timeout)
     except subprocess.TimeoutExpired:
         return None
+
+
+def rerun_exe() -> str:
+    """The ``rerun`` command of this interpreter's environment (or the one on PATH)."""
+    exe = Path(sys.executable).parent / "rerun"
+    return str(exe) if exe.exists() else "rerun"
+
+
+def serve_grpc(kids: Children, port: int, saved: Path) -> subprocess.Popen[bytes]:
+    """A headless Rerun gRPC server on loopback that saves what it receives to ``saved`` (the viewer
+    cannot run here: no GPU); returns once it listens."""
+    srv = kids.spawn([rerun_exe(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
+                      "--save", str(saved)], python=False, env=dict(os.environ, CI="true"))
+
+    def listening() -> bool:
+        with socket.socket() as s:
+            return s.connect_ex(("127.0.0.1", port)) == 0
+
+    assert wait_until(listening, timeout=20, interval=0.05), kids.stderr(srv)
+    return srv

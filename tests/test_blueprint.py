@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -15,14 +14,9 @@ from launch.inspect import inspect_rrd
 from launch.run import merge_recordings
 from runtime.recording import close_recording, open_recording, set_time
 from runtime.scenario import load_scenario
-from tests.helpers import REPO, run_id
+from tests.helpers import REPO, rerun_exe, run_id
 
 PAPER = REPO / "scenarios" / "paper.toml"
-
-
-def _rerun_exe() -> str:
-    exe = Path(sys.executable).parent / "rerun"
-    return str(exe) if exe.exists() else "rerun"
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +62,7 @@ def test_blueprint_is_the_default_one(merged: tuple[Path, str]) -> None:
     """RrdReader lists stores, not the activation command that follows a blueprint; ``rerun rrd
     print`` shows it: the merged file makes the blueprint active and the application's default."""
     rrd, _ = merged
-    r = subprocess.run([_rerun_exe(), "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=120,
+    r = subprocess.run([rerun_exe(), "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=120,
                        env=dict(os.environ, CI="true"))
     assert r.returncode == 0, r.stderr[-2000:]
     cmds = [ln for ln in r.stdout.splitlines() if ln.startswith("BlueprintActivationCommand")]
@@ -147,24 +141,16 @@ def test_layout_follows_the_scenario(tmp_path: Path, robots: int) -> None:
 def test_blueprint_reaches_a_live_viewer(tmp_path: Path) -> None:
     """``send_blueprint``: what ``--viewer``/``--connect-viewer`` use so that the live view opens on
     the layout too; checked against a headless gRPC server that saves what it receives."""
-    import socket
 
     from launch.blueprint import send_blueprint
-    from tests.helpers import Children, free_port, wait_until
+    from tests.helpers import Children, free_port, serve_grpc, wait_until
 
     scen = load_scenario(PAPER, seed=1)
     assert send_blueprint(f"rerun+http://127.0.0.1:{free_port()}/proxy", scen) is False  # nobody there
     port = free_port()
     saved = tmp_path / "received.rrd"
     with Children() as kids:
-        srv = kids.spawn([_rerun_exe(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
-                          "--save", str(saved)], python=False, env=dict(os.environ, CI="true"))
-
-        def listening() -> bool:
-            with socket.socket() as s:
-                return s.connect_ex(("127.0.0.1", port)) == 0
-
-        assert wait_until(listening, timeout=20, interval=0.05), kids.stderr(srv)
+        srv = serve_grpc(kids, port, saved)
         assert send_blueprint(f"rerun+http://127.0.0.1:{port}/proxy", scen) is True
 
         def received() -> bool:

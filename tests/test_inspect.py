@@ -13,7 +13,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import textwrap
 from pathlib import Path
 from typing import Any
@@ -26,7 +25,7 @@ from launch.inspect import InspectError, format_report, inspect_rrd
 from launch.run import merge_recordings
 from runtime.recording import close_recording, open_recording, set_time
 from runtime.scenario import load_scenario
-from tests.helpers import REPO, Children, child_env, run_id, wait_until
+from tests.helpers import REPO, Children, child_env, rerun_exe, run_id, serve_grpc, wait_until
 
 PAPER = REPO / "scenarios" / "paper.toml"
 DT = 0.1
@@ -204,11 +203,6 @@ def _killed_writer(out: Path, run: str) -> None:
         assert p.wait(10) == -signal.SIGKILL
 
 
-def _rerun_exe() -> str:
-    exe = Path(sys.executable).parent / "rerun"
-    return str(exe) if exe.exists() else "rerun"
-
-
 def test_recording_with_a_killed_process_is_merged_and_inspectable(tmp_path: Path) -> None:
     run = run_id("insp")
     _killed_writer(tmp_path, run)
@@ -219,7 +213,7 @@ def test_recording_with_a_killed_process_is_merged_and_inspectable(tmp_path: Pat
     _world(tmp_path, run, 30)
     rrd, why = merge_recordings(tmp_path, write_blueprint(tmp_path, run, load_scenario(PAPER, seed=1)))
     assert rrd is not None, why
-    v = subprocess.run([_rerun_exe(), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120,
+    v = subprocess.run([rerun_exe(), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120,
                        env=dict(os.environ, CI="true"))
     assert v.returncode == 0, v.stderr[-2000:]
     info = inspect_rrd(rrd)
@@ -240,16 +234,7 @@ def test_connect_viewer_streams_to_a_grpc_server(tmp_path: Path) -> None:
     saved = tmp_path / "received.rrd"
     run = run_id("view")
     with Children() as kids:
-        srv = kids.spawn([_rerun_exe(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
-                          "--save", str(saved)], python=False, env=dict(os.environ, CI="true"))
-
-        def listening() -> bool:
-            import socket
-
-            with socket.socket() as s:
-                return s.connect_ex(("127.0.0.1", port)) == 0
-
-        assert wait_until(listening, timeout=20, interval=0.05), kids.stderr(srv)
+        srv = serve_grpc(kids, port, saved)
         code = textwrap.dedent(f"""
             import rerun as rr
             from runtime.recording import open_recording, set_time, close_recording
@@ -279,21 +264,6 @@ def test_connect_viewer_streams_to_a_grpc_server(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------- end to end
 
 
-def _serve_grpc(kids: Children, port: int, saved: Path) -> None:
-    """A headless Rerun gRPC server on loopback that saves what it receives (the viewer cannot run
-    here: no GPU)."""
-    import socket
-
-    srv = kids.spawn([_rerun_exe(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
-                      "--save", str(saved)], python=False, env=dict(os.environ, CI="true"))
-
-    def listening() -> bool:
-        with socket.socket() as s:
-            return s.connect_ex(("127.0.0.1", port)) == 0
-
-    assert wait_until(listening, timeout=20, interval=0.05), kids.stderr(srv)
-
-
 @pytest.fixture(scope="module")
 def faulted_run(tmp_path_factory: pytest.TempPathFactory) -> Any:
     """A real lockstep run of the paper scenario (at most 15 s of sim time) in which agent 1 is
@@ -306,7 +276,7 @@ def faulted_run(tmp_path_factory: pytest.TempPathFactory) -> Any:
     port = free_port()
     saved = tmp / "live.rrd"
     with Children() as kids:
-        _serve_grpc(kids, port, saved)
+        serve_grpc(kids, port, saved)
         r = lk.run([lk.PAPER, "--robots", "3", "--seed", "3", "--set", "world.time_limit=15",
                     "--fault", "kill:agent:1@3", "--connect-viewer", f"rerun+http://127.0.0.1:{port}/proxy"],
                    tmp, "insp", timeout=400)
@@ -364,7 +334,7 @@ def test_run_with_a_killed_agent_is_merged_and_inspectable(faulted_run: Any) -> 
     assert len(parts) == 1
     cut = inspect_rrd(parts[0])  # the killed agent's own file: no footer, still readable
     assert any("footer" in n for n in cut["notes"]), cut["notes"]
-    v = subprocess.run([_rerun_exe(), "rrd", "verify", r.result["rrd"]], capture_output=True, text=True,
+    v = subprocess.run([rerun_exe(), "rrd", "verify", r.result["rrd"]], capture_output=True, text=True,
                        timeout=120, env=dict(os.environ, CI="true"))
     assert v.returncode == 0, v.stderr[-2000:]
     info = inspect_rrd(r.result["rrd"])
