@@ -631,6 +631,7 @@ class Truth(Message):
     measurements_wide: int
     measurements_accurate: int
     ignored_commands: int  # commands refused for a stale incarnation
+    watchdog_stops: int  # robot-ticks on which the command watchdog stopped a robot (its command was stale)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)

@@ -43,6 +43,7 @@ class WorldCfg:
     time_limit: float = 900.0  # s of sim time
     seed: int = 0
     step_timeout: float = 2.0  # s of wall time a lockstep barrier waits before holding
+    command_timeout: float = 0.5  # s of sim time a robot drives on one command before its watchdog stops it
     startup_timeout: float = 60.0  # s of wall time the world waits for every participant
 
 
@@ -554,7 +555,7 @@ def _check_table(src: str, field: str, table: Any, nl: int, nx: int, nz: int) ->
 
 
 def _check_sections(s: dict[str, Any], world: WorldCfg, src: str) -> None:
-    _check_positive(src, "world", world, ["dt", "time_limit", "step_timeout", "startup_timeout"])
+    _check_positive(src, "world", world, ["dt", "time_limit", "step_timeout", "command_timeout", "startup_timeout"])
     if world.substeps < 1:
         raise ScenarioError(src, "world.substeps", "expected an integer ≥ 1")
     if world.size[0] <= 0 or world.size[1] <= 0:

@@ -163,7 +163,7 @@ def test_lockstep_barrier_incarnations_dead_agent_done_and_truth():
         assert proc.wait(WAIT) == 0, kids.stderr(proc)
 
 
-def test_step_timeout_holds_the_last_command_and_realtime_never_waits():
+def test_step_timeout_holds_the_last_command_realtime_never_waits_and_the_watchdog_stops_stale_robots():
     with world("--set", "world.step_timeout=0.3") as (run, ep, kids, proc):
         obsbus = bus(run, ep, "rogue", "obs", 1, alive=False)
         watch = Watcher(obsbus, run, 3)
@@ -183,8 +183,26 @@ def test_step_timeout_holds_the_last_command_and_realtime_never_waits():
         coord = bus(run, ep, "coordinator", "0", 1)
         ticks = [watch.next_tick(START if i == 0 else WAIT) for i in range(25)]  # no commands: it ticks on
         assert [t.k for t in ticks] == list(range(25)) and all(t.mode == "realtime" for t in ticks)
-        cmd(agents[0], run, None, 0, 0, inc=1, v=1.0)  # realtime: the latest command drives, whatever its k
-        assert wait_until(lambda: any(o.robot == 0 and o.vel[0] > 0.5 for o in list(watch.obs.values())), WAIT)
+        # realtime: the latest command drives while it is fresh (computed within world.command_timeout)
+        stale = ticks[-1].k - 10  # 1 s old by the time it arrives: the watchdog refuses to drive on it
+        cmd(agents[1], run, None, stale, 1, inc=1, v=1.0)
+
+        def speed(r: int, since: int) -> float:
+            with watch.lock:
+                return max((abs(o.vel[0]) for (k, i), o in watch.obs.items() if i == r and k > since), default=0.0)
+
+        def drive() -> int:  # a fresh command for robot 0, with the k of the newest tick seen
+            k = max(k for k, _ in list(watch.obs))
+            cmd(agents[0], run, None, k, 0, inc=1, v=1.0)
+            return k
+
+        k_go = drive()
+        assert wait_until(lambda: drive() >= 0 and speed(0, k_go) > 0.5, WAIT)
+        k_quiet = max(k for k, _ in list(watch.obs))  # robot 0's agent falls silent now
+        assert wait_until(lambda: any(o.robot == 0 and abs(o.vel[0]) < 1e-3 for (k, _), o in list(watch.obs.items())
+                                      if k > k_quiet + 20), WAIT), "the watchdog did not stop a silent agent's robot"
+        assert speed(1, stale) < 1e-3, "a stale command drove robot 1"
         tr = obsbus.query(keys.truth(run), Truth, timeout=3.0)
         assert tr and tr[0].k >= 25 and tr[0].robots[0].distance > 0.0
+        assert tr[0].watchdog_stops > 0 and tr[0].robots[1].distance < 1e-6
         assert coord is not None

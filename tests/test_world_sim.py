@@ -11,7 +11,7 @@ import pytest
 from runtime.messages import Observation, Truth
 from runtime.scenario import load_scenario
 from tests.helpers import REPO
-from world.sim import WorldSim
+from world.sim import WorldSim, watchdog
 
 PAPER = REPO / "scenarios" / "paper.toml"
 
@@ -107,3 +107,26 @@ def test_truth_at_a_past_tick_is_what_it_was_then():
     assert a.truth(at=20).k == 20 and a.truth().k == 30
     assert a.truth(at=20).trajectory_hash != a.truth().trajectory_hash
     assert a.truth(at=3).k == 30  # older than the snapshots kept: now
+
+
+def test_watchdog_stops_robots_whose_newest_command_is_too_old():
+    newest = {0: (10, 1.0, 0.5), 1: (5, 0.8, -0.2), 2: (4, 0.3, 0.1)}
+    cmds, stopped = watchdog(10, newest, timeout_ticks=5)
+    assert cmds == {0: (1.0, 0.5), 1: (0.8, -0.2), 2: (0.0, 0.0)} and stopped == [2]  # 5 ticks old is allowed
+    cmds, stopped = watchdog(20, newest, timeout_ticks=5)
+    assert set(cmds.values()) == {(0.0, 0.0)} and stopped == [0, 1, 2]
+    assert watchdog(3, {}, 5) == ({}, [])
+
+
+def test_a_stopped_robot_brakes_within_its_acceleration_limit():
+    sc = load_scenario(PAPER, overrides=["robots.count=1", "robots.starts=[[1.0, 1.0, 0.0]]"])
+    sim = WorldSim(sc)
+    for _ in range(40):
+        sim.step({0: (1.0, 0.0)})
+    v0 = float(sim.physics.velocities()[0][0])
+    x0 = sim.poses()[0][0]
+    for _ in range(30):
+        sim.step({0: (0.0, 0.0)})
+    assert v0 > 0.9 and abs(sim.physics.velocities()[0][0]) < 1e-3 and sum(sim.physics.collisions.values()) == 0
+    # stopping distance v²/(2 a_max) = 0.5 m at 1 m/s and 1 m/s²; the first-order lag adds a little
+    assert 0.3 < sim.poses()[0][0] - x0 < 0.5 + sc.robots.tau_v * v0 + 0.05

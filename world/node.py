@@ -12,13 +12,15 @@ commands (zero-order hold) and logs a warning.
 Realtime (``--realtime X``): tick k at X × wall clock (runtime.lockstep.Pacer), never wait; each robot
 drives with the latest command that arrived.
 
-Either way: a robot whose agent is gone (its newest liveliness token vanished) gets v = w = 0 and
-stays in the world as an obstacle; commands from an older incarnation than the newest token seen
-for that robot are ignored and counted (``Truth.ignored_commands``). Ticking stops when ``Done``
-arrives on coord/done, or when sim time passes world.time_limit + TIME_MARGIN; the process then
-keeps serving ``world/truth`` (answered at any time) until it is shut down. Once Done(k) arrived
-the truth is reported as it stood at tick k (the world may have stepped past k meanwhile, by an
-amount that depends on timing), so a lockstep run's truth and trajectory hash are repeatable.
+Either way, a command watchdog (``watchdog`` in world/sim.py) stops a robot whose newest command is
+more than world.command_timeout of sim time old (counted in ``Truth.watchdog_stops``); a robot whose
+agent is gone (its newest liveliness token vanished) gets v = w = 0 and stays in the world as an
+obstacle; commands from an older incarnation than the newest token seen for that robot are ignored
+and counted (``Truth.ignored_commands``). Ticking stops when ``Done`` arrives on coord/done, or when
+sim time passes world.time_limit + TIME_MARGIN; the process then keeps serving ``world/truth``
+(answered at any time) until it is shut down. Once Done(k) arrived the truth is reported as it stood
+at tick k (the world may have stepped past k meanwhile, by an amount that depends on timing), so a
+lockstep run's truth and trajectory hash are repeatable.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from runtime.bus import Peer, RateLimitedLog
 from runtime.lockstep import Gate, Pacer
 from runtime.messages import Command, Done, Tick, Truth
 from runtime.node import Node, NodeArgs
-from world.sim import WorldSim
+from world.sim import WorldSim, watchdog
 from world.viz import WorldViz
 
 TIME_MARGIN = 5.0  # s of sim time past world.time_limit before the world stops ticking on its own
@@ -58,6 +60,8 @@ class WorldNode(Node):
         self.done: Done | None = None
         self.warn = RateLimitedLog(self.log, period=5.0)
         self.held_ticks = 0
+        self.watchdog_stops = 0
+        self.newest_cmd: dict[int, Command] = {}  # lockstep: the newest command applied per robot
         self.viz_time = 0.0  # s of wall time spent logging to Rerun while ticking
         self.events: list[tuple[str, str]] = []  # (level, text) from handlers, logged by the loop
 
@@ -88,6 +92,7 @@ class WorldNode(Node):
                 with self._state_lock:
                     if peer.incarnation > self.newest_inc.get(r, peer.incarnation - 1):
                         self.latest.pop(r, None)  # realtime: a new incarnation starts from its own commands
+                        self.newest_cmd.pop(r, None)
                     self.newest_inc[r] = max(self.newest_inc.get(r, peer.incarnation), peer.incarnation)
             with self._state_lock:
                 self.events.append(("INFO" if alive else "WARN",
@@ -123,7 +128,8 @@ class WorldNode(Node):
         with self._state_lock:
             ignored = self.ignored_commands
         done = self.done
-        return self.sim.truth(ignored_commands=ignored, at=done.k if done is not None else None)
+        return self.sim.truth(ignored_commands=ignored, at=done.k if done is not None else None,
+                              watchdog_stops=self.watchdog_stops)
 
     # ------------------------------------------------------------------ liveness
     def live_robots(self) -> list[int]:
@@ -159,6 +165,7 @@ class WorldNode(Node):
         wall0 = time.monotonic()
         pacer = None if self.args.lockstep else Pacer(self.args.realtime, self.sim.dt, stop=self.stop_event)
         limit = sc.world.time_limit + TIME_MARGIN
+        timeout_ticks = max(1, round(sc.world.command_timeout / self.sim.dt))
         while not self.stopping and self.done is None and self.sim.t <= limit:
             k = self.sim.k
             if pacer is not None:
@@ -189,19 +196,27 @@ class WorldNode(Node):
                                  k, sorted(missing), sc.world.step_timeout):
                         self.viz.event(k, self.sim.t, f"tick {k}: no command from {sorted(missing)}: holding their "
                                        "last", "WARN")
-                cmds = {r: (m.v, m.w) for r, m in got.items()}
+                with self._state_lock:
+                    self.newest_cmd.update(got)
+                    newest = dict(self.newest_cmd)
             else:
                 with self._state_lock:
-                    cmds = {r: (m.v, m.w) for r, m in self.latest.items()}
+                    newest = dict(self.latest)
+            cmds, stopped = watchdog(k, {r: (m.k, m.v, m.w) for r, m in newest.items()}, timeout_ticks)
+            if stopped:
+                self.watchdog_stops += len(stopped)
+                if self.warn(30, "watchdog", "tick %d: newest commands of %s are over %.2f s old: stopping them",
+                             k, stopped, sc.world.command_timeout):
+                    self.viz.event(k, self.sim.t, f"tick {k}: watchdog stops {stopped} (stale commands)", "WARN")
             live_now = set(self.live_robots())
             for r in range(self.n):
-                if r not in live_now:
-                    cmds[r] = (0.0, 0.0)  # the agent is gone: the robot stops and stays an obstacle
+                if r not in live_now or r not in cmds:  # gone, or no command from its incarnation yet
+                    cmds[r] = (0.0, 0.0)  # stops (and, if gone, stays an obstacle)
             with self.sim_lock:
                 self.sim.step(cmds)
         why = "done" if self.done is not None else ("time limit" if self.sim.t > limit else "stopped")
-        self.log.info("ticking ended at k=%d, t=%.1f s (%s); %d ticks held; serving truth", self.sim.k, self.sim.t,
-                      why, self.held_ticks)
+        self.log.info("ticking ended at k=%d, t=%.1f s (%s); %d ticks held; %d watchdog stops; serving truth",
+                      self.sim.k, self.sim.t, why, self.held_ticks, self.watchdog_stops)
         v0 = time.perf_counter()
         self.viz.flush()
         self.viz_time += time.perf_counter() - v0

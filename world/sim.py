@@ -25,6 +25,25 @@ from world.sensors import Geometry, SenseResult
 SNAPSHOTS = 16  # truth snapshots kept, one per sensed tick
 
 
+def watchdog(k: int, newest: Mapping[int, tuple[int, float, float]], timeout_ticks: int
+             ) -> tuple[dict[int, tuple[float, float]], list[int]]:
+    """The robots' command watchdog at tick ``k``: ``newest`` maps a robot to its newest command
+    (k_cmd, v, w), computed on Observation k_cmd. A command more than ``timeout_ticks`` ticks old is
+    replaced by a stop (0, 0), which the low-level controller follows under its acceleration limits,
+    so an agent that lags (realtime on a loaded machine) or hangs never leaves its robot driving
+    blind. Returns the commands to apply and the robots stopped, in robot order."""
+    cmds: dict[int, tuple[float, float]] = {}
+    stopped: list[int] = []
+    for r in sorted(newest):
+        kc, v, w = newest[r]
+        if k - kc > timeout_ticks:
+            cmds[r] = (0.0, 0.0)
+            stopped.append(r)
+        else:
+            cmds[r] = (v, w)
+    return cmds, stopped
+
+
 @dataclasses.dataclass(frozen=True)
 class Snapshot:
     """What the truth reports, as it stood when observation k was taken."""
@@ -144,7 +163,7 @@ class WorldSim:
                         ph.pair_counts.copy(), (self.model.counts["wide"], self.model.counts["accurate"]))
 
     # ------------------------------------------------------------------ truth
-    def truth(self, ignored_commands: int = 0, at: int | None = None) -> Truth:
+    def truth(self, ignored_commands: int = 0, at: int | None = None, watchdog_stops: int = 0) -> Truth:
         """The end-of-run truth: classes, conditions, distances, collisions, trajectory hash.
 
         ``at``: as it stood when observation ``at`` was taken (the tick a ``Done`` names), if that is
@@ -164,4 +183,4 @@ class WorldSim:
             collisions=dict(zip(PAIR_TYPES, snap.pair_counts.tolist(), strict=True)),
             trajectory_hash=snap.trajectory_hash,
             measurements_wide=snap.measurements[0], measurements_accurate=snap.measurements[1],
-            ignored_commands=int(ignored_commands))
+            ignored_commands=int(ignored_commands), watchdog_stops=int(watchdog_stops))
