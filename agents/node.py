@@ -3,8 +3,9 @@
 Loop (DESIGN §3, lockstep): on ``Observation k`` (and, when a coordinator is live and in step, ``Plan
 k−1``: waited for up to world.step_timeout, else the last plan is used) → update the known map (own
 detections, the coordinator's latched ``coord/map``, targets of the plan) → automaton → controls →
-publish ``Report k`` (pose, vel, mode, distance, new detections, the observation's measurements, goal)
-THEN ``Command k``. In realtime mode each observation is acted on as it comes, with the latest plan.
+publish ``Command k`` (first: the world's barrier waits for it), THEN ``Report k`` (pose, vel, mode,
+distance, new detections, the observation's measurements, goal). In realtime mode each observation is
+acted on as it comes, with the latest plan.
 
 The measurement log (``agents.log``) is written before a report goes out, served on
 ``robot/{id}/log`` and re-reported in full (chunked over the next reports) whenever a new coordinator
@@ -208,6 +209,10 @@ class AgentNode(Node):
             neighbours=self._neighbours(obs, plan), assigned=self._assigned(plan), done=self._done,
             map_changed=changed)
         self.state, dec = am.step(self.state, inputs, self.ctx)
+        # the command first: the world's barrier waits for it, while the report is needed only for the
+        # next plan; a put wakes the router and the receiver, which on a busy machine can preempt us
+        self.cmd_pub.put(Command(k=obs.k, robot=self.robot, incarnation=self.incarnation, v=float(dec.v),
+                                 w=float(dec.w)))
         xy = (float(obs.pose[0]), float(obs.pose[1]))
         if self._last_xy is not None:
             self.distance += math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1])
@@ -234,8 +239,6 @@ class AgentNode(Node):
         # two loses a measurement in flight (counted as unreported), never one the log claims to hold
         with self._lock:
             self.mlog.add(*fresh, self.incarnation)
-        self.cmd_pub.put(Command(k=obs.k, robot=self.robot, incarnation=self.incarnation, v=float(dec.v),
-                                 w=float(dec.w)))
         self.ticks += 1
         if self.rec:
             t1 = time.perf_counter()

@@ -42,12 +42,15 @@ def one_run(robots: int, topology: str, sim_time: float, seed: int, record: bool
     if not res:
         raise RuntimeError(f"run failed ({p.returncode}): {p.stderr[-2000:]}")
     rss: dict[str, float] = {}
+    cpu: dict[str, float] = {}  # CPU seconds per role, the largest over processes (start-up included)
     for proc in res["processes"]:
         rss[proc["role"]] = max(rss.get(proc["role"], 0.0), proc.get("max_rss_mb", 0.0))
+        cpu[proc["role"]] = max(cpu.get(proc["role"], 0.0), proc.get("cpu_s", 0.0))
     mission = res.get("mission_wall") or res["wall_time"]
     return {"robots": robots, "topology": topology, "sim_time": res["sim_time"], "mission_wall": mission,
             "startup_wall": res.get("startup_wall"), "total_wall": round(wall, 2),
             "rtf": round(res["sim_time"] / mission, 2) if mission else None, "rss_mb": rss,
+            "cpu_s": cpu,
             "ticks": res["ticks"], "collisions": res["collisions"], "trajectory_hash": res.get("trajectory_hash"),
             "load1_before": round(load0, 2), "load1_after": round(os.getloadavg()[0], 2)}
 

@@ -78,6 +78,7 @@ class Child:
     restarts: int = 0
     exit_code: int | None = None
     max_rss_mb: float = 0.0
+    cpu_s: float = 0.0  # user + system CPU time of every incarnation so far (from wait4's rusage)
     pids: list[int] = dataclasses.field(default_factory=list)
     history: list[dict] = dataclasses.field(default_factory=list)
     expected_exit: bool = False
@@ -91,7 +92,7 @@ class Child:
     def record(self) -> dict:
         return {"role": self.role, "id": self.node_id, "pid": self.pid, "pids": list(self.pids),
                 "incarnation": self.incarnation, "exit_code": self.exit_code, "restarts": self.restarts,
-                "max_rss_mb": round(self.max_rss_mb, 1)}
+                "max_rss_mb": round(self.max_rss_mb, 1), "cpu_s": round(self.cpu_s, 3)}
 
 
 class Supervisor:
@@ -147,6 +148,7 @@ class Supervisor:
         c.proc.returncode = os.waitstatus_to_exitcode(status)
         c.exit_code = c.proc.returncode
         c.max_rss_mb = max(c.max_rss_mb, rusage.ru_maxrss / 1024.0)
+        c.cpu_s += rusage.ru_utime + rusage.ru_stime
         return True
 
     def poll(self) -> list[Child]:

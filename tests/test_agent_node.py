@@ -50,7 +50,7 @@ def _agent_args(run: str, ep: str, out: Path, inc: int) -> list[str]:
             "--out", str(out), "--no-record", "--incarnation", str(inc)]
 
 
-def test_agent_reports_then_commands_logs_persists_and_re_reports() -> None:
+def test_agent_commands_then_reports_logs_persists_and_re_reports() -> None:
     run = run_id("agent")
     with router() as ep, Children() as kids, tempfile.TemporaryDirectory() as out_dir:
         out = Path(out_dir)
@@ -69,9 +69,9 @@ def test_agent_reports_then_commands_logs_persists_and_re_reports() -> None:
             target = TargetInfo(id=3, polygon=[(9.0, 6.0), (10.0, 6.0), (10.0, 7.0)], z_range=(0.0, 1.0))
             for k in range(6):
                 world.put(keys.obs(run, 0), _obs(k, 2 * k, target if k == 0 else None))
-                assert wait_until(lambda k=k: k in rec.commands, 10.0), kids.stderr(agent)
-            with rec.lock:
-                assert [x for x in order if x != "obs"][:12] == ["report", "cmd"] * 6
+                assert wait_until(lambda k=k: k in rec.commands and k in rec.reports, 10.0), kids.stderr(agent)
+            with rec.lock:  # the command first: the world's barrier waits for it, the coordinator less so
+                assert [x for x in order if x != "obs"][:12] == ["cmd", "report"] * 6
                 for k in range(6):
                     r = rec.reports[k]
                     assert [m.id for m in r.measurements] == [(0, 2 * k), (0, 2 * k + 1)]
@@ -101,7 +101,7 @@ def test_agent_reports_then_commands_logs_persists_and_re_reports() -> None:
             got: set[tuple[int, int]] = set()
             for k in range(10, 40):  # the agent notices the token within a few ticks (bounded)
                 world.put(keys.obs(run, 0), _obs(k, 100 + 2 * k))
-                assert wait_until(lambda k=k: k in rec.commands, 10.0), kids.stderr(agent2)
+                assert wait_until(lambda k=k: k in rec.commands and k in rec.reports, 10.0), kids.stderr(agent2)
                 with rec.lock:
                     got |= {m.id for m in rec.reports[k].measurements}
                 if want <= got:
@@ -127,7 +127,7 @@ def test_realtime_agent_acts_on_the_newest_observation_and_loses_nothing() -> No
             assert wait_until(lambda: world.newest("agent", 0) is not None, 30.0), kids.stderr(agent)
             for k in range(20):  # a burst: faster than one act per observation is guaranteed
                 world.put(keys.obs(run, 0), _obs(k, 2 * k))
-            assert wait_until(lambda: 19 in rec.commands, 10.0), kids.stderr(agent)
+            assert wait_until(lambda: 19 in rec.commands and 19 in rec.reports, 10.0), kids.stderr(agent)
             with rec.lock:
                 ids = {m.id for r in rec.reports.values() for m in r.measurements}
             assert ids == {(0, i) for i in range(40)}
