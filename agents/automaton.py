@@ -33,7 +33,7 @@ from agents.known_map import KnownMap
 from agents.potential import Neighbour, field_controls, field_force, neighbours_in_range
 from agents.sampler import rotate_direction
 from agents.tree import Expansion, LocalTree, expand
-from agents.value import ctarget_distance, exploit_key, exploit_rho_t, explore_value
+from agents.value import ctarget_overlap, exploit_key, exploit_rho_t, explore_value
 from runtime import geometry as geo
 from runtime.fov import reduced_fov
 
@@ -181,7 +181,6 @@ def _advance_waypoint(state: AgentState, inputs: Inputs, ctx: Context) -> None:
 def _in_view(inputs: Inputs, ctx: Context) -> bool:
     """Does the accurate FOV, reduced to its band, meet an assigned target at the robot's pose, with a
     line of sight past the known obstacles?"""
-    pose = np.asarray([inputs.pose], dtype=float)
     x, y = float(inputs.pose[0]), float(inputs.pose[1])
     for tv in inputs.assigned:
         # no point of the reduced FOV is farther than its reach from the robot: a target whose every
@@ -191,7 +190,7 @@ def _in_view(inputs: Inputs, ctx: Context) -> bool:
         extent = float(np.hypot(poly[:, 0] - cx, poly[:, 1] - cy).max())
         if math.hypot(cx - x, cy - y) - extent > ctx.fov_reach(tv.z_range):
             continue
-        if ctarget_distance(ctx.fov(tv.z_range), poly, pose)[0] == 0.0 \
+        if ctarget_overlap(ctx.fov(tv.z_range), poly, inputs.pose) \
                 and ctx.km.line_of_sight(inputs.pose, poly, ("target", tv.id)):
             return True
     return False

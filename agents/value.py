@@ -113,6 +113,16 @@ def ctarget_distance(fov_local: np.ndarray | None, target: np.ndarray, poses: np
     return convex_distance_batch(np.asarray(fov_local, dtype=float), to_local(target, poses))
 
 
+def ctarget_overlap(fov_local: np.ndarray | None, target: np.ndarray, pose: Sequence[float]) -> bool:
+    """ρ^t_j(q) = 0: does the reduced FOV ``fov_local`` placed at ``pose`` meet the target polygon?
+    The same answer as ``ctarget_distance(...) == 0`` for one pose, by the separating-axis test alone
+    (no distances): the agent asks it every tick."""
+    if fov_local is None or len(fov_local) < 3:
+        return False
+    return bool(_sat_overlap(np.asarray(fov_local, dtype=float),
+                             to_local(target, np.asarray(pose, dtype=float).reshape(1, 3)))[0])
+
+
 def exploit_log_terms(rho_t: np.ndarray, values: np.ndarray, e: float) -> np.ndarray:
     """log of the targets' terms of (17): −ρ^t² / (2e·V²), (n_targets, n_samples); −inf where V = 0."""
     rho_t = np.atleast_2d(np.asarray(rho_t, dtype=float))

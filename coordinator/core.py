@@ -93,6 +93,7 @@ class Coordinator:
         self.restarts_seen = 0
         self.stale_reports = 0
         self._views: dict[int, tuple[tuple[int, bool], TargetView]] = {}
+        self._plan_targets: dict[int, tuple[TargetView, object, object, PlanTarget]] = {}  # (view, polygon, z, entry)
         self._slots: dict[int, tuple[int, np.ndarray]] = {}
         self.rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(RNG_KEY,)))
 
@@ -300,10 +301,16 @@ class Coordinator:
         for j in self.reg.with_geometry():
             rec = self.reg.targets[j]
             v = self.view(j)
-            targets.append(PlanTarget(
+            hit = self._plan_targets.get(j)
+            if hit is not None and hit[0] is v and hit[1] is rec.polygon and hit[2] == rec.z_range:
+                targets.append(hit[3])  # nothing about it changed: the same (immutable) entry
+                continue
+            pt = PlanTarget(
                 id=j, polygon=[(float(x), float(y)) for x, y in rec.polygon],  # type: ignore[union-attr]
                 z_range=rec.z_range or (0.0, 0.0), belief=[float(p) for p in v.belief], value=v.value,
-                entropy=v.entropy, classified=v.status == TargetStatus.CLASSIFIED, condition=v.condition))
+                entropy=v.entropy, classified=v.status == TargetStatus.CLASSIFIED, condition=v.condition)
+            self._plan_targets[j] = (v, rec.polygon, rec.z_range, pt)
+            targets.append(pt)
         modes = {r: self.robots[r].mode for r in live}
         classified = len(self.reg.classified())
         key = (tuple(sorted((r, tuple(a)) for r, a in assignments.items())), tuple(targets),

@@ -72,6 +72,10 @@ class TargetBelief:
     conflicts: int = 0
     n_wide: int = 0
     n_accurate: int = 0
+    # b(x) of the (log_prior, log_lik) it was computed from: the coordinator reads beliefs many times per
+    # tick (τ checks, values, the plan) and they change only when a measurement is fused
+    _cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = dataclasses.field(
+        default=None, init=False, repr=False, compare=False)
 
     @classmethod
     def from_prior(cls, prior: np.ndarray) -> TargetBelief:
@@ -97,8 +101,14 @@ class TargetBelief:
 
     @property
     def belief(self) -> np.ndarray:
-        """(K,) b(x), normalised."""
-        return normalize_log(self.log_prior + self.log_lik)
+        """(K,) b(x), normalised (read-only: it is cached until the next fusion)."""
+        c = self._cache
+        if c is not None and c[0] is self.log_prior and c[1] is self.log_lik:
+            return c[2]
+        b = normalize_log(self.log_prior + self.log_lik)
+        b.flags.writeable = False
+        self._cache = (self.log_prior, self.log_lik, b)
+        return b
 
     @property
     def n(self) -> int:

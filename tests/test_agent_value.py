@@ -9,6 +9,7 @@ import numpy as np
 from agents.value import (
     convex_distance_batch,
     ctarget_distance,
+    ctarget_overlap,
     exploit_key,
     exploit_value_paper,
     explore_value,
@@ -125,3 +126,15 @@ def test_behind_a_wall_the_way_around_ranks_higher_whatever_the_heading() -> Non
     assert r[1] < r[0]  # the way around wins over the dead end
     np.testing.assert_allclose(r[2:], ctarget_distance(rf.polygon_local, target, poses[2:]))
     assert r[2] == 0.0 and r[3] > 0.0
+
+
+def test_ctarget_overlap_is_ctarget_distance_zero() -> None:
+    rng = np.random.default_rng(11)
+    fov = reduced_fov(AccurateCfg(), (0.0, 1.0), 24).polygon_local
+    target = geo.rect(9.5, -0.5, 10.5, 0.5)
+    poses = np.column_stack([rng.uniform(0, 16, 400), rng.uniform(-6, 6, 400), rng.uniform(-math.pi, math.pi, 400)])
+    d = ctarget_distance(fov, target, poses)
+    got = np.array([ctarget_overlap(fov, target, p) for p in poses])
+    np.testing.assert_array_equal(got, d == 0.0)
+    assert got.any() and (~got).any()
+    assert not ctarget_overlap(None, target, poses[0])
