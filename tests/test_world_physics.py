@@ -141,6 +141,11 @@ def test_robot_into_an_obstacle_and_a_grounded_target_is_stopped_and_counted():
         assert p[1, 0] <= 10.0 - 0.3 + 0.1
     assert ph.collisions["robot-obstacle"] == 1 and ph.collisions["robot-target"] == 1
     assert ph.robot_collisions[0]["robot-obstacle"] == 1 and ph.robot_collisions[1]["robot-target"] == 1
+    # each contact, once, with where it happened: on the faces the robots drove into
+    got = sorted(ph.take_contacts())
+    assert [(r, pair, other) for r, pair, other, _ in got] == [(0, "robot-obstacle", None), (1, "robot-target", None)]
+    assert got[0][3][0] == pytest.approx(10.0, abs=0.1) and got[1][3][0] == pytest.approx(10.0, abs=0.1)
+    assert ph.take_contacts() == []
 
 
 def test_airborne_targets_do_not_collide():
@@ -158,6 +163,8 @@ def test_robot_robot_collision_counted_for_both():
     assert gap >= 2 * 0.3 - 0.1
     assert ph.collisions["robot-robot"] == 1
     assert ph.robot_collisions[0]["robot-robot"] == 1 and ph.robot_collisions[1]["robot-robot"] == 1
+    (r, pair, other, (x, _y)), = ph.take_contacts()
+    assert pair == "robot-robot" and {r, other} == {0, 1} and 6.0 < x < 8.0
 
 
 def test_limits_come_from_the_scenario():

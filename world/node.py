@@ -214,6 +214,11 @@ class WorldNode(Node):
                     cmds[r] = (0.0, 0.0)  # stops (and, if gone, stays an obstacle)
             with self.sim_lock:
                 self.sim.step(cmds)
+                contacts = self.sim.physics.take_contacts()
+            for r, pair, other, (x, y) in contacts:
+                what = f"robot {r} hit {pair.split('-', 1)[1]}" + (f" {other}" if other is not None else "")
+                self.log.warning("tick %d: collision: %s at (%.2f, %.2f)", k, what, x, y)
+                self.viz.event(k, self.sim.t, f"tick {k}: collision: {what} at ({x:.2f}, {y:.2f})", "WARN")
         why = "done" if self.done is not None else ("time limit" if self.sim.t > limit else "stopped")
         self.log.info("ticking ended at k=%d, t=%.1f s (%s); %d ticks held; %d watchdog stops; serving truth",
                       self.sim.k, self.sim.t, why, self.held_ticks, self.watchdog_stops)

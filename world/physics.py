@@ -126,6 +126,8 @@ class Physics:
             self._robot_of_shape[c] = i
         self.pair_counts = np.zeros(len(PAIR_TYPES), dtype=np.int64)  # collisions per pair type
         self.robot_counts = np.zeros((self.n, len(PAIR_TYPES)), dtype=np.int64)  # per robot and pair type
+        # contacts begun since the caller last took them: (robot, pair type, other robot or None, (x, y))
+        self.contacts: list[tuple[int, str, int | None, tuple[float, float]]] = []
         for ct in (CT_OBSTACLE, CT_ROBOT, CT_TARGET, CT_BOUNDARY):
             s.on_collision(CT_ROBOT, ct, begin=self._on_begin)
         self.distance = np.zeros(self.n)
@@ -172,6 +174,15 @@ class Physics:
         self.robot_counts[ra, pair] += 1
         if rb is not None:
             self.robot_counts[rb, pair] += 1
+        p = arbiter.contact_point_set.points
+        where = tuple(p[0].point_a) if p else tuple(a.body.position)
+        if len(self.contacts) < 1000:  # bounded when nobody takes them (offline use)
+            self.contacts.append((ra, PAIR_TYPES[pair], rb, (float(where[0]), float(where[1]))))
+
+    def take_contacts(self) -> list[tuple[int, str, int | None, tuple[float, float]]]:
+        """The contacts begun since the last call (for the world's event log), oldest first."""
+        out, self.contacts = self.contacts, []
+        return out
 
     @property
     def collisions(self) -> dict[str, int]:
