@@ -34,7 +34,6 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from runtime import geometry as geo
 
@@ -88,6 +87,8 @@ def _lsa(utility: np.ndarray) -> list[tuple[int, int]]:
     explore = np.full((n_rows, n_rows), _FORBIDDEN)
     np.fill_diagonal(explore, 0.0)
     full = np.concatenate([utility, explore], axis=1)
+    from scipy.optimize import linear_sum_assignment  # noqa: PLC0415 - 0.3 s to import; only this rule needs it
+
     ri, ci = linear_sum_assignment(full, maximize=True)
     return [(int(a), int(b)) for a, b in zip(ri, ci, strict=True) if b < n_cols and full[a, b] > 0]
 

@@ -283,3 +283,22 @@ def test_a_long_oblique_wall_hides_a_target_nearer_than_the_wall_centre():
     clear = scene([(2.0, 10.0, 0.0)], targets=[target])
     _, _, _, res = sense(clear)
     assert len(res.detected[0]) == 1 and len(res.measurable[0]) == 1
+
+
+def test_pairs_by_numpy_are_the_k_d_trees_pairs_to_the_bit():
+    from scipy.spatial import cKDTree
+
+    from world.sensors import close_pairs, cross_pairs
+
+    rng = np.random.default_rng(5)
+    for n, m in ((2, 3), (16, 23), (40, 60), (200, 150)):  # the last is above BRUTE_PAIRS: the trees' path
+        a = rng.uniform(0, 50, (n, 2))
+        b = rng.uniform(0, 50, (m, 2))
+        want = {tuple(p) for p in cKDTree(a).query_pairs(10.3, output_type="ndarray").tolist()}
+        got = {tuple(p) for p in close_pairs(a, 10.3).tolist()}
+        assert got == want and (n < 3 or want)
+        sdm = cKDTree(a).sparse_distance_matrix(cKDTree(b), 12.0, output_type="ndarray")
+        want_d = {(int(i), int(j)): float(v) for i, j, v in zip(sdm["i"], sdm["j"], sdm["v"], strict=True)}
+        i, j, d = cross_pairs(a, b, 12.0)
+        assert {(int(x), int(y)): float(v) for x, y, v in zip(i, j, d, strict=True)} == want_d
+        assert want_d or n * m < 10

@@ -18,8 +18,9 @@
   not occlude).
 - Neighbours: every other robot whose centre is within R_G, all around.
 
-How it stays fast: candidate (robot, object) pairs come from k-d trees (scipy's cKDTree over the
-static objects' centroids and over the robots) and are culled by bounding circles and angular
+How it stays fast: candidate (robot, object) pairs come from every distance at once in numpy while
+the counts are small (the paper's 3 robots and 23 objects), else from k-d trees (scipy's cKDTree over
+the static objects' centroids and over the robots, imported only then), and are culled by bounding circles and angular
 intervals. An object whose possible occluders (other blocking objects of the same robot, nearer than
 its far side and overlapping it in angle) are none is in sight outright; only the others get sight
 lines, tested against those occluders' edges. Everything runs on flat numpy arrays, with no Python
@@ -34,7 +35,6 @@ import math
 
 import numpy as np
 import pymunk
-from scipy.spatial import cKDTree
 
 from runtime import fov as fovmod
 from runtime import geometry as geo
@@ -119,6 +119,40 @@ class SenseResult:
         return self._rows(self.mes_cut, self.mes_obj)
 
 
+BRUTE_PAIRS = 1 << 14  # up to this many point pairs, every distance in numpy; beyond, k-d trees
+
+
+def close_pairs(pts: np.ndarray, r: float) -> np.ndarray:
+    """(P, 2) index pairs i < j of points within distance r of each other (what cKDTree.query_pairs
+    gives, in some order)."""
+    n = len(pts)
+    if n * n > BRUTE_PAIRS:
+        from scipy.spatial import cKDTree  # noqa: PLC0415 - only for large fleets: a 0.3 s import
+
+        return cKDTree(pts).query_pairs(r, output_type="ndarray")
+    i, j = np.triu_indices(n, 1)
+    d = pts[j] - pts[i]
+    ok = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= r * r
+    return np.stack([i[ok], j[ok]], axis=1)
+
+
+def cross_pairs(a: np.ndarray, b: np.ndarray, r: float, tree: object | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(i, j, distance) of the pairs a[i], b[j] within distance r (what cKDTree.sparse_distance_matrix
+    gives, in some order); ``tree`` is b's cKDTree when the counts call for trees."""
+    if len(a) * len(b) > BRUTE_PAIRS:
+        from scipy.spatial import cKDTree  # noqa: PLC0415 - only for large scenes
+
+        sdm = cKDTree(a).sparse_distance_matrix(tree if tree is not None else cKDTree(b), r,
+                                                output_type="ndarray")
+        return sdm["i"].astype(np.int64), sdm["j"].astype(np.int64), sdm["v"]
+    dx = a[:, None, 0] - b[None, :, 0]
+    dy = a[:, None, 1] - b[None, :, 1]
+    d2 = dx * dx + dy * dy  # as scipy sums the squares, so the distances agree to the bit
+    i, j = np.nonzero(d2 <= r * r)
+    return i.astype(np.int64), j.astype(np.int64), np.sqrt(d2[i, j])
+
+
 class Geometry:
     """The static scene in flat arrays and a k-d tree: obstacles (object indices 0..n_o−1) then targets."""
 
@@ -163,7 +197,7 @@ class Geometry:
         for i, p in enumerate(polys):
             self.padded_d[i, len(p) - 1] = p[0] - p[-1]
             self.padded_d[i, len(p):] = 0.0
-        self.tree = cKDTree(self.centroid) if m else None
+        self.tree = None  # the objects' k-d tree, built the first time a large fleet needs it
         reach = [abs(rf.center[0]) + rf.radius for rf in self.rfs if not rf.empty]
         self.s_reach = max(reach) if reach else 0.0  # farthest a reduced FOV reaches from the centre
         self.search = max(self.wide.range, self.s_reach)
@@ -200,7 +234,7 @@ class Geometry:
         rr = self.robot_radius
         nb_cut, nb_idx = zero_cut, none
         if len(poses) > 1:
-            pr = cKDTree(poses[:, :2]).query_pairs(R + rr, output_type="ndarray")
+            pr = close_pairs(poses[:, :2], R + rr)
             ii = np.concatenate([pr[:, 0], pr[:, 1]])
             jj = np.concatenate([pr[:, 1], pr[:, 0]])
             ai = amap[ii]
@@ -230,8 +264,11 @@ class Geometry:
             return SenseResult(robots, ranges, nb_cut, nb_idx, zero_cut, none, zero_cut, none, a_n * n_rays)
 
         # ---- candidate (robot, object) pairs within the sensing reach, sorted by robot then object
-        sdm = cKDTree(o).sparse_distance_matrix(self.tree, self.search + self.rmax, output_type="ndarray")
-        pa, pj, pd = sdm["i"].astype(np.int64), sdm["j"].astype(np.int64), sdm["v"]
+        if self.tree is None and len(o) * self.m > BRUTE_PAIRS:
+            from scipy.spatial import cKDTree  # noqa: PLC0415
+
+            self.tree = cKDTree(self.centroid)
+        pa, pj, pd = cross_pairs(o, self.centroid, self.search + self.rmax, self.tree)
         keep = pd <= self.search + self.radius[pj]
         pa, pj, pd = pa[keep], pj[keep], pd[keep]
         order = np.lexsort((pj, pa))
