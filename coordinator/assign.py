@@ -6,11 +6,14 @@ entry (possibly empty) for every robot given. Distances are Euclidean, from the 
 position to the target's polygon (0 inside it); see :func:`distance_matrix`.
 
 - ``paper`` (§IV-A: "with every event, the detected targets are assigned to the nearest robotic
-  sensor", "based on a tradeoff between distance and expected information benefit"): pairs (i, j) are
-  taken greedily by the score V_j − β·d_ij, highest first, each target once, at most ``max_per_robot``
-  targets per robot. Without the capacity limit this is exactly "every target to its nearest robot"
-  (V_j is the same for every robot); the capacity is where V trades against distance: a robot keeps
-  the targets with the best V − β·d and the others go to the next nearest robot with room.
+  sensor"): every target to its nearest robot, with no limit on how many one robot holds. It is
+  computed as pairs (i, j) taken greedily by the score V_j − β·d_ij, highest first, each target once;
+  V_j is the same for every robot, so this is exactly "every target to its nearest robot". The
+  trade-off between distance and information benefit (§I) is then the agent's: its ordering (17)
+  sums over all the targets N_i assigned to it, each weighted by V(j), so the robot heads for the
+  nearby ones worth most. An optional ``max_per_robot`` caps the targets per robot (not the paper's:
+  a target then goes to a farther robot while its nearest one is full, and jumps back once that one
+  has room, after the farther robot has already travelled toward it).
 - ``hungarian``: utility u_ij = m_j − β·d_ij (+ ``hysteresis`` bits for a pair already assigned),
   where m_j is the marginal information of the robot on target j, in two exact
   ``linear_sum_assignment`` stages. Stage 1 (one robot per target): rows are robot slots
@@ -58,8 +61,10 @@ def _empty(robots: Sequence[int]) -> Assignment:
 
 
 def assign_paper(robots: Sequence[int], targets: Sequence[int], dist: np.ndarray, values: np.ndarray,
-                 beta: float, max_per_robot: int) -> Assignment:
-    """The paper's rule: greedy on V_j − β·d_ij, each target to one robot, capacity ``max_per_robot``.
+                 beta: float, max_per_robot: int | None = None) -> Assignment:
+    """The paper's rule (§IV-A): greedy on V_j − β·d_ij, each target to one robot; with
+    ``max_per_robot`` None (the paper) every target goes to its nearest robot, otherwise at most that
+    many targets per robot.
 
     Ties break on (robot id, target id) so that the result is deterministic."""
     out = _empty(robots)
@@ -71,7 +76,7 @@ def assign_paper(robots: Sequence[int], targets: Sequence[int], dist: np.ndarray
                    for i in range(len(robots)) for j in range(len(targets)))
     taken: set[int] = set()
     for _, r, t in pairs:
-        if t in taken or len(out[r]) >= max_per_robot:
+        if t in taken or (max_per_robot is not None and len(out[r]) >= max_per_robot):
             continue
         out[r].append(int(t))
         taken.add(t)

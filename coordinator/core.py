@@ -281,7 +281,8 @@ class Coordinator:
                                            prev, self.cfg.hysteresis)
             else:
                 values = np.array([self.view(j).value for j in cands])
-                new = asg.assign_paper(robots, cands, dist, values, self.cfg.beta, self.cfg.max_per_robot)
+                # the paper's rule: every target to its nearest robot, no capacity (assign.py)
+                new = asg.assign_paper(robots, cands, dist, values, self.cfg.beta)
         changes = [f"{r}→{new[r]}" for r in robots if new[r] != prev.get(r, [])]
         if changes:
             self._event(max(self.k, 0), "assignments: " + ", ".join(changes))

@@ -149,11 +149,13 @@ class CoordinatorCfg:
     tau: float = 0.95  # a target is classified when max_x b(x) ≥ τ
     goal: int = 6  # targets to classify
     assignment: Literal["paper", "hungarian"] = "paper"
-    # bits per metre traded against distance (both rules). 0.08 measured best for η in the offline
-    # mission model (bench/bench_coordinator.py: paper rule 0.123 at 0.08 against 0.075 at 0.02)
+    # bits per metre traded against distance by the Hungarian rule (the paper's rule gives every target
+    # to its nearest robot whatever β). 0.08 measured best for η in the offline mission model
+    # (bench/bench_coordinator.py, then with the paper's rule capped at two targets per robot)
     beta: float = 0.08
     hysteresis: float = 0.05  # bits: a new assignment must beat the current one by this much
-    max_per_robot: int = 2  # targets assigned to one robot at once
+    max_per_robot: int = 2  # targets assigned to one robot at once by the Hungarian rule (the paper's rule
+    # gives every target to its nearest robot, with no such limit: §IV-A)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -35,6 +35,26 @@ def test_paper_rule_gives_each_target_to_its_nearest_robot() -> None:
             assert owner == [int(np.argmin(d[:, j]))]
 
 
+def test_paper_rule_without_capacity_is_nearest_robot_whatever_the_load() -> None:
+    # §IV-A: "the detected targets are assigned to the nearest robotic sensor". Robot 0 is nearest to
+    # all three targets: it gets all three (no limit by default), whatever V and β; brute force over
+    # random instances: every target's owner is an argmin of its distance column
+    d = np.array([[1.0, 2.0, 3.0], [20.0, 21.0, 22.0]])
+    for beta in (0.0, 0.02, 2.0):
+        out = asg.assign_paper([0, 1], [5, 6, 7], d, np.array([0.2, 1.0, 0.9]), beta=beta)
+        assert sorted(out[0]) == [5, 6, 7] and out[1] == []
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        pos = rng.uniform(0, 50, size=(3, 2))
+        cents = rng.uniform(0, 50, size=(8, 2))
+        d = asg.distance_matrix(pos, [square(*c) for c in cents])
+        out = asg.assign_paper([0, 1, 2], list(range(8)), d, rng.uniform(0.1, 1.5, size=8), beta=0.08)
+        assert sorted(t for ts in out.values() for t in ts) == list(range(8))
+        for r, ts in out.items():
+            for t in ts:
+                assert d[r, t] == d[:, t].min()
+
+
 def test_paper_rule_capacity_keeps_the_best_value_minus_distance() -> None:
     # robot 0 is nearest to all three targets; it can hold two: the best V − β·d stay, the third goes
     # to the next nearest robot
