@@ -2,8 +2,9 @@
 
 Two lockstep runs of the paper scenario that differ only in length (``world.time_limit`` 20 and
 120 s, goal all 12 targets and τ as high as allowed so that both end at the time limit), each a fresh
-``python -m launch run … --no-record`` subprocess. Each process's CPU time (user + system, from
-wait4's rusage: ``result.json`` ``processes[].cpu_s``) in the long run less that in the short run,
+``python -m launch run … --no-record`` subprocess (``bench_scale.long_mission``). Each process's CPU
+time (user + system, from wait4's rusage: ``result.json`` ``processes[].cpu_s``) in the long run less
+that in the short run,
 over the ticks between them, is its CPU per tick with start-up and shut-down cancelled out. On a
 machine that others load this is steadier than wall time; the real-time factor of the long run is
 printed beside it.
@@ -14,24 +15,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
-
-
-def _run(robots: int, seed: int, sim_time: float, out: Path) -> dict:
-    args = [sys.executable, "-m", "launch", "run", str(REPO / "scenarios" / "paper.toml"), "--robots", str(robots),
-            "--seed", str(seed), "--quiet", "--no-record", "--out", str(out), "--set", f"world.time_limit={sim_time}",
-            "--set", "coordinator.goal=12", "--set", "coordinator.tau=0.99999"]
-    p = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=1800,
-                       env=dict(os.environ, PYTHONPATH=str(REPO)))
-    res = out / "result.json"
-    if not res.exists():
-        raise RuntimeError(f"run failed ({p.returncode}): {p.stderr[-2000:]}")
-    return json.loads(res.read_text())
+from bench.bench_scale import long_mission
 
 
 def per_tick(short: dict, long: dict) -> dict[str, list[float]]:
@@ -53,8 +41,8 @@ def run(json_out: bool = False, argv: list[str] | None = None) -> dict:
     ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="hysense-cpu-") as tmp:
-        short = _run(a.robots, a.seed, 20.0, Path(tmp) / "short")
-        long = _run(a.robots, a.seed, 120.0, Path(tmp) / "long")
+        short = long_mission(a.robots, a.seed, 20.0, Path(tmp) / "short")
+        long = long_mission(a.robots, a.seed, 120.0, Path(tmp) / "long")
     roles = per_tick(short, long)
     out = {"robots": a.robots, "seed": a.seed, "cpu_ms_per_tick": roles,
            "total_ms_per_tick": round(sum(sum(v) for v in roles.values()), 3),

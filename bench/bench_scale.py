@@ -27,20 +27,28 @@ REPO = Path(__file__).resolve().parent.parent
 TAU = 0.99999  # classification threshold as high as allowed (τ < 1): runs last as long as they can
 
 
-def one_run(robots: int, topology: str, sim_time: float, seed: int, record: bool, out: Path) -> dict:
+def long_mission(robots: int, seed: int, sim_time: float, out: Path, topology: str = "client",
+                 record: bool = False) -> dict:
+    """One fresh ``python -m launch run`` of the paper scenario in lockstep that lasts as long as it can
+    (goal every target, τ = TAU, ``world.time_limit`` = ``sim_time``); its result.json."""
     args = [sys.executable, "-m", "launch", "run", str(REPO / "scenarios" / "paper.toml"), "--robots", str(robots),
             "--seed", str(seed), "--quiet", "--topology", topology, "--out", str(out),
             "--set", f"world.time_limit={sim_time}", "--set", "coordinator.goal=12", "--set", f"coordinator.tau={TAU}"]
     if not record:
         args.append("--no-record")
-    load0 = os.getloadavg()[0]
-    t0 = time.monotonic()
     p = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=3600,
                        env=dict(os.environ, PYTHONPATH=str(REPO)))
-    wall = time.monotonic() - t0
     res = json.loads((out / "result.json").read_text()) if (out / "result.json").exists() else {}
     if not res:
         raise RuntimeError(f"run failed ({p.returncode}): {p.stderr[-2000:]}")
+    return res
+
+
+def one_run(robots: int, topology: str, sim_time: float, seed: int, record: bool, out: Path) -> dict:
+    load0 = os.getloadavg()[0]
+    t0 = time.monotonic()
+    res = long_mission(robots, seed, sim_time, out, topology, record)
+    wall = time.monotonic() - t0
     rss: dict[str, float] = {}
     cpu: dict[str, float] = {}  # CPU seconds per role, the largest over processes (start-up included)
     for proc in res["processes"]:

@@ -53,7 +53,7 @@ class WorldNode(Node):
         self.n = 0
         self.sim_lock = threading.Lock()
         self.gate: Gate[int, Command] = Gate()
-        self.latest: dict[int, Command] = {}
+        self.latest: dict[int, Command] = {}  # the newest command per robot (lockstep: the newest applied)
         self.newest_inc: dict[int, int] = {}
         self._state_lock = threading.Lock()
         self.ignored_commands = 0
@@ -61,7 +61,6 @@ class WorldNode(Node):
         self.warn = RateLimitedLog(self.log, period=5.0)
         self.held_ticks = 0
         self.watchdog_stops = 0
-        self.newest_cmd: dict[int, Command] = {}  # lockstep: the newest command applied per robot
         self.viz_time = 0.0  # s of wall time spent logging to Rerun while ticking
         self.events: list[tuple[str, str]] = []  # (level, text) from handlers, logged by the loop
 
@@ -91,8 +90,7 @@ class WorldNode(Node):
             if alive and r >= 0:
                 with self._state_lock:
                     if peer.incarnation > self.newest_inc.get(r, peer.incarnation - 1):
-                        self.latest.pop(r, None)  # realtime: a new incarnation starts from its own commands
-                        self.newest_cmd.pop(r, None)
+                        self.latest.pop(r, None)  # a new incarnation starts from its own commands
                     self.newest_inc[r] = max(self.newest_inc.get(r, peer.incarnation), peer.incarnation)
             with self._state_lock:
                 self.events.append(("INFO" if alive else "WARN",
@@ -197,11 +195,9 @@ class WorldNode(Node):
                         self.viz.event(k, self.sim.t, f"tick {k}: no command from {sorted(missing)}: holding their "
                                        "last", "WARN")
                 with self._state_lock:
-                    self.newest_cmd.update(got)
-                    newest = dict(self.newest_cmd)
-            else:
-                with self._state_lock:
-                    newest = dict(self.latest)
+                    self.latest.update(got)  # (realtime: _on_cmd keeps it as commands come)
+            with self._state_lock:
+                newest = dict(self.latest)
             cmds, stopped = watchdog(k, {r: (m.k, m.v, m.w) for r, m in newest.items()}, timeout_ticks)
             if stopped:
                 self.watchdog_stops += len(stopped)

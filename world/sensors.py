@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pymunk
@@ -136,14 +138,15 @@ def close_pairs(pts: np.ndarray, r: float) -> np.ndarray:
     return np.stack([i[ok], j[ok]], axis=1)
 
 
-def cross_pairs(a: np.ndarray, b: np.ndarray, r: float, tree: object | None = None
+def cross_pairs(a: np.ndarray, b: np.ndarray, r: float, b_tree: Callable[[], Any] | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(i, j, distance) of the pairs a[i], b[j] within distance r (what cKDTree.sparse_distance_matrix
-    gives, in some order); ``tree`` is b's cKDTree when the counts call for trees."""
+    gives, in some order); ``b_tree`` gives b's cKDTree (e.g. a cached one) when the counts call for
+    trees."""
     if len(a) * len(b) > BRUTE_PAIRS:
         from scipy.spatial import cKDTree  # noqa: PLC0415 - only for large scenes
 
-        sdm = cKDTree(a).sparse_distance_matrix(tree if tree is not None else cKDTree(b), r,
+        sdm = cKDTree(a).sparse_distance_matrix(b_tree() if b_tree is not None else cKDTree(b), r,
                                                 output_type="ndarray")
         return sdm["i"].astype(np.int64), sdm["j"].astype(np.int64), sdm["v"]
     dx = a[:, None, 0] - b[None, :, 0]
@@ -203,6 +206,14 @@ class Geometry:
         self.search = max(self.wide.range, self.s_reach)
 
     # ------------------------------------------------------------------ the sensing pass
+    def _objects_tree(self) -> Any:
+        """The k-d tree of the objects' centroids, built the first time a large fleet needs it."""
+        if self.tree is None:
+            from scipy.spatial import cKDTree  # noqa: PLC0415 - only for large fleets
+
+            self.tree = cKDTree(self.centroid)
+        return self.tree
+
     def sense(self, poses: np.ndarray, robots: np.ndarray) -> SenseResult:
         """Sense for the robots ``robots`` (indices into ``poses``, (N, 3) of every robot)."""
         robots = np.asarray(robots, dtype=np.int64)
@@ -264,11 +275,7 @@ class Geometry:
             return SenseResult(robots, ranges, nb_cut, nb_idx, zero_cut, none, zero_cut, none, a_n * n_rays)
 
         # ---- candidate (robot, object) pairs within the sensing reach, sorted by robot then object
-        if self.tree is None and len(o) * self.m > BRUTE_PAIRS:
-            from scipy.spatial import cKDTree  # noqa: PLC0415
-
-            self.tree = cKDTree(self.centroid)
-        pa, pj, pd = cross_pairs(o, self.centroid, self.search + self.rmax, self.tree)
+        pa, pj, pd = cross_pairs(o, self.centroid, self.search + self.rmax, self._objects_tree)
         keep = pd <= self.search + self.radius[pj]
         pa, pj, pd = pa[keep], pj[keep], pd[keep]
         order = np.lexsort((pj, pa))
