@@ -23,6 +23,7 @@ import numpy as np
 
 from agents.automaton import EXPLOIT, EXPLORE, IDLE, Decision
 from agents.tree import Expansion, LocalTree
+from runtime.capture import RR
 from runtime.recording import SIM_TIME, TICK, set_time
 
 log = logging.getLogger("hysense.agent.viz")
@@ -43,10 +44,7 @@ class AgentViz:
         self.calls = 0
         self._pos: list[tuple[int, float, float, float, tuple[int, int, int]]] = []  # (k, t, x, y, colour)
         self._timed: tuple[int, float] | None = None
-        if rec:
-            import rerun as rr
-
-            self.rr = rr
+        self.rr = getattr(rec, "rr", RR)  # the stream's archetypes (captured: runtime/capture.py)
 
     @property
     def traj(self) -> np.ndarray:

@@ -13,11 +13,12 @@ Entities (docs/INTERNALS.md):
 
 Cheap on the lockstep critical path: the series and the bar charts are buffered (a bar chart row per
 belief change, as before) and sent with ``send_columns`` every ``flush_every`` ticks and at close (the
-bar charts' tensor column is built straight as one Arrow array: a ``BarChart`` per row costs 0.3–0.4 ms,
-its first one over 50 ms); ``classified_per_metre`` is computed at the flush from the buffered counts and
-distances; the events and the assignment lines are buffered likewise (a row each, as before); the time is set
-only for a ``Clear`` of the assignment lines, the one call left to ``rec.log``. With a
-disabled recording (falsy ``rec``) every call returns at once.
+recorder builds the bar charts' tensor column as one Arrow array, ``runtime.capture.tensor_rows``: a
+``BarChart`` per row costs 0.3–0.4 ms, its first one over 50 ms); ``classified_per_metre`` is
+computed at the flush from the buffered counts and distances; the events and the assignment lines
+are buffered likewise (a row each, as before); the time is set only for a ``Clear`` of the
+assignment lines, the one call left to ``rec.log``. With a disabled recording (falsy ``rec``)
+every call returns at once.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import numpy.typing as npt
 
 from coordinator.core import Coordinator, Event
 from runtime import geometry as geo
+from runtime.capture import RR
 from runtime.messages import Plan
 from runtime.recording import SIM_TIME, TICK, set_time
 
@@ -54,11 +56,8 @@ class CoordViz:
         self._last_assign: object = None
         self._last_lines_k = -(10**9)
         self._since_flush = 0
-        self._rr: Any = None
+        self._rr: Any = getattr(rec, "rr", RR)  # the stream's archetypes (captured: runtime/capture.py)
         if rec:
-            import rerun as rr
-
-            self._rr = rr
             self._static()
 
     def _static(self) -> None:
@@ -124,8 +123,8 @@ class CoordViz:
         ts = np.array([r[1] for r in rows], dtype=np.float64)
         lengths = [len(r[2]) for r in rows]
         strips = [np.asarray(s, dtype=np.float32) for r in rows for s in r[2]]
-        cols = [*rr.LineStrips2D.columns(strips=strips, labels=[lb for r in rows for lb in r[3]]).partition(lengths),
-                *rr.LineStrips2D.columns(radii=np.full(len(rows), 0.08, dtype=np.float32))]
+        cols = [rr.LineStrips2D.columns(strips=strips, labels=[lb for r in rows for lb in r[3]]).partition(lengths),
+                rr.LineStrips2D.columns(radii=np.full(len(rows), 0.08, dtype=np.float32))]  # flattened on rendering
         self._send("coordinator/assignments", ks, ts, cols)
 
     def flush(self) -> None:
@@ -164,8 +163,7 @@ class CoordViz:
                 continue
             ks = np.array([r[0] for r in brows], dtype=np.int64)
             ts = np.array([r[1] for r in brows], dtype=np.float64)
-            col = rr.ComponentColumn(rr.BarChart.descriptor_values(), _ArrowBatch(tensor_rows([r[2] for r in brows])))
-            self._send(f"coordinator/beliefs/{j}", ks, ts, [col])
+            self._send(f"coordinator/beliefs/{j}", ks, ts, [rr.hs("bar_chart_column")([list(r[2]) for r in brows])])
         self._beliefs.clear()
 
     def _send(self, path: str, ks: npt.NDArray[np.int64], ts: npt.NDArray[np.float64], columns: Any) -> None:
@@ -175,47 +173,3 @@ class CoordViz:
                                                  rr.TimeColumn(SIM_TIME, duration=ts)], columns=columns)
         except Exception as exc:  # the viewer must never take the coordinator down
             log.warning("send_columns %s failed: %s", path, exc)
-
-
-class _ArrowBatch:
-    """A ready Arrow array passed to ``rr.ComponentColumn`` (anything with ``as_arrow_array``)."""
-
-    def __init__(self, array: Any):
-        self.array = array
-
-    def as_arrow_array(self) -> Any:
-        return self.array
-
-
-_TENSOR_TYPE: Any = None
-
-
-def tensor_rows(rows: list[tuple[float, ...]]) -> Any:
-    """The Arrow array of Rerun's TensorData, one 1-D float64 tensor per row: what ``rr.BarChart(row)``
-    logs as ``BarChart:values``, for many rows at once (``rr.BarChart.columns`` takes one tensor only)."""
-    global _TENSOR_TYPE
-    import pyarrow as pa
-    import rerun.components as rc
-
-    if _TENSOR_TYPE is None:
-        _TENSOR_TYPE = rc.TensorDataBatch(np.zeros(1)).as_arrow_array().type
-    typ = _TENSOR_TYPE
-    ut = typ.field("buffer").type
-    n = len(rows)
-    lens = np.array([len(r) for r in rows], dtype=np.uint64)
-    shape = pa.ListArray.from_arrays(pa.array(np.arange(n + 1, dtype=np.int32)), pa.array(lens, pa.uint64()),
-                                     type=typ.field("shape").type)
-    names = pa.nulls(n, typ.field("names").type)
-    off = np.zeros(n + 1, dtype=np.int32)
-    off[1:] = np.cumsum(lens)
-    flat = np.fromiter((v for r in rows for v in r), dtype=np.float64, count=int(off[-1]))
-    children = []
-    for f in ut:
-        if f.name == "F64":
-            children.append(pa.ListArray.from_arrays(pa.array(off), pa.array(flat), type=f.type))
-        else:
-            children.append(pa.nulls(0, f.type) if f.name == "_null_markers" else pa.array([], type=f.type))
-    code = ut.type_codes[[f.name for f in ut].index("F64")]
-    buf = pa.Array.from_buffers(ut, n, [None, pa.py_buffer(np.full(n, code, np.int8).tobytes()),
-                                        pa.py_buffer(np.arange(n, dtype=np.int32).tobytes())], children=children)
-    return pa.StructArray.from_arrays([shape, names, buf], fields=list(typ))

@@ -1,4 +1,4 @@
-"""The ``hysense`` command: run, node, bench (and sweep, report, inspect where installed).
+"""The ``hysense`` command: run, node, bench (and sweep, report, inspect, render where installed).
 
 Exit status: 0 for a completed mission, 1 with a one-line reason for a mission that failed,
 2 for bad input (nothing is started).
@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("rest", nargs=argparse.REMAINDER)
 
-    for module in ("launch.sweep", "launch.report", "launch.inspect"):
+    for module in ("launch.sweep", "launch.report", "launch.inspect", "launch.recorder"):
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as exc:

@@ -1,12 +1,12 @@
 """``hysense inspect RUN.rrd [--json]``: what a run's recording holds, read without a viewer or GPU.
 
-Reads the file with ``rerun.chunk.RrdReader`` (a merged ``run.rrd``, one process's file, or a file
-cut short by a kill) and reports:
+Reads the file with ``rerun.chunk.RrdReader`` (a run's ``run.rrd``, an .rrd cut short by a kill, or
+one process's capture file ``DIR/rrd/*.hsrec``, rendered first) and reports:
 
 - ``recording_id`` (and ``application_id``) of the recording; every recording in the file under
   ``recordings``;
 - ``processes``: the processes that logged, from the static entities ``processes/{role}/{id}/{inc}``
-  that every stream writes on opening (``runtime.recording.announce_process``);
+  that the recorder logs for every capture file (launch/recorder.py);
 - ``entities``: entity path → number of rows (static rows included; rerun's own ``/__…`` paths left
   out);
 - ``ticks``: ``[first, last]`` on the ``tick`` timeline (``sim_time`` likewise, in seconds);
@@ -148,16 +148,49 @@ def _blueprint_summary(reader: Any, entry: Any) -> dict[str, Any]:
             "hidden": sorted(set(hidden))}
 
 
+def _inspect_capture(path: Path) -> dict[str, Any]:
+    """A process's capture file (``DIR/rrd/*.hsrec``, runtime/capture.py), rendered to a temporary
+    .rrd and summarised like one; ``notes`` say how many records it held and whether the last was cut."""
+    import tempfile
+
+    from launch.recorder import render_files
+    from runtime.capture import CaptureReader
+
+    if not path.exists():
+        raise InspectError(f"{path}: no such file")
+    head = CaptureReader(path)
+    head.read()
+    head.close()
+    if head.error or head.header is None:
+        raise InspectError(f"{path}: not a capture file ({head.error or 'no header'})")
+    with tempfile.TemporaryDirectory(prefix="hysense-inspect-") as tmp:
+        summary = render_files([path], Path(tmp) / "capture.rrd", str(head.header.get("run", "")))
+        info = inspect_rrd(Path(tmp) / "capture.rrd")
+    info["path"] = str(path)
+    info["notes"] = [n for n in info["notes"] if "footer" not in n]
+    info["notes"].append(f"capture file: {summary['records']} records rendered")
+    if summary["truncated"]:
+        info["notes"].append("its last record was cut short (the process was killed while writing it)")
+    for name, err in summary["errors"].items():
+        info["notes"].append(f"{name}: {err}")
+    if summary["skipped"]:
+        info["notes"].append(f"records skipped: {summary['skipped']}")
+    return info
+
+
 def inspect_rrd(path: str | Path) -> dict[str, Any]:
     """Summarise the recording in ``path``: see the module docstring for the keys.
 
-    ``path`` may also be a run directory (``runs/RUN``): its ``run.rrd`` is read. Raises
+    ``path`` may also be a run directory (``runs/RUN``): its ``run.rrd`` is read; or one process's
+    capture file ``DIR/rrd/*.hsrec``, rendered first. Raises
     :class:`InspectError` if the file is missing or is not a Rerun file."""
     path = Path(path)
     if path.is_dir():
         if not (path / "run.rrd").exists():
             raise InspectError(f"{path}: a directory without run.rrd (was the run recorded and merged?)")
         path = path / "run.rrd"
+    if path.suffix == ".hsrec":
+        return _inspect_capture(path)
     reader, notes = _open(path)
     recordings = reader.recordings()
     blueprints = reader.blueprints()
@@ -343,7 +376,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                     "the processes that logged, every entity path with its row count, the tick range and "
                     "the timeline of events.")
     p.add_argument("rrd", type=Path, help="a recording: DIR/run.rrd (or the run directory DIR), or one "
-                                          "process's DIR/rrd/*.rrd")
+                                          "process's DIR/rrd/*.hsrec or *.rrd")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_inspect)
     return p

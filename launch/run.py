@@ -1,7 +1,8 @@
 """``hysense run``: one command, one mission, one result, one recording.
 
 Starts a router, the world, the coordinator and N agents as separate OS processes, waits for
-``Done``, asks the world for the truth, scores, shuts everything down, merges the recordings and
+``Done``, asks the world for the truth, scores, shuts everything down, lets the recorder finish
+``DIR/run.rrd`` (launch/recorder.py, which renders the processes' capture files during the run) and
 writes ``DIR/result.json``. Nothing is left running, whatever happens (Ctrl-C, SIGTERM to the
 launcher, a crash of any child).
 """
@@ -23,7 +24,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from launch.supervisor import Child, RestartPolicy, Supervisor, python_module_argv
+from launch.supervisor import Child, RestartPolicy, Supervisor, child_setup, python_module_argv
 from runtime import keys
 from runtime.scenario import Scenario
 
@@ -99,6 +100,8 @@ class Mission:
         self.fault_plan: Any = None
         self.events: list[dict] = []
         self.rec: Any = None
+        self.recorder: subprocess.Popen | None = None
+        self.recorder_summary: dict[str, Any] | None = None
         self.first_tick_wall: float | None = None
         self.done_wall: float | None = None
 
@@ -109,12 +112,10 @@ class Mission:
         self.events.append(ev)
         log.info("%s", text)
         if self.rec:
-            import rerun as rr
-
             from runtime.recording import set_time
 
             set_time(self.rec, max(self.tick_k, 0), self.sim_t)
-            self.rec.log("events", rr.TextLog(f"[launch] {text}", level="WARN"))
+            self.rec.log("events", self.rec.rr.TextLog(f"[launch] {text}", level="WARN"))
 
     # ------------------------------------------------------------------ set-up
     def _restart_policy(self, role: str) -> RestartPolicy:
@@ -132,8 +133,6 @@ class Mission:
             a += ["--zenoh-config", self.o.zenoh_config]
         if not self.o.record:
             a += ["--no-record"]
-        if self.o.viewer_url:
-            a += ["--connect-viewer", self.o.viewer_url]
         for f in self.o.faults:
             a += ["--fault", f]
         if self.secure_dir is not None:
@@ -196,18 +195,46 @@ class Mission:
             self.sup.start(ch)
         self.sup.on_event = self._on_sup_event
         self._open_recording()
-        if self.o.viewer_url:
-            from launch.blueprint import send_blueprint
-
-            send_blueprint(self.o.viewer_url, self.s)  # a live viewer opens on the layout too
 
     def _open_recording(self) -> None:
-        """The launcher's own stream (faults and exits on ``events``), opened once the fleet is starting:
-        importing rerun costs about half a second that should not delay the router and the nodes."""
+        """The launcher's own capture stream (faults and exits on ``events``) and the recorder that
+        renders every capture file of the run into ``DIR/run.rrd`` (and a live viewer) as the run goes
+        (launch/recorder.py). Started once the fleet is starting, at nice 10 unless a viewer watches: it
+        imports rerun, about half a second of CPU that should not delay the router and the nodes."""
         from runtime.recording import open_recording
 
-        self.rec = open_recording(self.o.run_id, "launch", "0", 1, self.out, enabled=self.o.record,
-                                  connect_viewer=self.o.viewer_url)
+        self.rec = open_recording(self.o.run_id, "launch", "0", 1, self.out, enabled=self.o.record)
+        if not self.o.record:
+            return
+        argv = python_module_argv("launch.recorder", str(self.out), "--run-id", self.o.run_id, "--follow",
+                                  "--nice", "0" if self.o.viewer_url else "10")
+        if self.o.viewer_url:
+            argv += ["--viewer", self.o.viewer_url]
+        logs = self.out / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        with open(logs / "recorder.log", "ab") as err:
+            self.recorder = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err,
+                                             env=self.sup.env, preexec_fn=child_setup, close_fds=True)
+
+    def finish_recorder(self, timeout: float = 300.0) -> None:
+        """Let the recorder read what the processes left, write ``run.rrd`` and exit (its summary in
+        ``self.recorder_summary``). Called once the fleet is down; safe twice."""
+        proc, self.recorder = self.recorder, None
+        if proc is None:
+            return
+        t0 = time.monotonic()
+        try:
+            out, _ = proc.communicate(timeout=timeout)  # closes its stdin: the run is over
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+        summary: dict[str, Any] = {"pid": proc.pid, "exit_code": proc.returncode,
+                                   "finish_wall": round(time.monotonic() - t0, 3)}
+        try:
+            summary.update(json.loads(out.decode().strip().splitlines()[-1]))
+        except (ValueError, IndexError):
+            log.warning("the recorder exited with %s and no summary (see logs/recorder.log)", proc.returncode)
+        self.recorder_summary = summary
 
     def _open_bus(self) -> None:
         from runtime.bus import Bus, BusConfig
@@ -350,6 +377,7 @@ class Mission:
             from runtime.recording import close_recording
 
             close_recording(self.rec)
+        self.finish_recorder()
         if self.bus is not None:
             try:
                 self.bus.close()
@@ -361,24 +389,6 @@ class Mission:
 def rerun_exe() -> str | None:
     """The ``rerun`` command installed with this interpreter's rerun-sdk (else the one on PATH)."""
     return shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
-
-
-def merge_recordings(out: Path, blueprint: Path | None = None) -> tuple[Path | None, str]:
-    """``rerun rrd merge --continue-on-error`` of every process's file into DIR/run.rrd."""
-    parts = sorted((out / "rrd").glob("*.rrd"))
-    if not parts:
-        return None, "no recordings"
-    exe = rerun_exe()
-    if exe is None:
-        return None, "the rerun command is not installed"
-    dst = out / "run.rrd"
-    inputs = [str(p) for p in parts] + ([str(blueprint)] if blueprint is not None else [])
-    env = dict(os.environ, CI=os.environ.get("CI", "true"))
-    r = subprocess.run([exe, "rrd", "merge", "--continue-on-error", "-o", str(dst), *inputs],
-                       capture_output=True, text=True, timeout=300, env=env)
-    if r.returncode != 0 or not dst.exists():
-        return None, (r.stderr or r.stdout).strip().splitlines()[-1:] and (r.stderr or r.stdout).strip()[-300:]
-    return dst, "ok"
 
 
 def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None) -> dict[str, Any]:
@@ -458,6 +468,7 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "processes": processes,
         "trajectory_hash": truth.trajectory_hash if truth else None,
         "rrd": str(rrd) if rrd else None,
+        "recorder": m.recorder_summary,
         "events": m.events,
         "beliefs": {str(k): [round(x, 6) for x in v] for k, v in sorted(beliefs.items())},
         "true_classes": {str(k): v for k, v in sorted(tclasses.items())},
@@ -556,12 +567,10 @@ def run_mission(opts: RunOptions) -> tuple[int, dict[str, Any]]:
             signal.signal(sig, h)
     wall = time.monotonic() - m.t_wall0
     if opts.record:
-        from launch.blueprint import write_blueprint
-
-        bp = write_blueprint(m.out, opts.run_id, opts.scenario)
-        rrd, why = merge_recordings(m.out, bp)
-        if rrd is None:
-            log.warning("recordings not merged: %s", why)
+        rrd = m.out / "run.rrd"
+        if not rrd.exists():
+            rrd = None
+            log.warning("no recording: the recorder wrote no run.rrd (see %s)", m.out / "logs" / "recorder.log")
     result = build_result(m, got, wall, rrd)
     (m.out / "result.json").write_text(json.dumps(result, indent=1, default=str))
     return (0 if result["completed"] else 1), result

@@ -26,7 +26,9 @@ log = logging.getLogger("hysense.supervisor")
 _PR_SET_PDEATHSIG = 1
 
 
-def _child_setup() -> None:  # runs in the child between fork and exec
+def child_setup() -> None:  # runs in the child between fork and exec
+    """Own process group (a terminal's Ctrl-C reaches the launcher only) and SIGTERM when the
+    launcher dies."""
     os.setpgrp()
     try:
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
@@ -125,7 +127,7 @@ class Supervisor:
                     fh.write(f"\n---- restart: incarnation {c.incarnation} ----\n".encode())
                     fh.flush()
                 c.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
-                                          env=self.env, preexec_fn=_child_setup, close_fds=True)
+                                          env=self.env, preexec_fn=child_setup, close_fds=True)
             c.pid = c.proc.pid
             c.pids.append(c.pid)
             c.exit_code = None

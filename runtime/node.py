@@ -18,8 +18,9 @@ A role's process shell subclasses :class:`Node`::
 
 ``Node.run()`` does, in order: logging to stderr with a ``role/id`` prefix, load the scenario, open
 the bus, open the recording, subscribe to ``control`` and watch liveliness, ``setup()``, declare the
-liveliness token (ready), ``loop()``, then ``teardown()``, close the recording (flushed, with footer)
-and the bus. It stops (``self.stop_event`` set, ``loop`` should return) on ``Control(cmd="shutdown")``,
+liveliness token (ready), ``loop()``, then ``teardown()``, close the recording (a capture file; a node started
+by hand, without ``--launcher-token``, renders it to ``.rrd`` here, see runtime/recording.py) and
+the bus. It stops (``self.stop_event`` set, ``loop`` should return) on ``Control(cmd="shutdown")``,
 on SIGTERM/SIGINT, or when the launcher's token ``alive/launch/0/*`` vanishes (once one was seen; with
 ``--launcher-token`` one is also expected within world.startup_timeout). Exit code 0 on a clean
 shutdown, 1 if the loop raised, 2 for a bad scenario or command line, 3 if the bus could not open.
@@ -68,7 +69,8 @@ def add_node_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--incarnation", type=int, default=None,
                    help="grows with each restart (default: derived from the clock)")
     g.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="run directory: DIR/rrd/{role}-{id}-{inc}.rrd, DIR/state/...")
+                   help="run directory: DIR/rrd/{role}-{id}-{inc}.hsrec (rendered to .rrd at exit "
+                        "without a launcher), DIR/state/...")
     g.add_argument("--realtime", type=float, default=0.0, metavar="X",
                    help="0 = lockstep (default); X > 0 = realtime at X times wall clock")
     g.add_argument("--log-level", default="INFO", type=str.upper,
@@ -310,7 +312,8 @@ class Node:
         try:
             self.rec = open_recording(self.run_id, self.role, self.node_id, self.incarnation, self.args.out,
                                       enabled=not self.args.no_record,
-                                      connect_viewer=self.args.connect_viewer)
+                                      connect_viewer=self.args.connect_viewer,
+                                      render_at_close=not self.args.launcher_token)
             self.bus.subscribe(keys.control(self.run_id), Control, self._on_control)
             self.bus.watch_alive(self._on_peer)
             self.setup()

@@ -1,28 +1,35 @@
-"""Rerun set-up: one explicit recording stream per process, all in one recording (DESIGN §9).
+"""Recording set-up: one capture stream per process, all rendered into one recording (DESIGN §9).
 
-Every process opens ``rr.RecordingStream("hysense", recording_id=RUN)`` (same application id and
-recording id, so ``rerun rrd merge`` joins them into one recording) and writes its own file
-``out_dir/rrd/{role}-{id}-{incarnation}.rrd``. With ``connect_viewer`` (a gRPC URL such as
-``rerun+http://127.0.0.1:9876/proxy``) the same stream is also sent live to a viewer (rerun 0.41
-supports several sinks at once: ``set_sinks(FileSink, GrpcSink)``). A viewer URL nobody answers costs
-about 5 s at start (rerun waits for the connection) and again at close; the file is written anyway.
+Every process opens :func:`open_recording`, which gives a :class:`runtime.capture.CaptureStream`
+writing ``out_dir/rrd/{role}-{id}-{incarnation}.hsrec``: the process's Rerun calls, as data, with
+no rerun imported (that import costs each process about 0.45 s of CPU). Code that logs takes its
+archetypes from the stream (``rr = rec.rr``; ``rec.log(path, rr.Points2D(...))``,
+``rec.send_columns(...)``, ``set_time(rec, k, t)``), exactly as it would with
+``rr.RecordingStream``. The recorder (``launch/recorder.py``: the launcher starts it, or ``hysense
+render DIR`` afterwards) renders every capture file of a run into one recording, application id
+``hysense`` and recording id = run id, with the timelines ``tick`` and ``sim_time``, and logs each
+file's process as the static entity ``processes/{role}/{id}/{incarnation}``.
 
-Use the stream's methods (``rec.log(...)``, ``rec.send_columns(...)``, ``set_time(rec, k, t)``),
-never the global ``rr.log``. A disabled recording is a :class:`NullRecording`: it accepts the same
-calls and does nothing (test ``if rec:`` to skip building expensive archetypes).
+A process started by hand (no launcher to render for it) renders its own file at close, into
+``out_dir/rrd/{role}-{id}-{incarnation}.rrd``, which ``rerun rrd merge`` joins with the files of the
+fleet's other processes, wherever they ran. With ``connect_viewer`` (a gRPC URL such as
+``rerun+http://127.0.0.1:9876/proxy``) such a process starts a recorder that follows its file and
+streams it live to the viewer.
 
-Every stream announces its process on opening (:func:`announce_process`): a static entity
-``processes/{role}/{id}/{incarnation}`` with ``role, id, incarnation, pid, host`` (``rr.AnyValues``),
-so that a merged recording tells which processes logged to it (``hysense inspect``).
+A disabled recording is a :class:`NullRecording`: it accepts the same calls and does nothing (test
+``if rec:`` to skip building what would be logged).
 """
 
 from __future__ import annotations
 
 import logging
-import os
-import socket
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 from typing import Any
+
+from runtime.capture import RR, SUFFIX, CaptureStream
 
 log = logging.getLogger("hysense.recording")
 
@@ -32,9 +39,10 @@ SIM_TIME = "sim_time"
 
 
 class NullRecording:
-    """A cheap stand-in for a disabled ``rr.RecordingStream``: every method is a no-op; falsy."""
+    """A cheap stand-in for a disabled recording stream: every method is a no-op; falsy."""
 
     path: Path | None = None
+    rr = RR
 
     def __bool__(self) -> bool:
         return False
@@ -51,50 +59,43 @@ class NullRecording:
         return self._noop
 
 
+def capture_path(out_dir: str | Path, role: str, node_id: int | str, incarnation: int) -> Path:
+    return Path(out_dir) / "rrd" / f"{role}-{node_id}-{incarnation}{SUFFIX}"
+
+
 def rrd_path(out_dir: str | Path, role: str, node_id: int | str, incarnation: int) -> Path:
+    """Where a process started by hand renders its own recording at close."""
     return Path(out_dir) / "rrd" / f"{role}-{node_id}-{incarnation}.rrd"
 
 
 def open_recording(run_id: str, role: str, node_id: int | str, incarnation: int,
                    out_dir: str | Path | None, enabled: bool = True,
-                   connect_viewer: str | None = None) -> Any:
-    """An ``rr.RecordingStream`` saving to ``out_dir/rrd/{role}-{id}-{inc}.rrd`` (and streaming to
-    ``connect_viewer`` if given), or a :class:`NullRecording` when disabled or with nowhere to write."""
+                   connect_viewer: str | None = None, render_at_close: bool = False) -> Any:
+    """A :class:`CaptureStream` to ``out_dir/rrd/{role}-{id}-{inc}.hsrec``, or a
+    :class:`NullRecording` when disabled or with nowhere to write. ``render_at_close``: render the
+    file into ``…/{role}-{id}-{inc}.rrd`` at :func:`close_recording` (a process started by hand);
+    ``connect_viewer``: stream it live to that viewer through a following recorder."""
     if not enabled or (out_dir is None and not connect_viewer):
         return NullRecording()
-    import rerun as rr  # imported here: a process without a recording does not pay for rerun
-
-    rec = rr.RecordingStream(APP_ID, recording_id=run_id)
-    sinks: list[Any] = []
-    path: Path | None = None
-    if out_dir is not None:
-        path = rrd_path(out_dir, role, node_id, incarnation)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        sinks.append(rr.FileSink(str(path)))
+    base = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="hysense-rec-"))
+    rec = CaptureStream(capture_path(base, role, node_id, incarnation), run_id, role, node_id, incarnation)
+    rec.run_id = run_id  # type: ignore[attr-defined]
+    rec.render_to = rrd_path(base, role, node_id, incarnation) if render_at_close else None  # type: ignore[attr-defined]
+    rec.follower = None  # type: ignore[attr-defined]
     if connect_viewer:
-        sinks.append(rr.GrpcSink(connect_viewer))
-    rec.set_sinks(*sinks)
-    rec.path = path  # type: ignore[attr-defined]  # where the file goes (None: viewer only)
-    announce_process(rec, role, node_id, incarnation, os.getpid())
-    log.debug("recording %s to %s%s", run_id, path, f" and {connect_viewer}" if connect_viewer else "")
+        cmd = [sys.executable, "-m", "launch.recorder", str(base), "--run-id", run_id, "--files", str(rec.path),
+               "--follow", "--viewer", connect_viewer, "-o", str(rrd_path(base, role, node_id, incarnation))]
+        try:
+            rec.follower = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL)  # type: ignore[attr-defined]
+            rec.render_to = None  # type: ignore[attr-defined]  # the follower writes it
+        except OSError as exc:
+            log.warning("no live viewer stream: %s", exc)
+    log.debug("recording %s to %s%s", run_id, rec.path, f" and {connect_viewer}" if connect_viewer else "")
     return rec
 
 
 def process_entity(role: str, node_id: int | str, incarnation: int) -> str:
     return f"processes/{role}/{node_id}/{incarnation}"
-
-
-def announce_process(rec: Any, role: str, node_id: int | str, incarnation: int, pid: int) -> None:
-    """Log the static entity ``processes/{role}/{id}/{incarnation}`` (role, id, incarnation, pid,
-    host) so that the merged recording tells who logged to it. Each incarnation gets its own entity:
-    a restarted process does not hide its predecessor. No-op on a NullRecording."""
-    if not rec:
-        return
-    import rerun as rr
-
-    rec.log(process_entity(role, node_id, incarnation),
-            rr.AnyValues(role=str(role), id=str(node_id), incarnation=int(incarnation), pid=int(pid),
-                         host=socket.gethostname()), static=True)
 
 
 def set_time(rec: Any, k: int, t: float) -> None:
@@ -105,15 +106,29 @@ def set_time(rec: Any, k: int, t: float) -> None:
     rec.set_time(SIM_TIME, duration=float(t))
 
 
-def close_recording(rec: Any, timeout: float = 5.0) -> None:
-    """Flush and close ``rec`` (the file gets its footer). Safe on a NullRecording and twice."""
+def close_recording(rec: Any, timeout: float = 60.0) -> None:
+    """Close ``rec``; render it if it was opened so (see :func:`open_recording`). Safe on a
+    NullRecording and twice."""
     if not rec:
         return
-    try:
-        rec.flush(timeout_sec=timeout)
-    except Exception as exc:
-        log.warning("recording flush failed: %s", exc)
-    try:
-        rec.disconnect()
-    except Exception as exc:
-        log.warning("recording close failed: %s", exc)
+    rec.disconnect()
+    follower = getattr(rec, "follower", None)
+    if follower is not None:
+        rec.follower = None
+        try:
+            if follower.stdin:
+                follower.stdin.close()
+            follower.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            follower.kill()
+            follower.wait()
+        return
+    dst = getattr(rec, "render_to", None)
+    if dst is not None:
+        rec.render_to = None
+        try:
+            from launch.recorder import render_files
+
+            render_files([rec.path], dst, rec.run_id)
+        except Exception as exc:
+            log.warning("recording not rendered: %s", exc)

@@ -31,7 +31,7 @@ def _rows(path: Path, entity: str, column: str) -> list[tuple[int, object]]:
 
 
 def test_positions_trajectory_and_mode_rows(tmp_path: Path) -> None:
-    rec = open_recording("agentviz", "agent", "3", 1, tmp_path)
+    rec = open_recording("agentviz", "agent", "3", 1, tmp_path, render_at_close=True)
     viz = AgentViz(rec, 3, every=5)
     tree = LocalTree()
     for k in range(47):  # 47 ticks: positions at the 5th, 10th, … tick, trajectories at the 20th, 40th

@@ -1,5 +1,5 @@
-"""The default blueprint (issue 6, item 1): written by ``launch.blueprint``, merged into ``run.rrd`` by
-``launch.run.merge_recordings``, and read back from the merged file with rerun.chunk.RrdReader."""
+"""The default blueprint (issue 6, item 1): made by ``launch.blueprint``, sent into ``run.rrd`` by the
+recorder (``launch.recorder.render``), and read back from that file with rerun.chunk.RrdReader."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 
 from launch.blueprint import map_contents, write_blueprint
 from launch.inspect import inspect_rrd
-from launch.run import merge_recordings
+from launch.recorder import render
 from runtime.recording import close_recording, open_recording, set_time
 from runtime.scenario import load_scenario
 from tests.helpers import REPO, rerun_exe, run_id
@@ -21,21 +21,19 @@ PAPER = REPO / "scenarios" / "paper.toml"
 
 @pytest.fixture(scope="module")
 def merged(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
-    import rerun as rr
-
     out = tmp_path_factory.mktemp("bp")
     run = run_id("bp")
     rec = open_recording(run, "world", "0", 1, out)
+    rr = rec.rr
     for k in range(3):
         set_time(rec, k, 0.1 * k)
         rec.log("world/robots/0", rr.Points2D([[k, 0.0]]))
         rec.log("truth/targets/0", rr.Points2D([[1.0, 1.0]]))
     close_recording(rec)
-    bp = write_blueprint(out, run, load_scenario(PAPER, seed=2))
-    assert bp is not None and bp.name == "blueprint.rbl"
-    rrd, why = merge_recordings(out, bp)
-    assert rrd is not None, why
-    return rrd, run
+    load_scenario(PAPER, seed=2).write_json(out / "scenario.json")  # what the launcher leaves in DIR
+    summary = render(out, run)
+    assert summary["files"] == 1 and not summary["skipped"], summary
+    return out / "run.rrd", run
 
 
 def _blueprint_chunks(rrd: Path) -> list:

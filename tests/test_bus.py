@@ -503,21 +503,21 @@ def _rrd_summary(path: object) -> tuple[list[tuple[str, str]], set[str], set[str
 
 
 def test_recording_file_ids_and_timelines(tmp_path: object) -> None:
-    import rerun as rr
+    """A process captures to DIR/rrd/{role}-{id}-{inc}.hsrec; rendered (here at close, as a node
+    started by hand does) it is one recording with the run's ids, the timelines and the process."""
+    from runtime.recording import capture_path, close_recording, open_recording, rrd_path, set_time
 
-    from runtime.recording import close_recording, open_recording, rrd_path, set_time
-
-    rec = open_recording("run-7", "agent", "2", 11, tmp_path)
-    assert rec and rec.path == rrd_path(tmp_path, "agent", "2", 11)
-    assert rec.path.name == "agent-2-11.rrd" and rec.path.parent.name == "rrd"
+    rec = open_recording("run-7", "agent", "2", 11, tmp_path, render_at_close=True)
+    assert rec and rec.path == capture_path(tmp_path, "agent", "2", 11)
+    assert rec.path.name == "agent-2-11.hsrec" and rec.path.parent.name == "rrd"
     for k in range(5):
         set_time(rec, k, 0.1 * k)
-        rec.log("robots/2/pose", rr.Points2D([[float(k), 0.0]]))
+        rec.log("robots/2/pose", rec.rr.Points2D([[float(k), 0.0]]))
     close_recording(rec)
     close_recording(rec)  # twice is harmless
-    stores, entities, columns = _rrd_summary(rec.path)
+    stores, entities, columns = _rrd_summary(rrd_path(tmp_path, "agent", "2", 11))
     assert stores == [("hysense", "run-7")]  # same app id and recording id in every process: one recording
-    assert "/robots/2/pose" in entities
+    assert {"/robots/2/pose", "/processes/agent/2/11"} <= entities
     assert {"tick", "sim_time", "Points2D:positions"} <= columns
 
 

@@ -28,7 +28,7 @@ def read_entities(path: Path) -> dict[str, list]:
 def test_viz_logs_beliefs_series_assignments_metrics_and_events(tmp_path: Path) -> None:
     sc = load_scenario(PAPER, seed=0).public()
     core = Coordinator(sc, incarnation=1)
-    rec = open_recording("viztest", "coordinator", "0", 1, tmp_path)
+    rec = open_recording("viztest", "coordinator", "0", 1, tmp_path, render_at_close=True)
     viz = CoordViz(rec, core, flush_every=7)
     core.on_robot_joined(0, 1)
     for k in range(30):
@@ -62,7 +62,7 @@ def test_tensor_rows_is_what_a_barchart_per_row_logs() -> None:
     import pyarrow as pa
     import rerun as rr
 
-    from coordinator.viz import tensor_rows
+    from runtime.capture import tensor_rows
 
     rows = [(0.1, 0.2, 0.7), (0.25, 0.25, 0.5, 0.0), (1.0, 0.0, 0.0)]
     ref = pa.concat_arrays([rr.BarChart(np.asarray(r)).values.as_arrow_array() for r in rows])
@@ -74,7 +74,7 @@ def test_tensor_rows_is_what_a_barchart_per_row_logs() -> None:
 def test_beliefs_are_one_bar_chart_row_per_change(tmp_path: Path) -> None:
     sc = load_scenario(PAPER, seed=0).public()
     core = Coordinator(sc, incarnation=1)
-    rec = open_recording("viztest2", "coordinator", "0", 1, tmp_path)
+    rec = open_recording("viztest2", "coordinator", "0", 1, tmp_path, render_at_close=True)
     viz = CoordViz(rec, core, flush_every=4)
     core.on_robot_joined(0, 1)
     beliefs = []

@@ -1,9 +1,9 @@
 """``hysense inspect``: a run's merged recording read back with rerun.chunk.RrdReader (issue 6).
 
 The recordings here are made the way a run makes them: one ``runtime.recording.open_recording``
-stream per process (same application id and recording id), each saved to ``DIR/rrd/…``, merged by
-``launch.run.merge_recordings`` with the blueprint of ``launch.blueprint``. A process killed
-mid-run is a subprocess writing its stream that gets SIGKILL. The end-to-end tests at the bottom
+capture stream per process, each written to ``DIR/rrd/…``, rendered into one ``run.rrd`` by
+``launch.recorder.render`` with the blueprint of ``launch.blueprint``. A process killed mid-run is
+a subprocess writing its stream that gets SIGKILL. The end-to-end tests at the bottom
 run the real system (``hysense run`` with a fault) once it is complete.
 """
 
@@ -20,11 +20,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from launch.blueprint import write_blueprint
 from launch.inspect import InspectError, format_report, inspect_rrd
-from launch.run import merge_recordings
+from launch.recorder import render
 from runtime.recording import close_recording, open_recording, set_time
-from runtime.scenario import load_scenario
 from tests.helpers import REPO, Children, child_env, rerun_exe, run_id, serve_grpc, wait_until
 
 PAPER = REPO / "scenarios" / "paper.toml"
@@ -32,9 +30,8 @@ DT = 0.1
 
 
 def _world(out: Path, run: str, ticks: int) -> None:
-    import rerun as rr
-
     rec = open_recording(run, "world", "0", 11, out)
+    rr = rec.rr
     rec.log("world/obstacles", rr.LineStrips2D([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]]), static=True)
     ks = np.arange(ticks)
     rec.send_columns("world/robots/0", indexes=[rr.TimeColumn("tick", sequence=ks),
@@ -46,9 +43,8 @@ def _world(out: Path, run: str, ticks: int) -> None:
 
 
 def _coordinator(out: Path, run: str, ticks: int) -> None:
-    import rerun as rr
-
     rec = open_recording(run, "coordinator", "0", 22, out)
+    rr = rec.rr
     ks = np.arange(ticks)
     rec.send_columns("coordinator/entropy/3", indexes=[rr.TimeColumn("tick", sequence=ks),
                                                        rr.TimeColumn("sim_time", duration=ks * DT)],
@@ -61,9 +57,8 @@ def _coordinator(out: Path, run: str, ticks: int) -> None:
 
 
 def _agent(out: Path, run: str) -> None:
-    import rerun as rr
-
     rec = open_recording(run, "agent", "0", 33, out)
+    rr = rec.rr
     for k, mode in ((0, "EXPLORE"), (1, "EXPLORE"), (6, "EXPLOIT"), (8, "EXPLOIT")):
         set_time(rec, k, k * DT)
         rec.log("robots/0/mode", rr.TextLog(mode))
@@ -71,9 +66,8 @@ def _agent(out: Path, run: str) -> None:
 
 
 def _launcher(out: Path, run: str) -> None:
-    import rerun as rr
-
     rec = open_recording(run, "launch", "0", 1, out)
+    rr = rec.rr
     set_time(rec, 7, 7 * DT)
     rec.log("events", rr.TextLog("[launch] fault injected: kill:agent:1@0.7 (SIGKILL to agent-1)", level="WARN"))
     close_recording(rec)
@@ -84,12 +78,9 @@ def _merged(tmp: Path, run: str, ticks: int = 12) -> Path:
     _coordinator(tmp, run, ticks)
     _agent(tmp, run)
     _launcher(tmp, run)
-    scen = load_scenario(PAPER, seed=1, overrides=[])
-    bp = write_blueprint(tmp, run, scen)
-    assert bp is not None
-    rrd, why = merge_recordings(tmp, bp)
-    assert rrd is not None, why
-    return rrd
+    summary = render(tmp, run, scenario=PAPER)
+    assert summary["files"] == 4 and not summary["errors"] and not summary["skipped"], summary
+    return tmp / "run.rrd"
 
 
 def test_merged_recording_lists_processes_entities_ticks_and_sorted_events(tmp_path: Path) -> None:
@@ -176,10 +167,10 @@ def test_not_a_recording_is_refused_with_status_2(tmp_path: Path, capsys: pytest
 
 _WRITER = textwrap.dedent("""
     import sys, time
-    import rerun as rr
     from runtime.recording import open_recording, set_time
     out, run = sys.argv[1], sys.argv[2]
     rec = open_recording(run, "agent", "1", 44, out)
+    rr = rec.rr
     k = 0
     while True:
         set_time(rec, k, k * 0.1)
@@ -206,13 +197,15 @@ def _killed_writer(out: Path, run: str) -> None:
 def test_recording_with_a_killed_process_is_merged_and_inspectable(tmp_path: Path) -> None:
     run = run_id("insp")
     _killed_writer(tmp_path, run)
-    part = tmp_path / "rrd" / "agent-1-44.rrd"
-    alone = inspect_rrd(part)  # the cut file itself can be read
-    assert any("footer" in n for n in alone["notes"])
+    part = tmp_path / "rrd" / "agent-1-44.hsrec"
+    alone = inspect_rrd(part)  # the cut capture file itself can be read
+    assert any("capture file" in n for n in alone["notes"]), alone["notes"]
     assert alone["entities"]["/robots/1/pose"] >= 41
+    assert [(p["role"], p["id"], p["incarnation"]) for p in alone["processes"]] == [("agent", "1", 44)]
     _world(tmp_path, run, 30)
-    rrd, why = merge_recordings(tmp_path, write_blueprint(tmp_path, run, load_scenario(PAPER, seed=1)))
-    assert rrd is not None, why
+    summary = render(tmp_path, run, scenario=PAPER)
+    assert summary["files"] == 2 and not summary["errors"], summary
+    rrd = tmp_path / "run.rrd"
     v = subprocess.run([rerun_exe(), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120,
                        env=dict(os.environ, CI="true"))
     assert v.returncode == 0, v.stderr[-2000:]
@@ -236,10 +229,10 @@ def test_connect_viewer_streams_to_a_grpc_server(tmp_path: Path) -> None:
     with Children() as kids:
         srv = serve_grpc(kids, port, saved)
         code = textwrap.dedent(f"""
-            import rerun as rr
             from runtime.recording import open_recording, set_time, close_recording
             rec = open_recording({run!r}, "world", "0", 5, None,
                                  connect_viewer="rerun+http://127.0.0.1:{port}/proxy")
+            rr = rec.rr
             for k in range(25):
                 set_time(rec, k, k * 0.1)
                 rec.log("world/robots/0", rr.Points2D([[k, 0.0]]))
@@ -330,10 +323,10 @@ def test_fresh_run_lists_entities_of_every_process_and_the_fault(faulted_run: An
 @pytest.mark.e2e
 def test_run_with_a_killed_agent_is_merged_and_inspectable(faulted_run: Any) -> None:
     r = faulted_run
-    parts = sorted((r.out / "rrd").glob("agent-1-*.rrd"))
+    parts = sorted((r.out / "rrd").glob("agent-1-*.hsrec"))
     assert len(parts) == 1
-    cut = inspect_rrd(parts[0])  # the killed agent's own file: no footer, still readable
-    assert any("footer" in n for n in cut["notes"]), cut["notes"]
+    cut = inspect_rrd(parts[0])  # the killed agent's own capture file: cut short, still readable
+    assert any("capture file" in n for n in cut["notes"]), cut["notes"]
     v = subprocess.run([rerun_exe(), "rrd", "verify", r.result["rrd"]], capture_output=True, text=True,
                        timeout=120, env=dict(os.environ, CI="true"))
     assert v.returncode == 0, v.stderr[-2000:]

@@ -16,7 +16,7 @@ def test_recording_holds_the_scene_poses_scans_fovs_and_truth(tmp_path):
     rr_chunk = pytest.importorskip("rerun.chunk")
     sc = load_scenario(REPO / "scenarios" / "paper.toml", seed=2)
     sim = WorldSim(sc)
-    rec = open_recording("vizrun", "world", "0", 1, tmp_path)
+    rec = open_recording("vizrun", "world", "0", 1, tmp_path, render_at_close=True)
     viz = WorldViz(rec, sc, flush_every=7, fov_every=5)
     viz.static()
     viz.truth_static(sim.model.conditions)

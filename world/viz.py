@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from runtime import fov as fovmod
+from runtime.capture import RR
 from runtime.messages import Measurement, Truth
 from runtime.recording import SIM_TIME, TICK, set_time
 from runtime.scenario import Scenario
@@ -68,10 +69,7 @@ class WorldViz:
         outlines = [self._g_local] + [np.vstack([q, q[:1]]) for q in self._s_local]
         m = max(len(o) for o in outlines)
         self._outlines = [np.vstack([o, np.repeat(o[-1:], m - len(o), axis=0)]) for o in outlines]
-        if rec:
-            import rerun as rr
-
-            self.rr = rr
+        self.rr = getattr(rec, "rr", RR)  # the stream's archetypes (captured: runtime/capture.py)
 
     # ------------------------------------------------------------------ static scene and truth
     def static(self) -> None:
