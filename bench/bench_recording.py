@@ -13,27 +13,27 @@ scenario as it is (it ends at the goal, 6 targets).
 Reported, as medians over the pairs:
 
 - ``mission_record_s`` / ``mission_norecord_s``: the launcher's mission wall time (result.json
-  ``wall_time``: start-up to the end of the shutdown, the merge excluded);
-- ``total_record_s`` / ``total_norecord_s``: the whole command, start to exit (the merge of the
-  recordings included: that too is recording's cost);
+  ``wall_time``: start-up to the end of the shutdown, the recorder's finish included);
+- ``total_record_s`` / ``total_norecord_s``: the whole command, start to exit (everything recording
+  costs: the capture in every process, the recorder process, writing ``run.rrd``);
 - ``overhead`` = total_record / total_norecord − 1 (the headline; target ≤ 0.10) and
   ``mission_overhead`` likewise;
 - ``cpu_record_s`` / ``cpu_norecord_s`` and ``cpu_overhead``: user + system CPU time of the whole
-  process tree (launcher, router, world, coordinator, agents, merge), from ``RUSAGE_CHILDREN``: on a
-  machine that others load, CPU time is steadier than wall time;
+  process tree (launcher, router, world, coordinator, agents, recorder), from ``RUSAGE_CHILDREN``:
+  on a machine that others load, CPU time is steadier than wall time;
 - ``ms_per_tick_record`` / ``ms_per_tick_norecord``: mission wall time per tick;
 - ``phases``: the launcher's ``startup_wall`` (start to the first tick) and ``mission_wall`` (the
-  ticks) with and without recording, where result.json has them: recording's fixed cost (every
-  process imports rerun, about 0.5 s of CPU each; the merge) shows in the first, its per-tick cost
-  in the second;
+  ticks) with and without recording, where result.json has them;
 - ``same_result``: lockstep runs are repeatable, so recording must not change the trajectory hash;
-- ``per_process``: for the recorded run, each process's file (bytes, rows, the entities with most
-  rows) — where to look when the overhead is too high.
+- ``per_process``: for the recorded run, each process's capture file (bytes, records), the size of
+  ``run.rrd`` and the recorder's summary (records rendered, its wall time, ``finish_wall``: how long
+  the launcher waited for it once the fleet was down).
 
 ``--breakdown`` adds, for one more recorded and one more unrecorded run, ``breakdown``: each
 process's own CPU time (``RUSAGE_SELF`` at exit) and, in the recorded run, the wall time spent in
 each recording call site: the public methods of ``world.viz``, ``coordinator.viz`` and
-``agents.viz``, ``open_recording``, and the stream's ``log``/``send_columns``/``set_time``. It works
+``agents.viz``, ``open_recording``, and the capture stream's ``log``/``send_columns``/``set_time``
+(the recorder process's CPU is under ``recorder``). It works
 by a ``sitecustomize`` module put first on the children's ``PYTHONPATH`` (the product is not
 changed); the timers themselves add a few microseconds per call.
 """
@@ -139,7 +139,8 @@ atexit.register(_dump)
 def _process_name(argv: list[str]) -> str:
     """world / coordinator / agent-1 / launch / router, from a child's original command line."""
     mod = argv[argv.index("-m") + 1] if "-m" in argv else Path(argv[1] if len(argv) > 1 else argv[0]).name
-    mod = {"agents": "agent", "runtime.router": "router", "rerun_cli": "rerun"}.get(mod, mod)
+    mod = {"agents": "agent", "runtime.router": "router", "rerun_cli": "rerun",
+           "launch.recorder": "recorder"}.get(mod, mod)
     if "--id" in argv:
         mod += "-" + argv[argv.index("--id") + 1]
     return mod
@@ -196,23 +197,22 @@ def one_run(out: Path, seed: int, record: bool, extra: list[str], timeout: float
     return {"dir": d, "total_s": total, "cpu_s": cpu, "exit": p.returncode, "result": result}
 
 
-def per_process(run_dir: Path, top: int = 5) -> dict[str, Any]:
-    """Bytes, rows and the biggest entities (by rows) of each process's recording file."""
-    from launch.inspect import inspect_rrd
+def per_process(run_dir: Path) -> dict[str, Any]:
+    """Bytes and records of each process's capture file, the merged file's bytes and the recorder's
+    own summary (records rendered, its wall time, how long it took after the fleet was down)."""
+    from runtime.capture import SUFFIX, CaptureReader
 
     out: dict[str, Any] = {}
-    for f in sorted((run_dir / "rrd").glob("*.rrd")):
-        try:
-            info = inspect_rrd(f)
-        except Exception as exc:  # a file cut short or unreadable: say so, go on
-            out[f.stem] = {"bytes": f.stat().st_size, "error": str(exc)}
-            continue
-        ents = sorted(info["entities"].items(), key=lambda kv: -kv[1])
-        out[f.stem] = {"bytes": f.stat().st_size, "rows": sum(info["entities"].values()),
-                       "entities": len(ents), "top": dict(ents[:top])}
+    for f in sorted((run_dir / "rrd").glob(f"*{SUFFIX}")):
+        r = CaptureReader(f)
+        n = len(r.read(final=True))
+        out[f.stem] = {"bytes": f.stat().st_size, "records": n, **({"error": r.error} if r.error else {})}
     merged = run_dir / "run.rrd"
     if merged.exists():
         out["merged"] = {"bytes": merged.stat().st_size}
+    res = run_dir / "result.json"
+    if res.exists():
+        out["recorder"] = json.loads(res.read_text()).get("recorder")
     return out
 
 
