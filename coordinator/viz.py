@@ -53,6 +53,7 @@ class CoordViz:
         self._events: list[tuple[int, float, str, str]] = []  # (k, t, text, level)
         self._lines: list[tuple[int, float, list[list[list[float]]], list[str]]] = []  # (k, t, strips, labels)
         self._last_belief: dict[int, tuple[float, ...]] = {}
+        self._last_entry: dict[int, object] = {}
         self._last_assign: object = None
         self._last_lines_k = -(10**9)
         self._since_flush = 0
@@ -77,7 +78,11 @@ class CoordViz:
         for e in events:
             self._events.append((k, t, e.text, _LEVELS.get(e.level, "INFO")))
         last = self._last_belief
+        seen = self._last_entry
         for pt in plan.targets:
+            if seen.get(pt.id) is pt:  # the coordinator reuses an unchanged target's entry: nothing new
+                continue
+            seen[pt.id] = pt
             key = tuple(round(p, 6) for p in pt.belief)
             if last.get(pt.id) != key:
                 last[pt.id] = key

@@ -257,6 +257,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--follow", action="store_true", help="render while the files grow, until stdin closes")
     ap.add_argument("--interval", type=float, default=0.25, help="seconds between scans with --follow")
     ap.add_argument("--nice", type=int, default=0, help="lower this process's priority by N first")
+    ap.add_argument("--idle", action="store_true",
+                    help="run at the idle scheduling priority (SCHED_IDLE; nice 19 where there is none)")
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -270,6 +272,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def cmd_render(a: argparse.Namespace) -> int:
+    if a.idle:
+        try:  # run only on CPU time nobody else wants (threads started later inherit it)
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        except (AttributeError, OSError):
+            a.nice = max(a.nice, 19)
     if a.nice > 0:
         try:
             os.nice(a.nice)

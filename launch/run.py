@@ -206,8 +206,9 @@ class Mission:
         self.rec = open_recording(self.o.run_id, "launch", "0", 1, self.out, enabled=self.o.record)
         if not self.o.record:
             return
-        argv = python_module_argv("launch.recorder", str(self.out), "--run-id", self.o.run_id, "--follow",
-                                  "--nice", "0" if self.o.viewer_url else "10")
+        argv = python_module_argv("launch.recorder", str(self.out), "--run-id", self.o.run_id, "--follow")
+        if not self.o.viewer_url:
+            argv += ["--idle"]
         if self.o.viewer_url:
             argv += ["--viewer", self.o.viewer_url]
         logs = self.out / "logs"

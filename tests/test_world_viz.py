@@ -67,3 +67,27 @@ def test_recording_holds_the_scene_poses_scans_fovs_and_truth(tmp_path):
     tracks = read_tracks_rrd(path)
     assert set(tracks) == {0, 1, 2}
     assert np.allclose(tracks[2].pose[:, :2], np.array(poses)[:, 2, :2], atol=1e-4)
+
+
+def test_ray_ends_of_buffered_ticks_equal_the_per_tick_computation() -> None:
+    """The scan's ray ends, computed at the flush for all buffered ticks at once, equal those of the
+    per-tick computation to the bit (a robot that did not sense: its rays end where it stands)."""
+    from world.viz import _ray_ends
+
+    rng = np.random.default_rng(0)
+    T, N, n = 9, 4, 16
+    angles = np.linspace(-1.0, 1.0, n)
+    P = rng.uniform(0, 10, (T, N, 3))
+    R = rng.uniform(0, 5, (T, N, n))
+    want, buffered = [], np.full_like(R, np.nan)
+    for k in range(T):
+        robots = np.sort(rng.choice(N, size=int(rng.integers(0, N + 1)), replace=False))
+        ends = np.repeat(P[k][:, None, :2].astype(np.float32), n, axis=1)
+        for i in robots:
+            a = P[k, i, 2] + angles
+            ends[i, :, 0] = P[k, i, 0] + R[k, i] * np.cos(a)
+            ends[i, :, 1] = P[k, i, 1] + R[k, i] * np.sin(a)
+            buffered[k, i] = R[k, i]
+        want.append(ends)
+    got = _ray_ends(P, buffered, angles)
+    assert got.dtype == np.float32 and np.array_equal(got, np.stack(want))

@@ -55,7 +55,8 @@ class WorldViz:
         self._k: list[int] = []
         self._t: list[float] = []
         self._poses: list[np.ndarray] = []
-        self._ends: list[np.ndarray] = []
+        self._ranges: list[np.ndarray] = []
+        self._angles = np.zeros(0)
         self._fov_k: list[int] = []
         self._fov_t: list[float] = []
         self._fov_poses: list[np.ndarray] = []
@@ -133,14 +134,12 @@ class WorldViz:
             return
         self._k.append(int(k))
         self._t.append(float(t))
-        self._poses.append(np.array(poses, dtype=np.float32))
-        ends = np.repeat(np.asarray(poses[:, None, :2], dtype=np.float32), len(angles), axis=1)
+        self._poses.append(np.array(poses, dtype=float))
+        rg = np.full((self.n, len(angles)), np.nan)  # NaN: the robot did not sense (zero-length rays)
         if ranges is not None and robots is not None and len(robots):
-            p = poses[robots]
-            a = p[:, 2:3] + angles[None, :]
-            ends[robots, :, 0] = p[:, :1] + ranges * np.cos(a)
-            ends[robots, :, 1] = p[:, 1:2] + ranges * np.sin(a)
-        self._ends.append(ends)
+            rg[robots] = ranges
+        self._ranges.append(rg)
+        self._angles = angles
         if k % self.fov_every == 0:
             self._fov_k.append(int(k))
             self._fov_t.append(float(t))
@@ -157,8 +156,9 @@ class WorldViz:
             return
         rr = self.rr
         idx = [rr.TimeColumn(TICK, sequence=self._k), rr.TimeColumn(SIM_TIME, duration=self._t)]
-        poses = np.stack(self._poses)  # (T, N, 3)
-        ends = np.stack(self._ends)  # (T, N, n, 2)
+        poses64 = np.stack(self._poses)  # (T, N, 3)
+        poses = poses64.astype(np.float32)
+        ends = _ray_ends(poses64, np.stack(self._ranges), self._angles)  # (T, N, n, 2)
         length = 2.0 * self.sc.robots.radius
         T, n_rays = len(self._k), ends.shape[2]
         seg = np.empty((T, n_rays, 2, 2), dtype=np.float32)
@@ -188,8 +188,17 @@ class WorldViz:
             self.rec.send_columns("world/measurements", indexes=midx, columns=rr.Points2D.columns(
                 positions=pts).partition([len(m[2]) for m in self._meas]))
             self.calls += 1
-        self._k, self._t, self._poses, self._ends = [], [], [], []
+        self._k, self._t, self._poses, self._ranges = [], [], [], []
         self._fov_k, self._fov_t, self._fov_poses, self._meas = [], [], [], []
+
+
+def _ray_ends(poses: np.ndarray, ranges: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """The end of every ray, (T, N, n, 2) float32, from poses (T, N, 3) and ranges (T, N, n) (NaN: the
+    robot did not sense; its rays end where it stands). Computed for all buffered ticks at once."""
+    a = poses[..., 2:3] + angles
+    xy = poses[..., None, :2]
+    ends = np.stack([xy[..., 0] + ranges * np.cos(a), xy[..., 1] + ranges * np.sin(a)], axis=-1)
+    return np.where(np.isnan(ranges)[..., None], xy, ends).astype(np.float32)
 
 
 def _place(poses: np.ndarray, shape: np.ndarray) -> np.ndarray:
