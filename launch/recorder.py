@@ -19,8 +19,8 @@ incarnation, pid, host from the file's header), so that the recording tells who 
 merged in with ``rerun rrd merge``. The last line on standard output is a JSON summary (files,
 records, truncated, errors, rrd).
 
-The launcher starts it at ``nice`` 10 (``--nice``): during the ticks it uses the CPU the lockstep
-processes leave idle while they wait for each other. A record that cannot be evaluated is counted
+The launcher starts it with ``--idle`` (SCHED_IDLE) unless a live viewer watches: it runs only on
+the CPU the lockstep processes leave idle while they wait for each other. A record that cannot be evaluated is counted
 and skipped; a file that cannot be read is reported and the others still render.
 """
 

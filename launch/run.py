@@ -199,7 +199,7 @@ class Mission:
     def _open_recording(self) -> None:
         """The launcher's own capture stream (faults and exits on ``events``) and the recorder that
         renders every capture file of the run into ``DIR/run.rrd`` (and a live viewer) as the run goes
-        (launch/recorder.py). Started once the fleet is starting, at nice 10 unless a viewer watches: it
+        (launch/recorder.py). Started once the fleet is starting, at the idle priority unless a viewer watches: it
         imports rerun, about half a second of CPU that should not delay the router and the nodes."""
         from runtime.recording import open_recording
 
