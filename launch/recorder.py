@@ -6,7 +6,7 @@ Nodes do not import rerun; each captures its calls to ``DIR/rrd/{role}-{id}-{inc
 (``launch/blueprint.py``) as the active and default one, and replays every capture file into the
 stream:
 
-- with ``--follow`` it scans ``DIR/rrd`` every ``--interval`` seconds while the run goes on (new files
+- with ``--follow`` it scans ``DIR/rrd`` every ``--interval`` seconds (0.1) while the run goes on (new files
   too: a restarted process has a new incarnation), so that the ticks are rendered during the run and
   a live viewer (``--viewer URL``) sees them; it finishes when its standard input closes (the launcher
   closes it after the fleet has exited, or dies), reads what is left, drops cut last records and exits;
@@ -196,7 +196,7 @@ def merge_parts(dst: Path, parts: list[Path]) -> str:
 
 def render(out: Path, run_id: str, files: list[Path] | None = None, rrd: Path | None = None,
            scenario: Path | None = None, viewer_url: str | None = None, follow: threading.Event | None = None,
-           interval: float = 0.25) -> dict[str, Any]:
+           interval: float = 0.1) -> dict[str, Any]:
     """Render the capture files of run directory ``out`` (or ``files``) into ``rrd`` (default
     ``out/run.rrd``). With ``follow``, keep rendering what the files gain until the event is set."""
     rrd = rrd or out / "run.rrd"
@@ -255,7 +255,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
                     help="scenario for the blueprint (default DIR/scenario.json)")
     ap.add_argument("--viewer", default=None, metavar="URL", help="also stream to a Rerun viewer at this gRPC URL")
     ap.add_argument("--follow", action="store_true", help="render while the files grow, until stdin closes")
-    ap.add_argument("--interval", type=float, default=0.25, help="seconds between scans with --follow")
+    ap.add_argument("--interval", type=float, default=0.1, help="seconds between scans with --follow")
     ap.add_argument("--nice", type=int, default=0, help="lower this process's priority by N first")
     ap.add_argument("--idle", action="store_true",
                     help="run at the idle scheduling priority (SCHED_IDLE; nice 19 where there is none)")
@@ -307,7 +307,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--log-level", default="WARNING")
     a = ap.parse_args(argv)
     logging.basicConfig(level=a.log_level.upper(), format="%(asctime)s recorder %(levelname)s %(message)s")
-    return cmd_render(a)
+    code = cmd_render(a)
+    # The file is complete (flushed and closed) and the summary written: skip the interpreter's
+    # teardown, which with rerun and pyarrow loaded takes 0.1-0.2 s that the launcher would wait for.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    logging.shutdown()
+    os._exit(code)
 
 
 def _run_id_from(folder: Path, files: list[Path] | None) -> str | None:
