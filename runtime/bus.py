@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -123,12 +124,27 @@ def make_zenoh_config(cfg: BusConfig) -> zenoh.Config:
     return zc
 
 
+# Zenoh's async runtime in one worker thread (its rx, tx, net and acceptor pools handed over to the
+# application pool): a process of ours has one Python thread doing the work, and on two cores the
+# default pools (two workers each) cost more in thread handoffs than they give. bench_scale, same
+# sitting, lockstep RTF with 3 robots 19.9 / 18.6 → 23.8 / 24.3 and with 16 robots 5.5 / 5.6 → 6.9 /
+# 6.3. ZENOH_RUNTIME set in the environment wins (zenoh reads it when the first session opens).
+ZENOH_RUNTIME = "(rx: (handover: app), net: (handover: app), acc: (handover: app), tx: (handover: app), " \
+                "app: (worker_threads: 1))"
+
+
+def open_session(zc: zenoh.Config) -> zenoh.Session:
+    """``zenoh.open`` with our runtime default (:data:`ZENOH_RUNTIME`) unless the environment has one."""
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
+    return zenoh.open(zc)
+
+
 def start_router(listen_endpoint: str = DEFAULT_ENDPOINT, lease_ms: int = 1000,
                  zenoh_config: str | Path | None = None) -> zenoh.Session:
     """A Zenoh session in router mode on ``listen_endpoint``, multicast off. Keep the reference."""
     cfg = BusConfig("router", listen=[listen_endpoint], mode="router", lease_ms=lease_ms,
                     zenoh_config=zenoh_config)
-    return zenoh.open(make_zenoh_config(cfg))
+    return open_session(make_zenoh_config(cfg))
 
 
 class Peer(NamedTuple):
@@ -224,7 +240,7 @@ class Bus:
         self._live: dict[Peer, None] = {}
         self._alive_handlers: list[AliveHandler] = []
         self._live_cv = threading.Condition(self._live_lock)
-        self.session = zenoh.open(make_zenoh_config(cfg))
+        self.session = open_session(make_zenoh_config(cfg))
         try:
             self._alive_sub = self.session.liveliness().declare_subscriber(
                 keys.alive_all(self.run), self._on_alive, history=True)
