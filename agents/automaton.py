@@ -34,7 +34,6 @@ from agents.potential import Neighbour, field_controls, field_force, neighbours_
 from agents.sampler import rotate_direction
 from agents.tree import Expansion, LocalTree, expand
 from agents.value import ctarget_overlap, exploit_key, exploit_rho_t, explore_value
-from runtime import geometry as geo
 from runtime.fov import reduced_fov
 
 EXPLORE, EXPLOIT, IDLE = "explore", "exploit", "idle"
@@ -241,8 +240,7 @@ def step(state: AgentState, inputs: Inputs, ctx: Context) -> tuple[AgentState, D
         if not s.avoiding:
             events.append("avoid")
         s.avoiding = True
-        obstacles = [p for p in ctx.km.polygons.values()
-                     if geo.point_polygon_distance(p, np.asarray([xy]))[0] - ctx.radius <= pl.rho0]  # type: ignore[attr-defined]
+        obstacles = ctx.km.polygons_near(xy, ctx.radius, pl.rho0)  # type: ignore[attr-defined]
         goal = s.tree.goal
         force = field_force(xy, near, obstacles, ctx.radius, pl.eta1, pl.rho0,  # type: ignore[attr-defined]
                             kappa=pl.kappa, goal=goal)  # type: ignore[attr-defined]

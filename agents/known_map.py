@@ -96,6 +96,24 @@ class KnownMap:
         self.version += 1
         return True
 
+    def polygons_near(self, xy: Sequence[float], radius: float, reach: float) -> list[np.ndarray]:
+        """The known polygons p with ``point_polygon_distance(p, xy) - radius <= reach``, in the order
+        of ``polygons``: the obstacles the potential field (7)/(11) sees. A polygon whose bounding box
+        is already farther than that is skipped without the exact distance (the box holds the polygon,
+        so the box's distance is never larger)."""
+        x, y = float(xy[0]), float(xy[1])
+        pt = np.asarray([(x, y)])
+        out = []
+        for key, p in self.polygons.items():
+            x0, y0, x1, y1 = self._bbox[key]
+            dx = max(x0 - x, 0.0, x - x1)
+            dy = max(y0 - y, 0.0, y - y1)
+            if math.hypot(dx, dy) - radius > reach + 1e-9:
+                continue
+            if geo.point_polygon_distance(p, pt)[0] - radius <= reach:
+                out.append(p)
+        return out
+
     def _update_grid(self, p: np.ndarray) -> None:
         lo = p.min(axis=0) - self.cap
         hi = p.max(axis=0) + self.cap

@@ -58,3 +58,25 @@ def test_head_on_repulsion_has_a_sideways_share() -> None:
     assert b[0] > 0 and b[1] > 0  # robot b heads −x: its right is +y
     pure = field_force((0.0, 0.0), [Neighbour((1.5, 0.0), False)], [], R, ETA, RHO0, kappa=0.0)
     assert pure[1] == 0.0
+
+
+def test_polygons_near_equals_the_exact_distance_filter() -> None:
+    """The obstacles the field sees: the bounding-box shortcut keeps exactly the polygons (and their
+    order) that the exact distance test keeps, on random maps and points."""
+    from agents.known_map import KnownMap
+
+    rng = np.random.default_rng(7)
+    for trial in range(40):
+        km = KnownMap((30.0, 20.0), radius=0.3)
+        for oid in range(int(rng.integers(0, 25))):
+            c = rng.uniform([1, 1], [29, 19])
+            ang = np.sort(rng.uniform(0, 2 * np.pi, int(rng.integers(3, 7))))
+            r = rng.uniform(0.2, 2.0)
+            km.add_obstacle(oid, c + r * np.stack([np.cos(ang), np.sin(ang)], axis=1))
+        for _ in range(20):
+            xy = (float(rng.uniform(0, 30)), float(rng.uniform(0, 20)))
+            reach = float(rng.uniform(0.0, 3.0))
+            want = [p for p in km.polygons.values()
+                    if geo.point_polygon_distance(p, np.asarray([xy]))[0] - km.radius <= reach]
+            got = km.polygons_near(xy, km.radius, reach)
+            assert len(got) == len(want) and all(a is b for a, b in zip(got, want, strict=True)), (trial, xy)
