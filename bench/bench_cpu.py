@@ -21,12 +21,18 @@ from pathlib import Path
 
 from bench.bench_scale import long_mission
 
+MIN_TICKS = 400  # with 16 robots the long run ends at the goal 70 ticks after the short one: results
+# of −10 to 72 ms per tick from the same command (BENCHMARKS.md, Scale)
+
 
 def per_tick(short: dict, long: dict) -> dict[str, list[float]]:
     """ms of CPU per tick per process, by role (in the order the runs list them)."""
     ticks = long["ticks"] - short["ticks"]
     if ticks <= 0:
         raise ValueError("the long run has no more ticks than the short one (did it end at the goal?)")
+    if ticks < MIN_TICKS:
+        raise ValueError(f"only {ticks} ticks between the two runs (the long one ended at the goal at tick "
+                         f"{long['ticks']}): too few to tell CPU per tick from start-up noise; need {MIN_TICKS}")
     out: dict[str, list[float]] = {}
     for a, b in zip(short["processes"], long["processes"], strict=True):
         if (a["role"], a["id"]) != (b["role"], b["id"]):

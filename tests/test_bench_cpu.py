@@ -23,3 +23,5 @@ def test_runs_that_cannot_be_differenced_are_refused():
         per_tick(a, _res(200, [("world", "0", 2.0)]))
     with pytest.raises(ValueError, match="different processes"):
         per_tick(a, _res(900, [("coordinator", "0", 2.0)]))
+    with pytest.raises(ValueError, match="only 70 ticks"):  # what 16 robots gave: the long run ended at the goal
+        per_tick(a, _res(270, [("world", "0", 2.0)]))
