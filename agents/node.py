@@ -35,7 +35,7 @@ from runtime import keys
 from runtime.bus import Peer
 from runtime.fov import reduced_fov
 from runtime.lockstep import Gate
-from runtime.messages import Command, Done, Observation, Plan, Report
+from runtime.messages import Command, Done, Observation, Plan, Report, SameButK
 from runtime.messages import KnownMap as KnownMapMsg
 from runtime.node import Node, NodeArgs, add_node_args, profiled
 
@@ -106,7 +106,8 @@ class AgentNode(Node):
         self.report_pub = self.bus.publisher(keys.report(run, self.robot))
         self.cmd_pub = self.bus.publisher(keys.cmd(run, self.robot))
         self.bus.subscribe(keys.obs(run, self.robot), Observation, self._on_obs)
-        self.bus.subscribe(keys.plan(run), Plan, self._on_plan)
+        self.plan_cache = SameButK(Plan)  # a plan that changed only in k is not decoded again
+        self.bus.subscribe(keys.plan(run), Plan, self._on_plan, decode=self.plan_cache.decode)
         self.bus.subscribe(keys.known_map(run), KnownMapMsg, self._on_map)
         self.bus.subscribe(keys.done(run), Done, self._on_done)
         self.bus.serve(keys.log(run, self.robot), self._serve_log)
@@ -312,8 +313,9 @@ class AgentNode(Node):
             viz.flush()
         if self.ticks:
             self.log.info("%d ticks: %.2f ms per tick (%.0f%% of it Rerun logging), %d tree updates, "
-                          "%d plan waits timed out", self.ticks, 1e3 * self.t_act / self.ticks,
-                          100 * self.t_viz / max(self.t_act, 1e-9), self.state.tree.updates, self.plan_waits)
+                          "%d plan waits timed out, %d plans reused (changed only in k)", self.ticks,
+                          1e3 * self.t_act / self.ticks, 100 * self.t_viz / max(self.t_act, 1e-9),
+                          self.state.tree.updates, self.plan_waits, self.plan_cache.reused)
         if hasattr(self, "mlog"):
             try:
                 self.mlog.sync()

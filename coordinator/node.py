@@ -41,7 +41,7 @@ from coordinator.viz import CoordViz
 from runtime import keys
 from runtime.bus import Peer, RateLimitedLog
 from runtime.lockstep import Gate
-from runtime.messages import AgentLog, Report, Tick
+from runtime.messages import AgentLog, Report, Tick, with_k
 from runtime.node import Node, NodeArgs, parse_node_args, profiled
 
 STATUS_PERIOD = 0.5  # s of wall time between Status messages
@@ -81,6 +81,7 @@ class CoordinatorNode(Node):
         self._live_at: dict[int, frozenset[int]] = {}  # k -> robots the world had live at tick k
         self._lock = threading.Lock()  # guards self.core between the loop and the state queryable
         self._plan_bytes: bytes | None = None
+        self._plan_bytes_version: tuple[int, int] | None = None  # (version, incarnation) it encodes
         self._map_bytes: bytes = self.core.known_map().encode()
         self._done_bytes: bytes | None = None
         self._done_sent = 0
@@ -288,7 +289,11 @@ class CoordinatorNode(Node):
                     map_version = self.core.reg.map_version
                     self._map_bytes = self.core.known_map().encode()
                 status = self.core.status(k) if now - last_status >= STATUS_PERIOD else None
-            self._plan_bytes = plan.encode()
+            if self._plan_bytes is not None and (plan.version, plan.incarnation) == self._plan_bytes_version:
+                self._plan_bytes = with_k(self._plan_bytes, plan.k)  # nothing but k changed: no re-encoding
+            else:
+                self._plan_bytes = plan.encode()
+                self._plan_bytes_version = (plan.version, plan.incarnation)
             self.pub_plan.put(self._plan_bytes)
             if new_map:
                 self.pub_map.put(self._map_bytes)

@@ -275,12 +275,14 @@ class Bus:
 
     # ------------------------------------------------------------------ subscribing
 
-    def subscribe(self, key: str, msg_type: type[M], handler: Callable[[str, M], None]) -> Any:
+    def subscribe(self, key: str, msg_type: type[M], handler: Callable[[str, M], None],
+                  decode: Callable[[bytes, str], M] | None = None) -> Any:
         """Deliver every valid ``msg_type`` on ``key`` (a key expression) as ``handler(key, msg)``.
 
         Runs on Zenoh's thread: keep the handler quick. Returns the Zenoh subscriber (``undeclare()``).
+        ``decode`` replaces ``msg_type.decode`` (e.g. ``SameButK(Plan).decode``); it must validate alike.
         """
-        decode = msg_type.decode
+        decode = decode or msg_type.decode
         fixed = key if "*" not in key and "$" not in key else None  # a plain key: no need to ask zenoh
 
         def on_sample(sample: zenoh.Sample) -> None:

@@ -413,6 +413,75 @@ class Message:
             raise MessageError("nesting too deep").at(key) from None
 
 
+# ---------------------------------------------------------------- per-tick messages that rarely change
+
+_M = typing.TypeVar("_M")
+_INT_LEN = {0xcc: 2, 0xcd: 3, 0xce: 5, 0xcf: 9, 0xd0: 2, 0xd1: 3, 0xd2: 5, 0xd3: 9}
+
+
+def k_span(payload: bytes) -> tuple[int, int] | None:
+    """Where the value of ``k`` lies in ``payload`` when ``k`` is the message's first field (as
+    :meth:`Message.encode` writes it: a map whose first key is ``"k"``, an int value), else None."""
+    if len(payload) < 4:
+        return None
+    b0 = payload[0]
+    i = 1 if 0x80 <= b0 <= 0x8F else 3 if b0 == 0xDE else 5 if b0 == 0xDF else 0
+    if not i or payload[i:i + 2] != b"\xa1k" or len(payload) <= i + 2:
+        return None
+    i += 2
+    c = payload[i]
+    n = 1 if c <= 0x7F or c >= 0xE0 else _INT_LEN.get(c, 0)
+    if not n or len(payload) < i + n:
+        return None
+    return i, i + n
+
+
+def with_k(payload: bytes, k: int) -> bytes:
+    """``payload`` (a message whose first field is ``k``) with ``k`` replaced: byte for byte what
+    encoding the same message with that ``k`` gives (msgpack writes an int in its shortest form)."""
+    span = k_span(payload)
+    if span is None:
+        raise ValueError("not a message whose first field is k")
+    return payload[:span[0]] + msgpack.packb(int(k)) + payload[span[1]:]
+
+
+class SameButK(typing.Generic[_M]):
+    """Decodes ``cls`` payloads like ``cls.decode``, but a payload that differs from the last one only
+    in ``k`` gives the last message with the new ``k`` (validated like any ``k``) without decoding
+    the rest again: a plan, about 3 kB that change a few times per run, arrives every tick (its full
+    decode costs about 70 µs). Safe on several threads (the last payload is kept as one tuple)."""
+
+    def __init__(self, cls: type[_M]):
+        self.cls = cls
+        codec = _codec_of(cls)
+        if not codec.fields or codec.fields[0][0] != "k":
+            raise TypeError(f"{cls.__name__}: the first field is not k")
+        self._dec_k = codec.fields[0][1]
+        self._check = codec.check
+        self._last: tuple[bytes, bytes, _M] | None = None
+        self.reused = 0
+
+    def decode(self, payload: bytes | bytearray | memoryview, key: str = "") -> _M:
+        raw = payload if type(payload) is bytes else bytes(payload)
+        span = k_span(raw)
+        last = self._last
+        if span is not None and last is not None and raw[span[1]:] == last[1] and raw[:span[0]] == last[0]:
+            try:
+                k = self._dec_k(msgpack.unpackb(raw[span[0]:span[1]]), ".k")
+                msg = dataclasses.replace(last[2], k=k)  # type: ignore[type-var]
+                problem = self._check(msg) if self._check is not None else None
+                if problem:
+                    _fail(problem, "")
+            except MessageError as err:
+                raise err.at(key) from None
+            self.reused += 1
+            return msg
+        msg = self.cls.decode(raw, key)  # type: ignore[attr-defined]
+        if span is not None:
+            self._last = (raw[:span[0]], raw[span[1]:], msg)
+        return msg
+
+
 # ---------------------------------------------------------------- the messages (DESIGN §2)
 
 

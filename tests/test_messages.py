@@ -329,3 +329,43 @@ def test_float_and_point_lists_fast_path_agrees_and_defers() -> None:
     d = copy.deepcopy(raw)
     d["targets"][0]["belief"][1] = 1  # an int where a float is due: accepted as the checked decoder does
     assert m.Plan.decode(msgpack.packb(d)).targets[0].belief == (0.25, 1.0)
+
+
+# ---------------------------------------------------------------- messages that change only in k
+
+
+def _plan(k: int, version: int = 3, beliefs: float = 0.3) -> m.Plan:
+    pts = [m.PlanTarget(id=j, polygon=[(0.0, 0.0), (1.0, 0.0), (1.0, float(j + 1))], z_range=(0.0, 1.0),
+                      belief=[beliefs, 0.7 - beliefs, 0.3], value=0.5, entropy=1.2, classified=False,
+                      condition=None) for j in range(12)]
+    return m.Plan(k=k, version=version, incarnation=1, assignments={0: [1, 2], 1: [3]}, targets=pts,
+                obstacles_version=2, robot_modes={0: "explore", 1: "exploit"}, classified=2, goal=6)
+
+
+@pytest.mark.parametrize("k", [0, 1, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**40])
+def test_with_k_is_what_encoding_with_that_k_gives(k: int) -> None:
+    from runtime.messages import with_k
+
+    assert with_k(_plan(100).encode(), k) == _plan(k).encode()
+    assert with_k(m.Command(k=5, robot=1, incarnation=2, v=0.1, w=0.2).encode(), k) == \
+        m.Command(k=k, robot=1, incarnation=2, v=0.1, w=0.2).encode()
+
+
+def test_same_but_k_reuses_the_last_plan_and_decodes_anything_else() -> None:
+    from runtime.messages import SameButK, with_k
+
+    cache = SameButK(m.Plan)
+    first = _plan(7).encode()
+    assert cache.decode(first, "p") == m.Plan.decode(first) and cache.reused == 0
+    for k in (8, 9, 300, 70000):  # the same plan at later ticks: reused, with the new k
+        assert cache.decode(with_k(first, k), "p") == m.Plan.decode(with_k(first, k))
+    assert cache.reused == 4
+    changed = _plan(70001, version=4, beliefs=0.2).encode()  # anything else: decoded in full
+    assert cache.decode(changed, "p") == m.Plan.decode(changed) and cache.reused == 4
+    with pytest.raises(MessageError) as e:  # the last plan with a k out of range: refused, naming the key
+        cache.decode(with_k(changed, 2**63), "hs/r/coord/plan")
+    assert "hs/r/coord/plan" in str(e.value) and ".k" in str(e.value)
+    with pytest.raises(MessageError):
+        cache.decode(b"\x81\xa1k\xc3", "p")  # k = true: not an int, and not the last plan either
+    with pytest.raises(TypeError):
+        SameButK(m.PlanTarget)  # its first field is not k
