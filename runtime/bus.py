@@ -124,13 +124,17 @@ def make_zenoh_config(cfg: BusConfig) -> zenoh.Config:
     return zc
 
 
-# Zenoh's async runtime in one worker thread (its rx, tx, net and acceptor pools handed over to the
-# application pool): a process of ours has one Python thread doing the work, and on two cores the
-# default pools (two workers each) cost more in thread handoffs than they give. bench_scale, same
-# sitting, lockstep RTF with 3 robots 19.9 / 18.6 → 23.8 / 24.3 and with 16 robots 5.5 / 5.6 → 6.9 /
-# 6.3. ZENOH_RUNTIME set in the environment wins (zenoh reads it when the first session opens).
-ZENOH_RUNTIME = "(rx: (handover: app), net: (handover: app), acc: (handover: app), tx: (handover: app), " \
-                "app: (worker_threads: 1))"
+# Zenoh's async runtime in two threads: one worker for the application pool, which also runs the
+# rx, net and acceptor pools (handed over to it), and one for tx. A process of ours has one Python
+# thread doing the work, and on two cores the default pools (two workers each) cost more in thread
+# handoffs than they give: bench_scale, same sitting, lockstep RTF with 3 robots 19.9 / 18.6 → 22.5 /
+# 21.7 (16 robots: 5.5 / 5.6 → 5.9 / 5.3, no clear change). tx keeps a thread of its own: with everything on one
+# thread, a BLOCK put made on that thread (a router forwarding, a queryable replying) waits for a tx
+# task that cannot run, and a router stalled that way after a restart under load (a kill:router
+# fault test failed). ZENOH_RUNTIME set in the environment wins (zenoh reads it when the first
+# session opens).
+ZENOH_RUNTIME = "(rx: (handover: app), net: (handover: app), acc: (handover: app), app: (worker_threads: 1), " \
+                "tx: (worker_threads: 1))"
 
 
 def open_session(zc: zenoh.Config) -> zenoh.Session:
