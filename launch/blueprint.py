@@ -1,5 +1,6 @@
-"""The default Rerun layout of a run (DESIGN §9): written as ``DIR/blueprint.rbl`` and merged into
-``run.rrd`` so that the viewer opens on a ready layout.
+"""The default Rerun layout of a run (DESIGN §9): the recorder (launch/recorder.py) sends it into
+``run.rrd`` and to a live viewer, as the active and default blueprint, so that the viewer opens on a
+ready layout.
 
 Left: the 2-D map (world, robots, FOVs, trees, assignments; ``/truth`` is in the view but hidden by
 default, one click in the viewer shows it; the milestones' R labels off, shown on hover), and below
@@ -9,10 +10,11 @@ coordinator's ``metrics/classified_per_metre``, since the truth is unknown durin
 in a second tab, each target's belief as a bar chart. The time panel opens on the ``tick`` timeline,
 collapsed to its play bar, and the selection panel is collapsed, so that the views get the room.
 
-``Blueprint.save`` writes a blueprint store for the application id "hysense" followed by a
-``BlueprintActivationCommand(make_active, make_default)``; ``rerun rrd merge`` keeps both, so the
-merged ``run.rrd`` carries it as the default blueprint of the application (checked in
-tests/test_blueprint.py).
+The recorder's ``send_blueprint(make_active=True, make_default=True)`` writes a blueprint store for
+the application id "hysense" followed by its activation command, so ``run.rrd`` carries it as the
+application's default blueprint (checked in tests/test_blueprint.py). :func:`write_blueprint` (a
+``.rbl`` file) and :func:`send_blueprint` (to a viewer that is already running) are for use outside a
+run.
 
 Entity path filters: only a trailing ``/**`` is a wildcard in rerun 0.41 (``/robots/*/mode`` is not),
 so per-robot paths are listed one by one.
@@ -103,8 +105,8 @@ def _text_columns(rrb: Any, entity: bool, level: bool, sim_time: bool = True) ->
 
 
 def write_blueprint(out: Path, run_id: str, scenario: Scenario) -> Path | None:
-    """Save the blueprint next to the recordings; None if rerun cannot make one (a run never fails
-    for its layout)."""
+    """Save the blueprint as ``out/blueprint.rbl`` (``rerun rrd merge`` joins it with recordings);
+    None if rerun cannot make one."""
     path = Path(out) / "blueprint.rbl"
     try:
         make_blueprint(scenario).save(APP_ID, str(path))
@@ -114,8 +116,8 @@ def write_blueprint(out: Path, run_id: str, scenario: Scenario) -> Path | None:
 
 
 def send_blueprint(url: str, scenario: Scenario) -> bool:
-    """Send the blueprint to a live viewer at ``url`` (``--viewer`` / ``--connect-viewer``) as the
-    application's default and active one. False if nothing listens there (checked first: rerun would
+    """Send the blueprint to a live viewer at ``url`` as the application's default and active one
+    (a run's recorder sends it on its own stream). False if nothing listens there (checked first: rerun would
     otherwise block about 10 s retrying) or it could not be sent; never fails a run."""
     from urllib.parse import urlparse
 

@@ -259,6 +259,9 @@ class CaptureStream:
 
     def __init__(self, path: str | Path, run_id: str, role: str, node_id: int | str, incarnation: int):
         self.path = Path(path)
+        self.run_id = str(run_id)
+        self.render_to: Path | None = None  # where close_recording renders the file (runtime/recording.py)
+        self.follower: Any = None  # a recorder process following the file (subprocess.Popen), if any
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND, 0o644)
         self._times: dict[str, tuple[str, Any]] = {}

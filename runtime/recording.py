@@ -79,15 +79,14 @@ def open_recording(run_id: str, role: str, node_id: int | str, incarnation: int,
         return NullRecording()
     base = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="hysense-rec-"))
     rec = CaptureStream(capture_path(base, role, node_id, incarnation), run_id, role, node_id, incarnation)
-    rec.run_id = run_id  # type: ignore[attr-defined]
-    rec.render_to = rrd_path(base, role, node_id, incarnation) if render_at_close else None  # type: ignore[attr-defined]
-    rec.follower = None  # type: ignore[attr-defined]
+    dst = rrd_path(base, role, node_id, incarnation)
+    rec.render_to = dst if render_at_close else None
     if connect_viewer:
         cmd = [sys.executable, "-m", "launch.recorder", str(base), "--run-id", run_id, "--files", str(rec.path),
-               "--follow", "--viewer", connect_viewer, "-o", str(rrd_path(base, role, node_id, incarnation))]
+               "--follow", "--viewer", connect_viewer, "-o", str(dst)]
         try:
-            rec.follower = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL)  # type: ignore[attr-defined]
-            rec.render_to = None  # type: ignore[attr-defined]  # the follower writes it
+            rec.follower = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL)
+            rec.render_to = None  # the follower writes it
         except OSError as exc:
             log.warning("no live viewer stream: %s", exc)
     log.debug("recording %s to %s%s", run_id, rec.path, f" and {connect_viewer}" if connect_viewer else "")
@@ -109,10 +108,10 @@ def set_time(rec: Any, k: int, t: float) -> None:
 def close_recording(rec: Any, timeout: float = 60.0) -> None:
     """Close ``rec``; render it if it was opened so (see :func:`open_recording`). Safe on a
     NullRecording and twice."""
-    if not rec:
+    if not isinstance(rec, CaptureStream):
         return
-    rec.disconnect()
-    follower = getattr(rec, "follower", None)
+    rec.disconnect()  # (a stream whose writes failed is closed already: its follower still gets its end)
+    follower = rec.follower
     if follower is not None:
         rec.follower = None
         try:
@@ -123,7 +122,7 @@ def close_recording(rec: Any, timeout: float = 60.0) -> None:
             follower.kill()
             follower.wait()
         return
-    dst = getattr(rec, "render_to", None)
+    dst = rec.render_to
     if dst is not None:
         rec.render_to = None
         try:

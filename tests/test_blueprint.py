@@ -137,8 +137,8 @@ def test_layout_follows_the_scenario(tmp_path: Path, robots: int) -> None:
 
 
 def test_blueprint_reaches_a_live_viewer(tmp_path: Path) -> None:
-    """``send_blueprint``: what ``--viewer``/``--connect-viewer`` use so that the live view opens on
-    the layout too; checked against a headless gRPC server that saves what it receives."""
+    """``send_blueprint``: the layout pushed to a viewer that is already running; checked against a
+    headless gRPC server that saves what it receives."""
 
     from launch.blueprint import send_blueprint
     from tests.helpers import Children, free_port, serve_grpc, wait_until
