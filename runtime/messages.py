@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import types
 import typing
 from collections.abc import Callable
@@ -375,6 +376,23 @@ def _codec_of(cls: type) -> _Codec:
     if c is None:
         c = _CODECS[cls] = _Codec(cls)
     return c
+
+
+def prepare_codecs() -> int:
+    """Build the codec of every message class now (a few ms of generated code in all); how many.
+
+    A node calls it before it declares itself live, so that the first tick does not pay for it
+    (the first Command and Report cost an agent 4 ms at k = 0)."""
+    todo = list(Message.__subclasses__())
+    n = 0
+    while todo:
+        cls = todo.pop()
+        todo.extend(cls.__subclasses__())
+        # (dataclass(slots=True) leaves the class it replaced among the subclasses: skip that one)
+        if dataclasses.is_dataclass(cls) and getattr(sys.modules.get(cls.__module__), cls.__qualname__, None) is cls:
+            _codec_of(cls)
+            n += 1
+    return n
 
 
 class Message:
