@@ -20,6 +20,16 @@ from agents.known_map import KnownMap
 from runtime import geometry as geo
 
 _SQ2 = math.sqrt(2.0)
+_EMPTY: dict[tuple[int, int, float], csr_matrix] = {}  # the graph of the empty grid, per grid shape
+
+
+def _near_box(centres: np.ndarray, poly: np.ndarray, reach: float) -> np.ndarray:
+    """Indices of the centres in poly's bounding box grown by ``reach`` (a superset of those within
+    ``reach`` of poly)."""
+    lo = poly.min(axis=0) - reach
+    hi = poly.max(axis=0) + reach
+    x, y = centres[:, 0], centres[:, 1]
+    return np.flatnonzero((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]))
 
 
 class Grid:
@@ -38,7 +48,10 @@ class Grid:
         self.free = fine > 0.0
         self.version = km.version
         self._graph = self._build(self.free)
-        self._graph0 = self._build(np.ones_like(self.free))
+        shape = (self.nx, self.ny, float(cell))
+        if shape not in _EMPTY:  # the same for every map of this size: built once per process
+            _EMPTY[shape] = self._build(np.ones_like(self.free))
+        self._graph0 = _EMPTY[shape]
 
     def _build(self, free: np.ndarray) -> csr_matrix:
         idx = np.arange(self.nx * self.ny).reshape(self.nx, self.ny)
@@ -65,20 +78,35 @@ class Grid:
         j = np.clip((pts[:, 1] / self.cell).astype(int), 0, self.ny - 1)
         return i * self.ny + j
 
-    def field(self, goal: np.ndarray, reach: float) -> DetourField:
-        """Path distance to the goal polygon (or point, shape (1, 2)) from every cell; cells within
-        ``reach`` of the goal are the sources, each starting at its straight distance."""
+    def sources(self, goal: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+        """The source cells of a field to ``goal`` (those within ``reach``, else the nearest one) and
+        the straight distance from goal to each cell (exact at the sources; elsewhere it may be inf)."""
         g = np.asarray(goal, dtype=float).reshape(-1, 2)
+        reach = max(reach, self.cell * _SQ2)
         if len(g) >= 3:
-            d_src = geo.point_polygon_distance(geo.as_poly(g), self.centres)
+            poly = geo.as_poly(g)
+            near = _near_box(self.centres, poly, reach)  # farther cells cannot be sources
+            d_src = np.full(len(self.centres), math.inf)
+            d_src[near] = geo.point_polygon_distance(poly, self.centres[near])
+            src = near[d_src[near] <= reach]
+            if len(src) == 0:  # no cell that near: the nearest of all is the source
+                d_src = geo.point_polygon_distance(poly, self.centres)
         else:
             d_src = np.linalg.norm(self.centres - g[0], axis=1)
-        reach = max(reach, self.cell * _SQ2)
-        src = np.flatnonzero(d_src <= reach)
+            src = np.flatnonzero(d_src <= reach)
         if len(src) == 0:
             src = np.array([int(np.argmin(d_src))])
+        return src, d_src
+
+    def field(self, goal: np.ndarray, reach: float, dist0: np.ndarray | None = None) -> DetourField:
+        """Path distance to the goal polygon (or point, shape (1, 2)) from every cell; cells within
+        ``reach`` of the goal are the sources, each starting at its straight distance. ``dist0``, the
+        same on the empty grid, depends on the goal only: pass the one of an earlier field to the same
+        goal on a grid of the same shape to skip computing it again."""
+        src, d_src = self.sources(goal, reach)
         dist = self._from_sources(self._graph, src, d_src, self.free)
-        dist0 = self._from_sources(self._graph0, src, d_src, np.ones_like(self.free))
+        if dist0 is None:
+            dist0 = self._from_sources(self._graph0, src, d_src, np.ones_like(self.free))
         return DetourField(self, dist, dist0)
 
     def _from_sources(self, graph: csr_matrix, src: np.ndarray, d_src: np.ndarray, free: np.ndarray) -> np.ndarray:
@@ -115,13 +143,27 @@ class DetourCache:
         self.cell = cell
         self._grid: Grid | None = None
         self._fields: dict[object, DetourField] = {}
+        # the empty-grid distances per (goal, reach), kept across map changes (they do not depend on
+        # the map): a map change then costs one Dijkstra per goal instead of two
+        self._dist0: dict[tuple[tuple[int, ...], bytes, float], np.ndarray] = {}
 
-    def get(self, km: KnownMap, key: object, goal: Sequence[Sequence[float]] | np.ndarray,
-            reach: float = 1.0) -> DetourField:
+    def prepare(self, km: KnownMap) -> None:
+        """Build the grid of ``km`` now (a robot does it before its mission starts)."""
         if self._grid is None or self._grid.version != km.version:
             self._grid = Grid(km, self.cell)
             self._fields.clear()
+
+    def get(self, km: KnownMap, key: object, goal: Sequence[Sequence[float]] | np.ndarray,
+            reach: float = 1.0) -> DetourField:
+        self.prepare(km)
+        grid = self._grid
+        assert grid is not None
         f = self._fields.get(key)
         if f is None:
-            f = self._fields[key] = self._grid.field(np.asarray(goal, dtype=float), reach)
+            g = np.ascontiguousarray(goal, dtype=float)
+            k0 = ((grid.nx, grid.ny, *g.shape), g.tobytes(), float(reach))
+            f = self._fields[key] = grid.field(g, reach, self._dist0.get(k0))
+            if len(self._dist0) > 256:
+                self._dist0.clear()
+            self._dist0[k0] = f.dist0
         return f

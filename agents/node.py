@@ -90,6 +90,8 @@ class AgentNode(Node):
         self.ctx = am.Context(planner=pl, accurate=sc.accurate, gains=Gains.from_cfg(pl),
                               limits=Limits.from_robots(sc.robots), dt=sc.world.dt, radius=sc.robots.radius,
                               km=self.km, rng=np.random.default_rng(seq), policy=policy, waypoints=waypoints)
+        for t in sc.targets:  # the targets known beforehand: their reduced FOVs now, not on the first ticks
+            self.ctx.fov_reach(t.z_range)  # (one band took 25 ms at k = 1, with every agent waiting)
         self.state = am.AgentState()
         path = log_path(self.args.out, self.robot) if self.args.out is not None else None
         self.mlog = MeasurementLog(self.robot, path)
@@ -101,6 +103,7 @@ class AgentNode(Node):
                 self.km.add_obstacle(o.id, o.polygon)
             for t in self.mlog.targets.values():
                 self.km.add_target(t.id, t.polygon, t.z_range)
+        self.ctx.detours.prepare(self.km)  # the path-distance grid of the map known so far, before tick 0
         self.viz = AgentViz(self.rec, self.robot)
         run = self.run_id
         self.report_pub = self.bus.publisher(keys.report(run, self.robot))

@@ -138,3 +138,41 @@ def test_ctarget_overlap_is_ctarget_distance_zero() -> None:
     np.testing.assert_array_equal(got, d == 0.0)
     assert got.any() and (~got).any()
     assert not ctarget_overlap(None, target, poses[0])
+
+
+def _field_reference(grid, goal: np.ndarray, reach: float):  # noqa: ANN001, ANN202 - test helper
+    """Grid.field as it was before the bounding-box cut and the shared empty-grid distances: every
+    cell's exact distance to the goal, both Dijkstras run afresh."""
+    g = np.asarray(goal, dtype=float).reshape(-1, 2)
+    d_src = geo.point_polygon_distance(geo.as_poly(g), grid.centres) if len(g) >= 3 else \
+        np.linalg.norm(grid.centres - g[0], axis=1)
+    reach = max(reach, grid.cell * math.sqrt(2.0))
+    src = np.flatnonzero(d_src <= reach)
+    if len(src) == 0:
+        src = np.array([int(np.argmin(d_src))])
+    dist = grid._from_sources(grid._graph, src, d_src, grid.free)
+    dist0 = grid._from_sources(grid._build(np.ones_like(grid.free)), src, d_src, np.ones_like(grid.free))
+    return dist, dist0
+
+
+def test_detour_fields_equal_the_uncut_computation_across_map_changes() -> None:
+    from agents.geodesic import DetourCache
+    from agents.known_map import KnownMap
+
+    rng = np.random.default_rng(7)
+    km = KnownMap((20.0, 14.0), 0.3, margin=0.1)
+    cache = DetourCache(cell=0.5)
+    goals = {"a": np.array([[12.0, 3.0], [13.5, 3.2], [12.8, 4.6]]),  # a triangle
+             "far": np.array([[25.0, 25.0], [26.0, 25.0], [26.0, 26.0], [25.0, 26.0]]),  # off the grid
+             "pt": np.array([[3.3, 11.1]])}  # a waypoint
+    for step in range(4):
+        if step:  # the map changes: new obstacles, so the grid is rebuilt and the fields too
+            c = rng.uniform([2, 2], [18, 12])
+            km.add_obstacle(100 + step, [tuple(c + d) for d in ((0, 0), (1.5, 0), (1.5, 1.0), (0, 1.0))])
+        for key, goal in goals.items():
+            for reach in (0.1, 1.0):
+                f = cache.get(km, (key, reach), goal, reach=reach)
+                dist, dist0 = _field_reference(f.grid, goal, reach)
+                np.testing.assert_array_equal(f.dist, dist)
+                np.testing.assert_array_equal(f.dist0, dist0)
+        assert cache._grid is not None and cache._grid.version == km.version
