@@ -3,8 +3,8 @@
 Start-up: before tick 0 the world waits (up to world.startup_timeout of wall time) until the
 coordinator and all robots.count agents have liveliness tokens.
 
-Lockstep (default): for k = 0, 1, …: publish ``Tick k`` (robots_live), then each live robot's
-``Observation k``; wait for ``Command k`` of every agent that got Observation k and is still live
+Lockstep (default): for k = 0, 1, …: publish each live robot's ``Observation k``, then ``Tick k``
+(robots_live); wait for ``Command k`` of every agent that got Observation k and is still live
 (agents wait for Plan k−1 themselves, so the world does not wait for plans); step the physics by
 dt; k+1. A barrier that waits longer than world.step_timeout holds the missing robots' last
 commands (zero-order hold) and logs a warning.
@@ -238,9 +238,11 @@ class WorldNode(Node):
             poses = self.sim.poses()
             res = self.sim.last
             meas = self.sim.last_measurements
-        self.tick_pub.put(Tick(k=k, t=t, robots_live=live, mode="lockstep" if self.args.lockstep else "realtime"))
+        # the observations first: the agents are on the tick's critical path, the Tick's readers (the
+        # coordinator, the launcher) are not (a put took 90 µs of the world's time in a 3-robot run)
         for o in obs:
             self.obs_pubs[o.robot].put(o)
+        self.tick_pub.put(Tick(k=k, t=t, robots_live=live, mode="lockstep" if self.args.lockstep else "realtime"))
         if self.rec:  # after publishing: the recording overlaps with the agents' work on tick k
             v0 = time.perf_counter()
             with self._state_lock:
