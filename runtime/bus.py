@@ -290,11 +290,12 @@ class Bus:
         fixed = key if "*" not in key and "$" not in key else None  # a plain key: no need to ask zenoh
 
         def on_sample(sample: zenoh.Sample) -> None:
-            if sample.kind != _PUT:
+            payload = sample.payload.to_bytes()
+            if not payload and sample.kind != _PUT:  # a DELETE carries no payload (kind costs 1.4 µs)
                 return
             k = fixed or str(sample.key_expr)
             try:
-                msg = decode(sample.payload.to_bytes(), k)
+                msg = decode(payload, k)
             except MessageError as err:
                 self._reject(k, err)
                 return
