@@ -7,6 +7,12 @@ publish ``Command k`` (first: the world's barrier waits for it), THEN ``Report k
 distance, new detections, the observation's measurements, goal). In realtime mode each observation is
 acted on as it comes, with the latest plan.
 
+Who acts: in lockstep, an observation that finds the agent idle, nothing older pending and the plan it
+needs already there (the usual case: Plan k−1 comes about 1 ms before Observation k) is acted on at
+once on the Zenoh thread that decoded it; any other goes to the loop's inbox. One tick is acted on at
+a time, in order (``_acting`` under ``_inbox_cv``). Waking the loop's thread cost 0.1 ms per tick
+with 3 robots and 1 ms with 16 (median, measured inside lockstep runs), on the critical path.
+
 The measurement log (``agents.log``) is written before a report goes out, served on
 ``robot/{id}/log`` and re-reported in full (chunked over the next reports) whenever a new coordinator
 incarnation appears.
@@ -15,8 +21,8 @@ incarnation appears.
 from __future__ import annotations
 
 import argparse
+import collections
 import math
-import queue
 import threading
 import time
 from collections.abc import Sequence
@@ -31,7 +37,7 @@ from agents.log import MeasurementLog, log_path
 from agents.potential import Neighbour
 from agents.viz import AgentViz
 from runtime import geometry as geo
-from runtime import keys
+from runtime import keys, trace
 from runtime.bus import Peer
 from runtime.fov import reduced_fov
 from runtime.lockstep import Gate
@@ -48,7 +54,10 @@ class AgentNode(Node):
     def __init__(self, args: NodeArgs, extra: argparse.Namespace | None = None):
         super().__init__(args, extra)
         self.robot = int(args.node_id)
-        self.obs_q: queue.Queue[Observation] = queue.Queue()
+        self._inbox: collections.deque[Observation] = collections.deque()  # observations not yet acted on
+        self._inbox_cv = threading.Condition()
+        self._acting = False  # a tick is being acted on (by the loop or a Zenoh thread)
+        self._failure: BaseException | None = None  # raised by act() on a Zenoh thread: fails the loop
         self.plan_gate: Gate[str, Plan] = Gate(keep=8)
         self.plan: Plan | None = None
         self._lock = threading.Lock()
@@ -118,14 +127,40 @@ class AgentNode(Node):
     # ------------------------------------------------------------------ handlers (zenoh's threads)
 
     def _on_obs(self, key: str, msg: Observation) -> None:
-        if msg.robot == self.robot:
-            self.obs_q.put(msg)
+        if msg.robot != self.robot:
+            return
+        trace.event("obs", msg.k)
+        # the plan it needs is there (read before taking the inbox lock: the liveliness lock comes first)
+        ready = self.args.lockstep and not self.stopping and self._plan_ready(msg.k)
+        with self._inbox_cv:
+            if not ready or self._acting or self._inbox or self._failure is not None:
+                self._inbox.append(msg)
+                self._inbox_cv.notify_all()
+                return
+            self._acting = True
+        try:
+            self.plan_gate.release(msg.k - 1)  # as the loop's wait for it would
+            self.act(msg)
+        except Exception as exc:  # the loop raises it: the agent fails as if the loop had acted
+            self._failure = exc
+        finally:
+            with self._inbox_cv:
+                self._acting = False
+                self._inbox_cv.notify_all()
+
+    def _plan_ready(self, k: int) -> bool:
+        """Is everything Observation k waits for here (Plan k−1 of a live coordinator in step)?"""
+        if not self._coordinator_in_step(k):
+            return True
+        want = self._coord_participants()
+        return not want or all(p in self.plan_gate.peek(k - 1) for p in want)
 
     def _on_plan(self, key: str, msg: Plan) -> None:
         with self._lock:
             if self.plan is None or (msg.incarnation, msg.k) >= (self.plan.incarnation, self.plan.k) \
                     or msg.incarnation != self.plan.incarnation:
                 self.plan = msg
+        trace.event("plan", msg.k)
         self.plan_gate.offer(msg.k, "coordinator", msg)
 
     def _on_map(self, key: str, msg: KnownMapMsg) -> None:
@@ -164,26 +199,32 @@ class AgentNode(Node):
             self.log.debug("known-map query: %s", exc)
         step_timeout = float(self.scenario.world.step_timeout)
         while not self.stopping:
+            with self._inbox_cv:
+                if self._failure is not None:
+                    raise RuntimeError("acting on an observation failed") from self._failure
+                if self._acting or not self._inbox:
+                    self._inbox_cv.wait(0.2)
+                    continue
+                obs = self._inbox.popleft()
+                skipped: list[Observation] = []
+                if not self.args.lockstep:
+                    while self._inbox:  # realtime: act on the newest observation (keeping what the others carried)
+                        skipped.append(obs)
+                        obs = self._inbox.popleft()
+                self._acting = True
             try:
-                obs = self.obs_q.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            skipped: list[Observation] = []
-            if not self.args.lockstep:
-                while True:  # realtime: act on the newest observation (keeping what the others carried)
-                    try:
-                        newer = self.obs_q.get_nowait()
-                    except queue.Empty:
-                        break
-                    skipped.append(obs)
-                    obs = newer
-            elif self._coordinator_in_step(obs.k):
-                got, missing = self.plan_gate.wait(obs.k - 1, self._coord_participants, step_timeout,
-                                                   stop=self.stop_event)
-                if missing:
-                    self.plan_waits += 1
-                    self.log.warning("no plan %d within %.1f s: acting on the last one", obs.k - 1, step_timeout)
-            self.act(obs, skipped)
+                if self.args.lockstep and self._coordinator_in_step(obs.k):
+                    got, missing = self.plan_gate.wait(obs.k - 1, self._coord_participants, step_timeout,
+                                                       stop=self.stop_event)
+                    if missing:
+                        self.plan_waits += 1
+                        self.log.warning("no plan %d within %.1f s: acting on the last one", obs.k - 1,
+                                         step_timeout)
+                self.act(obs, skipped)
+            finally:
+                with self._inbox_cv:
+                    self._acting = False
+                    self._inbox_cv.notify_all()
 
     def _coord_participants(self) -> list[str]:
         return ["coordinator"] if self.bus.live("coordinator") else []
@@ -200,6 +241,7 @@ class AgentNode(Node):
         """One tick on ``obs``; ``skipped`` are older observations not acted on (realtime): their
         detections and measurements are reported with this one, nothing is lost."""
         t0 = time.perf_counter()
+        trace.event("act", obs.k)
         changed = False
         for old in skipped:
             changed |= self._update_map(old)
@@ -217,6 +259,7 @@ class AgentNode(Node):
         # next plan; a put wakes the router and the receiver, which on a busy machine can preempt us
         self.cmd_pub.put(Command(k=obs.k, robot=self.robot, incarnation=self.incarnation, v=float(dec.v),
                                  w=float(dec.w)))
+        trace.event("cmd", obs.k)
         xy = (float(obs.pose[0]), float(obs.pose[1]))
         if self._last_xy is not None:
             self.distance += math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1])
@@ -239,6 +282,7 @@ class AgentNode(Node):
         self.report_pub.put(Report(k=obs.k, robot=self.robot, incarnation=self.incarnation, pose=obs.pose,
                                    vel=obs.vel, mode=mode, distance=self.distance, new_obstacles=new_o,  # type: ignore[arg-type]
                                    new_targets=new_t, measurements=measurements, goal=dec.goal))
+        trace.event("report", obs.k)
         # the log (and its file) holds what was reported: written after the put, so a kill between the
         # two loses a measurement in flight (counted as unreported), never one the log claims to hold
         with self._lock:
@@ -311,6 +355,8 @@ class AgentNode(Node):
         return chunk, obs_[:RESEND_CHUNK], tgs[:RESEND_CHUNK]
 
     def teardown(self) -> None:
+        with self._inbox_cv:  # a tick being acted on by a Zenoh thread ends first (the stop is set)
+            self._inbox_cv.wait_for(lambda: not self._acting, timeout=5.0)
         viz = getattr(self, "viz", None)
         if viz is not None:
             viz.flush()
