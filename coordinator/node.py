@@ -38,7 +38,7 @@ from collections.abc import Sequence
 
 from coordinator.core import Coordinator
 from coordinator.viz import CoordViz
-from runtime import keys
+from runtime import keys, trace
 from runtime.bus import Peer, RateLimitedLog
 from runtime.lockstep import Gate
 from runtime.messages import AgentLog, Report, Tick, with_k
@@ -276,6 +276,7 @@ class CoordinatorNode(Node):
                     k = first
             if self.lockstep:
                 got, missing = self.gate.wait(k, lambda k=k: self._owed(k), self.step_timeout, stop=self.stop_event)
+                trace.event("reports", k)
                 if missing and not self.stopping:
                     self._ratelog(30, "missing", "tick %d: no report from robot(s) %s within %.1f s; "
                                   "going on without", k, sorted(missing), self.step_timeout)
@@ -295,6 +296,7 @@ class CoordinatorNode(Node):
                 self._plan_bytes = plan.encode()
                 self._plan_bytes_version = (plan.version, plan.incarnation)
             self.pub_plan.put(self._plan_bytes)
+            trace.event("plan", k)
             if new_map:
                 self.pub_map.put(self._map_bytes)
             if done is not None and self._done_bytes is None:

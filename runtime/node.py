@@ -39,7 +39,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
-from runtime import keys
+from runtime import keys, trace
 from runtime.bus import Bus, BusConfig, Peer, endpoints
 from runtime.faults import FaultSpecError, parse_faults
 from runtime.messages import Control, prepare_codecs
@@ -342,6 +342,7 @@ class Node:
             if self.bus.rejected:
                 self.log.info("rejected messages: %s", dict(self.bus.rejected))
             self._write_rejected()
+            trace.dump(self.role, self.node_id)
             self.log.info("exit %d%s", code, f" ({self.stop_reason})" if self.stop_reason else "")
         return code
 

@@ -32,7 +32,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from runtime import keys
+from runtime import keys, trace
 from runtime.bus import Peer, RateLimitedLog
 from runtime.lockstep import Gate, Pacer
 from runtime.messages import Command, Done, Tick, Truth
@@ -107,6 +107,7 @@ class WorldNode(Node):
                 self.ignored_commands += 1
                 return
             if self.args.lockstep:
+                trace.event(f"cmd/{r}", msg.k)
                 self.gate.offer(msg.k, r, msg)
             else:
                 self.latest[r] = msg
@@ -186,6 +187,7 @@ class WorldNode(Node):
                 # no Observation k and starts at k+1; one that dies stops being waited for)
                 got, missing = self.gate.wait(k, lambda live=frozenset(live): live & set(self.live_robots()),
                                               sc.world.step_timeout, stop=self.stop_event)
+                trace.event("cmds", k)
                 if self.stopping or (self.done is not None and missing):
                     break
                 if missing:
@@ -208,6 +210,7 @@ class WorldNode(Node):
             for r in range(self.n):
                 if r not in live_now or r not in cmds:  # gone, or no command from its incarnation yet
                     cmds[r] = (0.0, 0.0)  # stops (and, if gone, stays an obstacle)
+            trace.event("step", k)
             with self.sim_lock:
                 self.sim.step(cmds)
                 contacts = self.sim.physics.take_contacts()
@@ -232,17 +235,20 @@ class WorldNode(Node):
             pass
 
     def _publish(self, k: int, live: list[int]) -> None:
+        trace.event("sense", k)
         with self.sim_lock:
             obs = self.sim.sense(live)
             t = self.sim.t
             poses = self.sim.poses()
             res = self.sim.last
             meas = self.sim.last_measurements
+        trace.event("sensed", k)
         # the observations first: the agents are on the tick's critical path, the Tick's readers (the
         # coordinator, the launcher) are not (a put took 90 µs of the world's time in a 3-robot run)
         for o in obs:
             self.obs_pubs[o.robot].put(o)
         self.tick_pub.put(Tick(k=k, t=t, robots_live=live, mode="lockstep" if self.args.lockstep else "realtime"))
+        trace.event("published", k)
         if self.rec:  # after publishing: the recording overlaps with the agents' work on tick k
             v0 = time.perf_counter()
             with self._state_lock:
