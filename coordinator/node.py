@@ -150,12 +150,22 @@ class CoordinatorNode(Node):
             return self.core.state(max(self._planned, 0)).encode()
 
     def _merge_queued_reports(self) -> None:
-        """Merge every queued report into the core (caller holds self._lock); remember gaps."""
+        """Merge every queued report into the core (caller holds self._lock); remember gaps.
+
+        In (k, robot, incarnation) order, not in order of arrival, which depends on timing: the merge
+        order decides the registry's order of new objects and the order in which log-likelihoods are
+        summed (floating-point addition does not associate: tests/test_coord_core.py shows the bits
+        differ), so the same lockstep run could classify a target a tick apart. One CI-suite run of
+        seed 1 ended at tick 160 instead of 159 (hash 2022c66a… against 4d1e70df…); this is the
+        order dependence found that can explain it."""
+        batch: list[Report] = []
         while True:
             try:
-                rep = self.reports.get_nowait()
+                batch.append(self.reports.get_nowait())
             except queue.Empty:
-                return
+                break
+        batch.sort(key=lambda r: (r.k, r.robot, r.incarnation))
+        for rep in batch:
             if self.core.on_report(rep):
                 self._gaps.add(rep.robot)
 

@@ -265,3 +265,38 @@ def test_a_late_report_of_a_lost_robot_does_not_revive_it(scenario: Scenario) ->
     assert c.reg.fused_ids() == [(0, 0)]  # its measurement still counts
     c.on_robot_joined(0, 4)
     assert c.make_plan(2).assignments[0]
+
+
+def test_reports_of_a_tick_merge_the_same_whatever_their_order_of_arrival(scenario: Scenario) -> None:
+    """The node merges queued reports in (k, robot) order: the registry and the log-likelihood sums
+    (floating-point addition does not associate) are bit-for-bit the same for every arrival order."""
+    import itertools
+    import queue
+    import types
+
+    from coordinator.node import CoordinatorNode
+
+    tids = [t.id for t in scenario.targets][:2]
+    reps = []
+    for r in range(3):
+        ms = tuple(meas(r, s, tids[s % 2], (r + s) % 3, "accurate" if s % 2 else "wide", cond=r % 2)
+                   for s in range(4))
+        reps.append(report(r, 5, ms=ms, targets=(tinfo(900 + r, 2.0 + r, 3.0),),
+                           obstacles=(ObstacleInfo(700 + r, [(1.0 + r, 1.0), (1.5 + r, 1.0), (1.5 + r, 1.5)]),)))
+
+    def merged(order: tuple[int, ...]) -> Coordinator:
+        core = Coordinator(scenario, incarnation=1)
+        node = types.SimpleNamespace(reports=queue.Queue(), core=core, _gaps=set())
+        for i in order:
+            node.reports.put(reps[i])
+        CoordinatorNode._merge_queued_reports(node)  # type: ignore[arg-type]
+        return core
+
+    cores = {order: merged(order) for order in itertools.permutations(range(3))}
+    ref = cores[(0, 1, 2)]
+    for order, c in cores.items():
+        for tid, rec in ref.reg.targets.items():
+            assert c.reg.targets[tid].belief.log_lik.tobytes() == rec.belief.log_lik.tobytes(), (order, tid)
+        assert list(c.reg.targets) == list(ref.reg.targets), order
+        assert c.known_map() == ref.known_map(), order
+        assert c.make_plan(5) == ref.make_plan(5), order
