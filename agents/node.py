@@ -62,6 +62,8 @@ class AgentNode(Node):
         self.plan: Plan | None = None
         self._lock = threading.Lock()
         self._maps: list[KnownMapMsg] = []
+        self._map_version = -1  # of the latest coord/map received
+        self._map_cv = threading.Condition(self._lock)
         self._done = False
         self._coord_incs: set[int] = set()
         self._resend = False
@@ -73,6 +75,8 @@ class AgentNode(Node):
         self._last_xy: tuple[float, float] | None = None
         self.ticks = 0
         self.plan_waits = 0
+        self.map_late = 0  # observations that came before their plan's map (then waited for)
+        self.map_waits = 0  # plans whose map did not come within the step timeout
         self.t_act = 0.0  # s spent in act(), recording included
         self.t_viz = 0.0  # s of it spent logging to Rerun
         self._polys: dict[tuple, np.ndarray] = {}  # (target id, plan polygon) -> geo.as_poly of it
@@ -153,7 +157,7 @@ class AgentNode(Node):
         if not self._coordinator_in_step(k):
             return True
         want = self._coord_participants()
-        return not want or all(p in self.plan_gate.peek(k - 1) for p in want)
+        return not want or (all(p in self.plan_gate.peek(k - 1) for p in want) and self._map_ready())
 
     def _on_plan(self, key: str, msg: Plan) -> None:
         with self._lock:
@@ -164,8 +168,32 @@ class AgentNode(Node):
         self.plan_gate.offer(msg.k, "coordinator", msg)
 
     def _on_map(self, key: str, msg: KnownMapMsg) -> None:
-        with self._lock:
+        with self._map_cv:
             self._maps.append(msg)
+            self._map_version = msg.version
+            self._map_cv.notify_all()
+
+    def _map_ready(self) -> bool:
+        """Has the map the current plan was made with (``Plan.obstacles_version``) arrived? The
+        coordinator sends it right after that plan, on another key, so it can come after the next
+        observation; acting without it would make a lockstep run depend on timing."""
+        with self._lock:
+            return self.plan is None or self._map_version >= self.plan.obstacles_version
+
+    def _wait_map(self, k: int, timeout: float) -> None:
+        """Wait for the current plan's map (lockstep); after ``timeout``, ask for the latched map."""
+        with self._map_cv:
+            if self._map_cv.wait_for(lambda: self.stopping or self.plan is None
+                                     or self._map_version >= self.plan.obstacles_version, timeout):
+                return
+            want = self.plan.obstacles_version if self.plan is not None else -1
+        self.map_waits += 1
+        self.log.warning("tick %d: no map version %d within %.1f s: asking for it", k, want, timeout)
+        try:
+            for m in self.bus.query(keys.known_map(self.run_id), KnownMapMsg, timeout=timeout):
+                self._on_map("", m)
+        except Exception as exc:
+            self.log.warning("known-map query: %s", exc)
 
     def _on_done(self, key: str, msg: Done) -> None:
         self._done = True
@@ -220,6 +248,9 @@ class AgentNode(Node):
                         self.plan_waits += 1
                         self.log.warning("no plan %d within %.1f s: acting on the last one", obs.k - 1,
                                          step_timeout)
+                    elif not self._map_ready():
+                        self.map_late += 1
+                        self._wait_map(obs.k, step_timeout)
                 self.act(obs, skipped)
             finally:
                 with self._inbox_cv:
@@ -362,9 +393,11 @@ class AgentNode(Node):
             viz.flush()
         if self.ticks:
             self.log.info("%d ticks: %.2f ms per tick (%.0f%% of it Rerun logging), %d tree updates, "
-                          "%d plan waits timed out, %d plans reused (changed only in k)", self.ticks,
-                          1e3 * self.t_act / self.ticks, 100 * self.t_viz / max(self.t_act, 1e-9),
-                          self.state.tree.updates, self.plan_waits, self.plan_cache.reused)
+                          "%d plan waits and %d map waits timed out, %d maps came after the observation, "
+                          "%d plans reused (changed only in k)",
+                          self.ticks, 1e3 * self.t_act / self.ticks, 100 * self.t_viz / max(self.t_act, 1e-9),
+                          self.state.tree.updates, self.plan_waits, self.map_waits, self.map_late,
+                          self.plan_cache.reused)
         if hasattr(self, "mlog"):
             try:
                 self.mlog.sync()
