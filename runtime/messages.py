@@ -126,9 +126,18 @@ def _ident(x: Any) -> Any:
 
 
 def _fast_float_list(elem: Any) -> Callable[[list], tuple | None] | None:
-    """For list[float] and list[tuple[float, ...]] (polygons, beliefs): a decoder of the common case
-    (msgpack lists of finite floats) that returns None on anything else, so that the checked decoder
-    runs and names the problem. Its result equals the checked decoder's."""
+    """For list[float], list[int] and list[tuple[float, ...]] (polygons, beliefs, assignments): a
+    decoder of the common case (msgpack lists of finite floats, of ints in range) that returns None on
+    anything else, so that the checked decoder runs and names the problem. Its result equals the
+    checked decoder's."""
+    if elem is int:
+        def ints(x: list) -> tuple | None:
+            for v in x:
+                if type(v) is not int or not -_INT_BOUND <= v <= _INT_BOUND:
+                    return None
+            return tuple(x)
+
+        return ints
     if elem is float:
         def floats(x: list) -> tuple | None:
             for v in x:
@@ -204,7 +213,10 @@ def _compile(tp: Any, max_len: int = MAX_LIST) -> tuple[_Decoder, _Encoder]:
                 _fail(f"expected an array of {n}, got {type(x).__name__}", path)
             if len(x) != n:
                 _fail(f"expected an array of {n}, got {len(x)}", path)
-            return tuple(p[0](v, f"{path}[{i}]") for i, (p, v) in enumerate(zip(parts, x, strict=True)))
+            try:  # element paths are built only to name a problem (see dec_list)
+                return tuple([p[0](v, path) for p, v in zip(parts, x, strict=True)])
+            except MessageError:
+                return tuple(p[0](v, f"{path}[{i}]") for i, (p, v) in enumerate(zip(parts, x, strict=True)))
 
         def enc_tup(x: Any) -> list:
             return [p[1](v) for p, v in zip(parts, x, strict=True)]
@@ -223,7 +235,10 @@ def _compile(tp: Any, max_len: int = MAX_LIST) -> tuple[_Decoder, _Encoder]:
                 _fail(f"expected an array, got {type(x).__name__}", path)
             if len(x) > max_len:
                 _fail(f"array longer than {max_len}", path)
-            return tuple(d(v, f"{path}[{i}]") for i, v in enumerate(x))
+            try:
+                return tuple([d(v, path) for v in x])
+            except MessageError:  # decode again with each element's path: the same first problem, named
+                return tuple(d(v, f"{path}[{i}]") for i, v in enumerate(x))
 
         def enc_list(x: Any) -> list:
             return [e(v) for v in x]
@@ -238,7 +253,10 @@ def _compile(tp: Any, max_len: int = MAX_LIST) -> tuple[_Decoder, _Encoder]:
                 _fail(f"expected a map, got {type(x).__name__}", path)
             if len(x) > max_len:
                 _fail(f"map larger than {max_len}", path)
-            return {dk(k, f"{path}.<key>"): dv(v, f"{path}[{k!r}]") for k, v in x.items()}
+            try:  # paths are built only to name a problem (see dec_list)
+                return {dk(k, path): dv(v, path) for k, v in x.items()}
+            except MessageError:
+                return {dk(k, f"{path}.<key>"): dv(v, f"{path}[{k!r}]") for k, v in x.items()}
 
         def enc_dict(x: Any) -> dict:
             return {ek(k): ev(v) for k, v in x.items()}
