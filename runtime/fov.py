@@ -81,15 +81,15 @@ def cone_cos_max(acc: AccurateCfg, z_range: tuple[float, float], pts_local: np.n
     ok &= lo <= hi
     ce, se = math.cos(acc.elevation), math.sin(acc.elevation)
     a = dx * ce
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u_star = np.where(a > 0.0, rho2 * se / np.where(a > 0.0, a, 1.0), lo)
+    # (no errstate needed: nothing below divides by zero or takes the root of a negative number)
+    u_star = np.where(a > 0.0, rho2 * se / np.where(a > 0.0, a, 1.0), lo)
     u_star = np.clip(u_star, lo, hi)
 
     def f(u: np.ndarray) -> np.ndarray:
         n2 = rho2 + u * u
-        with np.errstate(divide="ignore", invalid="ignore"):
-            val = (a + u * se) / np.sqrt(n2)
-        return np.where(n2 > 0.0, val, -2.0)  # the apex itself sees nothing
+        pos = n2 > 0.0
+        val = (a + u * se) / np.sqrt(np.where(pos, n2, 1.0))
+        return np.where(pos, val, -2.0)  # the apex itself sees nothing
 
     best = np.maximum(np.maximum(f(lo), f(hi)), f(u_star))
     return np.where(ok, best, -2.0)

@@ -66,8 +66,8 @@ def _expand(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _half_width(radius: np.ndarray, dist: np.ndarray) -> np.ndarray:
     """Half the angle under which a disc of ``radius`` at ``dist`` is seen (π when inside it)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        hw = np.arcsin(np.clip(radius / np.where(dist > 0, dist, 1.0), 0.0, 1.0))
+    # no division by zero (dist ≤ 0 divides by 1) and arcsin's argument is clipped: no errstate needed
+    hw = np.arcsin(np.clip(radius / np.where(dist > 0, dist, 1.0), 0.0, 1.0))
     return np.where(dist > radius, hw, math.pi)
 
 
@@ -122,6 +122,7 @@ class SenseResult:
 
 
 BRUTE_PAIRS = 1 << 14  # up to this many point pairs, every distance in numpy; beyond, k-d trees
+_TRIU: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # np.triu_indices(n, 1) per n (11 µs to build)
 
 
 def close_pairs(pts: np.ndarray, r: float) -> np.ndarray:
@@ -132,7 +133,10 @@ def close_pairs(pts: np.ndarray, r: float) -> np.ndarray:
         from scipy.spatial import cKDTree  # noqa: PLC0415 - only for large fleets: a 0.3 s import
 
         return cKDTree(pts).query_pairs(r, output_type="ndarray")
-    i, j = np.triu_indices(n, 1)
+    ij = _TRIU.get(n)
+    if ij is None:
+        ij = _TRIU[n] = np.triu_indices(n, 1)
+    i, j = ij
     d = pts[j] - pts[i]
     ok = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= r * r
     return np.stack([i[ok], j[ok]], axis=1)
@@ -307,7 +311,7 @@ class Geometry:
 
         # ---- which pairs need sight lines at all: occluders nearer than the object, overlapping it in angle
         occ_cut, occ_pair = self._occluders(pa, pj, pd, prad, pang, phw)
-        n_occ = np.diff(occ_cut)
+        n_occ = occ_cut[1:] - occ_cut[:-1]
 
         # ---- wide FOV: objects whose bounding disc lies inside G with no possible occluder are detected
         # outright; the others by their sample points in G (with a sight line if something may occlude)
@@ -405,7 +409,9 @@ class Geometry:
         return SenseResult(robots, ranges, nb_cut, nb_idx, det_cut, det_obj, mes_cut, mes_obj, a_n * n_rays)
 
     def _group(self, a: np.ndarray, obj: np.ndarray, a_n: int) -> tuple[np.ndarray, np.ndarray]:
-        key = np.unique(a * self.m + obj)
+        key = np.sort(a * self.m + obj)  # np.unique, without its overhead on a few dozen items
+        if len(key) > 1:
+            key = key[np.concatenate(([True], key[1:] != key[:-1]))]
         return np.searchsorted(key // self.m, np.arange(a_n + 1)), key % self.m
 
     def _occluders(self, pa: np.ndarray, pj: np.ndarray, pd: np.ndarray, prad: np.ndarray, pang: np.ndarray,
