@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import tempfile
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -132,4 +133,53 @@ def test_realtime_agent_acts_on_the_newest_observation_and_loses_nothing() -> No
                 ids = {m.id for r in rec.reports.values() for m in r.measurements}
             assert ids == {(0, i) for i in range(40)}
         finally:
+            world.close()
+
+
+def test_lockstep_agent_acts_only_with_the_map_its_plan_was_made_with() -> None:
+    """Plan k−1 says obstacles_version v: the agent does not act on Observation k before the map of
+    version v is in (it comes on another key and may be late), and after the step timeout it asks the
+    latched map for it."""
+    from runtime.messages import KnownMap, ObstacleInfo, Plan
+
+    run = run_id("agentmap")
+    step_timeout = 2.0
+    with router() as ep, Children() as kids, tempfile.TemporaryDirectory() as out_dir:
+        world = Bus(BusConfig(run, connect=[ep]), role="world", node_id="0", incarnation=1)
+        coord = Bus(BusConfig(run, connect=[ep]), role="coordinator", node_id="0", incarnation=1)
+        latched = [KnownMap(version=0, obstacles=[])]
+        try:
+            world.watch_alive(lambda peer, alive: None)
+            coord.serve(keys.known_map(run), lambda payload: latched[-1])
+            coord.declare_alive()
+            rec = Recorder()
+            world.subscribe(keys.cmd(run, 0), Command, rec.on_cmd)
+            agent = kids.spawn(_agent_args(run, ep, Path(out_dir), 1) + ["--set", f"world.step_timeout={step_timeout}"])
+            assert wait_until(lambda: world.newest("agent", 0) is not None, 30.0), kids.stderr(agent)
+            time.sleep(0.5)  # the agent sees the coordinator's token
+
+            def plan(k: int, version: int) -> Plan:
+                return Plan(k=k, version=k + 1, incarnation=1, assignments={}, targets=[], obstacles_version=version,
+                            robot_modes={}, classified=0, goal=6)
+
+            box = ObstacleInfo(id=40, polygon=[(20.0, 20.0), (21.0, 20.0), (21.0, 21.0), (20.0, 21.0)])
+            world.put(keys.obs(run, 0), _obs(0, 0))
+            assert wait_until(lambda: 0 in rec.commands, 10.0), kids.stderr(agent)
+            # plan 0 was made with map version 3, which has not come yet: Observation 1 waits for it
+            coord.put(keys.plan(run), plan(0, 3))
+            time.sleep(0.2)
+            world.put(keys.obs(run, 0), _obs(1, 2))
+            assert not wait_until(lambda: 1 in rec.commands, 1.0), "acted without the plan's map"
+            coord.put(keys.known_map(run), KnownMap(version=3, obstacles=[box]))
+            assert wait_until(lambda: 1 in rec.commands, 1.0), kids.stderr(agent)
+            # plan 1's map (version 4) is never sent: after the step timeout the agent asks for it
+            latched.append(KnownMap(version=4, obstacles=[box]))
+            coord.put(keys.plan(run), plan(1, 4))
+            time.sleep(0.2)
+            t0 = time.monotonic()
+            world.put(keys.obs(run, 0), _obs(2, 4))
+            assert wait_until(lambda: 2 in rec.commands, step_timeout + 5.0), kids.stderr(agent)
+            assert time.monotonic() - t0 >= step_timeout - 0.3
+        finally:
+            coord.close()
             world.close()
