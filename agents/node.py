@@ -142,12 +142,17 @@ class AgentNode(Node):
                 self._inbox_cv.notify_all()
                 return
             self._acting = True
+        prof = self.callback_profiler  # (HYSENSE_PROFILE: cProfile sees the loop's thread only)
         try:
+            if prof is not None:
+                prof.enable()
             self.plan_gate.release(msg.k - 1)  # as the loop's wait for it would
             self.act(msg)
         except Exception as exc:  # the loop raises it: the agent fails as if the loop had acted
             self._failure = exc
         finally:
+            if prof is not None:
+                prof.disable()
             with self._inbox_cv:
                 self._acting = False
                 self._inbox_cv.notify_all()

@@ -174,6 +174,7 @@ class Node:
     def __init__(self, args: NodeArgs, extra: argparse.Namespace | None = None):
         self.args = args
         self.extra = extra  # the role's own arguments, if its parser added any
+        self.callback_profiler: Any = None  # a cProfile.Profile under HYSENSE_PROFILE (see profiled)
         self.run_id = args.run
         self.node_id = args.node_id
         self.incarnation = args.incarnation
@@ -354,7 +355,10 @@ class Node:
 
 
 def profiled(node: Node) -> int:
-    """Run ``node``; with HYSENSE_PROFILE=DIR set, under cProfile, saved to DIR/{role}-{id}.prof."""
+    """Run ``node``; with HYSENSE_PROFILE=DIR set, under cProfile, saved to DIR/{role}-{id}.prof.
+
+    cProfile sees one thread: work a node does on a Zenoh thread (an agent acting on an observation
+    there) goes through ``node.callback_profiler``, saved to DIR/{role}-{id}-zenoh.prof."""
     import os
 
     where = os.environ.get("HYSENSE_PROFILE")
@@ -363,8 +367,11 @@ def profiled(node: Node) -> int:
     import cProfile
 
     prof = cProfile.Profile()
+    node.callback_profiler = cProfile.Profile()
     try:
         return prof.runcall(node.run)
     finally:
         os.makedirs(where, exist_ok=True)
         prof.dump_stats(str(Path(where) / f"{node.role}-{node.node_id}.prof"))
+        if node.callback_profiler.getstats():
+            node.callback_profiler.dump_stats(str(Path(where) / f"{node.role}-{node.node_id}-zenoh.prof"))
