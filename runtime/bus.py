@@ -283,7 +283,9 @@ class Bus:
                   decode: Callable[[bytes, str], M] | None = None) -> Any:
         """Deliver every valid ``msg_type`` on ``key`` (a key expression) as ``handler(key, msg)``.
 
-        Runs on Zenoh's thread: keep the handler quick. Returns the Zenoh subscriber (``undeclare()``).
+        Runs on Zenoh's thread, which receives for the whole session meanwhile: keep the handler quick
+        (the longest one is an agent acting on an observation, a few ms; docs/INTERNALS.md, "Who acts").
+        Returns the Zenoh subscriber (``undeclare()``).
         ``decode`` replaces ``msg_type.decode`` (e.g. ``SameButK(Plan).decode``); it must validate alike.
         """
         decode = decode or msg_type.decode
