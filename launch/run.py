@@ -408,10 +408,9 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
     if max(prior) >= s.coordinator.tau:
         w0 = sum(1 for t in s.targets if t.true_class == prior.index(max(prior)))
     distance = sum(r.distance for r in truth.robots) if truth else 0.0
-    held: set[tuple[int, int]] = set()
+    held: dict[tuple[int, int], int] = read_persisted_logs(m.out / "state")  # id -> tick taken
     for lg in got["logs"].values():
-        held.update(tuple(mm.id) for mm in lg.measurements)
-    held.update(read_persisted_logs(m.out / "state"))
+        held.update((tuple(mm.id), mm.k) for mm in lg.measurements)
     fused = [tuple(x) for x in coord.fused] if coord else []
     done = m.done
     completed = bool(done is not None and done.reason == "goal" and m.fail_reason is None)
@@ -459,7 +458,8 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "collisions_by_type": dict(truth.collisions) if truth else {},
         "measurements": {"wide": truth.measurements_wide if truth else 0,
                          "accurate": truth.measurements_accurate if truth else 0},
-        "lost_measurements": lost_measurements(held, fused) if coord else None,
+        # held by an agent, taken up to the mission's last tick, and not fused (after Done nothing is owed)
+        "lost_measurements": lost_measurements(held, fused, until=truth.k if truth else None) if coord else None,
         # taken by the world but never fused: in flight when a process was killed, or after Done
         "unreported_measurements": (truth.measurements_wide + truth.measurements_accurate - len(fused))
         if truth and coord else None,
@@ -518,12 +518,12 @@ def read_rejected(state_dir: Path) -> dict[str, int]:
     return dict(sorted(total.items()))
 
 
-def read_persisted_logs(state_dir: Path) -> set[tuple[int, int]]:
+def read_persisted_logs(state_dir: Path) -> dict[tuple[int, int], int]:
     """Measurement ids in the agents' persisted logs (DIR/state/agent-*.log: a stream of AgentLog
-    records, docs/PROTOCOL.md), dead agents' included."""
+    records, docs/PROTOCOL.md), dead agents' included, each with the tick it was taken at."""
     import msgpack
 
-    ids: set[tuple[int, int]] = set()
+    ids: dict[tuple[int, int], int] = {}
     for p in sorted(state_dir.glob("agent-*.log")):
         try:
             with open(p, "rb") as fh:
@@ -531,7 +531,8 @@ def read_persisted_logs(state_dir: Path) -> set[tuple[int, int]]:
                     for mm in rec.get("measurements", ()) if isinstance(rec, dict) else ():
                         mid = mm.get("id") if isinstance(mm, dict) else None
                         if isinstance(mid, (list, tuple)) and len(mid) == 2:
-                            ids.add((int(mid[0]), int(mid[1])))
+                            k = mm.get("k")
+                            ids[(int(mid[0]), int(mid[1]))] = int(k) if isinstance(k, int) else -1
         except (OSError, ValueError) as exc:  # a file cut short by a kill: keep what was read
             log.debug("reading %s: %s", p, exc)
     return ids

@@ -1,0 +1,18 @@
+"""launch/score.py: the counts result.json reports beside η."""
+
+from __future__ import annotations
+
+from launch.score import lost_measurements
+
+
+def test_lost_counts_held_and_unfused_measurements_of_the_mission_only() -> None:
+    fused = [(0, 0), (0, 1), (1, 0)]
+    # ids alone: every held measurement the coordinator lacks is lost
+    assert lost_measurements([(0, 0), (0, 1), (1, 0), (1, 1)], fused) == 1
+    # with the tick each was taken at: one taken after the mission's last tick (the world stepped past
+    # Done before Done reached it) is owed to no one; one taken at that tick still is
+    held = {(0, 0): 3, (0, 1): 9, (1, 0): 4, (1, 1): 10, (2, 0): 11}
+    assert lost_measurements(held, fused, until=10) == 1  # (1, 1); (2, 0) came after Done
+    assert lost_measurements(held, fused, until=11) == 2
+    assert lost_measurements(held, fused) == 2  # no end tick known: all count
+    assert lost_measurements(held, fused + [(1, 1)], until=10) == 0
