@@ -393,7 +393,7 @@ def rerun_exe() -> str | None:
 
 
 def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None) -> dict[str, Any]:
-    from launch.score import correct_and_wrong, eta, lost_measurements
+    from launch.score import correct_and_wrong, eta, lost_measurements, unreported_measurements
 
     s = m.s
     truth = got.get("truth")
@@ -460,9 +460,9 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
                          "accurate": truth.measurements_accurate if truth else 0},
         # held by an agent, taken up to the mission's last tick, and not fused (after Done nothing is owed)
         "lost_measurements": lost_measurements(held, fused, until=truth.k if truth else None) if coord else None,
-        # taken by the world but never fused: in flight when a process was killed, or after Done
-        "unreported_measurements": (truth.measurements_wide + truth.measurements_accurate - len(fused))
-        if truth and coord else None,
+        # taken by the world up to Done but never fused: in flight when a process was killed
+        "unreported_measurements": unreported_measurements(truth.measurements_wide + truth.measurements_accurate,
+                                                           fused, held, truth.k) if truth and coord else None,
         "refusion_error": coord.refusion_error if coord else None,
         "ignored_commands": truth.ignored_commands if truth else None,
         "watchdog_stops": truth.watchdog_stops if truth else None,

@@ -40,3 +40,13 @@ def lost_measurements(held: Iterable[tuple[int, int]] | Mapping[tuple[int, int],
     if until is not None and isinstance(held, Mapping):
         held = [i for i, k in held.items() if k <= until]
     return len(set(map(tuple, held)) - set(map(tuple, fused)))
+
+
+def unreported_measurements(taken: int, fused: Iterable[tuple[int, int]], held: Mapping[tuple[int, int], int],
+                            until: int) -> int:
+    """Of the ``taken`` measurements the world counts up to tick ``until`` (Done's k), how many the
+    coordinator has not fused: in flight when a process was killed, or in a report that never came.
+    A fused measurement an agent logged as taken after ``until`` is not one of them (the world may
+    step past Done before Done reaches it); one whose tick is unknown counts as taken in time."""
+    in_time = sum(1 for i in set(map(tuple, fused)) if held.get(i, until) <= until)
+    return taken - in_time
