@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import logging
 import math
 import threading
 import time
@@ -178,27 +179,34 @@ class AgentNode(Node):
             self._map_version = msg.version
             self._map_cv.notify_all()
 
+    def _map_in(self) -> bool:
+        """(Caller holds self._lock.) Has the map the current plan was made with
+        (``Plan.obstacles_version``) arrived? The coordinator sends it right after that plan, on
+        another key, so it can come after the next observation; acting without it would make a
+        lockstep run depend on timing."""
+        return self.plan is None or self._map_version >= self.plan.obstacles_version
+
     def _map_ready(self) -> bool:
-        """Has the map the current plan was made with (``Plan.obstacles_version``) arrived? The
-        coordinator sends it right after that plan, on another key, so it can come after the next
-        observation; acting without it would make a lockstep run depend on timing."""
         with self._lock:
-            return self.plan is None or self._map_version >= self.plan.obstacles_version
+            return self._map_in()
 
     def _wait_map(self, k: int, timeout: float) -> None:
         """Wait for the current plan's map (lockstep); after ``timeout``, ask for the latched map."""
         with self._map_cv:
-            if self._map_cv.wait_for(lambda: self.stopping or self.plan is None
-                                     or self._map_version >= self.plan.obstacles_version, timeout):
+            if self._map_cv.wait_for(lambda: self.stopping or self._map_in(), timeout):
                 return
             want = self.plan.obstacles_version if self.plan is not None else -1
         self.map_waits += 1
         self.log.warning("tick %d: no map version %d within %.1f s: asking for it", k, want, timeout)
+        self._query_map(timeout, logging.WARNING)
+
+    def _query_map(self, timeout: float, level: int) -> None:
+        """Ask ``coord/map`` for the latched map and take what comes (a failure is logged at ``level``)."""
         try:
             for m in self.bus.query(keys.known_map(self.run_id), KnownMapMsg, timeout=timeout):
                 self._on_map("", m)
         except Exception as exc:
-            self.log.warning("known-map query: %s", exc)
+            self.log.log(level, "known-map query: %s", exc)
 
     def _on_done(self, key: str, msg: Done) -> None:
         self._done = True
@@ -225,11 +233,7 @@ class AgentNode(Node):
     # ------------------------------------------------------------------ loop
 
     def loop(self) -> None:
-        try:
-            for m in self.bus.query(keys.known_map(self.run_id), KnownMapMsg, timeout=1.0):
-                self._on_map("", m)
-        except Exception as exc:  # no coordinator yet: the subscription will bring the map
-            self.log.debug("known-map query: %s", exc)
+        self._query_map(1.0, logging.DEBUG)  # no coordinator yet: the subscription will bring the map
         step_timeout = float(self.scenario.world.step_timeout)
         while not self.stopping:
             with self._inbox_cv:

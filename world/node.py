@@ -107,7 +107,8 @@ class WorldNode(Node):
                 self.ignored_commands += 1
                 return
             if self.args.lockstep:
-                trace.event(f"cmd/{r}", msg.k)
+                if trace.ENABLED:  # (no string built per command otherwise)
+                    trace.event(f"cmd/{r}", msg.k)
                 self.gate.offer(msg.k, r, msg)
             else:
                 self.latest[r] = msg
