@@ -12,6 +12,12 @@ assignment and the mission's end. The process shell (``coordinator/node.py``) ca
 
 and drains ``events`` (text lines for the log and the Rerun TextLog).
 
+The mission ends at Done(k): from then on a measurement taken after k is not fused (it is counted in
+``after_done``), so the beliefs, the classified targets and W1 read afterwards are the mission's as it
+stood at its end. The world can step once or twice past k before Done reaches it (in realtime mode it
+does not wait), and the robots' sensors go on; before this cut, such a measurement could lower a
+classified target's belief below τ after Done had counted it.
+
 Time is the lockstep tick: t = k · world.dt. Distances are Euclidean from the robot's last reported
 position (its start pose before its first report) to the target polygon.
 """
@@ -20,13 +26,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
 from coordinator import assign as asg
 from coordinator import info
+from coordinator.fusion import MeasId
 from coordinator.registry import AddResult, Registry, TargetStatus
-from runtime.messages import AgentLog, CoordState, Done, KnownMap, Plan, PlanTarget, Report, Status
+from runtime.messages import AgentLog, CoordState, Done, KnownMap, Measurement, Plan, PlanTarget, Report, Status
 from runtime.scenario import Scenario
 from runtime.sensor_model import SensorModel
 
@@ -88,6 +96,7 @@ class Coordinator:
         self._plan_key: object = None
         self._dirty = True
         self._done: Done | None = None
+        self.after_done: set[MeasId] = set()  # measurements taken after Done's k: not fused
         self.recovered_from = 0
         self.repaired = 0
         self.restarts_seen = 0
@@ -157,7 +166,7 @@ class Coordinator:
             if not r.live and rep.incarnation > r.lost_incarnation:
                 r.live = True
                 self._dirty = True
-        res = self.reg.add(rep.new_targets, rep.new_obstacles, rep.measurements, k=rep.k)
+        res = self.reg.add(rep.new_targets, rep.new_obstacles, self._in_mission(rep.measurements), k=rep.k)
         self._absorb(res, rep.k, f"robot {rep.robot}")
         for mid in res.fused:
             m = self.reg.measurements[mid]
@@ -166,11 +175,21 @@ class Coordinator:
                                    f"λ = {m.condition}", "debug")
         return gap
 
+    def _in_mission(self, measurements: Sequence[Measurement]) -> Sequence[Measurement]:
+        """The measurements taken up to Done's k (all of them before Done); the rest go to ``after_done``."""
+        done = self._done
+        if done is None:
+            return measurements
+        keep = [m for m in measurements if m.k <= done.k]
+        if len(keep) < len(measurements):
+            self.after_done.update(m.id for m in measurements if m.k > done.k)
+        return keep
+
     def on_log(self, log: AgentLog, recovery: bool = False) -> int:
         """Merge an agent's log (recovery at start, or repair of a gap). Returns measurements newly
         fused from it."""
         k = max(self.k, 0)
-        res = self.reg.add_log(log, k=k)
+        res = self.reg.add(log.targets, log.obstacles, self._in_mission(log.measurements), k=k)
         self._absorb(res, k, f"log of robot {log.robot}")
         n = len(res.fused)
         if recovery:

@@ -342,9 +342,9 @@ class CoordinatorNode(Node):
             self.pub_status.put(st)
         except Exception as exc:
             self.log.debug("final status: %s", exc)
-        self.log.info("final: k=%d, %d/%d classified, %d fused (%d recovered, %d repaired), refusion error %.2g",
-                      core.k, st.classified, st.goal, len(core.reg.measurements), core.recovered_from,
-                      core.repaired, err)
+        self.log.info("final: k=%d, %d/%d classified, %d fused (%d recovered, %d repaired, %d taken after Done "
+                      "left out), refusion error %.2g", core.k, st.classified, st.goal, len(core.reg.measurements),
+                      core.recovered_from, core.repaired, len(core.after_done), err)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -32,7 +32,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from coordinator.fusion import MeasId, TargetBelief, fuse_all, max_belief_difference, measurement_problem
-from runtime.messages import AgentLog, Measurement, ObstacleInfo, TargetInfo
+from runtime.messages import Measurement, ObstacleInfo, TargetInfo
 from runtime.scenario import Scenario
 from runtime.sensor_model import SensorModel
 
@@ -168,10 +168,6 @@ class Registry:
                 newly.append(j)
         self.rejected += rejected
         return AddResult(tuple(new_t), tuple(det), tuple(new_o), tuple(fused), tuple(newly), rejected)
-
-    def add_log(self, log: AgentLog, k: int = 0) -> AddResult:
-        """Recovery and repair: merge everything an agent's log holds."""
-        return self.add(log.targets, log.obstacles, log.measurements, k=k)
 
     # ------------------------------------------------------------------ queries
 

@@ -208,6 +208,31 @@ def test_done_at_goal_and_at_time_limit(scenario: Scenario) -> None:
     assert d2 is not None and d2.reason == "time_limit"
 
 
+def test_measurements_taken_after_done_are_not_fused(scenario: Scenario) -> None:
+    """The world steps past Done's k before Done reaches it: a measurement of a later tick must not
+    change the mission's end (here: turn the classified target back into an unclassified one)."""
+    c = Coordinator(with_cfg(scenario, goal=1), incarnation=1)
+    c.on_report(report(0, 5, ms=tuple(meas(0, i, 0, 0) for i in range(3))))
+    d = c.done(5)
+    assert d is not None and d.reason == "goal" and c.state(5).classified == [0]
+    before = c.reg.belief(0).copy()
+    contrary = tuple(meas(1, 6 + i, 0, 2) for i in range(3))  # k = 6, 7, 8 > Done's 5
+    c.on_report(report(1, 6, ms=contrary))
+    c.on_log(AgentLog(robot=1, incarnation=1, measurements=list(contrary), targets=[], obstacles=[]))
+    late = meas(2, 4, 0, 0)  # taken at k = 4, before Done, arriving after it: fused
+    c.on_report(report(2, 4, ms=(late,)))
+    st = c.state(12)
+    assert c.after_done == {m.id for m in contrary}
+    assert set(map(tuple, st.fused)) == {(0, 0), (0, 1), (0, 2), (2, 4)}
+    assert st.classified == [0] and int(np.argmax(c.reg.belief(0))) == 0
+    assert c.reg.belief(0)[0] > before[0]  # the late one was fused
+    # without Done the same contrary measurements do unclassify it: the cut is what keeps it
+    c2 = Coordinator(with_cfg(scenario, goal=1), incarnation=1)
+    c2.on_report(report(0, 5, ms=tuple(meas(0, i, 0, 0) for i in range(3))))
+    c2.on_report(report(1, 6, ms=contrary))
+    assert c2.state(12).classified == []
+
+
 def test_status_counts_and_distance_across_agent_restart(scenario: Scenario) -> None:
     c = Coordinator(scenario, incarnation=1)
     c.on_report(report(0, 0, distance=0.0))

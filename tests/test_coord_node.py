@@ -93,8 +93,8 @@ def ep() -> Iterator[str]:
 def start_coordinator(kids: Children, ep: str, run: str, inc: int, *extra: str):  # noqa: ANN201
     return kids.spawn(["-m", "coordinator", "--run", run, "--scenario", str(REPO / "scenarios" / "paper.toml"),
                        "--seed", "0", "--set", "robots.count=2", "--set", f"world.step_timeout={STEP_TIMEOUT}",
-                       "--set", "coordinator.goal=2", "--connect", ep, "--no-record", "--incarnation", str(inc),
-                       *extra])
+                       "--set", "coordinator.goal=2", "--set", "coordinator.tau=0.999",  # goal reached at k = 4
+                       "--connect", ep, "--no-record", "--incarnation", str(inc), *extra])
 
 
 def coord_up(lst: Listener, inc: int) -> bool:
@@ -146,7 +146,7 @@ def test_lockstep_recovery_gap_repair_loss_done_and_restart(ep: str) -> None:
             assert p4.classified == 2
             with lst._cv:
                 assert lst._cv.wait_for(lambda: lst.done, 5.0)
-            assert lst.done[0].reason == "goal" and lst.done[0].classified == 2
+            assert lst.done[0].reason == "goal" and lst.done[0].classified == 2 and lst.done[0].k == 4
             done_q = lst.bus.query(keys.done(run), Done, timeout=5.0)
             assert [d.reason for d in done_q] == ["goal"]
             km = lst.bus.query(keys.known_map(run), KnownMap, timeout=5.0)

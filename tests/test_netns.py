@@ -202,10 +202,10 @@ def drive(argv: Sequence[str]) -> int:
             truth = next((r for _ in range(3) for r in bus.query(keys.truth(a.run), Truth, timeout=5.0)), None)
             # the agents' logs first, then the coordinator's state (as the launcher does): what an agent
             # held when asked was reported before, so the coordinator has it by the time it answers
-            held: list[list[int]] = []
+            held: list[list[int]] = []  # [robot, seq, k]
             for i in range(a.robots):
                 for lg in bus.query(keys.log(a.run, i), AgentLog, timeout=5.0)[:1]:
-                    held.extend([int(x) for x in m.id] for m in lg.measurements)
+                    held.extend([*(int(x) for x in m.id), m.k] for m in lg.measurements)
             coord = next((r for _ in range(3) for r in bus.query(keys.coord_state(a.run), CoordState, timeout=10.0)),
                          None)
             result.update(
@@ -227,6 +227,7 @@ def drive(argv: Sequence[str]) -> int:
 
 
 def test_mission_survives_a_two_second_cut_between_hosts(tmp_path: Path) -> None:
+    from launch.score import lost_measurements
     from launch.secure import make_credentials
 
     run = run_id("netns")
@@ -279,7 +280,9 @@ def test_mission_survives_a_two_second_cut_between_hosts(tmp_path: Path) -> None
         # the mission's outcome holds together: the goal is classified and nothing reported was lost
         assert len(res["classified"]) >= 6
         assert res["distance"] > 0 and res["truth_k"] >= res["done"]["k"]
-        assert set(map(tuple, res["held"])) <= set(map(tuple, res["fused"])), "measurements lost in the cut"
+        # (what an agent measured after Done's k is no part of the mission: the coordinator leaves it out)
+        held = {(r, seq): k for r, seq, k in res["held"]}
+        assert lost_measurements(held, map(tuple, res["fused"]), until=res["truth_k"]) == 0, "measurements lost"
         assert all(p.poll() is None or p.returncode == 0 for p in agents), logs()
         # a clean end across the namespaces: every process exits by itself after the driver's shutdown
         assert wait_until(lambda: all(p.poll() is not None for p in [driver, *base.values(), *agents]), 60.0), \
