@@ -30,7 +30,7 @@ import zenoh
 
 from runtime import keys
 from runtime.faults import FaultInjector, KeyFaults
-from runtime.messages import Message, MessageError
+from runtime.messages import Message, MessageError, decoder_of
 
 M = TypeVar("M", bound=Message)
 log = logging.getLogger("hysense.bus")
@@ -288,7 +288,7 @@ class Bus:
         Returns the Zenoh subscriber (``undeclare()``).
         ``decode`` replaces ``msg_type.decode`` (e.g. ``SameButK(Plan).decode``); it must validate alike.
         """
-        decode = decode or msg_type.decode
+        decode = decode or decoder_of(msg_type)
         fixed = key if "*" not in key and "$" not in key else None  # a plain key: no need to ask zenoh
 
         def on_sample(sample: zenoh.Sample) -> None:

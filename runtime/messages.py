@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+import threading
 import types
 import typing
 from collections.abc import Callable
@@ -67,6 +68,7 @@ def _fail(reason: str, path: str) -> typing.NoReturn:
 
 _Decoder = Callable[[Any, str], Any]
 _Encoder = Callable[[Any], Any]
+_M = typing.TypeVar("_M")
 
 
 def _dec_float(x: Any, path: str) -> float:
@@ -278,6 +280,8 @@ class _Codec:
         self.top = [(name, d, "." + name) for name, d, _ in self.fields]  # field paths at the top level
         self.check: Callable[[Any], str | None] | None = getattr(cls, "check", None)
         self.fast_decode, self.fast_encode = _gen_fast(cls, hints, self.fields)
+        if issubclass(cls, Message):
+            self.message_decode, self.message_encode = _gen_message(cls, hints, self.fields)
 
     def decode_obj(self, x: Any, path: str) -> Any:
         try:
@@ -330,42 +334,53 @@ def _gen_fast(cls: type, hints: dict[str, Any],
     reference decoder :meth:`_Codec.decode_checked` runs, so errors and their paths are the same.
     Fields of composite types use their compiled decoders (which raise with the right path). Fields
     are checked in declaration order, as the reference does, so the first problem reported is the same.
+    For a :class:`Message`, :func:`_gen_message` wraps the same lines with the msgpack step.
     """
+    ns, body, enc_items = _fast_lines(cls, hints, fields, "return None")
+    dec = ["def fast_decode(x, path):", "    if type(x) is not dict: return None", *body, "    return obj"]
+    enc = ["def fast_encode(o):", "    return {" + ", ".join(enc_items) + "}"]
+    exec("\n".join(dec), ns)  # generated from the class's own field types
+    exec("\n".join(enc), ns)
+    return ns["fast_decode"], ns["fast_encode"]
+
+
+def _fast_lines(cls: type, hints: dict[str, Any], fields: list[tuple[str, _Decoder, _Encoder]],
+                fail: str) -> tuple[dict[str, Any], list[str], list[str]]:
+    """(namespace, decoder lines from a dict ``x`` to ``obj``, encoder map items) for ``cls``; ``fail``
+    is the statement a decoder line runs when the input is not the common case."""
     ns: dict[str, Any] = {"CLS": cls, "B": _INT_BOUND, "_fail": _fail, "CHECK": getattr(cls, "check", None),
                           "_enc_f32": _enc_f32}
     n = len(fields)
-    dec = ["def fast_decode(x, path):",
-           "    if type(x) is not dict: return None",
-           "    n = len(x)",
-           f"    if n != {n} and (n != {n + 1} or {VERSION_KEY!r} not in x): return None",
+    dec = ["    n = len(x)",
+           f"    if n != {n} and (n != {n + 1} or {VERSION_KEY!r} not in x): {fail}",
            "    try:"]
     dec += [f"        f{i} = x[{name!r}]" for i, (name, _, _) in enumerate(fields)]
-    dec += ["    except KeyError:", "        return None"]
+    dec += ["    except KeyError:", f"        {fail}"]
     enc_items = []
     for i, (name, d, e) in enumerate(fields):
         tp = hints[name]
         v = f"f{i}"
         origin, args = typing.get_origin(tp), typing.get_args(tp)
         if tp is int:
-            dec.append(f"    if type({v}) is not int or not -B <= {v} <= B: return None")
+            dec.append(f"    if type({v}) is not int or not -B <= {v} <= B: {fail}")
             enc_items.append(f"{name!r}: int(o.{name})")
         elif tp is float:
-            dec.append(f"    if type({v}) is not float or {v} - {v} != 0.0: return None")
+            dec.append(f"    if type({v}) is not float or {v} - {v} != 0.0: {fail}")
             enc_items.append(f"{name!r}: float(o.{name})")
         elif tp is bool:
-            dec.append(f"    if type({v}) is not bool: return None")
+            dec.append(f"    if type({v}) is not bool: {fail}")
             enc_items.append(f"{name!r}: bool(o.{name})")
         elif tp is str:
-            dec.append(f"    if type({v}) is not str or len({v}) > {MAX_STR}: return None")
+            dec.append(f"    if type({v}) is not str or len({v}) > {MAX_STR}: {fail}")
             enc_items.append(f"{name!r}: str(o.{name})")
         elif origin is Literal and all(type(a) is str for a in args):
             ns[f"A{i}"] = frozenset(args)
-            dec.append(f"    if type({v}) is not str or {v} not in A{i}: return None")
+            dec.append(f"    if type({v}) is not str or {v} not in A{i}: {fail}")
             enc_items.append(f"{name!r}: o.{name}")
         elif origin is tuple and args and all(a is float for a in args):
             k = len(args)
             conds = " or ".join(f"type({v}[{j}]) is not float or {v}[{j}] - {v}[{j}] != 0.0" for j in range(k))
-            dec.append(f"    if type({v}) is not list or len({v}) != {k} or {conds}: return None")
+            dec.append(f"    if type({v}) is not list or len({v}) != {k} or {conds}: {fail}")
             dec.append(f"    {v} = ({', '.join(f'{v}[{j}]' for j in range(k))},)")
             ns[f"E{i}"] = e
             enc_items.append(f"{name!r}: E{i}(o.{name})")
@@ -377,23 +392,117 @@ def _gen_fast(cls: type, hints: dict[str, Any],
             ns[f"D{i}"], ns[f"E{i}"] = d, e
             dec.append(f"    {v} = D{i}({v}, path + {'.' + name!r})")
             enc_items.append(f"{name!r}: E{i}(o.{name})")
-    dec.append(f"    obj = CLS({', '.join(f'f{i}' for i in range(n))})")
+    if hasattr(cls, "__post_init__") or not all(isinstance(cls.__dict__.get(name), types.MemberDescriptorType)
+                                                    for name, _, _ in fields):
+        dec.append(f"    obj = CLS({', '.join(f'f{i}' for i in range(n))})")
+    else:  # a slots dataclass: the slots set directly, what its __init__ does (3× faster, 2.5× when cold)
+        ns["NEW"] = object.__new__
+        dec.append("    obj = NEW(CLS)")
+        for i, (name, _, _) in enumerate(fields):
+            ns[f"S{i}"] = cls.__dict__[name].__set__
+            dec.append(f"    S{i}(obj, f{i})")
     dec += ["    if CHECK is not None:", "        problem = obj.check()", "        if problem:",
-            "            _fail(problem, path)", "    return obj"]
-    enc = ["def fast_encode(o):", "    return {" + ", ".join(enc_items) + "}"]
+            "            _fail(problem, path)"]
+    return ns, dec, enc_items
+
+
+_TLS = threading.local()  # this thread's msgpack Packer and Unpacker (see _gen_message)
+_KEEP_PACKER = 1 << 20  # a thread's packer that grew past this (an AgentLog) is dropped, not kept
+
+
+def _new_packer() -> msgpack.Packer:
+    p = _TLS.packer = msgpack.Packer(use_bin_type=True)
+    return p
+
+
+def _new_unpacker() -> msgpack.Unpacker:
+    u = _TLS.unpacker = msgpack.Unpacker(strict_map_key=False, max_buffer_size=MAX_BYTES)
+    return u
+
+
+def _drop(name: str) -> None:
+    _TLS.__dict__.pop(name, None)
+
+
+def _gen_message(cls: type, hints: dict[str, Any],
+                 fields: list[tuple[str, _Decoder, _Encoder]]) -> tuple[Callable[..., Any], Callable[[Any], bytes]]:
+    """``(decode(payload, key=""), encode(obj))`` for the message class ``cls``, from bytes to object
+    in one generated function each (a message's arrival finds the caches cold, and every call
+    counts: this halves the cost of a Command's decode and encode then).
+
+    The decoder takes the common case only (a payload of at most MAX_BYTES, every field as the fast
+    decoder wants it, the schema version an int equal to ours); anything else, and every error, goes
+    to :func:`_decode_message`, which decides and names the problem, so that the results and the
+    errors are those of the reference path. Both use this thread's msgpack Unpacker and Packer
+    rather than ``unpackb``/``packb``, which build one per call (a Packer with a 256 kB buffer).
+    The Unpacker's limits (each MAX_BYTES) accept everything valid and are no looser than the
+    reference's; it must have consumed the whole payload (trailing bytes are an error), and it is
+    dropped after anything unusual. A packer that grew past 1 MB is dropped after use."""
+    ns, body, enc_items = _fast_lines(cls, hints, fields, "return SLOW(CLS, payload, key)")
+    ns.update(SLOW=_decode_message, TLS=_TLS, NEWU=_new_unpacker, NEWP=_new_packer, DROP=_drop,
+              LIMIT=min(MAX_BYTES, cls.MAX_SIZE), KEEP=_KEEP_PACKER)
+    version = cls.VERSION
+    dec = ["def decode(payload, key=''):",
+           "    raw = payload if type(payload) is bytes else bytes(payload)",
+           "    if len(raw) > LIMIT: return SLOW(CLS, payload, key)",
+           "    try:",
+           "        u = TLS.unpacker",
+           "    except AttributeError:",
+           "        u = NEWU()",
+           "    try:",
+           "        start = u.tell()",
+           "        u.feed(raw)",
+           "        x = u.unpack()",
+           "        if u.tell() - start != len(raw): raise ValueError('trailing bytes')",
+           "    except Exception:",
+           "        DROP('unpacker')",
+           "        return SLOW(CLS, payload, key)",
+           "    except BaseException:",
+           "        DROP('unpacker')",
+           "        raise",
+           "    if type(x) is not dict: return SLOW(CLS, payload, key)",
+           f"    v = x.get({VERSION_KEY!r})",
+           f"    if type(v) is not int or v != {version}: return SLOW(CLS, payload, key)",
+           "    path = ''",
+           "    try:",
+           *["    " + line for line in body],
+           "    except Exception:",
+           "        return SLOW(CLS, payload, key)",
+           "    return obj"]
+    enc = ["def encode(o):",
+           "    d = {" + ", ".join([*enc_items, f"{VERSION_KEY!r}: {version}"]) + "}",
+           "    try:",
+           "        p = TLS.packer",
+           "    except AttributeError:",
+           "        p = NEWP()",
+           "    out = p.pack(d)",
+           "    if len(out) > KEEP: DROP('packer')",
+           "    return out"]
     exec("\n".join(dec), ns)  # generated from the class's own field types
     exec("\n".join(enc), ns)
-    return ns["fast_decode"], ns["fast_encode"]
+    return ns["decode"], ns["encode"]
 
 
 _CODECS: dict[type, _Codec] = {}
 
 
 def _codec_of(cls: type) -> _Codec:
+    """The codec of ``cls``, built on first use. For a message class, building it also puts the
+    generated ``encode`` and ``decode`` on the class itself, in place of :class:`Message`'s generic
+    ones (which build the codec and hand over): a message is then encoded or decoded in one call."""
     c = _CODECS.get(cls)
     if c is None:
         c = _CODECS[cls] = _Codec(cls)
+        if issubclass(cls, Message) and "encode" not in cls.__dict__:
+            cls.encode = c.message_encode  # type: ignore[method-assign]
+            cls.decode = staticmethod(c.message_decode)  # type: ignore[method-assign,assignment]
     return c
+
+
+def decoder_of(cls: type[_M]) -> Callable[[bytes, str], _M]:
+    """``cls.decode`` once the codec of ``cls`` is built (the generated function, not the generic one)."""
+    _codec_of(cls)
+    return cls.decode  # type: ignore[attr-defined,no-any-return]
 
 
 def prepare_codecs() -> int:
@@ -420,38 +529,40 @@ class Message:
     MAX_SIZE: ClassVar[int] = MAX_BYTES  # largest payload accepted for this message
 
     def encode(self) -> bytes:
-        d = _codec_of(type(self)).encode_obj(self)
-        d[VERSION_KEY] = self.VERSION
-        return msgpack.packb(d, use_bin_type=True)
+        return _codec_of(type(self)).message_encode(self)
 
     @classmethod
     def decode(cls, payload: bytes | bytearray | memoryview, key: str = "") -> typing.Self:
         """Decode and validate; raises MessageError naming ``key`` and the field path."""
+        return _codec_of(cls).message_decode(payload, key)
+
+
+def _decode_message(cls: type[_M], payload: bytes | bytearray | memoryview, key: str) -> _M:
+    """The reference path from bytes to a message: every check, and the first problem named."""
+    try:
+        raw = payload if type(payload) is bytes else bytes(payload)
+        if len(raw) > cls.MAX_SIZE:  # type: ignore[attr-defined]
+            raise MessageError(f"message of {len(raw)} bytes exceeds {cls.MAX_SIZE}")  # type: ignore[attr-defined]
         try:
-            raw = payload if type(payload) is bytes else bytes(payload)
-            if len(raw) > cls.MAX_SIZE:
-                raise MessageError(f"message of {len(raw)} bytes exceeds {cls.MAX_SIZE}")
-            try:
-                x = msgpack.unpackb(raw, raw=False, strict_map_key=False, use_list=True,
-                                    max_bin_len=MAX_BYTES, max_str_len=MAX_BYTES,
-                                    max_array_len=cls.MAX_SIZE, max_map_len=cls.MAX_SIZE)
-            except Exception as exc:  # msgpack raises ValueError subclasses, TypeError, etc.
-                raise MessageError(f"not msgpack: {type(exc).__name__}: {exc}") from None
-            if not isinstance(x, dict):
-                raise MessageError(f"expected a map, got {type(x).__name__}")
-            v = x.get(VERSION_KEY)
-            if v != cls.VERSION or isinstance(v, bool):
-                raise MessageError(f"schema version {v!r}, expected {cls.VERSION}", "." + VERSION_KEY)
-            return _codec_of(cls).decode_obj(x, "")
-        except MessageError as err:
-            raise err.at(key) from None
-        except RecursionError:
-            raise MessageError("nesting too deep").at(key) from None
+            x = msgpack.unpackb(raw, raw=False, strict_map_key=False, use_list=True,
+                                max_bin_len=MAX_BYTES, max_str_len=MAX_BYTES,
+                                max_array_len=cls.MAX_SIZE, max_map_len=cls.MAX_SIZE)  # type: ignore[attr-defined]
+        except Exception as exc:  # msgpack raises ValueError subclasses, TypeError, etc.
+            raise MessageError(f"not msgpack: {type(exc).__name__}: {exc}") from None
+        if not isinstance(x, dict):
+            raise MessageError(f"expected a map, got {type(x).__name__}")
+        v = x.get(VERSION_KEY)
+        if v != cls.VERSION or isinstance(v, bool):  # type: ignore[attr-defined]
+            raise MessageError(f"schema version {v!r}, expected {cls.VERSION}", "." + VERSION_KEY)  # type: ignore[attr-defined]
+        return _codec_of(cls).decode_obj(x, "")
+    except MessageError as err:
+        raise err.at(key) from None
+    except RecursionError:
+        raise MessageError("nesting too deep").at(key) from None
 
 
 # ---------------------------------------------------------------- per-tick messages that rarely change
 
-_M = typing.TypeVar("_M")
 _INT_LEN = {0xcc: 2, 0xcd: 3, 0xce: 5, 0xcf: 9, 0xd0: 2, 0xd1: 3, 0xd2: 5, 0xd3: 9}
 
 

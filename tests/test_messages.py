@@ -307,6 +307,80 @@ def test_fast_path_defers_on_anything_unusual() -> None:
     assert codec.fast_decode(_cmd_map(w=math.nan), "") is None
 
 
+@pytest.mark.parametrize("cls", ALL_MESSAGES, ids=lambda c: c.__name__)
+def test_generated_message_codec_agrees_with_reference_and_takes_the_fast_path(
+        cls: type[m.Message], monkeypatch: pytest.MonkeyPatch) -> None:
+    """From bytes and to bytes in one generated function: the same objects as the reference path
+    (``_decode_message``) and the same bytes as ``msgpack.packb``, without calling the reference
+    path for a valid message (given as bytes, bytearray or memoryview)."""
+    codec = m._codec_of(cls)
+    assert cls.decode is codec.message_decode and cls.encode is codec.message_encode  # installed on the class
+    rng = np.random.default_rng(12)
+    calls: list[object] = []
+    for _ in range(5):
+        obj = _instance(cls, rng)
+        payload = obj.encode()
+        d = codec.encode_checked(obj)
+        d["_v"] = cls.VERSION
+        assert payload == msgpack.packb(d, use_bin_type=True)
+        ref = m._decode_message(cls, payload, KEY)
+        monkeypatch.setitem(codec.message_decode.__globals__, "SLOW", lambda *a: calls.append(a))
+        for given in (payload, bytearray(payload), memoryview(payload)):
+            assert _same(cls.decode(given, KEY), ref)
+        monkeypatch.undo()
+        assert calls == []
+
+
+def test_generated_decode_refuses_as_the_reference_and_recovers() -> None:
+    """Trailing and truncated bytes, a float version, an oversized payload: the reference path decides
+    (and names the problem), and the thread's Unpacker is fresh for the next message."""
+    good = m.Command(1, 0, 2, 0.5, 0.1).encode()
+    for bad in (good + b"\x00", good + good, good[:-3]):
+        err = _refused(bad)
+        assert "not msgpack" in err.reason
+        assert m.Command.decode(good, KEY) == m.Command(1, 0, 2, 0.5, 0.1)
+    assert m.Command.decode(msgpack.packb(_cmd_map(_v=1.0)), KEY).k == 3  # 1.0 == 1: the reference accepts it
+    big = m.AgentLog(robot=0, incarnation=1, obstacles=[], targets=[], measurements=[
+        m.Measurement(id=(0, i), robot=0, target=i % 7, sensor="wide", z=1, condition=0, k=i, t=0.1 * i)
+        for i in range(20_000)])
+    payload = big.encode()
+    assert len(payload) > m.MAX_BYTES  # decoded by the reference path; the grown packer is not kept
+    assert _same(m.AgentLog.decode(payload, KEY), big)
+    assert "packer" not in m._TLS.__dict__
+
+
+def test_codec_is_safe_on_many_threads() -> None:
+    """Each thread has its own Packer and Unpacker: messages encoded and decoded on 4 threads at once,
+    bad ones among them, come out whole."""
+    import threading
+
+    rng = np.random.default_rng(13)
+    objs = [_instance(c, rng) for c in ALL_MESSAGES for _ in range(3)]
+    wires = [(type(o), o.encode()) for o in objs]
+    wrong: list[str] = []
+
+    def work(seed: int) -> None:
+        r = np.random.default_rng(seed)
+        for _ in range(300):
+            i = int(r.integers(len(objs)))
+            cls, wire = wires[i]
+            if r.random() < 0.2:
+                try:
+                    cls.decode(wire[: len(wire) // 2], KEY)
+                    wrong.append(f"{cls.__name__}: half a payload accepted")
+                except MessageError:
+                    pass
+            if objs[i].encode() != wire or not _same(cls.decode(wire, KEY), objs[i]):
+                wrong.append(cls.__name__)
+
+    threads = [threading.Thread(target=work, args=(s,)) for s in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert wrong == []
+
+
 def test_float_and_point_lists_fast_path_agrees_and_defers() -> None:
     """list[float] and list[Point] decode in one loop in the common case; anything else (an int, a
     non-finite float, a 3-vector, a tuple) goes to the checked decoder, with its error path."""
