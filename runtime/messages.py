@@ -113,8 +113,8 @@ def _dec_f32(x: Any, path: str) -> np.ndarray:
         _fail(f"float32 bytes of length {len(x)} (not a multiple of 4)", path)
     if len(x) > 4 * MAX_LIST:
         _fail(f"array longer than {MAX_LIST}", path)
-    a = np.frombuffer(bytes(x), dtype="<f4")
-    if not np.all(np.isfinite(a)):
+    a = np.frombuffer(x if type(x) is bytes else bytes(x), dtype="<f4")  # read-only either way
+    if not np.isfinite(a).all():
         _fail("array holds a non-finite value", path)
     return a
 
@@ -245,6 +245,12 @@ def _compile(tp: Any, max_len: int = MAX_LIST) -> tuple[_Decoder, _Encoder]:
         def enc_list(x: Any) -> list:
             return [e(v) for v in x]
 
+        eargs = typing.get_args(args[0])
+        if typing.get_origin(args[0]) is tuple and len(eargs) == 2 and all(a is float for a in eargs):
+            def enc_points(x: Any) -> list:  # polygons: what enc_list gives (msgpack packs tuples as arrays)
+                return [(float(a), float(b)) for a, b in x]
+
+            return dec_list, enc_points
         return dec_list, enc_list
     if origin is dict:
         dk, ek = _compile(args[0])
@@ -279,20 +285,9 @@ class _Codec:
         self.names = {name for name, _, _ in self.fields}
         self.top = [(name, d, "." + name) for name, d, _ in self.fields]  # field paths at the top level
         self.check: Callable[[Any], str | None] | None = getattr(cls, "check", None)
-        self.fast_decode, self.fast_encode = _gen_fast(cls, hints, self.fields)
+        self.fast_decode, self.fast_encode, self.decode_obj = _gen_fast(cls, hints, self.fields, self.decode_checked)
         if issubclass(cls, Message):
             self.message_decode, self.message_encode = _gen_message(cls, hints, self.fields)
-
-    def decode_obj(self, x: Any, path: str) -> Any:
-        try:
-            obj = self.fast_decode(x, path)
-        except MessageError:
-            raise
-        except Exception:  # anything odd: the checked path below says what is wrong
-            obj = None
-        if obj is not None:
-            return obj
-        return self.decode_checked(x, path)
 
     def decode_checked(self, x: Any, path: str) -> Any:
         """The reference decoder: checks field by field, in order, and names the first problem."""
@@ -325,8 +320,8 @@ class _Codec:
 _INT_BOUND = 2**62
 
 
-def _gen_fast(cls: type, hints: dict[str, Any],
-              fields: list[tuple[str, _Decoder, _Encoder]]) -> tuple[Callable[[Any, str], Any], _Encoder]:
+def _gen_fast(cls: type, hints: dict[str, Any], fields: list[tuple[str, _Decoder, _Encoder]],
+              checked: _Decoder) -> tuple[Callable[[Any, str], Any], _Encoder, _Decoder]:
     """Straight-line decoder and encoder for ``cls`` (generated code, as dataclasses does for __init__).
 
     The decoder accepts only the common case (every field present and of exactly the wire type, no
@@ -335,13 +330,26 @@ def _gen_fast(cls: type, hints: dict[str, Any],
     Fields of composite types use their compiled decoders (which raise with the right path). Fields
     are checked in declaration order, as the reference does, so the first problem reported is the same.
     For a :class:`Message`, :func:`_gen_message` wraps the same lines with the msgpack step.
+
+    The third function is ``decode_obj(x, path)``: the same lines, with ``checked`` (the reference
+    decoder) called in place of returning None, and for any exception but a MessageError (whose
+    path is right); what a field of this type decodes with.
     """
     ns, body, enc_items = _fast_lines(cls, hints, fields, "return None")
     dec = ["def fast_decode(x, path):", "    if type(x) is not dict: return None", *body, "    return obj"]
     enc = ["def fast_encode(o):", "    return {" + ", ".join(enc_items) + "}"]
     exec("\n".join(dec), ns)  # generated from the class's own field types
     exec("\n".join(enc), ns)
-    return ns["fast_decode"], ns["fast_encode"]
+    ns2, body2, _ = _fast_lines(cls, hints, fields, "return CHECKED(x, path)")
+    ns2.update(CHECKED=checked, MessageError=MessageError)
+    obj = ["def decode_obj(x, path):",
+           "    if type(x) is not dict: return CHECKED(x, path)",
+           "    try:", *["    " + line for line in body2],
+           "    except MessageError:", "        raise",
+           "    except Exception:", "        return CHECKED(x, path)",  # anything odd: the reference says what
+           "    return obj"]
+    exec("\n".join(obj), ns2)
+    return ns["fast_decode"], ns["fast_encode"], ns2["decode_obj"]
 
 
 def _fast_lines(cls: type, hints: dict[str, Any], fields: list[tuple[str, _Decoder, _Encoder]],
