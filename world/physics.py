@@ -29,6 +29,7 @@ from collections.abc import Sequence
 import numpy as np
 import pymunk
 import pymunk.batch as pb
+from pymunk._chipmunk_cffi import lib as _CP  # Chipmunk's C API, as pymunk's own setters call it
 
 from runtime.scenario import RobotsCfg, Scenario
 
@@ -65,11 +66,12 @@ def track_velocity(v: np.ndarray, w: np.ndarray, v_c: np.ndarray, w_c: np.ndarra
     v' = v + (v_c − v)(1 − e^{−dt/τ}) is rate-limited to |v' − v| ≤ a_max·dt (and likewise w with
     alpha_max). Vectorised over robots.
     """
-    vc = np.clip(v_c, -lim.v_max, lim.v_max)
-    wc = np.clip(w_c, -lim.w_max, lim.w_max)
+    lo, hi = np.maximum, np.minimum  # np.clip's own result, without its Python wrappers (4 µs a step)
+    vc = hi(lo(v_c, -lim.v_max), lim.v_max)
+    wc = hi(lo(w_c, -lim.w_max), lim.w_max)
     g = 1.0 - math.exp(-dt / lim.tau_v)
-    dv = np.clip((vc - v) * g, -lim.a_max * dt, lim.a_max * dt)
-    dw = np.clip((wc - w) * g, -lim.alpha_max * dt, lim.alpha_max * dt)
+    dv = hi(lo((vc - v) * g, -lim.a_max * dt), lim.a_max * dt)
+    dw = hi(lo((wc - w) * g, -lim.alpha_max * dt), lim.alpha_max * dt)
     return v + dv, w + dw
 
 
@@ -154,10 +156,14 @@ class Physics:
 
     def _velocity_func(self, i: int):  # noqa: ANN202 - pymunk callback
         vx, vy, ww = self._vx, self._vy, self._w
+        # what the body.velocity and body.angular_velocity setters call, without pymunk's __setattr__
+        # mixin and the property (called for every robot at every physics step)
+        set_v, set_w = _CP.cpBodySetVelocity, _CP.cpBodySetAngularVelocity
 
         def velocity_func(body: pymunk.Body, gravity: object, damping: float, dt: float) -> None:
-            body.velocity = (vx[i], vy[i])
-            body.angular_velocity = ww[i]
+            cb = body._body
+            set_v(cb, (vx[i], vy[i]))
+            set_w(cb, ww[i])
 
         return velocity_func
 
