@@ -14,6 +14,7 @@ import os
 import sys
 from pathlib import Path
 
+from runtime import sched
 from runtime.scenario import ScenarioError, load_scenario
 
 POLICIES = ("info", "random", "lawnmower", "greedy-nearest")
@@ -47,6 +48,9 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
                    help="zenoh topology: every process a client of the router (default), or peers meshing")
     p.add_argument("--zenoh-config", metavar="FILE", help="JSON5 zenoh configuration merged over the defaults")
     p.add_argument("--no-record", action="store_true", help="do not write Rerun recordings")
+    p.add_argument("--sched", choices=sched.CHOICES, default="auto",
+                   help="CPU scheduling policy of every process: auto (SCHED_BATCH in lockstep, as started "
+                        "in realtime; runtime/sched.py), batch, or inherit")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -172,7 +176,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
     opts = RunOptions(scenario=scen, out=out, run_id=run_id, realtime=a.realtime, timeout=a.timeout,
                       log_level=a.log_level, mode=a.topology, zenoh_config=a.zenoh_config, faults=faults,
                       restart=restart, record=not a.no_record, progress=not a.quiet, viewer_url=viewer_url,
-                      secure=a.secure, router_listen=a.listen, connect=a.connect)
+                      secure=a.secure, router_listen=a.listen, connect=a.connect, sched=a.sched)
+    sched.apply(opts.sched, opts.realtime <= 0)  # the launcher's own threads too (it follows every tick)
     try:
         code, result = run_mission(opts)
     finally:

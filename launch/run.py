@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from launch.supervisor import Child, RestartPolicy, Supervisor, child_setup, python_module_argv
-from runtime import keys
+from runtime import keys, sched
 from runtime.scenario import Scenario
 
 log = logging.getLogger("hysense.run")
@@ -53,6 +53,12 @@ class RunOptions:
     listen_host: str = "127.0.0.1"
     router_listen: str | None = None  # where our router listens (default: a free loopback port)
     connect: str | None = None  # join an existing router here instead of starting one
+    sched: str = "auto"  # CPU scheduling policy of every process (runtime/sched.py)
+
+    @property
+    def sched_policy(self) -> str:
+        """``batch`` or ``inherit``, passed to every process as ``--sched``."""
+        return sched.resolve(self.sched, self.realtime <= 0)
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -124,7 +130,8 @@ class Mission:
     def _common(self, role: str, node_id: str, incarnation: int) -> list[str]:
         a = ["--run", self.o.run_id, "--scenario", str(self.out / "scenario.json"),
              "--connect", self.router_ep, "--out", str(self.out), "--incarnation", str(incarnation),
-             "--log-level", self.o.log_level, "--launcher-token", "--mode", self.o.mode]
+             "--log-level", self.o.log_level, "--launcher-token", "--mode", self.o.mode,
+             "--sched", self.o.sched_policy]
         if self.o.mode == "peer":
             a += ["--listen", f"tcp/{self.o.listen_host}:{free_port(self.o.listen_host)}"]
         if self.o.realtime > 0:
@@ -167,7 +174,7 @@ class Mission:
             from launch.secure import make_credentials
 
             self.secure_dir = make_credentials(self.out / "secure", self.o.run_id, self.s.robots.count)
-        router_args = ["--listen", self.router_ep]
+        router_args = ["--listen", self.router_ep, "--sched", self.o.sched_policy]
         if self.secure_dir is not None:
             router_args += ["--zenoh-config", str(self.secure_dir / "router-0.json5")]
         router = self.sup.add("router", "0", lambda inc: python_module_argv("runtime.router", *router_args),
@@ -439,6 +446,7 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "mode": "realtime" if m.o.realtime > 0 else "lockstep",
         "realtime": m.o.realtime,
         "topology": m.o.mode,
+        "sched": m.o.sched_policy,
         "completed": completed,
         "reason": reason,
         "ticks": (truth.k if truth else max(m.tick_k, 0)),

@@ -39,7 +39,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
-from runtime import keys, trace
+from runtime import keys, sched, trace
 from runtime.bus import Bus, BusConfig, Peer, endpoints
 from runtime.faults import FaultSpecError, parse_faults
 from runtime.messages import Control, prepare_codecs
@@ -73,6 +73,9 @@ def add_node_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         "without a launcher), DIR/state/...")
     g.add_argument("--realtime", type=float, default=0.0, metavar="X",
                    help="0 = lockstep (default); X > 0 = realtime at X times wall clock")
+    g.add_argument("--sched", choices=sched.CHOICES, default="auto",
+                   help="CPU scheduling policy: auto (SCHED_BATCH in lockstep, as started in realtime; "
+                        "runtime/sched.py), batch, or inherit")
     g.add_argument("--log-level", default="INFO", type=str.upper,
                    choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="stderr log level")
     g.add_argument("--no-record", action="store_true", help="do not write a Rerun file")
@@ -107,6 +110,7 @@ class NodeArgs:
     connect_viewer: str | None = None
     launcher_token: bool = False
     faults: tuple[str, ...] = ()
+    sched: str = "auto"
 
     @classmethod
     def from_namespace(cls, ns: argparse.Namespace) -> NodeArgs:
@@ -117,7 +121,7 @@ class NodeArgs:
             connect=endpoints(ns.connect), listen=endpoints(ns.listen), mode=ns.mode,
             zenoh_config=ns.zenoh_config, incarnation=inc, out=ns.out, realtime=ns.realtime,
             log_level=ns.log_level, no_record=ns.no_record, connect_viewer=ns.connect_viewer,
-            launcher_token=ns.launcher_token, faults=tuple(ns.faults))
+            launcher_token=ns.launcher_token, faults=tuple(ns.faults), sched=ns.sched)
 
     @property
     def lockstep(self) -> bool:
@@ -291,6 +295,7 @@ class Node:
                 return
 
     def run(self) -> int:
+        policy = sched.apply(self.args.sched, self.args.lockstep)  # before Zenoh starts its threads
         setup_logging(self.role, self.node_id, self.args.log_level)
         self._install_signals()
         try:
@@ -320,8 +325,8 @@ class Node:
             self.setup()
             prepare_codecs()  # one-off costs belong before the token: the world waits for it to tick
             self.bus.declare_alive()
-            self.log.info("ready (incarnation %d, %s mode)", self.incarnation,
-                          "lockstep" if self.args.lockstep else f"realtime x{self.args.realtime:g}")
+            self.log.info("ready (incarnation %d, %s mode, scheduling %s)", self.incarnation,
+                          "lockstep" if self.args.lockstep else f"realtime x{self.args.realtime:g}", policy)
             deadline = self._launcher_deadline()
             if deadline is not None:
                 threading.Thread(target=self._watch_launcher, args=(deadline,), daemon=True,

@@ -14,6 +14,7 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
+from runtime import sched
 from runtime.bus import DEFAULT_ENDPOINT, start_router
 
 
@@ -24,7 +25,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                    help="JSON5 zenoh config merged over the defaults (auth, TLS, access control)")
     p.add_argument("--log-level", default="INFO", type=str.upper)
+    p.add_argument("--sched", choices=("batch", "inherit"), default="inherit",
+                   help="CPU scheduling policy (runtime/sched.py; the launcher passes batch for lockstep)")
     a = p.parse_args(argv)
+    policy = sched.apply(a.sched)  # before Zenoh starts its threads
     logging.basicConfig(level=a.log_level, stream=sys.stderr,
                         format="%(asctime)s router %(levelname)s %(name)s: %(message)s")
     log = logging.getLogger("hysense.router")
@@ -41,7 +45,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.error("cannot start the router on %s: %s: %s", a.listen, type(exc).__name__, exc)
         return 3
     print(f"ready {a.listen}", flush=True)
-    log.info("router %s listening on %s", session.zid(), a.listen)
+    log.info("router %s listening on %s (scheduling %s)", session.zid(), a.listen, policy)
     while not stop.wait(0.5):
         pass
     session.close()
