@@ -97,6 +97,7 @@ class Coordinator:
         self._dirty = True
         self._done: Done | None = None
         self.after_done: set[MeasId] = set()  # measurements taken after Done's k: not fused
+        self.newest_measurement = -1  # the latest tick a measurement offered before Done was taken at
         self.recovered_from = 0
         self.repaired = 0
         self.restarts_seen = 0
@@ -179,6 +180,9 @@ class Coordinator:
         """The measurements taken up to Done's k (all of them before Done); the rest go to ``after_done``."""
         done = self._done
         if done is None:
+            for m in measurements:
+                if m.k > self.newest_measurement:
+                    self.newest_measurement = m.k
             return measurements
         keep = [m for m in measurements if m.k <= done.k]
         if len(keep) < len(measurements):
@@ -349,18 +353,25 @@ class Coordinator:
 
     def done(self, k: int) -> Done | None:
         """``Done`` once the goal number of targets is classified or t = k·dt reaches the time limit;
-        the same message from then on."""
+        the same message from then on.
+
+        Its k is the newest tick known here: k itself, or a later one when this coordinator is
+        catching up (a restarted one steps through every tick from the earliest report it holds,
+        and the logs it recovered from hold measurements of later ticks): the mission ends where
+        what was fused ends (no earlier than its newest measurement), and measurements taken after it
+        are not fused (see the module doc)."""
         if self._done is not None:
             return self._done
-        t = k * self.dt
         n = len(self.reg.classified())
         reason = None
         if n >= self.cfg.goal:
             reason = "goal"
-        elif t >= self.time_limit - 1e-9:
+        elif k * self.dt >= self.time_limit - 1e-9:
             reason = "time_limit"
         if reason is not None:
-            self._done = Done(k=k, t=t, reason=reason, classified=n)  # type: ignore[arg-type]
+            end = max(k, self.k, self.newest_measurement)
+            t = end * self.dt
+            self._done = Done(k=end, t=t, reason=reason, classified=n)  # type: ignore[arg-type]
             self._event(k, f"done: {reason} at t = {t:.1f} s, {n}/{self.cfg.goal} classified")
         return self._done
 

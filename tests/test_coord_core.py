@@ -233,6 +233,22 @@ def test_measurements_taken_after_done_are_not_fused(scenario: Scenario) -> None
     assert c2.state(12).classified == []
 
 
+def test_a_catching_up_coordinator_ends_the_mission_at_the_newest_tick_it_knows(scenario: Scenario) -> None:
+    """A restarted coordinator steps from the earliest report it holds while the world is far ahead,
+    and the logs it recovered from hold measurements of later ticks: Done's k is the newest of
+    them, so what was fused is the mission's, and the world's truth is taken there too."""
+    c = Coordinator(with_cfg(scenario, goal=1), incarnation=2)
+    c.on_log(AgentLog(robot=0, incarnation=1, measurements=[meas(0, 30 + i, 0, 0) for i in range(3)],
+                      obstacles=[], targets=[]), recovery=True)  # taken at k = 30, 31, 32
+    c.on_report(report(1, 20))  # a queued report of tick 20
+    c.make_plan(10)
+    d = c.done(10)  # the goal is reached while stepping through tick 10
+    assert d is not None and d.k == 32 and abs(d.t - 32 * scenario.world.dt) < 1e-9
+    c.on_report(report(1, 21, ms=(meas(1, 31, 0, 0),)))  # taken at 31 <= 32: fused
+    c.on_report(report(1, 33, ms=(meas(1, 33, 0, 2),)))  # taken after the end: left out
+    assert (1, 31) in c.reg.measurements and (1, 33) not in c.reg.measurements and c.after_done == {(1, 33)}
+
+
 def test_status_counts_and_distance_across_agent_restart(scenario: Scenario) -> None:
     c = Coordinator(scenario, incarnation=1)
     c.on_report(report(0, 0, distance=0.0))

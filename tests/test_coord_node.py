@@ -146,7 +146,8 @@ def test_lockstep_recovery_gap_repair_loss_done_and_restart(ep: str) -> None:
             assert p4.classified == 2
             with lst._cv:
                 assert lst._cv.wait_for(lambda: lst.done, 5.0)
-            assert lst.done[0].reason == "goal" and lst.done[0].classified == 2 and lst.done[0].k == 4
+            # reached at tick 4; Done's k is the newest tick known: meas(1, 5, …) says it was taken at k = 5
+            assert lst.done[0].reason == "goal" and lst.done[0].classified == 2 and lst.done[0].k == 5
             done_q = lst.bus.query(keys.done(run), Done, timeout=5.0)
             assert [d.reason for d in done_q] == ["goal"]
             km = lst.bus.query(keys.known_map(run), KnownMap, timeout=5.0)
