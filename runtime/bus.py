@@ -242,6 +242,10 @@ class Bus:
         self._entities: list[Any] = []  # subscribers and queryables: kept alive with the bus
         self._token: Any = None
         self._live: dict[Peer, None] = {}
+        # grows with every change of the live set: what a cache of something derived from ``live()``
+        # is keyed by (read it before calling live(): a result tagged with an older version is only
+        # recomputed, never wrongly kept)
+        self.live_version = 0
         self._alive_handlers: list[AliveHandler] = []
         self._live_cv = threading.Condition(self._live_lock)
         self.session = open_session(make_zenoh_config(cfg))
@@ -355,6 +359,7 @@ class Bus:
                 self._live[peer] = None
             else:
                 del self._live[peer]
+            self.live_version += 1  # after the change, under the lock (see live_version)
             handlers = list(self._alive_handlers)
             self._live_cv.notify_all()
             for h in handlers:  # under the lock: a handler sees events in order, never twice

@@ -55,6 +55,8 @@ class WorldNode(Node):
         self.gate: Gate[int, Command] = Gate()
         self.latest: dict[int, Command] = {}  # the newest command per robot (lockstep: the newest applied)
         self.newest_inc: dict[int, int] = {}
+        self._peer_version = 0  # grows at the end of every on_peer (with newest_inc): see live_robots
+        self._live_cache: tuple[tuple[int, int], list[int]] | None = None
         self._state_lock = threading.Lock()
         self.ignored_commands = 0
         self.done: Done | None = None
@@ -95,6 +97,8 @@ class WorldNode(Node):
             with self._state_lock:
                 self.events.append(("INFO" if alive else "WARN",
                                     f"agent {peer.id} incarnation {peer.incarnation} {'joined' if alive else 'lost'}"))
+        with self._state_lock:
+            self._peer_version += 1
         self.gate.poke()
 
     def _on_cmd(self, key: str, msg: Command) -> None:
@@ -133,8 +137,15 @@ class WorldNode(Node):
 
     # ------------------------------------------------------------------ liveness
     def live_robots(self) -> list[int]:
-        """Robots whose newest agent incarnation holds a liveliness token."""
+        """Robots whose newest agent incarnation holds a liveliness token.
+
+        Kept until the live set or newest_inc change (the tick loop asks several times per tick):
+        both versions are read before what they version, so a result is never kept past a change."""
         with self._state_lock:
+            key = (self.bus.live_version, self._peer_version)
+            cached = self._live_cache
+            if cached is not None and cached[0] == key:
+                return list(cached[1])
             newest = dict(self.newest_inc)
         out = set()
         for p in self.bus.live("agent"):
@@ -144,7 +155,10 @@ class WorldNode(Node):
                 continue
             if 0 <= r < self.n and p.incarnation >= newest.get(r, p.incarnation):
                 out.add(r)
-        return sorted(out)
+        robots = sorted(out)
+        with self._state_lock:
+            self._live_cache = (key, robots)
+        return list(robots)
 
     def _everyone_here(self, peers: Sequence[Peer]) -> bool:
         agents = {p.id for p in peers if p.role == "agent"}
