@@ -33,7 +33,7 @@ from agents.known_map import KnownMap
 from agents.potential import Neighbour, field_controls, field_force, neighbours_in_range
 from agents.sampler import rotate_direction
 from agents.tree import Expansion, LocalTree, expand
-from agents.value import ctarget_overlap, exploit_key, exploit_rho_t, explore_value
+from agents.value import ctarget_overlap, exploit_key, exploit_rho_t, explore_value, sat_axes
 from runtime.fov import reduced_fov
 
 EXPLORE, EXPLOIT, IDLE = "explore", "exploit", "idle"
@@ -78,14 +78,39 @@ class Context:
     waypoints: np.ndarray | None = None  # lawnmower
     detours: DetourCache = dataclasses.field(default_factory=DetourCache)
     fov_vertices: int = 24
-    _fovs: dict[tuple[float, float], tuple[np.ndarray | None, float]] = dataclasses.field(default_factory=dict)
+    # per band: (reduced FOV, its r_far, its separating axes); per polygon object: its bounding disc
+    _fovs: dict[tuple[float, float], tuple[np.ndarray | None, float, np.ndarray | None]] = \
+        dataclasses.field(default_factory=dict)
+    _discs: dict[int, tuple[np.ndarray, float, float, float]] = dataclasses.field(default_factory=dict)
 
-    def _reduced(self, z_range: tuple[float, float]) -> tuple[np.ndarray | None, float]:
+    def _reduced(self, z_range: tuple[float, float]) -> tuple[np.ndarray | None, float, np.ndarray | None]:
         key = (float(z_range[0]), float(z_range[1]))
         if key not in self._fovs:
             rf = reduced_fov(self.accurate, key, self.fov_vertices)  # type: ignore[arg-type]
-            self._fovs[key] = (None, math.inf) if rf.empty else (rf.polygon_local, float(rf.r_far))
+            if rf.empty:
+                self._fovs[key] = (None, math.inf, None)
+            else:
+                poly = np.asarray(rf.polygon_local, dtype=float)
+                self._fovs[key] = (poly, float(rf.r_far), sat_axes(poly))
         return self._fovs[key]
+
+    def fov_axes(self, z_range: tuple[float, float]) -> np.ndarray | None:
+        """``sat_axes`` of ``fov(z_range)`` (kept with it)."""
+        return self._reduced(z_range)[2]
+
+    def disc(self, poly: np.ndarray) -> tuple[float, float, float]:
+        """(cx, cy, extent): the vertex mean of ``poly`` and its largest distance to a vertex; kept for
+        a read-only polygon (the agent's plan polygons are), by identity (the entry holds it)."""
+        hit = self._discs.get(id(poly))
+        if hit is not None and hit[0] is poly:
+            return hit[1], hit[2], hit[3]
+        cx, cy = float(poly[:, 0].mean()), float(poly[:, 1].mean())
+        extent = float(np.hypot(poly[:, 0] - cx, poly[:, 1] - cy).max())
+        if not poly.flags.writeable:
+            if len(self._discs) > 1024:
+                self._discs.clear()
+            self._discs[id(poly)] = (poly, cx, cy, extent)
+        return cx, cy, extent
 
     def fov(self, z_range: tuple[float, float]) -> np.ndarray | None:
         """The accurate FOV reduced to ``z_range`` (robot frame), None if the band is out of reach."""
@@ -185,11 +210,10 @@ def _in_view(inputs: Inputs, ctx: Context) -> bool:
         # no point of the reduced FOV is farther than its reach from the robot: a target whose every
         # vertex is farther than that (plus its own extent) cannot meet it; skip the exact test
         poly = tv.polygon
-        cx, cy = float(poly[:, 0].mean()), float(poly[:, 1].mean())
-        extent = float(np.hypot(poly[:, 0] - cx, poly[:, 1] - cy).max())
+        cx, cy, extent = ctx.disc(poly)
         if math.hypot(cx - x, cy - y) - extent > ctx.fov_reach(tv.z_range):
             continue
-        if ctarget_overlap(ctx.fov(tv.z_range), poly, inputs.pose) \
+        if ctarget_overlap(ctx.fov(tv.z_range), poly, inputs.pose, ctx.fov_axes(tv.z_range)) \
                 and ctx.km.line_of_sight(inputs.pose, poly, ("target", tv.id)):
             return True
     return False

@@ -64,7 +64,7 @@ def to_local(points: np.ndarray, poses: np.ndarray) -> np.ndarray:
 
 
 def _edges(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return p, np.roll(p, -1, axis=-2)
+    return p, geo.nxt(p, axis=-2)
 
 
 def _point_segments(pts: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -77,14 +77,18 @@ def _point_segments(pts: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
     return np.linalg.norm(pts[..., :, None, :] - proj, axis=-1).min(axis=-1)
 
 
-def _sat_overlap(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Separating-axis test of convex polygon p (E, 2) against each q[i] (N, k, 2): (N,) overlap."""
-    def axes(poly: np.ndarray) -> np.ndarray:
-        e = np.roll(poly, -1, axis=-2) - poly
-        return np.stack([-e[..., 1], e[..., 0]], axis=-1)
+def sat_axes(poly: np.ndarray) -> np.ndarray:
+    """The edge normals of a polygon (…, E, 2), unnormalised: the axes of the separating-axis test."""
+    e = geo.nxt(poly, axis=-2) - poly
+    return np.stack([-e[..., 1], e[..., 0]], axis=-1)
 
+
+def _sat_overlap(p: np.ndarray, q: np.ndarray, p_axes: np.ndarray | None = None) -> np.ndarray:
+    """Separating-axis test of convex polygon p (E, 2) against each q[i] (N, k, 2): (N,) overlap.
+    ``p_axes``: ``sat_axes(p)`` when the caller keeps it (p is the same every tick)."""
     n = q.shape[0]
-    ax = np.concatenate([np.broadcast_to(axes(p), (n,) + p.shape), axes(q)], axis=1)  # (N, A, 2)
+    pa = sat_axes(p) if p_axes is None else p_axes
+    ax = np.concatenate([np.broadcast_to(pa, (n,) + p.shape), sat_axes(q)], axis=1)  # (N, A, 2)
     pp = np.einsum("ek,nak->nea", p, ax)  # (N, E, A)
     qq = np.einsum("nvk,nak->nva", q, ax)  # (N, k, A)
     sep = (pp.max(axis=1) < qq.min(axis=1)) | (qq.max(axis=1) < pp.min(axis=1))
@@ -113,14 +117,15 @@ def ctarget_distance(fov_local: np.ndarray | None, target: np.ndarray, poses: np
     return convex_distance_batch(np.asarray(fov_local, dtype=float), to_local(target, poses))
 
 
-def ctarget_overlap(fov_local: np.ndarray | None, target: np.ndarray, pose: Sequence[float]) -> bool:
+def ctarget_overlap(fov_local: np.ndarray | None, target: np.ndarray, pose: Sequence[float],
+                    fov_axes: np.ndarray | None = None) -> bool:
     """ρ^t_j(q) = 0: does the reduced FOV ``fov_local`` placed at ``pose`` meet the target polygon?
     The same answer as ``ctarget_distance(...) == 0`` for one pose, by the separating-axis test alone
-    (no distances): the agent asks it every tick."""
+    (no distances): the agent asks it every tick (``fov_axes``: ``sat_axes(fov_local)``, kept)."""
     if fov_local is None or len(fov_local) < 3:
         return False
     return bool(_sat_overlap(np.asarray(fov_local, dtype=float),
-                             to_local(target, np.asarray(pose, dtype=float).reshape(1, 3)))[0])
+                             to_local(target, np.asarray(pose, dtype=float).reshape(1, 3)), fov_axes)[0])
 
 
 def exploit_log_terms(rho_t: np.ndarray, values: np.ndarray, e: float) -> np.ndarray:

@@ -13,6 +13,17 @@ import numpy as np
 Poly = np.ndarray
 
 
+def nxt(a: np.ndarray, axis: int = 0) -> np.ndarray:
+    """``a`` shifted by one along ``axis``, wrapping: element i holds a[i + 1] (the next vertex).
+
+    The same array as ``np.roll(a, -1, axis)``, which goes through Python-level bookkeeping that
+    costs more than the copy on a polygon's handful of vertices."""
+    if axis == 0:
+        return np.concatenate((a[1:], a[:1]))
+    head = (slice(None),) * (axis % a.ndim)
+    return np.concatenate((a[(*head, slice(1, None))], a[(*head, slice(0, 1))]), axis=axis)
+
+
 def as_poly(points: Sequence[Sequence[float]]) -> Poly:
     """Array of shape (n, 2), made counter-clockwise."""
     p = np.asarray(points, dtype=float).reshape(-1, 2)
@@ -23,17 +34,17 @@ def as_poly(points: Sequence[Sequence[float]]) -> Poly:
 
 def signed_area(p: Poly) -> float:
     x, y = p[:, 0], p[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    return 0.5 * float(np.dot(x, nxt(y)) - np.dot(nxt(x), y))
 
 
 def centroid(p: Poly) -> np.ndarray:
     x, y = p[:, 0], p[:, 1]
-    cross = x * np.roll(y, -1) - np.roll(x, -1) * y
+    cross = x * nxt(y) - nxt(x) * y
     a = cross.sum() / 2.0
     if abs(a) < 1e-12:
         return p.mean(axis=0)
-    cx = ((x + np.roll(x, -1)) * cross).sum() / (6 * a)
-    cy = ((y + np.roll(y, -1)) * cross).sum() / (6 * a)
+    cx = ((x + nxt(x)) * cross).sum() / (6 * a)
+    cy = ((y + nxt(y)) * cross).sum() / (6 * a)
     return np.array([cx, cy])
 
 
@@ -52,10 +63,10 @@ def polygon_problem(points: Sequence[Sequence[float]], min_area: float = 1e-6) -
     if abs(signed_area(p)) < min_area:
         return "degenerate polygon (zero area)"
     q = as_poly(p)
-    e = np.roll(q, -1, axis=0) - q
+    e = nxt(q) - q
     if np.any(np.hypot(e[:, 0], e[:, 1]) < 1e-9):
         return "repeated vertex"
-    cross = e[:, 0] * np.roll(e[:, 1], -1) - e[:, 1] * np.roll(e[:, 0], -1)
+    cross = e[:, 0] * nxt(e[:, 1]) - e[:, 1] * nxt(e[:, 0])
     if np.any(cross < -1e-9):
         return "polygon is not convex"
     # a star-shaped self-intersecting polygon can have all-positive turns: total turning must be 2π
@@ -67,7 +78,7 @@ def polygon_problem(points: Sequence[Sequence[float]], min_area: float = 1e-6) -
 
 
 def _axes(p: Poly) -> np.ndarray:
-    e = np.roll(p, -1, axis=0) - p
+    e = nxt(p) - p
     n = np.stack([-e[:, 1], e[:, 0]], axis=1)
     return n / np.linalg.norm(n, axis=1, keepdims=True)
 
@@ -86,7 +97,7 @@ def convex_overlap(a: Poly, b: Poly, margin: float = 0.0) -> bool:
 
 
 def point_in_convex(p: Poly, pt: Sequence[float]) -> bool:
-    e = np.roll(p, -1, axis=0) - p
+    e = nxt(p) - p
     d = np.asarray(pt, dtype=float) - p
     return bool(np.all(e[:, 0] * d[:, 1] - e[:, 1] * d[:, 0] >= -1e-12))
 
@@ -104,7 +115,7 @@ def point_polygon_distance(p: Poly, pts: np.ndarray) -> np.ndarray:
     """Distance from each point in ``pts`` (m, 2) to convex polygon p (0 inside)."""
     pts = np.atleast_2d(np.asarray(pts, dtype=float))
     a = p
-    b = np.roll(p, -1, axis=0)
+    b = nxt(p)
     ab = b - a  # (n, 2)
     ap = pts[:, None, :] - a[None, :, :]  # (m, n, 2)
     denom = np.einsum("nk,nk->n", ab, ab)
@@ -122,7 +133,7 @@ def nearest_point_on_polygon(p: Poly, pt: Sequence[float]) -> np.ndarray:
     if point_in_convex(p, q):
         return q.copy()
     a = p
-    ab = np.roll(p, -1, axis=0) - a
+    ab = nxt(p) - a
     t = np.clip(np.einsum("nk,nk->n", q - a, ab) / np.einsum("nk,nk->n", ab, ab), 0, 1)
     proj = a + t[:, None] * ab
     i = int(np.argmin(np.linalg.norm(proj - q, axis=1)))
@@ -142,7 +153,7 @@ def segment_intersects_convex(p: Poly, a: Sequence[float], b: Sequence[float]) -
     b = np.asarray(b, dtype=float)
     d = b - a
     t0, t1 = 0.0, 1.0
-    e = np.roll(p, -1, axis=0) - p
+    e = nxt(p) - p
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)  # outward normals for a CCW polygon
     num = np.einsum("nk,nk->n", n, p - a)
     den = n @ d

@@ -129,3 +129,11 @@ def test_world_polygon_follows_the_pose():
     assert np.allclose(world[0], [10.0, 5.0 + rf.polygon_local[0, 0]])
     assert np.allclose(fov.to_local(pose, world), rf.polygon_local)
     assert fov.reduced_fov(ACC, (2.5, 3.5)) is rf  # cached per band
+
+
+@pytest.mark.parametrize("shape,axis", [((5, 2), 0), ((7,), 0), ((3, 6, 2), -2), ((6, 2), -2), ((4, 5, 2), 1),
+                                        ((1, 2), 0), ((2, 3, 2), 2)])
+def test_nxt_is_np_roll_by_minus_one(shape: tuple[int, ...], axis: int) -> None:
+    """geo.nxt (the next vertex of every vertex) is np.roll(a, -1, axis), value for value."""
+    a = np.random.default_rng(len(shape) * 10 + axis).normal(size=shape)
+    assert np.array_equal(geo.nxt(a, axis), np.roll(a, -1, axis=axis))
