@@ -375,6 +375,8 @@ class Mission:
     def shutdown(self) -> None:
         from runtime.messages import Control
 
+        if self.fault_plan is not None:
+            self.fault_plan.release(self)
         if self.bus is not None:
             try:
                 self.bus.put(keys.control(self.o.run_id), Control(cmd="shutdown", reason="mission over"))

@@ -28,7 +28,11 @@ def _check(r: lk.Run, spec: str) -> dict:
 
 @pytest.mark.parametrize("spec", ["kill:agent:1@5", "kill:coordinator@5", "kill:router@5", "stop:agent:1@5+2"])
 def test_process_fault_is_detected_and_recovered(spec: str, tmp_path: Path) -> None:
-    r = lk.run([lk.PAPER, "--robots", "3", "--seed", "1", "--fault", spec, "--no-record"], tmp_path, "fault")
+    # a SIGSTOP lasts D seconds of wall time; in lockstep the two other robots may finish the mission
+    # within them (in one run the launcher was already shutting down 5.5 s after its start), so that
+    # case runs paced: at 2x, SIGCONT comes at about 9 s of sim time, and the mission needs 16 s or more
+    pace = ["--realtime", "2"] if spec.startswith("stop:") else []
+    r = lk.run([lk.PAPER, "--robots", "3", "--seed", "1", "--fault", spec, "--no-record", *pace], tmp_path, "fault")
     f = _check(r, spec)
     assert f["injected"] is not None and f["injected"] >= 5.0
     assert f["detected"] is not None and f["detected"] >= f["injected"], f
@@ -46,6 +50,19 @@ def test_process_fault_is_detected_and_recovered(spec: str, tmp_path: Path) -> N
     else:  # a SIGSTOPped agent is noticed by its lease (about 1 s) and comes back after SIGCONT
         assert 0.3 <= f["detect_latency_s"] <= 3.0, f
         assert procs[("agent", "1")]["exit_code"] == 0
+
+
+def test_a_process_still_stopped_when_the_mission_ends_is_continued_and_exits_cleanly(tmp_path: Path) -> None:
+    """SIGSTOP for 60 s in lockstep: the other robots finish long before; the launcher sends SIGCONT
+    at the end, so the agent exits on the shutdown (code 0) instead of being killed after the grace."""
+    spec = "stop:agent:1@3+60"
+    r = lk.run([lk.PAPER, "--robots", "3", "--seed", "1", "--fault", spec, "--no-record"], tmp_path, "fault")
+    assert r.code == 0, r
+    f = {x["spec"]: x for x in r.result["faults"]}[spec]
+    assert f["detected"] is not None  # (its token may come back during the shutdown: "recovered" then)
+    assert any(e["text"].startswith("SIGCONT agent 1 (the mission ended") for e in r.result["events"])
+    procs = {(p["role"], p["id"]): p for p in r.result["processes"]}
+    assert procs[("agent", "1")]["exit_code"] == 0
 
 
 @pytest.mark.parametrize("spec", ["drop:robot/*/report:0.05", "duplicate:robot/*/report:0.5",
