@@ -8,6 +8,13 @@ values. A failure raises :class:`MessageError` naming the key and the field path
 ``hs/r1/robot/0/cmd: .v: expected a finite float, got nan``.
 
 docs/PROTOCOL.md documents the same schema for clients in other languages.
+
+Speed: each class's codec is generated code (``_gen_fast``, ``_gen_message``), built once per
+process (``prepare_codecs``): for a message, one function from bytes to object and one back, put on
+the class in place of :class:`Message`'s generic ``encode``/``decode``, using this thread's msgpack
+Unpacker and Packer. It takes the common case only; anything else goes to the reference decoder
+(``_decode_message``, ``_Codec.decode_checked``), which decides and names the problem, so both give
+the same objects, bytes and errors (tests/test_messages.py).
 """
 
 from __future__ import annotations
