@@ -194,22 +194,22 @@ class FaultPlan:
             if f.kind in SIGNAL_KINDS and f.injected_wall is None and m.sim_t >= (f.at or 0.0):
                 self._inject(m, f)
             if f.kind == "stop" and f.cont_at is not None and now >= f.cont_at:
-                f.cont_at = None
-                for c in m.sup.children:
-                    if c.role == f.role and c.node_id == f.node_id:
-                        m.sup.signal(c, signal.SIGCONT)
-                m.log_event(f"SIGCONT {f.role} {f.node_id}")
+                self._cont(m, f)
 
     def release(self, m: Any) -> None:
         """At the end of the mission: SIGCONT every process a ``stop`` fault still holds (the mission
         may end before its D seconds are up), so that it can exit cleanly on the shutdown."""
         for f in self.faults:
             if f.kind == "stop" and f.cont_at is not None:
-                f.cont_at = None
-                for c in m.sup.children:
-                    if c.role == f.role and c.node_id == f.node_id:
-                        m.sup.signal(c, signal.SIGCONT)
-                m.log_event(f"SIGCONT {f.role} {f.node_id} (the mission ended before {f.spec} was over)")
+                self._cont(m, f, f" (the mission ended before {f.spec} was over)")
+
+    def _cont(self, m: Any, f: Fault, why: str = "") -> None:
+        """SIGCONT the process a stop fault holds, once."""
+        f.cont_at = None
+        for c in m.sup.children:
+            if c.role == f.role and c.node_id == f.node_id:
+                m.sup.signal(c, signal.SIGCONT)
+        m.log_event(f"SIGCONT {f.role} {f.node_id}{why}")
 
     def _inject(self, m: Any, f: Fault) -> None:
         target = [c for c in m.sup.children if c.role == f.role and c.node_id == f.node_id]

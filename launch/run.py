@@ -402,7 +402,7 @@ def rerun_exe() -> str | None:
 
 
 def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None) -> dict[str, Any]:
-    from launch.score import correct_and_wrong, eta, lost_measurements, unreported_measurements
+    from launch.score import correct_and_wrong, eta, lost_ids, unreported_measurements
 
     s = m.s
     truth = got.get("truth")
@@ -421,11 +421,11 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
     for lg in got["logs"].values():
         held.update((tuple(mm.id), mm.k) for mm in lg.measurements)
     fused = [tuple(x) for x in coord.fused] if coord else []
-    fused_set = set(fused)
     done = m.done
     # the mission's last tick: Done's (the coordinator fuses nothing taken after it), and no later than
     # the truth's (the world reports as things stood at Done's k when it still can, else at its end)
     until = min(truth.k, done.k) if truth is not None and done is not None else (truth.k if truth else None)
+    lost = lost_ids(held, fused, until=until)
     completed = bool(done is not None and done.reason == "goal" and m.fail_reason is None)
     if done is not None and done.reason != "goal":
         reason = f"the time limit of {s.world.time_limit:.0f} s passed with {done.classified}/" \
@@ -473,10 +473,9 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "measurements": {"wide": truth.measurements_wide if truth else 0,
                          "accurate": truth.measurements_accurate if truth else 0},
         # held by an agent, taken up to the mission's last tick, and not fused (after Done nothing is owed)
-        "lost_measurements": lost_measurements(held, fused, until=until) if coord else None,
+        "lost_measurements": len(lost) if coord else None,
         # which ones (robot, seq, tick taken), the first 20: what to look for in the logs
-        "lost_sample": sorted([*i, k] for i, k in held.items()
-                              if (until is None or k <= until) and i not in fused_set)[:20] if coord else None,
+        "lost_sample": sorted([*i, held[i]] for i in lost)[:20] if coord else None,
         # taken by the world up to Done but never fused: in flight when a process was killed
         "unreported_measurements": unreported_measurements(truth.measurements_wide + truth.measurements_accurate,
                                                            fused, held, truth.k) if truth and coord else None,

@@ -30,16 +30,22 @@ def eta(w1: int, w0: int, distance: float) -> float:
     return (w1 - w0) / distance if distance > 0 else 0.0
 
 
-def lost_measurements(held: Iterable[tuple[int, int]] | Mapping[tuple[int, int], int],
-                      fused: Iterable[tuple[int, int]], until: int | None = None) -> int:
-    """Measurements some agent holds (reported) that the coordinator has not fused.
+def lost_ids(held: Iterable[tuple[int, int]] | Mapping[tuple[int, int], int],
+             fused: Iterable[tuple[int, int]], until: int | None = None) -> set[tuple[int, int]]:
+    """The ids of the measurements some agent holds (reported) that the coordinator has not fused.
 
     ``held`` may map each id to the tick it was taken at; then only those taken up to ``until`` (the
     tick the mission ended at, Done's k) count: the world may step past Done before Done reaches it,
     and an agent then logs measurements of a tick after the mission, which no one is owed."""
     if until is not None and isinstance(held, Mapping):
         held = [i for i, k in held.items() if k <= until]
-    return len(set(map(tuple, held)) - set(map(tuple, fused)))
+    return set(map(tuple, held)) - set(map(tuple, fused))
+
+
+def lost_measurements(held: Iterable[tuple[int, int]] | Mapping[tuple[int, int], int],
+                      fused: Iterable[tuple[int, int]], until: int | None = None) -> int:
+    """How many :func:`lost_ids` there are."""
+    return len(lost_ids(held, fused, until))
 
 
 def unreported_measurements(taken: int, fused: Iterable[tuple[int, int]], held: Mapping[tuple[int, int], int],

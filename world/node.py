@@ -55,7 +55,7 @@ class WorldNode(Node):
         self.gate: Gate[int, Command] = Gate()
         self.latest: dict[int, Command] = {}  # the newest command per robot (lockstep: the newest applied)
         self.newest_inc: dict[int, int] = {}
-        self._peer_version = 0  # grows at the end of every on_peer (with newest_inc): see live_robots
+        self._peer_version = 0  # grows with every change of newest_inc: see live_robots
         self._live_cache: tuple[tuple[int, int], list[int]] | None = None
         self._state_lock = threading.Lock()
         self.ignored_commands = 0
@@ -94,11 +94,10 @@ class WorldNode(Node):
                     if peer.incarnation > self.newest_inc.get(r, peer.incarnation - 1):
                         self.latest.pop(r, None)  # a new incarnation starts from its own commands
                     self.newest_inc[r] = max(self.newest_inc.get(r, peer.incarnation), peer.incarnation)
+                    self._peer_version += 1  # (with newest_inc: see live_robots)
             with self._state_lock:
                 self.events.append(("INFO" if alive else "WARN",
                                     f"agent {peer.id} incarnation {peer.incarnation} {'joined' if alive else 'lost'}"))
-        with self._state_lock:
-            self._peer_version += 1
         self.gate.poke()
 
     def _on_cmd(self, key: str, msg: Command) -> None:
