@@ -302,3 +302,53 @@ def test_pairs_by_numpy_are_the_k_d_trees_pairs_to_the_bit():
         i, j, d = cross_pairs(a, b, 12.0)
         assert {(int(x), int(y)): float(v) for x, y, v in zip(i, j, d, strict=True)} == want_d
         assert want_d or n * m < 10
+
+
+# ------------------------------------------------------------------ the compiled pass (world/kernels.py)
+
+@pytest.mark.parametrize("seed", range(3))
+def test_brute_force_and_k_d_tree_candidates_give_the_same_sensing(seed, monkeypatch):
+    """The two ways of finding candidate pairs (brute force in the kernel, k-d trees for large
+    scenes) give the same CSR lists, and so the same sensing, to the bit; also for a subset of robots."""
+    import world.sensors as sensors
+    from world import kernels
+
+    sc = random_scene(seed + 20, n_robots=12)
+    ph = Physics(sc)
+    g = Geometry(sc)
+    poses = ph.poses()
+    pts = np.ascontiguousarray(poses[:, :2])
+    for robots in (np.arange(len(poses)), np.array([1, 4, 5, 11])):
+        o = pts[robots]
+        reach = sc.wide.range + sc.robots.radius
+        cut_b, idx_b = kernels.robot_pairs(pts, robots, reach)
+        cut_t, idx_t = g._robot_pairs_tree(pts, robots, reach)
+        assert cut_b.tolist() == cut_t.tolist() and idx_b.tolist() == idx_t.tolist() and len(idx_b) > 0
+        ob = kernels.object_pairs(o, g.centroid, g.radius, g.search, g.rmax)
+        ot = g._object_pairs_tree(o)
+        assert all(x.tolist() == y.tolist() for x, y in zip(ob, ot, strict=True)) and len(ob[1]) > 0
+        brute = g.sense(poses, robots)
+        monkeypatch.setattr(sensors, "BRUTE_PAIRS", 0)
+        trees = g.sense(poses, robots)
+        monkeypatch.setattr(sensors, "BRUTE_PAIRS", 1 << 14)
+        for f in dataclasses.fields(brute):
+            assert np.array_equal(getattr(brute, f.name), getattr(trees, f.name)), f.name
+
+
+@pytest.mark.parametrize("elevation,apex_forward", [(0.0, 0.0), (-0.3, 0.4), (0.25, -0.2)])
+def test_compiled_cone_test_is_fov_cone_cos_max_to_the_bit(elevation, apex_forward):
+    from world import kernels
+
+    acc = dataclasses.replace(BASE.accurate, elevation=elevation, apex_forward=apex_forward)
+    pts = np.random.default_rng(3).uniform(-9.0, 9.0, (4000, 2))
+    pts[:10] = [[apex_forward, 0.0], [0.0, 0.0], [acc.range, 0.0], [0.5, 0.5], [-1, 0], [3, 0], [7, 0.1],
+                [apex_forward + 1e-9, 0.0], [2.0, -2.0], [0.0, 7.0]]
+    seen = unseen = 0
+    for band in (GROUND, AIR, (0.9, 1.1)):
+        want = fovmod.cone_cos_max(acc, band, pts)
+        got = [kernels.cone_cos_max(x, y, band[0], band[1], acc.apex_forward, acc.apex_height, acc.range,
+                                    math.cos(acc.elevation), math.sin(acc.elevation)) for x, y in pts.tolist()]
+        assert np.array_equal(np.array(got), want)
+        seen += int((want >= math.cos(acc.half_angle)).sum())
+        unseen += int((want == -2.0).sum())
+    assert seen and unseen  # both branches taken

@@ -72,6 +72,7 @@ class WorldNode(Node):
         sc = self.scenario
         run = self.run_id
         self.sim = WorldSim(sc)
+        self.sim.geom.warm_up()  # before we are live: a first compile takes seconds (world/kernels.py)
         self.n = len(sc.starts)
         self.tick_pub = self.bus.publisher(keys.tick(run))
         self.obs_pubs = [self.bus.publisher(keys.obs(run, i)) for i in range(self.n)]
