@@ -156,7 +156,10 @@ class AgentNode(Node):
                 prof.disable()
             with self._inbox_cv:
                 self._acting = False
-                self._inbox_cv.notify_all()
+                # wake the loop only if it has work (an observation queued meanwhile, a failure to raise)
+                # or a teardown waits for this tick: a needless wake-up costs a context switch a tick
+                if self._inbox or self._failure is not None or self.stopping:
+                    self._inbox_cv.notify_all()
 
     def _plan_ready(self, k: int) -> bool:
         """Is everything Observation k waits for here (Plan k−1 of a live coordinator in step)?"""
