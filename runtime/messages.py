@@ -421,6 +421,12 @@ def _fast_lines(cls: type, hints: dict[str, Any], fields: list[tuple[str, _Decod
     return ns, dec, enc_items
 
 
+class _RawItems(list):
+    """A memo field's elements as raw msgpack bytes (the generated decoder's intermediate form)."""
+
+    __slots__ = ()
+
+
 _TLS = threading.local()  # this thread's msgpack Packer and Unpacker (see _gen_message)
 _KEEP_PACKER = 1 << 20  # a thread's packer that grew past this (an AgentLog) is dropped, not kept
 
@@ -439,6 +445,37 @@ def _drop(name: str) -> None:
     _TLS.__dict__.pop(name, None)
 
 
+MEMO = {"memo": True}  # field metadata: decode this list's elements once per distinct encoding (below)
+MEMO_CAP = 4096  # distinct encodings kept per memo field (then it starts afresh)
+
+
+def _memo_decoder(elem: Any, max_len: int) -> Callable[[list], tuple]:
+    """For a ``list[Dataclass]`` field marked :data:`MEMO`: the decoder of the list given as the raw
+    msgpack bytes of each element. An element whose bytes were seen before gives the object decoded
+    then (frozen dataclasses of tuples: safe to share); others are decoded with the element's own
+    decoder and kept. Anything wrong raises, and the caller falls back to the reference decoder,
+    which names the problem."""
+    memo: dict[bytes, Any] = {}
+    dec = _codec_of(elem).decode_obj
+    unpackb = msgpack.unpackb
+
+    def decode(items: list) -> tuple:
+        if len(items) > max_len:
+            raise ValueError("too long")
+        out = []
+        for b in items:
+            e = memo.get(b)
+            if e is None:
+                e = dec(unpackb(b, raw=False, strict_map_key=False, use_list=True), "")
+                if len(memo) >= MEMO_CAP:
+                    memo.clear()
+                memo[b] = e
+            out.append(e)
+        return tuple(out)
+
+    return decode
+
+
 def _gen_message(cls: type, hints: dict[str, Any],
                  fields: list[tuple[str, _Decoder, _Encoder]]) -> tuple[Callable[..., Any], Callable[[Any], bytes]]:
     """``(decode(payload, key=""), encode(obj))`` for the message class ``cls``, from bytes to object
@@ -453,10 +490,39 @@ def _gen_message(cls: type, hints: dict[str, Any],
     The Unpacker's limits (each MAX_BYTES) accept everything valid and are no looser than the
     reference's; it must have consumed the whole payload (trailing bytes are an error), and it is
     dropped after anything unusual. A packer that grew past 1 MB is dropped after use."""
-    ns, body, enc_items = _fast_lines(cls, hints, fields, "return SLOW(CLS, payload, key)")
+    fail_slow = "return SLOW(CLS, payload, key)"
+    ns, body, enc_items = _fast_lines(cls, hints, fields, fail_slow)
     ns.update(SLOW=_decode_message, TLS=_TLS, NEWU=_new_unpacker, NEWP=_new_packer, DROP=_drop,
               LIMIT=min(MAX_BYTES, cls.MAX_SIZE), KEEP=_KEEP_PACKER)
     version = cls.VERSION
+    memo = {f.name: _memo_decoder(typing.get_args(hints[f.name])[0], f.metadata.get("max", MAX_LIST))
+            for f in dataclasses.fields(cls) if f.metadata.get("memo")}
+    if memo:
+        # the memo fields' elements stay raw bytes (each element's span, found by skipping it), and
+        # their field line decodes them through the memo instead of the list decoder
+        ns["MEMO"] = memo
+        for i, (name, _, _) in enumerate(fields):
+            if name in memo:
+                line = f"    f{i} = D{i}(f{i}, path + {'.' + name!r})"
+                assert line in body, line
+                ns[f"M{i}"] = memo[name]
+                at = body.index(line)
+                body[at:at + 1] = [f"    if type(f{i}) is not RAW: {fail_slow}", f"    f{i} = M{i}(f{i})"]
+        ns["RAW"] = _RawItems
+        unpack = ["        x = {}",
+                  "        for _ in range(u.read_map_header()):",
+                  "            name = u.unpack()",
+                  "            if type(name) is str and name in MEMO:",
+                  "                items = RAW()",
+                  "                for _ in range(u.read_array_header()):",
+                  "                    p0 = u.tell()",
+                  "                    u.skip()",
+                  "                    items.append(raw[p0 - start:u.tell() - start])",
+                  "                x[name] = items",
+                  "            else:",
+                  "                x[name] = u.unpack()"]
+    else:
+        unpack = ["        x = u.unpack()"]
     dec = ["def decode(payload, key=''):",
            "    raw = payload if type(payload) is bytes else bytes(payload)",
            "    if len(raw) > LIMIT: return SLOW(CLS, payload, key)",
@@ -467,7 +533,7 @@ def _gen_message(cls: type, hints: dict[str, Any],
            "    try:",
            "        start = u.tell()",
            "        u.feed(raw)",
-           "        x = u.unpack()",
+           *unpack,
            "        if u.tell() - start != len(raw): raise ValueError('trailing bytes')",
            "    except Exception:",
            "        DROP('unpacker')",
@@ -721,8 +787,8 @@ class Observation(Message):
     vel: tuple[float, float]
     scan_angles: F32  # rad, robot frame, over the wide FOV
     scan_ranges: F32  # m, clipped to the range sensor's reach ("no reflex" = range)
-    seen_obstacles: list[ObstacleInfo]
-    seen_targets: list[TargetInfo]
+    seen_obstacles: list[ObstacleInfo] = dataclasses.field(metadata=MEMO)
+    seen_targets: list[TargetInfo] = dataclasses.field(metadata=MEMO)
     measurements: list[Measurement]
     neighbors: list[Neighbor]
 
@@ -781,7 +847,7 @@ class Plan(Message):
     version: int
     incarnation: int
     assignments: dict[int, list[int]]
-    targets: list[PlanTarget]
+    targets: list[PlanTarget] = dataclasses.field(metadata=MEMO)
     obstacles_version: int
     robot_modes: dict[int, str]
     classified: int

@@ -443,3 +443,61 @@ def test_same_but_k_reuses_the_last_plan_and_decodes_anything_else() -> None:
         cache.decode(b"\x81\xa1k\xc3", "p")  # k = true: not an int, and not the last plan either
     with pytest.raises(TypeError):
         SameButK(m.PlanTarget)  # its first field is not k
+
+
+# ------------------------------------------------------------------ memo fields (MEMO metadata)
+
+def _obs_with(obstacles: list[Any]) -> dict:
+    o = m.Observation(k=3, t=0.3, robot=0, pose=(1.0, 2.0, 0.1), vel=(0.0, 0.0), scan_angles=np.zeros(2, "<f4"),
+                      scan_ranges=np.ones(2, "<f4"), seen_obstacles=[], seen_targets=[], measurements=[], neighbors=[])
+    d = m._codec_of(m.Observation).encode_checked(o)
+    d["_v"] = m.Observation.VERSION
+    d["seen_obstacles"] = obstacles
+    return d
+
+
+def test_memo_field_elements_are_decoded_once_and_shared() -> None:
+    """An element whose bytes were decoded before (a polygon seen again next tick) is the object
+    decoded then; the message equals the reference decoder's either way."""
+    a = {"id": 4, "polygon": [[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]]}
+    b = {"id": 5, "polygon": [[2.0, 0.0], [3.0, 0.0], [2.5, 1.5], [2.0, 1.0]]}
+    p1 = msgpack.packb(_obs_with([a, b]), use_bin_type=True)
+    p2 = msgpack.packb(_obs_with([b]), use_bin_type=True)
+    o1 = m.Observation.decode(p1, KEY)
+    o2 = m.Observation.decode(p2, KEY)
+    assert o2.seen_obstacles[0] is o1.seen_obstacles[1]
+    assert _same(o1, m._decode_message(m.Observation, p1, KEY)) and _same(o2, m._decode_message(m.Observation, p2, KEY))
+    assert o1.seen_obstacles == (m.ObstacleInfo(4, ((0.0, 0.0), (1.0, 0.0), (0.5, 1.0))),
+                                 m.ObstacleInfo(5, ((2.0, 0.0), (3.0, 0.0), (2.5, 1.5), (2.0, 1.0))))
+
+
+@pytest.mark.parametrize("bad", [
+    [{"id": 4, "polygon": [[0.0, 0.0], [1.0, 0.0]]}],  # two vertices
+    [{"id": 4, "polygon": [[0.0, 0.0], [1.0, float("nan")], [0.5, 1.0]]}],
+    [{"id": 4, "polygon": [[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]], "extra": 1}],
+    [{"id": 4, "polygon": [[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]]}] * (m.MAX_LIST + 1),
+    {"id": 4},  # not an array
+    [7],
+])
+def test_a_bad_memo_element_is_refused_as_the_reference_refuses_it(bad: Any) -> None:
+    """Also after a good element was memoised: the error (and its field path) is the reference's, and
+    a good message decodes right after."""
+    good = msgpack.packb(_obs_with([{"id": 4, "polygon": [[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]]}]), use_bin_type=True)
+    m.Observation.decode(good, KEY)
+    payload = msgpack.packb(_obs_with(bad), use_bin_type=True)
+    with pytest.raises(MessageError) as ref:
+        m._decode_message(m.Observation, payload, KEY)
+    err = _refused(payload, m.Observation)
+    assert str(err) == str(ref.value) and ".seen_obstacles" in str(err)
+    assert m.Observation.decode(good, KEY).seen_obstacles[0].id == 4
+
+
+def test_memo_keeps_at_most_its_cap_and_stays_right(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(m, "MEMO_CAP", 8)
+    for i in range(40):
+        obst = [{"id": i + j, "polygon": [[float(i), 0.0], [1.0, 0.0], [0.5, float(j + 1)]]} for j in range(3)]
+        p = msgpack.packb(_obs_with(obst), use_bin_type=True)
+        assert _same(m.Observation.decode(p, KEY), m._decode_message(m.Observation, p, KEY))
+    memo = m.Observation.decode.__globals__["M7"].__closure__
+    sizes = [len(c.cell_contents) for c in memo if isinstance(c.cell_contents, dict)]
+    assert sizes and max(sizes) <= 8
