@@ -38,8 +38,6 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from runtime import geometry as geo
-
 Assignment = dict[int, list[int]]
 
 _FORBIDDEN = -1e9  # utility of a pair that must not be chosen
@@ -47,12 +45,30 @@ PRIORITY = 1e4  # bits: more than any sum of utilities; makes "every robot emplo
 
 
 def distance_matrix(positions: np.ndarray, polygons: Sequence[np.ndarray]) -> np.ndarray:
-    """(R, T) Euclidean distance from each robot position (R, 2) to each target polygon (0 inside)."""
+    """(R, T) Euclidean distance from each robot position (R, 2) to each target polygon (0 inside).
+
+    geo.point_polygon_distance for every pair, with its arithmetic (so the same to the bit: the
+    assignment breaks ties on these numbers), but for all polygons with the same vertex count at once:
+    a dozen targets took a dozen calls of a dozen numpy operations each, on the coordinator's
+    critical path whenever the assignment is recomputed."""
     pos = np.asarray(positions, dtype=float).reshape(-1, 2)
     out = np.zeros((len(pos), len(polygons)))
+    if not len(pos) or not len(polygons):
+        return out
+    groups: dict[int, list[int]] = {}
     for j, poly in enumerate(polygons):
-        if len(pos):
-            out[:, j] = geo.point_polygon_distance(np.asarray(poly, dtype=float), pos)
+        groups.setdefault(len(poly), []).append(j)
+    px, py = pos[:, 0, None, None], pos[:, 1, None, None]  # (R, 1, 1)
+    for js in groups.values():
+        a = np.stack([np.asarray(polygons[j], dtype=float) for j in js])  # (G, n, 2)
+        ab = np.roll(a, -1, axis=1) - a
+        ax, ay, bx, by = a[..., 0], a[..., 1], ab[..., 0], ab[..., 1]  # (G, n)
+        apx, apy = px - ax, py - ay  # (R, G, n)
+        t = np.clip((apx * bx + apy * by) / (bx * bx + by * by), 0.0, 1.0)
+        dx, dy = px - (ax + t * bx), py - (ay + t * by)
+        d = np.sqrt(dx * dx + dy * dy).min(axis=2)
+        inside = np.all(bx * apy - by * apx >= -1e-12, axis=2)
+        out[:, js] = np.where(inside, 0.0, d)
     return out
 
 

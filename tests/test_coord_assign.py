@@ -22,6 +22,25 @@ def test_distance_matrix_is_distance_to_the_polygon() -> None:
     np.testing.assert_allclose(d[1, 1], 3.5)
 
 
+def test_distance_matrix_is_point_polygon_distance_to_the_bit() -> None:
+    """All polygons of a vertex count at once give what one call per polygon gives, bit for bit (the
+    assignment breaks ties on these numbers); positions inside, on and outside polygons of 3–7 sides."""
+    rng = np.random.default_rng(4)
+    for _ in range(40):
+        polys = []
+        for _ in range(int(rng.integers(1, 9))):
+            n = int(rng.integers(3, 8))
+            ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+            polys.append(rng.uniform(0, 40, 2) + rng.uniform(0.3, 3.0) * np.stack([np.cos(ang), np.sin(ang)], 1))
+        pos = np.vstack([rng.uniform(-5, 45, (4, 2)), polys[0].mean(axis=0), polys[0][0]])
+        d = asg.distance_matrix(pos, polys)
+        want = np.stack([geo.point_polygon_distance(p, pos) for p in polys], axis=1)
+        assert np.array_equal(d, want)
+        assert d[4, 0] == 0.0 and (d[:4] > 0).any()
+    assert asg.distance_matrix(np.zeros((0, 2)), [square(1, 1)]).shape == (0, 1)
+    assert asg.distance_matrix(np.zeros((2, 2)), []).shape == (2, 0)
+
+
 def test_paper_rule_gives_each_target_to_its_nearest_robot() -> None:
     rng = np.random.default_rng(0)
     for _ in range(50):
