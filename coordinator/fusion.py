@@ -74,7 +74,7 @@ class TargetBelief:
     n_accurate: int = 0
     # b(x) of the (log_prior, log_lik) it was computed from: the coordinator reads beliefs many times per
     # tick (τ checks, values, the plan) and they change only when a measurement is fused
-    _cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = dataclasses.field(
+    _cache: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = dataclasses.field(
         default=None, init=False, repr=False, compare=False)
 
     @classmethod
@@ -107,8 +107,19 @@ class TargetBelief:
             return c[2]
         b = normalize_log(self.log_prior + self.log_lik)
         b.flags.writeable = False
-        self._cache = (self.log_prior, self.log_lik, b)
+        self._cache = (self.log_prior, self.log_lik, b, float(b.max()))
         return b
+
+    @property
+    def top(self) -> float:
+        """max_x b(x), the number τ is checked against (cached with the belief: the coordinator checks
+        every target against τ several times a tick, and numpy's max cost more than the rest)."""
+        c = self._cache
+        if c is None or c[0] is not self.log_prior or c[1] is not self.log_lik:
+            self.belief  # noqa: B018 - fills the cache
+            c = self._cache
+            assert c is not None
+        return c[3]
 
     @property
     def n(self) -> int:

@@ -61,7 +61,7 @@ class TargetRecord:
 
 def status_of(rec: TargetRecord, tau: float) -> TargetStatus:
     """The target's state in undetected → detected → measured → classified."""
-    if float(rec.belief.belief.max()) >= tau:
+    if rec.belief.top >= tau:
         return TargetStatus.CLASSIFIED
     if rec.belief.n_accurate > 0:
         return TargetStatus.MEASURED
@@ -163,7 +163,7 @@ class Registry:
         newly: list[int] = []
         for j in sorted({self.measurements[i].target for i in fused}):
             rec = self.targets[j]
-            if j not in classified_before and float(rec.belief.belief.max()) >= self.tau:
+            if j not in classified_before and rec.belief.top >= self.tau:
                 rec.classified_at = k
                 newly.append(j)
         self.rejected += rejected
@@ -182,12 +182,12 @@ class Registry:
 
     def classified(self) -> list[int]:
         """Targets whose largest posterior is at least τ, by id."""
-        return sorted(j for j, r in self.targets.items() if float(r.belief.belief.max()) >= self.tau)
+        return sorted(j for j, r in self.targets.items() if r.belief.top >= self.tau)
 
     def candidates(self) -> list[int]:
         """Assignable targets: geometry known, not classified; by id."""
         return sorted(j for j, r in self.targets.items()
-                      if r.has_geometry and float(r.belief.belief.max()) < self.tau)
+                      if r.has_geometry and r.belief.top < self.tau)
 
     def with_geometry(self) -> list[int]:
         return sorted(j for j, r in self.targets.items() if r.has_geometry)

@@ -137,3 +137,16 @@ def test_conflicting_condition_is_counted_and_the_first_kept() -> None:
     assert b.condition == 1 and b.conflicts == 1
     np.testing.assert_allclose(b.belief, brute_posterior(model, [meas(0, 0, "wide", 0, 1),
                                                                  meas(1, 0, "accurate", 0, 0)]))
+
+
+def test_top_is_the_largest_posterior_and_follows_every_fusion() -> None:
+    """``top`` (what τ is checked against) is max_x b(x) of the current belief, before any read of
+    the belief, after a fusion, and after a duplicate that changes nothing."""
+    rng = np.random.default_rng(9)
+    model = random_model(rng)
+    b = TargetBelief.from_prior(model.prior)
+    assert b.top == float(b.belief.max()) == pytest.approx(float(model.prior.max()), abs=1e-12)
+    for seq in range(12):
+        fused = b.add(model, meas(seq % 9, 1, "accurate" if seq % 2 else "wide", int(rng.integers(3)), 0))
+        assert b.top == float(b.belief.max()) and fused == (seq < 9)
+    assert b.top != pytest.approx(float(model.prior.max()), abs=1e-6)  # it moved off the prior's value
