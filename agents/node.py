@@ -8,10 +8,14 @@ distance, new detections, the observation's measurements, goal). In realtime mod
 acted on as it comes, with the latest plan.
 
 Who acts: in lockstep, an observation that finds the agent idle, nothing older pending and the plan it
-needs already there (the usual case: Plan k−1 comes about 1 ms before Observation k) is acted on at
-once on the Zenoh thread that decoded it; any other goes to the loop's inbox. One tick is acted on at
-a time, in order (``_acting`` under ``_inbox_cv``). Waking the loop's thread cost 0.1 ms per tick
-with 3 robots and 1 ms with 16 (median, measured inside lockstep runs), on the critical path.
+needs already there (the usual case) is acted on at once on the Zenoh thread that decoded it. One that
+finds only its plan (or that plan's map) missing is queued without waking the loop, and the Zenoh
+thread that brings the plan or map acts on it: Plan k−1 came after Observation k in about a third of
+the ticks (3 and 16 robots), and each time the loop's wake-up was on the critical path. Anything else
+goes to the loop's inbox, and the loop also takes a queued observation whose plan has not come
+within its 0.2 s wait (it then waits for the plan up to the step timeout, as before). One tick is
+acted on at a time, in order (``_acting`` under ``_inbox_cv``). Waking the loop's thread cost 0.1 ms
+per tick with 3 robots and 1 ms with 16 (median, measured inside lockstep runs).
 
 The measurement log (``agents.log``) is written before a report goes out, served on
 ``robot/{id}/log`` and re-reported in full (chunked over the next reports) whenever a new coordinator
@@ -135,14 +139,47 @@ class AgentNode(Node):
         if msg.robot != self.robot:
             return
         trace.event("obs", msg.k)
+        lockstep = self.args.lockstep and not self.stopping
         # the plan it needs is there (read before taking the inbox lock: the liveliness lock comes first)
-        ready = self.args.lockstep and not self.stopping and self._plan_ready(msg.k)
+        ready = lockstep and self._plan_ready(msg.k)
         with self._inbox_cv:
-            if not ready or self._acting or self._inbox or self._failure is not None:
+            if ready and not (self._acting or self._inbox or self._failure is not None):
+                self._acting = True
+            else:
                 self._inbox.append(msg)
-                self._inbox_cv.notify_all()
+                only_plan = lockstep and not self._acting and len(self._inbox) == 1 and self._failure is None
+                if not only_plan:
+                    self._inbox_cv.notify_all()
+                    return
+        if not ready:
+            # only its plan (or that plan's map) is missing: the Zenoh thread that brings it acts on it
+            # (_act_queued), without waking the loop; the loop takes it if nothing comes within its
+            # 0.2 s wait. Asked again here, after queueing: a plan that came meanwhile found no
+            # observation to act on.
+            self._act_queued()
+            return
+        self._act_here(msg)
+
+    def _act_queued(self) -> None:
+        """On a Zenoh thread that brought a plan or a map (lockstep): act on the oldest queued
+        observation here if it now has everything it waits for and nobody is acting."""
+        if not self.args.lockstep or self.stopping:
+            return
+        with self._inbox_cv:
+            if self._acting or not self._inbox or self._failure is not None:
                 return
+            k = self._inbox[0].k
+        if not self._plan_ready(k):  # outside the inbox lock (the liveliness lock comes first)
+            return
+        with self._inbox_cv:
+            if self._acting or not self._inbox or self._inbox[0].k != k or self._failure is not None:
+                return
+            msg = self._inbox.popleft()
             self._acting = True
+        self._act_here(msg)
+
+    def _act_here(self, msg: Observation) -> None:
+        """Act on ``msg`` on this (Zenoh) thread; the caller set ``_acting``."""
         prof = self.callback_profiler  # (HYSENSE_PROFILE: cProfile sees the loop's thread only)
         try:
             if prof is not None:
@@ -175,12 +212,15 @@ class AgentNode(Node):
                 self.plan = msg
         trace.event("plan", msg.k)
         self.plan_gate.offer(msg.k, "coordinator", msg)
+        self._act_queued()
 
     def _on_map(self, key: str, msg: KnownMapMsg) -> None:
         with self._map_cv:
             self._maps.append(msg)
             self._map_version = msg.version
             self._map_cv.notify_all()
+        if key:  # (not for a map the loop queried for: it is acting, or about to)
+            self._act_queued()
 
     def _map_in(self) -> bool:
         """(Caller holds self._lock.) Has the map the current plan was made with
@@ -225,6 +265,9 @@ class AgentNode(Node):
             if not first or self.mlog_size() > 0:
                 self._resend = True
         self.plan_gate.poke()
+        with self._inbox_cv:  # an observation queued for its plan: the loop decides now, not in 0.2 s
+            if self._inbox:
+                self._inbox_cv.notify_all()
 
     def mlog_size(self) -> int:
         mlog = getattr(self, "mlog", None)
