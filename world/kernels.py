@@ -46,6 +46,16 @@ def _half_width(radius: float, dist: float) -> float:
 
 
 @njit(cache=True, inline="always")
+def _exit(x: float, d: float, size: float) -> float:
+    """Distance along direction component ``d`` from ``x`` to the nearer end of [0, size] ahead (inf if none)."""
+    if d > 1e-15:
+        return (size - x) / d
+    if d < -1e-15:
+        return -x / d
+    return INF
+
+
+@njit(cache=True, inline="always")
 def _cross_t(ox: float, oy: float, dx: float, dy: float, ax: float, ay: float, ex: float, ey: float) -> float:
     """Parameter t ≥ 0 where the ray o + t·d crosses the segment a + s·e (s ∈ [0, 1]); inf if it does not."""
     wx = ax - ox
@@ -212,19 +222,7 @@ def sense(poses: np.ndarray, robots: np.ndarray, angles: np.ndarray, wide_range:
             sy = math.sin(g)
             dirx[k] = cx
             diry[k] = sy
-            if cx > 1e-15:
-                tx = (width - ox) / cx
-            elif cx < -1e-15:
-                tx = -ox / cx
-            else:
-                tx = INF
-            if sy > 1e-15:
-                ty = (height - oy) / sy
-            elif sy < -1e-15:
-                ty = -oy / sy
-            else:
-                ty = INF
-            row[k] = min(R, max(min(tx, ty), 0.0))
+            row[k] = min(R, max(min(_exit(ox, cx, width), _exit(oy, sy, height)), 0.0))
             best_t[k] = INF
             best_p[k] = -1
         # ---- robots: neighbours (within R_G) and ray blockers
