@@ -8,12 +8,13 @@ pymunk's segment queries; bench/bench_sense.py hashes every Observation).
 
 Why compiled: with the paper's 3 robots a sensing pass is a few thousand floating-point operations,
 but as array code it was about 250 numpy calls, each with its Python and dispatch overhead, and it
-ran at the start of every lockstep tick while every agent waited (1.2 ms of a 4.7 ms tick with 3
-robots, 4.3 ms of 17 ms with 16, BENCHMARKS.md "Scale", session 6). numba compiles these loops once
-per machine (``cache=True``: the machine code is kept beside this file in ``__pycache__``; ``./dev``
-builds it after installing, and :func:`warm_up` loads it before a world declares itself ready).
+ran at the start of every lockstep tick while every agent waited (1.8 ms of a 4.9 ms p50 tick with 3
+robots, 5.1 ms of 17.1 ms with 16: BENCHMARKS.md, "Where a lockstep tick goes", session 6). numba
+compiles these loops once per machine (``cache=True``: the machine code is kept beside this file in
+``__pycache__``; ``./dev`` builds it after installing, and ``Geometry.warm_up`` loads it before a
+world declares itself live).
 
-Inputs are C-contiguous float64 / int64 / bool arrays (the types :func:`warm_up` compiles for).
+Inputs are C-contiguous float64 / int64 / bool arrays (the types ``Geometry.warm_up`` compiles for).
 Candidate (robot, object) and (robot, robot) pairs come in CSR form, sorted by robot and then by
 object (robot), so that every per-robot set comes out sorted; :func:`object_pairs` and
 :func:`robot_pairs` build them by brute force for the scenes where that is cheaper than k-d trees.
