@@ -43,7 +43,7 @@ class WorldCfg:
     time_limit: float = 900.0  # s of sim time
     seed: int = 0
     step_timeout: float = 2.0  # s of wall time a lockstep barrier waits before holding
-    command_timeout: float = 0.5  # s of sim time a robot drives on one command before its watchdog stops it
+    command_timeout: float = 0.3  # s of sim time a robot drives on one command before its watchdog stops it
     startup_timeout: float = 60.0  # s of wall time the world waits for every participant
 
 
