@@ -201,6 +201,13 @@ class Geometry:
             setattr(self, name, np.ascontiguousarray(getattr(self, name), dtype=np.int64))
         self.blocks = np.ascontiguousarray(self.blocks, dtype=np.bool_)
         self.is_target = np.ascontiguousarray(self.is_target, dtype=np.bool_)
+        acc = self.acc
+        # kernels.sense's arguments that do not change between calls, in its order
+        self._scene = (self.centroid, self.radius, self.blocks, self.is_target, self.band,
+                       self.edge_start, self.n_edges, self.edge_a, self.edge_d, self.samp_start, self.n_samp,
+                       self.samp, self.rf_cx, self.rf_radius, self.rf_poly, self.rf_nv, self.rf_z, self.s_reach,
+                       acc.apex_forward, acc.apex_height, acc.range, math.cos(acc.elevation),
+                       math.sin(acc.elevation), math.cos(acc.half_angle))
 
     # ------------------------------------------------------------------ the sensing pass
     def _objects_tree(self) -> Any:
@@ -236,15 +243,9 @@ class Geometry:
             pair_cut, pj, pd = self._object_pairs_tree(o)
         else:
             pair_cut, pj, pd = kernels.object_pairs(o, self.centroid, self.radius, self.search, self.rmax)
-        acc = self.acc
         ranges, nb_cut, nb_idx, det_cut, det_obj, mes_cut, mes_obj = kernels.sense(
             poses, robots, self.angles, R, self.wide.fov / 2, self.size[0], self.size[1], self.robot_radius,
-            nb_pair_cut, nb_pair_idx, pair_cut, pj, pd,
-            self.centroid, self.radius, self.blocks, self.is_target, self.band,
-            self.edge_start, self.n_edges, self.edge_a, self.edge_d, self.samp_start, self.n_samp, self.samp,
-            self.rf_cx, self.rf_radius, self.rf_poly, self.rf_nv, self.rf_z,
-            self.s_reach, acc.apex_forward, acc.apex_height, acc.range, math.cos(acc.elevation),
-            math.sin(acc.elevation), math.cos(acc.half_angle))
+            nb_pair_cut, nb_pair_idx, pair_cut, pj, pd, *self._scene)
         return SenseResult(robots, ranges, nb_cut, nb_idx, det_cut, det_obj, mes_cut, mes_obj, a_n * n_rays)
 
     def warm_up(self) -> None:
