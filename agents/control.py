@@ -148,7 +148,14 @@ def forward_simulate(pose0: tuple[float, float, float], vel0: tuple[float, float
     once within ``reach`` of its goal; ``reached`` tells which did within ``horizon``.
 
     Positions and headings are complex numbers (z = x + iy, u = e^{iθ}) so that one numpy call moves
-    the whole batch: over one step z += v·dt·u·e^{iwdt/2}·sinc(wdt/2), u *= e^{iwdt}, the exact arc."""
+    the whole batch: over one step z += v·dt·u·e^{iwdt/2}·sinc(wdt/2), u *= e^{iwdt}, the exact arc.
+
+    The arrays hold a few dozen samples, so a step costs what its numpy calls cost (1–2 µs each),
+    not their arithmetic: v and w are one (2, N) array wherever they are treated alike (the limits
+    g/|v| and g/|w|, the tracking step), (21)–(22) are written out here with the same operations as
+    :func:`controls_from_error`, and the set of moving samples is rebuilt only when one arrives. Every
+    element sees the same floating-point operations in the same order as the plain loop
+    (tests/test_agent_control.py keeps that loop and checks the two equal to the bit)."""
     goals = np.asarray(goals, dtype=float).reshape(-1, 2)
     n = len(goals)
     steps_max = max(1, int(math.ceil(horizon / dt - 1e-9)))
@@ -159,41 +166,59 @@ def forward_simulate(pose0: tuple[float, float, float], vel0: tuple[float, float
     z = np.full(n, complex(pose0[0], pose0[1]))
     th = np.full(n, float(pose0[2]))
     u = np.exp(1j * th)
-    v = np.full(n, float(vel0[0]))
-    w = np.full(n, float(vel0[1]))
-    zs[0], ths[0], speed[0] = z, th, v
+    vw = np.empty((2, n))  # rows: v, w
+    vw[0] = float(vel0[0])
+    vw[1] = float(vel0[1])
+    zs[0], ths[0], speed[0] = z, th, vw[0]
     reach2 = reach * reach
     d = g - z
     reached = (d.real ** 2 + d.imag ** 2) <= reach2
+    n_reached = int(np.count_nonzero(reached))
     steps = np.zeros(n, dtype=int)
     gain_v = 1.0 if lim.tau <= 0 else min(1.0, dt / lim.tau)
     acc_v = lim.a_max * dt
     acc_w = lim.alpha_max * dt
+    lo = np.array([[-acc_v], [-acc_w]])
+    hi = np.array([[acc_v], [acc_w]])
     half = 0.5 * dt
+    a_w, e, f, h, l, m, gc = gains.a_w, gains.e, gains.f, gains.h, gains.l, gains.m, gains.g
+    w_max, v_max = lim.w_max, lim.v_max
+    minimum, maximum, absolute, exp = np.minimum, np.maximum, np.abs, np.exp
+    act = ~reached  # moving samples: a frozen one gets zero increments
+    hact = half * act
+    cmd = np.empty((2, n))  # rows: v_c, w_c
     last = 0
     for s in range(1, steps_max + 1):
-        if reached.all():
+        if n_reached == n:
             break
-        act = ~reached
-        gamma = np.angle(d * u.conj())  # (20)
-        v_c, w_c = controls_from_error(gamma, np.abs(d), v, w, gains, lim)
-        dv = np.minimum(np.maximum((v_c - v) * gain_v, -acc_v), acc_v) * act
-        dw = np.minimum(np.maximum((w_c - w) * gain_v, -acc_w), acc_w) * act
-        v = v + dv
-        w = w + dw
-        va = v * act
-        hw = w * (half * act)
-        rot = np.exp(1j * hw)
+        p = d * u.conj()
+        gamma = np.arctan2(p.imag, p.real)  # (20)
+        w_c = minimum(maximum(a_w * gamma, -w_max), w_max)  # (21)
+        v_c = e / (f + h * absolute(gamma) / (l + m * absolute(d)))  # (22)
+        bound = gc / maximum(absolute(vw), 1e-12)  # g/|v|, g/|w|: the centrifugal limit
+        v_c = minimum(minimum(v_c, v_max), bound[1])
+        minimum(maximum(w_c, -bound[0]), bound[0], out=cmd[1])
+        minimum(v_c, gc / maximum(absolute(cmd[1]), 1e-12), out=cmd[0])
+        vw = vw + minimum(maximum((cmd - vw) * gain_v, lo), hi) * act  # the tracking model
+        v = vw[0]
+        hw = vw[1] * hact
+        rot = exp(1j * hw)
         h2 = hw * hw  # sin(x)/x by its series: |x| ≤ w·dt/2 is small (error < x⁸/9! ≈ 1e-7 at x = 0.5)
         sinc = 1.0 - h2 * (1.0 / 6.0 - h2 * (1.0 / 120.0 - h2 / 5040.0))
-        z = z + (va * dt) * sinc * u * rot
+        z = z + ((v * act) * dt) * sinc * u * rot
         u = u * rot * rot
         th = th + 2.0 * hw
         zs[s], ths[s], speed[s] = z, th, v
-        steps[act] = s
         d = g - z
-        reached = reached | ((d.real ** 2 + d.imag ** 2) <= reach2)
+        now = (d.real ** 2 + d.imag ** 2) <= reach2
+        if np.count_nonzero(now) != n_reached:  # (a frozen sample stays within reach)
+            steps[now & act] = s
+            reached = reached | now
+            n_reached = int(np.count_nonzero(reached))
+            act = ~reached
+            hact = half * act
         last = s
+    steps[act] = last
     zs = zs[: last + 1]
     pose = np.stack([zs.real, zs.imag, ths[: last + 1]], axis=-1)
     return Rollout(pose, speed[: last + 1], reached, steps)

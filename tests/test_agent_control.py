@@ -7,7 +7,15 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from agents.control import Gains, Limits, forward_simulate, heading_error, tracking_controls
+from agents.control import (
+    Gains,
+    Limits,
+    Rollout,
+    controls_from_error,
+    forward_simulate,
+    heading_error,
+    tracking_controls,
+)
 
 G = Gains(a_w=1.5, e=0.9, f=1.0, h=2.0, l=0.5, m=1.0, g=0.6)
 IDEAL = Limits(v_max=1.0, w_max=1.5)
@@ -104,3 +112,75 @@ def test_rollout_reaches_and_stops_at_its_goal() -> None:
     end = roll.end
     assert np.all(np.hypot(*(end[:3, :2] - goals[:3]).T) <= 0.5)
     assert np.all(roll.speed <= 1.0 + 1e-12)
+
+
+def _plain_forward_simulate(pose0: tuple[float, float, float], vel0: tuple[float, float], goals: np.ndarray,
+                            gains: Gains, lim: Limits, horizon: float, dt: float, reach: float) -> Rollout:
+    """The forward simulation as first written: every sample through every step, frozen ones by
+    multiplying their increments by zero, (21)–(22) through controls_from_error."""
+    goals = np.asarray(goals, dtype=float).reshape(-1, 2)
+    n = len(goals)
+    steps_max = max(1, int(math.ceil(horizon / dt - 1e-9)))
+    zs = np.empty((steps_max + 1, n), dtype=complex)
+    ths = np.empty((steps_max + 1, n))
+    speed = np.empty((steps_max + 1, n))
+    g = goals[:, 0] + 1j * goals[:, 1]
+    z = np.full(n, complex(pose0[0], pose0[1]))
+    th = np.full(n, float(pose0[2]))
+    u = np.exp(1j * th)
+    v = np.full(n, float(vel0[0]))
+    w = np.full(n, float(vel0[1]))
+    zs[0], ths[0], speed[0] = z, th, v
+    d = g - z
+    reached = (d.real ** 2 + d.imag ** 2) <= reach * reach
+    steps = np.zeros(n, dtype=int)
+    gain_v = 1.0 if lim.tau <= 0 else min(1.0, dt / lim.tau)
+    last = 0
+    for s in range(1, steps_max + 1):
+        if reached.all():
+            break
+        act = ~reached
+        v_c, w_c = controls_from_error(np.angle(d * u.conj()), np.abs(d), v, w, gains, lim)
+        v = v + np.minimum(np.maximum((v_c - v) * gain_v, -lim.a_max * dt), lim.a_max * dt) * act
+        w = w + np.minimum(np.maximum((w_c - w) * gain_v, -lim.alpha_max * dt), lim.alpha_max * dt) * act
+        hw = w * (0.5 * dt * act)
+        rot = np.exp(1j * hw)
+        h2 = hw * hw
+        sinc = 1.0 - h2 * (1.0 / 6.0 - h2 * (1.0 / 120.0 - h2 / 5040.0))
+        z = z + ((v * act) * dt) * sinc * u * rot
+        u = u * rot * rot
+        th = th + 2.0 * hw
+        zs[s], ths[s], speed[s] = z, th, v
+        steps[act] = s
+        d = g - z
+        reached = reached | ((d.real ** 2 + d.imag ** 2) <= reach * reach)
+        last = s
+    pose = np.stack([zs[: last + 1].real, zs[: last + 1].imag, ths[: last + 1]], axis=-1)
+    return Rollout(pose, speed[: last + 1], reached, steps)
+
+
+def test_forward_simulation_equals_the_plain_loop_to_the_bit() -> None:
+    """The batched rollout (one (2, N) array for v and w, the moving set rebuilt only when a sample
+    arrives) does the same floating-point operations per sample as the plain loop: the same bytes."""
+    rng = np.random.default_rng(7)
+    lims = [Limits(v_max=1.0, w_max=1.5, a_max=1.0, alpha_max=3.0, tau=0.2), Limits(),
+            Limits(v_max=0.8, w_max=1.2, a_max=2.0, alpha_max=math.inf, tau=0.0)]
+    arrived = missed = 0
+    for trial in range(90):
+        lim = lims[trial % 3]
+        pose = (rng.uniform(0, 20), rng.uniform(0, 20), rng.uniform(-3, 3))
+        vel = (rng.uniform(-0.2, 1.0), rng.uniform(-1.5, 1.5))
+        goals = np.asarray(pose[:2]) + rng.uniform(-6, 6, (int(rng.integers(1, 30)), 2))
+        if trial % 5 == 0:
+            goals[0] = pose[:2]  # reached before the first step
+        reach = 0.0 if trial % 11 == 0 else 0.6
+        want = _plain_forward_simulate(pose, vel, goals, G, lim, 8.0, 0.2, reach)
+        got = forward_simulate(pose, vel, goals, G, lim, 8.0, 0.2, reach)
+        assert got.pose.shape == want.pose.shape, trial
+        assert got.pose.tobytes() == want.pose.tobytes(), trial
+        assert got.speed.tobytes() == want.speed.tobytes(), trial
+        assert got.reached.tolist() == want.reached.tolist(), trial
+        assert got.steps.tolist() == want.steps.tolist(), trial
+        arrived += int(want.reached.sum())
+        missed += int((~want.reached).sum())
+    assert arrived > 100 and missed > 20  # the cases cover samples that arrive and samples that do not
