@@ -20,7 +20,8 @@ from runtime.scenario import ScenarioError, load_scenario
 POLICIES = ("info", "random", "lawnmower", "greedy-nearest")
 ROLES = {"world": "world", "coordinator": "coordinator", "agent": "agents", "router": "runtime.router"}
 BENCHES = {"bus": "bench.bench_bus", "world": "bench.bench_world", "planner": "bench.bench_planner",
-           "scale": "bench.bench_scale", "recording": "bench.bench_recording", "faults": "bench.bench_faults"}
+           "scale": "bench.bench_scale", "floor": "bench.bench_floor", "recording": "bench.bench_recording",
+           "faults": "bench.bench_faults"}
 
 
 class UsageError(Exception):

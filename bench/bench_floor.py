@@ -1,0 +1,400 @@
+"""``python -m bench.bench_floor [--json] [--robots 3,16] [--ticks N]``: lockstep with the work taken out.
+
+What a lockstep tick costs before any sensing, physics, planning or fusion: the same processes as
+``hysense run`` (a router process; a world, a coordinator and N agents, each its own process and bus
+client of the router), the same keys, message types, codecs and congestion control, the same order
+of puts and the same barriers (DESIGN §3), but every process's work replaced by a copy:
+
+- the world senses once, at set-up (``WorldSim.sense`` of the paper scenario with N robots: real
+  scans, neighbours and sightings), and then every tick puts those Observations again with k and t
+  of the tick, puts Tick k, and waits for Command k of every robot;
+- an agent, on Observation k and Plan k−1 (acting on the Zenoh thread that brings the second, as
+  the agent does), puts a Command and then a Report carrying the observation's pose, velocity and
+  measurements;
+- the coordinator, once every Report k is in, puts Plan k: every target of the scenario with its
+  polygon and a uniform belief, one assignment per robot, every robot's mode. Only k changes from
+  plan to plan, so the agents decode it as they decode a plan that changed only in k (SameButK);
+- this process subscribes to the Ticks, as the launcher does for its progress line.
+
+Each robot count is run twice, alternating which goes first: ``ours`` as above, and ``raw``, the same
+processes, puts and barriers with bytes of the same sizes (each starting with k and the sender's id)
+through plain Zenoh subscribers: no encoding, decoding or validation. The difference is our codec's
+and bus layer's share of the floor; the rest is Zenoh's, Python's and the scheduler's.
+
+Every process runs under SCHED_BATCH, as in a lockstep run (runtime/sched.py).
+
+The real-time factor is sim time over wall time between the Tick of the first measured tick and
+that of the last (after ``--warmup`` ticks), seen by this process. The CPU per tick of every role
+comes from /proc (utime + stime of every process, read when those two Ticks arrive). So it is a
+floor: a run of the paper scenario does all of this plus its work, and cannot be faster than the
+floor with the same robot count on the same machine (its messages are also larger: reports carry
+detections, plans change).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import queue
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from runtime import keys, sched  # noqa: E402
+from runtime.bus import Bus, BusConfig  # noqa: E402
+from runtime.lockstep import Gate  # noqa: E402
+from runtime.messages import (  # noqa: E402
+    Command,
+    Measurement,
+    Observation,
+    Plan,
+    PlanTarget,
+    Report,
+    SameButK,
+    Tick,
+    prepare_codecs,
+)
+
+SCENARIO = REPO / "scenarios" / "paper.toml"
+_KEEP: list[Any] = []
+STEP_TIMEOUT = 10.0  # s: a barrier that waits longer than this means a process is gone: the run fails
+
+
+def _free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _scenario(robots: int) -> Any:
+    from runtime.scenario import load_scenario
+
+    return load_scenario(SCENARIO, seed=1, overrides=[f"robots.count={robots}"])
+
+
+def _cpu_ticks(pid: int) -> int:
+    """utime + stime of ``pid`` in clock ticks (/proc/PID/stat)."""
+    with open(f"/proc/{pid}/stat") as fh:
+        f = fh.read().rsplit(")", 1)[1].split()
+    return int(f[11]) + int(f[12])
+
+
+# ---------------------------------------------------------------------------------------------- roles
+
+def _stamp(k: int, who: int, like: bytes) -> bytes:
+    """(raw) ``like``'s length of bytes that start with k and ``who``: no codec, only the size."""
+    head = k.to_bytes(8, "little", signed=True) + who.to_bytes(4, "little")
+    return head + like[len(head):]
+
+
+def _stamp_of(payload: bytes) -> tuple[int, int]:
+    return int.from_bytes(payload[:8], "little", signed=True), int.from_bytes(payload[8:12], "little")
+
+
+def _raw_subscribe(bus: Bus, key: str, handler: Any) -> None:
+    """(raw) a plain Zenoh subscriber (a callback, as Bus.subscribe declares) handing over (k, who, bytes)."""
+    def on_sample(sample: Any) -> None:
+        payload = sample.payload.to_bytes()
+        handler(*_stamp_of(payload), payload)
+
+    _KEEP.append(bus.session.declare_subscriber(key, on_sample))  # (a dropped subscriber is undeclared)
+
+
+def world(bus: Bus, robots: int, ticks: int, raw: bool) -> None:
+    """Put the set-up's Observations again every tick, then Tick k; wait for every Command k."""
+    from world.sim import WorldSim
+
+    sim = WorldSim(_scenario(robots))
+    obs0 = sim.sense(list(range(robots)))
+    dt = sim.dt
+    run = bus.run
+    obs_pubs = [bus.publisher(keys.obs(run, r)) for r in range(robots)]
+    tick_pub = bus.publisher(keys.tick(run))
+    gate: Gate[int, Any] = Gate()
+    everyone = set(range(robots))
+    if raw:
+        obs_bytes = [o.encode() for o in obs0]
+        tick_bytes = Tick(k=0, t=0.0, robots_live=list(range(robots))).encode()
+        _raw_subscribe(bus, keys.cmd(run, "*"), lambda k, r, payload: gate.offer(k, r, payload))
+    else:
+        bus.subscribe(keys.cmd(run, "*"), Command, lambda key, m: gate.offer(m.k, m.robot, m))
+    print("ready", flush=True)
+    sys.stdin.readline()  # "go": every process is ready
+    for k in range(ticks + 1):
+        t = k * dt
+        if raw:
+            for r in range(robots):
+                obs_pubs[r].put(_stamp(k, r, obs_bytes[r]))
+            tick_pub.put(_stamp(k, 0, tick_bytes))
+        else:
+            for o in obs0:
+                obs_pubs[o.robot].put(dataclasses.replace(o, k=k, t=t))
+            tick_pub.put(Tick(k=k, t=t, robots_live=list(range(robots))))
+        if k == ticks:
+            break  # (Tick ``ticks`` marks the end of the last measured tick)
+        _, missing = gate.wait(k, everyone, STEP_TIMEOUT)
+        if missing:
+            raise RuntimeError(f"tick {k}: no command from {sorted(missing)} within {STEP_TIMEOUT} s")
+
+
+def agent(bus: Bus, robot: int, raw: bool) -> None:
+    """On Observation k and Plan k−1, put Command k and Report k (on whichever thread brings the
+    second)."""
+    run = bus.run
+    cmd_pub = bus.publisher(keys.cmd(run, robot))
+    report_pub = bus.publisher(keys.report(run, robot))
+    lock = threading.Lock()
+    pending: dict[int, Any] = {}  # k -> its Observation (raw: its bytes)
+    plans: set[int] = set()
+    cmd_like = Command(k=0, robot=robot, incarnation=1, v=0.5, w=0.1).encode()
+    report_like = b""
+
+    def act(k: int, o: Any) -> None:
+        if raw:
+            cmd_pub.put(_stamp(k, robot, cmd_like))
+            report_pub.put(_stamp(k, robot, report_like))
+            return
+        cmd_pub.put(Command(k=o.k, robot=robot, incarnation=1, v=0.5, w=0.1))
+        report_pub.put(Report(k=o.k, robot=robot, incarnation=1, pose=o.pose, vel=o.vel, mode="explore",
+                              distance=0.0, new_obstacles=[], new_targets=[], measurements=list(o.measurements)))
+
+    def ready() -> tuple[int, Any] | None:  # (under the lock) what can be acted on now
+        for k in sorted(pending):
+            if k == 0 or k - 1 in plans:
+                plans.discard(k - 1)
+                return k, pending.pop(k)
+        return None
+
+    def on_obs(k: int, o: Any) -> None:
+        with lock:
+            pending[k] = o
+            todo = ready()
+        if todo is not None:
+            act(*todo)
+
+    def on_plan(k: int) -> None:
+        with lock:
+            plans.add(k)
+            todo = ready()
+        if todo is not None:
+            act(*todo)
+
+    if raw:
+        # for its size: a Report with two wide measurements, as the agents' first ones carry
+        seen = [Measurement(id=(robot, i), robot=robot, target=i, sensor="wide", z=0, condition=0, k=0, t=0.0)
+                for i in range(2)]
+        report_like = Report(k=0, robot=robot, incarnation=1, pose=(12.5, 17.25, -2.5), vel=(0.6, 0.1),
+                             mode="explore", distance=0.0, new_obstacles=[], new_targets=[],
+                             measurements=seen).encode()
+        _raw_subscribe(bus, keys.obs(run, robot), lambda k, r, payload: on_obs(k, payload))
+        _raw_subscribe(bus, keys.plan(run), lambda k, r, payload: on_plan(k))
+    else:
+        bus.subscribe(keys.obs(run, robot), Observation, lambda key, o: on_obs(o.k, o))
+        bus.subscribe(keys.plan(run), Plan, lambda key, p: on_plan(p.k), decode=SameButK(Plan).decode)
+    print("ready", flush=True)
+
+
+def coordinator(bus: Bus, robots: int, raw: bool) -> None:
+    """Once every Report k is in, put Plan k (the scenario's targets, one assignment per robot)."""
+    sc = _scenario(robots)
+    run = bus.run
+    plan_pub = bus.publisher(keys.plan(run))
+    n_classes = len(sc.sensor_model.classes)
+    targets = [PlanTarget(id=t.id, polygon=[(float(x), float(y)) for x, y in t.polygon],
+                          z_range=(float(t.z_range[0]), float(t.z_range[1])), belief=[1.0 / n_classes] * n_classes,
+                          value=1.0, entropy=1.0, classified=False) for t in sc.targets]
+    ids = [t.id for t in sc.targets]
+    assignments = {r: [ids[r % len(ids)]] for r in range(robots)} if ids else {}
+    modes = {r: "explore" for r in range(robots)}
+    lock = threading.Lock()
+    reports: dict[int, set[int]] = {}
+
+    def plan(k: int) -> Plan:
+        return Plan(k=k, version=1, incarnation=1, assignments=assignments, targets=targets, obstacles_version=0,
+                    robot_modes=modes, classified=0, goal=len(ids))
+
+    plan_like = plan(0).encode()
+
+    def on_report(k: int, robot: int) -> None:
+        with lock:
+            got = reports.setdefault(k, set())
+            got.add(robot)
+            if len(got) < robots:
+                return
+            del reports[k]
+        plan_pub.put(_stamp(k, 0, plan_like) if raw else plan(k))
+
+    if raw:
+        _raw_subscribe(bus, keys.report(run, "*"), lambda k, r, payload: on_report(k, r))
+    else:
+        bus.subscribe(keys.report(run, "*"), Report, lambda key, m: on_report(m.k, m.robot))
+    print("ready", flush=True)
+
+
+def _role_main(a: argparse.Namespace) -> int:
+    sched.apply("batch")  # as the launcher has every process of a lockstep run do, before Zenoh starts
+    prepare_codecs()
+    bus = Bus(BusConfig(a.run, connect=[a.connect]), a.role, a.id if a.role == "agent" else 0, 1)
+    try:
+        if a.role == "world":
+            world(bus, a.robots, a.ticks, a.raw)
+        elif a.role == "agent":
+            agent(bus, int(a.id), a.raw)
+        else:
+            coordinator(bus, a.robots, a.raw)
+        sys.stdin.read()  # until the parent closes our stdin (or dies)
+    finally:
+        bus.close()
+    return 0
+
+
+# --------------------------------------------------------------------------------------------- runner
+
+def measure(robots: int, ticks: int, warmup: int, raw: bool = False) -> dict[str, Any]:
+    """One floor run with ``robots`` agents: RTF and CPU per tick per role over ``ticks`` ticks.
+    ``raw``: the same run with bytes of the same sizes and plain Zenoh subscribers (no codec)."""
+    run = f"floor-{os.getpid()}-{robots}-{'raw' if raw else 'ours'}-{int(time.time() * 1e3) % 100000}"
+    ep = _free_endpoint()
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    procs: list[tuple[str, subprocess.Popen]] = []
+    bus = None
+    try:
+        router = subprocess.Popen([sys.executable, "-m", "runtime.router", "--listen", ep, "--sched", "batch",
+                                   "--log-level", "WARNING"], cwd=REPO, env=env,
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        procs.append(("router", router))
+        assert router.stdout is not None
+        if not router.stdout.readline().startswith(b"ready"):
+            raise RuntimeError("the router did not start")
+        base = [sys.executable, "-m", "bench.bench_floor", "--run", run, "--connect", ep, "--robots", str(robots),
+                "--ticks", str(warmup + ticks)] + (["--raw"] if raw else [])
+        roles = [("coordinator", ["--role", "coordinator"])] + \
+            [("agent", ["--role", "agent", "--id", str(r)]) for r in range(robots)] + [("world", ["--role", "world"])]
+        for role, extra in roles:
+            procs.append((role, subprocess.Popen(base + extra, cwd=REPO, env=env, stdin=subprocess.PIPE,
+                                                 stdout=subprocess.PIPE)))
+        for role, p in procs[1:]:
+            assert p.stdout is not None
+            if p.stdout.readline().strip() != b"ready":
+                raise RuntimeError(f"the {role} did not start (exit {p.poll()})")
+        seen: queue.SimpleQueue[tuple[int, float]] = queue.SimpleQueue()
+        bus = Bus(BusConfig(run, connect=[ep]), "rogue", "floor", 0)
+        if raw:
+            _raw_subscribe(bus, keys.tick(run), lambda k, who, payload: seen.put((k, time.perf_counter())))
+        else:
+            bus.subscribe(keys.tick(run), Tick, lambda key, m: seen.put((m.k, time.perf_counter())))
+        time.sleep(0.5)  # every subscription matched (the world waited for "go" with its publishers declared)
+        world_p = procs[-1][1]
+        assert world_p.stdin is not None
+        world_p.stdin.write(b"go\n")
+        world_p.stdin.flush()
+        marks: dict[int, tuple[float, dict[int, int]]] = {}
+        deadline = time.monotonic() + 60 + 0.2 * (warmup + ticks) * robots
+        while len(marks) < 2:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise RuntimeError("the floor run did not finish in time")
+            try:
+                k, at = seen.get(timeout=min(left, 1.0))
+            except queue.Empty:
+                if world_p.poll() is not None:
+                    raise RuntimeError(f"the world exited ({world_p.returncode})") from None
+                continue
+            if k in (warmup, warmup + ticks):
+                marks[k] = (at, {p.pid: _cpu_ticks(p.pid) for _, p in procs})
+        (t0, c0), (t1, c1) = marks[warmup], marks[warmup + ticks]
+        hz = os.sysconf("SC_CLK_TCK")
+        cpu: dict[str, list[float]] = {}
+        for role, p in procs:
+            cpu.setdefault(role, []).append(round((c1[p.pid] - c0[p.pid]) / hz / ticks * 1e3, 3))
+        dt = _scenario(1).world.dt
+        wall = t1 - t0
+        return {"rtf": round(ticks * dt / wall, 2), "tick_ms": round(wall / ticks * 1e3, 3), "ticks": ticks,
+                "pids": [p.pid for _, p in procs],
+                "cpu_ms_per_tick": {r: round(sum(v), 3) for r, v in cpu.items()},
+                "cpu_ms_per_tick_each": cpu,
+                "cpu_ms_per_tick_total": round(sum(sum(v) for v in cpu.values()), 3)}
+    finally:
+        _KEEP.clear()
+        if bus is not None:
+            bus.close()
+        for _, p in procs:
+            if p.stdin is not None:
+                try:
+                    p.stdin.close()
+                except OSError:
+                    pass
+            if p.poll() is None and p is procs[0][1]:
+                p.terminate()
+        for _, p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+
+
+def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
+    ap = argparse.ArgumentParser(prog="python -m bench.bench_floor", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--robots", default="3,16", help="robot counts, comma-separated")
+    ap.add_argument("--ticks", type=int, default=300, help="measured ticks per run")
+    ap.add_argument("--warmup", type=int, default=30, help="ticks before the measured ones")
+    a = ap.parse_args(argv)
+    try:
+        counts = [int(x) for x in a.robots.split(",") if x.strip()]
+    except ValueError:
+        ap.error(f"--robots {a.robots!r}: expected robot counts such as 3,16")
+    if not counts or any(n < 1 for n in counts) or a.ticks < 1 or a.warmup < 1:
+        ap.error("--robots, --ticks and --warmup must be positive")
+    res: dict[str, Any] = {}
+    raw: dict[str, Any] = {}
+    for i, n in enumerate(counts):  # ours and raw alternate which goes first
+        for mode in (("ours", "raw") if i % 2 == 0 else ("raw", "ours")):
+            (raw if mode == "raw" else res)[str(n)] = measure(n, a.ticks, a.warmup, raw=mode == "raw")
+    out = {"rtf": {n: r["rtf"] for n, r in res.items()}, "raw_rtf": {n: r["rtf"] for n, r in raw.items()},
+           "runs": res, "raw_runs": raw, "ticks": a.ticks, "warmup": a.warmup,
+           "date": time.strftime("%Y-%m-%d %H:%M"),
+           "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "load1": os.getloadavg()[0]}}
+    if json_out:
+        print(json.dumps(out, indent=1))
+    else:
+        for n in res:
+            for name, r in (("ours", res[n]), ("raw", raw[n])):
+                per = ", ".join(f"{role} {ms:.2f}" for role, ms in r["cpu_ms_per_tick"].items())
+                print(f"{n:>3} robots, {name:<4}: RTF {r['rtf']:.1f} ({r['tick_ms']:.2f} ms a tick); CPU ms per tick: "
+                      f"{per}; total {r['cpu_ms_per_tick_total']:.2f}")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    if argv is None:
+        argv = sys.argv[1:]
+    if "--role" in argv:
+        p = argparse.ArgumentParser(prog="python -m bench.bench_floor --role")
+        p.add_argument("--role", choices=["world", "agent", "coordinator"], required=True)
+        p.add_argument("--id", default="0")
+        p.add_argument("--run", required=True)
+        p.add_argument("--connect", required=True)
+        p.add_argument("--robots", type=int, required=True)
+        p.add_argument("--ticks", type=int, required=True)
+        p.add_argument("--raw", action="store_true")
+        return _role_main(p.parse_args(argv))
+    json_out = "--json" in argv
+    run(json_out, [x for x in argv if x != "--json"])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
