@@ -359,6 +359,13 @@ def _gen_fast(cls: type, hints: dict[str, Any], fields: list[tuple[str, _Decoder
     return ns["fast_decode"], ns["fast_encode"], ns2["decode_obj"]
 
 
+def _inline_tuple(name: str, i: int, k: int, conv: str) -> str:
+    """The encoder expression of a fixed tuple of ``k`` floats or ints: the list written out, and the
+    reference encoder ``E{i}`` (which raises) for a value of another length."""
+    items = ", ".join(f"{conv}(o.{name}[{j}])" for j in range(k))
+    return f"([{items}] if len(o.{name}) == {k} else E{i}(o.{name}))"
+
+
 def _fast_lines(cls: type, hints: dict[str, Any], fields: list[tuple[str, _Decoder, _Encoder]],
                 fail: str) -> tuple[dict[str, Any], list[str], list[str]]:
     """(namespace, decoder lines from a dict ``x`` to ``obj``, encoder map items) for ``cls``; ``fail``
@@ -398,7 +405,14 @@ def _fast_lines(cls: type, hints: dict[str, Any], fields: list[tuple[str, _Decod
             dec.append(f"    if type({v}) is not list or len({v}) != {k} or {conds}: {fail}")
             dec.append(f"    {v} = ({', '.join(f'{v}[{j}]' for j in range(k))},)")
             ns[f"E{i}"] = e
-            enc_items.append(f"{name!r}: E{i}(o.{name})")
+            enc_items.append(f"{name!r}: {_inline_tuple(name, i, k, 'float')}")
+        elif origin is tuple and args and all(a is int for a in args):  # e.g. Measurement.id
+            k = len(args)
+            conds = " or ".join(f"type({v}[{j}]) is not int or not -B <= {v}[{j}] <= B" for j in range(k))
+            dec.append(f"    if type({v}) is not list or len({v}) != {k} or {conds}: {fail}")
+            dec.append(f"    {v} = ({', '.join(f'{v}[{j}]' for j in range(k))},)")
+            ns[f"E{i}"] = e
+            enc_items.append(f"{name!r}: {_inline_tuple(name, i, k, 'int')}")
         elif tp is F32:
             ns[f"D{i}"] = d
             dec.append(f"    {v} = D{i}({v}, path + {'.' + name!r})")
@@ -476,6 +490,31 @@ def _memo_decoder(elem: Any, max_len: int) -> Callable[[list], tuple]:
     return decode
 
 
+def _memo_encoder(elem: Any) -> Callable[[Any], list]:
+    """For a ``list[Dataclass]`` field marked :data:`MEMO`: the list's encoder, which encodes an
+    element object once and gives the same map again when that very object comes back (the world
+    sends its obstacles' and targets' objects in every observation that sees them, the coordinator
+    the same PlanTarget as long as nothing about the target changed). Keyed by identity, holding
+    the object (so that its id cannot be taken by another while kept): message objects are frozen,
+    and their lists must not be changed in place once built, which nothing in hysense does. Keeps
+    at most MEMO_CAP objects per field (then starts afresh)."""
+    memo: dict[int, tuple[Any, dict]] = {}
+    enc = _codec_of(elem).fast_encode
+
+    def encode(items: Any) -> list:
+        out = []
+        for e in items:
+            hit = memo.get(id(e))
+            if hit is None or hit[0] is not e:
+                if len(memo) >= MEMO_CAP:
+                    memo.clear()
+                hit = memo[id(e)] = (e, enc(e))
+            out.append(hit[1])
+        return out
+
+    return encode
+
+
 def _gen_message(cls: type, hints: dict[str, Any],
                  fields: list[tuple[str, _Decoder, _Encoder]]) -> tuple[Callable[..., Any], Callable[[Any], bytes]]:
     """``(decode(payload, key=""), encode(obj))`` for the message class ``cls``, from bytes to object
@@ -508,6 +547,7 @@ def _gen_message(cls: type, hints: dict[str, Any],
                 ns[f"M{i}"] = memo[name]
                 at = body.index(line)
                 body[at:at + 1] = [f"    if type(f{i}) is not RAW: {fail_slow}", f"    f{i} = M{i}(f{i})"]
+                ns[f"E{i}"] = _memo_encoder(typing.get_args(hints[name])[0])
         ns["RAW"] = _RawItems
         unpack = ["        x = {}",
                   "        for _ in range(u.read_map_header()):",

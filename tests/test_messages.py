@@ -501,3 +501,49 @@ def test_memo_keeps_at_most_its_cap_and_stays_right(monkeypatch: pytest.MonkeyPa
     memo = m.Observation.decode.__globals__["M7"].__closure__
     sizes = [len(c.cell_contents) for c in memo if isinstance(c.cell_contents, dict)]
     assert sizes and max(sizes) <= 8
+
+
+def test_memo_field_elements_are_encoded_once_per_object_and_follow_new_objects(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The encoder keeps each element object's map: the bytes are the reference encoder's whether the
+    element is met for the first time or again, and another object (even with the same id) is encoded
+    from what it holds."""
+    monkeypatch.setattr(m, "MEMO_CAP", 8)
+    ref_codec = m._codec_of(m.Observation)
+
+    def reference(o: m.Observation) -> bytes:
+        d = ref_codec.encode_checked(o)
+        d["_v"] = m.Observation.VERSION
+        return msgpack.packb(d, use_bin_type=True)
+
+    def obs(obstacles: list[m.ObstacleInfo]) -> m.Observation:
+        return m.Observation(k=3, t=0.3, robot=0, pose=(1.0, 2.0, 0.1), vel=(0.0, 0.0),
+                             scan_angles=np.zeros(2, "<f4"), scan_ranges=np.ones(2, "<f4"),
+                             seen_obstacles=obstacles, seen_targets=[], measurements=[], neighbors=[])
+
+    a = m.ObstacleInfo(4, [(0.0, 0.0), (1.0, 0.0), (0.5, 1.0)])
+    b = m.ObstacleInfo(5, [(2.0, 0.0), (3.0, 0.0), (2.5, 1.5)])
+    first = obs([a, b]).encode()
+    assert first == reference(obs([a, b])) and obs([a, b]).encode() == first
+    assert obs([b]).encode() == reference(obs([b]))
+    for i in range(40):  # new objects every time (past the cap): each encoded from its own contents
+        c = m.ObstacleInfo(i, [(float(i), 0.0), (1.0, 0.0), (0.5, float(i + 1))])
+        assert obs([c, a]).encode() == reference(obs([c, a]))
+        assert m.Observation.decode(obs([c]).encode(), KEY).seen_obstacles[0].id == i
+    memo = m.Observation.encode.__globals__["E7"].__closure__
+    sizes = [len(cell.cell_contents) for cell in memo if isinstance(cell.cell_contents, dict)]
+    assert sizes and max(sizes) <= 8
+
+
+def test_a_fixed_tuple_of_the_wrong_length_is_not_encoded() -> None:
+    """The written-out encoders of fixed tuples (pose, id) fall back to the reference for any other
+    length, which raises, rather than dropping or inventing an element."""
+    bad_id = m.Measurement(id=(1, 2, 3), robot=1, target=0, sensor="wide", z=0, condition=0, k=0, t=0.0)  # type: ignore[arg-type]
+    with pytest.raises(ValueError):
+        m._codec_of(m.Measurement).encode_checked(bad_id)
+    with pytest.raises(ValueError):
+        m._codec_of(m.Measurement).encode_obj(bad_id)
+    short_pose = m.Report(k=1, robot=1, incarnation=1, pose=(0.0, 1.0), vel=(0.0, 0.0), mode="explore",  # type: ignore[arg-type]
+                        distance=0.0, new_obstacles=[], new_targets=[], measurements=[])
+    with pytest.raises(ValueError):
+        short_pose.encode()
