@@ -113,6 +113,9 @@ def _dec_bool(x: Any, path: str) -> bool:
     return x
 
 
+_FINITE, _COUNT = np.isfinite, np.count_nonzero
+
+
 def _dec_f32(x: Any, path: str) -> np.ndarray:
     if not isinstance(x, (bytes, bytearray)):
         _fail(f"expected float32 bytes, got {type(x).__name__}", path)
@@ -121,7 +124,7 @@ def _dec_f32(x: Any, path: str) -> np.ndarray:
     if len(x) > 4 * MAX_LIST:
         _fail(f"array longer than {MAX_LIST}", path)
     a = np.frombuffer(x if type(x) is bytes else bytes(x), dtype="<f4")  # read-only either way
-    if not np.isfinite(a).all():
+    if _COUNT(_FINITE(a)) != len(a):  # (isfinite(a).all() goes through a Python wrapper: 3.6 µs against 2.1)
         _fail("array holds a non-finite value", path)
     return a
 
