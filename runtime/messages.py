@@ -362,6 +362,10 @@ def _gen_fast(cls: type, hints: dict[str, Any], fields: list[tuple[str, _Decoder
     return ns["fast_decode"], ns["fast_encode"], ns2["decode_obj"]
 
 
+_NOT_A = {"float": "type({x}) is not float or {x} - {x} != 0.0",  # what the float and int lines test
+          "int": "type({x}) is not int or not -B <= {x} <= B"}
+
+
 def _inline_tuple(name: str, i: int, k: int, conv: str) -> str:
     """The encoder expression of a fixed tuple of ``k`` floats or ints: the list written out, and the
     reference encoder ``E{i}`` (which raises) for a value of another length."""
@@ -402,20 +406,14 @@ def _fast_lines(cls: type, hints: dict[str, Any], fields: list[tuple[str, _Decod
             ns[f"A{i}"] = frozenset(args)
             dec.append(f"    if type({v}) is not str or {v} not in A{i}: {fail}")
             enc_items.append(f"{name!r}: o.{name}")
-        elif origin is tuple and args and all(a is float for a in args):
-            k = len(args)
-            conds = " or ".join(f"type({v}[{j}]) is not float or {v}[{j}] - {v}[{j}] != 0.0" for j in range(k))
+        elif origin is tuple and args and (all(a is float for a in args) or all(a is int for a in args)):
+            k, conv = len(args), args[0].__name__  # a pose, a velocity, Measurement.id
+            bad = _NOT_A[conv]
+            conds = " or ".join(bad.format(x=f"{v}[{j}]") for j in range(k))
             dec.append(f"    if type({v}) is not list or len({v}) != {k} or {conds}: {fail}")
             dec.append(f"    {v} = ({', '.join(f'{v}[{j}]' for j in range(k))},)")
             ns[f"E{i}"] = e
-            enc_items.append(f"{name!r}: {_inline_tuple(name, i, k, 'float')}")
-        elif origin is tuple and args and all(a is int for a in args):  # e.g. Measurement.id
-            k = len(args)
-            conds = " or ".join(f"type({v}[{j}]) is not int or not -B <= {v}[{j}] <= B" for j in range(k))
-            dec.append(f"    if type({v}) is not list or len({v}) != {k} or {conds}: {fail}")
-            dec.append(f"    {v} = ({', '.join(f'{v}[{j}]' for j in range(k))},)")
-            ns[f"E{i}"] = e
-            enc_items.append(f"{name!r}: {_inline_tuple(name, i, k, 'int')}")
+            enc_items.append(f"{name!r}: {_inline_tuple(name, i, k, conv)}")
         elif tp is F32:
             ns[f"D{i}"] = d
             dec.append(f"    {v} = D{i}({v}, path + {'.' + name!r})")
