@@ -151,11 +151,10 @@ def forward_simulate(pose0: tuple[float, float, float], vel0: tuple[float, float
     the whole batch: over one step z += v·dt·u·e^{iwdt/2}·sinc(wdt/2), u *= e^{iwdt}, the exact arc.
 
     The arrays hold a few dozen samples, so a step costs what its numpy calls cost (1–2 µs each),
-    not their arithmetic: v and w are one (2, N) array wherever they are treated alike (the limits
-    g/|v| and g/|w|, the tracking step), (21)–(22) are written out here with the same operations as
-    :func:`controls_from_error`, and the set of moving samples is rebuilt only when one arrives. Every
-    element sees the same floating-point operations in the same order as the plain loop
-    (tests/test_agent_control.py keeps that loop and checks the two equal to the bit)."""
+    not their arithmetic: v and w are one (2, N) array in the tracking step, and the set of moving
+    samples is rebuilt only when one arrives. Every element sees the same floating-point operations
+    in the same order as the plain loop (tests/test_agent_control.py keeps that loop and checks the
+    two equal to the bit)."""
     goals = np.asarray(goals, dtype=float).reshape(-1, 2)
     n = len(goals)
     steps_max = max(1, int(math.ceil(horizon / dt - 1e-9)))
@@ -181,9 +180,6 @@ def forward_simulate(pose0: tuple[float, float, float], vel0: tuple[float, float
     lo = np.array([[-acc_v], [-acc_w]])
     hi = np.array([[acc_v], [acc_w]])
     half = 0.5 * dt
-    a_w, e, f, h, l, m, gc = gains.a_w, gains.e, gains.f, gains.h, gains.l, gains.m, gains.g
-    w_max, v_max = lim.w_max, lim.v_max
-    minimum, maximum, absolute, exp = np.minimum, np.maximum, np.abs, np.exp
     act = ~reached  # moving samples: a frozen one gets zero increments
     hact = half * act
     cmd = np.empty((2, n))  # rows: v_c, w_c
@@ -193,16 +189,11 @@ def forward_simulate(pose0: tuple[float, float, float], vel0: tuple[float, float
             break
         p = d * u.conj()
         gamma = np.arctan2(p.imag, p.real)  # (20)
-        w_c = minimum(maximum(a_w * gamma, -w_max), w_max)  # (21)
-        v_c = e / (f + h * absolute(gamma) / (l + m * absolute(d)))  # (22)
-        bound = gc / maximum(absolute(vw), 1e-12)  # g/|v|, g/|w|: the centrifugal limit
-        v_c = minimum(minimum(v_c, v_max), bound[1])
-        minimum(maximum(w_c, -bound[0]), bound[0], out=cmd[1])
-        minimum(v_c, gc / maximum(absolute(cmd[1]), 1e-12), out=cmd[0])
-        vw = vw + minimum(maximum((cmd - vw) * gain_v, lo), hi) * act  # the tracking model
+        cmd[0], cmd[1] = controls_from_error(gamma, np.abs(d), vw[0], vw[1], gains, lim)  # (21)–(22)
+        vw = vw + np.minimum(np.maximum((cmd - vw) * gain_v, lo), hi) * act  # the tracking model
         v = vw[0]
         hw = vw[1] * hact
-        rot = exp(1j * hw)
+        rot = np.exp(1j * hw)
         h2 = hw * hw  # sin(x)/x by its series: |x| ≤ w·dt/2 is small (error < x⁸/9! ≈ 1e-7 at x = 0.5)
         sinc = 1.0 - h2 * (1.0 / 6.0 - h2 * (1.0 / 120.0 - h2 / 5040.0))
         z = z + ((v * act) * dt) * sinc * u * rot

@@ -39,7 +39,6 @@ import json
 import os
 import platform
 import queue
-import socket
 import subprocess
 import sys
 import threading
@@ -69,12 +68,6 @@ from runtime.messages import (  # noqa: E402
 SCENARIO = REPO / "scenarios" / "paper.toml"
 _KEEP: list[Any] = []
 STEP_TIMEOUT = 10.0  # s: a barrier that waits longer than this means a process is gone: the run fails
-
-
-def _free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 def _scenario(robots: int) -> Any:
@@ -261,11 +254,13 @@ def _role_main(a: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------------------------- runner
 
-def measure(robots: int, ticks: int, warmup: int, raw: bool = False) -> dict[str, Any]:
+def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False) -> dict[str, Any]:
     """One floor run with ``robots`` agents: RTF and CPU per tick per role over ``ticks`` ticks.
     ``raw``: the same run with bytes of the same sizes and plain Zenoh subscribers (no codec)."""
     run = f"floor-{os.getpid()}-{robots}-{'raw' if raw else 'ours'}-{int(time.time() * 1e3) % 100000}"
-    ep = _free_endpoint()
+    from launch.run import free_port  # (the runner's only: the roles need none of the launcher)
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
     env = dict(os.environ, PYTHONPATH=str(REPO))
     procs: list[tuple[str, subprocess.Popen]] = []
     bus = None
@@ -318,7 +313,6 @@ def measure(robots: int, ticks: int, warmup: int, raw: bool = False) -> dict[str
         cpu: dict[str, list[float]] = {}
         for role, p in procs:
             cpu.setdefault(role, []).append(round((c1[p.pid] - c0[p.pid]) / hz / ticks * 1e3, 3))
-        dt = _scenario(1).world.dt
         wall = t1 - t0
         return {"rtf": round(ticks * dt / wall, 2), "tick_ms": round(wall / ticks * 1e3, 3), "ticks": ticks,
                 "pids": [p.pid for _, p in procs],
@@ -358,11 +352,12 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
         ap.error(f"--robots {a.robots!r}: expected robot counts such as 3,16")
     if not counts or any(n < 1 for n in counts) or a.ticks < 1 or a.warmup < 1:
         ap.error("--robots, --ticks and --warmup must be positive")
+    dt = _scenario(1).world.dt
     res: dict[str, Any] = {}
     raw: dict[str, Any] = {}
     for i, n in enumerate(counts):  # ours and raw alternate which goes first
         for mode in (("ours", "raw") if i % 2 == 0 else ("raw", "ours")):
-            (raw if mode == "raw" else res)[str(n)] = measure(n, a.ticks, a.warmup, raw=mode == "raw")
+            (raw if mode == "raw" else res)[str(n)] = measure(n, a.ticks, a.warmup, dt, raw=mode == "raw")
     out = {"rtf": {n: r["rtf"] for n, r in res.items()}, "raw_rtf": {n: r["rtf"] for n, r in raw.items()},
            "runs": res, "raw_runs": raw, "ticks": a.ticks, "warmup": a.warmup,
            "date": time.strftime("%Y-%m-%d %H:%M"),

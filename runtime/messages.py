@@ -535,8 +535,9 @@ def _gen_message(cls: type, hints: dict[str, Any],
     ns.update(SLOW=_decode_message, TLS=_TLS, NEWU=_new_unpacker, NEWP=_new_packer, DROP=_drop,
               LIMIT=min(MAX_BYTES, cls.MAX_SIZE), KEEP=_KEEP_PACKER)
     version = cls.VERSION
-    memo = {f.name: _memo_decoder(typing.get_args(hints[f.name])[0], f.metadata.get("max", MAX_LIST))
-            for f in dataclasses.fields(cls) if f.metadata.get("memo")}
+    memo_fields = {f.name: (typing.get_args(hints[f.name])[0], f.metadata.get("max", MAX_LIST))
+                   for f in dataclasses.fields(cls) if f.metadata.get("memo")}  # name -> (element type, max)
+    memo = {name: _memo_decoder(elem, max_len) for name, (elem, max_len) in memo_fields.items()}
     if memo:
         # the memo fields' elements stay raw bytes (each element's span, found by skipping it), and
         # their field line decodes them through the memo instead of the list decoder
@@ -548,7 +549,7 @@ def _gen_message(cls: type, hints: dict[str, Any],
                 ns[f"M{i}"] = memo[name]
                 at = body.index(line)
                 body[at:at + 1] = [f"    if type(f{i}) is not RAW: {fail_slow}", f"    f{i} = M{i}(f{i})"]
-                ns[f"E{i}"] = _memo_encoder(typing.get_args(hints[name])[0])
+                ns[f"E{i}"] = _memo_encoder(memo_fields[name][0])
         ns["RAW"] = _RawItems
         unpack = ["        x = {}",
                   "        for _ in range(u.read_map_header()):",

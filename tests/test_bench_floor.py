@@ -2,20 +2,12 @@
 
 from __future__ import annotations
 
-import os
 import time
 
 import pytest
 
 from bench import bench_floor
-
-
-def _gone(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    return False
+from launch.run import pid_alive
 
 
 @pytest.mark.e2e
@@ -30,9 +22,9 @@ def test_a_floor_run_ticks_through_every_process_and_reaps_them() -> None:
         assert r["cpu_ms_per_tick_each"]["world"][0] > 0  # it did publish and wait, tick after tick
         assert len(set(r["pids"])) == 5
         deadline = time.monotonic() + 5
-        while not all(_gone(p) for p in r["pids"]) and time.monotonic() < deadline:
+        while any(pid_alive(p) for p in r["pids"]) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert all(_gone(p) for p in r["pids"]), "a floor process outlived the benchmark"
+        assert not any(pid_alive(p) for p in r["pids"]), "a floor process outlived the benchmark"
     assert res["rtf"]["2"] == res["runs"]["2"]["rtf"] and res["raw_rtf"]["2"] == res["raw_runs"]["2"]["rtf"]
 
 
