@@ -1,9 +1,14 @@
 """Policies (scenario ``mission.policy``): how an agent values its targets and where it goes.
 
 - ``info``: the paper's method: V(j) is the target's information value from the plan, in (17).
-- ``random``: Table I, row 3: the same machinery with the information value ignored: the coordinator
-  assigns at random and the agent uses V(j) = 1 in (17).
-- ``greedy-nearest``: the coordinator assigns the nearest unclassified target; the agent as random.
+- ``info-flat``: the paper's row 3 ("the expected information value was not considered"): the same
+  method with V(j) ≡ 1 wherever V enters: the coordinator's rule (every target to its nearest robot)
+  and the agent's ordering (17).
+- ``explore-only``: the other reading of "random search": no assignment, every robot explores by (16)
+  for the whole mission and its accurate FOV measures whatever it meets.
+- ``random-assignment`` (formerly ``random``): the coordinator assigns a random unclassified target
+  anywhere on the map; the agent uses V(j) = 1. Not the paper's row 3: it discards distance too.
+- ``greedy-nearest``: the coordinator assigns the nearest unclassified target; the agent uses V(j) = 1.
 - ``lawnmower``: boustrophedon coverage: the workspace split into one vertical strip per robot, lanes
   spaced by the accurate FOV's width, lane ends as waypoints followed with the same tree and
   feasibility machinery, R(q) = −(path distance to the next waypoint) on the known map.
@@ -15,11 +20,12 @@ import math
 
 import numpy as np
 
-POLICIES = ("info", "random", "greedy-nearest", "lawnmower")
+POLICIES = ("info", "info-flat", "info-gain", "explore-only", "random-assignment", "greedy-nearest", "lawnmower")
+INFORMATION_POLICIES = ("info", "info-gain")  # those whose agents weigh targets by V(j) in (17)
 
 
 def uses_information(policy: str) -> bool:
-    return policy == "info"
+    return policy in INFORMATION_POLICIES
 
 
 def target_value(policy: str, value: float) -> float:

@@ -1,4 +1,5 @@
-"""Target assignment rules: the paper's, Hungarian with marginal information, random, greedy-nearest.
+"""Target assignment rules: the paper's, Hungarian with marginal information, information per metre
+(ours), random, greedy-nearest.
 
 Every rule is a pure function of the robots' distances to the candidate targets (unclassified, with
 known geometry) and of the targets' information values; it returns ``{robot: [target, …]}`` with an
@@ -25,9 +26,13 @@ position to the target's polygon (0 inside it); see :func:`distance_matrix`.
   s ≥ n_j, worth the marginal information of an (s+1)-th robot given the n_j committed,
   E_z[V(b_z)] (non-increasing in s: information is submodular, so slots fill in order); a robot
   joins only for a positive utility. Each stage is optimal (the tests check both against brute force).
-- ``random`` (Table I row 3, no information value): a robot keeps its target until it is classified,
-  otherwise it draws one uniformly among the candidates not held by another robot (among all
-  candidates if every one is held).
+- ``info-gain`` (ours, beyond the paper): one target per robot, greedy on the expected information
+  of the next reading per metre of travel, with the value of a 2nd, 3rd … robot's reading for a
+  target already taken; readings worth less than a threshold are skipped (``assign_info_gain``).
+- ``random-assignment`` (not the paper's row 3: it discards distance as well as information): a
+  robot keeps its target until it is classified, otherwise it draws one uniformly among the
+  candidates not held by another robot (among all candidates if every one is held).
+- ``info-flat`` (the paper's row 3) is ``paper`` with every V_j the same constant.
 - ``greedy-nearest``: one target per robot, (robot, target) pairs by increasing distance, each target
   once while untaken targets remain, then the nearest one.
 """
@@ -204,6 +209,47 @@ def assign_greedy_nearest(robots: Sequence[int], targets: Sequence[int], dist: n
     for i, r in enumerate(robots):
         if not out[r]:
             out[r] = [int(targets[int(np.argmin(d[i]))])]
+    return out
+
+
+def assign_info_gain(robots: Sequence[int], targets: Sequence[int], dist: np.ndarray, slot_values: np.ndarray,
+                     v_min: float, offset: float) -> Assignment:
+    """Ours, beyond the paper: information gained per metre, one target per robot.
+
+    ``slot_values[j, s]`` is the expected information of an (s+1)-th reading of target j given the s
+    already committed (s = 0: V_j, the paper's conditional mutual information; made non-increasing
+    in s). Pairs are taken greedily by slot_values[j, n_j] / (d_ij + offset), highest first, where n_j
+    counts the robots already given target j: a second robot joins a target only when the second
+    reading is worth more per metre than anything else it could reach. A pair whose reading is worth
+    less than ``v_min`` bits is never taken: a robot with nothing worth its trip explores (16).
+    (Greedy allocation of a submodular value is within a factor 1/2 of the optimum; EVALUATION.md.)
+
+    Ties break on (robot id, target id), so the result is deterministic."""
+    out = _empty(robots)
+    n_r, n_t = len(robots), len(targets)
+    if not n_r or not n_t:
+        return out
+    d = np.asarray(dist, dtype=float).reshape(n_r, n_t)
+    sv = np.minimum.accumulate(np.asarray(slot_values, dtype=float).reshape(n_t, -1), axis=1)
+    committed = np.zeros(n_t, dtype=int)
+    free = set(range(n_r))
+    while free:
+        best: tuple[float, int, int, int] | None = None
+        for i in sorted(free):
+            for j in range(n_t):
+                s = committed[j]
+                if s >= sv.shape[1] or sv[j, s] < v_min:
+                    continue
+                key = (-sv[j, s] / (d[i, j] + offset), robots[i], targets[j], j)
+                if best is None or key < best:
+                    best = key
+        if best is None:
+            break
+        _, r, t, j = best
+        i = list(robots).index(r)
+        out[r] = [int(t)]
+        committed[j] += 1
+        free.discard(i)
     return out
 
 

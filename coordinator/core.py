@@ -35,7 +35,7 @@ from coordinator import info
 from coordinator.fusion import MeasId
 from coordinator.registry import AddResult, Registry, TargetStatus
 from runtime.messages import AgentLog, CoordState, Done, KnownMap, Measurement, Plan, PlanTarget, Report, Status
-from runtime.scenario import Scenario
+from runtime.scenario import POLICY_ALIASES, Scenario
 from runtime.sensor_model import SensorModel
 
 RNG_KEY = 0xC00D  # spawn key of the coordinator's own stream under SeedSequence(scenario.seed)
@@ -84,7 +84,7 @@ class Coordinator:
         self.model = SensorModel.from_cfg(sc.sensor_model)
         self.reg = Registry.from_scenario(sc, self.model)
         self.cfg = sc.coordinator
-        self.policy = sc.mission.policy
+        self.policy = POLICY_ALIASES.get(sc.mission.policy, sc.mission.policy)
         self.dt = sc.world.dt
         self.time_limit = sc.world.time_limit
         self.table = self.model.table("accurate")
@@ -288,16 +288,21 @@ class Coordinator:
         robots = [r for r in self.live_robots() if self.position(r) is not None]
         cands = self.reg.candidates()
         prev = self.assignments
-        if self.policy == "lawnmower" or not robots:
+        if self.policy in ("lawnmower", "explore-only") or not robots:
             new: asg.Assignment = {r: [] for r in robots}
         else:
             pos = np.array([self.position(r) for r in robots], dtype=float).reshape(-1, 2)
             polys = [self.reg.targets[j].polygon for j in cands]
             dist = asg.distance_matrix(pos, polys)  # type: ignore[arg-type]
-            if self.policy == "random":
+            if self.policy == "random-assignment":
                 new = asg.assign_random(robots, cands, prev, self.rng)
             elif self.policy == "greedy-nearest":
                 new = asg.assign_greedy_nearest(robots, cands, dist)
+            elif self.policy == "info-gain":
+                sv = np.array([self.slot_values(j) for j in cands]).reshape(len(cands), MAX_SLOTS)
+                new = asg.assign_info_gain(robots, cands, dist, sv, self.cfg.v_min, self.cfg.gain_offset)
+            elif self.policy == "info-flat":  # the paper's rule with V ≡ 1 (Table I row 3)
+                new = asg.assign_paper(robots, cands, dist, np.ones(len(cands)), self.cfg.beta)
             elif self.cfg.assignment == "hungarian":
                 sv = np.array([self.slot_values(j) for j in cands]).reshape(len(cands), MAX_SLOTS)
                 new = asg.assign_hungarian(robots, cands, dist, sv, self.cfg.beta, self.cfg.max_per_robot,
@@ -352,8 +357,9 @@ class Coordinator:
         return KnownMap(version=self.reg.map_version, obstacles=self.reg.obstacle_list())
 
     def done(self, k: int) -> Done | None:
-        """``Done`` once the goal number of targets is classified or t = k·dt reaches the time limit;
-        the same message from then on.
+        """``Done`` once the goal number of targets is classified (``mission.stop = "classified"``) or
+        has had an accurate measurement (``"measured"``, the paper's rule, §IV-A), or t = k·dt reaches
+        the time limit; the same message from then on.
 
         Its k is the newest tick known here: k itself, or a later one when this coordinator is
         catching up (a restarted one steps through every tick from the earliest report it holds,
@@ -363,23 +369,26 @@ class Coordinator:
         if self._done is not None:
             return self._done
         n = len(self.reg.classified())
+        n_measured = len(self.reg.measured())
+        count = n_measured if self.scenario.mission.stop == "measured" else n
         reason = None
-        if n >= self.cfg.goal:
+        if count >= self.cfg.goal:
             reason = "goal"
         elif k * self.dt >= self.time_limit - 1e-9:
             reason = "time_limit"
         if reason is not None:
             end = max(k, self.k, self.newest_measurement)
             t = end * self.dt
-            self._done = Done(k=end, t=t, reason=reason, classified=n)  # type: ignore[arg-type]
-            self._event(k, f"done: {reason} at t = {t:.1f} s, {n}/{self.cfg.goal} classified")
+            self._done = Done(k=end, t=t, reason=reason, classified=n, measured=n_measured)  # type: ignore[arg-type]
+            self._event(k, f"done: {reason} at t = {t:.1f} s, {count}/{self.cfg.goal} "
+                           f"{self.scenario.mission.stop} ({n} classified, {n_measured} measured)")
         return self._done
 
     def status(self, k: int) -> Status:
         wide, acc = self.reg.counts()
         return Status(k=k, t=k * self.dt, classified=len(self.reg.classified()), goal=self.cfg.goal,
                       distance=self.total_distance(), measurements_wide=wide, measurements_accurate=acc,
-                      detected=self.reg.detected_count())
+                      detected=self.reg.detected_count(), measured=len(self.reg.measured()))
 
     def state(self, k: int) -> CoordState:
         err = self.reg.refusion_error()

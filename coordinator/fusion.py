@@ -16,11 +16,12 @@ Pure: numpy only, no bus, no rerun.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 import numpy as np
 
 from runtime.messages import Measurement
+from runtime.prior import starting_log_belief
 from runtime.sensor_model import SensorModel
 
 LOG_FLOOR = 1e-12  # smallest probability taken into a log
@@ -77,10 +78,29 @@ class TargetBelief:
     _cache: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = dataclasses.field(
         default=None, init=False, repr=False, compare=False)
 
+    # the target's prior knowledge (runtime/prior.py): p_j(x) and the survey's wide readings, kept so that
+    # the survey's factor is re-evaluated under λ once λ is observed (it was the λ-mixture until then)
+    prior: np.ndarray | None = None
+    survey: tuple[int, ...] = ()
+    _model: SensorModel | None = dataclasses.field(default=None, repr=False, compare=False)
+
     @classmethod
-    def from_prior(cls, prior: np.ndarray) -> TargetBelief:
-        lp = log_floor(prior)
-        return cls(log_prior=lp, log_lik=np.zeros_like(lp))
+    def from_prior(cls, prior: np.ndarray, survey: tuple[int, ...] = (), condition: int | None = None,
+                   model: SensorModel | None = None) -> TargetBelief:
+        """The belief before any robot's measurement: p_j(x), times the survey's likelihood (which
+        needs ``model``) under λ when it is known (``condition``), else under the λ-mixture."""
+        p = np.asarray(prior, dtype=float)
+        if survey and model is None:
+            raise ValueError("a survey needs the sensor model")
+        b = cls(log_prior=log_floor(p), log_lik=np.zeros(len(p)), condition=condition, prior=p,
+                survey=tuple(survey), _model=model)
+        b._set_log_prior()
+        return b
+
+    def _set_log_prior(self) -> None:
+        if self.survey and self._model is not None and self.prior is not None:
+            self.log_prior = starting_log_belief(self.prior, self._model.table("wide"), self.survey, self.condition,
+                                                 self._model.cond_prior)
 
     def add(self, model: SensorModel, m: Measurement) -> bool:
         """Fuse ``m``; False (and no change) if its id was fused before. ``m`` must be valid for
@@ -91,6 +111,7 @@ class TargetBelief:
         self.log_lik = self.log_lik + log_likelihood(model, m.sensor, m.condition, m.z)
         if self.condition is None:
             self.condition = m.condition
+            self._set_log_prior()
         elif self.condition != m.condition:
             self.conflicts += 1
         if m.sensor == "accurate":
@@ -126,9 +147,11 @@ class TargetBelief:
         return len(self.ids)
 
 
-def fuse_all(model: SensorModel, measurements: Iterable[Measurement]) -> dict[int, TargetBelief]:
+def fuse_all(model: SensorModel, measurements: Iterable[Measurement],
+             start: Callable[[int], TargetBelief] | None = None) -> dict[int, TargetBelief]:
     """From-scratch fusion: every distinct measurement id once, in id order, per target; measurements
-    invalid for ``model`` are skipped. The reference the incremental beliefs are audited against."""
+    invalid for ``model`` are skipped. ``start(j)`` gives target j's belief before any measurement
+    (default: the model's prior). The reference the incremental beliefs are audited against."""
     unique: dict[MeasId, Measurement] = {}
     for m in measurements:
         if measurement_problem(model, m) is None:
@@ -138,7 +161,7 @@ def fuse_all(model: SensorModel, measurements: Iterable[Measurement]) -> dict[in
         m = unique[mid]
         b = out.get(m.target)
         if b is None:
-            b = out[m.target] = TargetBelief.from_prior(model.prior)
+            b = out[m.target] = start(m.target) if start is not None else TargetBelief.from_prior(model.prior)
         b.add(model, m)
     return out
 

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -35,6 +35,16 @@ from coordinator.fusion import MeasId, TargetBelief, fuse_all, max_belief_differ
 from runtime.messages import Measurement, ObstacleInfo, TargetInfo
 from runtime.scenario import Scenario
 from runtime.sensor_model import SensorModel
+
+
+@dataclasses.dataclass(frozen=True)
+class PriorKnowledge:
+    """What is known of a target before t = 0 (runtime/prior.py): p_j(x) (None: the model's prior),
+    the survey's wide readings, and λ when it is known a priori."""
+
+    prior: Sequence[float] | None = None
+    survey: Sequence[int] = ()
+    condition: int | None = None
 
 
 class TargetStatus(enum.StrEnum):
@@ -90,9 +100,10 @@ class Registry:
     """Targets, beliefs and the known map. ``add_*`` are idempotent: the same input twice is a no-op."""
 
     def __init__(self, model: SensorModel, tau: float, targets: Iterable[TargetInfo] = (),
-                 obstacles: Iterable[ObstacleInfo] = ()):
+                 obstacles: Iterable[ObstacleInfo] = (), knowledge: Mapping[int, PriorKnowledge] | None = None):
         self.model = model
         self.tau = tau
+        self.knowledge = dict(knowledge or {})  # target → its prior knowledge; others start at the model's prior
         self.targets: dict[int, TargetRecord] = {}
         self.obstacles: dict[int, ObstacleInfo] = {}
         self.measurements: dict[MeasId, Measurement] = {}  # every fused measurement, by id
@@ -112,14 +123,24 @@ class Registry:
         m = model if model is not None else SensorModel.from_cfg(pub.sensor_model)
         targets = [TargetInfo(t.id, list(t.polygon), t.z_range) for t in pub.targets]
         obstacles = [ObstacleInfo(o.id, list(o.polygon)) for o in pub.obstacles]
-        return cls(m, pub.coordinator.tau, targets, obstacles)
+        knowledge = {t.id: PriorKnowledge(t.prior, t.survey or (), t.condition if t.condition_known else None)
+                     for t in pub.targets}
+        return cls(m, pub.coordinator.tau, targets, obstacles, knowledge)
+
+    def start_belief(self, tid: int) -> TargetBelief:
+        """Target ``tid``'s belief before any robot measured it: its prior knowledge, if any."""
+        k = self.knowledge.get(tid)
+        if k is None:
+            return TargetBelief.from_prior(self.model.prior)
+        prior = np.asarray(k.prior, dtype=float) if k.prior is not None else self.model.prior
+        return TargetBelief.from_prior(prior, tuple(k.survey), k.condition, self.model)
 
     # ------------------------------------------------------------------ updates
 
     def _record(self, tid: int) -> TargetRecord:
         rec = self.targets.get(tid)
         if rec is None:
-            rec = self.targets[tid] = TargetRecord(tid, TargetBelief.from_prior(self.model.prior))
+            rec = self.targets[tid] = TargetRecord(tid, self.start_belief(tid))
         return rec
 
     def add(self, targets: Iterable[TargetInfo] = (), obstacles: Iterable[ObstacleInfo] = (),
@@ -184,6 +205,10 @@ class Registry:
         """Targets whose largest posterior is at least τ, by id."""
         return sorted(j for j, r in self.targets.items() if r.belief.top >= self.tau)
 
+    def measured(self) -> list[int]:
+        """Targets with at least one accurate measurement fused, by id (the paper's stopping count)."""
+        return sorted(j for j, r in self.targets.items() if r.belief.n_accurate > 0)
+
     def candidates(self) -> list[int]:
         """Assignable targets: geometry known, not classified; by id."""
         return sorted(j for j, r in self.targets.items()
@@ -207,7 +232,7 @@ class Registry:
         """max |incremental − from-scratch| over every target's belief, the from-scratch beliefs being
         a fresh fusion of every measurement fused so far (targets without measurements are at the
         prior on both sides)."""
-        scratch = fuse_all(self.model, self.measurements.values())
+        scratch = fuse_all(self.model, self.measurements.values(), self.start_belief)
         inc = {j: r.belief.belief for j, r in self.targets.items() if r.belief.n}
         ref = {j: b.belief for j, b in scratch.items()}
         return max_belief_difference(inc, ref)

@@ -337,6 +337,8 @@ class Mission:
     def _progress(self, tty: bool, final: bool = False) -> None:
         st = self.status
         cls = f"{st.classified}/{st.goal}" if st else f"0/{self.s.coordinator.goal}"
+        if self.s.mission.stop == "measured":
+            cls = f"{st.classified} | measured {st.measured}/{st.goal}" if st else cls
         eta = f"{st.classified / st.distance:.3f}" if st and st.distance > 0 else "-"
         dist = f"{st.distance:.0f} m" if st else "0 m"
         line = (f"sim {self.sim_t:7.1f} s | classified {cls} | η≈{eta} (assuming correct) | distance {dist} | "
@@ -402,20 +404,21 @@ def rerun_exe() -> str | None:
 
 
 def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None) -> dict[str, Any]:
-    from launch.score import correct_and_wrong, eta, lost_ids, unreported_measurements
+    from launch.score import correct_and_wrong, eta, lost_ids, starting_beliefs, unreported_measurements, w_count
 
     s = m.s
     truth = got.get("truth")
     coord = got.get("coord")
     beliefs = {int(k): list(v) for k, v in (coord.beliefs.items() if coord else [])}
     tclasses = dict(truth.classes) if truth else {}
-    w1, wrong, classified = correct_and_wrong(beliefs, tclasses, s.coordinator.tau)
+    _, wrong, classified = correct_and_wrong(beliefs, tclasses, s.coordinator.tau)
+    start = starting_beliefs(s)
+    final = {**start, **beliefs}  # a target the coordinator never heard of is where it started
+    tau = s.coordinator.tau if s.mission.stop == "classified" else None
+    w0 = w_count(start, tclasses, tau)
+    w1 = w_count(final, tclasses, tau)
     if truth is None:  # without the truth nothing can be scored right or wrong
-        w1, wrong = 0, None
-    w0 = 0  # every belief starts at the prior: nothing is classified at the beginning (checked below)
-    prior = list(s.sensor_model.prior)
-    if max(prior) >= s.coordinator.tau:
-        w0 = sum(1 for t in s.targets if t.true_class == prior.index(max(prior)))
+        w0, w1, wrong = 0, 0, None
     distance = sum(r.distance for r in truth.robots) if truth else 0.0
     held: dict[tuple[int, int], int] = read_persisted_logs(m.out / "state")  # id -> tick taken
     for lg in got["logs"].values():
@@ -428,8 +431,9 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
     lost = lost_ids(held, fused, until=until)
     completed = bool(done is not None and done.reason == "goal" and m.fail_reason is None)
     if done is not None and done.reason != "goal":
-        reason = f"the time limit of {s.world.time_limit:.0f} s passed with {done.classified}/" \
-                 f"{s.coordinator.goal} targets classified"
+        n_stop = done.measured if s.mission.stop == "measured" else done.classified
+        reason = f"the time limit of {s.world.time_limit:.0f} s passed with {n_stop}/" \
+                 f"{s.coordinator.goal} targets {s.mission.stop}"
     elif m.fail_reason:
         reason = m.fail_reason
     elif m.stop_reason:
@@ -437,7 +441,23 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
     elif truth is None:
         reason = "the world did not answer the truth query"
     else:
-        reason = f"goal reached: {classified} targets classified"
+        reason = f"goal reached: {done.measured if s.mission.stop == 'measured' and done else classified} " \
+                 f"targets {s.mission.stop}"
+    accurate: dict[int, int] = {}  # target → accurate readings fused
+    fused_set = set(fused)
+    seen: set[tuple[int, int]] = set()
+    for lg in got["logs"].values():
+        for mm in lg.measurements:
+            mid = tuple(mm.id)
+            if mm.sensor == "accurate" and mid in fused_set and mid not in seen:
+                seen.add(mid)
+                accurate[mm.target] = accurate.get(mm.target, 0) + 1
+    conds = dict(truth.conditions) if truth else {}
+    per_target = [{"id": t.id, "prior": [round(x, 6) for x in start[t.id]],
+                   "posterior": [round(x, 6) for x in final[t.id]], "true_class": tclasses.get(t.id),
+                   "condition": conds.get(t.id), "condition_known": t.condition_known,
+                   "survey_readings": len(t.survey or ()), "accurate_readings": accurate.get(t.id, 0)}
+                  for t in s.targets]
     processes = [c.record() for c in m.sup.children]
     result: dict[str, Any] = {
         "run_id": m.o.run_id,
@@ -460,9 +480,11 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "wall_time": round(wall, 3),
         "startup_wall": round(m.first_tick_wall - m.t_wall0, 3) if m.first_tick_wall else None,
         "mission_wall": round(m.done_wall - m.first_tick_wall, 3) if m.done_wall and m.first_tick_wall else None,
+        "stop": s.mission.stop,
         "W0": w0,
         "W1": w1,
         "classified": classified,
+        "measured": done.measured if done is not None else None,
         "goal": s.coordinator.goal,
         "wrong": wrong,
         "distance": round(distance, 3),
@@ -489,6 +511,7 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "events": m.events,
         "beliefs": {str(k): [round(x, 6) for x in v] for k, v in sorted(beliefs.items())},
         "true_classes": {str(k): v for k, v in sorted(tclasses.items())},
+        "targets": per_target,
     }
     result["rejected"] = read_rejected(m.out / "state")
     if m.fault_plan is not None:

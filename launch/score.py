@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from runtime.scenario import Scenario
 
 
 def correct_and_wrong(beliefs: Mapping[int, Sequence[float]], truth: Mapping[int, int], tau: float
@@ -23,6 +27,37 @@ def correct_and_wrong(beliefs: Mapping[int, Sequence[float]], truth: Mapping[int
         else:
             wrong += 1
     return correct, wrong, classified
+
+
+def w_count(beliefs: Mapping[int, Sequence[float]], truth: Mapping[int, int], tau: float | None) -> int:
+    """W of (30): targets whose MAP class is unique and is the true class; with ``tau`` (stop rule
+    "classified") also with max_x b(x) ≥ τ. The same count over the starting beliefs is W0."""
+    from runtime.prior import map_class
+
+    n = 0
+    for tid, b in beliefs.items():
+        x = map_class(b)
+        if x is not None and truth.get(tid) == x and (tau is None or max(b) >= tau):
+            n += 1
+    return n
+
+
+def starting_beliefs(scenario: Scenario) -> dict[int, list[float]]:
+    """Every target's belief at t = 0 (runtime/prior.py): its prior knowledge for a target known a
+    priori (its prior, survey and, where known, λ), the model's prior for the others."""
+    from runtime import prior as pk
+
+    sm = scenario.sensor_model
+    known = set(scenario.known_target_ids())
+    out = {}
+    for t in scenario.targets:
+        if t.id not in known:
+            out[t.id] = [float(p) for p in sm.prior]
+            continue
+        b = pk.starting_belief(t.prior or sm.prior, sm.wide, t.survey or (),  # type: ignore[arg-type]
+                               t.condition if t.condition_known else None, sm.condition_prior)
+        out[t.id] = [float(p) for p in b]
+    return out
 
 
 def eta(w1: int, w0: int, distance: float) -> float:

@@ -7,7 +7,7 @@ it is reported and counted, but it has no η and is left out of every statistic.
 
 Per condition: mean, standard deviation and 95 % percentile-bootstrap interval of η (30), success
 rate, collisions, wrongly classified targets, mean distance D and sim time. Against the baseline
-(``random-known``, the paper's row 3): the ratio of mean η, and the p-value of a paired two-sided
+(``--baseline``, default ``random-assignment``): the ratio of mean η, and the p-value of a paired two-sided
 Wilcoxon signed-rank test over the seeds both conditions have (``scipy.stats.wilcoxon``).
 """
 
@@ -21,10 +21,12 @@ from typing import Any
 
 import numpy as np
 
-BASELINE = "random-known"
+BASELINE = "random-assignment"
 
-# The paper's Table I (§VI, 10 runs each): η by condition (EVALUATION.md).
-PAPER_TABLE1: dict[str, float] = {"info-known": 0.043, "info-unknown": 0.038, "random-known": 0.020}
+# The paper's Table I (§VI, 10 runs each): η by condition (EVALUATION.md). Its row 3, "random search …
+# the expected information value was not considered", is the paper's method with V taken out: info-flat.
+PAPER_TABLE1: dict[str, float] = {"info-known": 0.043, "info-unknown": 0.038, "info-flat": 0.020}
+PAPER_ROW3 = "info-flat"
 
 STATUSES = ("ok", "failed", "error")
 
@@ -338,10 +340,10 @@ def _ratio_cell(r: float | None, ci: Sequence[float | None] | None) -> str:
 def render_table(summary: Mapping[str, Any], paper: Mapping[str, float] = PAPER_TABLE1) -> str:
     """``table.md``: one row per condition, our η beside the paper's, and the ratios over the baseline."""
     base = summary.get("baseline", BASELINE)
-    paper_base = paper.get(base)
+    paper_base = paper.get(PAPER_ROW3)  # the paper's ratios are over its own row 3, whatever our baseline
     lines = [
         f"| condition | n | η mean ± sd | η 95% CI | ratio over {base} [95% CI] | p (Wilcoxon) | paper η "
-        "| paper ratio | success | collisions | wrong | D mean (m) | sim time mean (s) |",
+        "| paper ratio over its row 3 | success | collisions | wrong | D mean (m) | sim time mean (s) |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in summary["conditions"].items():

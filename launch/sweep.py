@@ -52,8 +52,17 @@ CONDITIONS: dict[str, dict[str, str]] = {
         "known-obstacles": "all",
         "assignment": "paper",
     },
-    "random-known": {
-        "policy": "random",
+    # the paper's row 3 ("the expected information value was not considered"), two readings
+    "info-flat": {"policy": "info-flat", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
+    "explore-only": {
+        "policy": "explore-only",
+        "known-targets": "all",
+        "known-obstacles": "all",
+        "assignment": "paper",
+    },
+    # a random target anywhere on the map: discards distance as well as information (not the paper's row 3)
+    "random-assignment": {
+        "policy": "random-assignment",
         "known-targets": "all",
         "known-obstacles": "all",
         "assignment": "paper",
@@ -77,9 +86,11 @@ CONDITIONS: dict[str, dict[str, str]] = {
         "known-obstacles": "all",
         "assignment": "hungarian",
     },
+    "info-gain": {"policy": "info-gain", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
 }
+ALIASES = {"random-known": "random-assignment"}  # old condition names → names
 CONDITION_SETS: dict[str, tuple[str, ...]] = {
-    "table1": ("info-known", "info-unknown", "random-known"),
+    "table1": ("info-known", "info-unknown", "info-flat", "explore-only", "random-assignment"),
     "all": tuple(CONDITIONS),
 }
 HARD_TIMEOUT = 3600.0  # s of wall time per run when --run-timeout is not given (hysense run has its own)
@@ -101,7 +112,7 @@ def resolve_conditions(spec: str) -> list[str]:
     """``table1``, ``all`` or a comma-separated list of condition names."""
     if spec in CONDITION_SETS:
         return list(CONDITION_SETS[spec])
-    names = [s.strip() for s in spec.split(",") if s.strip()]
+    names = [ALIASES.get(s.strip(), s.strip()) for s in spec.split(",") if s.strip()]
     bad = [n for n in names if n not in CONDITIONS]
     if bad or not names:
         raise ValueError(
@@ -438,7 +449,8 @@ def write_outputs(
                     for k, v in r.to_csv().items()
                 }
             )
-    summary = stats.json_safe(stats.summarize(rows, conditions=list(conditions)))
+    baseline = meta.get("baseline") or stats.BASELINE
+    summary = stats.json_safe(stats.summarize(rows, conditions=list(conditions), baseline=baseline))
     summary["paper"] = dict(stats.PAPER_TABLE1)
     summary["meta"] = stats.json_safe(meta)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
@@ -624,6 +636,11 @@ def add_parser(sub: Any) -> None:
         default="table1",
         help=f"table1 (the paper's rows), all, or a comma-separated list of {', '.join(CONDITIONS)}",
     )
+    p.add_argument(
+        "--baseline",
+        metavar="CONDITION",
+        help=f"the condition ratios and p-values are taken against (default {stats.BASELINE}, where swept)",
+    )
     p.add_argument("--robots", type=int, metavar="R", help="number of robots (default: the scenario's)")
     p.add_argument("--out", metavar="DIR", help="sweep directory (default runs/sweep-SCENARIO)")
     p.add_argument(
@@ -685,6 +702,12 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         conditions = resolve_conditions(a.conditions)
     except ValueError as exc:
         raise UsageError(f"--conditions: {exc}") from None
+    baseline = ALIASES.get(a.baseline, a.baseline) if a.baseline else stats.BASELINE
+    if baseline not in CONDITIONS:
+        raise UsageError(f"--baseline: unknown condition {a.baseline!r}; expected one of {', '.join(CONDITIONS)}")
+    if a.baseline and baseline not in conditions:
+        raise UsageError(f"--baseline: {baseline} is not among the conditions swept ({', '.join(conditions)}); "
+                         f"add it to --conditions")
     # refuse a bad scenario, override or condition before anything starts (ScenarioError → exit 2)
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     scen = None
@@ -731,6 +754,7 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         "scenario_file": a.scenario,
         "seeds": seeds,
         "conditions": conditions,
+        "baseline": baseline,
         "robots": scen.robots.count,
         "overrides": list(a.set),
         "command": command,

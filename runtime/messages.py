@@ -912,6 +912,7 @@ class Done(Message):
     t: float
     reason: Literal["goal", "time_limit", "shutdown"]
     classified: int
+    measured: int = 0  # targets with at least one accurate measurement fused (the paper's stopping count)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -926,6 +927,7 @@ class Status(Message):
     measurements_wide: int
     measurements_accurate: int
     detected: int
+    measured: int = 0  # targets with at least one accurate measurement fused
 
 
 @dataclasses.dataclass(frozen=True, slots=True)

@@ -82,6 +82,8 @@ class AccurateCfg:
     half_angle: float = 0.45  # rad
     range: float = 7.0  # m, slant distance from the apex
     interval: float = 1.0  # s, at most one accurate measurement per (robot, target) per interval
+    min_baseline: float = 0.0  # m, not in the paper: a new accurate reading of a target only once the robot
+    # has moved this far (straight line) from where it took its last reading of that target (0: interval only)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,19 +158,31 @@ class CoordinatorCfg:
     hysteresis: float = 0.05  # bits: a new assignment must beat the current one by this much
     max_per_robot: int = 2  # targets assigned to one robot at once by the Hungarian rule (the paper's rule
     # gives every target to its nearest robot, with no such limit: §IV-A)
+    v_min: float = 0.05  # bits: policy info-gain (ours) skips a reading worth less than this
+    gain_offset: float = 2.0  # m: info-gain ranks pairs by V / (distance + this), so a target at hand is not infinite
+
+
+POLICY_ALIASES = {"random": "random-assignment"}  # old name → name
 
 
 @dataclasses.dataclass(frozen=True)
 class MissionCfg:
-    policy: Literal["info", "random", "lawnmower", "greedy-nearest"] = "info"
+    policy: Literal["info", "info-flat", "info-gain", "explore-only", "random-assignment", "random",
+                    "lawnmower", "greedy-nearest"] = "info"
+    # "measured": the paper's rule (§IV-A): stop once coordinator.goal distinct targets have had an accurate
+    # measurement; "classified": ours, once that many have max_x b(x) ≥ τ
+    stop: Literal["measured", "classified"] = "classified"
 
 
 @dataclasses.dataclass(frozen=True)
 class PriorCfg:
-    """Table I's columns: which targets and obstacles are known a priori."""
+    """Table I's columns (which targets and obstacles are known a priori) and prior knowledge of the
+    targets known: a cursory survey's wide readings, and whether their conditions λ are known."""
 
     targets: str | list[int] = "all"  # "all", "none" or a list of target ids
     obstacles: str | list[int] = "all"
+    survey_passes: tuple[int, int] | None = None  # [LO, HI]: each target gets a seeded number of survey readings
+    conditions: Literal["known", "hidden"] = "hidden"  # λ of every target known a priori, or observed when measured
 
 
 @dataclasses.dataclass(frozen=True)
@@ -197,6 +211,10 @@ class Target:
     polygon: tuple[tuple[float, float], ...]
     z_range: tuple[float, float]  # m, height band; grounded when z_range[0] < robot height
     true_class: int | None = None  # None in the public view; drawn from the prior if unset
+    prior: tuple[float, ...] | None = None  # p(x) of this target before any reading (None: the model's prior)
+    condition: int | None = None  # λ at the target: drawn from the seed if unset; public only when known
+    condition_known: bool = False  # λ known a priori (a [[targets]] condition, or prior.conditions = "known")
+    survey: tuple[int, ...] | None = None  # the wide readings z of the cursory survey before t = 0 (public)
 
     @property
     def grounded(self) -> bool:
@@ -237,11 +255,12 @@ class Scenario:
     def public(self) -> Scenario:
         """The view for agents and the coordinator: no truth (DESIGN §1)."""
         known_t = set(self.known_target_ids())
-        targets = tuple(dataclasses.replace(t, true_class=None) for t in self.targets if t.id in known_t)
+        targets = tuple(dataclasses.replace(t, true_class=None, condition=t.condition if t.condition_known else None)
+                        for t in self.targets if t.id in known_t)
         known_o = set(self.known_obstacle_ids())
         obstacles = tuple(o for o in self.obstacles if o.id in known_o)
         return dataclasses.replace(self, targets=targets, obstacles=obstacles, public_view=True,
-                                   prior=PriorCfg(targets="all", obstacles="all"))
+                                   prior=PriorCfg(targets="all", obstacles="all", conditions=self.prior.conditions))
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able dict that ``load_scenario`` reads back to an equal Scenario."""
@@ -252,11 +271,12 @@ class Scenario:
         d["sensors"] = {"wide": d.pop("wide"), "accurate": d.pop("accurate")}
         d["world"]["seed"] = self.seed
         for t in d["targets"]:
-            if t["true_class"] is None:
-                del t["true_class"]
             t["class"] = t.pop("true_class", None)
-            if t["class"] is None:
-                del t["class"]
+            for key in ("class", "prior", "condition", "survey"):
+                if t[key] is None:
+                    del t[key]
+            if "condition" not in t:
+                del t["condition_known"]
         d["public"] = self.public_view
         return d
 
@@ -474,6 +494,9 @@ def build_scenario(raw: dict, src: str, seed: int | None = None) -> Scenario:
         world = dataclasses.replace(world, seed=int(seed))
     seed_v = world.seed
     _check_sections(sections, world, src)
+    mission: MissionCfg = sections["mission"]
+    if mission.policy in POLICY_ALIASES:
+        sections["mission"] = dataclasses.replace(mission, policy=POLICY_ALIASES[mission.policy])  # type: ignore[arg-type]
 
     gen: GenerateCfg | None = sections["generate"]
     rng_map = np.random.default_rng(np.random.SeedSequence([seed_v, 1]))
@@ -511,6 +534,7 @@ def build_scenario(raw: dict, src: str, seed: int | None = None) -> Scenario:
     if not raw.get("public"):
         targets = tuple(t if t.true_class is not None else dataclasses.replace(t, true_class=int(drawn[i]))
                         for i, t in enumerate(targets))
+    targets = _resolve_prior_knowledge(targets, prior, sm, seed_v, bool(raw.get("public")))
     starts = _resolve_starts(robots, obstacles, targets, world, src, seed_v)
     faults = raw.get("faults", [])
     if not isinstance(faults, list):
@@ -573,6 +597,10 @@ def _check_sections(s: dict[str, Any], world: WorldCfg, src: str) -> None:
         raise ScenarioError(src, "sensors.wide.fov", "expected at most 2π rad")
     acc: AccurateCfg = s["sensors.accurate"]
     _check_positive(src, "sensors.accurate", acc, ["range", "interval", "half_angle"])
+    _check_positive(src, "sensors.accurate", acc, ["min_baseline"], allow_zero=True)
+    passes = s["prior"].survey_passes
+    if passes is not None and not 0 <= passes[0] <= passes[1]:
+        raise ScenarioError(src, "prior.survey_passes", f"expected [LO, HI] with 0 ≤ LO ≤ HI, got {list(passes)}")
     if not acc.half_angle < math.pi / 2:
         raise ScenarioError(src, "sensors.accurate.half_angle", "expected a half angle below π/2")
     if abs(acc.elevation) >= math.pi / 2:
@@ -608,7 +636,8 @@ def _check_sections(s: dict[str, Any], world: WorldCfg, src: str) -> None:
         raise ScenarioError(src, "coordinator.goal", "expected a goal of at least 1 target")
     if c.max_per_robot < 1:
         raise ScenarioError(src, "coordinator.max_per_robot", "expected at least 1")
-    _check_positive(src, "coordinator", c, ["beta", "hysteresis"], allow_zero=True)
+    _check_positive(src, "coordinator", c, ["beta", "hysteresis", "v_min"], allow_zero=True)
+    _check_positive(src, "coordinator", c, ["gain_offset"])
 
 
 def _parse_poly(src: str, path: str, pts: Any) -> tuple[tuple[float, float], ...]:
@@ -645,9 +674,10 @@ def _parse_targets(items: Any, src: str, sm: SensorModelCfg) -> tuple[Target, ..
         path = f"targets[{i}]"
         if not isinstance(t, dict):
             raise ScenarioError(src, path, "expected a table with polygon and z_range")
-        extra = set(t) - {"id", "polygon", "z_range", "class"}
+        extra = set(t) - _TARGET_KEYS
         if extra:
-            raise ScenarioError(src, f"{path}.{sorted(extra)[0]}", "unknown key; expected id, polygon, z_range, class")
+            raise ScenarioError(src, f"{path}.{sorted(extra)[0]}",
+                                f"unknown key; expected one of {', '.join(sorted(_TARGET_KEYS))}")
         if "polygon" not in t:
             raise ScenarioError(src, f"{path}.polygon", "missing; expected [[x, y], …] in m")
         tid = _coerce(int, t.get("id", i), src, f"{path}.id")
@@ -662,8 +692,66 @@ def _parse_targets(items: Any, src: str, sm: SensorModelCfg) -> tuple[Target, ..
                 cls = list(sm.classes).index(cls)
             elif isinstance(cls, bool) or not isinstance(cls, int) or not 0 <= cls < len(sm.classes):
                 raise ScenarioError(src, f"{path}.class", f"expected a class name or index < {len(sm.classes)}")
-        out.append(Target(tid, _parse_poly(src, f"{path}.polygon", t["polygon"]), z, cls))
+        out.append(Target(tid, _parse_poly(src, f"{path}.polygon", t["polygon"]), z, cls,
+                          **_parse_target_prior(t, src, path, sm)))
     _unique(src, "targets", [t.id for t in out])
+    return tuple(out)
+
+
+_TARGET_KEYS = {"id", "polygon", "z_range", "class", "prior", "condition", "condition_known", "survey"}
+
+
+def _parse_target_prior(t: dict, src: str, path: str, sm: SensorModelCfg) -> dict[str, Any]:
+    """A target's prior knowledge: ``prior`` (a class distribution), ``condition`` (λ by name or index:
+    known a priori unless ``condition_known = false``) and ``survey`` (wide readings z, normally drawn)."""
+    out: dict[str, Any] = {}
+    if t.get("prior") is not None:
+        p = _coerce(list[float], t["prior"], src, f"{path}.prior")
+        if len(p) != len(sm.classes) or min(p) < 0 or not math.isclose(sum(p), 1.0, abs_tol=1e-6):
+            raise ScenarioError(src, f"{path}.prior", f"expected {len(sm.classes)} probabilities ≥ 0 summing to 1 "
+                                                      f"(one per class of {list(sm.classes)}), got {list(p)}")
+        out["prior"] = p
+    cond = t.get("condition")
+    if cond is not None:
+        if isinstance(cond, str):
+            if cond not in sm.conditions:
+                raise ScenarioError(src, f"{path}.condition", f"expected one of {list(sm.conditions)}, got {cond!r}")
+            cond = list(sm.conditions).index(cond)
+        elif isinstance(cond, bool) or not isinstance(cond, int) or not 0 <= cond < len(sm.conditions):
+            raise ScenarioError(src, f"{path}.condition", f"expected a condition name of {list(sm.conditions)} "
+                                                          f"or an index < {len(sm.conditions)}")
+        out["condition"] = cond
+        out["condition_known"] = True
+    if "condition_known" in t:
+        out["condition_known"] = _coerce(bool, t["condition_known"], src, f"{path}.condition_known")
+        if out["condition_known"] and cond is None:
+            raise ScenarioError(src, f"{path}.condition_known", "true needs the target's condition")
+    if t.get("survey") is not None:
+        zs = _coerce(list[int], t["survey"], src, f"{path}.survey")
+        n_z = np.asarray(sm.wide).shape[-1]
+        if any(not 0 <= z < n_z for z in zs):
+            raise ScenarioError(src, f"{path}.survey", f"expected wide readings z in 0…{n_z - 1}, got {list(zs)}")
+        out["survey"] = zs
+    return out
+
+
+def _resolve_prior_knowledge(targets: tuple[Target, ...], prior: PriorCfg, sm: SensorModelCfg, seed: int,
+                             public: bool) -> tuple[Target, ...]:
+    """λ of every target (drawn from the seed where not given), which λ are known, and the survey's
+    readings (drawn where ``prior.survey_passes`` asks and the file does not list them): runtime/prior.py."""
+    from runtime import prior as pk
+
+    if public:
+        return targets
+    wide = np.asarray(sm.wide, dtype=float)
+    out = []
+    for t in targets:
+        cond = t.condition if t.condition is not None else pk.draw_condition(sm.condition_prior, seed, t.id)
+        known = t.condition_known or prior.conditions == "known"
+        survey = t.survey
+        if survey is None and prior.survey_passes is not None:
+            survey = pk.draw_survey(wide, int(t.true_class), cond, prior.survey_passes, seed, t.id)  # type: ignore[arg-type]
+        out.append(dataclasses.replace(t, condition=cond, condition_known=known, survey=survey))
     return tuple(out)
 
 

@@ -125,15 +125,15 @@ def test_ratios_and_p_values_against_the_baseline() -> None:
     base = [0.020, 0.018, 0.022, 0.019, 0.021, 0.020, 0.017, 0.023, 0.020, 0.020]
     info = [e * 2.5 for e in base]
     same = list(base)
-    rows = _rows("random-known", base) + _rows("info-known", info) + _rows("twin", same)
+    rows = _rows("random-assignment", base) + _rows("info-known", info) + _rows("twin", same)
     s = summarize(rows, n_boot=2000)
     assert s["ratios"]["info-known"] == pytest.approx(2.5)
-    assert s["ratios"]["random-known"] == pytest.approx(1.0)
+    assert s["ratios"]["random-assignment"] == pytest.approx(1.0)
     assert s["ratios"]["twin"] == pytest.approx(1.0)
-    assert s["p_values"]["random-known"] is None
+    assert s["p_values"]["random-assignment"] is None
     assert s["p_values"]["info-known"] == pytest.approx(2 / 1024)
     assert s["p_values"]["twin"] == 1.0
-    assert s["ratio_ci"]["random-known"] is None
+    assert s["ratio_ci"]["random-assignment"] is None
     assert s["ratio_ci"]["info-known"] == pytest.approx([2.5, 2.5])
     c = s["conditions"]["info-known"]
     assert c["n"] == 10 and c["errors"] == 0
@@ -147,7 +147,7 @@ def test_ratios_and_p_values_against_the_baseline() -> None:
 
 
 def test_pairing_uses_only_seeds_both_conditions_scored() -> None:
-    base = _rows("random-known", [0.02] * 6)
+    base = _rows("random-assignment", [0.02] * 6)
     info = _rows("info-known", [0.05] * 6)
     # seed 5 of info-known crashed: an error row, left out of the statistics and of the pairing
     info[5] = RunRow(condition="info-known", seed=5, status="error", exit_code=2, reason="bad input")
@@ -202,10 +202,10 @@ def test_summary_is_json_safe_and_the_table_renders() -> None:
     base = [0.020, 0.018, 0.022, 0.019]
     rows = (
         _rows("info-known", [e * 2.2 for e in base])
-        + _rows("random-known", base)
+        + _rows("random-assignment", base)
         + [RunRow("info-unknown", 0, "error", exit_code=2, reason="crash")]
     )
-    s = json_safe(summarize(rows, conditions=["info-known", "info-unknown", "random-known"], n_boot=500))
+    s = json_safe(summarize(rows, conditions=["info-known", "info-unknown", "random-assignment"], n_boot=500))
     text = json.dumps(s, allow_nan=False)  # no NaN anywhere
     assert json.loads(text)["conditions"]["info-unknown"]["eta_mean"] is None
     table = render_table(s)

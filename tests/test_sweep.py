@@ -17,7 +17,8 @@ REPO = Path(__file__).resolve().parent.parent
 PAPER = str(REPO / "scenarios" / "paper.toml")
 
 # synthetic η per condition (the true means of the fake runs)
-FAKE_ETA = {"info-known": 0.045, "info-unknown": 0.038, "random-known": 0.020}
+FAKE_ETA = {"info-known": 0.045, "info-unknown": 0.038, "info-flat": 0.022, "explore-only": 0.015,
+            "random-assignment": 0.020}
 
 
 def fake_result(
@@ -91,10 +92,12 @@ def run_cli(argv: list[str]) -> int:
 
 
 def test_conditions_resolve_and_are_valid_run_options(tmp_path: Path) -> None:
-    assert resolve_conditions("table1") == ["info-known", "info-unknown", "random-known"]
+    assert resolve_conditions("table1") == ["info-known", "info-unknown", "info-flat", "explore-only",
+                                            "random-assignment"]
     assert resolve_conditions("all") == list(CONDITIONS)
     assert set(CONDITION_SETS["all"]) >= {"lawnmower", "greedy-nearest", "info-hungarian"}
-    assert resolve_conditions("lawnmower, random-known") == ["lawnmower", "random-known"]
+    assert resolve_conditions("lawnmower, random-assignment") == ["lawnmower", "random-assignment"]
+    assert resolve_conditions("random-known") == ["random-assignment"]  # the old name still works
     with pytest.raises(ValueError, match="unknown condition 'nope'"):
         resolve_conditions("info-known,nope")
     parser = cli.build_parser()
@@ -122,31 +125,32 @@ def test_conditions_resolve_and_are_valid_run_options(tmp_path: Path) -> None:
         assert scen.known_target_ids() == ([] if want["known-targets"] == "none" else list(range(12)))
     # the three paper rows differ only in what Table I varies
     assert CONDITIONS["info-known"] == dict(CONDITIONS["info-unknown"], **{"known-targets": "all"})
-    assert CONDITIONS["info-known"] == dict(CONDITIONS["random-known"], policy="info")
+    assert CONDITIONS["info-known"] == dict(CONDITIONS["random-assignment"], policy="info")
+    assert CONDITIONS["info-known"] == dict(CONDITIONS["info-flat"], policy="info")  # the ablation changes V only
 
 
 def test_sweep_aggregates_runs_and_writes_every_output(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    runner = FakeRunner(fail={("info-unknown", 2)}, crash={("random-known", 3)})
+    runner = FakeRunner(fail={("info-unknown", 2)}, crash={("random-assignment", 3)})
     monkeypatch.setattr(sweep, "launch_run", runner)
     out = tmp_path / "sw"
     code = run_cli(["sweep", PAPER, "--seeds", "5", "--first-seed", "1", "--out", str(out), "--quiet"])
     assert code == 1  # an error row is reported in the exit status
-    assert len(runner.calls) == 15
+    assert len(runner.calls) == 25  # 5 seeds × the 5 conditions of table1
     with open(out / "runs.csv") as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == 15
+    assert len(rows) == 25
     assert [r["condition"] for r in rows[:5]] == ["info-known"] * 5  # grouped by condition, seeds in order
     assert [int(r["seed"]) for r in rows[:5]] == [1, 2, 3, 4, 5]
     bad = {(r["condition"], int(r["seed"])): r for r in rows if r["status"] != "ok"}
-    assert set(bad) == {("info-unknown", 2), ("random-known", 3)}
+    assert set(bad) == {("info-unknown", 2), ("random-assignment", 3)}
     assert bad[("info-unknown", 2)]["status"] == "failed" and bad[("info-unknown", 2)]["exit_code"] == "1"
-    assert bad[("random-known", 3)]["status"] == "error" and "world.dt" in bad[("random-known", 3)]["reason"]
+    assert bad[("random-assignment", 3)]["status"] == "error" and "world.dt" in bad[("random-assignment", 3)]["reason"]
 
     s = json.loads((out / "summary.json").read_text())
     c = s["conditions"]
-    assert set(c) == {"info-known", "info-unknown", "random-known"}
+    assert set(c) == {"info-known", "info-unknown", "info-flat", "explore-only", "random-assignment"}
     for name in c:
         assert {
             "eta_mean",
@@ -163,22 +167,22 @@ def test_sweep_aggregates_runs_and_writes_every_output(
     assert c["info-unknown"]["n"] == 5 and c["info-unknown"]["success"] == pytest.approx(
         0.8
     )  # η still counts
-    assert c["random-known"]["n"] == 4 and c["random-known"]["errors"] == 1
+    assert c["random-assignment"]["n"] == 4 and c["random-assignment"]["errors"] == 1
     eta = {k: [fake_result(Job(k, sd, Path(), (), 1.0))["eta"] for sd in range(1, 6)] for k in FAKE_ETA}
     eta["info-unknown"][1] = 0.004
-    mean_rk = sum(eta["random-known"][i] for i in (0, 1, 3, 4)) / 4
+    mean_rk = sum(eta["random-assignment"][i] for i in (0, 1, 3, 4)) / 4
     assert c["info-known"]["eta_mean"] == pytest.approx(sum(eta["info-known"]) / 5)
     assert s["ratios"]["info-known"] == pytest.approx(sum(eta["info-known"]) / 5 / mean_rk)
-    assert s["ratios"]["random-known"] == pytest.approx(1.0)
-    assert s["p_values"]["random-known"] is None
+    assert s["ratios"]["random-assignment"] == pytest.approx(1.0)
+    assert s["p_values"]["random-assignment"] is None
     assert s["p_values"]["info-known"] == pytest.approx(2 / 16)  # 4 paired seeds, all positive: exact p
-    assert s["meta"]["seeds"] == [1, 2, 3, 4, 5] and s["meta"]["executed"] == 15
-    assert sum(s["meta"]["run_code_versions"].values()) == 15  # every run records the code it ran
-    assert s["errors"][0]["condition"] == "random-known"
+    assert s["meta"]["seeds"] == [1, 2, 3, 4, 5] and s["meta"]["executed"] == 25
+    assert sum(s["meta"]["run_code_versions"].values()) == 25  # every run records the code it ran
+    assert s["errors"][0]["condition"] == "random-assignment"
 
     table = (out / "table.md").read_text()
-    assert "| info-known | 5 |" in table and "| random-known | 4 (+1 error) |" in table
-    assert "0.043" in table and "Error rows" in table and "random-known seed 3: exit 2" in table
+    assert "| info-known | 5 |" in table and "| random-assignment | 4 (+1 error) |" in table
+    assert "0.043" in table and "Error rows" in table and "random-assignment seed 3: exit 2" in table
     png = (out / "eta.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
 
@@ -196,36 +200,36 @@ def test_resume_skips_finished_runs_and_reruns_the_rest(
         str(out),
         "--quiet",
         "--conditions",
-        "info-known,random-known",
+        "info-known,random-assignment",
     ]
-    first = FakeRunner(crash={("random-known", 1)}, hang={("info-known", 1)})
+    first = FakeRunner(crash={("random-assignment", 1)}, hang={("info-known", 1)})
     monkeypatch.setattr(sweep, "launch_run", first)
     assert run_cli(argv) == 1
     assert len(first.calls) == 4
     s = json.loads((out / "summary.json").read_text())
-    assert [(e["condition"], e["seed"]) for e in s["errors"]] == [("info-known", 1), ("random-known", 1)]
+    assert [(e["condition"], e["seed"]) for e in s["errors"]] == [("info-known", 1), ("random-assignment", 1)]
     assert "not scored (the world gave no truth)" in s["errors"][0]["reason"]
     assert s["conditions"]["info-known"]["n"] == 1  # the unscored run's η = 0 does not count
 
     # a run in which a process crashed (no fault injected) is not an outcome of the policy either
-    rd = out / "runs" / "random-known" / "s0"
+    rd = out / "runs" / "random-assignment" / "s0"
     res = json.loads((rd / "result.json").read_text())
     crashed = dict(
         res, completed=False, events=[{"what": "event", "text": "agent-1 (pid 9) exited with code 1"}]
     )
     (rd / "result.json").write_text(json.dumps(crashed))
-    row = sweep.row_for(build_jobs(PAPER, [0], ["random-known"], out)[0], 1)
+    row = sweep.row_for(build_jobs(PAPER, [0], ["random-assignment"], out)[0], 1)
     assert row.status == "error" and "a process crashed: agent-1" in row.reason
     (rd / "result.json").write_text(json.dumps(dict(crashed, faults=[{"spec": "kill:agent:1@5"}])))
-    assert sweep.row_for(build_jobs(PAPER, [0], ["random-known"], out)[0], 1).status == "failed"  # injected
+    assert sweep.row_for(build_jobs(PAPER, [0], ["random-assignment"], out)[0], 1).status == "failed"  # injected
     (rd / "result.json").write_text(json.dumps(res))
 
     again = FakeRunner()
     monkeypatch.setattr(sweep, "launch_run", again)
     assert run_cli(argv) == 0
-    assert again.calls == [("info-known", 1), ("random-known", 1)]  # only the error rows run again
+    assert again.calls == [("info-known", 1), ("random-assignment", 1)]  # only the error rows run again
     s = json.loads((out / "summary.json").read_text())
-    assert s["meta"]["cached"] == 2 and s["conditions"]["random-known"]["n"] == 2 and not s["errors"]
+    assert s["meta"]["cached"] == 2 and s["conditions"]["random-assignment"]["n"] == 2 and not s["errors"]
 
     # an interrupted run's result is not a measurement: it runs again
     rd = out / "runs" / "info-known" / "s0"

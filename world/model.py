@@ -1,52 +1,52 @@
 """Sampling the sensor model (1), X → Z ← λ, with one random stream per (robot, sensor).
 
-- λ (the environmental condition at a target) is drawn once per target from p(λ), from a stream of
-  its own: ``SeedSequence(seed, spawn_key=(COND_KEY, target_id))``.
+- λ (the environmental condition at a target) is the scenario's: drawn once per target from p(λ)
+  by runtime/prior.py, from a stream of its own, ``SeedSequence(seed, spawn_key=(COND_KEY, target_id))``,
+  unless the scenario fixes it.
 - z is drawn from p(z | x, λ, sensor) for each measurement, from the stream of the measuring
   (robot, sensor): ``SeedSequence(seed, spawn_key=(STREAM_KEY, robot, sensor_index))`` — i.e.
   spawned from ``SeedSequence(seed)`` by robot index, so adding robots or targets leaves every
   other stream unchanged, and no result depends on the order robots are processed in.
-- At most one measurement per (robot, target, sensor) per measurement interval of sim time.
+- At most one measurement per (robot, target, sensor) per measurement interval of sim time; an
+  accurate one, in addition, only once the robot stands at least ``min_baseline`` (straight line) from
+  where it took its last accurate reading of that target (a new viewpoint: ours, not the paper's).
 - Measurement ids are (robot, seq); seq counts per robot for the whole run (agent restarts do not
   reset it: the world keeps counting).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from runtime.messages import Measurement
+from runtime.prior import COND_KEY, draw, draw_condition, stream
 from runtime.sensor_model import SENSORS, SensorModel
 
 STREAM_KEY = 1  # spawn-key branch of the world's (robot, sensor) streams
-COND_KEY = 2  # spawn-key branch of the per-target condition draws
+__all__ = ["COND_KEY", "STREAM_KEY", "MeasurementModel", "draw", "stream"]
 _EPS = 1e-9
 
 
-def stream(seed: int, *key: int) -> np.random.Generator:
-    """The generator of spawn key ``key`` under ``SeedSequence(seed)``."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=tuple(int(k) for k in key)))
-
-
-def draw(cum: np.ndarray, rng: np.random.Generator) -> int:
-    """One index drawn from the categorical distribution with cumulative probabilities ``cum``."""
-    return min(int(np.searchsorted(cum, rng.random(), side="right")), len(cum) - 1)
-
-
 class MeasurementModel:
-    """Draws conditions once and measurements on demand, under the interval rule."""
+    """Draws measurements on demand under the interval rule (and the accurate sensor's baseline rule)."""
 
     def __init__(self, model: SensorModel, seed: int, true_classes: dict[int, int],
-                 intervals: dict[str, float]):
+                 intervals: dict[str, float], conditions: dict[int, int] | None = None,
+                 min_baseline: float = 0.0):
         self.model = model
         self.seed = int(seed)
         self.true_classes = dict(true_classes)
         self.intervals = dict(intervals)
-        cond_cum = np.cumsum(model.cond_prior)
-        self.conditions = {tid: draw(cond_cum, stream(self.seed, COND_KEY, tid)) for tid in sorted(true_classes)}
+        given = conditions or {}
+        self.conditions = {tid: int(given[tid]) if tid in given else draw_condition(model.cond_prior, self.seed, tid)
+                           for tid in sorted(true_classes)}
+        self.min_baseline = float(min_baseline)
         self._cum = {s: np.cumsum(model.table(s), axis=-1) for s in SENSORS}
         self._streams: dict[tuple[int, int], np.random.Generator] = {}
         self._last: dict[tuple[int, int, str], float] = {}
+        self._last_xy: dict[tuple[int, int], tuple[float, float]] = {}  # (robot, target) → place of the last accurate
         self.seq: dict[int, int] = {}
         self.counts = {s: 0 for s in SENSORS}
 
@@ -57,16 +57,25 @@ class MeasurementModel:
             g = self._streams[key] = stream(self.seed, STREAM_KEY, *key)
         return g
 
-    def due(self, robot: int, target: int, sensor: str, t: float) -> bool:
-        """May ``robot`` take a ``sensor`` measurement of ``target`` at sim time t?"""
+    def due(self, robot: int, target: int, sensor: str, t: float, xy: tuple[float, float] | None = None) -> bool:
+        """May ``robot``, at ``xy``, take a ``sensor`` measurement of ``target`` at sim time t?"""
         last = self._last.get((robot, target, sensor))
-        return last is None or t - last >= self.intervals[sensor] - _EPS
+        if last is not None and t - last < self.intervals[sensor] - _EPS:
+            return False
+        if sensor == "accurate" and self.min_baseline > 0 and xy is not None:
+            prev = self._last_xy.get((robot, target))
+            if prev is not None and math.hypot(xy[0] - prev[0], xy[1] - prev[1]) < self.min_baseline - _EPS:
+                return False
+        return True
 
-    def measure(self, robot: int, target: int, sensor: str, k: int, t: float) -> Measurement | None:
-        """A measurement z ~ p(z | x_target, λ_target, sensor), or None inside the interval."""
-        if not self.due(robot, target, sensor, t):
+    def measure(self, robot: int, target: int, sensor: str, k: int, t: float,
+                xy: tuple[float, float] | None = None) -> Measurement | None:
+        """A measurement z ~ p(z | x_target, λ_target, sensor), or None when not due (:meth:`due`)."""
+        if not self.due(robot, target, sensor, t, xy):
             return None
         self._last[(robot, target, sensor)] = t
+        if sensor == "accurate" and xy is not None:
+            self._last_xy[(robot, target)] = (float(xy[0]), float(xy[1]))
         lam = self.conditions[target]
         z = draw(self._cum[sensor][lam, self.true_classes[target]], self.rng(robot, sensor))
         seq = self.seq.get(robot, 0)

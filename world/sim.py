@@ -72,7 +72,9 @@ class WorldSim:
         self.model = MeasurementModel(
             SensorModel.from_cfg(scenario.sensor_model), scenario.seed,
             {t.id: int(t.true_class) for t in scenario.targets},  # type: ignore[arg-type]
-            {"wide": scenario.wide.interval, "accurate": scenario.accurate.interval})
+            {"wide": scenario.wide.interval, "accurate": scenario.accurate.interval},
+            {t.id: int(t.condition) for t in scenario.targets if t.condition is not None},
+            scenario.accurate.min_baseline)
         self.k = 0
         self.v_cmd = np.zeros(self.n)
         self.w_cmd = np.zeros(self.n)
@@ -142,7 +144,7 @@ class WorldSim:
                 if m is not None:
                     ms.append(m)
             for j in m_s:
-                m = measure(r, tid[j], "accurate", k, t)
+                m = measure(r, tid[j], "accurate", k, t, plist[r])
                 if m is not None:
                     ms.append(m)
             if ms:
