@@ -9,6 +9,10 @@
 - ``random-assignment`` (formerly ``random``): the coordinator assigns a random unclassified target
   anywhere on the map; the agent uses V(j) = 1. Not the paper's row 3: it discards distance too.
 - ``greedy-nearest``: the coordinator assigns the nearest unclassified target; the agent uses V(j) = 1.
+
+The two baselines without information value (``random-assignment``, ``greedy-nearest``) draw from the
+targets the stopping rule still needs: with ``mission.stop = "measured"`` the unmeasured ones while
+any remain (a strong reading of a distance race: no trip to a target that already counts).
 - ``lawnmower``: boustrophedon coverage: the workspace split into one vertical strip per robot, lanes
   spaced by the accurate FOV's width, lane ends as waypoints followed with the same tree and
   feasibility machinery, R(q) = −(path distance to the next waypoint) on the known map.

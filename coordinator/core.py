@@ -294,6 +294,13 @@ class Coordinator:
             pos = np.array([self.position(r) for r in robots], dtype=float).reshape(-1, 2)
             polys = [self.reg.targets[j].polygon for j in cands]
             dist = asg.distance_matrix(pos, polys)  # type: ignore[arg-type]
+            if self.policy in ("random-assignment", "greedy-nearest"):
+                # the baselines without information chase what the stopping rule counts: with "measured",
+                # the targets nobody has measured yet (while there are any), not a target already counted
+                keep = self._not_counted(cands)
+                if len(keep) < len(cands):
+                    dist = dist[:, [cands.index(j) for j in keep]]
+                    cands = keep
             if self.policy == "random-assignment":
                 new = asg.assign_random(robots, cands, prev, self.rng)
             elif self.policy == "greedy-nearest":
@@ -317,6 +324,16 @@ class Coordinator:
         self.assignments = new
         self._dirty = False
         return new
+
+    def _not_counted(self, cands: list[int]) -> list[int]:
+        """The candidates the stopping rule does not count yet (all of them with "classified", whose
+        candidates are unclassified already; the unmeasured ones with "measured"), or all candidates
+        when every one is counted."""
+        if self.scenario.mission.stop != "measured":
+            return cands
+        measured = set(self.reg.measured())
+        keep = [j for j in cands if j not in measured]
+        return keep or cands
 
     def make_plan(self, k: int) -> Plan:
         """Plan k: assignments (recomputed if an event happened), every target with known geometry,
