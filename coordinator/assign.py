@@ -213,7 +213,7 @@ def assign_greedy_nearest(robots: Sequence[int], targets: Sequence[int], dist: n
 
 
 def assign_info_gain(robots: Sequence[int], targets: Sequence[int], dist: np.ndarray, slot_values: np.ndarray,
-                     v_min: float, offset: float) -> Assignment:
+                     v_min: float, offset: float, needed: Sequence[int] | None = None) -> Assignment:
     """Ours, beyond the paper: information gained per metre, one target per robot.
 
     ``slot_values[j, s]`` is the expected information of an (s+1)-th reading of target j given the s
@@ -221,8 +221,12 @@ def assign_info_gain(robots: Sequence[int], targets: Sequence[int], dist: np.nda
     in s). Pairs are taken greedily by slot_values[j, n_j] / (d_ij + offset), highest first, where n_j
     counts the robots already given target j: a second robot joins a target only when the second
     reading is worth more per metre than anything else it could reach. A pair whose reading is worth
-    less than ``v_min`` bits is never taken: a robot with nothing worth its trip explores (16).
-    (Greedy allocation of a submodular value is within a factor 1/2 of the optimum; EVALUATION.md.)
+    less than ``v_min`` bits is never taken for its information. (Greedy allocation of a submodular
+    value is within a factor 1/2 of the optimum; EVALUATION.md.)
+
+    A robot left with nothing worth its trip goes to the nearest of ``needed`` (the targets the
+    stopping rule still needs, e.g. not yet measured) that no robot holds, else explores (16): when
+    no reading is worth its distance, the mission is best ended at the least cost.
 
     Ties break on (robot id, target id), so the result is deterministic."""
     out = _empty(robots)
@@ -250,6 +254,15 @@ def assign_info_gain(robots: Sequence[int], targets: Sequence[int], dist: np.nda
         out[r] = [int(t)]
         committed[j] += 1
         free.discard(i)
+    col = {t: j for j, t in enumerate(targets)}
+    rest = [col[t] for t in (needed or ()) if t in col]
+    taken = {out[r][0] for r in robots if out[r]}
+    pairs = sorted((d[i, j], robots[i], targets[j]) for i in sorted(free) for j in rest)
+    for _, r, t in pairs:
+        if out[r] or t in taken:
+            continue
+        out[r] = [int(t)]
+        taken.add(t)
     return out
 
 

@@ -307,7 +307,8 @@ class Coordinator:
                 new = asg.assign_greedy_nearest(robots, cands, dist)
             elif self.policy == "info-gain":
                 sv = np.array([self.slot_values(j) for j in cands]).reshape(len(cands), MAX_SLOTS)
-                new = asg.assign_info_gain(robots, cands, dist, sv, self.cfg.v_min, self.cfg.gain_offset)
+                new = asg.assign_info_gain(robots, cands, dist, sv, self.cfg.v_min, self.cfg.gain_offset,
+                                           self._not_counted(cands))
             elif self.policy == "info-flat":  # the paper's rule with V ≡ 1 (Table I row 3)
                 new = asg.assign_paper(robots, cands, dist, np.ones(len(cands)), self.cfg.beta)
             elif self.cfg.assignment == "hungarian":

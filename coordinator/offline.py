@@ -16,8 +16,9 @@ seconds, without processes. What is modelled:
   target from p(λ); a target not known a priori becomes known (a detection) on its first wide sighting;
 - the coordinator gets one ``Report`` per robot per step and plans every step; the mission ends at its
   ``Done`` (goal or time limit);
-- scoring as the launcher does (``launch/score.py``): W1 = targets classified (max b ≥ τ) with the true
-  class, W0 = 0 (the prior is below τ), η = W1 / D with D the group's total distance (30).
+- scoring as the launcher does (``runtime.prior.w_count``): W = targets whose unique MAP class is the
+  true class (with ``mission.stop = "classified"`` also max b ≥ τ), W0 the same over the starting
+  beliefs, η = (W1 − W0) / D with D the group's total distance (30).
 
 Pure: numpy only.
 """
@@ -32,6 +33,7 @@ import numpy as np
 from coordinator.core import Coordinator
 from runtime import geometry as geo
 from runtime.messages import Measurement, Report, TargetInfo
+from runtime.prior import w_count
 from runtime.scenario import Scenario
 from runtime.sensor_model import SensorModel
 
@@ -48,11 +50,12 @@ class OfflineResult:
     correct: int
     wrong: int
     measurements_accurate: int
+    w0: int = 0
 
     @property
     def eta(self) -> float:
-        """(30) with W0 = 0."""
-        return self.correct / self.distance if self.distance > 0 else 0.0
+        """(30): (W1 − W0) / D, W1 = ``correct``."""
+        return (self.correct - self.w0) / self.distance if self.distance > 0 else 0.0
 
 
 def configure(scenario: Scenario, policy: str | None = None, assignment: str | None = None,
@@ -74,7 +77,7 @@ def simulate(scenario: Scenario, dt: float = 0.5, standoff: float = 2.0, accurat
     model = SensorModel.from_cfg(sc.sensor_model)
     rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(0x0FF, seed_offset)))
     truth = {t.id: int(t.true_class) for t in sc.targets}  # type: ignore[arg-type]
-    cond = {t.id: int(rng.choice(model.n_conditions, p=model.cond_prior)) for t in sc.targets}
+    cond = {t.id: int(t.condition) for t in sc.targets}  # type: ignore[arg-type]  # the scenario's λ (runtime/prior.py)
     polys = {t.id: geo.as_poly(t.polygon) for t in sc.targets}
     infos = {t.id: TargetInfo(t.id, list(t.polygon), t.z_range) for t in sc.targets}
     coord = Coordinator(sc, incarnation=1)
@@ -152,14 +155,11 @@ def simulate(scenario: Scenario, dt: float = 0.5, standoff: float = 2.0, accurat
         done = coord.done(k)
     beliefs = coord.reg.beliefs()
     tau = sc.coordinator.tau
-    correct = wrong = classified = 0
-    for j, b in beliefs.items():
-        if b.max() >= tau:
-            classified += 1
-            if int(np.argmax(b)) == truth.get(j):
-                correct += 1
-            else:
-                wrong += 1
+    classified = sum(1 for b in beliefs.values() if b.max() >= tau)
+    wrong = sum(1 for j, b in beliefs.items() if b.max() >= tau and int(np.argmax(b)) != truth.get(j))
+    start = {t.id: coord.reg.start_belief(t.id).belief for t in sc.targets}
+    w_tau = tau if sc.mission.stop == "classified" else None
     return OfflineResult(seed=sc.seed, policy=sc.mission.policy, assignment=sc.coordinator.assignment,
                          reason=done.reason, t=done.t, distance=float(dist.sum()), classified=classified,
-                         correct=correct, wrong=wrong, measurements_accurate=coord.reg.counts()[1])
+                         correct=w_count({**start, **beliefs}, truth, w_tau), wrong=wrong,
+                         measurements_accurate=coord.reg.counts()[1], w0=w_count(start, truth, w_tau))

@@ -5,6 +5,11 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING
 
+from runtime.prior import w_count
+
+__all__ = ["correct_and_wrong", "eta", "lost_ids", "lost_measurements", "starting_beliefs",
+           "unreported_measurements", "w_count"]
+
 if TYPE_CHECKING:
     from runtime.scenario import Scenario
 
@@ -27,19 +32,6 @@ def correct_and_wrong(beliefs: Mapping[int, Sequence[float]], truth: Mapping[int
         else:
             wrong += 1
     return correct, wrong, classified
-
-
-def w_count(beliefs: Mapping[int, Sequence[float]], truth: Mapping[int, int], tau: float | None) -> int:
-    """W of (30): targets whose MAP class is unique and is the true class; with ``tau`` (stop rule
-    "classified") also with max_x b(x) ≥ τ. The same count over the starting beliefs is W0."""
-    from runtime.prior import map_class
-
-    n = 0
-    for tid, b in beliefs.items():
-        x = map_class(b)
-        if x is not None and truth.get(tid) == x and (tau is None or max(b) >= tau):
-            n += 1
-    return n
 
 
 def starting_beliefs(scenario: Scenario) -> dict[int, list[float]]:

@@ -19,7 +19,7 @@ condition of a sweep (which changes policies, not the seed) sees the same survey
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -96,3 +96,14 @@ def map_class(belief: Sequence[float]) -> int | None:
     top = b.max()
     winners = np.flatnonzero(b >= top - 1e-12)
     return int(winners[0]) if len(winners) == 1 else None
+
+
+def w_count(beliefs: Mapping[int, Sequence[float]], truth: Mapping[int, int], tau: float | None) -> int:
+    """W of (30): targets whose MAP class is unique and is the true class; with ``tau`` (the stopping
+    rule "classified") also with max_x b(x) ≥ τ. The same count over the starting beliefs is W0."""
+    n = 0
+    for tid, b in beliefs.items():
+        x = map_class(b)
+        if x is not None and truth.get(tid) == x and (tau is None or max(b) >= tau):
+            n += 1
+    return n

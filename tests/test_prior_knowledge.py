@@ -217,8 +217,11 @@ def test_info_gain_takes_information_per_metre_and_skips_worthless_trips() -> No
     best = max(itertools.product(range(3), repeat=2),
                key=lambda p: sum(sv[j, sum(1 for q in p[:i] if q == j)] / (dist[i, j] + 2.0) for i, j in enumerate(p)))
     assert [targets[j] for j in best] == [a[0][0], a[1][0]]
-    # nothing worth v_min: every robot explores
+    # nothing worth v_min: every robot explores, or ends the mission at the least cost when told what it needs
     assert asg.assign_info_gain(robots, targets, dist, sv * 0.01, v_min=0.05, offset=2.0) == {0: [], 1: []}
+    assert asg.assign_info_gain(robots, targets, dist, sv * 0.01, v_min=0.05, offset=2.0,
+                                needed=[11, 12]) == {0: [12], 1: [11]}
+    assert asg.assign_info_gain(robots, targets, dist, sv, v_min=0.05, offset=2.0, needed=[12]) == a  # all busy
     # one valuable target: the second robot joins it for its second reading rather than a worthless one
     a2 = asg.assign_info_gain(robots, [11, 12], dist[:, 1:], sv[1:], v_min=0.05, offset=2.0)
     assert a2 == {0: [11], 1: [11]}
