@@ -24,8 +24,9 @@ import math
 
 import numpy as np
 
-POLICIES = ("info", "info-flat", "info-gain", "explore-only", "random-assignment", "greedy-nearest", "lawnmower")
-INFORMATION_POLICIES = ("info", "info-gain")  # those whose agents weigh targets by V(j) in (17)
+POLICIES = ("info", "info-flat", "info-gain", "info-voi", "explore-only", "random-assignment", "greedy-nearest",
+            "lawnmower")
+INFORMATION_POLICIES = ("info", "info-gain", "info-voi")  # those whose agents weigh targets by V(j) in (17)
 
 
 def uses_information(policy: str) -> bool:

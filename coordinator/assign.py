@@ -29,6 +29,9 @@ position to the target's polygon (0 inside it); see :func:`distance_matrix`.
 - ``info-gain`` (ours, beyond the paper): one target per robot, greedy on the expected information
   of the next reading per metre of travel, with the value of a 2nd, 3rd … robot's reading for a
   target already taken; readings worth less than a threshold are skipped (``assign_info_gain``).
+- ``info-voi`` (ours, beyond the paper): one target per robot, greedy on the expected rise in
+  correctly classified targets of a reading less its distance at the rate of the best next step
+  (``assign_info_voi``).
 - ``random-assignment`` (not the paper's row 3: it discards distance as well as information): a
   robot keeps its target until it is classified, otherwise it draws one uniformly among the
   candidates not held by another robot (among all candidates if every one is held).
@@ -258,6 +261,37 @@ def assign_info_gain(robots: Sequence[int], targets: Sequence[int], dist: np.nda
     rest = [col[t] for t in (needed or ()) if t in col]
     taken = {out[r][0] for r in robots if out[r]}
     pairs = sorted((d[i, j], robots[i], targets[j]) for i in sorted(free) for j in rest)
+    for _, r, t in pairs:
+        if out[r] or t in taken:
+            continue
+        out[r] = [int(t)]
+        taken.add(t)
+    return out
+
+
+def assign_info_voi(robots: Sequence[int], targets: Sequence[int], dist: np.ndarray, gains: np.ndarray,
+                    offset: float) -> Assignment:
+    """Ours, beyond the paper: classification gain less distance at the rate of the best next step.
+
+    ``gains[j]`` is G_j, the expected rise in the probability that target j counts in W from one more
+    reading (``info.classification_gain``). η (30) is a ratio, (W1 − W0) / D; a ratio is maximised
+    where gain − λ·distance is, with λ the ratio itself (Dinkelbach). λ is taken as the best ratio a
+    single next step offers, λ = max_ij G_j / (d_ij + offset), and pairs are taken greedily by
+    G_j − λ·d_ij, each target once and one target per robot, while targets remain: a far target is
+    worth its trip only if it brings more than the distance costs at that rate, and a target nobody
+    needs for information is still the cheapest way to the stopping rule.
+
+    Ties break on (robot id, target id), so the result is deterministic."""
+    out = _empty(robots)
+    n_r, n_t = len(robots), len(targets)
+    if not n_r or not n_t:
+        return out
+    d = np.asarray(dist, dtype=float).reshape(n_r, n_t)
+    g = np.asarray(gains, dtype=float).reshape(n_t)
+    lam = float(np.max(g[None, :] / (d + offset)))
+    score = g[None, :] - lam * d
+    pairs = sorted((-score[i, j], robots[i], targets[j]) for i in range(n_r) for j in range(n_t))
+    taken: set[int] = set()
     for _, r, t in pairs:
         if out[r] or t in taken:
             continue

@@ -309,6 +309,11 @@ class Coordinator:
                 sv = np.array([self.slot_values(j) for j in cands]).reshape(len(cands), MAX_SLOTS)
                 new = asg.assign_info_gain(robots, cands, dist, sv, self.cfg.v_min, self.cfg.gain_offset,
                                            self._not_counted(cands))
+            elif self.policy == "info-voi":
+                gains = np.array([info.classification_gain(self.reg.targets[j].belief.belief, self.table,
+                                                           self.reg.targets[j].belief.condition,
+                                                           self.model.cond_prior) for j in cands])
+                new = asg.assign_info_voi(robots, cands, dist, gains, self.cfg.gain_offset)
             elif self.policy == "info-flat":  # the paper's rule with V ≡ 1 (Table I row 3)
                 new = asg.assign_paper(robots, cands, dist, np.ones(len(cands)), self.cfg.beta)
             elif self.cfg.assignment == "hungarian":

@@ -9,9 +9,13 @@ With a belief b(x) over K classes and a sensor table p(z | x, λ) (L × K × M) 
   still unknown, V = Σ_λ p(λ) I(X; Z | λ) (λ is observed with the measurement, so this is I(X; Z | Λ));
 - the marginal value of one more measurement given n others of the same target already committed,
   E_{z_1..z_n}[V(b_{z_1..z_n})] = I(X; Z_{n+1} | Z_1..Z_n, λ), by exact enumeration of the outcome
-  multisets (the n committed measurements are exchangeable).
+  multisets (the n committed measurements are exchangeable);
+- the classification gain of the next measurement (ours, for policy ``info-voi``): the expected rise
+  of the probability that the target counts in W (its MAP class unique and true),
+  G = Σ_z p(z | λ) P_W(b_z) − P_W(b), with P_W(b) = max_x b(x) when the maximum is unique, else 0 —
+  the value of the measurement's information for a 0–1 loss on the class (probability, not bits).
 
-All in bits. Pure: numpy only.
+All in bits unless said. Pure: numpy only.
 """
 
 from __future__ import annotations
@@ -117,3 +121,30 @@ def slot_values(belief: np.ndarray, table: np.ndarray, condition: int | None, co
     """(slots,) the value of the 1st, 2nd, … robot on one target: marginal_value with 0, 1, … committed.
     Non-increasing in expectation (information is submodular)."""
     return np.array([marginal_value(belief, table, condition, cond_prior, s) for s in range(slots)])
+
+
+def _p_correct(beliefs: np.ndarray) -> np.ndarray:
+    """P_W(b) per row: max_x b(x) where the maximum is unique (a tie counts as no class), else 0."""
+    b = np.asarray(beliefs, dtype=float)
+    top = b.max(axis=-1)
+    unique = (b >= top[..., None] - 1e-12).sum(axis=-1) == 1
+    return np.where(unique, top, 0.0)
+
+
+def classification_gain(belief: np.ndarray, table: np.ndarray, condition: int | None,
+                        cond_prior: np.ndarray) -> float:
+    """G = E_z[P_W(b_z)] − P_W(b) of the next measurement with ``table`` (L, K, M) (module docstring),
+    averaged over p(λ) while ``condition`` is None. A probability in [0, 1]."""
+    b = np.asarray(belief, dtype=float)
+    t = np.asarray(table, dtype=float)
+    lams = [condition] if condition is not None else list(range(t.shape[0]))
+    w = [1.0] if condition is not None else list(np.asarray(cond_prior, dtype=float))
+    now = float(_p_correct(b[None, :])[0])
+    total = 0.0
+    for wl, lam in zip(w, lams, strict=True):
+        joint = b[:, None] * t[lam]  # (K, M): b(x) p(z | x, λ)
+        pz = joint.sum(axis=0)
+        ok = pz > 0
+        post = (joint[:, ok] / pz[ok]).T  # (M', K): b_z
+        total += wl * float(np.sum(pz[ok] * _p_correct(post)))
+    return max(total - now, 0.0)

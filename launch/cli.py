@@ -17,8 +17,8 @@ from pathlib import Path
 from runtime import sched
 from runtime.scenario import ScenarioError, load_scenario
 
-POLICIES = ("info", "info-flat", "info-gain", "explore-only", "random-assignment", "random", "lawnmower",
-            "greedy-nearest")  # "random" is the old name of random-assignment
+POLICIES = ("info", "info-flat", "info-gain", "info-voi", "explore-only", "random-assignment", "random",
+            "lawnmower", "greedy-nearest")  # "random" is the old name of random-assignment
 ROLES = {"world": "world", "coordinator": "coordinator", "agent": "agents", "router": "runtime.router"}
 BENCHES = {"bus": "bench.bench_bus", "world": "bench.bench_world", "planner": "bench.bench_planner",
            "scale": "bench.bench_scale", "floor": "bench.bench_floor", "recording": "bench.bench_recording",

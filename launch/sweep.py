@@ -87,6 +87,7 @@ CONDITIONS: dict[str, dict[str, str]] = {
         "assignment": "hungarian",
     },
     "info-gain": {"policy": "info-gain", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
+    "info-voi": {"policy": "info-voi", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
 }
 ALIASES = {"random-known": "random-assignment"}  # old condition names → names
 CONDITION_SETS: dict[str, tuple[str, ...]] = {

@@ -237,3 +237,48 @@ def test_greedy_nearest_chases_unmeasured_targets_under_the_measured_rule() -> N
         picks[stop] = c.update_assignments()[0]
     assert picks["classified"] == [0]  # unclassified: still the nearest
     assert picks["measured"] != [0] and len(picks["measured"]) == 1  # already counted: the next nearest instead
+
+
+def test_classification_gain_is_the_expected_rise_of_a_correct_map_class() -> None:
+    from coordinator import info
+
+    sm = SensorModel.from_cfg(load_scenario(SURVEY, seed=0).sensor_model)
+    acc = sm.table("accurate")
+    rng = np.random.default_rng(1)
+    for b, lam in (([1 / 3, 1 / 3, 1 / 3], 0), ([0.6, 0.3, 0.1], 1), ([0.5, 0.25, 0.25], 2), ([0.05, 0.9, 0.05], 0)):
+        g = info.classification_gain(np.array(b), acc, lam, sm.cond_prior)
+        # Monte Carlo: x ~ b, z ~ p(z | x, λ), count the posterior's unique MAP class being x
+        n, hits = 40_000, 0
+        xs = rng.choice(3, size=n, p=b)
+        for x in range(3):
+            zs = rng.choice(3, size=int((xs == x).sum()), p=acc[lam, x])
+            for z in range(3):
+                post = np.array(b) * acc[lam, :, z]
+                hits += int((zs == z).sum()) * int(pk.map_class(post) == x)
+        now = max(b) if pk.map_class(b) is not None else 0.0
+        assert g == pytest.approx(hits / n - now, abs=0.01)
+    # a buried target (accurate barely above chance) whose survey leans one way: no reading can move its
+    # MAP class, so it is worth nothing; in good conditions the same belief is worth a lot
+    lean = np.array([0.5, 0.25, 0.25])
+    assert info.classification_gain(lean, acc, 2, sm.cond_prior) == pytest.approx(0.0, abs=1e-12)
+    assert info.classification_gain(lean, acc, 0, sm.cond_prior) > 0.35
+    # a uniform belief counts for no class (a tie): any reading, even a buried one, breaks the tie
+    u = np.full(3, 1 / 3)
+    assert info.classification_gain(u, acc, 2, sm.cond_prior) == pytest.approx(0.4)
+    # hidden λ: the p(λ)-average
+    mix = sum(w * info.classification_gain(u, acc, lam, sm.cond_prior) for lam, w in enumerate(sm.cond_prior))
+    assert info.classification_gain(u, acc, None, sm.cond_prior) == pytest.approx(mix)
+
+
+def test_info_voi_trades_gain_against_distance_at_the_best_step_rate() -> None:
+    robots, targets = [0], [1, 2, 3]
+    g = np.array([0.9, 0.1, 0.5])
+    d = np.array([[12.0, 1.0, 3.0]])
+    # λ = max(0.9/14, 0.1/3, 0.5/5) = 0.1; scores 0.9 − 1.2, 0.1 − 0.1, 0.5 − 0.3: target 3
+    assert asg.assign_info_voi(robots, targets, d, g, offset=2.0) == {0: [3]}
+    # the far target wins once it is near enough for its gain to pay for the trip
+    assert asg.assign_info_voi(robots, targets, np.array([[4.0, 1.0, 3.0]]), g, offset=2.0) == {0: [1]}
+    # two robots: each target once, every robot employed while targets remain
+    # (robot 1 stands 2 m from target 1: λ = 0.9 / 4; at that rate robot 0's best is its nearest target)
+    two = asg.assign_info_voi([0, 1], targets, np.array([[12.0, 1.0, 3.0], [2.0, 9.0, 8.0]]), g, offset=2.0)
+    assert two == {0: [2], 1: [1]}
