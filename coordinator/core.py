@@ -105,6 +105,7 @@ class Coordinator:
         self._views: dict[int, tuple[tuple[int, bool], TargetView]] = {}
         self._plan_targets: dict[int, tuple[TargetView, object, object, PlanTarget]] = {}  # (view, polygon, z, entry)
         self._slots: dict[int, tuple[int, np.ndarray]] = {}
+        self._commit: dict[int, tuple[int, int]] = {}  # robot → (target, its accurate readings when assigned)
         self.rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(RNG_KEY,)))
 
     # ------------------------------------------------------------------ inputs
@@ -305,15 +306,8 @@ class Coordinator:
                 new = asg.assign_random(robots, cands, prev, self.rng)
             elif self.policy == "greedy-nearest":
                 new = asg.assign_greedy_nearest(robots, cands, dist)
-            elif self.policy == "info-gain":
-                sv = np.array([self.slot_values(j) for j in cands]).reshape(len(cands), MAX_SLOTS)
-                new = asg.assign_info_gain(robots, cands, dist, sv, self.cfg.v_min, self.cfg.gain_offset,
-                                           self._not_counted(cands))
-            elif self.policy == "info-voi":
-                gains = np.array([info.classification_gain(self.reg.targets[j].belief.belief, self.table,
-                                                           self.reg.targets[j].belief.condition,
-                                                           self.model.cond_prior) for j in cands])
-                new = asg.assign_info_voi(robots, cands, dist, gains, self.cfg.gain_offset)
+            elif self.policy in ("info-gain", "info-voi"):
+                new = self._assign_ours(robots, cands, dist)
             elif self.policy == "info-flat":  # the paper's rule with V ≡ 1 (Table I row 3)
                 new = asg.assign_paper(robots, cands, dist, np.ones(len(cands)), self.cfg.beta)
             elif self.cfg.assignment == "hungarian":
@@ -330,6 +324,34 @@ class Coordinator:
         self.assignments = new
         self._dirty = False
         return new
+
+    def _assign_ours(self, robots: list[int], cands: list[int], dist: np.ndarray) -> asg.Assignment:
+        """info-gain and info-voi (assign.py), one target per robot, with commitment: a robot keeps its
+        target until an accurate reading of it is fused (by anyone) or it leaves the candidates; the
+        rule places only the robots that are free, among the targets nobody holds. (Beliefs move with
+        every wide reading, and re-ranking on each would turn robots around mid-way.)"""
+        held: dict[int, int] = {}
+        for r in robots:
+            c = self._commit.get(r)
+            if c is not None and c[0] in cands and self.reg.targets[c[0]].belief.n_accurate == c[1]:
+                held[r] = c[0]
+        free = [r for r in robots if r not in held]
+        open_t = [j for j in cands if j not in held.values()]
+        rows = [robots.index(r) for r in free]
+        cols = [cands.index(j) for j in open_t]
+        d = dist[np.ix_(rows, cols)]
+        if self.policy == "info-gain":
+            sv = np.array([self.slot_values(j) for j in open_t]).reshape(len(open_t), MAX_SLOTS)
+            placed = asg.assign_info_gain(free, open_t, d, sv, self.cfg.v_min, self.cfg.gain_offset,
+                                          self._not_counted(open_t))
+        else:
+            gains = np.array([info.classification_gain(self.reg.targets[j].belief.belief, self.table,
+                                                       self.reg.targets[j].belief.condition,
+                                                       self.model.cond_prior) for j in open_t])
+            placed = asg.assign_info_voi(free, open_t, d, gains, self.cfg.gain_offset)
+        out: asg.Assignment = {r: [held[r]] if r in held else list(placed.get(r, [])) for r in robots}
+        self._commit = {r: (ts[0], self.reg.targets[ts[0]].belief.n_accurate) for r, ts in out.items() if ts}
+        return out
 
     def _not_counted(self, cands: list[int]) -> list[int]:
         """The candidates the stopping rule does not count yet (all of them with "classified", whose
