@@ -282,3 +282,23 @@ def test_info_voi_trades_gain_against_distance_at_the_best_step_rate() -> None:
     # (robot 1 stands 2 m from target 1: λ = 0.9 / 4; at that rate robot 0's best is its nearest target)
     two = asg.assign_info_voi([0, 1], targets, np.array([[12.0, 1.0, 3.0], [2.0, 9.0, 8.0]]), g, offset=2.0)
     assert two == {0: [2], 1: [1]}
+
+
+def test_ours_keep_a_robot_on_its_target_until_it_is_read() -> None:
+    sc = with_mission(load_scenario(SURVEY, seed=0).public(), policy="info-voi")
+    c = Coordinator(sc, incarnation=1)
+    c.on_robot_joined(0, 1)
+    c.on_report(report(0, 0, (25.0, 25.0, 0.0)))
+    first = c.update_assignments()[0]
+    assert len(first) == 1
+    (t,) = first
+    # wide readings of other targets move their beliefs; the robot, farther now, stays on its target
+    others = [j for j in c.reg.candidates() if j != t][:4]
+    c.on_report(report(0, 1, (30.0, 20.0, 0.0), [meas(0, i, j, 1, "wide", k=1) for i, j in enumerate(others)]))
+    assert c.update_assignments()[0] == [t]
+    # an accurate reading of it releases the robot
+    lam = sc.targets[[x.id for x in sc.targets].index(t)].condition
+    c.on_report(report(0, 2, (30.0, 20.0, 0.0), [meas(0, 10, t, 0, "accurate", cond=lam, k=2)]))
+    again = c.update_assignments()[0]
+    assert len(again) == 1 and c._commit[0] == (again[0], c.reg.targets[again[0]].belief.n_accurate)
+    assert c.reg.targets[t].belief.n_accurate == 1  # placed afresh, with the reading counted
