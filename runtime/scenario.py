@@ -685,18 +685,24 @@ def _parse_targets(items: Any, src: str, sm: SensorModelCfg) -> tuple[Target, ..
         z = _coerce(tuple[float, float], t.get("z_range", [0.0, 1.0]), src, f"{path}.z_range")
         if not 0 <= z[0] < z[1]:
             raise ScenarioError(src, f"{path}.z_range", f"expected 0 ≤ low < high in m, got {list(z)}")
-        cls = t.get("class")
-        if cls is not None:
-            if isinstance(cls, str):
-                if cls not in sm.classes:
-                    raise ScenarioError(src, f"{path}.class", f"expected one of {list(sm.classes)}, got {cls!r}")
-                cls = list(sm.classes).index(cls)
-            elif isinstance(cls, bool) or not isinstance(cls, int) or not 0 <= cls < len(sm.classes):
-                raise ScenarioError(src, f"{path}.class", f"expected a class name or index < {len(sm.classes)}")
+        cls = _name_or_index(t.get("class"), sm.classes, src, f"{path}.class", "class")
         out.append(Target(tid, _parse_poly(src, f"{path}.polygon", t["polygon"]), z, cls,
                           **_parse_target_prior(t, src, path, sm)))
     _unique(src, "targets", [t.id for t in out])
     return tuple(out)
+
+
+def _name_or_index(x: Any, names: Any, src: str, field: str, what: str) -> int | None:
+    """A class or condition given by name or index (None stays None)."""
+    if x is None:
+        return None
+    if isinstance(x, str):
+        if x not in names:
+            raise ScenarioError(src, field, f"expected one of {list(names)}, got {x!r}")
+        return list(names).index(x)
+    if isinstance(x, bool) or not isinstance(x, int) or not 0 <= x < len(names):
+        raise ScenarioError(src, field, f"expected a {what} name of {list(names)} or an index < {len(names)}")
+    return x
 
 
 _TARGET_KEYS = {"id", "polygon", "z_range", "class", "prior", "condition", "condition_known", "survey"}
@@ -712,15 +718,8 @@ def _parse_target_prior(t: dict, src: str, path: str, sm: SensorModelCfg) -> dic
             raise ScenarioError(src, f"{path}.prior", f"expected {len(sm.classes)} probabilities ≥ 0 summing to 1 "
                                                       f"(one per class of {list(sm.classes)}), got {list(p)}")
         out["prior"] = p
-    cond = t.get("condition")
+    cond = _name_or_index(t.get("condition"), sm.conditions, src, f"{path}.condition", "condition")
     if cond is not None:
-        if isinstance(cond, str):
-            if cond not in sm.conditions:
-                raise ScenarioError(src, f"{path}.condition", f"expected one of {list(sm.conditions)}, got {cond!r}")
-            cond = list(sm.conditions).index(cond)
-        elif isinstance(cond, bool) or not isinstance(cond, int) or not 0 <= cond < len(sm.conditions):
-            raise ScenarioError(src, f"{path}.condition", f"expected a condition name of {list(sm.conditions)} "
-                                                          f"or an index < {len(sm.conditions)}")
         out["condition"] = cond
         out["condition_known"] = True
     if "condition_known" in t:
