@@ -330,6 +330,10 @@ class Coordinator:
         target until an accurate reading of it is fused (by anyone) or it leaves the candidates; the
         rule places only the robots that are free, among the targets nobody holds. (Beliefs move with
         every wide reading, and re-ranking on each would turn robots around mid-way.)"""
+        if self.policy == "info-voi":  # like the distance baselines, it chases what the stopping rule counts
+            keep = self._not_counted(cands)
+            dist = dist[:, [cands.index(j) for j in keep]]
+            cands = keep
         held: dict[int, int] = {}
         for r in robots:
             c = self._commit.get(r)
