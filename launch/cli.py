@@ -188,6 +188,9 @@ def _cmd_run(a: argparse.Namespace) -> int:
                f"W1={result['W1']} wrong={result['wrong']} D={result['distance']:.1f} m "
                f"eta={result['eta']:.4f} collisions={result['collisions']} "
                f"sim {result['sim_time']:.1f} s in {result['wall_time']:.1f} s wall")
+    missed = [f["spec"] for f in result.get("faults", []) if f.get("not_injected")]
+    if missed:  # a fault that did not happen must not pass for one the fleet survived
+        summary += f"; faults NOT injected: {', '.join(missed)}"
     print(summary)
     print(f"result:    {out / 'result.json'}")
     print(f"recording: {result['rrd'] or '(none)'}")

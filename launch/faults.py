@@ -9,7 +9,10 @@ Specs, on the command line (``--fault SPEC``, repeatable) or in the scenario (``
 - ``duplicate:KEY:P``      the bus sends each matching put twice with probability P (in the nodes)
 - ``garbage:KEY:RATE``     a rogue process publishes random bytes and wrong-schema msgpack on KEY at RATE/s
 
-KEY is a key expression relative to ``hs/{run}/`` (``robot/*/report``). What follows a kill is the
+KEY is a key expression relative to ``hs/{run}/`` (``robot/*/report``); one that touches no key that
+messages are put on (docs/PROTOCOL.md §3: written with the ``hs/{run}/`` prefix, naming a robot or a key
+that does not exist, or only queryables) is refused before anything starts (runtime/keys.py,
+``check_fault_pattern``), so that a fault cannot silently miss. What follows a kill is the
 role's restart policy (``--restart ROLE=never|on-failure``). Each fault's time injected, detected
 (the process's liveliness token vanished, or a reject counted) and recovered (its work moved on or
 it came back) go to ``result.json`` under ``faults`` and to the Rerun ``events`` log.
@@ -24,6 +27,7 @@ import sys
 import time
 from typing import Any
 
+from runtime.keys import check_fault_pattern
 from runtime.scenario import Scenario
 
 SIGNAL_KINDS = ("kill", "stop")
@@ -51,12 +55,14 @@ class Fault:
     cont_at: float | None = None  # wall time of SIGCONT
     victim_incarnation: int | None = None
     note: str = ""
+    missed: str | None = None  # why a timed fault was not injected (then ``injected`` is None)
 
     def record(self, t0: float) -> dict[str, Any]:
         def rel(x: float | None) -> float | None:
             return None if x is None else round(x - t0, 4)
 
-        out = {"spec": self.spec, "kind": self.kind, "injected": self.injected_sim, "detected": self.detected_sim,
+        injected = None if self.missed is not None else self.injected_sim
+        out = {"spec": self.spec, "kind": self.kind, "injected": injected, "detected": self.detected_sim,
                "recovered": self.recovered_sim, "injected_wall": rel(self.injected_wall),
                "detected_wall": rel(self.detected_wall), "recovered_wall": rel(self.recovered_wall)}
         if self.detected_wall is not None and self.injected_wall is not None:
@@ -65,6 +71,9 @@ class Fault:
             out["recover_latency_s"] = round(self.recovered_wall - self.injected_wall, 4)
         if self.note:
             out["note"] = self.note
+        if self.missed is not None:
+            out["not_injected"] = True
+            out["missed"] = self.missed
         return out
 
 
@@ -103,11 +112,9 @@ def parse_fault(spec: str, scenario: Scenario) -> Fault:
         if kind in ("delay", "garbage") and value < 0:
             raise ValueError(f"{spec!r}: expected a non-negative number")
         try:
-            import zenoh
-
-            zenoh.KeyExpr(f"hs/x/{parts[1]}")
-        except Exception as exc:
-            raise ValueError(f"{spec!r}: {parts[1]!r} is not a key expression ({exc})") from None
+            check_fault_pattern(parts[1], scenario.robots.count)
+        except ValueError as exc:
+            raise ValueError(f"{spec!r}: {exc}") from None
         return Fault(spec, kind, key=parts[1], value=value)
     raise ValueError(f"{spec!r}: unknown fault kind {kind!r}; expected kill, stop, drop, delay, duplicate or garbage")
 
@@ -214,7 +221,7 @@ class FaultPlan:
     def _inject(self, m: Any, f: Fault) -> None:
         target = [c for c in m.sup.children if c.role == f.role and c.node_id == f.node_id]
         if not target:
-            f.note = "no such process"
+            f.missed = f"no {f.role} {f.node_id} process runs on this host"
             f.injected_wall = time.monotonic()
             return
         c = target[0]
@@ -223,7 +230,7 @@ class FaultPlan:
         ok = m.sup.signal(c, sig)
         f.injected_wall, f.injected_sim = time.monotonic(), m.sim_t
         if not ok:
-            f.note = "the process was not running"
+            f.missed = "the process was not running"
         if f.kind == "stop":
             f.cont_at = f.injected_wall + (f.duration or 0.0)
         m.log_event(f"fault injected: {f.spec} ({signal.Signals(sig).name} to {c.name} pid {c.pid})")
@@ -244,6 +251,13 @@ class FaultPlan:
 
     # --------------------------------------------------------------- at the end
     def report(self, m: Any, result: dict[str, Any]) -> dict[str, Any]:
+        """``faults``: one record per fault. A timed fault whose time the mission never reached (or
+        whose process was not there) has ``injected: null``, ``not_injected: true`` and ``missed``."""
+        end = result.get("sim_time", m.sim_t)
+        for f in self.faults:
+            if f.kind in SIGNAL_KINDS and f.injected_wall is None and f.missed is None:
+                f.missed = f"the mission ended at sim time {end:.1f} s, before {f.at:g} s"
+                m.log_event(f"fault NOT injected: {f.spec} ({f.missed})")
         out = [f.record(m.t_wall0) for f in self.faults]
         for f, rec in zip(self.faults, out, strict=True):
             if f.kind in ("garbage",) and f.detected_sim is None:

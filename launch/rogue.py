@@ -19,21 +19,13 @@ import numpy as np
 
 from runtime import keys
 
-# the keys that processes subscribe to, relative to hs/{run}/
-SUBSCRIBED = ("world/tick", "robot/{i}/obs", "robot/{i}/cmd", "robot/{i}/report", "coord/plan", "coord/map",
-              "coord/done", "coord/status", "control")
-
 
 def expand(pattern: str, robots: int) -> list[str]:
-    """Concrete relative keys named by ``pattern``."""
+    """Concrete relative keys named by ``pattern`` (the keys processes subscribe to: keys.PUT_KEYS)."""
     import zenoh
 
-    concrete = []
-    for k in SUBSCRIBED:
-        for i in range(robots) if "{i}" in k else [None]:
-            concrete.append(k.format(i=i) if i is not None else k)
     ke = zenoh.KeyExpr(pattern)
-    return [k for k in concrete if ke.intersects(zenoh.KeyExpr(k))]
+    return [k for k in keys.put_keys(robots) if ke.intersects(zenoh.KeyExpr(k))]
 
 
 def _rand_value(rng: np.random.Generator, depth: int = 0):

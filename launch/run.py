@@ -502,6 +502,7 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "no_orphan_process": not orphans,
         "no_stale_command_applied": bool(truth is not None and getattr(truth, "stale_applied", 0) == 0),
         "beliefs_rebuilt_exactly": bool(coord is not None and coord.refusion_error < 1e-9),
+        "faults_injected": not any(f.get("not_injected") for f in result.get("faults", [])),
     }
     return result
 

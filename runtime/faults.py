@@ -53,8 +53,9 @@ class FaultRule:
         return f"{self.kind}:{self.pattern}:{self.value:g}"
 
 
-def parse_fault(spec: str) -> FaultRule | None:
-    """Parse one ``--fault`` spec. Returns None for kinds that are not the bus's (e.g. ``kill:``)."""
+def parse_fault(spec: str, robots: int | None = None) -> FaultRule | None:
+    """Parse one ``--fault`` spec. Returns None for kinds that are not the bus's (e.g. ``kill:``).
+    With ``robots``, a pattern that touches no key of the run is refused (``keys.check_fault_pattern``)."""
     kind, sep, rest = spec.partition(":")
     kind = kind.strip()
     if kind not in BUS_KINDS:
@@ -74,14 +75,19 @@ def parse_fault(spec: str) -> FaultRule | None:
         zenoh.KeyExpr(f"{keys.ROOT}/run/{pattern}")
     except Exception as exc:  # zenoh raises ZError for an invalid key expression
         raise FaultSpecError(f"fault {spec!r}: {pattern!r} is not a key expression ({exc})") from None
+    if robots is not None:
+        try:
+            keys.check_fault_pattern(pattern, robots)
+        except ValueError as exc:
+            raise FaultSpecError(f"fault {spec!r}: {exc}") from None
     return FaultRule(kind, pattern, value)
 
 
-def parse_faults(specs: Iterable[str]) -> list[FaultRule]:
+def parse_faults(specs: Iterable[str], robots: int | None = None) -> list[FaultRule]:
     """Parse every bus spec among ``specs``; launcher kinds are skipped."""
     rules = []
     for s in specs:
-        r = parse_fault(s)
+        r = parse_fault(s, robots)
         if r is not None:
             rules.append(r)
     return rules

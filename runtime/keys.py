@@ -106,3 +106,43 @@ def robot_of(run: str, key: str) -> int | None:
         return int(key[len(head):].split("/", 1)[0])
     except ValueError:
         return None
+
+
+# the keys that messages are put on (docs/PROTOCOL.md §3), relative to hs/{run}/: what a bus fault
+# (drop, delay, duplicate) or the garbage publisher can touch. Replies of queryables and liveliness
+# tokens are not puts; ``{i}`` is a robot id.
+PUT_KEYS = ("world/tick", "robot/{i}/obs", "robot/{i}/cmd", "robot/{i}/report", "coord/plan", "coord/map",
+            "coord/done", "coord/status", "control")
+_HEADS = ("world", "robot", "coord", "control")
+
+
+def put_keys(robots: int) -> list[str]:
+    """Every concrete key of :data:`PUT_KEYS` for robots 0 … robots−1, relative to ``hs/{run}/``."""
+    return [k.format(i=i) for k in PUT_KEYS for i in (range(robots) if "{i}" in k else [0])]
+
+
+def check_fault_pattern(pattern: str, robots: int) -> list[str]:
+    """The concrete relative keys a fault's key pattern touches; ValueError (one line saying what was
+    expected) when it touches none: written with the ``hs/{run}/`` prefix, naming a key, role or robot
+    that does not exist, or matching only keys nothing puts on."""
+    import zenoh
+
+    expected = (f"expected a pattern relative to hs/{{run}}/ matching one of {', '.join(PUT_KEYS)} "
+                f"(robot ids 0..{robots - 1})")
+    parts = pattern.split("/")
+    if parts[0] == ROOT:
+        raise ValueError(f"{pattern!r} is written with the {ROOT}/{{run}}/ prefix; patterns are relative to it: "
+                         f"write e.g. robot/*/report, not {ROOT}/**/robot/*/report")
+    if parts[0] not in (*_HEADS, "*", "**") and "*" not in parts[0] and "$" not in parts[0]:
+        raise ValueError(f"{pattern!r}: no key that messages are put on starts with {parts[0]!r}; {expected}")
+    if parts[0] == "robot" and len(parts) > 1 and parts[1].isdigit() and int(parts[1]) >= robots:
+        raise ValueError(f"{pattern!r}: robot {parts[1]} does not exist: expected a robot id 0..{robots - 1} "
+                         f"({robots} robots) or *")
+    try:
+        ke = zenoh.KeyExpr(pattern)
+    except Exception as exc:  # zenoh.ZError: not a key expression
+        raise ValueError(f"{pattern!r} is not a key expression ({exc}); {expected}") from None
+    hit = [k for k in put_keys(robots) if ke.intersects(zenoh.KeyExpr(k))]
+    if not hit:
+        raise ValueError(f"{pattern!r} matches no key that messages are put on; {expected}")
+    return hit

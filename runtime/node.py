@@ -304,7 +304,8 @@ class Node:
             self.log.error("bad scenario: %s", exc)
             return EXIT_USAGE
         try:
-            parse_faults(self.args.faults)
+            robots = getattr(getattr(self.scenario, "robots", None), "count", None)
+            parse_faults(self.args.faults, robots if isinstance(robots, int) else None)
         except FaultSpecError as exc:
             self.log.error("%s", exc)
             return EXIT_USAGE

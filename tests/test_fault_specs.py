@@ -1,0 +1,82 @@
+"""Faults that cannot silently miss (issue 19, item 2).
+
+A bus pattern that touches no key of docs/PROTOCOL.md is refused before anything starts; a timed
+fault whose time the mission never reached shows as not injected in result.json, in the summary line
+and in the invariants.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from runtime.keys import check_fault_pattern
+from tests import launchkit as lk
+
+# spec, a word the one-line refusal must contain
+REFUSED = [
+    ("garbage:hs/**:200", "prefix"),                       # absolute: relative to hs/{run}/ there is no hs/
+    ("drop:hs/**/report:0.1", "prefix"),                   # the full key as docs/PROTOCOL.md writes it
+    ("drop:robot/7/report:0.1", "robot 7 does not exist"),  # 3 robots: ids 0..2
+    ("delay:coordinator/plan:20", "coordinator"),          # the role is coordinator, the key coord/plan
+    ("duplicate:agent/*/report:0.5", "agent"),
+    ("drop:robot/*/log:0.1", "matches no key"),            # a queryable: nothing is put on it
+    ("drop:coord/plans:0.1", "matches no key"),
+]
+
+
+def test_patterns_that_touch_a_key_are_accepted_with_what_they_touch() -> None:
+    assert check_fault_pattern("robot/*/report", 3) == ["robot/0/report", "robot/1/report", "robot/2/report"]
+    assert check_fault_pattern("coord/plan", 3) == ["coord/plan"]
+    assert "control" in check_fault_pattern("**", 2) and len(check_fault_pattern("**", 2)) == 3 * 2 + 6
+    assert check_fault_pattern("**/cmd", 2) == ["robot/0/cmd", "robot/1/cmd"]
+    for spec, needle in REFUSED:
+        with pytest.raises(ValueError, match=needle):
+            check_fault_pattern(spec.split(":")[1], 3)
+
+
+@pytest.mark.e2e
+def test_each_refused_spec_exits_2_with_one_line_and_starts_nothing(tmp_path: Path) -> None:
+    env = dict(os.environ, PYTHONPATH=str(lk.REPO))
+    for spec, needle in REFUSED:
+        run = lk.unique_run_id("refused")
+        out = tmp_path / run
+        p = subprocess.run([sys.executable, "-m", "launch", "run", lk.PAPER, "--robots", "3", "--fault", spec,
+                            "--out", str(out), "--run-id", run, "--quiet"],
+                           cwd=lk.REPO, env=env, capture_output=True, text=True, timeout=60)
+        assert p.returncode == 2, (spec, p.stderr)
+        lines = [x for x in p.stderr.strip().splitlines() if x]
+        assert len(lines) == 1 and needle in lines[0] and spec in lines[0], (spec, p.stderr)
+        assert "expected" in lines[0] or "write e.g." in lines[0], lines[0]
+        # the launcher makes the run directory before it starts any process: none was started
+        assert not out.exists(), f"{spec}: a refused run must start nothing"
+        assert not lk.processes_of_run(run)
+    # the same spec in the scenario's [[faults]] is refused the same way
+    scen = tmp_path / "faulty.toml"
+    scen.write_text(Path(lk.PAPER).read_text() + '\n[[faults]]\nspec = "drop:hs/**/report:0.1"\n')
+    p = subprocess.run([sys.executable, "-m", "launch", "run", str(scen), "--out", str(tmp_path / "s")],
+                       cwd=lk.REPO, env=env, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "prefix" in p.stderr and not (tmp_path / "s").exists(), p.stderr
+
+
+@pytest.mark.e2e
+def test_a_timed_fault_the_mission_ended_before_shows_as_not_injected(tmp_path: Path) -> None:
+    late = "kill:coordinator@800"  # the paper mission reaches its goal long before 800 s of sim time
+    r = lk.run([lk.PAPER, "--robots", "2", "--seed", "1", "--no-record", "--fault", late,
+                "--fault", "drop:robot/*/report:0.02"], tmp_path, "late")
+    assert r.code == 0, r
+    assert r.result["sim_time"] < 800
+    faults = {f["spec"]: f for f in r.result["faults"]}
+    f = faults[late]
+    assert f["injected"] is None and f["not_injected"] is True, f
+    assert "before 800" in f["missed"], f
+    assert not faults["drop:robot/*/report:0.02"].get("not_injected")  # a bus fault applies for the whole run
+    assert r.result["invariants"]["faults_injected"] is False
+    assert r.result["invariants"]["mission_completed"] is True
+    summary = r.stdout.splitlines()[0]
+    assert summary.startswith("completed") and f"faults NOT injected: {late}" in summary, r.stdout
+    assert any(e["text"].startswith(f"fault NOT injected: {late}") for e in r.result["events"])
