@@ -27,7 +27,8 @@ sends in (``ingress``) and what it sends out to a subject (``egress``):
 Nothing here imports zenoh: the files are plain JSON (a subset of JSON5).
 
 For fleets started by hand on several hosts (docs/SECURITY.md): ``python -m launch.secure DIR --run RUN
---robots N`` writes the same files and prints which file goes to which process.
+--robots N`` writes the same files and prints which file goes to which process. For a mesh of routers,
+one per host (``hysense fleet``), ``make_mesh_credentials`` writes one directory per host (launch/secure_mesh.py).
 """
 
 from __future__ import annotations
@@ -96,8 +97,11 @@ def grants(run_id: str, role: str, node_id: str) -> dict[str, list[str]]:
 
 def acl_policy(run_id: str, robots: int) -> dict[str, Any]:
     """The router's ``access_control`` section: default deny, one subject per process (by user name)."""
+    return _policy(run_id, subjects(robots))
+
+
+def _policy(run_id: str, subs: list[tuple[str, str]]) -> dict[str, Any]:
     everything = [f"{keys.prefix(run_id)}/**"]
-    subs = subjects(robots)
     rules: list[dict[str, Any]] = [
         {"id": "read", "permission": "allow", "flows": [INGRESS],
          "messages": [DECLARE_SUBSCRIBER, DECLARE_LIVELINESS_SUBSCRIBER, QUERY, LIVELINESS_QUERY],

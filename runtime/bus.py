@@ -102,9 +102,9 @@ def make_zenoh_config(cfg: BusConfig) -> zenoh.Config:
     }
     if cfg.mode == "client":
         ours["connect/timeout_ms"] = int(cfg.connect_timeout_ms)
-    if cfg.mode != "router":
-        # come back quickly after a router restart (zenoh's default retry starts at 1 s and backs off to 4 s)
-        ours["connect/retry"] = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
+    # come back quickly after a router restart or a cut link to a meshed router (zenoh's default retry
+    # starts at 1 s and backs off to 4 s); a router retries its connect endpoints for ever, in the background
+    ours["connect/retry"] = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
     if cfg.zenoh_config is None:
         zc = zenoh.Config()
         for k, v in ours.items():
@@ -143,10 +143,14 @@ def open_session(zc: zenoh.Config) -> zenoh.Session:
     return zenoh.open(zc)
 
 
-def start_router(listen_endpoint: str = DEFAULT_ENDPOINT, lease_ms: int = 1000,
-                 zenoh_config: str | Path | None = None) -> zenoh.Session:
-    """A Zenoh session in router mode on ``listen_endpoint``, multicast off. Keep the reference."""
-    cfg = BusConfig("router", listen=[listen_endpoint], mode="router", lease_ms=lease_ms,
+def start_router(listen_endpoint: str | Iterable[str] = DEFAULT_ENDPOINT, lease_ms: int = 1000,
+                 zenoh_config: str | Path | None = None, connect: Iterable[str] = ()) -> zenoh.Session:
+    """A Zenoh session in router mode on ``listen_endpoint`` (one or several), multicast off. Keep the
+    reference. ``connect``: other routers to mesh with; zenoh's router-to-router routing (link state,
+    gossip on) then carries every key between the clients of all meshed routers, and each router
+    keeps retrying an endpoint it cannot reach or loses."""
+    listen = [listen_endpoint] if isinstance(listen_endpoint, str) else list(listen_endpoint)
+    cfg = BusConfig("router", listen=listen, connect=list(connect), mode="router", lease_ms=lease_ms,
                     zenoh_config=zenoh_config)
     return open_session(make_zenoh_config(cfg))
 
