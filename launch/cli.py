@@ -1,4 +1,4 @@
-"""The ``hysense`` command: run, node, bench (and sweep, report, inspect, render where installed).
+"""The ``hysense`` command: run, node, bench (and sweep, report, inspect, render, fleet where installed).
 
 Exit status: 0 for a completed mission, 1 with a one-line reason for a mission that failed,
 2 for bad input (nothing is started).
@@ -90,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("rest", nargs=argparse.REMAINDER)
 
-    for module in ("launch.sweep", "launch.report", "launch.inspect", "launch.recorder"):
+    for module in ("launch.sweep", "launch.report", "launch.inspect", "launch.recorder", "launch.fleet"):
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as exc:
@@ -184,6 +184,12 @@ def _cmd_run(a: argparse.Namespace) -> int:
     finally:
         if viewer_proc is not None and viewer_proc.poll() is None:
             print(f"the Rerun viewer (pid {viewer_proc.pid}) stays open; close it when done", file=sys.stderr)
+    print_outcome(result, out, code)
+    return code
+
+
+def print_outcome(result: dict, out: Path, code: int) -> None:
+    """The summary line of a mission, where its files are, and the one-line reason of a failure."""
     summary = (f"{'completed' if result['completed'] else 'FAILED'}: {result['reason']}; "
                f"W1={result['W1']} wrong={result['wrong']} D={result['distance']:.1f} m "
                f"eta={result['eta']:.4f} collisions={result['collisions']} "
@@ -197,7 +203,6 @@ def _cmd_run(a: argparse.Namespace) -> int:
     print(f"logs:      {out / 'logs'}")
     if code != 0:
         print(f"hysense: mission failed: {result['reason']}", file=sys.stderr)
-    return code
 
 
 def _cmd_node(a: argparse.Namespace) -> int:

@@ -21,6 +21,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -170,13 +171,11 @@ class Mission:
             self.router_ep = self.o.router_listen
             host, _, p = self.router_ep.split("/", 1)[1].rpartition(":")
             host, port = host.strip("[]"), int(p)
-        if self.o.secure:
-            from launch.secure import make_credentials
-
-            self.secure_dir = make_credentials(self.out / "secure", self.o.run_id, self.s.robots.count)
-        router_args = ["--listen", self.router_ep, "--sched", self.o.sched_policy]
+        self.secure_dir = self._credentials()
+        router_args = [*(x for ep in self._router_listen() for x in ("--listen", ep)), "--sched",
+                       self.o.sched_policy, *self._router_extra()]
         if self.secure_dir is not None:
-            router_args += ["--zenoh-config", str(self.secure_dir / "router-0.json5")]
+            router_args += ["--zenoh-config", str(self._router_config())]
         router = self.sup.add("router", "0", lambda inc: python_module_argv("runtime.router", *router_args),
                               self._restart_policy("router"))
         self.sup.start(router)
@@ -185,20 +184,36 @@ class Mission:
         self._open_bus()
         self._start_nodes()
 
+    # hooks for a host that runs only its share of a fleet (launch/fleet.py)
+    def _here(self, role: str, node_id: str) -> bool:
+        """True if this launcher starts (role, id): here, every process of the run."""
+        return True
+
+    def _credentials(self) -> Path | None:
+        """The directory of every process's credentials (``--secure``), written for this run."""
+        if not self.o.secure:
+            return None
+        from launch.secure import make_credentials
+
+        return make_credentials(self.out / "secure", self.o.run_id, self.s.robots.count)
+
+    def _router_listen(self) -> list[str]:
+        return [self.router_ep]
+
+    def _router_extra(self) -> list[str]:
+        return []
+
+    def _router_config(self) -> Path:
+        assert self.secure_dir is not None
+        return self.secure_dir / "router-0.json5"
+
     def _start_nodes(self) -> None:
-        s = self.s
-        w = self.sup.add("world", "0", lambda inc: python_module_argv("world", *self._common("world", "0", inc)),
-                         self._restart_policy("world"))
-        c = self.sup.add("coordinator", "0",
-                         lambda inc: python_module_argv("coordinator", *self._common("coordinator", "0", inc)),
-                         self._restart_policy("coordinator"))
-        agents = []
-        for i in range(s.robots.count):
-            agents.append(self.sup.add(
-                "agent", str(i),
-                lambda inc, i=i: python_module_argv("agents", "--id", str(i), *self._common("agent", str(i), inc)),
-                self._restart_policy("agent")))
-        for ch in [w, c, *agents]:
+        nodes = [("world", "0", "world", []), ("coordinator", "0", "coordinator", []),
+                 *[("agent", str(i), "agents", ["--id", str(i)]) for i in range(self.s.robots.count)]]
+        children = [self.sup.add(role, nid, lambda inc, role=role, nid=nid, mod=mod, pre=pre: python_module_argv(
+                        mod, *pre, *self._common(role, nid, inc)), self._restart_policy(role))
+                    for role, nid, mod, pre in nodes if self._here(role, nid)]
+        for ch in children:
             self.sup.start(ch)
         self.sup.on_event = self._on_sup_event
         self._open_recording()
@@ -555,9 +570,10 @@ def read_persisted_logs(state_dir: Path) -> dict[tuple[int, int], int]:
     return ids
 
 
-def run_mission(opts: RunOptions) -> tuple[int, dict[str, Any]]:
-    """Run one mission to its end. Returns (exit status, result)."""
-    m = Mission(opts)
+def run_mission(opts: RunOptions, mission: Callable[[RunOptions], Mission] | None = None) -> tuple[int, dict[str, Any]]:
+    """Run one mission to its end (``mission``: a Mission subclass, e.g. one host's share of a fleet).
+    Returns (exit status, result)."""
+    m = (mission or Mission)(opts)
     prev: dict[int, Any] = {}
 
     def on_signal(signum: int, frame: Any) -> None:
