@@ -69,7 +69,7 @@ log = logging.getLogger("hysense.fleet")
 TOP_KEYS = {"run", "scenario", "seed", "robots", "set", "realtime", "lease_ms", "hosts"}
 HOST_KEYS = {"listen", "address", "connect", "world", "coordinator", "agents"}
 PROTOCOLS = ("tcp", "tls", "udp", "quic")
-ANY_HOST = ("0.0.0.0", "[::]", "::")
+ANY_HOST = ("0.0.0.0", "[::]")
 
 
 class FleetError(ValueError):
@@ -86,7 +86,9 @@ class Endpoint:
     def parse(cls, text: str, where: str) -> Endpoint:
         proto, sep, rest = str(text).partition("/")
         host, _, port = rest.rpartition(":")
-        if not sep or proto not in PROTOCOLS or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        v6 = host.startswith("[") and host.endswith("]")
+        if not sep or proto not in PROTOCOLS or not host or (":" in host and not v6) or not port.isdigit() \
+                or not 0 < int(port) < 65536:
             raise FleetError(f"{where}: {text!r}: expected an endpoint PROTO/HOST:PORT ({'|'.join(PROTOCOLS)})")
         return cls(proto, host, int(port))
 
