@@ -94,7 +94,8 @@ def parse_fault(spec: str, scenario: Scenario) -> Fault:
         if role == "agent":
             nid = nid if nid is not None else "0"
             if int(nid) >= scenario.robots.count:
-                raise ValueError(f"{spec!r}: robot {nid} does not exist ({scenario.robots.count} robots)")
+                raise ValueError(f"{spec!r}: robot {nid} does not exist: expected a robot id 0.."
+                                 f"{scenario.robots.count - 1} ({scenario.robots.count} robots)")
         elif nid not in (None, "0"):
             raise ValueError(f"{spec!r}: there is one {role}; its id is 0")
         return Fault(spec, kind, role, nid or "0", float(at), float(dur) if dur else None)

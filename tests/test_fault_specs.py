@@ -26,6 +26,8 @@ REFUSED = [
     ("duplicate:agent/*/report:0.5", "agent"),
     ("drop:robot/*/log:0.1", "matches no key"),            # a queryable: nothing is put on it
     ("drop:coord/plans:0.1", "matches no key"),
+    ("kill:agent:5@3", "robot 5 does not exist"),          # timed faults name processes that must exist
+    ("kill:planner@3", "ROLE one of"),
 ]
 
 
@@ -34,7 +36,7 @@ def test_patterns_that_touch_a_key_are_accepted_with_what_they_touch() -> None:
     assert check_fault_pattern("coord/plan", 3) == ["coord/plan"]
     assert "control" in check_fault_pattern("**", 2) and len(check_fault_pattern("**", 2)) == 3 * 2 + 6
     assert check_fault_pattern("**/cmd", 2) == ["robot/0/cmd", "robot/1/cmd"]
-    for spec, needle in REFUSED:
+    for spec, needle in [x for x in REFUSED if not x[0].startswith("kill:")]:
         with pytest.raises(ValueError, match=needle):
             check_fault_pattern(spec.split(":")[1], 3)
 
