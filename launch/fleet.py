@@ -303,7 +303,8 @@ def describe(f: Fleet, scen: Scenario, secure: Path | None = None) -> list[str]:
     lines.append("must be reachable:")
     for h in f.hosts.values():
         for n, ep in f.neighbours(h):
-            lines.append(f"  {ep} ({n + chr(39) + 's router' if n else 'a router'}) from {h.name}")
+            whose = f"{n}'s router" if n else "a router"
+            lines.append(f"  {ep} ({whose}) from {h.name}")
         lines.append(f"  {h.listen.local()} (its own router) from every process on {h.name}")
     return lines
 

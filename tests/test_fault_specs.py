@@ -41,22 +41,31 @@ def test_patterns_that_touch_a_key_are_accepted_with_what_they_touch() -> None:
             check_fault_pattern(spec.split(":")[1], 3)
 
 
-@pytest.mark.e2e
-def test_each_refused_spec_exits_2_with_one_line_and_starts_nothing(tmp_path: Path) -> None:
-    env = dict(os.environ, PYTHONPATH=str(lk.REPO))
+def test_each_refused_spec_exits_2_with_one_line_and_starts_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    from launch import cli
+
+    started: list[object] = []
+
+    class NoPopen:  # every child process of the launcher goes through subprocess.Popen
+        def __init__(self, *args: object, **kw: object) -> None:
+            started.append(args)
+            raise AssertionError(f"a process was started: {args}")
+
+    monkeypatch.setattr(subprocess, "Popen", NoPopen)
     for spec, needle in REFUSED:
         run = lk.unique_run_id("refused")
         out = tmp_path / run
-        p = subprocess.run([sys.executable, "-m", "launch", "run", lk.PAPER, "--robots", "3", "--fault", spec,
-                            "--out", str(out), "--run-id", run, "--quiet"],
-                           cwd=lk.REPO, env=env, capture_output=True, text=True, timeout=60)
-        assert p.returncode == 2, (spec, p.stderr)
-        lines = [x for x in p.stderr.strip().splitlines() if x]
-        assert len(lines) == 1 and needle in lines[0] and spec in lines[0], (spec, p.stderr)
+        code = cli.main(["run", lk.PAPER, "--robots", "3", "--fault", spec, "--out", str(out), "--run-id", run,
+                         "--quiet"])
+        err = capsys.readouterr().err
+        assert code == 2, (spec, err)
+        lines = [x for x in err.strip().splitlines() if x]
+        assert len(lines) == 1 and needle in lines[0] and spec in lines[0], (spec, err)
         assert "expected" in lines[0] or "write e.g." in lines[0], lines[0]
-        # the launcher makes the run directory before it starts any process: none was started
-        assert not out.exists(), f"{spec}: a refused run must start nothing"
-        assert not lk.processes_of_run(run)
+        assert not started and not out.exists(), f"{spec}: a refused run must start nothing"
+    monkeypatch.undo()
+    env = dict(os.environ, PYTHONPATH=str(lk.REPO))
     # the same spec in the scenario's [[faults]] is refused the same way
     scen = tmp_path / "faulty.toml"
     scen.write_text(Path(lk.PAPER).read_text() + '\n[[faults]]\nspec = "drop:hs/**/report:0.1"\n')
@@ -69,14 +78,14 @@ def test_each_refused_spec_exits_2_with_one_line_and_starts_nothing(tmp_path: Pa
 def test_a_timed_fault_the_mission_ended_before_shows_as_not_injected(tmp_path: Path) -> None:
     late = "kill:coordinator@800"  # the paper mission reaches its goal long before 800 s of sim time
     r = lk.run([lk.PAPER, "--robots", "2", "--seed", "1", "--no-record", "--fault", late,
-                "--fault", "drop:robot/*/report:0.02"], tmp_path, "late")
+                "--fault", "duplicate:robot/*/report:0.1"], tmp_path, "late")
     assert r.code == 0, r
     assert r.result["sim_time"] < 800
     faults = {f["spec"]: f for f in r.result["faults"]}
     f = faults[late]
     assert f["injected"] is None and f["not_injected"] is True, f
     assert "before 800" in f["missed"], f
-    assert not faults["drop:robot/*/report:0.02"].get("not_injected")  # a bus fault applies for the whole run
+    assert not faults["duplicate:robot/*/report:0.1"].get("not_injected")  # a bus fault applies for the whole run
     assert r.result["invariants"]["faults_injected"] is False
     assert r.result["invariants"]["mission_completed"] is True
     summary = r.stdout.splitlines()[0]
