@@ -16,6 +16,7 @@ import pytest
 
 from runtime.keys import check_fault_pattern
 from tests import launchkit as lk
+from tests.helpers import Children, free_endpoint, run_id
 
 # spec, a word the one-line refusal must contain
 REFUSED = [
@@ -91,3 +92,11 @@ def test_a_timed_fault_the_mission_ended_before_shows_as_not_injected(tmp_path: 
     summary = r.stdout.splitlines()[0]
     assert summary.startswith("completed") and f"faults NOT injected: {late}" in summary, r.stdout
     assert any(e["text"].startswith(f"fault NOT injected: {late}") for e in r.result["events"])
+
+
+def test_a_node_started_by_hand_refuses_a_pattern_that_touches_nothing() -> None:
+    with Children() as kids:
+        p = kids.spawn(["-m", "world", "--run", run_id(), "--scenario", lk.PAPER, "--connect", free_endpoint(),
+                        "--no-record", "--fault", "drop:hs/*/robot/*/report:0.1"])
+        assert p.wait(30.0) == 2, kids.stderr(p)
+        assert "prefix" in kids.stderr(p)
