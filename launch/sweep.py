@@ -452,7 +452,8 @@ def write_outputs(
             )
     baseline = meta.get("baseline") or stats.BASELINE
     summary = stats.json_safe(stats.summarize(rows, conditions=list(conditions), baseline=baseline))
-    summary["paper"] = dict(stats.PAPER_TABLE1)
+    # the paper's figures stand beside ours only for its own set-up (scenarios/paper.toml)
+    summary["paper"] = dict(stats.PAPER_TABLE1) if meta.get("scenario") == "paper" else {}
     summary["meta"] = stats.json_safe(meta)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
     (out / "table.md").write_text(render_report_table(summary, meta))
@@ -479,7 +480,8 @@ def render_report_table(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     if errors:
         tail = ["", f"Error rows (no result, left out of the statistics): {len(errors)}", ""]
         tail += [f"- {e['condition']} seed {e['seed']}: exit {e['exit_code']}: {e['reason']}" for e in errors]
-    return "\n".join(head) + "\n" + stats.render_table(summary) + ("\n".join(tail) + "\n" if tail else "")
+    table = stats.render_table(summary, summary.get("paper", stats.PAPER_TABLE1))
+    return "\n".join(head) + "\n" + table + ("\n".join(tail) + "\n" if tail else "")
 
 
 def plot_eta(rows: Sequence[RunRow], summary: dict[str, Any], path: Path, title: str | None = None) -> None:
