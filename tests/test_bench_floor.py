@@ -12,14 +12,16 @@ from launch.run import pid_alive
 
 @pytest.mark.e2e
 def test_a_floor_run_ticks_through_every_process_and_reaps_them() -> None:
-    res = bench_floor.run(json_out=True, argv=["--robots", "2", "--ticks", "40", "--warmup", "5"])
+    res = bench_floor.run(json_out=True, argv=["--robots", "2", "--ticks", "100", "--warmup", "5"])
     for runs in (res["runs"], res["raw_runs"]):
         r = runs["2"]
-        assert r["ticks"] == 40 and r["rtf"] > 0 and r["tick_ms"] > 0
+        assert r["ticks"] == 100 and r["rtf"] > 0 and r["tick_ms"] > 0
         # every process of the fleet is there: a router, a world, a coordinator and two agents
         assert {role: len(v) for role, v in r["cpu_ms_per_tick_each"].items()} == \
             {"router": 1, "coordinator": 1, "agent": 2, "world": 1}
-        assert r["cpu_ms_per_tick_each"]["world"][0] > 0  # it did publish and wait, tick after tick
+        # it did publish and wait, tick after tick (CPU is read in clock ticks of 10 ms: 40 ticks of a world
+        # with no work in it could read 0 on a loaded machine)
+        assert r["cpu_ms_per_tick_each"]["world"][0] > 0
         assert len(set(r["pids"])) == 5
         deadline = time.monotonic() + 5
         while any(pid_alive(p) for p in r["pids"]) and time.monotonic() < deadline:
