@@ -18,7 +18,8 @@ from runtime import sched
 from runtime.scenario import ScenarioError, load_scenario
 
 POLICIES = ("info", "random", "lawnmower", "greedy-nearest")
-ROLES = {"world": "world", "coordinator": "coordinator", "agent": "agents", "router": "runtime.router"}
+ROLES = {"world": "world", "coordinator": "coordinator", "agent": "agents", "router": "runtime.router",
+         "ros2": "bridge"}
 BENCHES = {"bus": "bench.bench_bus", "world": "bench.bench_world", "planner": "bench.bench_planner",
            "scale": "bench.bench_scale", "floor": "bench.bench_floor", "recording": "bench.bench_recording",
            "faults": "bench.bench_faults"}
@@ -79,6 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="join an existing Zenoh router (e.g. zenohd on another host) instead of starting one")
     r.add_argument("--secure", action="store_true",
                    help="per-process credentials and an access-control policy on the router")
+    r.add_argument("--ros2", action="store_true", help="also start the ROS 2 bridge (rmw_zenoh wire; docs/ROS2.md)")
+    r.add_argument("--ros-domain", type=int, default=0, metavar="D", help="the bridge's ROS_DOMAIN_ID (default 0)")
+    r.add_argument("--agent", metavar="ros2:I", help="robot I is driven from ROS 2 (/robotI/cmd_vel) through the "
+                                                     "bridge instead of a hysense agent (implies --ros2)")
 
     n = sub.add_parser("node", help="start one process of a run by hand (for fleets across machines)",
                        description="Runs `python -m ROLE ARGS…`; see docs/INTERNALS.md for the node arguments.")
@@ -90,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("rest", nargs=argparse.REMAINDER)
 
-    for module in ("launch.sweep", "launch.report", "launch.inspect", "launch.recorder"):
+    for module in ("launch.sweep", "launch.report", "launch.inspect", "launch.recorder", "bridge.cli"):
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as exc:
@@ -154,6 +159,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
         raise UsageError(f"--realtime: expected X > 0 (or 0 for lockstep), got {a.realtime}")
     if a.timeout is not None and a.timeout <= 0:
         raise UsageError(f"--timeout: expected a positive number of seconds, got {a.timeout}")
+    ros2_agent = _ros2_args(a, scen)
     from runtime.keys import check_run_id
 
     run_id = a.run_id or new_run_id(scen.name, scen.seed)
@@ -177,7 +183,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
     opts = RunOptions(scenario=scen, out=out, run_id=run_id, realtime=a.realtime, timeout=a.timeout,
                       log_level=a.log_level, mode=a.topology, zenoh_config=a.zenoh_config, faults=faults,
                       restart=restart, record=not a.no_record, progress=not a.quiet, viewer_url=viewer_url,
-                      secure=a.secure, router_listen=a.listen, connect=a.connect, sched=a.sched)
+                      secure=a.secure, router_listen=a.listen, connect=a.connect, sched=a.sched,
+                      ros2=a.ros2 or ros2_agent is not None, ros_domain=a.ros_domain, ros2_agent=ros2_agent)
     sched.apply(opts.sched, opts.realtime <= 0)  # the launcher's own threads too (it follows every tick)
     try:
         code, result = run_mission(opts)
@@ -195,6 +202,22 @@ def _cmd_run(a: argparse.Namespace) -> int:
     if code != 0:
         print(f"hysense: mission failed: {result['reason']}", file=sys.stderr)
     return code
+
+
+def _ros2_args(a: argparse.Namespace, scen) -> int | None:
+    """Check --ros2, --ros-domain and --agent; the robot driven from ROS 2, if any."""
+    if not 0 <= a.ros_domain <= 232:
+        raise UsageError(f"--ros-domain {a.ros_domain}: expected 0..232")
+    if (a.ros2 or a.agent) and a.secure:
+        raise UsageError("--ros2 and --agent cannot be combined with --secure (the bridge has no credentials)")
+    if not a.agent:
+        return None
+    from bridge.launch import parse_agent_spec
+
+    try:
+        return parse_agent_spec(a.agent, scen.robots.count)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _cmd_node(a: argparse.Namespace) -> int:

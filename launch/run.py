@@ -54,6 +54,9 @@ class RunOptions:
     router_listen: str | None = None  # where our router listens (default: a free loopback port)
     connect: str | None = None  # join an existing router here instead of starting one
     sched: str = "auto"  # CPU scheduling policy of every process (runtime/sched.py)
+    ros2: bool = False  # start the ROS 2 bridge (bridge/launch.py)
+    ros_domain: int = 0
+    ros2_agent: int | None = None  # this robot's agent is the bridge, driven from ROS 2 (implies ros2)
 
     @property
     def sched_policy(self) -> str:
@@ -194,12 +197,18 @@ class Mission:
                          self._restart_policy("coordinator"))
         agents = []
         for i in range(s.robots.count):
+            if i == self.o.ros2_agent:
+                continue
             agents.append(self.sup.add(
                 "agent", str(i),
                 lambda inc, i=i: python_module_argv("agents", "--id", str(i), *self._common("agent", str(i), inc)),
                 self._restart_policy("agent")))
         for ch in [w, c, *agents]:
             self.sup.start(ch)
+        if self.o.ros2 or self.o.ros2_agent is not None:
+            from bridge.launch import start_bridge
+
+            start_bridge(self)
         self.sup.on_event = self._on_sup_event
         self._open_recording()
 
