@@ -36,3 +36,16 @@ def _cmd_mcap(a: argparse.Namespace) -> int:
         print(f"wrote {out}: {summary['messages']} messages on {len(summary['topics'])} topics, "
               f"sim time {summary['start']:.2f}..{summary['end']:.2f} s")
     return 0
+
+
+def cmd_inspect_mcap(path: Path, as_json: bool) -> int:
+    """``hysense inspect RUN.mcap``: topics, types, counts and the time range."""
+    from bridge.mcap_export import ExportError, format_mcap, inspect_mcap
+
+    try:
+        info = inspect_mcap(Path(path))
+    except (ExportError, OSError, Exception) as exc:  # the mcap reader raises its own errors on a bad file
+        print(f"hysense: inspect: {path}: not a readable MCAP file ({type(exc).__name__}: {exc})", file=sys.stderr)
+        return 2
+    print(json.dumps(info) if as_json else format_mcap(info))
+    return 0

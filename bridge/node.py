@@ -34,8 +34,8 @@ from bridge.agent import RosAgent
 from bridge.publish import RosNode
 from runtime import keys
 from runtime.bus import Peer
-from runtime.messages import KnownMap, MessageError, Observation, Plan, Report, Tick, decoder_of
 from runtime.messages import Done as DoneMsg
+from runtime.messages import KnownMap, MessageError, Observation, Plan, Report, Tick, decoder_of
 from runtime.node import Node, add_node_args, profiled
 
 QUEUE = 512
@@ -82,6 +82,7 @@ class Bridge(Node):
         sc = self.scenario
         self.range_max = float(sc.wide.range) if sc is not None else float("inf")
         self.classes = list(sc.sensor_model.classes) if sc is not None else []
+        self.dt = float(sc.world.dt) if sc is not None else 0.0
         self.ros = RosNode(self.bus.session, self.domain, self.extra.node_name)
         q = qos(self.depth)
         self.pub = {t: self.ros.publisher(t, cv.TOPICS[t], q) for t in (cv.CLOCK, cv.TF, cv.OBSTACLES, cv.TARGETS,
@@ -174,7 +175,8 @@ class Bridge(Node):
             pk = (msg.version, msg.classified)
             if pk != self._plan_key:
                 self._plan_key = pk
-                self._put(cv.TARGETS, cv.targets(self._now(), [(x.id, x.polygon, x.belief, x.classified)
+                t = msg.k * self.dt if self.dt else self._now()  # the plan's tick
+                self._put(cv.TARGETS, cv.targets(t, [(x.id, x.polygon, x.belief, x.classified)
                                                                for x in msg.targets], self.classes))
         elif kind == "map":
             if msg.version > self._map_version:

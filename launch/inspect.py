@@ -357,6 +357,10 @@ def format_report(info: dict[str, Any]) -> str:
 
 
 def cmd_inspect(a: argparse.Namespace) -> int:
+    if Path(a.rrd).suffix == ".mcap":  # an export of hysense export mcap (bridge/mcap_export.py)
+        from bridge.cli import cmd_inspect_mcap
+
+        return cmd_inspect_mcap(a.rrd, a.json)
     try:
         info = inspect_rrd(a.rrd)
     except InspectError as exc:
@@ -376,7 +380,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                     "the processes that logged, every entity path with its row count, the tick range and "
                     "the timeline of events.")
     p.add_argument("rrd", type=Path, help="a recording: DIR/run.rrd (or the run directory DIR), or one "
-                                          "process's DIR/rrd/*.hsrec or *.rrd")
+                                          "process's DIR/rrd/*.hsrec or *.rrd; or an export, RUN.mcap")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_inspect)
     return p
