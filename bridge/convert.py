@@ -7,7 +7,7 @@ the same messages for the same state. Frames: ``world`` is the fixed frame (the 
 with ``use_sim_time``). Topics (:data:`TOPICS`):
 
 - ``/clock`` rosgraph_msgs/Clock, every tick;
-- ``/tf`` tf2_msgs/TFMessage: world → robot{i}/base_link for every robot, every tick;
+- ``/tf`` tf2_msgs/TFMessage: world → robot{i}/base_link, one message per robot per tick (with its odom);
 - ``/robot{i}/odom`` nav_msgs/Odometry: pose in ``world``, twist (v, ω) in base_link, every tick;
 - ``/robot{i}/scan`` sensor_msgs/LaserScan: the range fan over the wide FOV (ranges clipped to the
   sensor's reach: a ray that hit nothing reads ``range_max``), every tick the robot sensed;

@@ -7,7 +7,7 @@ the recording gives the range sensor's reach and the fan's angles, the class nam
 messages are made by bridge/convert.py and serialized by bridge/wire.py, as the live bridge does, on
 the topics of bridge/convert.py, with what the recording holds:
 
-- ``/clock``, ``/tf`` and one ``/robot{i}/odom`` per robot per tick, from ``world/robots/{i}`` (the
+- ``/clock`` per tick, one ``/tf`` and one ``/robot{i}/odom`` per robot per tick, from ``world/robots/{i}`` (the
   pose is the arrow's origin and direction, float32 as recorded; the twist is the difference of two
   consecutive poses over their sim time, the recording keeps no velocities); ``/robot{i}/scan`` from
   ``world/scan/{i}`` (each ray's length; a tick the robot did not sense, zero-length rays, has none);
@@ -156,8 +156,8 @@ def messages(src: RecordingSource, scenario: dict[str, Any]) -> list[tuple[int, 
         here = [(i, src.poses[i][k]) for i in robots if k in src.poses[i]]
         t = here[0][1][0]
         add(t, cv.CLOCK, cv.clock(t))
-        add(t, cv.TF, cv.tf(t, [(i, p[1:]) for i, p in here]), 1)
         for i, p in here:
+            add(t, cv.TF, cv.tf(t, [(i, p[1:])]), 1)
             prev = src.poses[i].get(k - 1)
             vel = (0.0, 0.0)
             if prev is not None and p[0] > prev[0]:

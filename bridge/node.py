@@ -68,7 +68,6 @@ class Bridge(Node):
         self.ros: RosNode | None = None
         self.agent: RosAgent | None = None
         self._subs: list[Any] = []
-        self._poses: dict[int, tuple[float, float, float]] = {}
         self._goals: dict[int, tuple[float, float] | None] = {}
         self._modes: dict[int, str] = {}
         self._plan_key: Any = None
@@ -160,14 +159,13 @@ class Bridge(Node):
             i = msg.robot
             if cv.topic(cv.ODOM, i) not in self.ros.publishers:  # type: ignore[union-attr]
                 self._robot_pubs(i)
-            self._poses[i] = msg.pose
             self._put(cv.topic(cv.ODOM, i), cv.odom(msg.t, i, msg.pose, msg.vel))
+            self._put(cv.TF, cv.tf(msg.t, [(i, msg.pose)]))
             if len(msg.scan_ranges):
                 self._put(cv.topic(cv.SCAN, i), cv.scan(msg.t, i, np.asarray(msg.scan_angles),
                                                         np.asarray(msg.scan_ranges), self.range_max))
         elif kind == "tick":
             self._put(cv.CLOCK, cv.clock(msg.t))
-            self._put(cv.TF, cv.tf(msg.t, sorted(self._poses.items())))
             self._t = msg.t
         elif kind == "report":
             self._report(msg)
