@@ -254,10 +254,14 @@ def _role_main(a: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------------------------- runner
 
-def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False) -> dict[str, Any]:
+def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, bridge: bool = False
+            ) -> dict[str, Any]:
     """One floor run with ``robots`` agents: RTF and CPU per tick per role over ``ticks`` ticks.
-    ``raw``: the same run with bytes of the same sizes and plain Zenoh subscribers (no codec)."""
-    run = f"floor-{os.getpid()}-{robots}-{'raw' if raw else 'ours'}-{int(time.time() * 1e3) % 100000}"
+    ``raw``: the same run with bytes of the same sizes and plain Zenoh subscribers (no codec).
+    ``bridge``: also the ROS 2 bridge (bridge/node.py), and this process subscribed to all its topics
+    (a ROS consumer, as rviz2 would be; the samples it got are under ``ros_samples``)."""
+    tag = "raw" if raw else "bridge" if bridge else "ours"
+    run = f"floor-{os.getpid()}-{robots}-{tag}-{int(time.time() * 1e3) % 100000}"
     from launch.run import free_port  # (the runner's only: the roles need none of the launcher)
 
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -285,6 +289,15 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False) 
                 raise RuntimeError(f"the {role} did not start (exit {p.poll()})")
         seen: queue.SimpleQueue[tuple[int, float]] = queue.SimpleQueue()
         bus = Bus(BusConfig(run, connect=[ep]), "rogue", "floor", 0)
+        ros_samples = [0]
+        if bridge:
+            procs.insert(1, ("bridge", _start_bridge(run, ep, robots, env)))  # the world stays last
+
+            def count(sample: Any) -> None:
+                ros_samples[0] += 1
+
+            _KEEP.append(bus.session.declare_subscriber("0/**", count))
+            _wait_ros_node(bus)
         if raw:
             _raw_subscribe(bus, keys.tick(run), lambda k, who, payload: seen.put((k, time.perf_counter())))
         else:
@@ -318,7 +331,8 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False) 
                 "pids": [p.pid for _, p in procs],
                 "cpu_ms_per_tick": {r: round(sum(v), 3) for r, v in cpu.items()},
                 "cpu_ms_per_tick_each": cpu,
-                "cpu_ms_per_tick_total": round(sum(sum(v) for v in cpu.values()), 3)}
+                "cpu_ms_per_tick_total": round(sum(sum(v) for v in cpu.values()), 3),
+                **({"ros_samples": ros_samples[0]} if bridge else {})}
     finally:
         _KEEP.clear()
         if bus is not None:
@@ -329,7 +343,8 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False) 
                     p.stdin.close()
                 except OSError:
                     pass
-            if p.poll() is None and p is procs[0][1]:
+        for role, p in procs:
+            if p.poll() is None and (p is procs[0][1] or role == "bridge"):
                 p.terminate()
         for _, p in procs:
             try:
@@ -339,12 +354,33 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False) 
                 p.wait(5)
 
 
+def _start_bridge(run: str, ep: str, robots: int, env: dict[str, str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "bridge", "--run", run, "--connect", ep, "--scenario", str(SCENARIO),
+                             "--seed", "1", "--set", f"robots.count={robots}", "--no-record", "--sched", "batch",
+                             "--log-level", "WARNING"], cwd=REPO, env=env, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL)
+
+
+def _wait_ros_node(bus: Bus, timeout: float = 30.0) -> None:
+    """Until the bridge's ROS node token is seen (its subscriptions are declared before it)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if any("/NN/" in str(r.ok.key_expr) for r in bus.session.liveliness().get("@ros2_lv/0/**", timeout=1.0)
+               if r.ok is not None):
+            time.sleep(0.5)  # and its publishers
+            return
+        time.sleep(0.2)
+    raise RuntimeError("the bridge did not start")
+
+
 def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(prog="python -m bench.bench_floor", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--robots", default="3,16", help="robot counts, comma-separated")
     ap.add_argument("--ticks", type=int, default=300, help="measured ticks per run")
     ap.add_argument("--warmup", type=int, default=30, help="ticks before the measured ones")
+    ap.add_argument("--bridge", action="store_true",
+                    help="measure with and without the ROS 2 bridge (instead of ours and raw), alternating")
     a = ap.parse_args(argv)
     try:
         counts = [int(x) for x in a.robots.split(",") if x.strip()]
@@ -355,9 +391,22 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
     dt = _scenario(1).world.dt
     res: dict[str, Any] = {}
     raw: dict[str, Any] = {}
-    for i, n in enumerate(counts):  # ours and raw alternate which goes first
-        for mode in (("ours", "raw") if i % 2 == 0 else ("raw", "ours")):
-            (raw if mode == "raw" else res)[str(n)] = measure(n, a.ticks, a.warmup, dt, raw=mode == "raw")
+    other = "bridge" if a.bridge else "raw"
+    for i, n in enumerate(counts):  # ours and raw (or bridge) alternate which goes first
+        for mode in (("ours", other) if i % 2 == 0 else (other, "ours")):
+            (raw if mode == other else res)[str(n)] = measure(n, a.ticks, a.warmup, dt, raw=mode == "raw",
+                                                              bridge=mode == "bridge")
+    if a.bridge:
+        out = {"rtf": {n: r["rtf"] for n, r in res.items()}, "bridge_rtf": {n: r["rtf"] for n, r in raw.items()},
+               "tick_ms": {n: r["tick_ms"] for n, r in res.items()},
+               "bridge_tick_ms": {n: r["tick_ms"] for n, r in raw.items()},
+               "bridge_cost": {n: round(raw[n]["tick_ms"] / res[n]["tick_ms"] - 1, 4) for n in res},
+               "runs": res, "bridge_runs": raw, "ticks": a.ticks, "warmup": a.warmup,
+               "date": time.strftime("%Y-%m-%d %H:%M"),
+               "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "load1": os.getloadavg()[0]}}
+        if json_out:
+            print(json.dumps(out, indent=1))
+        return out
     out = {"rtf": {n: r["rtf"] for n, r in res.items()}, "raw_rtf": {n: r["rtf"] for n, r in raw.items()},
            "runs": res, "raw_runs": raw, "ticks": a.ticks, "warmup": a.warmup,
            "date": time.strftime("%Y-%m-%d %H:%M"),

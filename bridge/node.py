@@ -11,7 +11,9 @@ do not know it.
 A slow ROS consumer never backs up into the run: the Zenoh callbacks only append the raw payload to a
 bounded queue (``--queue``, 512 samples; when it is full the oldest is dropped and counted), and one
 worker thread decodes, converts and publishes, each ROS publisher with congestion control DROP. The
-worker's counts (published, dropped) are in the log at exit.
+worker's counts (published, dropped) are in the log at exit. The markers are published when they
+change and again every 100 ticks, for a viewer that subscribes late; ``coord/map`` is asked for once
+at start (it is latched).
 
 ``--agent I``: the bridge is also robot I's agent (bridge/agent.py): the launcher starts no hysense
 agent for that robot (``hysense run --agent ros2:I``), and ``/robot{I}/cmd_vel`` drives it.
@@ -28,19 +30,20 @@ from typing import Any
 
 import numpy as np
 
+from bridge import cdr, wire
 from bridge import convert as cv
-from bridge import wire
 from bridge.agent import RosAgent
 from bridge.publish import RosNode
 from runtime import keys
 from runtime.bus import Peer
 from runtime.messages import Done as DoneMsg
-from runtime.messages import KnownMap, MessageError, Observation, Plan, Report, Tick, decoder_of
+from runtime.messages import KnownMap, MessageError, Observation, Plan, Report, SameButK, Tick, decoder_of
 from runtime.node import Node, add_node_args, profiled
 
 QUEUE = 512
+REPEAT = 100  # ticks between repetitions of the newest markers
 DECODERS = {"tick": decoder_of(Tick), "obs": decoder_of(Observation), "report": decoder_of(Report),
-            "plan": decoder_of(Plan), "map": decoder_of(KnownMap), "done": decoder_of(DoneMsg)}
+            "plan": SameButK(Plan).decode, "map": decoder_of(KnownMap), "done": decoder_of(DoneMsg)}
 
 
 def qos(depth: int) -> wire.Qos:
@@ -72,6 +75,7 @@ class Bridge(Node):
         self._modes: dict[int, str] = {}
         self._plan_key: Any = None
         self._map_version = -1
+        self._markers: dict[str, Any] = {}  # the newest MarkerArray per topic
 
     # ------------------------------------------------------------------ set-up
 
@@ -132,6 +136,9 @@ class Bridge(Node):
     # ------------------------------------------------------------------ the worker
 
     def loop(self) -> None:
+        # coord/map is latched: ask once for what was published before our subscription
+        for m in self.bus.query(keys.known_map(self.run_id), KnownMap, timeout=2.0):
+            self._handle("map", keys.known_map(self.run_id), m.encode())
         while not self.stopping:
             with self._cv:
                 while not self._q and not self.stopping:
@@ -150,6 +157,10 @@ class Bridge(Node):
         self.ros.publishers[topic].put(msg)  # type: ignore[union-attr]
         self.published += 1
 
+    def _put_cdr(self, topic: str, payload: bytes) -> None:
+        self.ros.publishers[topic].put_cdr(payload)  # type: ignore[union-attr]
+        self.published += 1
+
     def _handle(self, kind: str, key: str, payload: bytes) -> None:
         if kind == "event":
             self._put(cv.EVENTS, cv.event(payload.decode()))
@@ -159,14 +170,17 @@ class Bridge(Node):
             i = msg.robot
             if cv.topic(cv.ODOM, i) not in self.ros.publishers:  # type: ignore[union-attr]
                 self._robot_pubs(i)
-            self._put(cv.topic(cv.ODOM, i), cv.odom(msg.t, i, msg.pose, msg.vel))
-            self._put(cv.TF, cv.tf(msg.t, [(i, msg.pose)]))
+            self._put_cdr(cv.topic(cv.ODOM, i), cdr.odom(msg.t, i, msg.pose, msg.vel))
+            self._put_cdr(cv.TF, cdr.tf(msg.t, [(i, msg.pose)]))
             if len(msg.scan_ranges):
-                self._put(cv.topic(cv.SCAN, i), cv.scan(msg.t, i, np.asarray(msg.scan_angles),
-                                                        np.asarray(msg.scan_ranges), self.range_max))
+                self._put_cdr(cv.topic(cv.SCAN, i), cdr.scan(msg.t, i, np.asarray(msg.scan_angles),
+                                                             np.asarray(msg.scan_ranges), self.range_max))
         elif kind == "tick":
-            self._put(cv.CLOCK, cv.clock(msg.t))
+            self._put_cdr(cv.CLOCK, cdr.clock(msg.t))
             self._t = msg.t
+            if msg.k % REPEAT == 0:  # the markers again, for a viewer that joined late (they are volatile)
+                for topic, ma in self._markers.items():
+                    self._put(topic, ma)
         elif kind == "report":
             self._report(msg)
         elif kind == "plan":
@@ -174,12 +188,15 @@ class Bridge(Node):
             if pk != self._plan_key:
                 self._plan_key = pk
                 t = msg.k * self.dt if self.dt else self._now()  # the plan's tick
-                self._put(cv.TARGETS, cv.targets(t, [(x.id, x.polygon, x.belief, x.classified)
-                                                               for x in msg.targets], self.classes))
+                ma = cv.targets(t, [(x.id, x.polygon, x.belief, x.classified) for x in msg.targets], self.classes)
+                self._markers[cv.TARGETS] = ma
+                self._put(cv.TARGETS, ma)
         elif kind == "map":
             if msg.version > self._map_version:
                 self._map_version = msg.version
-                self._put(cv.OBSTACLES, cv.obstacles(self._now(), [(o.id, o.polygon) for o in msg.obstacles]))
+                ma = cv.obstacles(self._now(), [(o.id, o.polygon) for o in msg.obstacles])
+                self._markers[cv.OBSTACLES] = ma
+                self._put(cv.OBSTACLES, ma)
         elif kind == "done":
             self._put(cv.EVENTS, cv.event(f"done at tick {msg.k} ({msg.t:.1f} s): {msg.reason}, "
                                           f"{msg.classified} classified"))

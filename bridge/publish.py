@@ -38,7 +38,10 @@ class RosPublisher:
         self._token = session.liveliness().declare_token(token)
 
     def put(self, msg: Any) -> None:
-        payload = wire.to_cdr(msg, self.typename)
+        self.put_cdr(wire.to_cdr(msg, self.typename))
+
+    def put_cdr(self, payload: bytes) -> None:
+        """Send ``payload``, already CDR with its header (bridge/cdr.py)."""
         with self._lock:
             self.seq += 1
             att = wire.attachment(self.seq, time.time_ns(), self.gid)
