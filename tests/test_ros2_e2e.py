@@ -260,7 +260,9 @@ def test_the_export_opens_with_mcap_rosbags_and_rerun(ros_run: tuple[lk.Run, Ros
     assert exe, "rerun-sdk's CLI"
     conv = subprocess.run([exe, "mcap", "convert", str(out), "-o", str(tmp_path / "conv.rrd")],
                           capture_output=True, text=True, timeout=120)
-    assert conv.returncode == 0 and (tmp_path / "conv.rrd").stat().st_size > 0, conv.stderr[-2000:]
+    assert conv.returncode == 0, conv.stderr[-2000:]
+    converted = inspect_rrd(tmp_path / "conv.rrd")["entities"]  # every message became a row
+    assert all(converted.get(t, 0) >= n for t, n in counts.items()), (converted, counts)
 
 
 def lk_cmd() -> list[str]:
