@@ -88,8 +88,8 @@ class Bridge(Node):
         self.dt = float(sc.world.dt) if sc is not None else 0.0
         self.ros = RosNode(self.bus.session, self.domain, self.extra.node_name)
         q = qos(self.depth)
-        self.pub = {t: self.ros.publisher(t, cv.TOPICS[t], q) for t in (cv.CLOCK, cv.TF, cv.OBSTACLES, cv.TARGETS,
-                                                                       cv.EVENTS)}
+        for t in (cv.CLOCK, cv.TF, cv.OBSTACLES, cv.TARGETS, cv.EVENTS):
+            self.ros.publisher(t, cv.TOPICS[t], q)
         if sc is not None:
             for i in range(sc.robots.count):
                 self._robot_pubs(i)
