@@ -8,9 +8,11 @@ bridge/convert.py, in the layout of bridge/wire.py. It changes nothing in the ru
 hysense token (unless it is an agent, below), it puts nothing on ``hs/`` keys, and the lockstep barriers
 do not know it.
 
-A slow ROS consumer never backs up into the run: the Zenoh callbacks only append the raw payload to a
-bounded queue (``--queue``, 512 samples; when it is full the oldest is dropped and counted), and one
-worker thread decodes, converts and publishes, each ROS publisher with congestion control DROP. The
+A slow ROS consumer never backs up into the run: the samples wait in bounded queues (``--queue``, 512
+samples each; when one is full its oldest is dropped): Zenoh ring channels for observations, reports,
+plans, the map and Done, and for the Ticks (whose callback wakes the worker) a queue that counts what
+it drops. One worker thread drains them, decodes, converts and publishes, each ROS publisher with
+congestion control DROP. The
 worker's counts (published, dropped) are in the log at exit. The markers are published when they
 change and again every 100 ticks, for a viewer that subscribes late; ``coord/map`` is asked for once
 at start (it is latched).
@@ -29,6 +31,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from bridge import cdr, wire
 from bridge import convert as cv
@@ -71,6 +74,7 @@ class Bridge(Node):
         self.ros: RosNode | None = None
         self.agent: RosAgent | None = None
         self._subs: list[Any] = []
+        self._rings: list[tuple[str, Any]] = []
         self._goals: dict[int, tuple[float, float] | None] = {}
         self._modes: dict[int, str] = {}
         self._plan_key: Any = None
@@ -94,9 +98,14 @@ class Bridge(Node):
             for i in range(sc.robots.count):
                 self._robot_pubs(i)
         run = self.run_id
-        for kind, key in (("tick", keys.tick(run)), ("obs", keys.obs(run, "*")), ("report", keys.report(run, "*")),
-                          ("plan", keys.plan(run)), ("map", keys.known_map(run)), ("done", keys.done(run))):
-            self._subs.append(self.bus.session.declare_subscriber(key, self._enqueue_fn(kind)))
+        # the Ticks by a callback that wakes the worker; everything else into Zenoh ring channels (bounded,
+        # the oldest dropped), which the worker drains without a Python call on Zenoh's threads per sample
+        self._subs.append(self.bus.session.declare_subscriber(keys.tick(run), self._enqueue_fn("tick")))
+        for kind, key in (("obs", keys.obs(run, "*")), ("report", keys.report(run, "*")), ("plan", keys.plan(run)),
+                          ("map", keys.known_map(run)), ("done", keys.done(run))):
+            sub = self.bus.session.declare_subscriber(key, zenoh.handlers.RingChannel(self.depth))
+            self._subs.append(sub)
+            self._rings.append((kind, sub))
         if self.agent_robot is not None:
             self.agent = RosAgent(self.bus, run, self.agent_robot, self.incarnation, sc)
             self.ros.subscribe(cv.topic(cv.CMD_VEL, self.agent_robot), cv.INBOUND[cv.CMD_VEL], q, self.agent.on_twist)
@@ -145,6 +154,9 @@ class Bridge(Node):
                     self._cv.wait(0.2)
                 items = list(self._q)
                 self._q.clear()
+            for kind, sub in self._rings:
+                while (sample := sub.try_recv()) is not None:
+                    items.append((kind, str(sample.key_expr), sample.payload.to_bytes()))
             for kind, key, payload in items:
                 try:
                     self._handle(kind, key, payload)
