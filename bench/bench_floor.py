@@ -254,12 +254,13 @@ def _role_main(a: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------------------------- runner
 
-def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, bridge: bool = False
-            ) -> dict[str, Any]:
+def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, bridge: bool = False,
+            consumer: bool = True) -> dict[str, Any]:
     """One floor run with ``robots`` agents: RTF and CPU per tick per role over ``ticks`` ticks.
     ``raw``: the same run with bytes of the same sizes and plain Zenoh subscribers (no codec).
     ``bridge``: also the ROS 2 bridge (bridge/node.py), and this process subscribed to all its topics
-    (a ROS consumer, as rviz2 would be; the samples it got are under ``ros_samples``)."""
+    (a ROS consumer, as rviz2 would be; the samples it got are under ``ros_samples``) unless not
+    ``consumer``."""
     tag = "raw" if raw else "bridge" if bridge else "ours"
     run = f"floor-{os.getpid()}-{robots}-{tag}-{int(time.time() * 1e3) % 100000}"
     from launch.run import free_port  # (the runner's only: the roles need none of the launcher)
@@ -296,7 +297,8 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
             def count(sample: Any) -> None:
                 ros_samples[0] += 1
 
-            _KEEP.append(bus.session.declare_subscriber("0/**", count))
+            if consumer:
+                _KEEP.append(bus.session.declare_subscriber("0/**", count))
             _wait_ros_node(bus)
         if raw:
             _raw_subscribe(bus, keys.tick(run), lambda k, who, payload: seen.put((k, time.perf_counter())))
@@ -381,6 +383,8 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--warmup", type=int, default=30, help="ticks before the measured ones")
     ap.add_argument("--bridge", action="store_true",
                     help="measure with and without the ROS 2 bridge (instead of ours and raw), alternating")
+    ap.add_argument("--no-consumer", action="store_true",
+                    help="with --bridge: nothing subscribes to the ROS topics (a viewer on another machine)")
     a = ap.parse_args(argv)
     try:
         counts = [int(x) for x in a.robots.split(",") if x.strip()]
@@ -395,7 +399,7 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
     for i, n in enumerate(counts):  # ours and raw (or bridge) alternate which goes first
         for mode in (("ours", other) if i % 2 == 0 else (other, "ours")):
             (raw if mode == other else res)[str(n)] = measure(n, a.ticks, a.warmup, dt, raw=mode == "raw",
-                                                              bridge=mode == "bridge")
+                                                              bridge=mode == "bridge", consumer=not a.no_consumer)
     if a.bridge:
         out = {"rtf": {n: r["rtf"] for n, r in res.items()}, "bridge_rtf": {n: r["rtf"] for n, r in raw.items()},
                "tick_ms": {n: r["tick_ms"] for n, r in res.items()},
