@@ -55,6 +55,9 @@ class RunOptions:
     router_listen: str | None = None  # where our router listens (default: a free loopback port)
     connect: str | None = None  # join an existing router here instead of starting one
     sched: str = "auto"  # CPU scheduling policy of every process (runtime/sched.py)
+    ros2: bool = False  # start the ROS 2 bridge (bridge/launch.py)
+    ros_domain: int = 0
+    ros2_agent: int | None = None  # this robot's agent is the bridge, driven from ROS 2 (implies ros2)
 
     @property
     def sched_policy(self) -> str:
@@ -209,12 +212,17 @@ class Mission:
 
     def _start_nodes(self) -> None:
         nodes = [("world", "0", "world", []), ("coordinator", "0", "coordinator", []),
-                 *[("agent", str(i), "agents", ["--id", str(i)]) for i in range(self.s.robots.count)]]
+                 *[("agent", str(i), "agents", ["--id", str(i)]) for i in range(self.s.robots.count)
+                   if i != self.o.ros2_agent]]  # a robot driven from ROS 2 has the bridge as its agent
         children = [self.sup.add(role, nid, lambda inc, role=role, nid=nid, mod=mod, pre=pre: python_module_argv(
                         mod, *pre, *self._common(role, nid, inc)), self._restart_policy(role))
                     for role, nid, mod, pre in nodes if self._here(role, nid)]
         for ch in children:
             self.sup.start(ch)
+        if self.o.ros2 or self.o.ros2_agent is not None:
+            from bridge.launch import start_bridge
+
+            start_bridge(self)
         self.sup.on_event = self._on_sup_event
         self._open_recording()
 
