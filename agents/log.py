@@ -114,3 +114,27 @@ class MeasurementLog:
 
     def __len__(self) -> int:
         return len(self.measurements)
+
+
+class Resend:
+    """What a new coordinator incarnation is re-sent: a snapshot of the log, ``chunk`` measurements per
+    report (the detections go with the first one, at most ``chunk`` of each kind)."""
+
+    def __init__(self, chunk: int):
+        self.size = chunk
+        self.queue: list[Measurement] = []
+        self.det: tuple[list[ObstacleInfo], list[TargetInfo]] = ([], [])
+
+    def start(self, snap: AgentLog) -> str:
+        """Re-send all of ``snap``; what it holds, in words."""
+        self.queue = list(snap.measurements)
+        self.det = (list(snap.obstacles), list(snap.targets))
+        return f"{len(snap.measurements)} measurements, {len(snap.obstacles)} obstacles, {len(snap.targets)} targets"
+
+    def chunk(self) -> tuple[list[Measurement], list[ObstacleInfo], list[TargetInfo]]:
+        """The items to add to the next report."""
+        n = self.size
+        out, self.queue = self.queue[:n], self.queue[n:]
+        obs, tgs = self.det
+        self.det = ([], [])
+        return out, obs[:n], tgs[:n]

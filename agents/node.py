@@ -7,15 +7,13 @@ publish ``Command k`` (first: the world's barrier waits for it), THEN ``Report k
 distance, new detections, the observation's measurements, goal). In realtime mode each observation is
 acted on as it comes, with the latest plan.
 
-Who acts: in lockstep, an observation that finds the agent idle, nothing older pending and the plan it
-needs already there (the usual case) is acted on at once on the Zenoh thread that decoded it. One that
-finds only its plan (or that plan's map) missing is queued without waking the loop, and the Zenoh
-thread that brings the plan or map acts on it: Plan k−1 came after Observation k in about a third of
-the ticks (3 and 16 robots), and each time the loop's wake-up was on the critical path. Anything else
-goes to the loop's inbox, and the loop also takes a queued observation whose plan has not come
-within its 0.2 s wait (it then waits for the plan up to the step timeout, as before). One tick is
-acted on at a time, in order (``_acting`` under ``_inbox_cv``). Waking the loop's thread cost 0.1 ms
-per tick with 3 robots and 1 ms with 16 (median, measured inside lockstep runs).
+Who acts (docs/INTERNALS.md, "Who acts"): in lockstep, an observation that finds the agent idle and its
+plan there is acted on at once on the Zenoh thread that decoded it; one that misses only its plan (or
+that plan's map) is acted on by the Zenoh thread that brings it; anything else, and an observation
+whose plan has not come within 0.2 s, by the loop. One tick is acted on at a time, in order.
+
+Lost messages (runtime/gaps.py): the last Commands and Reports are served by k; a request for one
+not sent yet is held until it is, and makes the agent ask for what it misses (``_chase``).
 
 The measurement log (``agents.log``) is written before a report goes out, served on
 ``robot/{id}/log`` and re-reported in full (chunked over the next reports) whenever a new coordinator
@@ -38,17 +36,19 @@ from agents import automaton as am
 from agents import policies
 from agents.control import Gains, Limits
 from agents.known_map import KnownMap
-from agents.log import MeasurementLog, log_path
+from agents.log import MeasurementLog, Resend, log_path
 from agents.potential import Neighbour
 from agents.viz import AgentViz
 from runtime import geometry as geo
 from runtime import keys, trace
 from runtime.bus import Peer
 from runtime.fov import reduced_fov
+from runtime.gaps import RoundTrip
 from runtime.lockstep import Gate
-from runtime.messages import Command, Done, Observation, Plan, Report, SameButK
+from runtime.messages import Command, Done, Observation, Plan, Report, SameButK, decoder_of
 from runtime.messages import KnownMap as KnownMapMsg
 from runtime.node import Node, NodeArgs, add_node_args, profiled
+from runtime.repair import Fetcher, Sender, serve
 
 RESEND_CHUNK = 1000  # measurements re-reported per Report after a coordinator (re)start
 
@@ -72,8 +72,7 @@ class AgentNode(Node):
         self._done = False
         self._coord_incs: set[int] = set()
         self._resend = False
-        self._resend_queue: list = []
-        self._resend_det: tuple[list, list] = ([], [])
+        self._resending = Resend(RESEND_CHUNK)
         self.reported_obstacles: set[int] = set()
         self.reported_targets: set[int] = set()
         self.distance = 0.0
@@ -85,6 +84,7 @@ class AgentNode(Node):
         self.t_act = 0.0  # s spent in act(), recording included
         self.t_viz = 0.0  # s of it spent logging to Rerun
         self._polys: dict[tuple, np.ndarray] = {}  # (target id, plan polygon) -> geo.as_poly of it
+        self._obs_seen: collections.deque[int] = collections.deque([-1], maxlen=16)  # k of the latest ones
 
     # ------------------------------------------------------------------ set-up
 
@@ -132,12 +132,23 @@ class AgentNode(Node):
         self.bus.subscribe(keys.known_map(run), KnownMapMsg, self._on_map)
         self.bus.subscribe(keys.done(run), Done, self._on_done)
         self.bus.serve(keys.log(run, self.robot), self._serve_log)
+        # gap repair (runtime/gaps.py): the world asks for a Command k it misses, the coordinator for a
+        # Report k; a request for a k not acted on yet is held until it is, and tells us what we miss
+        # for it ourselves (Observation k, or Plan k−1), which we then ask for (_chase)
+        self.fetcher = Fetcher(self.bus, RoundTrip(), timeout=float(sc.world.step_timeout))
+        self.cmd_out, self.report_out = (Sender(key, on_held=self._chase) for key in (
+            keys.cmd(run, self.robot), keys.report(run, self.robot)))
+        self._repair_q = [serve(self.bus, s.key, lambda _key, s=s: s) for s in (self.cmd_out, self.report_out)]
 
     # ------------------------------------------------------------------ handlers (zenoh's threads)
 
     def _on_obs(self, key: str, msg: Observation) -> None:
         if msg.robot != self.robot:
             return
+        with self._inbox_cv:
+            if msg.k in self._obs_seen:
+                return  # a duplicate (or a fetched copy of one already here): acted on once
+            self._obs_seen.append(msg.k)
         trace.event("obs", msg.k)
         lockstep = self.args.lockstep and not self.stopping
         # the plan it needs is there (read before taking the inbox lock: the liveliness lock comes first)
@@ -204,6 +215,20 @@ class AgentNode(Node):
             return True
         want = self._coord_participants()
         return not want or (all(p in self.plan_gate.peek(k - 1) for p in want) and self._map_ready())
+
+    def _chase(self, k: int) -> None:
+        """(Zenoh's thread, lockstep.) Our message k was asked for, not sent yet: ask for what we miss to
+        act on k (Observation k, else Plan k−1; with both here we are acting on k or awaiting its map)."""
+        if not self.args.lockstep or self.stopping:
+            return
+        with self._inbox_cv:
+            newest = self._obs_seen[-1]
+        run = self.run_id
+        if newest < k:
+            self.fetcher.fetch(keys.obs(run, self.robot), k, decoder_of(Observation), self._on_obs)
+        elif newest == k and self._coordinator_in_step(k) and self._coord_participants() \
+                and "coordinator" not in self.plan_gate.peek(k - 1):
+            self.fetcher.fetch(keys.plan(run), k - 1, self.plan_cache.decode, self._on_plan)
 
     def _on_plan(self, key: str, msg: Plan) -> None:
         with self._lock:
@@ -343,8 +368,10 @@ class AgentNode(Node):
         self.state, dec = am.step(self.state, inputs, self.ctx)
         # the command first: the world's barrier waits for it, while the report is needed only for the
         # next plan; a put wakes the router and the receiver, which on a busy machine can preempt us
-        self.cmd_pub.put(Command(k=obs.k, robot=self.robot, incarnation=self.incarnation, v=float(dec.v),
-                                 w=float(dec.w)))
+        cmd = Command(k=obs.k, robot=self.robot, incarnation=self.incarnation, v=float(dec.v),
+                      w=float(dec.w)).encode()
+        self.cmd_pub.put(cmd)
+        self.cmd_out.sent(obs.k, cmd)
         trace.event("cmd", obs.k)
         xy = (float(obs.pose[0]), float(obs.pose[1]))
         if self._last_xy is not None:
@@ -365,9 +392,11 @@ class AgentNode(Node):
             new_o = new_o + [o for o in extra_o if o.id not in {x.id for x in new_o}]
             new_t = new_t + [t for t in extra_t if t.id not in {x.id for x in new_t}]
         mode = dec.mode if dec.mode in ("explore", "exploit", "idle") else "explore"
-        self.report_pub.put(Report(k=obs.k, robot=self.robot, incarnation=self.incarnation, pose=obs.pose,
-                                   vel=obs.vel, mode=mode, distance=self.distance, new_obstacles=new_o,  # type: ignore[arg-type]
-                                   new_targets=new_t, measurements=measurements, goal=dec.goal))
+        report = Report(k=obs.k, robot=self.robot, incarnation=self.incarnation, pose=obs.pose,
+                        vel=obs.vel, mode=mode, distance=self.distance, new_obstacles=new_o,  # type: ignore[arg-type]
+                        new_targets=new_t, measurements=measurements, goal=dec.goal).encode()
+        self.report_pub.put(report)
+        self.report_out.sent(obs.k, report)
         trace.event("report", obs.k)
         # the log (and its file) holds what was reported: written after the put, so a kill between the
         # two loses a measurement in flight (counted as unreported), never one the log claims to hold
@@ -431,14 +460,8 @@ class AgentNode(Node):
             self._resend = False
             with self._lock:
                 snap = self.mlog.snapshot(self.incarnation)
-            self._resend_queue = list(snap.measurements)
-            self._resend_det = (list(snap.obstacles), list(snap.targets))
-            self.log.info("new coordinator: re-reporting %d measurements, %d obstacles, %d targets",
-                          len(snap.measurements), len(snap.obstacles), len(snap.targets))
-        chunk, self._resend_queue = self._resend_queue[:RESEND_CHUNK], self._resend_queue[RESEND_CHUNK:]
-        obs_, tgs = self._resend_det
-        self._resend_det = ([], [])
-        return chunk, obs_[:RESEND_CHUNK], tgs[:RESEND_CHUNK]
+            self.log.info("new coordinator: re-reporting %s", self._resending.start(snap))
+        return self._resending.chunk()
 
     def teardown(self) -> None:
         with self._inbox_cv:  # a tick being acted on by a Zenoh thread ends first (the stop is set)
@@ -459,6 +482,9 @@ class AgentNode(Node):
             finally:
                 self.mlog.close()
         self.plan_gate.close()
+        for out in (getattr(self, "cmd_out", None), getattr(self, "report_out", None)):
+            if out is not None:
+                out.close()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

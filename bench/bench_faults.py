@@ -1,5 +1,5 @@
 """``hysense bench faults``: how fast a lost agent is noticed (issue 8's targets: SIGKILL ≤ 100 ms,
-SIGSTOP ≤ 2 s).
+SIGSTOP ≤ 2 s). ``hysense bench faults --gaps …``: the RTF under lost messages (bench/bench_gaps.py).
 
 Ours: ``hysense run`` of the paper scenario with ``kill:agent:1@5`` or ``stop:agent:1@5+3``; the
 launcher's ``faults[].detect_latency_s`` is the wall time from its signal to the moment the agent's
@@ -95,6 +95,9 @@ def baseline(kind: str) -> float:
 
 
 def run(json_out: bool = False, argv: list[str] | None = None) -> dict:
+    if argv and argv[0] == "--gaps":  # lost messages and the RTF: bench/bench_gaps.py
+        from bench import bench_gaps
+        return bench_gaps.run(json_out, argv[1:])
     ap = argparse.ArgumentParser(prog="hysense bench faults")
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args(argv or [])

@@ -40,9 +40,11 @@ from coordinator.core import Coordinator
 from coordinator.viz import CoordViz
 from runtime import keys, trace
 from runtime.bus import Peer, RateLimitedLog
+from runtime.gaps import GapRepair, RoundTrip
 from runtime.lockstep import Gate
-from runtime.messages import AgentLog, Report, Tick, with_k
+from runtime.messages import AgentLog, Report, Tick, decoder_of, with_k
 from runtime.node import Node, NodeArgs, parse_node_args, profiled
+from runtime.repair import Fetcher, Sender, serve
 
 STATUS_PERIOD = 0.5  # s of wall time between Status messages
 DONE_REPEATS = 3  # Done is published this many times (and stays available by query) ...
@@ -92,7 +94,15 @@ class CoordinatorNode(Node):
         self.bus.subscribe(keys.report(run, "*"), Report, self._on_report)
         self.bus.subscribe(keys.tick(run), Tick, self._on_tick)
         self.bus.serve(keys.known_map(run), lambda _p: self._map_bytes)
-        self.bus.serve(keys.plan(run), lambda _p: self._plan_bytes)
+        # gap repair (runtime/gaps.py): a missing Report k is asked of its agent once the others are
+        # in; plans are served by k (an agent asks for a lost one), and without k the latest
+        self.timer = RoundTrip()
+        self.fetcher = Fetcher(self.bus, self.timer, timeout=self.step_timeout)
+        decode = decoder_of(Report)
+        self.repair: GapRepair[int] = GapRepair(self.timer, lambda r, k: self.fetcher.fetch(
+            keys.report(run, r), k, decode, self._on_report))
+        self.plan_out = Sender(keys.plan(run), keep=4)
+        self._plan_q = serve(self.bus, keys.plan(run), lambda _key: self.plan_out, latest=lambda: self._plan_bytes)
         self.bus.serve(keys.done(run), lambda _p: self._done_bytes)
         self.bus.serve(keys.coord_state(run), self._serve_state)
         self.pub_plan = self.bus.publisher(keys.plan(run))
@@ -285,7 +295,8 @@ class CoordinatorNode(Node):
                 elif first is not None and first < k:
                     k = first
             if self.lockstep:
-                got, missing = self.gate.wait(k, lambda k=k: self._owed(k), self.step_timeout, stop=self.stop_event)
+                got, missing = self.gate.wait(k, lambda k=k: self._owed(k), self.step_timeout, stop=self.stop_event,
+                                              repair=self.repair)
                 trace.event("reports", k)
                 if missing and not self.stopping:
                     self._ratelog(30, "missing", "tick %d: no report from robot(s) %s within %.1f s; "
@@ -306,6 +317,7 @@ class CoordinatorNode(Node):
                 self._plan_bytes = plan.encode()
                 self._plan_bytes_version = (plan.version, plan.incarnation)
             self.pub_plan.put(self._plan_bytes)
+            self.plan_out.sent(k, self._plan_bytes)
             trace.event("plan", k)
             if new_map:
                 self.pub_map.put(self._map_bytes)
@@ -334,6 +346,7 @@ class CoordinatorNode(Node):
         if core is None:
             return
         self.gate.close()
+        self.plan_out.close()
         self.viz.flush()
         with self._lock:
             st = core.status(max(core.k, 0))
@@ -343,8 +356,10 @@ class CoordinatorNode(Node):
         except Exception as exc:
             self.log.debug("final status: %s", exc)
         self.log.info("final: k=%d, %d/%d classified, %d fused (%d recovered, %d repaired, %d taken after Done "
-                      "left out), refusion error %.2g", core.k, st.classified, st.goal, len(core.reg.measurements),
-                      core.recovered_from, core.repaired, len(core.after_done), err)
+                      "left out), refusion error %.2g; %d report(s) asked for (%d answered, round trip %.2f ms)",
+                      core.k, st.classified, st.goal, len(core.reg.measurements), core.recovered_from,
+                      core.repaired, len(core.after_done), err, self.fetcher.sent, self.fetcher.replies,
+                      1e3 * self.timer.srtt)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

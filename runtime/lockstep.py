@@ -19,6 +19,8 @@ import time
 from collections.abc import Callable, Hashable, Iterable
 from typing import Generic, TypeVar
 
+from runtime.gaps import GapRepair
+
 T = TypeVar("T")
 P = TypeVar("P", bound=Hashable)
 
@@ -102,12 +104,16 @@ class Gate(Generic[P, T]):
             return dict(self._by_k.get(k, {}))
 
     def wait(self, k: int, participants: Participants, timeout: float,
-             stop: threading.Event | None = None) -> tuple[dict[P, T], set[P]]:
+             stop: threading.Event | None = None, repair: GapRepair[P] | None = None
+             ) -> tuple[dict[P, T], set[P]]:
         """Wait until every participant has delivered k, or ``timeout`` seconds pass.
 
         Returns (got, missing): ``got`` maps each participant of the *current* set that delivered to
         its message, ``missing`` is who did not. Messages from non-participants are left out of
         ``got``. Older k are dropped. Returns early when ``stop`` is set or the gate is closed.
+        With ``repair`` (runtime/gaps.py), it is polled whenever something changes and when it asks
+        to be: it requests the missing messages from their senders, whose answers are offered here
+        like the published ones; ``timeout`` stays the last resort.
         """
         current: Callable[[], Iterable[P]] = participants if callable(participants) else (
             lambda ps=frozenset(participants): ps)
@@ -126,10 +132,17 @@ class Gate(Generic[P, T]):
                 if not missing or self._closed or (stop is not None and stop.is_set()) \
                         or deadline - time.monotonic() <= 0:
                     return {p: slot[p] for p in want if p in slot}, missing
+                have = set(slot)
+                ahead = {p for p in missing if any(p in s for j, s in self._by_k.items() if j > k)} \
+                    if repair is not None else set()
+            # (outside the lock too: a request's answer may come back on another thread at once)
+            nap = repair.poll(k, want, have, ahead) if repair is not None else None
+            wake = deadline if nap is None else min(deadline, time.monotonic() + nap)
+            with self._cv:
                 # sleep until an offer or a poke changes something (or the deadline); with a stop
                 # event, wake now and then to look at it (an Event cannot notify us)
                 while self._gen == gen and not self._closed:
-                    left = deadline - time.monotonic()
+                    left = wake - time.monotonic()
                     if left <= 0 or (stop is not None and stop.is_set()):
                         break
                     self._cv.wait(left if stop is None else min(left, 0.05))

@@ -34,9 +34,11 @@ import numpy as np
 
 from runtime import keys, trace
 from runtime.bus import Peer, RateLimitedLog
+from runtime.gaps import GapRepair, RoundTrip
 from runtime.lockstep import Gate, Pacer
-from runtime.messages import Command, Done, Tick, Truth
+from runtime.messages import Command, Done, Tick, Truth, decoder_of
 from runtime.node import Node, NodeArgs
+from runtime.repair import Fetcher, Sender, serve
 from world.sim import WorldSim, watchdog
 from world.viz import WorldViz
 
@@ -82,6 +84,15 @@ class WorldNode(Node):
         self.bus.subscribe(keys.cmd(run, "*"), Command, self._on_cmd)
         self.bus.subscribe(keys.done(run), Done, self._on_done)
         self.bus.serve(keys.truth(run), self._serve_truth)
+        # gap repair (runtime/gaps.py): a missing Command k is asked of its agent once the others are
+        # in; each robot's latest observations are served by k (an agent asks for a lost one)
+        self.timer = RoundTrip()
+        self.fetcher = Fetcher(self.bus, self.timer, timeout=sc.world.step_timeout)
+        decode = decoder_of(Command)
+        self.repair: GapRepair[int] = GapRepair(self.timer, lambda r, k: self.fetcher.fetch(
+            keys.cmd(run, r), k, decode, self._on_cmd))
+        self.obs_out = [Sender(keys.obs(run, i), keep=4) for i in range(self.n)]
+        self._obs_q = serve(self.bus, keys.obs(run, "*"), self._obs_sender)
 
     # ------------------------------------------------------------------ handlers (zenoh threads)
     def on_peer(self, peer: Peer, alive: bool) -> None:
@@ -116,6 +127,10 @@ class WorldNode(Node):
                 self.gate.offer(msg.k, r, msg)
             else:
                 self.latest[r] = msg
+
+    def _obs_sender(self, key: str) -> Sender | None:
+        r = keys.robot_of(self.run_id, key)
+        return self.obs_out[r] if r is not None and 0 <= r < self.n else None
 
     def _on_done(self, key: str, msg: Done) -> None:
         if self.done is None:
@@ -201,7 +216,7 @@ class WorldNode(Node):
                 # wait for the robots observed at k that are still live (one that joins mid-tick got
                 # no Observation k and starts at k+1; one that dies stops being waited for)
                 got, missing = self.gate.wait(k, lambda live=frozenset(live): live & set(self.live_robots()),
-                                              sc.world.step_timeout, stop=self.stop_event)
+                                              sc.world.step_timeout, stop=self.stop_event, repair=self.repair)
                 trace.event("cmds", k)
                 if self.stopping or (self.done is not None and missing):
                     break
@@ -234,8 +249,10 @@ class WorldNode(Node):
                 self.log.warning("tick %d: collision: %s at (%.2f, %.2f)", k, what, x, y)
                 self.viz.event(k, self.sim.t, f"tick {k}: collision: {what} at ({x:.2f}, {y:.2f})", "WARN")
         why = "done" if self.done is not None else ("time limit" if self.sim.t > limit else "stopped")
-        self.log.info("ticking ended at k=%d, t=%.1f s (%s); %d ticks held; %d watchdog stops; serving truth",
-                      self.sim.k, self.sim.t, why, self.held_ticks, self.watchdog_stops)
+        self.log.info("ticking ended at k=%d, t=%.1f s (%s); %d ticks held; %d watchdog stops; %d command(s) "
+                      "asked for (%d answered, round trip %.2f ms); serving truth", self.sim.k, self.sim.t, why,
+                      self.held_ticks, self.watchdog_stops, self.fetcher.sent, self.fetcher.replies,
+                      1e3 * self.timer.srtt)
         v0 = time.perf_counter()
         self.viz.flush()
         self.viz_time += time.perf_counter() - v0
@@ -261,7 +278,9 @@ class WorldNode(Node):
         # the observations first: the agents are on the tick's critical path, the Tick's readers (the
         # coordinator, the launcher) are not (a put took 90 µs of the world's time in a 3-robot run)
         for o in obs:
-            self.obs_pubs[o.robot].put(o)
+            payload = o.encode()
+            self.obs_pubs[o.robot].put(payload)
+            self.obs_out[o.robot].sent(k, payload)
         self.tick_pub.put(Tick(k=k, t=t, robots_live=live, mode="lockstep" if self.args.lockstep else "realtime"))
         trace.event("published", k)
         if self.rec:  # after publishing: the recording overlaps with the agents' work on tick k
@@ -276,6 +295,8 @@ class WorldNode(Node):
 
     def teardown(self) -> None:
         self.gate.close()
+        for out in getattr(self, "obs_out", ()):
+            out.close()
         viz = getattr(self, "viz", None)
         if viz is not None:
             viz.flush()
