@@ -1,7 +1,9 @@
 """The world process: the clock master of the run (DESIGN §3, §5), a thin shell around ``WorldSim``.
 
-Start-up: before tick 0 the world waits (up to world.startup_timeout of wall time) until the
-coordinator and all robots.count agents have liveliness tokens.
+Start-up: before tick 0 the world waits until the coordinator and all robots.count agents have
+liveliness tokens, or until world.startup_timeout of wall time passes with no process appearing that
+had not been seen (each newcomer restarts the clock: 32 agents starting on 2 busy cores took 25–31 s
+between them, most of it their imports, so one fixed budget for all would not scale with the fleet).
 
 Lockstep (default): for k = 0, 1, …: publish each live robot's ``Observation k``, then ``Tick k``
 (robots_live); wait for ``Command k`` of every agent that got Observation k and is still live
@@ -180,11 +182,24 @@ class WorldNode(Node):
         coord = any(p.role == "coordinator" for p in peers)
         return coord and all(str(i) in agents for i in range(self.n))
 
+    def _wait_everyone(self, quiet: float) -> bool:
+        """Until everyone is here (True), or ``quiet`` s pass with no process we had not seen (False)."""
+        seen: set[Peer] = set()
+        while not self.stopping:
+            seen |= set(self.bus.live())
+            if self.bus.wait_live(lambda peers, known=frozenset(seen): self._everyone_here(peers)
+                                  or not known.issuperset(peers), quiet, stop=self.stop_event):
+                if self._everyone_here(self.bus.live()):
+                    return True
+                continue  # a newcomer: the quiet period starts again
+            return False
+        return False
+
     # ------------------------------------------------------------------ the clock
     def loop(self) -> None:
         sc = self.scenario
         t0 = time.monotonic()
-        if not self.bus.wait_live(self._everyone_here, sc.world.startup_timeout, stop=self.stop_event):
+        if not self._wait_everyone(sc.world.startup_timeout):
             if self.stopping:
                 return
             peers = self.bus.live()
