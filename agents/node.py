@@ -48,7 +48,7 @@ from runtime.lockstep import Gate
 from runtime.messages import Command, Done, Observation, Plan, Report, SameButK, decoder_of
 from runtime.messages import KnownMap as KnownMapMsg
 from runtime.node import Node, NodeArgs, add_node_args, profiled
-from runtime.repair import Fetcher, Sender, serve
+from runtime.repair import Fetcher, Sender, decoded, serve
 
 RESEND_CHUNK = 1000  # measurements re-reported per Report after a coordinator (re)start
 
@@ -132,10 +132,9 @@ class AgentNode(Node):
         self.bus.subscribe(keys.known_map(run), KnownMapMsg, self._on_map)
         self.bus.subscribe(keys.done(run), Done, self._on_done)
         self.bus.serve(keys.log(run, self.robot), self._serve_log)
-        # gap repair (runtime/gaps.py): the world asks for a Command k it misses, the coordinator for a
-        # Report k; a request for a k not acted on yet is held until it is, and tells us what we miss
-        # for it ourselves (Observation k, or Plan k−1), which we then ask for (_chase)
+        # gap repair (docs/PROTOCOL.md §5): our last Commands and Reports by k; see _chase
         self.fetcher = Fetcher(self.bus, RoundTrip(), timeout=float(sc.world.step_timeout))
+        self._obs_decode = decoder_of(Observation)
         self.cmd_out, self.report_out = (Sender(key, on_held=self._chase) for key in (
             keys.cmd(run, self.robot), keys.report(run, self.robot)))
         self._repair_q = [serve(self.bus, s.key, lambda _key, s=s: s) for s in (self.cmd_out, self.report_out)]
@@ -216,19 +215,22 @@ class AgentNode(Node):
         want = self._coord_participants()
         return not want or (all(p in self.plan_gate.peek(k - 1) for p in want) and self._map_ready())
 
-    def _chase(self, k: int) -> None:
-        """(Zenoh's thread, lockstep.) Our message k was asked for, not sent yet: ask for what we miss to
-        act on k (Observation k, else Plan k−1; with both here we are acting on k or awaiting its map)."""
+    def _chase(self, k: int, payload: bytes | None) -> None:
+        """(Zenoh's thread.) Asked for our k before we sent it: get Observation k, else Plan k−1 (§5)."""
         if not self.args.lockstep or self.stopping:
             return
         with self._inbox_cv:
             newest = self._obs_seen[-1]
-        run = self.run_id
+        key = keys.obs(self.run_id, self.robot)
         if newest < k:
-            self.fetcher.fetch(keys.obs(run, self.robot), k, decoder_of(Observation), self._on_obs)
+            obs = decoded(self._obs_decode, payload, key)
+            if obs is not None:
+                self._on_obs(key, obs)
+            else:
+                self.fetcher.fetch(key, k, self._obs_decode, self._on_obs)
         elif newest == k and self._coordinator_in_step(k) and self._coord_participants() \
                 and "coordinator" not in self.plan_gate.peek(k - 1):
-            self.fetcher.fetch(keys.plan(run), k - 1, self.plan_cache.decode, self._on_plan)
+            self.fetcher.fetch(keys.plan(self.run_id), k - 1, self.plan_cache.decode, self._on_plan)
 
     def _on_plan(self, key: str, msg: Plan) -> None:
         with self._lock:
@@ -368,8 +370,7 @@ class AgentNode(Node):
         self.state, dec = am.step(self.state, inputs, self.ctx)
         # the command first: the world's barrier waits for it, while the report is needed only for the
         # next plan; a put wakes the router and the receiver, which on a busy machine can preempt us
-        cmd = Command(k=obs.k, robot=self.robot, incarnation=self.incarnation, v=float(dec.v),
-                      w=float(dec.w)).encode()
+        cmd = Command(k=obs.k, robot=self.robot, incarnation=self.incarnation, v=float(dec.v), w=float(dec.w)).encode()
         self.cmd_pub.put(cmd)
         self.cmd_out.sent(obs.k, cmd)
         trace.event("cmd", obs.k)
@@ -482,9 +483,8 @@ class AgentNode(Node):
             finally:
                 self.mlog.close()
         self.plan_gate.close()
-        for out in (getattr(self, "cmd_out", None), getattr(self, "report_out", None)):
-            if out is not None:
-                out.close()
+        for out in filter(None, (getattr(self, "cmd_out", None), getattr(self, "report_out", None))):
+            out.close()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

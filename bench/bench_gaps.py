@@ -44,7 +44,8 @@ def one(tree: Path, seed: int, fault: str | None, out: Path, extra: list[str]) -
     row = {"fault": fault, "rtf": round(res["sim_time"] / mission, 2), "sim_time": res["sim_time"],
            "mission_wall": mission, "total_wall": round(time.monotonic() - t0, 2),
            "lost_measurements": res["lost_measurements"], "trajectory_hash": res["trajectory_hash"],
-           "completed": res["completed"], "load1": round(os.getloadavg()[0], 2)}
+           "completed": res["completed"], "load1": round(os.getloadavg()[0], 2),
+           "cpu_s": round(sum(p.get("cpu_s", 0.0) for p in res["processes"]), 2)}
     for role in ("world", "coordinator"):
         log = out / "logs" / f"{role}.log"
         m = _ASKED.search(log.read_text()) if log.exists() else None
@@ -77,7 +78,8 @@ def run(json_out: bool = False, argv: list[str] | None = None) -> dict:
                     rows.append(row)
                     if not json_out:
                         print(f"round {i} {name:8s} {fault or 'fault-free':26s} rtf {row['rtf']:6.2f} lost "
-                              f"{row['lost_measurements']} hash {row['trajectory_hash'][:12]} load {row['load1']}",
+                              f"{row['lost_measurements']} hash {row['trajectory_hash'][:12]} cpu {row['cpu_s']} s "
+                              f"asked {row.get('world_asked')}/{row.get('coordinator_asked')} load {row['load1']}",
                               file=sys.stderr)
                 free = rows[0]
                 for row in rows:

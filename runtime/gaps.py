@@ -33,6 +33,12 @@ from typing import Generic, TypeVar
 P = TypeVar("P", bound=Hashable)
 Q = TypeVar("Q")
 
+# How many retry deadlines (RoundTrip.rto) to wait, once every other participant of k is in, before
+# asking the last one. 0 would ask at once: in the paper scenario (3 robots, seed 331, load about 20)
+# the world and the coordinator then asked on about 75 % of the fault-free ticks (222 and 182 of 292)
+# and the run's CPU time grew by 0.5-1 s, against 3-9 % of the ticks with 1 (bench_gaps --counts).
+PATIENCE = 1.0
+
 
 class RoundTrip:
     """Round-trip estimate and the retry deadline derived from it (thread-safe).
@@ -83,8 +89,9 @@ class GapRepair(Generic[P]):
     """
 
     def __init__(self, timer: RoundTrip, fetch: Callable[[P, int], object],
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, patience: float | None = None):
         self.timer = timer
+        self.patience = PATIENCE if patience is None else patience
         self.fetch = fetch
         self.clock = clock
         self.requests = 0  # fetches made
@@ -116,7 +123,7 @@ class GapRepair(Generic[P]):
         if not missing:
             return None
         rto = self.timer.rto()
-        quiet = rto if len(missing) == 1 else 2 * rto  # (one missing: all the others are in)
+        quiet = self.patience * rto if len(missing) == 1 else (1 + self.patience) * rto  # (one: the others are in)
         ahead_set = set(ahead)
         wake = float("inf")
         for p in sorted(missing, key=repr):
@@ -156,6 +163,11 @@ class Outbox(Generic[Q]):
     def newest(self) -> int | None:
         with self._lock:
             return None if self._newest == -(2**63) else self._newest
+
+    def get(self, k: int) -> bytes | None:
+        """Message k as sent, if it is kept."""
+        with self._lock:
+            return self._sent.get(k)
 
     def ask(self, k: int, request: Q, now: float) -> bytes | None | object:
         """The payload of message k, or :attr:`HELD`, or None (gone: answer with nothing)."""

@@ -41,6 +41,17 @@ def _held_s(reply: zenoh.Sample) -> float:
         return 0.0
 
 
+def decoded(decode: Callable[[bytes, str], M], payload: bytes | None, key: str) -> M | None:
+    """``decode(payload, key)``, or None for no payload or one that does not validate (logged)."""
+    if not payload:
+        return None
+    try:
+        return decode(payload, key)
+    except MessageError as err:
+        log.warning("payload of a request: %s", err)
+        return None
+
+
 class Fetcher:
     """Requests for missing messages, sent on ``bus`` (thread-safe, never blocks)."""
 
@@ -52,8 +63,10 @@ class Fetcher:
         self.replies = 0
         self._lock = threading.Lock()
 
-    def fetch(self, key: str, k: int, decode: Callable[[bytes, str], M], deliver: Callable[[str, M], None]) -> None:
-        """Ask for message ``k`` of ``key`` (a plain key); deliver the answer as ``deliver(key, msg)``."""
+    def fetch(self, key: str, k: int, decode: Callable[[bytes, str], M], deliver: Callable[[str, M], None],
+              payload: bytes | None = None) -> None:
+        """Ask for message ``k`` of ``key`` (a plain key); deliver the answer as ``deliver(key, msg)``.
+        ``payload`` goes with the request (the world sends Observation k with its request for Command k)."""
         t0 = time.monotonic()
 
         def on_reply(reply: zenoh.Reply) -> None:
@@ -76,7 +89,7 @@ class Fetcher:
         with self._lock:
             self.sent += 1
         try:
-            self.bus.session.get(f"{key}?k={int(k)}", handler=on_reply, timeout=self.timeout)
+            self.bus.session.get(f"{key}?k={int(k)}", handler=on_reply, payload=payload, timeout=self.timeout)
         except Exception as exc:  # a closed session (shutdown): nothing to repair any more
             log.debug("fetch %s k=%d: %s", key, k, exc)
 
@@ -100,10 +113,11 @@ def _let_go(query: zenoh.Query) -> None:
 class Sender:
     """The last ``keep`` messages published on ``key``, served by k (see :func:`serve`)."""
 
-    def __init__(self, key: str, keep: int = 8, on_held: Callable[[int], object] | None = None):
+    def __init__(self, key: str, keep: int = 8, on_held: Callable[[int, bytes | None], object] | None = None):
         self.key = key
         self.box: Outbox[zenoh.Query] = Outbox(keep)
-        self.on_held = on_held  # called (on Zenoh's thread) with k when a request for k is held
+        # called (on Zenoh's thread) with k and the request's payload when a request for k is held
+        self.on_held = on_held
         self.asked = 0
         self.held = 0
 
@@ -115,7 +129,7 @@ class Sender:
         for q in gone:
             _let_go(q)
 
-    def ask(self, k: int, query: zenoh.Query) -> None:
+    def ask(self, k: int, query: zenoh.Query, payload: bytes | None = None) -> None:
         self.asked += 1
         out = self.box.ask(k, query, time.monotonic())
         if out is Outbox.HELD:
@@ -123,7 +137,7 @@ class Sender:
             for q in self.box.overflow():
                 _let_go(q)
             if self.on_held is not None:
-                self.on_held(k)
+                self.on_held(k, payload)
             return
         if isinstance(out, bytes):
             _reply(query, self.key, out, 0.0)
@@ -160,6 +174,6 @@ def serve(bus: Bus, key_expr: str, sender_of: Callable[[str], Sender | None],
         if sender is None or k is None:
             _let_go(query)
             return
-        sender.ask(k, query)
+        sender.ask(k, query, query.payload.to_bytes() if query.payload is not None else None)
 
     return bus.session.declare_queryable(key_expr, on_query)

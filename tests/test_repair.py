@@ -1,5 +1,6 @@
 """runtime/repair.py on a real Zenoh router: ``KEY?k=K`` is answered from what was sent, held until K is
-sent (a long poll, with the time held in the attachment taken out of the round trip), not answered
+sent (a long poll, with the time held in the attachment taken out of the round trip; the request's
+payload reaches the sender), not answered
 for a k that will never come; without k the queryable answers with the latest."""
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ def test_fetch_is_answered_now_later_or_never() -> None:
             key = keys.cmd(run, 0)
             out = Sender(key, keep=2)
             held: list[int] = []
-            out.on_held = held.append
+            out.on_held = lambda k, payload: held.append(k) if payload == b"hint" else None
             serve(sender_bus, key, lambda k_: out if k_ == key else None, latest=lambda: _cmd(99))
             out.sent(1, _cmd(1))
             timer = RoundTrip(initial=0.5)
@@ -52,7 +53,7 @@ def test_fetch_is_answered_now_later_or_never() -> None:
             assert got[0].k == 1
             got.clear()
             t0 = time.monotonic()
-            fetcher.fetch(key, 2, decode, deliver)  # not sent yet: held
+            fetcher.fetch(key, 2, decode, deliver, payload=b"hint")  # not sent yet: held (the payload goes along)
             assert wait_until(lambda: held == [2], timeout=5.0)
             time.sleep(0.3)
             assert got == []

@@ -91,8 +91,9 @@ class WorldNode(Node):
         self.timer = RoundTrip()
         self.fetcher = Fetcher(self.bus, self.timer, timeout=sc.world.step_timeout)
         decode = decoder_of(Command)
+        # (the request carries Observation k: an agent that lost it acts on it at once)
         self.repair: GapRepair[int] = GapRepair(self.timer, lambda r, k: self.fetcher.fetch(
-            keys.cmd(run, r), k, decode, self._on_cmd))
+            keys.cmd(run, r), k, decode, self._on_cmd, payload=self.obs_out[r].box.get(k)))
         self.obs_out = [Sender(keys.obs(run, i), keep=4) for i in range(self.n)]
         self._obs_q = serve(self.bus, keys.obs(run, "*"), self._obs_sender)
 
