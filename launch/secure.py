@@ -18,8 +18,9 @@ sends in (``ingress``) and what it sends out to a subject (``egress``):
 - put (ingress) only where the issue says: agent i on ``robot/i/cmd`` and ``robot/i/report``; the
   world on ``world/tick`` and ``robot/*/obs``; the coordinator on ``coord/**``; the launcher on
   ``control``;
-- declare a queryable and reply (ingress) only on one's own keys: agent i on ``robot/i/log``, the
-  world on ``world/truth``, the coordinator on ``coord/**``;
+- declare a queryable and reply (ingress) only on one's own keys: agent i on ``robot/i/log``,
+  ``robot/i/cmd`` and ``robot/i/report``, the world on ``world/truth`` and ``robot/*/obs``, the
+  coordinator on ``coord/**``;
 - a liveliness token (ingress) only on one's own ``alive/{role}/{id}/*``;
 - the rogue publisher of the ``garbage`` fault gets the read rights and nothing else: every put it
   makes is dropped at the router.
@@ -77,12 +78,13 @@ def grants(run_id: str, role: str, node_id: str) -> dict[str, list[str]]:
     p = keys.prefix(run_id)
     if role == "agent":
         i = int(node_id)
-        return {PUT: [keys.cmd(run_id, i), keys.report(run_id, i)],
-                REPLY: [keys.log(run_id, i)], DECLARE_QUERYABLE: [keys.log(run_id, i)],
+        # (cmd and report are served by k for gap repair: runtime/repair.py)
+        served = [keys.log(run_id, i), keys.cmd(run_id, i), keys.report(run_id, i)]
+        return {PUT: [keys.cmd(run_id, i), keys.report(run_id, i)], REPLY: served, DECLARE_QUERYABLE: served,
                 LIVELINESS_TOKEN: [f"{p}/alive/agent/{i}/*"]}
     if role == "world":
-        return {PUT: [keys.tick(run_id), keys.obs(run_id, "*")],
-                REPLY: [keys.truth(run_id)], DECLARE_QUERYABLE: [keys.truth(run_id)],
+        served = [keys.truth(run_id), keys.obs(run_id, "*")]
+        return {PUT: [keys.tick(run_id), keys.obs(run_id, "*")], REPLY: served, DECLARE_QUERYABLE: served,
                 LIVELINESS_TOKEN: [f"{p}/alive/world/{node_id}/*"]}
     if role == "coordinator":
         return {PUT: [f"{p}/coord/**"], REPLY: [f"{p}/coord/**"], DECLARE_QUERYABLE: [f"{p}/coord/**"],

@@ -68,7 +68,7 @@ def test_a_process_still_stopped_when_the_mission_ends_is_continued_and_exits_cl
 @pytest.mark.parametrize("spec", ["drop:robot/*/report:0.05", "duplicate:robot/*/report:0.5",
                                   "delay:robot/*/cmd:30", "drop:coord/plan:0.05"])
 def test_bus_fault_loses_nothing(spec: str, tmp_path: Path) -> None:
-    # every lost message costs one step timeout (then the gap is repaired): keep it short here
+    # a lost message is asked of its sender (runtime/gaps.py); the short step timeout bounds a miss
     r = lk.run([lk.PAPER, "--robots", "3", "--seed", "2", "--fault", spec, "--no-record",
                 "--set", "world.step_timeout=0.5"], tmp_path, "bus")
     _check(r, spec)

@@ -31,6 +31,7 @@ from launch.secure import DICTIONARY, ROUTER_FILE, make_credentials, subjects, u
 from runtime import keys
 from runtime.bus import Bus, BusConfig
 from runtime.messages import Command, Control, Done, KnownMap, Plan, Status, Tick
+from runtime.repair import Sender, serve
 from tests import launchkit as lk
 from tests.helpers import Children, free_endpoint, run_id, wait_until
 
@@ -361,6 +362,31 @@ def test_only_the_owner_answers_its_queryable(net: SecureNet) -> None:
     assert wait_until(lambda: answers(keys.log(net.run, "*")) == [b"log-0", b"log-1"], WAIT, interval=0.05)
     assert answers(keys.log(net.run, "*")) == [b"log-0", b"log-1"]
     own.undeclare()
+
+
+def test_only_the_sender_answers_a_repair_request(net: SecureNet) -> None:
+    """The ``KEY?k=K`` queryables of gap repair (runtime/repair.py): agent 1 serves its own cmd and
+    report, the world the observations; agent 0 posing as robot 1's command, or as the world, is refused."""
+    world = net.bus("world", inc=8)
+    coord = net.bus("coordinator", inc=8)
+    a0, a1 = net.bus("agent", 0, inc=8), net.bus("agent", 1, inc=8)
+    keep = [serve(a1, keys.cmd(net.run, 1), lambda _k: Sender(keys.cmd(net.run, 1)), latest=lambda: b"cmd-1"),
+            serve(a1, keys.report(net.run, 1), lambda _k: None, latest=lambda: b"report-1"),
+            serve(world, keys.obs(net.run, "*"), lambda _k: None, latest=lambda: b"obs"),
+            serve(a0, keys.cmd(net.run, 1), lambda _k: None, latest=lambda: b"forged-cmd"),  # refused
+            serve(a0, keys.obs(net.run, "*"), lambda _k: None, latest=lambda: b"forged-obs")]  # refused
+
+    def answers(bus: Bus, key: str) -> list[bytes]:
+        replies = bus.session.get(key, timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE)
+        return sorted(r.ok.payload.to_bytes() for r in replies if r.ok is not None)
+
+    assert wait_until(lambda: answers(world, keys.cmd(net.run, 1)) == [b"cmd-1"], WAIT, interval=0.05)
+    assert wait_until(lambda: answers(coord, keys.report(net.run, 1)) == [b"report-1"], WAIT, interval=0.05)
+    assert wait_until(lambda: answers(a1, keys.obs(net.run, 1)) == [b"obs"], WAIT, interval=0.05)
+    assert answers(world, keys.cmd(net.run, 1)) == [b"cmd-1"]
+    assert answers(a1, keys.obs(net.run, 1)) == [b"obs"]
+    for q in keep:
+        q.undeclare()
 
 
 # ---------------------------------------------------------------- (d) a whole mission
