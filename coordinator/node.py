@@ -100,7 +100,7 @@ class CoordinatorNode(Node):
         self.fetcher = Fetcher(self.bus, self.timer, timeout=self.step_timeout)
         decode = decoder_of(Report)
         self.repair: GapRepair[int] = GapRepair(self.timer, lambda r, k: self.fetcher.fetch(
-            keys.report(run, r), k, decode, self._on_report))
+            keys.report(run, r), k, decode, self._on_report), sent=self._ticked_past)
         self.plan_out = Sender(keys.plan(run), keep=4)
         self._plan_q = serve(self.bus, keys.plan(run), lambda _key: self.plan_out, latest=lambda: self._plan_bytes)
         self.bus.serve(keys.done(run), lambda _p: self._done_bytes)
@@ -132,6 +132,13 @@ class CoordinatorNode(Node):
             if self._tick is None or tick.k > self._tick.k:
                 self._tick = tick
                 self._tick_cv.notify_all()
+        self.gate.poke()  # a barrier still waiting for Report k−1 asks for it now (_ticked_past)
+
+    def _ticked_past(self, k: int) -> frozenset[int]:
+        """Robots that sent Command k, so Report k too: the world ticked k+1 with them live (it waits
+        for their commands, unless its step timeout passes, and an agent reports right after it commands)."""
+        with self._tick_cv:
+            return self._live_at.get(k + 1, frozenset())
 
     def on_peer(self, peer: Peer, alive: bool) -> None:
         if peer.role != "agent":

@@ -86,11 +86,16 @@ class GapRepair(Generic[P]):
 
     ``fetch(participant, k)`` is called when a request is due; it must not block (runtime/repair.py
     sends the request and returns; the answer is offered to the barrier like a published message).
+    ``sent(k)``, if given, names participants known to have sent their k-message by other evidence
+    (the coordinator: the world's Tick k+1 shows that every agent sent Command k, which goes out just
+    before Report k): a missing one among them is asked for at once, as one whose later message came.
     """
 
     def __init__(self, timer: RoundTrip, fetch: Callable[[P, int], object],
-                 clock: Callable[[], float] = time.monotonic, patience: float | None = None):
+                 clock: Callable[[], float] = time.monotonic, patience: float | None = None,
+                 sent: Callable[[int], Iterable[P]] | None = None):
         self.timer = timer
+        self.sent = sent  # sent(k): who is known to have sent its k-message (other evidence than ours)
         self.patience = PATIENCE if patience is None else patience
         self.fetch = fetch
         self.clock = clock
@@ -124,7 +129,7 @@ class GapRepair(Generic[P]):
             return None
         rto = self.timer.rto()
         quiet = self.patience * rto if len(missing) == 1 else (1 + self.patience) * rto  # (one: the others are in)
-        ahead_set = set(ahead)
+        ahead_set = set(ahead) | (set(self.sent(k)) if self.sent is not None else set())
         wake = float("inf")
         for p in sorted(missing, key=repr):
             attempts, due = self._asked.get(p, (0, self._since + quiet))

@@ -78,6 +78,20 @@ def test_a_later_message_of_the_same_sender_gets_its_lost_one_asked_for_at_once(
     assert asked == [(2, 3)]
 
 
+def test_other_evidence_that_a_message_was_sent_gets_it_asked_for_at_once() -> None:
+    clock = Clock()
+    timer = RoundTrip(initial=0.01, lo=0.01, hi=1.0, var=0.0)
+    asked: list[tuple[int, int]] = []
+    known: dict[int, set[int]] = {}
+    rep: GapRepair[int] = GapRepair(timer, lambda p, k: asked.append((p, k)), clock=clock,
+                                    sent=lambda k: known.get(k, set()))
+    rep.poll(4, {0, 1, 2}, {0})
+    assert asked == []
+    known[4] = {0, 1, 2}  # e.g. the world's Tick 5: every agent sent its Command 4, and so its Report 4
+    rep.poll(4, {0, 1, 2}, {0})
+    assert sorted(asked) == [(1, 4), (2, 4)]
+
+
 def test_several_missing_are_all_asked_after_a_quiet_period_and_a_new_k_starts_afresh() -> None:
     clock = Clock()
     rep, asked = _repair(clock)
