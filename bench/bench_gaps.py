@@ -1,10 +1,12 @@
 """``hysense bench faults --gaps``: the lockstep real-time factor under lost messages (issue 19).
 
-One ``hysense run`` of the paper scenario per case, all with the same seed, in one sitting: fault-free,
-then each ``drop:KEY:P`` of ``--drops`` (default: reports, commands, observations, plans, P = 0.1), in
-rounds (``--repeats``) whose order alternates. Per case: the RTF (sim seconds over wall seconds from
-the first tick to Done, as bench scale), its ratio to the fault-free RTF of the same round,
-``lost_measurements``, whether the trajectory hash equals the fault-free one, and how many repair
+For each ``drop:KEY:P`` of ``--drops`` (default: reports, commands, observations, plans, P = 0.1), a
+pair of ``hysense run`` of the paper scenario with the same seed, one fault-free and one with the
+drop, back to back (which goes first alternates), in rounds (``--repeats``) whose order of drops
+alternates: the machine is shared and its load drifts within minutes, so each drop is compared with
+a fault-free run made next to it. Per drop: the RTF (sim seconds over wall seconds from the first
+tick to Done, as bench scale), its ratio to its pair's fault-free RTF,
+``lost_measurements``, whether the trajectory hash equals its pair's, and how many repair
 requests the world and the coordinator sent (with ``--counts``: from their final log lines, at log
 level info, which costs RTF of its own). ``--baseline DIR`` runs
 the same cases with that checkout's code as well (another tree, e.g. an older commit).
@@ -71,26 +73,32 @@ def run(json_out: bool = False, argv: list[str] | None = None) -> dict:
     with tempfile.TemporaryDirectory(prefix="hs-gaps-") as tmp:
         for i in range(a.repeats):
             for name, tree in trees.items():
-                order = cases if i % 2 == 0 else [None, *reversed(cases[1:])]
+                drops = cases[1:] if i % 2 == 0 else cases[:0:-1]
                 rows = []
-                for j, fault in enumerate(order):
-                    row = one(tree, a.seed, fault, Path(tmp) / f"{name}-{i}-{j}", extra)
-                    rows.append(row)
-                    if not json_out:
-                        print(f"round {i} {name:8s} {fault or 'fault-free':26s} rtf {row['rtf']:6.2f} lost "
-                              f"{row['lost_measurements']} hash {row['trajectory_hash'][:12]} cpu {row['cpu_s']} s "
-                              f"asked {row.get('world_asked')}/{row.get('coordinator_asked')} load {row['load1']}",
-                              file=sys.stderr)
-                free = rows[0]
-                for row in rows:
-                    row["rtf_ratio"] = round(row["rtf"] / free["rtf"], 3)
-                    row["same_hash"] = row["trajectory_hash"] == free["trajectory_hash"]
+                for j, fault in enumerate(drops):
+                    pair = (None, fault) if (i + j) % 2 == 0 else (fault, None)
+                    got = {}
+                    for f in pair:
+                        row = one(tree, a.seed, f, Path(tmp) / f"{name}-{i}-{j}-{'x' if f else 'free'}", extra)
+                        got[f] = row
+                        if not json_out:
+                            print(f"round {i} {name:8s} {f or 'fault-free':26s} rtf {row['rtf']:6.2f} lost "
+                                  f"{row['lost_measurements']} hash {row['trajectory_hash'][:12]} cpu {row['cpu_s']} s "
+                                  f"asked {row.get('world_asked')}/{row.get('coordinator_asked')} load {row['load1']}",
+                                  file=sys.stderr)
+                    free, lossy = got[None], got[fault]
+                    lossy["rtf_ratio"] = round(lossy["rtf"] / free["rtf"], 3)
+                    lossy["same_hash"] = lossy["trajectory_hash"] == free["trajectory_hash"]
+                    lossy["fault_free_rtf"] = free["rtf"]
+                    rows.append(lossy)
                 rounds[name].append(rows)
-    summary = {name: {str(c or "fault-free"): {
+    summary = {name: {str(c): {
         "rtf_median": statistics.median(r["rtf"] for rs in rr for r in rs if r["fault"] == c),
+        "fault_free_rtf_median": statistics.median(r["fault_free_rtf"] for rs in rr for r in rs if r["fault"] == c),
         "ratio_median": statistics.median(r["rtf_ratio"] for rs in rr for r in rs if r["fault"] == c),
+        "ratios": [r["rtf_ratio"] for rs in rr for r in rs if r["fault"] == c],
         "lost_max": max(r["lost_measurements"] for rs in rr for r in rs if r["fault"] == c),
-        "same_hash_all": all(r["same_hash"] for rs in rr for r in rs if r["fault"] == c)} for c in cases}
+        "same_hash_all": all(r["same_hash"] for rs in rr for r in rs if r["fault"] == c)} for c in cases[1:]}
         for name, rr in rounds.items()}
     return {"date": time.strftime("%Y-%m-%d %H:%M"), "cpus": os.cpu_count(), "seed": a.seed, "summary": summary,
             "rounds": rounds}

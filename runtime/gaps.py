@@ -10,8 +10,8 @@ asks its sender for it, instead of sitting out world.step_timeout:
   exist yet) is taken out of the sample: it is the sender's work, not the link's.
 - :class:`GapRepair` decides, each time the barrier wakes up, whom to ask: a participant whose later
   message already arrived (its k-message is lost for sure); the only participant still missing once
-  the retry deadline has passed since the others' last message; every missing one after twice that
-  with no arrival; each asked again after a deadline that doubles per attempt. It never decides what
+  the retry deadline has passed since the others' last message; every missing one once as long has
+  passed with no arrival at all; each asked again after a deadline that doubles per attempt. It never decides what
   the barrier returns: the step timeout stays the barrier's last resort for a participant that is
   really gone.
 - :class:`Outbox` is the sender's side: the last few messages it sent, by k, and the requests for a k
@@ -128,7 +128,7 @@ class GapRepair(Generic[P]):
         if not missing:
             return None
         rto = self.timer.rto()
-        quiet = self.patience * rto if len(missing) == 1 else (1 + self.patience) * rto  # (one: the others are in)
+        quiet = self.patience * rto if len(missing) == 1 else max(1.0, self.patience) * rto  # (one: the others are in)
         ahead_set = set(ahead) | (set(self.sent(k)) if self.sent is not None else set())
         wake = float("inf")
         for p in sorted(missing, key=repr):

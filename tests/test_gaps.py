@@ -49,7 +49,7 @@ def _repair(clock: Clock, rto: float = 0.01) -> tuple[GapRepair[int], list[tuple
 def test_the_last_missing_participant_is_asked_one_deadline_after_the_others_came() -> None:
     clock = Clock()
     rep, asked = _repair(clock)
-    assert rep.poll(7, {0, 1, 2}, set()) == pytest.approx(0.02)  # nobody yet: several missing, 2 deadlines
+    assert rep.poll(7, {0, 1, 2}, set()) == pytest.approx(0.01)  # nobody yet: asked after a deadline of quiet
     clock.t += 0.005
     rep.poll(7, {0, 1, 2}, {0})
     clock.t += 0.005
@@ -96,7 +96,7 @@ def test_several_missing_are_all_asked_after_a_quiet_period_and_a_new_k_starts_a
     clock = Clock()
     rep, asked = _repair(clock)
     rep.poll(5, {0, 1, 2}, {0})
-    clock.t += 0.019
+    clock.t += 0.009
     rep.poll(5, {0, 1, 2}, {0})
     assert asked == []
     clock.t += 0.002
