@@ -1,22 +1,23 @@
 """Gap repair for the lockstep protocol, the pure part (no Zenoh here; runtime/repair.py wires it).
 
-A receiver waiting at a barrier for the messages of tick k (the world for ``Command k``, the
-coordinator for ``Report k``, an agent for ``Plan k−1``) notices a lost one as soon as it can and
-asks its sender for it, instead of sitting out world.step_timeout:
+A barrier waiting for the messages of tick k (the world's for ``Command k``, the coordinator's for
+``Report k``) notices a lost one as soon as it can and asks its sender for it, instead of sitting out
+world.step_timeout; an agent asked for a message it could not send yet asks in turn for what it
+misses (agents/node.py ``_chase``):
 
 - :class:`RoundTrip` measures the round trip of those requests (smoothed mean and mean deviation,
   as TCP does, RFC 6298) and gives the retry deadline, a small multiple of it, clamped to
   [``lo``, ``hi``]. The time a sender held a request before it could answer (the message did not
   exist yet) is taken out of the sample: it is the sender's work, not the link's.
-- :class:`GapRepair` decides, each time the barrier wakes up, whom to ask: a participant whose later
-  message already arrived (its k-message is lost for sure); the only participant still missing once
-  the retry deadline has passed since the others' last message; every missing one once as long has
-  passed with no arrival at all; each asked again after a deadline that doubles per attempt. It never decides what
-  the barrier returns: the step timeout stays the barrier's last resort for a participant that is
-  really gone.
+- :class:`GapRepair` decides, each time the barrier wakes up, whom to ask: at once, a participant
+  whose later message already arrived or that other evidence shows sent its k-message (``sent``);
+  the only participant still missing once the retry deadline has passed since the others' last
+  message; every missing one once as long has passed with no arrival at all; each asked again after
+  a deadline that doubles per attempt. It never decides what the barrier returns: the step timeout
+  stays the barrier's last resort for a participant that is really gone.
 - :class:`Outbox` is the sender's side: the last few messages it sent, by k, and the requests for a k
   not produced yet, held (a long poll) and answered the moment it is sent. A request therefore costs
-  one round trip however early it was made, so asking early is cheap.
+  one round trip of latency however early it was made (its CPU is another matter: see PATIENCE).
 
 Nothing here changes what is delivered: a fetched message goes through the same handler as a
 published one, and the barrier keeps the first copy of each (k, sender), so a run with lost messages
