@@ -1,7 +1,9 @@
 """The world process: the clock master of the run (DESIGN §3, §5), a thin shell around ``WorldSim``.
 
-Start-up: before tick 0 the world waits (up to world.startup_timeout of wall time) until the
-coordinator and all robots.count agents have liveliness tokens.
+Start-up: before tick 0 the world waits until the coordinator and all robots.count agents have
+liveliness tokens, or until world.startup_timeout of wall time passes with no process appearing that
+had not been seen (each newcomer restarts the clock: 32 agents starting on 2 busy cores took 25–31 s
+between them, most of it their imports, so one fixed budget for all would not scale with the fleet).
 
 Lockstep (default): for k = 0, 1, …: publish each live robot's ``Observation k``, then ``Tick k``
 (robots_live); wait for ``Command k`` of every agent that got Observation k and is still live
@@ -34,9 +36,11 @@ import numpy as np
 
 from runtime import keys, trace
 from runtime.bus import Peer, RateLimitedLog
+from runtime.gaps import GapRepair, RoundTrip
 from runtime.lockstep import Gate, Pacer
-from runtime.messages import Command, Done, Tick, Truth
+from runtime.messages import Command, Done, Tick, Truth, decoder_of
 from runtime.node import Node, NodeArgs
+from runtime.repair import Fetcher, Sender, serve
 from world.sim import WorldSim, watchdog
 from world.viz import WorldViz
 
@@ -82,6 +86,16 @@ class WorldNode(Node):
         self.bus.subscribe(keys.cmd(run, "*"), Command, self._on_cmd)
         self.bus.subscribe(keys.done(run), Done, self._on_done)
         self.bus.serve(keys.truth(run), self._serve_truth)
+        # gap repair (runtime/gaps.py): a missing Command k is asked of its agent once the others are
+        # in; each robot's latest observations are served by k (an agent asks for a lost one)
+        self.timer = RoundTrip()
+        self.fetcher = Fetcher(self.bus, self.timer, timeout=sc.world.step_timeout)
+        decode = decoder_of(Command)
+        # (the request carries Observation k: an agent that lost it acts on it at once)
+        self.repair: GapRepair[int] = GapRepair(self.timer, lambda r, k: self.fetcher.fetch(
+            keys.cmd(run, r), k, decode, self._on_cmd, payload=self.obs_out[r].box.get(k)))
+        self.obs_out = [Sender(keys.obs(run, i), keep=4) for i in range(self.n)]
+        self._obs_q = serve(self.bus, keys.obs(run, "*"), self._obs_sender)
 
     # ------------------------------------------------------------------ handlers (zenoh threads)
     def on_peer(self, peer: Peer, alive: bool) -> None:
@@ -116,6 +130,10 @@ class WorldNode(Node):
                 self.gate.offer(msg.k, r, msg)
             else:
                 self.latest[r] = msg
+
+    def _obs_sender(self, key: str) -> Sender | None:
+        r = keys.robot_of(self.run_id, key)
+        return self.obs_out[r] if r is not None and 0 <= r < self.n else None
 
     def _on_done(self, key: str, msg: Done) -> None:
         if self.done is None:
@@ -165,11 +183,24 @@ class WorldNode(Node):
         coord = any(p.role == "coordinator" for p in peers)
         return coord and all(str(i) in agents for i in range(self.n))
 
+    def _wait_everyone(self, quiet: float) -> bool:
+        """Until everyone is here (True), or ``quiet`` s pass with no process we had not seen (False)."""
+        seen: set[Peer] = set()
+        while not self.stopping:
+            seen |= set(self.bus.live())
+            if self.bus.wait_live(lambda peers, known=frozenset(seen): self._everyone_here(peers)
+                                  or not known.issuperset(peers), quiet, stop=self.stop_event):
+                if self._everyone_here(self.bus.live()):
+                    return True
+                continue  # a newcomer: the quiet period starts again
+            return False
+        return False
+
     # ------------------------------------------------------------------ the clock
     def loop(self) -> None:
         sc = self.scenario
         t0 = time.monotonic()
-        if not self.bus.wait_live(self._everyone_here, sc.world.startup_timeout, stop=self.stop_event):
+        if not self._wait_everyone(sc.world.startup_timeout):
             if self.stopping:
                 return
             peers = self.bus.live()
@@ -201,7 +232,7 @@ class WorldNode(Node):
                 # wait for the robots observed at k that are still live (one that joins mid-tick got
                 # no Observation k and starts at k+1; one that dies stops being waited for)
                 got, missing = self.gate.wait(k, lambda live=frozenset(live): live & set(self.live_robots()),
-                                              sc.world.step_timeout, stop=self.stop_event)
+                                              sc.world.step_timeout, stop=self.stop_event, repair=self.repair)
                 trace.event("cmds", k)
                 if self.stopping or (self.done is not None and missing):
                     break
@@ -234,8 +265,10 @@ class WorldNode(Node):
                 self.log.warning("tick %d: collision: %s at (%.2f, %.2f)", k, what, x, y)
                 self.viz.event(k, self.sim.t, f"tick {k}: collision: {what} at ({x:.2f}, {y:.2f})", "WARN")
         why = "done" if self.done is not None else ("time limit" if self.sim.t > limit else "stopped")
-        self.log.info("ticking ended at k=%d, t=%.1f s (%s); %d ticks held; %d watchdog stops; serving truth",
-                      self.sim.k, self.sim.t, why, self.held_ticks, self.watchdog_stops)
+        self.log.info("ticking ended at k=%d, t=%.1f s (%s); %d ticks held; %d watchdog stops; %d command(s) "
+                      "asked for (%d answered, round trip %.2f ms); serving truth", self.sim.k, self.sim.t, why,
+                      self.held_ticks, self.watchdog_stops, self.fetcher.sent, self.fetcher.replies,
+                      1e3 * self.timer.srtt)
         v0 = time.perf_counter()
         self.viz.flush()
         self.viz_time += time.perf_counter() - v0
@@ -261,7 +294,9 @@ class WorldNode(Node):
         # the observations first: the agents are on the tick's critical path, the Tick's readers (the
         # coordinator, the launcher) are not (a put took 90 µs of the world's time in a 3-robot run)
         for o in obs:
-            self.obs_pubs[o.robot].put(o)
+            payload = o.encode()
+            self.obs_pubs[o.robot].put(payload)
+            self.obs_out[o.robot].sent(k, payload)
         self.tick_pub.put(Tick(k=k, t=t, robots_live=live, mode="lockstep" if self.args.lockstep else "realtime"))
         trace.event("published", k)
         if self.rec:  # after publishing: the recording overlaps with the agents' work on tick k
@@ -276,6 +311,8 @@ class WorldNode(Node):
 
     def teardown(self) -> None:
         self.gate.close()
+        for out in getattr(self, "obs_out", ()):
+            out.close()
         viz = getattr(self, "viz", None)
         if viz is not None:
             viz.flush()
