@@ -527,6 +527,7 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "refusion_error": coord.refusion_error if coord else None,
         "ignored_commands": truth.ignored_commands if truth else None,
         "watchdog_stops": truth.watchdog_stops if truth else None,
+        "held_ticks": truth.held_ticks if truth else None,  # lockstep ticks stepped after a step timeout
         "processes": processes,
         "trajectory_hash": truth.trajectory_hash if truth else None,
         "rrd": str(rrd) if rrd else None,

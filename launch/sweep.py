@@ -268,12 +268,16 @@ def _unscored(result: dict[str, Any]) -> str | None:
     answered the truth query (no distance, no true classes: η was not measured, e.g. a hung world
     stopped by the launcher's wall-clock limit); or, with no fault injected, a process exited on its
     own (a crash, e.g. code that does not import: the robots never moved, η = 0 says nothing about
-    the policy)."""
+    the policy), or a lockstep barrier timed out (the run left the seed's deterministic trajectory)."""
     reason = str(result.get("reason", ""))
     if reason.startswith("interrupted"):
         return reason
     if "collisions" in result and result["collisions"] is None and not result.get("true_classes"):
         return f"not scored (the world gave no truth): {reason}"
+    if not result.get("faults") and result.get("mode") == "lockstep" and (result.get("held_ticks") or 0) > 0:
+        # a barrier waited past world.step_timeout (an overloaded machine) and the world went on with held
+        # commands: a valid mission, but not the seed's deterministic one, so not paired with the others
+        return f"{result['held_ticks']} tick(s) stepped on held commands after the step timeout; {reason}"
     if not result.get("faults"):  # no fault was injected, yet a process died: a crash, not an outcome
         crashes = [
             str(e.get("text"))

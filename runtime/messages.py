@@ -973,6 +973,7 @@ class Truth(Message):
     measurements_accurate: int
     ignored_commands: int  # commands refused for a stale incarnation
     watchdog_stops: int  # robot-ticks on which the command watchdog stopped a robot (its command was stale)
+    held_ticks: int = 0  # lockstep ticks stepped on held commands after the step timeout (not the seed's run)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)

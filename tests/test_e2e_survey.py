@@ -40,3 +40,4 @@ def test_a_survey_run_stops_at_the_goal_measured_and_scores_w_from_the_starting_
     assert res["W1"] == sum(1 for j, b in final.items() if map_class(b) == truth[j])
     assert res["eta"] == pytest.approx((res["W1"] - res["W0"]) / res["distance"], rel=1e-3)
     assert res["invariants"]["no_lost_measurements"] and res["invariants"]["beliefs_rebuilt_exactly"]
+    assert res["held_ticks"] == 0  # no barrier timed out: the seed's own lockstep run

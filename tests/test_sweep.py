@@ -325,3 +325,12 @@ def test_runs_execute_a_snapshot_of_the_code(tmp_path: Path, monkeypatch: pytest
     assert "snapshot" in meta["code_version"]
     assert run_cli([*argv, "--no-snapshot", "--force"]) == 0
     assert seen[-1] is None
+
+
+def test_a_lockstep_run_that_held_a_tick_is_not_a_measurement(tmp_path: Path) -> None:
+    job = build_jobs(PAPER, [0], ["info-known"], tmp_path)[0]
+    res = dict(fake_result(job), mode="lockstep", held_ticks=0, faults=[])
+    assert sweep._unscored(res) is None
+    res["held_ticks"] = 2
+    assert "held commands" in (sweep._unscored(res) or "")
+    assert sweep._unscored(dict(res, mode="realtime")) is None  # realtime never waits: nothing to hold

@@ -151,7 +151,7 @@ class WorldNode(Node):
             ignored = self.ignored_commands
         done = self.done
         return self.sim.truth(ignored_commands=ignored, at=done.k if done is not None else None,
-                              watchdog_stops=self.watchdog_stops)
+                              watchdog_stops=self.watchdog_stops, held_ticks=self.held_ticks)
 
     # ------------------------------------------------------------------ liveness
     def live_robots(self) -> list[int]:

@@ -165,7 +165,8 @@ class WorldSim:
                         ph.pair_counts.copy(), (self.model.counts["wide"], self.model.counts["accurate"]))
 
     # ------------------------------------------------------------------ truth
-    def truth(self, ignored_commands: int = 0, at: int | None = None, watchdog_stops: int = 0) -> Truth:
+    def truth(self, ignored_commands: int = 0, at: int | None = None, watchdog_stops: int = 0,
+              held_ticks: int = 0) -> Truth:
         """The end-of-run truth: classes, conditions, distances, collisions, trajectory hash.
 
         ``at``: as it stood when observation ``at`` was taken (the tick a ``Done`` names), if that is
@@ -185,4 +186,4 @@ class WorldSim:
             collisions=dict(zip(PAIR_TYPES, snap.pair_counts.tolist(), strict=True)),
             trajectory_hash=snap.trajectory_hash,
             measurements_wide=snap.measurements[0], measurements_accurate=snap.measurements[1],
-            ignored_commands=int(ignored_commands), watchdog_stops=int(watchdog_stops))
+            ignored_commands=int(ignored_commands), watchdog_stops=int(watchdog_stops), held_ticks=int(held_ticks))
