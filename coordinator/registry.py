@@ -27,24 +27,15 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 
 import numpy as np
 
 from coordinator.fusion import MeasId, TargetBelief, fuse_all, max_belief_difference, measurement_problem
 from runtime.messages import Measurement, ObstacleInfo, TargetInfo
+from runtime.prior import PriorKnowledge
 from runtime.scenario import Scenario
 from runtime.sensor_model import SensorModel
-
-
-@dataclasses.dataclass(frozen=True)
-class PriorKnowledge:
-    """What is known of a target before t = 0 (runtime/prior.py): p_j(x) (None: the model's prior),
-    the survey's wide readings, and λ when it is known a priori."""
-
-    prior: Sequence[float] | None = None
-    survey: Sequence[int] = ()
-    condition: int | None = None
 
 
 class TargetStatus(enum.StrEnum):
@@ -123,8 +114,7 @@ class Registry:
         m = model if model is not None else SensorModel.from_cfg(pub.sensor_model)
         targets = [TargetInfo(t.id, list(t.polygon), t.z_range) for t in pub.targets]
         obstacles = [ObstacleInfo(o.id, list(o.polygon)) for o in pub.obstacles]
-        knowledge = {t.id: PriorKnowledge(t.prior, t.survey or (), t.condition if t.condition_known else None)
-                     for t in pub.targets}
+        knowledge = {t.id: PriorKnowledge.of(t) for t in pub.targets}
         return cls(m, pub.coordinator.tau, targets, obstacles, knowledge)
 
     def start_belief(self, tid: int) -> TargetBelief:

@@ -46,8 +46,8 @@ def starting_beliefs(scenario: Scenario) -> dict[int, list[float]]:
         if t.id not in known:
             out[t.id] = [float(p) for p in sm.prior]
             continue
-        b = pk.starting_belief(t.prior or sm.prior, sm.wide, t.survey or (),  # type: ignore[arg-type]
-                               t.condition if t.condition_known else None, sm.condition_prior)
+        k = pk.PriorKnowledge.of(t)
+        b = pk.starting_belief(k.prior or sm.prior, sm.wide, k.survey, k.condition, sm.condition_prior)  # type: ignore[arg-type]
         out[t.id] = [float(p) for p in b]
     return out
 

@@ -19,13 +19,30 @@ condition of a sweep (which changes policies, not the seed) sees the same survey
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 COND_KEY = 2  # spawn-key branch of the per-target condition draws
 SURVEY_KEY = 3  # spawn-key branch of the per-target survey draws
 LOG_FLOOR = 1e-12  # smallest probability taken into a log (as coordinator.fusion)
+
+
+@dataclasses.dataclass(frozen=True)
+class PriorKnowledge:
+    """What is known of a target before t = 0: p_j(x) (None: the model's prior), the survey's wide
+    readings, and λ when it is known a priori."""
+
+    prior: Sequence[float] | None = None
+    survey: Sequence[int] = ()
+    condition: int | None = None
+
+    @classmethod
+    def of(cls, target: Any) -> PriorKnowledge:
+        """A scenario target's public prior knowledge (its λ only where it is known a priori)."""
+        return cls(target.prior, tuple(target.survey or ()), target.condition if target.condition_known else None)
 
 
 def stream(seed: int, *key: int) -> np.random.Generator:

@@ -21,11 +21,10 @@ import math
 import numpy as np
 
 from runtime.messages import Measurement
-from runtime.prior import COND_KEY, draw, draw_condition, stream
+from runtime.prior import draw, draw_condition, stream
 from runtime.sensor_model import SENSORS, SensorModel
 
 STREAM_KEY = 1  # spawn-key branch of the world's (robot, sensor) streams
-__all__ = ["COND_KEY", "STREAM_KEY", "MeasurementModel", "draw", "stream"]
 _EPS = 1e-9
 
 
