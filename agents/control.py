@@ -141,78 +141,43 @@ class Rollout:
 
 def forward_simulate(pose0: tuple[float, float, float], vel0: tuple[float, float], goals: np.ndarray,
                      gains: Gains, lim: Limits, horizon: float, dt: float, reach: float) -> Rollout:
-    """Forward-simulate (4) under the closed-loop law (20)–(22) toward each goal (N, 2) at once.
+    """Forward-simulate the unicycle (4) under the closed-loop law (20)–(22) toward each goal (N, 2).
 
-    Controls are recomputed every ``dt`` (zero-order hold), the velocities follow them through the
-    tracking model of ``lim``, the pose moves along exact arcs. A sample stops (its pose is frozen)
-    once within ``reach`` of its goal; ``reached`` tells which did within ``horizon``.
-
-    Positions and headings are complex numbers (z = x + iy, u = e^{iθ}) so that one numpy call moves
-    the whole batch: over one step z += v·dt·u·e^{iwdt/2}·sinc(wdt/2), u *= e^{iwdt}, the exact arc.
-
-    The arrays hold a few dozen samples, so a step costs what its numpy calls cost (1–2 µs each),
-    not their arithmetic: v and w are one (2, N) array in the tracking step, and the set of moving
-    samples is rebuilt only when one arrives. Every element sees the same floating-point operations
-    in the same order as the plain loop (tests/test_agent_control.py keeps that loop and checks the
-    two equal to the bit)."""
+    Every ``dt`` (zero-order hold): the heading error γ and distance ρ of (20), the commands
+    (v_c, w_c) of (21)–(22) with the centrifugal limit, the velocities through the tracking model of
+    ``lim`` (:func:`track`), and the pose through (4) integrated exactly for those constant (v, w)
+    (:func:`arc_step`). A sample stops (its pose and speed are frozen) once within ``reach`` of its
+    goal; ``reached`` tells which did within ``horizon``, ``steps`` the step it arrived at (or the last)."""
     goals = np.asarray(goals, dtype=float).reshape(-1, 2)
     n = len(goals)
     steps_max = max(1, int(math.ceil(horizon / dt - 1e-9)))
-    zs = np.empty((steps_max + 1, n), dtype=complex)
-    ths = np.empty((steps_max + 1, n))
+    pose = np.empty((steps_max + 1, n, 3))
     speed = np.empty((steps_max + 1, n))
-    g = goals[:, 0] + 1j * goals[:, 1]
-    z = np.full(n, complex(pose0[0], pose0[1]))
+    x = np.full(n, float(pose0[0]))
+    y = np.full(n, float(pose0[1]))
     th = np.full(n, float(pose0[2]))
-    u = np.exp(1j * th)
-    vw = np.empty((2, n))  # rows: v, w
-    vw[0] = float(vel0[0])
-    vw[1] = float(vel0[1])
-    zs[0], ths[0], speed[0] = z, th, vw[0]
-    reach2 = reach * reach
-    d = g - z
-    reached = (d.real ** 2 + d.imag ** 2) <= reach2
-    n_reached = int(np.count_nonzero(reached))
+    v = np.full(n, float(vel0[0]))
+    w = np.full(n, float(vel0[1]))
+    pose[0] = np.stack([x, y, th], axis=-1)
+    speed[0] = v
+    reached = np.hypot(goals[:, 0] - x, goals[:, 1] - y) <= reach
     steps = np.zeros(n, dtype=int)
-    gain_v = 1.0 if lim.tau <= 0 else min(1.0, dt / lim.tau)
-    acc_v = lim.a_max * dt
-    acc_w = lim.alpha_max * dt
-    lo = np.array([[-acc_v], [-acc_w]])
-    hi = np.array([[acc_v], [acc_w]])
-    half = 0.5 * dt
-    act = ~reached  # moving samples: a frozen one gets zero increments
-    hact = half * act
-    cmd = np.empty((2, n))  # rows: v_c, w_c
     last = 0
     for s in range(1, steps_max + 1):
-        if n_reached == n:
+        if reached.all():
             break
-        p = d * u.conj()
-        gamma = np.arctan2(p.imag, p.real)  # (20)
-        cmd[0], cmd[1] = controls_from_error(gamma, np.abs(d), vw[0], vw[1], gains, lim)  # (21)–(22)
-        vw = vw + np.minimum(np.maximum((cmd - vw) * gain_v, lo), hi) * act  # the tracking model
-        v = vw[0]
-        hw = vw[1] * hact
-        rot = np.exp(1j * hw)
-        h2 = hw * hw  # sin(x)/x by its series: |x| ≤ w·dt/2 is small (error < x⁸/9! ≈ 1e-7 at x = 0.5)
-        sinc = 1.0 - h2 * (1.0 / 6.0 - h2 * (1.0 / 120.0 - h2 / 5040.0))
-        z = z + ((v * act) * dt) * sinc * u * rot
-        u = u * rot * rot
-        th = th + 2.0 * hw
-        zs[s], ths[s], speed[s] = z, th, v
-        d = g - z
-        now = (d.real ** 2 + d.imag ** 2) <= reach2
-        if np.count_nonzero(now) != n_reached:  # (a frozen sample stays within reach)
-            steps[now & act] = s
-            reached = reached | now
-            n_reached = int(np.count_nonzero(reached))
-            act = ~reached
-            hact = half * act
+        moving = ~reached
+        v_c, w_c = tracking_controls(x, y, th, v, w, goals[:, 0], goals[:, 1], gains, lim)  # (20)–(22)
+        v = np.where(moving, track(v, v_c, dt, lim.tau, lim.a_max), v)
+        w = np.where(moving, track(w, w_c, dt, lim.tau, lim.alpha_max), w)
+        x1, y1, th1 = arc_step(x, y, th, v, w, dt)  # (4)
+        x, y, th = np.where(moving, x1, x), np.where(moving, y1, y), np.where(moving, th1, th)
+        pose[s] = np.stack([x, y, th], axis=-1)
+        speed[s] = v
+        steps[moving] = s
+        reached = reached | (np.hypot(goals[:, 0] - x, goals[:, 1] - y) <= reach)
         last = s
-    steps[act] = last
-    zs = zs[: last + 1]
-    pose = np.stack([zs.real, zs.imag, ths[: last + 1]], axis=-1)
-    return Rollout(pose, speed[: last + 1], reached, steps)
+    return Rollout(pose[: last + 1], speed[: last + 1], reached, steps)
 
 
 def stopping_distance(v: np.ndarray | float, lim: Limits) -> np.ndarray:
