@@ -126,10 +126,6 @@ class DetourField:
         self.dist0 = dist0
         self.cap = cap
 
-    def path_distance(self, pts: np.ndarray) -> np.ndarray:
-        d = self.dist[self.grid.index(pts)]
-        return np.where(np.isfinite(d), d, math.inf)
-
     def __call__(self, pts: np.ndarray) -> np.ndarray:
         i = self.grid.index(pts)
         d = self.dist[i] - self.dist0[i]

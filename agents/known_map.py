@@ -159,11 +159,6 @@ class KnownMap:
                 break
         return best - self.inflation
 
-    def obstacle_distance(self, pt: Sequence[float]) -> float:
-        """Distance from a point to the nearest known obstacle polygon (no inflation, no boundary)."""
-        q = np.array([[float(pt[0]), float(pt[1])]])
-        return min((float(geo.point_polygon_distance(p, q)[0]) for p in self.polygons.values()), default=math.inf)
-
     def segment_free(self, a: Sequence[float], b: Sequence[float]) -> bool:
         """Exact: the disc of radius r swept from a to b touches no inflated obstacle."""
         hit = self.space.segment_query_first((float(a[0]), float(a[1])), (float(b[0]), float(b[1])),

@@ -298,23 +298,3 @@ def assign_info_voi(robots: Sequence[int], targets: Sequence[int], dist: np.ndar
         out[r] = [int(t)]
         taken.add(t)
     return out
-
-
-def assignment_utility(assignment: Mapping[int, Sequence[int]], robots: Sequence[int],
-                       targets: Sequence[int], dist: np.ndarray, slot_values: np.ndarray,
-                       beta: float) -> float:
-    """Σ over targets of the slot values of its robots (1st, 2nd, … in any order: the sum does not
-    depend on the order) minus β × the distances of every (robot, target) pair. The objective the
-    Hungarian rule maximises (without the hysteresis bonus)."""
-    sv = np.asarray(slot_values, dtype=float).reshape(len(targets), -1)
-    d = np.asarray(dist, dtype=float)
-    ri = {r: i for i, r in enumerate(robots)}
-    tj = {t: j for j, t in enumerate(targets)}
-    count = dict.fromkeys(targets, 0)
-    total = 0.0
-    for r, ts in assignment.items():
-        for t in ts:
-            j = tj[t]
-            total += sv[j, count[t]] - beta * d[ri[r], j]
-            count[t] += 1
-    return total

@@ -36,11 +36,6 @@ def entropy(p: np.ndarray, axis: int = -1) -> np.ndarray | float:
     return float(h) if np.ndim(h) == 0 else h
 
 
-def predictive(belief: np.ndarray, table_l: np.ndarray) -> np.ndarray:
-    """(M,) p(z | λ) = Σ_x b(x) p(z | x, λ) for one condition's (K, M) table."""
-    return np.asarray(belief, dtype=float) @ np.asarray(table_l, dtype=float)
-
-
 def mutual_information_rows(beliefs: np.ndarray, table_l: np.ndarray) -> np.ndarray:
     """I(X; Z | λ) for each row of ``beliefs`` (N, K) with one (K, M) table; bits, clipped at 0."""
     b = np.asarray(beliefs, dtype=float)

@@ -197,11 +197,6 @@ class Supervisor:
             except ProcessLookupError:
                 return False
 
-    def running(self) -> list[Child]:
-        with self._lock:
-            return [c for c in self.children if c.proc is not None and c.exit_code is None
-                    and c.proc.returncode is None]
-
     def shutdown(self, grace: float = 5.0, order: list[str] | None = None) -> None:
         """Wait up to ``grace`` s for children to leave on their own (the caller has asked them to),
         then SIGTERM, then SIGKILL; reap all. ``order`` lists roles to end last (e.g. the router)."""

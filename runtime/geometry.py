@@ -102,15 +102,6 @@ def point_in_convex(p: Poly, pt: Sequence[float]) -> bool:
     return bool(np.all(e[:, 0] * d[:, 1] - e[:, 1] * d[:, 0] >= -1e-12))
 
 
-def point_segment_distance(pt: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance from points ``pt`` (…, 2) to segment ab."""
-    ab = b - a
-    denom = float(ab @ ab)
-    t = np.clip(((pt - a) @ ab) / denom, 0.0, 1.0) if denom > 0 else np.zeros(pt.shape[:-1])
-    proj = a + t[..., None] * ab
-    return np.linalg.norm(pt - proj, axis=-1)
-
-
 def point_polygon_distance(p: Poly, pts: np.ndarray) -> np.ndarray:
     """Distance from each point in ``pts`` (m, 2) to convex polygon p (0 inside)."""
     pts = np.atleast_2d(np.asarray(pts, dtype=float))

@@ -261,7 +261,3 @@ class Physics:
         st = self._state
         phi = st[:, 2] + st[:, 5] * (self._h / 2)  # the mean heading of the coming step (see step)
         return np.stack([st[:, 3] * np.cos(phi) + st[:, 4] * np.sin(phi), st[:, 5]], axis=1)
-
-    def speeds(self) -> np.ndarray:
-        """(n, 2): the controller's (v, w), the velocity the robot will drive with next."""
-        return np.stack([self.v, self.w], axis=1)
