@@ -4,8 +4,8 @@ They write the bytes rosbags' ``serialize_cdr`` writes for the message bridge/co
 the same values (tests/test_ros2_cdr.py checks that byte for byte), without building the message
 objects: CDR little-endian with the 4-byte encapsulation header, each primitive aligned to its size
 counted from the end of the header, strings as a uint32 length (with the NUL) then the bytes and a
-NUL, sequences as a uint32 count then the elements. The bridge sends about 3·N + 1 of these a tick;
-building and serializing them with rosbags costs about 20 µs each, these about 3 µs (BENCHMARKS.md).
+NUL, sequences as a uint32 count then the elements. The bridge sends about 3·N + 1 of these a tick,
+where building rosbags' message objects first is several times slower (BENCHMARKS.md).
 """
 
 from __future__ import annotations

@@ -301,7 +301,7 @@ class Bus:
 
         def on_sample(sample: zenoh.Sample) -> None:
             payload = sample.payload.to_bytes()
-            if not payload and sample.kind != _PUT:  # a DELETE carries no payload (kind costs 1.4 µs)
+            if not payload and sample.kind != _PUT:  # only a DELETE carries no payload: kind is read only then
                 return
             k = fixed or str(sample.key_expr)
             try:

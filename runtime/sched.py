@@ -4,12 +4,10 @@ A lockstep tick is a chain of hand-offs between processes: the world puts each r
 then the Tick; an agent puts its command, then its report; the router relays each of them. With
 Linux's default policy (SCHED_OTHER) a process that wakes another is often preempted by it on the
 spot, so the world is taken off the CPU between two observations, an agent between its command and
-its report, and each process comes back to cold caches. On this project's 2-core machine the agents'
-Zenoh puts took 127 µs each (wall time, cProfile, 3 robots) against 25 µs in the echo of
-``bench_bus``. SCHED_BATCH tells the scheduler that the process does not need its wake-ups served
-at once: it does not preempt on waking, and each process runs until it blocks. ``hysense bench
-scale`` under ``chrt -b 0`` against the default, alternating, gave 3 robots 21.7–29.3 against
-19.3–26.1 and 16 robots 5.6–8.5 against 4.9–8.2 (BENCHMARKS.md, session 5).
+its report, and each process comes back to cold caches. SCHED_BATCH tells the scheduler that the
+process does not need its wake-ups served at once: it does not preempt on waking, and each process
+runs until it blocks, so a tick's hand-offs cost a wake-up each instead of a preemption each
+(BENCHMARKS.md, "Scale", has the measurements).
 
 Realtime runs keep the policy they were started with: there a tick is due at a wall-clock time, and
 a wake-up served late is a late tick. ``--sched batch`` or ``--sched inherit`` overrides the choice.

@@ -7,10 +7,9 @@ neighbour sets (tests/test_world_sensors.py checks both against a brute-force re
 pymunk's segment queries; bench/bench_sense.py hashes every Observation).
 
 Why compiled: with the paper's 3 robots a sensing pass is a few thousand floating-point operations,
-but as array code it was about 250 numpy calls, each with its Python and dispatch overhead, and it
-ran at the start of every lockstep tick while every agent waited (1.8 ms of a 4.9 ms p50 tick with 3
-robots, 5.1 ms of 17.1 ms with 16: BENCHMARKS.md, "Where a lockstep tick goes", session 6). numba
-compiles these loops once per machine (``cache=True``: the machine code is kept beside this file in
+which as array code are about 250 numpy calls, each with its Python and dispatch overhead, and the
+pass runs at the start of every lockstep tick while every agent waits (BENCHMARKS.md, "Where a
+lockstep tick goes", has its share of a tick). numba compiles these loops once per machine (``cache=True``: the machine code is kept beside this file in
 ``__pycache__``; ``./dev`` builds it after installing, and ``Geometry.warm_up`` loads it before a
 world declares itself live).
 

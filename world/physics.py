@@ -66,7 +66,7 @@ def track_velocity(v: np.ndarray, w: np.ndarray, v_c: np.ndarray, w_c: np.ndarra
     v' = v + (v_c − v)(1 − e^{−dt/τ}) is rate-limited to |v' − v| ≤ a_max·dt (and likewise w with
     alpha_max). Vectorised over robots.
     """
-    lo, hi = np.maximum, np.minimum  # np.clip's own result, without its Python wrappers (4 µs a step)
+    lo, hi = np.maximum, np.minimum  # np.clip's result, without its Python wrappers
     vc = hi(lo(v_c, -lim.v_max), lim.v_max)
     wc = hi(lo(w_c, -lim.w_max), lim.w_max)
     g = 1.0 - math.exp(-dt / lim.tau_v)

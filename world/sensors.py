@@ -104,7 +104,7 @@ class SenseResult:
 
 
 BRUTE_PAIRS = 1 << 14  # up to this many point pairs, every distance in numpy; beyond, k-d trees
-_TRIU: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # np.triu_indices(n, 1) per n (11 µs to build)
+_TRIU: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # np.triu_indices(n, 1) per n, built once
 
 
 def close_pairs(pts: np.ndarray, r: float) -> np.ndarray:
