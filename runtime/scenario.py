@@ -6,7 +6,9 @@ poses, true classes) and returns a frozen :class:`Scenario`. The same (file, see
 same scenario in every process, on every machine. ``Scenario.public()`` is the view for agents and
 the coordinator: no true classes, and only the targets known a priori.
 
-Every section and key is documented with its unit and default in docs/SCENARIO.md.
+Every section and key is documented with its unit and default in docs/SCENARIO.md. The typed checks
+of a section are runtime/cfgparse.py's; the checks across sections and what the seed resolves are
+runtime/scenario_checks.py's.
 """
 
 from __future__ import annotations
@@ -14,23 +16,23 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import tomllib
-import typing
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
 from runtime import geometry as geo
-
-
-class ScenarioError(ValueError):
-    """A scenario that cannot run: names the file, the field and what was expected."""
-
-    def __init__(self, source: str, field: str, expected: str):
-        self.source, self.field, self.expected = source, field, expected
-        super().__init__(f"{source}: {field}: {expected}")
-
+from runtime.cfgparse import ScenarioError, apply_override, build_section, coerce, get_path, parse_override, read_raw
+from runtime.scenario_checks import (
+    GROUND_CLEARANCE,
+    check_map,
+    check_sections,
+    name_or_index,
+    parse_target_prior,
+    resolve_prior_knowledge,
+    resolve_starts,
+    unique,
+)
 
 # ------------------------------------------------------------------------------ sections
 
@@ -222,9 +224,6 @@ class Target:
         return self.z_range[0] < GROUND_CLEARANCE
 
 
-GROUND_CLEARANCE = 0.5  # m: a target whose band starts below this collides with robots
-
-
 @dataclasses.dataclass(frozen=True)
 class Scenario:
     name: str
@@ -319,147 +318,9 @@ _TOP_KEYS = {"name", "world", "robots", "sensors", "sensor_model", "planner", "c
              "prior", "generate", "obstacles", "targets", "faults", "public", "description"}
 
 
-def _describe(tp: Any) -> str:
-    if tp is float:
-        return "a number"
-    if tp is int:
-        return "an integer"
-    if tp is str:
-        return "a string"
-    if tp is bool:
-        return "true or false"
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if origin is Literal:
-        return "one of " + ", ".join(repr(a) for a in args)
-    if origin in (typing.Union, __import__("types").UnionType):
-        return " or ".join(_describe(a) for a in args if a is not type(None))
-    if origin is tuple:
-        return f"a list of {len(args)} numbers"
-    if origin is list:
-        return f"a list of {_describe(args[0])}s".replace("as ", "")
-    return str(tp)
-
-
-def _coerce(tp: Any, x: Any, src: str, path: str) -> Any:
-    """Check ``x`` against annotation ``tp``; return it normalised (tuples for lists)."""
-    bad = ScenarioError(src, path, f"expected {_describe(tp)}, got {x!r}"[:300])
-    if tp is float:
-        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-            raise bad
-        return float(x)
-    if tp is int:
-        if isinstance(x, bool) or not isinstance(x, int):
-            if isinstance(x, float) and x.is_integer():
-                return int(x)
-            raise bad
-        return x
-    if tp is str:
-        if not isinstance(x, str):
-            raise bad
-        return x
-    if tp is bool:
-        if not isinstance(x, bool):
-            raise bad
-        return x
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if origin is Literal:
-        if x not in args:
-            raise bad
-        return x
-    if origin in (typing.Union, __import__("types").UnionType):
-        if x is None and type(None) in args:
-            return None
-        for a in args:
-            if a is type(None):
-                continue
-            try:
-                return _coerce(a, x, src, path)
-            except ScenarioError:
-                continue
-        raise bad
-    if origin is tuple:
-        if not isinstance(x, (list, tuple)) or len(x) != len(args):
-            raise bad
-        return tuple(_coerce(a, v, src, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, x, strict=True)))
-    if origin is list:
-        if not isinstance(x, (list, tuple)):
-            raise bad
-        return tuple(_coerce(args[0], v, src, f"{path}[{i}]") for i, v in enumerate(x))
-    raise TypeError(tp)
-
-
-def _build(cls: type, data: Any, src: str, path: str) -> Any:
-    if not isinstance(data, dict):
-        raise ScenarioError(src, path, f"expected a table, got {data!r}"[:200])
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    for key in data:
-        if key not in names:
-            raise ScenarioError(src, f"{path}.{key}", f"unknown key; expected one of {', '.join(sorted(names))}")
-    values = {k: _coerce(hints[k], v, src, f"{path}.{k}") for k, v in data.items()}
-    return cls(**values)
-
-
-def _get_path(d: dict, dotted: str) -> Any:
-    cur: Any = d
-    for part in dotted.split("."):
-        cur = cur[part]
-    return cur
-
-
-def parse_override(text: str) -> tuple[str, Any]:
-    """``planner.l0=1.5`` → ("planner.l0", 1.5). Values are TOML values; bare words are strings."""
-    if "=" not in text:
-        raise ScenarioError("--set", text, "expected KEY=VALUE, e.g. planner.l0=1.5")
-    key, raw = text.split("=", 1)
-    key = key.strip()
-    try:
-        value = tomllib.loads(f"x = {raw}")["x"]
-    except tomllib.TOMLDecodeError:
-        value = raw.strip()
-    return key, value
-
-
-def _apply_override(raw: dict, key: str, value: Any) -> None:
-    parts = key.split(".")
-    section = ".".join(parts[:-1])
-    leaf = parts[-1]
-    if section == "" and leaf in ("name",):
-        raw[leaf] = value
-        return
-    cls = _SECTIONS.get(section)
-    if cls is None:
-        raise ScenarioError("--set", key, "no such scenario section; expected one of: " + ", ".join(_SECTIONS))
-    if leaf not in {f.name for f in dataclasses.fields(cls)}:
-        valid = sorted(f"{section}.{f.name}" for f in dataclasses.fields(cls))
-        raise ScenarioError("--set", key, "no such scenario key; expected one of: " + ", ".join(valid))
-    cur = raw
-    for p in parts[:-1]:
-        cur = cur.setdefault(p, {})
-    cur[leaf] = value
-
-
 def valid_keys() -> list[str]:
     """Every ``section.key`` that ``--set`` accepts."""
     return sorted(f"{s}.{f.name}" for s, c in _SECTIONS.items() for f in dataclasses.fields(c))
-
-
-def read_raw(path: str | Path) -> dict:
-    p = Path(path)
-    src = str(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ScenarioError(src, "(file)", f"cannot read: {exc.strerror or exc}") from None
-    try:
-        if p.suffix == ".json":
-            return json.loads(text)
-        return tomllib.loads(text)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-        raise ScenarioError(src, "(syntax)", f"not valid {'JSON' if p.suffix == '.json' else 'TOML'}: {exc}") \
-            from None
 
 
 def load_scenario(path: str | Path, seed: int | None = None, overrides: list[str] | None = None) -> Scenario:
@@ -467,7 +328,7 @@ def load_scenario(path: str | Path, seed: int | None = None, overrides: list[str
     raw = read_raw(path)
     for text in overrides or []:
         key, value = parse_override(text)
-        _apply_override(raw, key, value)
+        apply_override(raw, key, value, _SECTIONS)
     return build_scenario(raw, str(path), seed)
 
 
@@ -478,13 +339,13 @@ def build_scenario(raw: dict, src: str, seed: int | None = None) -> Scenario:
     sections: dict[str, Any] = {}
     for name, cls in _SECTIONS.items():
         try:
-            data = _get_path(raw, name)
+            data = get_path(raw, name)
         except (KeyError, TypeError):
             data = None
         if name == "generate":
-            sections[name] = None if data is None else _build(cls, data, src, name)
+            sections[name] = None if data is None else build_section(cls, data, src, name)
         else:
-            sections[name] = _build(cls, data if data is not None else {}, src, name)
+            sections[name] = build_section(cls, data if data is not None else {}, src, name)
     sensors = raw.get("sensors", {})
     if isinstance(sensors, dict):
         for k in sensors:
@@ -494,7 +355,7 @@ def build_scenario(raw: dict, src: str, seed: int | None = None) -> Scenario:
     if seed is not None:
         world = dataclasses.replace(world, seed=int(seed))
     seed_v = world.seed
-    _check_sections(sections, world, src)
+    check_sections(sections, world, src)
     mission: MissionCfg = sections["mission"]
     if mission.policy in POLICY_ALIASES:
         sections["mission"] = dataclasses.replace(mission, policy=POLICY_ALIASES[mission.policy])  # type: ignore[arg-type]
@@ -514,7 +375,7 @@ def build_scenario(raw: dict, src: str, seed: int | None = None) -> Scenario:
         obstacles = _parse_obstacles(raw.get("obstacles", []), src)
         targets = _parse_targets(raw.get("targets", []), src, sections["sensor_model"])
     robots: RobotsCfg = sections["robots"]
-    _check_map(obstacles, targets, world, src)
+    check_map(obstacles, targets, world, src)
     prior: PriorCfg = sections["prior"]
     for fld, objs in (("targets", targets), ("obstacles", obstacles)):
         spec = getattr(prior, fld)
@@ -535,8 +396,8 @@ def build_scenario(raw: dict, src: str, seed: int | None = None) -> Scenario:
     if not raw.get("public"):
         targets = tuple(t if t.true_class is not None else dataclasses.replace(t, true_class=int(drawn[i]))
                         for i, t in enumerate(targets))
-    targets = _resolve_prior_knowledge(targets, prior, sm, seed_v, bool(raw.get("public")))
-    starts = _resolve_starts(robots, obstacles, targets, world, src, seed_v)
+    targets = resolve_prior_knowledge(targets, prior, sm, seed_v, bool(raw.get("public")))
+    starts = resolve_starts(robots, obstacles, targets, world, src, seed_v)
     faults = raw.get("faults", [])
     if not isinstance(faults, list):
         raise ScenarioError(src, "faults", "expected an array of tables [[faults]] with key spec")
@@ -560,87 +421,6 @@ def build_scenario(raw: dict, src: str, seed: int | None = None) -> Scenario:
     )
 
 
-def _check_positive(src: str, section: str, obj: Any, names: list[str], allow_zero: bool = False) -> None:
-    for n in names:
-        v = getattr(obj, n)
-        if v < 0 or (v == 0 and not allow_zero):
-            raise ScenarioError(src, f"{section}.{n}", f"expected a {'non-negative' if allow_zero else 'positive'} "
-                                                       f"value, got {v}")
-
-
-def _check_table(src: str, field: str, table: Any, nl: int, nx: int, nz: int) -> None:
-    a = np.asarray(table, dtype=float)
-    if a.shape != (nl, nx, nz):
-        raise ScenarioError(src, field, f"expected shape [conditions={nl}][classes={nx}][z={nz}], got "
-                                        f"{list(a.shape)}")
-    if np.any(a < 0):
-        raise ScenarioError(src, field, "probabilities must be ≥ 0")
-    sums = a.sum(axis=2)
-    if not np.allclose(sums, 1.0, atol=1e-6):
-        li, xi = np.argwhere(~np.isclose(sums, 1.0, atol=1e-6))[0]
-        raise ScenarioError(src, f"{field}[{li}][{xi}]", f"p(z | x, λ) must sum to 1, sums to {sums[li, xi]:.6g}")
-
-
-def _check_sections(s: dict[str, Any], world: WorldCfg, src: str) -> None:
-    _check_positive(src, "world", world, ["dt", "time_limit", "step_timeout", "command_timeout", "startup_timeout"])
-    if world.substeps < 1:
-        raise ScenarioError(src, "world.substeps", "expected an integer ≥ 1")
-    if world.size[0] <= 0 or world.size[1] <= 0:
-        raise ScenarioError(src, "world.size", "expected two positive lengths [W, H] in m")
-    r: RobotsCfg = s["robots"]
-    _check_positive(src, "robots", r, ["radius", "mass", "v_max", "w_max", "a_max", "alpha_max", "tau_v"])
-    if r.count < 1 or r.count > 4096:
-        raise ScenarioError(src, "robots.count", f"expected 1 to 4096 robots, got {r.count}")
-    _check_positive(src, "sensors.wide", s["sensors.wide"], ["range", "fov", "interval"])
-    if s["sensors.wide"].rays < 1:
-        raise ScenarioError(src, "sensors.wide.rays", "expected at least 1 ray")
-    if s["sensors.wide"].fov > 2 * math.pi:
-        raise ScenarioError(src, "sensors.wide.fov", "expected at most 2π rad")
-    acc: AccurateCfg = s["sensors.accurate"]
-    _check_positive(src, "sensors.accurate", acc, ["range", "interval", "half_angle"])
-    _check_positive(src, "sensors.accurate", acc, ["min_baseline"], allow_zero=True)
-    passes = s["prior"].survey_passes
-    if passes is not None and not 0 <= passes[0] <= passes[1]:
-        raise ScenarioError(src, "prior.survey_passes", f"expected [LO, HI] with 0 ≤ LO ≤ HI, got {list(passes)}")
-    if not acc.half_angle < math.pi / 2:
-        raise ScenarioError(src, "sensors.accurate.half_angle", "expected a half angle below π/2")
-    if abs(acc.elevation) >= math.pi / 2:
-        raise ScenarioError(src, "sensors.accurate.elevation", "expected |elevation| < π/2")
-    sm: SensorModelCfg = s["sensor_model"]
-    nx, nl = len(sm.classes), len(sm.conditions)
-    if nx < 2:
-        raise ScenarioError(src, "sensor_model.classes", "expected at least 2 classes")
-    if nl < 1:
-        raise ScenarioError(src, "sensor_model.conditions", "expected at least 1 condition")
-    for fld, n in (("prior", nx), ("condition_prior", nl)):
-        p = np.asarray(getattr(sm, fld), dtype=float)
-        if p.shape != (n,):
-            raise ScenarioError(src, f"sensor_model.{fld}", f"expected {n} probabilities, got {len(p)}")
-        if np.any(p < 0) or not math.isclose(p.sum(), 1.0, abs_tol=1e-6):
-            raise ScenarioError(src, f"sensor_model.{fld}", f"expected probabilities ≥ 0 summing to 1, sums to "
-                                                            f"{p.sum():.6g}")
-    nz = np.asarray(sm.accurate).shape[-1] if np.asarray(sm.accurate).ndim == 3 else nx
-    for fld in ("wide", "accurate"):
-        _check_table(src, f"sensor_model.{fld}", getattr(sm, fld), nl, nx, nz)
-    pl: PlannerCfg = s["planner"]
-    _check_positive(src, "planner", pl, ["a", "c", "a_w", "e", "f", "h", "l", "g", "e_r", "f_r", "eta1", "rho0",
-                                         "epsilon", "horizon", "sim_dt", "replan_period"])
-    _check_positive(src, "planner", pl, ["b", "d", "m", "k", "k1", "k2", "l0", "min_step", "kappa", "margin",
-                                         "rho_safe"],
-                    allow_zero=True)
-    if pl.samples < 1:
-        raise ScenarioError(src, "planner.samples", "expected at least 1 sample per update")
-    c: CoordinatorCfg = s["coordinator"]
-    if not 0.5 <= c.tau < 1.0:
-        raise ScenarioError(src, "coordinator.tau", f"expected 0.5 ≤ τ < 1, got {c.tau}")
-    if c.goal < 1:
-        raise ScenarioError(src, "coordinator.goal", "expected a goal of at least 1 target")
-    if c.max_per_robot < 1:
-        raise ScenarioError(src, "coordinator.max_per_robot", "expected at least 1")
-    _check_positive(src, "coordinator", c, ["beta", "hysteresis", "v_min"], allow_zero=True)
-    _check_positive(src, "coordinator", c, ["gain_offset"])
-
-
 def _parse_poly(src: str, path: str, pts: Any) -> tuple[tuple[float, float], ...]:
     problem = geo.polygon_problem(pts)
     if problem:
@@ -661,9 +441,9 @@ def _parse_obstacles(items: Any, src: str) -> tuple[Obstacle, ...]:
             raise ScenarioError(src, f"{path}.{sorted(extra)[0]}", "unknown key; expected id, polygon")
         if "polygon" not in o:
             raise ScenarioError(src, f"{path}.polygon", "missing; expected [[x, y], …] in m")
-        oid = _coerce(int, o.get("id", i), src, f"{path}.id")
+        oid = coerce(int, o.get("id", i), src, f"{path}.id")
         out.append(Obstacle(oid, _parse_poly(src, f"{path}.polygon", o["polygon"])))
-    _unique(src, "obstacles", [o.id for o in out])
+    unique(src, "obstacles", [o.id for o in out])
     return tuple(out)
 
 
@@ -681,144 +461,15 @@ def _parse_targets(items: Any, src: str, sm: SensorModelCfg) -> tuple[Target, ..
                                 f"unknown key; expected one of {', '.join(sorted(_TARGET_KEYS))}")
         if "polygon" not in t:
             raise ScenarioError(src, f"{path}.polygon", "missing; expected [[x, y], …] in m")
-        tid = _coerce(int, t.get("id", i), src, f"{path}.id")
-        z = _coerce(tuple[float, float], t.get("z_range", [0.0, 1.0]), src, f"{path}.z_range")
+        tid = coerce(int, t.get("id", i), src, f"{path}.id")
+        z = coerce(tuple[float, float], t.get("z_range", [0.0, 1.0]), src, f"{path}.z_range")
         if not 0 <= z[0] < z[1]:
             raise ScenarioError(src, f"{path}.z_range", f"expected 0 ≤ low < high in m, got {list(z)}")
-        cls = _name_or_index(t.get("class"), sm.classes, src, f"{path}.class", "class")
+        cls = name_or_index(t.get("class"), sm.classes, src, f"{path}.class", "class")
         out.append(Target(tid, _parse_poly(src, f"{path}.polygon", t["polygon"]), z, cls,
-                          **_parse_target_prior(t, src, path, sm)))
-    _unique(src, "targets", [t.id for t in out])
+                          **parse_target_prior(t, src, path, sm)))
+    unique(src, "targets", [t.id for t in out])
     return tuple(out)
-
-
-def _name_or_index(x: Any, names: Any, src: str, field: str, what: str) -> int | None:
-    """A class or condition given by name or index (None stays None)."""
-    if x is None:
-        return None
-    if isinstance(x, str):
-        if x not in names:
-            raise ScenarioError(src, field, f"expected one of {list(names)}, got {x!r}")
-        return list(names).index(x)
-    if isinstance(x, bool) or not isinstance(x, int) or not 0 <= x < len(names):
-        raise ScenarioError(src, field, f"expected a {what} name of {list(names)} or an index < {len(names)}")
-    return x
 
 
 _TARGET_KEYS = {"id", "polygon", "z_range", "class", "prior", "condition", "condition_known", "survey"}
-
-
-def _parse_target_prior(t: dict, src: str, path: str, sm: SensorModelCfg) -> dict[str, Any]:
-    """A target's prior knowledge: ``prior`` (a class distribution), ``condition`` (λ by name or index:
-    known a priori unless ``condition_known = false``) and ``survey`` (wide readings z, normally drawn)."""
-    out: dict[str, Any] = {}
-    if t.get("prior") is not None:
-        p = _coerce(list[float], t["prior"], src, f"{path}.prior")
-        if len(p) != len(sm.classes) or min(p) < 0 or not math.isclose(sum(p), 1.0, abs_tol=1e-6):
-            raise ScenarioError(src, f"{path}.prior", f"expected {len(sm.classes)} probabilities ≥ 0 summing to 1 "
-                                                      f"(one per class of {list(sm.classes)}), got {list(p)}")
-        out["prior"] = p
-    cond = _name_or_index(t.get("condition"), sm.conditions, src, f"{path}.condition", "condition")
-    if cond is not None:
-        out["condition"] = cond
-        out["condition_known"] = True
-    if "condition_known" in t:
-        out["condition_known"] = _coerce(bool, t["condition_known"], src, f"{path}.condition_known")
-        if out["condition_known"] and cond is None:
-            raise ScenarioError(src, f"{path}.condition_known", "true needs the target's condition")
-    if t.get("survey") is not None:
-        zs = _coerce(list[int], t["survey"], src, f"{path}.survey")
-        n_z = np.asarray(sm.wide).shape[-1]
-        if any(not 0 <= z < n_z for z in zs):
-            raise ScenarioError(src, f"{path}.survey", f"expected wide readings z in 0…{n_z - 1}, got {list(zs)}")
-        out["survey"] = zs
-    return out
-
-
-def _resolve_prior_knowledge(targets: tuple[Target, ...], prior: PriorCfg, sm: SensorModelCfg, seed: int,
-                             public: bool) -> tuple[Target, ...]:
-    """λ of every target (drawn from the seed where not given), which λ are known, and the survey's
-    readings (drawn where ``prior.survey_passes`` asks and the file does not list them): runtime/prior.py."""
-    from runtime import prior as pk
-
-    if public:
-        return targets
-    wide = np.asarray(sm.wide, dtype=float)
-    out = []
-    for t in targets:
-        cond = t.condition if t.condition is not None else pk.draw_condition(sm.condition_prior, seed, t.id)
-        known = t.condition_known or prior.conditions == "known"
-        survey = t.survey
-        if survey is None and prior.survey_passes is not None:
-            survey = pk.draw_survey(wide, int(t.true_class), cond, prior.survey_passes, seed, t.id)  # type: ignore[arg-type]
-        out.append(dataclasses.replace(t, condition=cond, condition_known=known, survey=survey))
-    return tuple(out)
-
-
-def _unique(src: str, field: str, ids: list[int]) -> None:
-    seen: set[int] = set()
-    for i, x in enumerate(ids):
-        if x in seen:
-            raise ScenarioError(src, f"{field}[{i}].id", f"duplicate id {x}")
-        seen.add(x)
-
-
-def _check_map(obstacles: tuple[Obstacle, ...], targets: tuple[Target, ...], world: WorldCfg, src: str) -> None:
-    w, h = world.size
-    polys = [(f"obstacles[{i}]", geo.as_poly(o.polygon)) for i, o in enumerate(obstacles)]
-    polys += [(f"targets[{i}]", geo.as_poly(t.polygon)) for i, t in enumerate(targets)]
-    for name, p in polys:
-        if p[:, 0].min() < 0 or p[:, 1].min() < 0 or p[:, 0].max() > w or p[:, 1].max() > h:
-            raise ScenarioError(src, f"{name}.polygon", f"lies outside the workspace [0, {w}] × [0, {h}]")
-    for i in range(len(polys)):
-        for j in range(i + 1, len(polys)):
-            if geo.convex_overlap(polys[i][1], polys[j][1]):
-                a, b = polys[i][0], polys[j][0]
-                what = "target inside or overlapping an obstacle" if a.startswith("obst") and b.startswith("targ") \
-                    else "overlaps"
-                raise ScenarioError(src, f"{b}.polygon", f"{what} {a}")
-
-
-def _free(pt: np.ndarray, r: float, obstacles: tuple[Obstacle, ...], targets: tuple[Target, ...],
-          others: list[np.ndarray], world: WorldCfg) -> bool:
-    w, h = world.size
-    if not (r <= pt[0] <= w - r and r <= pt[1] <= h - r):
-        return False
-    for o in obstacles:
-        if geo.point_polygon_distance(geo.as_poly(o.polygon), pt[None])[0] < r:
-            return False
-    for t in targets:
-        if t.grounded and geo.point_polygon_distance(geo.as_poly(t.polygon), pt[None])[0] < r:
-            return False
-    return all(np.hypot(*(pt - q)) >= 2 * r for q in others)
-
-
-def _resolve_starts(robots: RobotsCfg, obstacles: tuple[Obstacle, ...], targets: tuple[Target, ...],
-                    world: WorldCfg, src: str, seed: int) -> tuple[tuple[float, float, float], ...]:
-    if isinstance(robots.starts, str):
-        if robots.starts != "random":
-            raise ScenarioError(src, "robots.starts", "expected \"random\" or a list of [x, y, θ]")
-        rng = np.random.default_rng(np.random.SeedSequence([seed, 3]))
-        out: list[np.ndarray] = []
-        poses = []
-        clear = robots.radius + robots.start_clearance
-        for i in range(robots.count):
-            for _ in range(10_000):
-                pt = rng.uniform([0, 0], world.size)
-                if _free(pt, clear, obstacles, targets, out, world):
-                    break
-            else:
-                raise ScenarioError(src, "robots.starts", f"no free start pose for robot {i} with clearance {clear} m")
-            out.append(pt)
-            poses.append((float(pt[0]), float(pt[1]), float(rng.uniform(-math.pi, math.pi))))
-        return tuple(poses)
-    starts = tuple(robots.starts)
-    if len(starts) < robots.count:
-        raise ScenarioError(src, "robots.starts", f"{len(starts)} start poses for {robots.count} robots")
-    placed: list[np.ndarray] = []
-    for i, s in enumerate(starts[: robots.count]):
-        pt = np.array(s[:2])
-        if not _free(pt, robots.radius, obstacles, targets, placed, world):
-            raise ScenarioError(src, f"robots.starts[{i}]", f"robot {i} starts in collision at ({s[0]}, {s[1]})")
-        placed.append(pt)
-    return tuple(tuple(map(float, s)) for s in starts[: robots.count])  # type: ignore[misc]
