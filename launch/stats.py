@@ -117,7 +117,7 @@ CSV_COLUMNS = (
 def row_from_result(
     condition: str, seed: int, result: Mapping[str, Any], exit_code: int | None, run_dir: str = ""
 ) -> RunRow:
-    """A row from a run's ``result.json`` (written by ``hysense run``, see ``launch.run.build_result``)."""
+    """A row from a run's ``result.json`` (written by ``hysense run``, see ``launch.result.build_result``)."""
     collisions = result.get("collisions")
     return RunRow(
         condition=condition,

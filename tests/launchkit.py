@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from launch.run import pid_alive  # noqa: F401  (re-exported for the tests)
+from launch.supervisor import pid_alive  # noqa: F401  (re-exported for the tests)
 
 REPO = Path(__file__).resolve().parent.parent
 PAPER = str(REPO / "scenarios" / "paper.toml")

@@ -7,7 +7,7 @@ import time
 import pytest
 
 from bench import bench_floor
-from launch.run import pid_alive
+from launch.supervisor import pid_alive
 
 
 @pytest.mark.e2e

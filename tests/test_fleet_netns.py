@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from launch.run import read_persisted_logs
+from launch.result import read_persisted_logs
 from tests.helpers import PYTHON, Children, child_env, run_id, wait_until
 from tests.test_netns import ADDR_A, PAPER, PORT, namespaces
 

@@ -9,9 +9,9 @@ pymunk's segment queries; bench/bench_sense.py hashes every Observation).
 Why compiled: with the paper's 3 robots a sensing pass is a few thousand floating-point operations,
 which as array code are about 250 numpy calls, each with its Python and dispatch overhead, and the
 pass runs at the start of every lockstep tick while every agent waits (BENCHMARKS.md, "Where a
-lockstep tick goes", has its share of a tick). numba compiles these loops once per machine (``cache=True``: the machine code is kept beside this file in
-``__pycache__``; ``./dev`` builds it after installing, and ``Geometry.warm_up`` loads it before a
-world declares itself live).
+lockstep tick goes", has its share of a tick). numba compiles these loops once per machine
+(``cache=True``: the machine code is kept beside this file in ``__pycache__``; ``./dev`` builds it
+after installing, and ``Geometry.warm_up`` loads it before a world declares itself live).
 
 Inputs are C-contiguous float64 / int64 / bool arrays (the types ``Geometry.warm_up`` compiles for).
 Candidate (robot, object) and (robot, robot) pairs come in CSR form, sorted by robot and then by

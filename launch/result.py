@@ -1,0 +1,183 @@
+"""``result.json`` of a run: the mission's figures from the truth, the coordinator's final state and
+what the processes left in ``DIR/state`` (docs/INTERNALS.md lists its keys; README has them all).
+
+W0 and W1 are counted by ``runtime.prior.w_count`` over the starting and final beliefs; η, the
+classified and wrong targets and the lost measurements by launch/score.py. Measurements are counted
+from the agents' persisted logs as well as from the coordinator, so that a reading of an agent that
+died is not lost from the count.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from launch.supervisor import pid_alive
+
+if TYPE_CHECKING:
+    from launch.run import Mission
+
+log = logging.getLogger("hysense.run")
+
+
+def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None) -> dict[str, Any]:
+    from launch.score import correct_and_wrong, eta, lost_ids, starting_beliefs, unreported_measurements, w_count
+
+    s = m.s
+    truth = got.get("truth")
+    coord = got.get("coord")
+    beliefs = {int(k): list(v) for k, v in (coord.beliefs.items() if coord else [])}
+    tclasses = dict(truth.classes) if truth else {}
+    _, wrong, classified = correct_and_wrong(beliefs, tclasses, s.coordinator.tau)
+    start = starting_beliefs(s)
+    final = {**start, **beliefs}  # a target the coordinator never heard of is where it started
+    tau = s.coordinator.tau if s.mission.stop == "classified" else None
+    w0 = w_count(start, tclasses, tau)
+    w1 = w_count(final, tclasses, tau)
+    if truth is None:  # without the truth nothing can be scored right or wrong
+        w0, w1, wrong = 0, 0, None
+    distance = sum(r.distance for r in truth.robots) if truth else 0.0
+    held: dict[tuple[int, int], int] = read_persisted_logs(m.out / "state")  # id -> tick taken
+    for lg in got["logs"].values():
+        held.update((tuple(mm.id), mm.k) for mm in lg.measurements)
+    fused = [tuple(x) for x in coord.fused] if coord else []
+    done = m.done
+    # the mission's last tick: Done's (the coordinator fuses nothing taken after it), and no later than
+    # the truth's (the world reports as things stood at Done's k when it still can, else at its end)
+    until = min(truth.k, done.k) if truth is not None and done is not None else (truth.k if truth else None)
+    lost = lost_ids(held, fused, until=until)
+    completed = bool(done is not None and done.reason == "goal" and m.fail_reason is None)
+    if done is not None and done.reason != "goal":
+        n_stop = done.measured if s.mission.stop == "measured" else done.classified
+        reason = f"the time limit of {s.world.time_limit:.0f} s passed with {n_stop}/" \
+                 f"{s.coordinator.goal} targets {s.mission.stop}"
+    elif m.fail_reason:
+        reason = m.fail_reason
+    elif m.stop_reason:
+        reason = m.stop_reason
+    elif truth is None:
+        reason = "the world did not answer the truth query"
+    else:
+        reason = f"goal reached: {done.measured if s.mission.stop == 'measured' and done else classified} " \
+                 f"targets {s.mission.stop}"
+    accurate: dict[int, int] = {}  # target → accurate readings fused
+    fused_set = set(fused)
+    seen: set[tuple[int, int]] = set()
+    for lg in got["logs"].values():
+        for mm in lg.measurements:
+            mid = tuple(mm.id)
+            if mm.sensor == "accurate" and mid in fused_set and mid not in seen:
+                seen.add(mid)
+                accurate[mm.target] = accurate.get(mm.target, 0) + 1
+    conds = dict(truth.conditions) if truth else {}
+    per_target = [{"id": t.id, "prior": [round(x, 6) for x in start[t.id]],
+                   "posterior": [round(x, 6) for x in final[t.id]], "true_class": tclasses.get(t.id),
+                   "condition": conds.get(t.id), "condition_known": t.condition_known,
+                   "survey_readings": len(t.survey or ()), "accurate_readings": accurate.get(t.id, 0)}
+                  for t in s.targets]
+    processes = [c.record() for c in m.sup.children]
+    result: dict[str, Any] = {
+        "run_id": m.o.run_id,
+        "scenario": s.name,
+        "scenario_file": s.source,
+        "seed": s.seed,
+        "robots": s.robots.count,
+        "policy": s.mission.policy,
+        "assignment": s.coordinator.assignment,
+        "known_targets": "all" if s.prior.targets == "all" else s.prior.targets,
+        "known_obstacles": "all" if s.prior.obstacles == "all" else s.prior.obstacles,
+        "mode": "realtime" if m.o.realtime > 0 else "lockstep",
+        "realtime": m.o.realtime,
+        "topology": m.o.mode,
+        "sched": m.o.sched_policy,
+        "completed": completed,
+        "reason": reason,
+        "ticks": (truth.k if truth else max(m.tick_k, 0)),
+        "sim_time": round(truth.t if truth else m.sim_t, 3),
+        "wall_time": round(wall, 3),
+        "startup_wall": round(m.first_tick_wall - m.t_wall0, 3) if m.first_tick_wall else None,
+        "mission_wall": round(m.done_wall - m.first_tick_wall, 3) if m.done_wall and m.first_tick_wall else None,
+        "stop": s.mission.stop,
+        "W0": w0,
+        "W1": w1,
+        "classified": classified,
+        "measured": done.measured if done is not None else None,
+        "goal": s.coordinator.goal,
+        "wrong": wrong,
+        "distance": round(distance, 3),
+        "distance_per_robot": {str(r.id): round(r.distance, 3) for r in truth.robots} if truth else {},
+        "eta": round(eta(w1, w0, distance), 6),
+        "collisions": sum(truth.collisions.values()) if truth else None,
+        "collisions_by_type": dict(truth.collisions) if truth else {},
+        "measurements": {"wide": truth.measurements_wide if truth else 0,
+                         "accurate": truth.measurements_accurate if truth else 0},
+        # held by an agent, taken up to the mission's last tick, and not fused (after Done nothing is owed)
+        "lost_measurements": len(lost) if coord else None,
+        # which ones (robot, seq, tick taken), the first 20: what to look for in the logs
+        "lost_sample": sorted([*i, held[i]] for i in lost)[:20] if coord else None,
+        # taken by the world up to Done but never fused: in flight when a process was killed
+        "unreported_measurements": unreported_measurements(truth.measurements_wide + truth.measurements_accurate,
+                                                           fused, held, truth.k) if truth and coord else None,
+        "refusion_error": coord.refusion_error if coord else None,
+        "ignored_commands": truth.ignored_commands if truth else None,
+        "watchdog_stops": truth.watchdog_stops if truth else None,
+        "held_ticks": truth.held_ticks if truth else None,  # lockstep ticks stepped after a step timeout
+        "processes": processes,
+        "trajectory_hash": truth.trajectory_hash if truth else None,
+        "rrd": str(rrd) if rrd else None,
+        "recorder": m.recorder_summary,
+        "events": m.events,
+        "beliefs": {str(k): [round(x, 6) for x in v] for k, v in sorted(beliefs.items())},
+        "true_classes": {str(k): v for k, v in sorted(tclasses.items())},
+        "targets": per_target,
+    }
+    result["rejected"] = read_rejected(m.out / "state")
+    if m.fault_plan is not None:
+        result.update(m.fault_plan.report(m, result))
+    orphans = [pid for c in m.sup.children for pid in c.pids if pid_alive(pid)]
+    result["orphans"] = orphans
+    result["invariants"] = {
+        "mission_completed": completed,
+        "no_lost_measurements": result["lost_measurements"] == 0,
+        "no_collisions": result["collisions"] == 0,
+        "no_orphan_process": not orphans,
+        "no_stale_command_applied": bool(truth is not None and getattr(truth, "stale_applied", 0) == 0),
+        "beliefs_rebuilt_exactly": bool(coord is not None and coord.refusion_error < 1e-9),
+        "faults_injected": not any(f.get("not_injected") for f in result.get("faults", [])),
+    }
+    return result
+
+
+def read_rejected(state_dir: Path) -> dict[str, int]:
+    """Bad messages refused by the nodes' subscribers, per key (DIR/state/rejected-*.json)."""
+    total: dict[str, int] = {}
+    for p in sorted(state_dir.glob("rejected-*.json")):
+        try:
+            counts = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue
+        for key, n in counts.items():
+            total[key] = total.get(key, 0) + int(n)
+    return dict(sorted(total.items()))
+
+
+def read_persisted_logs(state_dir: Path) -> dict[tuple[int, int], int]:
+    """Measurement ids in the agents' persisted logs (DIR/state/agent-*.log: a stream of AgentLog
+    records, docs/PROTOCOL.md), dead agents' included, each with the tick it was taken at."""
+    import msgpack
+
+    ids: dict[tuple[int, int], int] = {}
+    for p in sorted(state_dir.glob("agent-*.log")):
+        try:
+            with open(p, "rb") as fh:
+                for rec in msgpack.Unpacker(fh, raw=False, strict_map_key=False):
+                    for mm in rec.get("measurements", ()) if isinstance(rec, dict) else ():
+                        mid = mm.get("id") if isinstance(mm, dict) else None
+                        if isinstance(mid, (list, tuple)) and len(mid) == 2:
+                            k = mm.get("k")
+                            ids[(int(mid[0]), int(mid[1]))] = int(k) if isinstance(k, int) else -1
+        except (OSError, ValueError) as exc:  # a file cut short by a kill: keep what was read
+            log.debug("reading %s: %s", p, exc)
+    return ids
