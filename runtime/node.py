@@ -40,11 +40,12 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from runtime import keys, sched, trace
-from runtime.bus import Bus, BusConfig, Peer, endpoints
+from runtime.bus import Bus, BusConfig, Peer
 from runtime.faults import FaultSpecError, parse_faults
 from runtime.messages import Control, prepare_codecs
 from runtime.recording import close_recording, open_recording
 from runtime.scenario import Scenario, ScenarioError, load_scenario
+from runtime.zconfig import endpoints
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_BUS = 0, 1, 2, 3
 

@@ -23,7 +23,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from runtime import sched
-from runtime.bus import DEFAULT_ENDPOINT, start_router
+from runtime.zconfig import DEFAULT_ENDPOINT, start_router
 
 
 def main(argv: Sequence[str] | None = None) -> int:

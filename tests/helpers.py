@@ -58,7 +58,7 @@ def wait_until(predicate: Callable[[], Any], timeout: float = 5.0, interval: flo
 @contextlib.contextmanager
 def router(endpoint: str | None = None) -> Iterator[str]:
     """An in-process Zenoh router on a free loopback port; yields its endpoint; closed afterwards."""
-    from runtime.bus import start_router
+    from runtime.zconfig import start_router
 
     ep = endpoint or free_endpoint()
     last: Exception | None = None

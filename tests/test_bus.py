@@ -13,10 +13,11 @@ import pytest
 import zenoh
 
 from runtime import keys
-from runtime.bus import Bus, BusConfig, Peer, make_zenoh_config
+from runtime.bus import Bus, BusConfig, Peer
 from runtime.faults import FaultInjector, FaultSpecError, parse_fault, parse_faults
 from runtime.messages import AgentLog, Command, Control, Measurement, ObstacleInfo, TargetInfo
 from runtime.node import Node
+from runtime.zconfig import make_zenoh_config
 from tests.helpers import Children, free_endpoint, router, run_id, stop, wait_until
 
 
