@@ -5,7 +5,8 @@ streams (the seed fixes them all, DESIGN §3). Each (condition, seed) is one ``h
 own subprocess, ``DIR/runs/{condition}/s{seed}/``; the sweep reads each ``result.json`` and writes
 
 - ``DIR/runs.csv``      one row per run (``launch.stats.CSV_COLUMNS``),
-- ``DIR/summary.json``  per-condition statistics, ratios and p-values against ``random-known``,
+- ``DIR/summary.json``  per-condition statistics, ratios and p-values against the baseline
+                        (``--baseline``, ``random-assignment`` by default where it is swept),
 - ``DIR/table.md``      the table beside the paper's,
 - ``DIR/eta.png``       η per seed and condition, means with their 95 % intervals, the paper's η.
 
@@ -44,6 +45,7 @@ from launch.conditions import (
     condition_args,
     resolve_conditions,
 )
+from launch.snapshot import code_version, snapshot_code
 from launch.stats import RunRow, row_from_result
 from launch.sweep_outputs import write_outputs
 
@@ -53,34 +55,6 @@ __all__ = ["ALIASES", "CONDITIONS", "CONDITION_SETS", "Job", "build_jobs", "cond
 REPO = Path(__file__).resolve().parent.parent
 
 KILL_GRACE = 30.0  # s between SIGTERM and SIGKILL of a run that overstays
-
-
-PACKAGES = ("runtime", "world", "agents", "coordinator", "launch", "bench", "bridge")
-
-
-def snapshot_code(dst: Path, scenario: str | Path | None = None) -> tuple[Path, str, Path | None]:
-    """Copy the packages a run executes (and the scenario file) to ``dst``, so that every run of the
-    sweep executes the same code even while the working tree changes (it does, on a shared machine:
-    one 30-run sweep here executed 7 commits, and one run caught a half-edited file). Returns the
-    directory, a content hash of what was copied, and the scenario's copy."""
-    import hashlib
-
-    if dst.exists():
-        shutil.rmtree(dst)
-    dst.mkdir(parents=True)
-    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".pytest_cache")
-    for name in PACKAGES:
-        if (REPO / name).is_dir():
-            shutil.copytree(REPO / name, dst / name, ignore=ignore)
-    scen_copy = None
-    if scenario is not None:
-        (dst / "scenarios").mkdir()
-        scen_copy = dst / "scenarios" / Path(scenario).name
-        shutil.copy2(scenario, scen_copy)
-    h = hashlib.sha256()
-    for f in sorted(p for p in dst.rglob("*") if p.is_file()):
-        h.update(str(f.relative_to(dst)).encode() + b"\0" + f.read_bytes())
-    return dst, h.hexdigest()[:12], scen_copy
 
 
 # ------------------------------------------------------------------------------ one run
@@ -226,21 +200,6 @@ def cached_row(job: Job) -> RunRow | None:
     if meta.get("exit_code") not in (0, 1):
         return None
     return row_from_result(job.condition, job.seed, result, int(meta["exit_code"]), str(job.run_dir))
-
-
-def code_version() -> str | None:
-    """``git describe --always --dirty`` of the repository the runs execute (None outside a checkout):
-    the working tree can change during a long sweep, so every run records the code it ran."""
-    try:
-        r = subprocess.run(
-            ["git", "-C", str(REPO), "describe", "--always", "--dirty"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return r.stdout.strip() or None if r.returncode == 0 else None
 
 
 def execute(job: Job, runner: Callable[[Job], int]) -> RunRow:
