@@ -15,7 +15,7 @@ Reported, as medians over the pairs:
 - ``mission_record_s`` / ``mission_norecord_s``: the launcher's mission wall time (result.json
   ``wall_time``: start-up to the end of the shutdown, the recorder's finish included);
 - ``total_record_s`` / ``total_norecord_s``: the whole command, start to exit (everything recording
-  costs: the capture in every process, the recorder process, writing ``run.rrd``);
+  costs: the records in every process, the recorder process, writing ``run.rrd``);
 - ``overhead`` = total_record / total_norecord − 1 (the headline; target ≤ 0.10) and
   ``mission_overhead`` likewise;
 - ``cpu_record_s`` / ``cpu_norecord_s`` and ``cpu_overhead``: user + system CPU time of the whole
@@ -32,8 +32,8 @@ Reported, as medians over the pairs:
 ``--breakdown`` adds, for one more recorded and one more unrecorded run, ``breakdown``: each
 process's own CPU time (``RUSAGE_SELF`` at exit) and, in the recorded run, the wall time spent in
 each recording call site: the public methods of ``world.viz``, ``coordinator.viz`` and
-``agents.viz``, ``open_recording``, and the capture stream's ``log``/``send_columns``/``set_time``
-(the recorder process's CPU is under ``recorder``). It works
+``agents.viz``, ``open_recording``, and the record stream's ``write``/``write_all`` (the recorder
+process's CPU is under ``recorder``). It works
 by a ``sitecustomize`` module put first on the children's ``PYTHONPATH`` (the product is not
 changed); the timers themselves add a few microseconds per call.
 """
@@ -91,7 +91,7 @@ def _patch(module):
         def open_recording(*a, **kw):
             rec = _timed(orig, "open_recording")(*a, **kw)
             if rec:
-                for m in ("log", "send_columns", "set_time"):
+                for m in ("write", "write_all"):
                     setattr(rec, m, _timed(getattr(rec, m), "stream." + m))
             return rec
         module.open_recording = open_recording
@@ -140,7 +140,7 @@ def _process_name(argv: list[str]) -> str:
     """world / coordinator / agent-1 / launch / router, from a child's original command line."""
     mod = argv[argv.index("-m") + 1] if "-m" in argv else Path(argv[1] if len(argv) > 1 else argv[0]).name
     mod = {"agents": "agent", "runtime.router": "router", "rerun_cli": "rerun",
-           "launch.recorder": "recorder"}.get(mod, mod)
+           "recorder": "recorder"}.get(mod, mod)
     if "--id" in argv:
         mod += "-" + argv[argv.index("--id") + 1]
     return mod
@@ -200,11 +200,11 @@ def one_run(out: Path, seed: int, record: bool, extra: list[str], timeout: float
 def per_process(run_dir: Path) -> dict[str, Any]:
     """Bytes and records of each process's capture file, the merged file's bytes and the recorder's
     own summary (records rendered, its wall time, how long it took after the fleet was down)."""
-    from runtime.capture import SUFFIX, CaptureReader
+    from runtime.recording import SUFFIX, RecordReader
 
     out: dict[str, Any] = {}
     for f in sorted((run_dir / "rrd").glob(f"*{SUFFIX}")):
-        r = CaptureReader(f)
+        r = RecordReader(f)
         n = len(r.read(final=True))
         out[f.stem] = {"bytes": f.stat().st_size, "records": n, **({"error": r.error} if r.error else {})}
     merged = run_dir / "run.rrd"

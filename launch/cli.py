@@ -96,7 +96,17 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("rest", nargs=argparse.REMAINDER)
 
-    for module in ("launch.sweep", "launch.report", "launch.inspect", "launch.recorder", "launch.fleet",
+    for name, module, what in (
+            ("render", "recorder", "render a run's capture files (DIR/rrd/*.hsrec) into DIR/run.rrd "
+                                   "(python -m recorder DIR …; --help for its options)"),
+            ("screenshots", "recorder.screenshots", "the viewer's screenshots of a run at some ticks "
+                                                    "(python -m recorder.screenshots RUN …; --help for its options)")):
+        rp = sub.add_parser(name, help=what, description=f"Runs `python -m {module} ARGS…` (the recorder owns "
+                                                          "rerun; the launcher only starts it).", add_help=False)
+        rp.add_argument("args", nargs=argparse.REMAINDER)
+        rp.set_defaults(func=lambda a, module=module: _exec_module(module, a.args))
+
+    for module in ("launch.sweep", "launch.report", "launch.inspect", "launch.fleet",
                    "bridge.cli"):
         try:
             mod = importlib.import_module(module)
@@ -228,6 +238,12 @@ def _ros2_args(a: argparse.Namespace, scen) -> int | None:
         return parse_agent_spec(a.agent, scen.robots.count)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+
+
+def _exec_module(module: str, args: list[str]) -> int:
+    """Become ``python -m module args`` (the recorder's commands: launch/ never imports recorder/)."""
+    os.execv(sys.executable, [sys.executable, "-m", module, *[x for x in args if x != "--"]])
+    return 0  # not reached
 
 
 def _cmd_node(a: argparse.Namespace) -> int:

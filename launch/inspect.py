@@ -6,7 +6,7 @@ one process's capture file ``DIR/rrd/*.hsrec``, rendered first) and reports:
 - ``recording_id`` (and ``application_id``) of the recording; every recording in the file under
   ``recordings``;
 - ``processes``: the processes that logged, from the static entities ``processes/{role}/{id}/{inc}``
-  that the recorder logs for every capture file (launch/recorder.py);
+  that the recorder logs for every capture file (recorder/render.py);
 - ``entities``: entity path → number of rows (static rows included; rerun's own ``/__…`` paths left
   out);
 - ``ticks``: ``[first, last]`` on the ``tick`` timeline (``sim_time`` likewise, in seconds);
@@ -149,23 +149,32 @@ def _blueprint_summary(reader: Any, entry: Any) -> dict[str, Any]:
 
 
 def _inspect_capture(path: Path) -> dict[str, Any]:
-    """A process's capture file (``DIR/rrd/*.hsrec``, runtime/capture.py), rendered to a temporary
-    .rrd and summarised like one; ``notes`` say how many records it held and whether the last was cut."""
+    """A process's capture file (``DIR/rrd/*.hsrec``, runtime/recording.py), rendered to a temporary
+    .rrd by the recorder (``python -m recorder``) and summarised like one; ``notes`` say how many
+    records it held, whether the last was cut and which were refused."""
+    import json
+    import subprocess
+    import sys
     import tempfile
 
-    from launch.recorder import render_files
-    from runtime.capture import CaptureReader
+    from runtime.recording import RecordReader
 
     if not path.exists():
         raise InspectError(f"{path}: no such file")
-    head = CaptureReader(path)
+    head = RecordReader(path)
     head.read()
     head.close()
     if head.error or head.header is None:
         raise InspectError(f"{path}: not a capture file ({head.error or 'no header'})")
     with tempfile.TemporaryDirectory(prefix="hysense-inspect-") as tmp:
-        summary = render_files([path], Path(tmp) / "capture.rrd", str(head.header.get("run", "")))
-        info = inspect_rrd(Path(tmp) / "capture.rrd")
+        out = Path(tmp) / "capture.rrd"
+        r = subprocess.run([sys.executable, "-m", "recorder", tmp, "--run-id", head.header.run, "--files", str(path),
+                            "-o", str(out)], capture_output=True, text=True, timeout=600, stdin=subprocess.DEVNULL)
+        try:
+            summary = json.loads(r.stdout.strip().splitlines()[-1])
+        except (ValueError, IndexError):
+            raise InspectError(f"{path}: the recorder could not render it: {r.stderr.strip()[-300:]}") from None
+        info = inspect_rrd(out)
     info["path"] = str(path)
     info["notes"] = [n for n in info["notes"] if "footer" not in n]
     info["notes"].append(f"capture file: {summary['records']} records rendered")
@@ -173,8 +182,8 @@ def _inspect_capture(path: Path) -> dict[str, Any]:
         info["notes"].append("its last record was cut short (the process was killed while writing it)")
     for name, err in summary["errors"].items():
         info["notes"].append(f"{name}: {err}")
-    if summary["skipped"]:
-        info["notes"].append(f"records skipped: {summary['skipped']}")
+    if summary["refused"]:
+        info["notes"].append(f"records refused: {summary['refused']}")
     return info
 
 

@@ -2,7 +2,7 @@
 
 Starts a router, the world, the coordinator and N agents as separate OS processes, waits for
 ``Done``, asks the world for the truth, scores, shuts everything down, lets the recorder finish
-``DIR/run.rrd`` (launch/recorder.py, which renders the processes' capture files during the run) and
+``DIR/run.rrd`` (``python -m recorder``, which renders the processes' capture files during the run) and
 writes ``DIR/result.json``. Nothing is left running, whatever happens (Ctrl-C, SIGTERM to the
 launcher, a crash of any child).
 """
@@ -122,10 +122,9 @@ class Mission:
         self.events.append(ev)
         log.info("%s", text)
         if self.rec:
-            from runtime.recording import set_time
+            from runtime.records import Event
 
-            set_time(self.rec, max(self.tick_k, 0), self.sim_t)
-            self.rec.log("events", self.rec.rr.TextLog(f"[launch] {text}", level="WARN"))
+            self.rec.write(Event.of(max(self.tick_k, 0), self.sim_t, f"[launch] {text}", "WARN"))
 
     # ------------------------------------------------------------------ set-up
     def _restart_policy(self, role: str) -> RestartPolicy:
@@ -227,16 +226,17 @@ class Mission:
         self._open_recording()
 
     def _open_recording(self) -> None:
-        """The launcher's own capture stream (faults and exits on ``events``) and the recorder that
-        renders every capture file of the run into ``DIR/run.rrd`` (and a live viewer) as the run goes
-        (launch/recorder.py). Started once the fleet is starting, at the idle priority unless a viewer watches: it
-        imports rerun, about half a second of CPU that should not delay the router and the nodes."""
+        """The launcher's own capture stream (faults and exits on ``events``) and the recorder process
+        (``python -m recorder``) that renders every capture file of the run into ``DIR/run.rrd`` (and a
+        live viewer) as the run goes. Started once the fleet is starting, at the idle priority unless a
+        viewer watches: it imports rerun, about half a second of CPU that should not delay the router
+        and the nodes."""
         from runtime.recording import open_recording
 
         self.rec = open_recording(self.o.run_id, "launch", "0", 1, self.out, enabled=self.o.record)
         if not self.o.record:
             return
-        argv = python_module_argv("launch.recorder", str(self.out), "--run-id", self.o.run_id, "--follow")
+        argv = python_module_argv("recorder", str(self.out), "--run-id", self.o.run_id, "--follow")
         if not self.o.viewer_url:
             argv += ["--idle"]
         if self.o.viewer_url:

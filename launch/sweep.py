@@ -55,7 +55,7 @@ REPO = Path(__file__).resolve().parent.parent
 KILL_GRACE = 30.0  # s between SIGTERM and SIGKILL of a run that overstays
 
 
-PACKAGES = ("runtime", "world", "agents", "coordinator", "launch", "bench", "bridge")
+PACKAGES = ("runtime", "world", "agents", "coordinator", "launch", "bench", "bridge", "recorder")
 
 
 def snapshot_code(dst: Path, scenario: str | Path | None = None) -> tuple[Path, str, Path | None]:

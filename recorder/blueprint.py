@@ -1,14 +1,17 @@
-"""The default Rerun layout of a run (DESIGN §9): the recorder (launch/recorder.py) sends it into
+"""The default Rerun layout of a run (DESIGN §9): the recorder (recorder/session.py) sends it into
 ``run.rrd`` and to a live viewer, as the active and default blueprint, so that the viewer opens on a
 ready layout.
 
 Left: the 2-D map (world, robots, FOVs, trees, assignments; ``/truth`` is in the view but hidden by
 default, one click in the viewer shows it; the milestones' R labels off, shown on hover), and below
 it the event log and each robot's mode.
-Right: time series (entropy H and information value V per target, classified count, η so far: the
-coordinator's ``metrics/classified_per_metre``, since the truth is unknown during the run) and,
-in a second tab, each target's belief as a bar chart. The time panel opens on the ``tick`` timeline,
-collapsed to its play bar, and the selection panel is collapsed, so that the views get the room.
+Right, in tabs: time series (entropy H and information value V per target, each target in its own
+colour in every chart; classified count; η so far: the coordinator's
+``metrics/classified_per_metre``, since the truth is unknown during the run), the Beliefs view
+(every target's belief as bars over the named classes on one 0–1 scale, recorder/beliefs.py), and
+the Legend (what the map's labels and colours mean). The time panel opens on the ``tick`` timeline,
+collapsed to its play bar; the selection and blueprint panels are collapsed, so that the views get
+the room. The robot-modes table shows the body only: each line starts with its robot, ``r{id}``.
 
 The recorder's ``send_blueprint(make_active=True, make_default=True)`` writes a blueprint store for
 the application id "hysense" followed by its activation command, so ``run.rrd`` carries it as the
@@ -28,8 +31,6 @@ from typing import Any
 
 from runtime.recording import APP_ID, SIM_TIME, TICK
 from runtime.scenario import Scenario
-
-MAX_BELIEF_VIEWS = 24  # one bar chart per target; a generated map with more targets gets none
 
 
 def map_contents(robots: int) -> list[str]:
@@ -51,7 +52,12 @@ def map_overrides(rrb: Any, robots: int) -> dict[str, Any]:
     return out
 
 
-def make_blueprint(scenario: Scenario) -> Any:  # -> rrb.Blueprint
+TABS = ("series", "beliefs", "legend")
+
+
+def make_blueprint(scenario: Scenario, tab: str = "series", at_end: bool = False) -> Any:  # -> rrb.Blueprint
+    """The layout for ``scenario``; ``tab``: the right-hand tab shown first; ``at_end``: open on the
+    recording's last tick (following it) instead of the viewer's default (for screenshots)."""
     import rerun.blueprint as rrb
 
     n = scenario.robots.count
@@ -62,28 +68,33 @@ def make_blueprint(scenario: Scenario) -> Any:  # -> rrb.Blueprint
         visual_bounds=rrb.VisualBounds2D(x_range=[-1.0, w + 1.0], y_range=[-1.0, h + 1.0]),
     )
     events = rrb.TextLogView(name="Events", origin="/events",
-                             **_text_columns(rrb, entity=False, level=True))
+                             **_text_columns(rrb, entity=False, level=True, sim_time=False))
     modes = rrb.TextLogView(name="Robot modes", origin="/robots",
                             contents=[f"+ /robots/{i}/mode/**" for i in range(n)],
-                            **_text_columns(rrb, entity=True, level=False, sim_time=False))
+                            **_text_columns(rrb, entity=False, level=False, sim_time=False))
     left = rrb.Vertical(map_view, rrb.Horizontal(events, modes, column_shares=[3, 2]), row_shares=[3, 1])
+    legend = rrb.PlotLegend(corner="RightTop", visible=True)
     series = rrb.Vertical(
-        rrb.TimeSeriesView(name="Entropy H(X) per target", origin="/coordinator/entropy"),
-        rrb.TimeSeriesView(name="Information value V per target", origin="/coordinator/value"),
+        rrb.TimeSeriesView(name="Entropy H(X) per target, bits", origin="/coordinator/entropy", plot_legend=legend),
+        rrb.TimeSeriesView(name="Information value V per target, bits", origin="/coordinator/value",
+                           plot_legend=legend),
         rrb.TimeSeriesView(name="Classified targets", origin="/metrics",
                            contents=["+ /metrics/classified/**"]),
         rrb.TimeSeriesView(name="η so far (classified per metre; truth unknown during the run)",
                            origin="/metrics", contents=["+ /metrics/classified_per_metre/**", "+ /metrics/eta/**"]),
-        name="Series",
+        row_shares=[3, 3, 1, 1], name="Series",
     )
     tabs: list[Any] = [series]
-    targets = [t.id for t in scenario.targets]
-    if 0 < len(targets) <= MAX_BELIEF_VIEWS:
-        tabs.append(rrb.Grid(*[rrb.BarChartView(name=f"Belief of target {t}", origin=f"/coordinator/beliefs/{t}")
-                               for t in targets], name="Beliefs"))
-    right = rrb.Tabs(*tabs, active_tab=0)
+    if scenario.targets:
+        tabs.append(rrb.Spatial2DView(name="Beliefs", origin="/coordinator/belief_bars",
+                                      contents=["+ /coordinator/belief_bars/**"]))
+    tabs.append(rrb.TextDocumentView(name="Legend", origin="/legend"))
+    names = ["series"] + (["beliefs"] if scenario.targets else []) + ["legend"]
+    right = rrb.Tabs(*tabs, active_tab=names.index(tab) if tab in names else 0)
     return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[3, 2]),
-                         rrb.TimePanel(timeline=TICK, state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(timeline=TICK, state="collapsed",
+                                       **({"play_state": "following"} if at_end else {})),
+                         rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="collapsed"),
                          collapse_panels=False)
 
 

@@ -1,0 +1,8 @@
+"""The recorder: the one package that imports rerun (DESIGN §9).
+
+Nodes write typed records (runtime/records.py) to capture files (runtime/recording.py); this
+package draws them: ``render.py`` (one function per record type) and ``beliefs.py`` (the Beliefs
+view), ``blueprint.py`` (the default layout), ``session.py`` (files in, one stream out, errors
+counted), ``cli.py`` (``python -m recorder``, which the launcher starts as a process and
+``hysense render`` runs afterwards), ``screenshots.py`` (the viewer's pictures of a run).
+"""
