@@ -31,7 +31,6 @@ import threading
 import time
 from pathlib import Path
 
-from recorder.session import render
 from runtime.recording import SUFFIX, RecordReader
 
 log = logging.getLogger("hysense.recorder")
@@ -89,6 +88,8 @@ def cmd_render(a: argparse.Namespace) -> int:
         threading.Thread(target=_stdin_closed, args=(ev,), daemon=True, name="stdin-watch").start()
         for sig in (signal.SIGTERM, signal.SIGINT):  # the launcher gone or asking: finish, do not die
             signal.signal(sig, lambda *_: ev.set())
+    from recorder.session import render  # (rerun is imported here: after the signals are handled)
+
     t0 = time.monotonic()
     summary = render(a.dir, run_id, a.files, a.output, a.scenario, a.viewer, ev, a.interval, until=a.until,
                      tab=a.tab, at_end=a.at_end)

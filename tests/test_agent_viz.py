@@ -1,4 +1,4 @@
-"""The agent's Rerun logging: positions, trajectory and mode, read back from the file."""
+"""The agent's records (agents/viz.py) as drawn by the recorder: positions, trajectory and mode, read back."""
 
 from __future__ import annotations
 
@@ -48,7 +48,7 @@ def test_positions_trajectory_and_mode_rows(tmp_path: Path) -> None:
     assert [k for k, _ in traj] == [19, 39]
     assert np.allclose(traj[-1][1][0], [(i, 2.0 * i) for i in range(40)])
     modes = _rows(f, "/robots/3/mode", "TextLog:text")
-    assert modes == [(0, ["explore"]), (30, ["exploit"]), (33, ["exploit: hit"])]
+    assert modes == [(0, ["r3 explore"]), (30, ["r3 exploit"]), (33, ["r3 exploit: hit"])]
 
 
 def test_trajectory_is_decimated_like_before() -> None:

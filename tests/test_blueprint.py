@@ -1,5 +1,5 @@
-"""The default blueprint (issue 6, item 1): made by ``launch.blueprint``, sent into ``run.rrd`` by the
-recorder (``launch.recorder.render``), and read back from that file with rerun.chunk.RrdReader."""
+"""The default blueprint: made by ``recorder.blueprint``, sent into ``run.rrd`` by the recorder
+(``recorder.session.render``), and read back from that file with rerun.chunk.RrdReader."""
 
 from __future__ import annotations
 
@@ -9,10 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from launch.blueprint import map_contents, write_blueprint
 from launch.inspect import inspect_rrd
-from launch.recorder import render
-from runtime.recording import close_recording, open_recording, set_time
+from recorder.blueprint import map_contents, write_blueprint
+from recorder.session import render
+from runtime.recording import close_recording, open_recording
+from runtime.records import AgentPose
 from runtime.scenario import load_scenario
 from tests.helpers import REPO, rerun_exe, run_id
 
@@ -23,16 +24,12 @@ PAPER = REPO / "scenarios" / "paper.toml"
 def merged(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
     out = tmp_path_factory.mktemp("bp")
     run = run_id("bp")
-    rec = open_recording(run, "world", "0", 1, out)
-    rr = rec.rr
-    for k in range(3):
-        set_time(rec, k, 0.1 * k)
-        rec.log("world/robots/0", rr.Points2D([[k, 0.0]]))
-        rec.log("truth/targets/0", rr.Points2D([[1.0, 1.0]]))
+    rec = open_recording(run, "agent", "0", 1, out)
+    rec.write_all(AgentPose(k, 0.1 * k, 0, float(k), 0.0, "explore") for k in range(3))
     close_recording(rec)
     load_scenario(PAPER, seed=2).write_json(out / "scenario.json")  # what the launcher leaves in DIR
     summary = render(out, run)
-    assert summary["files"] == 1 and not summary["skipped"], summary
+    assert summary["files"] == 1 and not summary["refused"], summary
     return out / "run.rrd", run
 
 
@@ -92,10 +89,10 @@ def test_views_cover_map_series_events_and_modes(merged: tuple[Path, str]) -> No
     views = {(v["class"], v["origin"]) for v in inspect_rrd(rrd)["blueprint"]["views"]}
     for want in [("2D", "/"), ("TimeSeries", "/coordinator/entropy"), ("TimeSeries", "/coordinator/value"),
                  ("TimeSeries", "/metrics"), ("TextLog", "/events"), ("TextLog", "/robots"),
-                 ("BarChart", "/coordinator/beliefs/0")]:
+                 ("2D", "/coordinator/belief_bars"), ("TextDocument", "/legend")]:
         assert want in views, (want, sorted(views))
     names = {v["name"] for v in inspect_rrd(rrd)["blueprint"]["views"]}
-    assert {"Classified targets", "Robot modes", "Events"} <= names
+    assert {"Classified targets", "Robot modes", "Events", "Beliefs", "Legend"} <= names
 
 
 def test_entity_filters_use_only_supported_wildcards() -> None:
@@ -132,15 +129,14 @@ def test_layout_follows_the_scenario(tmp_path: Path, robots: int) -> None:
     q = _view_queries(write_blueprint(tmp_path, "r", scen))
     assert q["Robot modes"] == [f"+ /robots/{i}/mode/**" for i in range(robots)]
     assert q["Map"] == map_contents(robots)
-    beliefs = sorted(k for k in q if k.startswith("Belief of target "))
-    assert len(beliefs) == len(scen.targets) and q[beliefs[0]] == ["$origin/**"]
+    assert q["Beliefs"] == ["+ /coordinator/belief_bars/**"]
 
 
 def test_blueprint_reaches_a_live_viewer(tmp_path: Path) -> None:
     """``send_blueprint``: the layout pushed to a viewer that is already running; checked against a
     headless gRPC server that saves what it receives."""
 
-    from launch.blueprint import send_blueprint
+    from recorder.blueprint import send_blueprint
     from tests.helpers import Children, free_port, serve_grpc, wait_until
 
     scen = load_scenario(PAPER, seed=1)

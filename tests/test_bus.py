@@ -503,33 +503,31 @@ def _rrd_summary(path: object) -> tuple[list[tuple[str, str]], set[str], set[str
 
 
 def test_recording_file_ids_and_timelines(tmp_path: object) -> None:
-    """A process captures to DIR/rrd/{role}-{id}-{inc}.hsrec; rendered (here at close, as a node
+    """A process records to DIR/rrd/{role}-{id}-{inc}.hsrec; rendered (here at close, as a node
     started by hand does) it is one recording with the run's ids, the timelines and the process."""
-    from runtime.recording import capture_path, close_recording, open_recording, rrd_path, set_time
+    from runtime.recording import capture_path, close_recording, open_recording, rrd_path
+    from runtime.records import AgentPose
 
     rec = open_recording("run-7", "agent", "2", 11, tmp_path, render_at_close=True)
     assert rec and rec.path == capture_path(tmp_path, "agent", "2", 11)
     assert rec.path.name == "agent-2-11.hsrec" and rec.path.parent.name == "rrd"
-    for k in range(5):
-        set_time(rec, k, 0.1 * k)
-        rec.log("robots/2/pose", rec.rr.Points2D([[float(k), 0.0]]))
+    rec.write_all(AgentPose(k, 0.1 * k, 2, float(k), 0.0, "explore") for k in range(5))
     close_recording(rec)
     close_recording(rec)  # twice is harmless
     stores, entities, columns = _rrd_summary(rrd_path(tmp_path, "agent", "2", 11))
     assert stores == [("hysense", "run-7")]  # same app id and recording id in every process: one recording
-    assert {"/robots/2/pose", "/processes/agent/2/11"} <= entities
+    assert {"/robots/2/position", "/processes/agent/2/11"} <= entities
     assert {"tick", "sim_time", "Points2D:positions"} <= columns
 
 
 def test_disabled_recording_is_a_falsy_noop(tmp_path: object) -> None:
-    from runtime.recording import NullRecording, close_recording, open_recording, set_time
+    from runtime.recording import NullRecording, close_recording, open_recording
 
     for rec in (open_recording("r", "world", 0, 1, tmp_path, enabled=False),
                 open_recording("r", "world", 0, 1, None)):
         assert isinstance(rec, NullRecording) and not rec and not rec.is_enabled()
-        set_time(rec, 3, 0.3)
-        assert rec.log("world/x", object()) is None
-        assert rec.send_columns("x", indexes=[], columns=[]) is None
+        assert rec.write(object()) is None
+        assert rec.write_all([object()]) is None
         close_recording(rec)
     from pathlib import Path
 

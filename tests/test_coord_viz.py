@@ -1,4 +1,4 @@
-"""The coordinator's Rerun logging: the entities of DESIGN §9, read back from the file."""
+"""The coordinator's records (coordinator/viz.py) as drawn by the recorder: the entities of DESIGN §9, read back."""
 
 from __future__ import annotations
 
@@ -57,20 +57,6 @@ def test_viz_logs_beliefs_series_assignments_metrics_and_events(tmp_path: Path) 
     assert len(h) == 3 and np.all(np.diff(h) < 0)
 
 
-def test_tensor_rows_is_what_a_barchart_per_row_logs() -> None:
-    """The batched bar-chart column holds exactly the tensors rr.BarChart(row) would log, row by row."""
-    import pyarrow as pa
-    import rerun as rr
-
-    from runtime.capture import tensor_rows
-
-    rows = [(0.1, 0.2, 0.7), (0.25, 0.25, 0.5, 0.0), (1.0, 0.0, 0.0)]
-    ref = pa.concat_arrays([rr.BarChart(np.asarray(r)).values.as_arrow_array() for r in rows])
-    got = tensor_rows(rows)
-    assert got.type == ref.type
-    assert got.equals(ref)
-
-
 def test_beliefs_are_one_bar_chart_row_per_change(tmp_path: Path) -> None:
     sc = load_scenario(PAPER, seed=0).public()
     core = Coordinator(sc, incarnation=1)
@@ -101,6 +87,20 @@ def test_beliefs_are_one_bar_chart_row_per_change(tmp_path: Path) -> None:
     assert [k for k, _ in sorted(got)] == [k for k, _ in beliefs] == [0, 1, 5, 6]
     for (_, g), (_, b) in zip(sorted(got), beliefs, strict=True):
         assert np.allclose(g, b)
+    # the Beliefs view's bars: a row per change too, each bar from the baseline to b·HEIGHT
+    from recorder.beliefs import HEIGHT, WIDTH
+
+    bars = []
+    for batch in ents["/coordinator/belief_bars/2"]:
+        if "LineStrips2D:strips" in batch.schema.names:
+            for tick, strips in zip(batch.column("tick").to_pylist(), batch.column("LineStrips2D:strips").to_pylist(),
+                                    strict=True):
+                bars.append((tick, [abs(s[0][1] - s[1][1]) for s in strips]))
+    assert [k for k, _ in sorted(bars)] == [0, 1, 5, 6]
+    for (_, dys), (_, b) in zip(sorted(bars), beliefs, strict=True):
+        for dy, v in zip(dys, b, strict=True):  # a bar spans dy + its round caps; too small: flat on the baseline
+            assert np.isclose(dy + WIDTH, v * HEIGHT, atol=1e-5) if v * HEIGHT > WIDTH else dy == 0
+    assert "/coordinator/belief_bars/2/axes" in ents
     # no robot moved: the per-metre metric is 0 on every tick (never a division by zero)
     rows = [b for b in ents["/metrics/classified_per_metre"] if "Scalars:scalars" in b.schema.names]
     vals = np.concatenate([np.concatenate(b.column("Scalars:scalars").to_pylist()) for b in rows])

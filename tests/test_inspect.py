@@ -2,7 +2,7 @@
 
 The recordings here are made the way a run makes them: one ``runtime.recording.open_recording``
 capture stream per process, each written to ``DIR/rrd/…``, rendered into one ``run.rrd`` by
-``launch.recorder.render`` with the blueprint of ``launch.blueprint``. A process killed mid-run is
+``recorder.session.render`` with the blueprint of ``recorder.blueprint``. A process killed mid-run is
 a subprocess writing its stream that gets SIGKILL. The end-to-end tests at the bottom
 run the real system (``hysense run`` with a fault) once it is complete.
 """
@@ -21,8 +21,10 @@ import numpy as np
 import pytest
 
 from launch.inspect import InspectError, format_report, inspect_rrd
-from launch.recorder import render
-from runtime.recording import close_recording, open_recording, set_time
+from recorder.session import render
+from runtime.messages import ObstacleInfo
+from runtime.recording import close_recording, open_recording
+from runtime.records import BeliefRow, Event, ModeChange, WorldFrame, WorldScene
 from tests.helpers import REPO, Children, child_env, rerun_exe, run_id, serve_grpc, wait_until
 
 PAPER = REPO / "scenarios" / "paper.toml"
@@ -31,45 +33,34 @@ DT = 0.1
 
 def _world(out: Path, run: str, ticks: int) -> None:
     rec = open_recording(run, "world", "0", 11, out)
-    rr = rec.rr
-    rec.log("world/obstacles", rr.LineStrips2D([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]]), static=True)
-    ks = np.arange(ticks)
-    rec.send_columns("world/robots/0", indexes=[rr.TimeColumn("tick", sequence=ks),
-                                                rr.TimeColumn("sim_time", duration=ks * DT)],
-                     columns=rr.Points2D.columns(positions=np.stack([ks * 0.1, ks * 0.0], axis=1)))
-    set_time(rec, 5, 5 * DT)
-    rec.log("events", rr.TextLog("[world] detection: target 3 by robot 0", level="INFO"))
+    rec.write(WorldScene(size=(10.0, 10.0), robots=1, robot_radius=0.3,
+                         obstacles=[ObstacleInfo(0, [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0)])], targets=[],
+                         scan_angles=[0.0], fov_outlines=[], fov_every=10))
+    rec.write_all(WorldFrame(k, k * DT, [(k * 0.1, 0.0, 0.0)], [], [], []) for k in range(ticks))
+    rec.write(Event.of(5, 5 * DT, "[world] detection: target 3 by robot 0"))
     close_recording(rec)
 
 
 def _coordinator(out: Path, run: str, ticks: int) -> None:
     rec = open_recording(run, "coordinator", "0", 22, out)
-    rr = rec.rr
-    ks = np.arange(ticks)
-    rec.send_columns("coordinator/entropy/3", indexes=[rr.TimeColumn("tick", sequence=ks),
-                                                       rr.TimeColumn("sim_time", duration=ks * DT)],
-                     columns=rr.Scalars.columns(scalars=np.linspace(1.1, 0.2, ticks)))
+    rec.write_all(BeliefRow(k, k * DT, 3, [0.5, 0.25, 0.25], h, 0.5)
+                  for k, h in enumerate(np.linspace(1.1, 0.2, ticks)))
     for k, text in ((9, "[coordinator] classified: target 3 as mine_a"),
-                    (2, "[coordinator] assigned: robot 0 -> target 3")):  # logged out of order
-        set_time(rec, k, k * DT)
-        rec.log("events", rr.TextLog(text, level="INFO"))
+                    (2, "[coordinator] assigned: robot 0 -> target 3")):  # written out of order
+        rec.write(Event.of(k, k * DT, text))
     close_recording(rec)
 
 
 def _agent(out: Path, run: str) -> None:
     rec = open_recording(run, "agent", "0", 33, out)
-    rr = rec.rr
-    for k, mode in ((0, "EXPLORE"), (1, "EXPLORE"), (6, "EXPLOIT"), (8, "EXPLOIT")):
-        set_time(rec, k, k * DT)
-        rec.log("robots/0/mode", rr.TextLog(mode))
+    rec.write_all(ModeChange(k, k * DT, 0, mode, []) for k, mode in
+                  ((0, "EXPLORE"), (1, "EXPLORE"), (6, "EXPLOIT"), (8, "EXPLOIT")))
     close_recording(rec)
 
 
 def _launcher(out: Path, run: str) -> None:
     rec = open_recording(run, "launch", "0", 1, out)
-    rr = rec.rr
-    set_time(rec, 7, 7 * DT)
-    rec.log("events", rr.TextLog("[launch] fault injected: kill:agent:1@0.7 (SIGKILL to agent-1)", level="WARN"))
+    rec.write(Event.of(7, 7 * DT, "[launch] fault injected: kill:agent:1@0.7 (SIGKILL to agent-1)", "WARN"))
     close_recording(rec)
 
 
@@ -79,7 +70,7 @@ def _merged(tmp: Path, run: str, ticks: int = 12) -> Path:
     _agent(tmp, run)
     _launcher(tmp, run)
     summary = render(tmp, run, scenario=PAPER)
-    assert summary["files"] == 4 and not summary["errors"] and not summary["skipped"], summary
+    assert summary["files"] == 4 and not summary["errors"] and not summary["refused"], summary
     return tmp / "run.rrd"
 
 
@@ -91,7 +82,7 @@ def test_merged_recording_lists_processes_entities_ticks_and_sorted_events(tmp_p
     assert procs == {("launch", "0", 1), ("world", "0", 11), ("coordinator", "0", 22), ("agent", "0", 33)}
     assert all(p["pid"] == os.getpid() for p in info["processes"])
     ents = info["entities"]
-    assert ents["/world/robots/0"] == 12 and ents["/coordinator/entropy/3"] == 12
+    assert ents["/world/robots/0"] == 12 and ents["/coordinator/entropy/3"] == 12 + 1  # (+ its series name)
     assert ents["/world/obstacles"] == 1 and ents["/robots/0/mode"] == 4
     assert ents["/events"] == 4
     assert not any(e.startswith("/__") for e in ents)
@@ -99,10 +90,10 @@ def test_merged_recording_lists_processes_entities_ticks_and_sorted_events(tmp_p
     assert info["sim_time"] == pytest.approx([0.0, 1.1])
     got = [(e["tick"], e["text"]) for e in info["events"]]
     assert got == [
-        (0, "EXPLORE"),
+        (0, "r0 EXPLORE"),
         (2, "[coordinator] assigned: robot 0 -> target 3"),
         (5, "[world] detection: target 3 by robot 0"),
-        (6, "EXPLOIT"),  # the repeated EXPLORE at tick 1 and EXPLOIT at tick 8 are not changes
+        (6, "r0 EXPLOIT"),  # the repeated EXPLORE at tick 1 and EXPLOIT at tick 8 are not changes
         (7, "[launch] fault injected: kill:agent:1@0.7 (SIGKILL to agent-1)"),
         (9, "[coordinator] classified: target 3 as mine_a"),
     ]
@@ -167,16 +158,14 @@ def test_not_a_recording_is_refused_with_status_2(tmp_path: Path, capsys: pytest
 
 _WRITER = textwrap.dedent("""
     import sys, time
-    from runtime.recording import open_recording, set_time
+    from runtime.recording import open_recording
+    from runtime.records import AgentPose
     out, run = sys.argv[1], sys.argv[2]
     rec = open_recording(run, "agent", "1", 44, out)
-    rr = rec.rr
     k = 0
     while True:
-        set_time(rec, k, k * 0.1)
-        rec.log("robots/1/pose", rr.Points2D([[k * 0.1, 1.0]]))
+        rec.write(AgentPose(k, k * 0.1, 1, k * 0.1, 1.0, "explore"))
         if k == 40:
-            rec.flush()
             print("ready", flush=True)
         k += 1
         time.sleep(0.002)
@@ -200,7 +189,7 @@ def test_recording_with_a_killed_process_is_merged_and_inspectable(tmp_path: Pat
     part = tmp_path / "rrd" / "agent-1-44.hsrec"
     alone = inspect_rrd(part)  # the cut capture file itself can be read
     assert any("capture file" in n for n in alone["notes"]), alone["notes"]
-    assert alone["entities"]["/robots/1/pose"] >= 41
+    assert alone["entities"]["/robots/1/position"] >= 41
     assert [(p["role"], p["id"], p["incarnation"]) for p in alone["processes"]] == [("agent", "1", 44)]
     _world(tmp_path, run, 30)
     summary = render(tmp_path, run, scenario=PAPER)
@@ -212,7 +201,7 @@ def test_recording_with_a_killed_process_is_merged_and_inspectable(tmp_path: Pat
     info = inspect_rrd(rrd)
     assert info["recording_id"] == run
     assert {(p["role"], p["id"]) for p in info["processes"]} == {("agent", "1"), ("world", "0")}
-    assert info["entities"]["/robots/1/pose"] >= 41  # what was flushed before the kill survives
+    assert info["entities"]["/robots/1/position"] >= 41  # what was flushed before the kill survives
     assert info["entities"]["/world/robots/0"] == 30
     assert info["ticks"][0] == 0 and info["ticks"][1] >= 40
     assert info["blueprint"] is not None
@@ -229,13 +218,12 @@ def test_connect_viewer_streams_to_a_grpc_server(tmp_path: Path) -> None:
     with Children() as kids:
         srv = serve_grpc(kids, port, saved)
         code = textwrap.dedent(f"""
-            from runtime.recording import open_recording, set_time, close_recording
+            from runtime.recording import open_recording, close_recording
+            from runtime.records import AgentPose
             rec = open_recording({run!r}, "world", "0", 5, None,
                                  connect_viewer="rerun+http://127.0.0.1:{port}/proxy")
-            rr = rec.rr
             for k in range(25):
-                set_time(rec, k, k * 0.1)
-                rec.log("world/robots/0", rr.Points2D([[k, 0.0]]))
+                rec.write(AgentPose(k, k * 0.1, 0, float(k), 0.0, "explore"))
             close_recording(rec)
         """)
         w = kids.spawn(["-c", code])
@@ -246,7 +234,7 @@ def test_connect_viewer_streams_to_a_grpc_server(tmp_path: Path) -> None:
                 info = inspect_rrd(saved)
             except InspectError:
                 return None
-            return info if info["entities"].get("/world/robots/0") == 25 else None
+            return info if info["entities"].get("/robots/0/position") == 25 else None
 
         assert wait_until(arrived, timeout=20, interval=0.1), kids.stderr(srv)
         info = inspect_rrd(saved)

@@ -1,11 +1,11 @@
-"""The world's Rerun logging (world/viz.py): what a recording holds, read back with RrdReader."""
+"""The world's records (world/viz.py) as the recorder draws them (recorder/render.py), read back with RrdReader."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from runtime.recording import close_recording, open_recording, set_time
+from runtime.recording import close_recording, open_recording
 from runtime.scenario import load_scenario
 from tests.helpers import REPO
 from world.sim import WorldSim
@@ -25,7 +25,6 @@ def test_recording_holds_the_scene_poses_scans_fovs_and_truth(tmp_path):
         sim.sense([0, 2])  # robot 1's agent is gone: no scan, but its pose is logged
         p = sim.poses()
         poses.append(p.copy())
-        set_time(rec, k, sim.t)
         viz.tick(k, sim.t, p, sim.last.ranges, sim.last.robots, sim.geom.angles, sim.last_measurements)
         sim.step({0: (0.8, 0.3), 1: (0.5, -0.2), 2: (1.0, 0.0)})
     viz.flush()
@@ -70,9 +69,9 @@ def test_recording_holds_the_scene_poses_scans_fovs_and_truth(tmp_path):
 
 
 def test_ray_ends_of_buffered_ticks_equal_the_per_tick_computation() -> None:
-    """The scan's ray ends, computed at the flush for all buffered ticks at once, equal those of the
+    """The scan's ray ends, computed by the recorder for a batch of frames at once, equal those of the
     per-tick computation to the bit (a robot that did not sense: its rays end where it stands)."""
-    from world.viz import _ray_ends
+    from recorder.render import _ray_ends
 
     rng = np.random.default_rng(0)
     T, N, n = 9, 4, 16
