@@ -68,21 +68,23 @@ def make_blueprint(scenario: Scenario, tab: str = "series", at_end: bool = False
         visual_bounds=rrb.VisualBounds2D(x_range=[-1.0, w + 1.0], y_range=[-1.0, h + 1.0]),
     )
     events = rrb.TextLogView(name="Events", origin="/events",
-                             **_text_columns(rrb, entity=False, level=True, sim_time=False))
+                             **_text_columns(rrb, entity=False, level=True))
     modes = rrb.TextLogView(name="Robot modes", origin="/robots",
                             contents=[f"+ /robots/{i}/mode/**" for i in range(n)],
-                            **_text_columns(rrb, entity=False, level=False, sim_time=False))
+                            **_text_columns(rrb, entity=False, level=False))
     left = rrb.Vertical(map_view, rrb.Horizontal(events, modes, column_shares=[3, 2]), row_shares=[3, 1])
     legend = rrb.PlotLegend(corner="RightTop", visible=True)
     series = rrb.Vertical(
         rrb.TimeSeriesView(name="Entropy H(X) per target, bits", origin="/coordinator/entropy", plot_legend=legend),
         rrb.TimeSeriesView(name="Information value V per target, bits", origin="/coordinator/value",
                            plot_legend=legend),
-        rrb.TimeSeriesView(name="Classified targets", origin="/metrics",
-                           contents=["+ /metrics/classified/**"]),
-        rrb.TimeSeriesView(name="η so far (classified per metre; truth unknown during the run)",
-                           origin="/metrics", contents=["+ /metrics/classified_per_metre/**", "+ /metrics/eta/**"]),
-        row_shares=[3, 3, 1, 1], name="Series",
+        rrb.Horizontal(
+            rrb.TimeSeriesView(name="Classified targets", origin="/metrics",
+                               contents=["+ /metrics/classified/**"]),
+            rrb.TimeSeriesView(name="η so far (classified per metre; truth unknown during the run)",
+                               origin="/metrics",
+                               contents=["+ /metrics/classified_per_metre/**", "+ /metrics/eta/**"])),
+        row_shares=[5, 5, 2], name="Series",  # (the per-target charts tall enough for a legend of every target)
     )
     tabs: list[Any] = [series]
     if scenario.targets:
@@ -98,14 +100,15 @@ def make_blueprint(scenario: Scenario, tab: str = "series", at_end: bool = False
                          collapse_panels=False)
 
 
-def _text_columns(rrb: Any, entity: bool, level: bool, sim_time: bool = True) -> dict[str, Any]:
-    """Columns of a text log view: the tick and sim time, the entity path and level if asked, the
-    text. The column API is marked unstable in rerun 0.41: without it the view keeps its default
-    columns (the layout never fails for it)."""
+def _text_columns(rrb: Any, entity: bool, level: bool) -> dict[str, Any]:
+    """Columns of a text log view: the sim time, the entity path and level if asked, the text. The
+    ``tick`` column is hidden: rerun 0.41 sizes it to its header, so that a tick of two digits or
+    more shows as "#…"; the sim time (k·dt) is read in full. The column API is marked unstable in
+    rerun 0.41: without it the view keeps its default columns (the layout never fails for it)."""
     try:
         comps = rrb.components
         cols = rrb.TextLogColumns(
-            timeline_columns=[comps.TimelineColumn(TICK), comps.TimelineColumn(SIM_TIME, visible=sim_time),
+            timeline_columns=[comps.TimelineColumn(SIM_TIME), comps.TimelineColumn(TICK, visible=False),
                               comps.TimelineColumn("log_time", visible=False)],
             text_log_columns=[comps.TextLogColumn("EntityPath", visible=entity),
                               comps.TextLogColumn("LogLevel", visible=level),

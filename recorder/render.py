@@ -71,7 +71,12 @@ AIRBORNE = (60, 190, 80)
 MODE_COLOURS = {"explore": (60, 140, 255), "exploit": (255, 120, 30), "idle": (150, 150, 150),
                 "avoid": (230, 40, 200)}
 OTHER_MODE = (200, 200, 200)
-ARROW_LABEL_SIZE = 2.0  # (not used by rerun 0.41's 2-D labels, which have one size)
+MODE_NAMES = {"explore": "blue", "exploit": "orange", "idle": "grey", "avoid": "magenta"}
+ROBOT = (90, 170, 255)
+SCAN = (120, 180, 255, 110)
+FOV_G = (80, 130, 255)
+FOV_S = (255, 170, 40)
+MEASURED = (255, 220, 0)
 
 
 class RenderError(ValueError):
@@ -137,27 +142,29 @@ def world_scene(rec: rr.RecordingStream, scene: Scene, recs: list[WorldScene]) -
 
 
 def legend_text(s: WorldScene) -> str:
-    modes = ", ".join(f"{m} {_hex(c)}" for m, c in MODE_COLOURS.items())
+    modes = ", ".join(f"{m} {MODE_NAMES[m]}" for m in MODE_COLOURS)
     return "\n".join([
         "## Map",
         f"- Workspace {s.size[0]:g} m × {s.size[1]:g} m (light grey border); obstacles `o{{id}}` in grey.",
         "- Targets: `t3 z2.5–3.5` is target 3, whose class can be read between heights 2.5 and 3.5 m "
         "(the band the accurate sensor S must cover). **Red** outline: grounded (blocks robots); "
         "**green**: airborne (robots pass under it).",
-        "- Robots: an arrow `r{id}` (position and heading); the blue fan is its range scan, the outlines "
-        "its wide FOV G and, per height band, the accurate FOV S.",
-        f"- Each robot's committed path and position dot take its mode's colour: {modes}; grey lines: "
-        "its local tree; milestone dots green (feasible) or red (hover for R).",
-        "- Thick lines `r→j`: robot r is assigned target j. Yellow dots: where a measurement was taken.",
+        "- Robots: a blue arrow `r{id}` (position and heading); the pale blue fan is its range scan, "
+        "the blue outline its wide FOV G and the orange ones, per height band, the accurate FOV S.",
+        f"- Each robot's committed path and position dot take its mode's colour ({modes}); thin grey "
+        "lines: its local tree; small dots: its milestones, green feasible, red not (hover for R); "
+        "dark grey: its trajectory.",
+        "- Lines `r→j`: robot r is assigned target j. Yellow dots: where a measurement was taken.",
         "- `/truth` (hidden; tick it in the Map's entity list) fills each target in its true class's colour.",
         "",
         "## Beliefs",
-        "Each target's belief b_j over the classes, as bars on one 0–1 scale; colours are the classes'.",
+        "Each target's belief b_j over the classes, as bars on one 0–1 scale; a class has the same "
+        "colour in every panel.",
+        "",
+        "## Tables",
+        "Events and robot modes, with their sim time (s; tick k is at k·dt). Each robot-mode line starts "
+        "with its robot, `r{id}`.",
     ])
-
-
-def _hex(c: tuple[int, int, int]) -> str:
-    return "#{:02x}{:02x}{:02x}".format(*c)
 
 
 def truth_scene(rec: rr.RecordingStream, scene: Scene, recs: list[TruthScene]) -> None:
@@ -231,11 +238,12 @@ def world_frames(rec: rr.RecordingStream, scene: Scene, recs: list[WorldFrame]) 
         xy = poses[:, i, :2]
         vec = np.stack([np.cos(poses[:, i, 2]), np.sin(poses[:, i, 2])], axis=1) * length
         rec.send_columns(f"world/robots/{i}", indexes=idx, columns=rr.Arrows2D.columns(
-            origins=xy, vectors=vec, labels=[f"r{i}"] * T))
+            origins=xy, vectors=vec, labels=[f"r{i}"] * T, colors=np.tile(ROBOT, (T, 1)).astype(np.uint8)))
         seg[:, :, 0, :] = xy[:, None, :]
         seg[:, :, 1, :] = ends[:, i]
         rec.send_columns(f"world/scan/{i}", indexes=idx, columns=rr.LineStrips2D.columns(
-            strips=seg.reshape(-1, 2, 2)).partition(np.full(T, n_rays)))
+            strips=seg.reshape(-1, 2, 2), colors=np.tile(SCAN, (T * n_rays, 1)).astype(np.uint8),
+        ).partition(np.full(T, n_rays)))
     fov = [i for i, f in enumerate(recs) if f.k % s.fov_every == 0]
     if fov and s.fov_outlines:
         outl = [np.asarray(o, dtype=float) for o in s.fov_outlines]
@@ -243,15 +251,19 @@ def world_frames(rec: rr.RecordingStream, scene: Scene, recs: list[WorldFrame]) 
         outl = [np.vstack([o, np.repeat(o[-1:], m - len(o), axis=0)]) for o in outl]
         fidx = _times([ks[i] for i in fov], [ts[i] for i in fov])
         fp = poses64[fov]
+        per = np.array([FOV_G] + [FOV_S] * (len(outl) - 1), dtype=np.uint8)
+        fcol = np.tile(per, (len(fov), 1))
         for i in range(n):
             strips = np.stack([_place(fp[:, i], o) for o in outl], axis=1)  # (F, per, m, 2)
             rec.send_columns(f"world/fov/{i}", indexes=fidx, columns=rr.LineStrips2D.columns(
-                strips=strips.reshape(-1, m, 2)).partition(np.full(len(fov), len(outl))))
+                strips=strips.reshape(-1, m, 2), colors=fcol).partition(np.full(len(fov), len(outl))))
     meas = [f for f in recs if f.measured]
     if meas:
         pts = np.array([p for f in meas for p in f.measured], dtype=np.float32)
         rec.send_columns("world/measurements", indexes=_times([f.k for f in meas], [f.t for f in meas]),
-                         columns=rr.Points2D.columns(positions=pts).partition([len(f.measured) for f in meas]))
+                         columns=rr.Points2D.columns(
+                             positions=pts, colors=np.tile(MEASURED, (len(pts), 1)).astype(np.uint8),
+                             radii=np.full(len(pts), 0.3, dtype=np.float32)).partition([len(f.measured) for f in meas]))
 
 
 def events(rec: rr.RecordingStream, scene: Scene, recs: list[Event]) -> None:

@@ -63,6 +63,14 @@ def screenshot(rrd: Path, png: Path, display: str, size: str, timeout: float = 3
         raise RuntimeError(f"the viewer wrote no screenshot (exit {r.returncode}): {r.stderr.strip()[-400:]}")
 
 
+def _shrink(png: Path, width: int) -> None:
+    from PIL import Image  # (matplotlib's dependency)
+
+    with Image.open(png) as im:
+        if im.width > width:
+            im.resize((width, round(im.height * width / im.width)), Image.LANCZOS).save(png, optimize=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m recorder.screenshots", description=__doc__.split("\n\n")[0])
     ap.add_argument("run", type=Path, help="a run directory (its rrd/ holds the capture files)")
@@ -72,6 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--prefix", default="tick-", help="file name prefix")
     ap.add_argument("--size", default="1600x1000", help="the viewer's window size")
     ap.add_argument("--display", default=None, help="an X display to use instead of a private Xvfb")
+    ap.add_argument("--width", type=int, default=None,
+                    help="scale each picture down to this width in pixels (the viewer draws at 2 pixels a point)")
     a = ap.parse_args(argv)
     try:
         ticks = [int(x) for x in a.ticks.split(",") if x.strip()]
@@ -93,6 +103,8 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"tick {k}: {summary['refused']} {summary['errors']}", file=sys.stderr)
                 png = a.out / f"{a.prefix}{k}.png"
                 screenshot(rrd, png, display, a.size)
+                if a.width:
+                    _shrink(png, a.width)
                 print(png)
     finally:
         if xvfb is not None:

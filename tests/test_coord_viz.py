@@ -87,19 +87,19 @@ def test_beliefs_are_one_bar_chart_row_per_change(tmp_path: Path) -> None:
     assert [k for k, _ in sorted(got)] == [k for k, _ in beliefs] == [0, 1, 5, 6]
     for (_, g), (_, b) in zip(sorted(got), beliefs, strict=True):
         assert np.allclose(g, b)
-    # the Beliefs view's bars: a row per change too, each bar from the baseline to b·HEIGHT
-    from recorder.beliefs import HEIGHT, WIDTH
+    # the Beliefs view's bars: a row per change too, each class's bar from the baseline to b·HEIGHT
+    from recorder.beliefs import HEIGHT, STROKE, STROKES
 
     bars = []
     for batch in ents["/coordinator/belief_bars/2"]:
         if "LineStrips2D:strips" in batch.schema.names:
             for tick, strips in zip(batch.column("tick").to_pylist(), batch.column("LineStrips2D:strips").to_pylist(),
                                     strict=True):
-                bars.append((tick, [abs(s[0][1] - s[1][1]) for s in strips]))
+                bars.append((tick, [abs(s[0][1] - s[1][1]) + 2 * STROKE for s in strips[::STROKES]]))
     assert [k for k, _ in sorted(bars)] == [0, 1, 5, 6]
-    for (_, dys), (_, b) in zip(sorted(bars), beliefs, strict=True):
-        for dy, v in zip(dys, b, strict=True):  # a bar spans dy + its round caps; too small: flat on the baseline
-            assert np.isclose(dy + WIDTH, v * HEIGHT, atol=1e-5) if v * HEIGHT > WIDTH else dy == 0
+    for (_, hs), (_, b) in zip(sorted(bars), beliefs, strict=True):
+        drawn = [v * HEIGHT for v in b if v * HEIGHT > 2 * STROKE]  # (a belief too small: its label only)
+        assert np.allclose(hs, drawn, atol=1e-5)
     assert "/coordinator/belief_bars/2/axes" in ents
     # no robot moved: the per-metre metric is 0 on every tick (never a division by zero)
     rows = [b for b in ents["/metrics/classified_per_metre"] if "Scalars:scalars" in b.schema.names]
