@@ -6,9 +6,10 @@ Target j's panel sits in a grid (in the order of the scenario's targets, else of
 class c's bar spans 0 to b_j(c)·``HEIGHT``: ``STROKES`` thin vertical lines side by side (rerun
 0.41 fills no 2-D shape), in the class's colour (the colours of ``truth/targets``), with its value
 as a label on top (a belief under about 0.03: the label only). The panel's frame, its title
-``target j``, the 0, 0.5 and 1 marks and the class names are the static entity ``coordinator/belief_bars/{j}/axes``, logged with the
-first belief of j; the bars are ``coordinator/belief_bars/{j}``, a row per belief change. The 2-D
-view's y axis points down, so a bar grows towards negative y.
+``target j``, the 0, 0.5 and 1 marks and the class names are the static entity
+``coordinator/belief_bars/{j}/axes``, logged with the first belief of j; the bars are
+``coordinator/belief_bars/{j}``, a row per belief change. The 2-D view's y axis points down, so a
+bar grows towards negative y.
 """
 
 from __future__ import annotations
