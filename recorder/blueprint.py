@@ -5,8 +5,8 @@ ready layout.
 Left: the 2-D map (world, robots, FOVs, trees, assignments; ``/truth`` is in the view but hidden by
 default, one click in the viewer shows it; the milestones' R labels off, shown on hover), and below
 it the event log and each robot's mode.
-Right, in tabs: time series (entropy H and information value V per target, each target in its own
-colour in every chart; classified count; η so far: the coordinator's
+Right, in tabs: Series (entropy H and information value V per target, each target in its own
+colour in both charts), Progress (classified count; η so far: the coordinator's
 ``metrics/classified_per_metre``, since the truth is unknown during the run), the Beliefs view
 (every target's belief as bars over the named classes on one 0–1 scale, recorder/beliefs.py), and
 the Legend (what the map's labels and colours mean). The time panel opens on the ``tick`` timeline,
@@ -52,7 +52,7 @@ def map_overrides(rrb: Any, robots: int) -> dict[str, Any]:
     return out
 
 
-TABS = ("series", "beliefs", "legend")
+TABS = ("series", "progress", "beliefs", "legend")
 
 
 def make_blueprint(scenario: Scenario, tab: str = "series", at_end: bool = False) -> Any:  # -> rrb.Blueprint
@@ -74,24 +74,24 @@ def make_blueprint(scenario: Scenario, tab: str = "series", at_end: bool = False
                             **_text_columns(rrb, entity=False, level=False))
     left = rrb.Vertical(map_view, rrb.Horizontal(events, modes, column_shares=[3, 2]), row_shares=[3, 1])
     legend = rrb.PlotLegend(corner="RightTop", visible=True)
-    series = rrb.Vertical(
+    series = rrb.Vertical(  # (two per-target charts only: each tall enough for a legend of every target)
         rrb.TimeSeriesView(name="Entropy H(X) per target, bits", origin="/coordinator/entropy", plot_legend=legend),
         rrb.TimeSeriesView(name="Information value V per target, bits", origin="/coordinator/value",
                            plot_legend=legend),
-        rrb.Horizontal(
-            rrb.TimeSeriesView(name="Classified targets", origin="/metrics",
-                               contents=["+ /metrics/classified/**"]),
-            rrb.TimeSeriesView(name="η so far (classified per metre; truth unknown during the run)",
-                               origin="/metrics",
-                               contents=["+ /metrics/classified_per_metre/**", "+ /metrics/eta/**"])),
-        row_shares=[5, 5, 2], name="Series",  # (the per-target charts tall enough for a legend of every target)
+        name="Series",
     )
-    tabs: list[Any] = [series]
+    progress = rrb.Vertical(
+        rrb.TimeSeriesView(name="Classified targets", origin="/metrics", contents=["+ /metrics/classified/**"]),
+        rrb.TimeSeriesView(name="η so far (classified per metre; truth unknown during the run)",
+                           origin="/metrics", contents=["+ /metrics/classified_per_metre/**", "+ /metrics/eta/**"]),
+        name="Progress",
+    )
+    tabs: list[Any] = [series, progress]
     if scenario.targets:
         tabs.append(rrb.Spatial2DView(name="Beliefs", origin="/coordinator/belief_bars",
                                       contents=["+ /coordinator/belief_bars/**"]))
     tabs.append(rrb.TextDocumentView(name="Legend", origin="/legend"))
-    names = ["series"] + (["beliefs"] if scenario.targets else []) + ["legend"]
+    names = ["series", "progress"] + (["beliefs"] if scenario.targets else []) + ["legend"]
     right = rrb.Tabs(*tabs, active_tab=names.index(tab) if tab in names else 0)
     return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[3, 2]),
                          rrb.TimePanel(timeline=TICK, state="collapsed",

@@ -59,7 +59,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--interval", type=float, default=0.1, help="seconds between scans with --follow")
     ap.add_argument("--until", type=int, default=None, metavar="K",
                     help="only what happened up to tick K (the recording as a live viewer saw it at K)")
-    ap.add_argument("--tab", choices=("series", "beliefs", "legend"), default="series",
+    ap.add_argument("--tab", choices=("series", "progress", "beliefs", "legend"), default="series",
                     help="the right-hand tab the layout opens on")
     ap.add_argument("--at-end", action="store_true", help="the layout opens on the last tick")
     ap.add_argument("--nice", type=int, default=0, help="lower this process's priority by N first")

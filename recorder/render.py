@@ -83,9 +83,11 @@ class RenderError(ValueError):
     """A record that cannot be drawn (it disagrees with the scene it belongs to)."""
 
 
-def target_colour(j: int) -> tuple[int, int, int]:
-    """A colour per target, the same in every chart: golden-ratio hues, so neighbours differ."""
-    r, g, b = colorsys.hsv_to_rgb((0.13 + 0.618034 * j) % 1.0, 0.65, 0.95)
+def target_colour(j: int, order: Sequence[int] = ()) -> tuple[int, int, int]:
+    """A colour per target, the same in every chart: hues spread evenly over the scenario's targets
+    (``order``), else golden-ratio hues by id (neighbours differ)."""
+    h = order.index(j) / len(order) if j in order else (0.13 + 0.618034 * j) % 1.0
+    r, g, b = colorsys.hsv_to_rgb(h, 0.65, 0.95)
     return int(r * 255), int(g * 255), int(b * 255)
 
 
@@ -356,7 +358,7 @@ def belief_rows(rec: rr.RecordingStream, scene: Scene, recs: list[BeliefRow]) ->
         idx = _times([b.k for b in bs], [b.t for b in bs])
         for what in ("entropy", "value"):
             path = f"coordinator/{what}/{j}"
-            _name_series(rec, scene, path, f"target {j}", target_colour(j))
+            _name_series(rec, scene, path, f"target {j}", target_colour(j, scene.belief_targets))
             rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(
                 scalars=np.array([getattr(b, what) for b in bs], dtype=np.float64)))
 

@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m recorder.screenshots", description=__doc__.split("\n\n")[0])
     ap.add_argument("run", type=Path, help="a run directory (its rrd/ holds the capture files)")
     ap.add_argument("--ticks", required=True, help="comma-separated ticks, e.g. 40,100,186")
-    ap.add_argument("--tabs", default="", help="the right-hand tab for each tick (series, beliefs, legend)")
+    ap.add_argument("--tabs", default="", help="the right-hand tab for each tick (series, progress, beliefs, legend)")
     ap.add_argument("--out", type=Path, required=True, help="where tick-K.png go")
     ap.add_argument("--prefix", default="tick-", help="file name prefix")
     ap.add_argument("--size", default="1600x1000", help="the viewer's window size")
