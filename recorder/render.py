@@ -39,6 +39,7 @@ Entities, by record type:
 from __future__ import annotations
 
 import colorsys
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -84,9 +85,15 @@ class RenderError(ValueError):
 
 
 def target_colour(j: int, order: Sequence[int] = ()) -> tuple[int, int, int]:
-    """A colour per target, the same in every chart: hues spread evenly over the scenario's targets
-    (``order``), else golden-ratio hues by id (neighbours differ)."""
-    h = order.index(j) / len(order) if j in order else (0.13 + 0.618034 * j) % 1.0
+    """A colour per target, the same in every chart: the scenario's n targets (``order``) take n
+    evenly spaced hues, visited in steps of about 0.38·n so that neighbours differ; a target not
+    in ``order`` a golden-ratio hue by id."""
+    if j in order:
+        n = len(order)
+        step = next(s for s in range(max(1, round(0.382 * n)), n + 1) if math.gcd(s, n) == 1)
+        h = (order.index(j) * step % n) / n
+    else:
+        h = (0.13 + 0.618034 * j) % 1.0
     r, g, b = colorsys.hsv_to_rgb(h, 0.65, 0.95)
     return int(r * 255), int(g * 255), int(b * 255)
 
