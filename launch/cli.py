@@ -276,7 +276,13 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     return 0
 
 
+RECORDER_COMMANDS = {"render": "recorder", "screenshots": "recorder.screenshots"}
+
+
 def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if args and args[0] in RECORDER_COMMANDS:  # all their arguments are the recorder's (--help too)
+        return _exec_module(RECORDER_COMMANDS[args[0]], args[1:])
     ap = build_parser()
     a = ap.parse_args(argv)
     logging.basicConfig(level=getattr(logging, str(getattr(a, "log_level", "warning")).upper(), logging.WARNING),

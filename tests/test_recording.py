@@ -236,3 +236,14 @@ def test_only_the_recorder_imports_rerun() -> None:
         if pkg == "launch" and re.search(r"^\s*(from|import) recorder\b", text, re.M):
             bad.append(f"{f}: launch imports recorder")
     assert bad == []
+
+
+def test_hysense_render_runs_the_recorder(tmp_path: Path) -> None:
+    """``hysense render DIR`` becomes ``python -m recorder DIR`` (launch/ does not import recorder/)."""
+    run = run_id("render")
+    write_run(tmp_path, run, [Event.of(k, 0.1 * k, f"e{k}") for k in range(3)])
+    r = subprocess.run([sys.executable, "-m", "launch", "render", str(tmp_path), "-o", str(tmp_path / "x.rrd")],
+                       cwd=REPO, capture_output=True, text=True, timeout=120, env=child_env())
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    assert summary["records"] == 3 and summary["rrd"] == str(tmp_path / "x.rrd") and not summary["refused"]
