@@ -265,6 +265,11 @@ class Mission:
             summary.update(json.loads(out.decode().strip().splitlines()[-1]))
         except (ValueError, IndexError):
             log.warning("the recorder exited with %s and no summary (see logs/recorder.log)", proc.returncode)
+        refused = summary.get("refused") or {}
+        if refused or summary.get("errors"):
+            log.warning("the recorder refused %d record(s) and could not read %d file(s) (result.json's "
+                        "recorder, logs/recorder.log): %s", sum(refused.values()), len(summary.get("errors") or {}),
+                        "; ".join(list(refused)[:3]))
         self.recorder_summary = summary
 
     def _open_bus(self) -> None:
