@@ -96,7 +96,17 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("rest", nargs=argparse.REMAINDER)
 
-    for module in ("launch.sweep", "launch.report", "launch.inspect", "launch.recorder", "launch.fleet",
+    for name, module, what in (
+            ("render", "recorder", "render a run's capture files (DIR/rrd/*.hsrec) into DIR/run.rrd "
+                                   "(python -m recorder DIR …; --help for its options)"),
+            ("screenshots", "recorder.screenshots", "the viewer's screenshots of a run at some ticks "
+                                                    "(python -m recorder.screenshots RUN …; --help for its options)")):
+        rp = sub.add_parser(name, help=what, description=f"Runs `python -m {module} ARGS…` (the recorder owns "
+                                                          "rerun; the launcher only starts it).", add_help=False)
+        rp.add_argument("args", nargs=argparse.REMAINDER)
+        rp.set_defaults(func=lambda a, module=module: _exec_module(module, a.args))
+
+    for module in ("launch.sweep", "launch.report", "launch.inspect", "launch.fleet",
                    "bridge.cli"):
         try:
             mod = importlib.import_module(module)
@@ -230,6 +240,12 @@ def _ros2_args(a: argparse.Namespace, scen) -> int | None:
         raise UsageError(str(exc)) from None
 
 
+def _exec_module(module: str, args: list[str]) -> int:
+    """Become ``python -m module args`` (the recorder's commands: launch/ never imports recorder/)."""
+    os.execv(sys.executable, [sys.executable, "-m", module, *[x for x in args if x != "--"]])
+    return 0  # not reached
+
+
 def _cmd_node(a: argparse.Namespace) -> int:
     module = ROLES[a.role]
     argv = [sys.executable, "-m", module, *[x for x in a.args if x != "--"]]
@@ -260,7 +276,13 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     return 0
 
 
+RECORDER_COMMANDS = {"render": "recorder", "screenshots": "recorder.screenshots"}
+
+
 def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if args and args[0] in RECORDER_COMMANDS:  # all their arguments are the recorder's (--help too)
+        return _exec_module(RECORDER_COMMANDS[args[0]], args[1:])
     ap = build_parser()
     a = ap.parse_args(argv)
     logging.basicConfig(level=getattr(logging, str(getattr(a, "log_level", "warning")).upper(), logging.WARNING),
