@@ -7,10 +7,11 @@ publish ``Command k`` (first: the world's barrier waits for it), THEN ``Report k
 distance, new detections, the observation's measurements, goal). In realtime mode each observation is
 acted on as it comes, with the latest plan.
 
-Who acts (docs/INTERNALS.md, "Who acts"): in lockstep, an observation that finds the agent idle and its
-plan there is acted on at once on the Zenoh thread that decoded it; one that misses only its plan (or
-that plan's map) is acted on by the Zenoh thread that brings it; anything else, and an observation
-whose plan has not come within 0.2 s, by the loop. One tick is acted on at a time, in order.
+Who acts (docs/INTERNALS.md, "Who acts"; :class:`runtime.lockstep.Sequencer`): in lockstep, an
+observation that finds the agent idle and its plan there is acted on at once on the Zenoh thread that
+decoded it; one that misses only its plan (or that plan's map) is acted on by the Zenoh thread that
+brings it; anything else, and an observation whose plan has not come within 0.2 s, by the loop. One
+tick is acted on at a time, in order.
 
 Lost messages (runtime/gaps.py): the last Commands and Reports are served by k; a request for one
 not sent yet is held until it is, and makes the agent ask for what it misses (``_chase``).
@@ -23,7 +24,6 @@ incarnation appears.
 from __future__ import annotations
 
 import argparse
-import collections
 import logging
 import math
 import threading
@@ -44,8 +44,8 @@ from runtime import keys, trace
 from runtime.bus import Peer
 from runtime.fov import reduced_fov
 from runtime.gaps import RoundTrip
-from runtime.lockstep import Gate
-from runtime.messages import Command, Done, Observation, Plan, Report, SameButK, decoder_of
+from runtime.lockstep import Barrier, Sequencer
+from runtime.messages import Command, Done, Observation, Plan, Report
 from runtime.messages import KnownMap as KnownMapMsg
 from runtime.node import Node, NodeArgs, add_node_args, profiled
 from runtime.repair import Fetcher, Sender, decoded, serve
@@ -59,11 +59,11 @@ class AgentNode(Node):
     def __init__(self, args: NodeArgs, extra: argparse.Namespace | None = None):
         super().__init__(args, extra)
         self.robot = int(args.node_id)
-        self._inbox: collections.deque[Observation] = collections.deque()  # observations not yet acted on
-        self._inbox_cv = threading.Condition()
-        self._acting = False  # a tick is being acted on (by the loop or a Zenoh thread)
-        self._failure: BaseException | None = None  # raised by act() on a Zenoh thread: fails the loop
-        self.plan_gate: Gate[str, Plan] = Gate(keep=8)
+        # observations, acted on in order by whichever thread completes their inputs (runtime/lockstep.py)
+        self.inbox: Sequencer[Observation] = Sequencer(lambda o: o.k, self._plan_ready, self._act_here,
+                                                       lambda: self.args.lockstep and not self.stopping)
+        # Plan k−1 of a live coordinator (its timeout is set with the scenario's step timeout)
+        self.plans: Barrier[str, Plan] = Barrier(self._coord_participants, 0.0, stop=self.stop_event, keep=8)
         self.plan: Plan | None = None
         self._lock = threading.Lock()
         self._maps: list[KnownMapMsg] = []
@@ -78,13 +78,11 @@ class AgentNode(Node):
         self.distance = 0.0
         self._last_xy: tuple[float, float] | None = None
         self.ticks = 0
-        self.plan_waits = 0
         self.map_late = 0  # observations that came before their plan's map (then waited for)
         self.map_waits = 0  # plans whose map did not come within the step timeout
         self.t_act = 0.0  # s spent in act(), recording included
         self.t_viz = 0.0  # s of it spent logging to Rerun
         self._polys: dict[tuple, np.ndarray] = {}  # (target id, plan polygon) -> geo.as_poly of it
-        self._obs_seen: collections.deque[int] = collections.deque([-1], maxlen=16)  # k of the latest ones
 
     # ------------------------------------------------------------------ set-up
 
@@ -126,15 +124,14 @@ class AgentNode(Node):
         run = self.run_id
         self.report_pub = self.bus.publisher(keys.report(run, self.robot))
         self.cmd_pub = self.bus.publisher(keys.cmd(run, self.robot))
+        self.plans.timeout = float(sc.world.step_timeout)
         self.bus.subscribe(keys.obs(run, self.robot), Observation, self._on_obs)
-        self.plan_cache = SameButK(Plan)  # a plan that changed only in k is not decoded again
-        self.bus.subscribe(keys.plan(run), Plan, self._on_plan, decode=self.plan_cache.decode)
+        self.bus.subscribe(keys.plan(run), Plan, self._on_plan)
         self.bus.subscribe(keys.known_map(run), KnownMapMsg, self._on_map)
         self.bus.subscribe(keys.done(run), Done, self._on_done)
         self.bus.serve(keys.log(run, self.robot), self._serve_log)
         # gap repair (docs/PROTOCOL.md §5): our last Commands and Reports by k; see _chase
         self.fetcher = Fetcher(self.bus, RoundTrip(), timeout=float(sc.world.step_timeout))
-        self._obs_decode = decoder_of(Observation)
         self.cmd_out, self.report_out = (Sender(key, on_held=self._chase) for key in (
             keys.cmd(run, self.robot), keys.report(run, self.robot)))
         self._repair_q = [serve(self.bus, s.key, lambda _key, s=s: s) for s in (self.cmd_out, self.report_out)]
@@ -142,95 +139,42 @@ class AgentNode(Node):
     # ------------------------------------------------------------------ handlers (zenoh's threads)
 
     def _on_obs(self, key: str, msg: Observation) -> None:
-        if msg.robot != self.robot:
-            return
-        with self._inbox_cv:
-            if msg.k in self._obs_seen:
-                return  # a duplicate (or a fetched copy of one already here): acted on once
-            self._obs_seen.append(msg.k)
-        trace.event("obs", msg.k)
-        lockstep = self.args.lockstep and not self.stopping
-        # the plan it needs is there (read before taking the inbox lock: the liveliness lock comes first)
-        ready = lockstep and self._plan_ready(msg.k)
-        with self._inbox_cv:
-            if ready and not (self._acting or self._inbox or self._failure is not None):
-                self._acting = True
-            else:
-                self._inbox.append(msg)
-                only_plan = lockstep and not self._acting and len(self._inbox) == 1 and self._failure is None
-                if not only_plan:
-                    self._inbox_cv.notify_all()
-                    return
-        if not ready:
-            # only its plan (or that plan's map) is missing: the Zenoh thread that brings it acts on it
-            # (_act_queued), without waking the loop; the loop takes it if nothing comes within its
-            # 0.2 s wait. Asked again here, after queueing: a plan that came meanwhile found no
-            # observation to act on.
-            self._act_queued()
-            return
-        self._act_here(msg)
-
-    def _act_queued(self) -> None:
-        """On a Zenoh thread that brought a plan or a map (lockstep): act on the oldest queued
-        observation here if it now has everything it waits for and nobody is acting."""
-        if not self.args.lockstep or self.stopping:
-            return
-        with self._inbox_cv:
-            if self._acting or not self._inbox or self._failure is not None:
-                return
-            k = self._inbox[0].k
-        if not self._plan_ready(k):  # outside the inbox lock (the liveliness lock comes first)
-            return
-        with self._inbox_cv:
-            if self._acting or not self._inbox or self._inbox[0].k != k or self._failure is not None:
-                return
-            msg = self._inbox.popleft()
-            self._acting = True
-        self._act_here(msg)
+        if msg.robot == self.robot:
+            trace.event("obs", msg.k)
+            self.inbox.push(msg)
 
     def _act_here(self, msg: Observation) -> None:
-        """Act on ``msg`` on this (Zenoh) thread; the caller set ``_acting``."""
+        """Act on ``msg`` on the Zenoh thread that completed its inputs (the Sequencer decided)."""
         prof = self.callback_profiler  # (HYSENSE_PROFILE: cProfile sees the loop's thread only)
+        if prof is not None:
+            prof.enable()
         try:
-            if prof is not None:
-                prof.enable()
-            self.plan_gate.release(msg.k - 1)  # as the loop's wait for it would
+            self.plans.release(msg.k - 1)  # as the loop's wait for it would
             self.act(msg)
-        except Exception as exc:  # the loop raises it: the agent fails as if the loop had acted
-            self._failure = exc
         finally:
             if prof is not None:
                 prof.disable()
-            with self._inbox_cv:
-                self._acting = False
-                # wake the loop only if it has work (an observation queued meanwhile, a failure to raise)
-                # or a teardown waits for this tick: a needless wake-up costs a context switch a tick
-                if self._inbox or self._failure is not None or self.stopping:
-                    self._inbox_cv.notify_all()
 
     def _plan_ready(self, k: int) -> bool:
         """Is everything Observation k waits for here (Plan k−1 of a live coordinator in step)?"""
-        if not self._coordinator_in_step(k):
+        if not self._coordinator_in_step(k) or not self.plans.owed():
             return True
-        want = self._coord_participants()
-        return not want or (all(p in self.plan_gate.peek(k - 1) for p in want) and self._map_ready())
+        return self.plans.complete(k - 1) and self._map_ready()
 
     def _chase(self, k: int, payload: bytes | None) -> None:
         """(Zenoh's thread.) Asked for our k before we sent it: get Observation k, else Plan k−1 (§5)."""
         if not self.args.lockstep or self.stopping:
             return
-        with self._inbox_cv:
-            newest = self._obs_seen[-1]
+        newest = self.inbox.newest
         key = keys.obs(self.run_id, self.robot)
         if newest < k:
-            obs = decoded(self._obs_decode, payload, key)
+            obs = decoded(Observation.decode, payload, key)
             if obs is not None:
                 self._on_obs(key, obs)
             else:
-                self.fetcher.fetch(key, k, self._obs_decode, self._on_obs)
-        elif newest == k and self._coordinator_in_step(k) and self._coord_participants() \
-                and "coordinator" not in self.plan_gate.peek(k - 1):
-            self.fetcher.fetch(keys.plan(self.run_id), k - 1, self.plan_cache.decode, self._on_plan)
+                self.fetcher.fetch(key, k, Observation.decode, self._on_obs)
+        elif newest == k and self._coordinator_in_step(k) and not self.plans.complete(k - 1):
+            self.fetcher.fetch(keys.plan(self.run_id), k - 1, Plan.decode, self._on_plan)
 
     def _on_plan(self, key: str, msg: Plan) -> None:
         with self._lock:
@@ -238,8 +182,8 @@ class AgentNode(Node):
                     or msg.incarnation != self.plan.incarnation:
                 self.plan = msg
         trace.event("plan", msg.k)
-        self.plan_gate.offer(msg.k, "coordinator", msg)
-        self._act_queued()
+        self.plans.offer(msg.k, "coordinator", msg)
+        self.inbox.kick()
 
     def _on_map(self, key: str, msg: KnownMapMsg) -> None:
         with self._map_cv:
@@ -247,7 +191,7 @@ class AgentNode(Node):
             self._map_version = msg.version
             self._map_cv.notify_all()
         if key:  # (not for a map the loop queried for: it is acting, or about to)
-            self._act_queued()
+            self.inbox.kick()
 
     def _map_in(self) -> bool:
         """(Caller holds self._lock.) Has the map the current plan was made with
@@ -291,10 +235,8 @@ class AgentNode(Node):
             self._coord_incs.add(peer.incarnation)
             if not first or self.mlog_size() > 0:
                 self._resend = True
-        self.plan_gate.poke()
-        with self._inbox_cv:  # an observation queued for its plan: the loop decides now, not in 0.2 s
-            if self._inbox:
-                self._inbox_cv.notify_all()
+        self.plans.poke()
+        self.inbox.wake()  # an observation queued for its plan: the loop decides now, not in 0.2 s
 
     def mlog_size(self) -> int:
         mlog = getattr(self, "mlog", None)
@@ -307,37 +249,24 @@ class AgentNode(Node):
 
     def loop(self) -> None:
         self._query_map(1.0, logging.DEBUG)  # no coordinator yet: the subscription will bring the map
-        step_timeout = float(self.scenario.world.step_timeout)
         while not self.stopping:
-            with self._inbox_cv:
-                if self._failure is not None:
-                    raise RuntimeError("acting on an observation failed") from self._failure
-                if self._acting or not self._inbox:
-                    self._inbox_cv.wait(0.2)
-                    continue
-                obs = self._inbox.popleft()
-                skipped: list[Observation] = []
-                if not self.args.lockstep:
-                    while self._inbox:  # realtime: act on the newest observation (keeping what the others carried)
-                        skipped.append(obs)
-                        obs = self._inbox.popleft()
-                self._acting = True
+            # realtime: act on the newest observation, keeping what the others carried
+            taken = self.inbox.take(0.2, newest=not self.args.lockstep)
+            if taken is None:
+                continue
+            obs, skipped = taken
             try:
                 if self.args.lockstep and self._coordinator_in_step(obs.k):
-                    got, missing = self.plan_gate.wait(obs.k - 1, self._coord_participants, step_timeout,
-                                                       stop=self.stop_event)
+                    _, missing = self.plans.wait(obs.k - 1)
                     if missing:
-                        self.plan_waits += 1
                         self.log.warning("no plan %d within %.1f s: acting on the last one", obs.k - 1,
-                                         step_timeout)
+                                         self.plans.timeout)
                     elif not self._map_ready():
                         self.map_late += 1
-                        self._wait_map(obs.k, step_timeout)
+                        self._wait_map(obs.k, self.plans.timeout)
                 self.act(obs, skipped)
             finally:
-                with self._inbox_cv:
-                    self._acting = False
-                    self._inbox_cv.notify_all()
+                self.inbox.done()
 
     def _coord_participants(self) -> list[str]:
         return ["coordinator"] if self.bus.live("coordinator") else []
@@ -465,24 +394,21 @@ class AgentNode(Node):
         return self._resending.chunk()
 
     def teardown(self) -> None:
-        with self._inbox_cv:  # a tick being acted on by a Zenoh thread ends first (the stop is set)
-            self._inbox_cv.wait_for(lambda: not self._acting, timeout=5.0)
+        self.inbox.idle(5.0)  # a tick being acted on by a Zenoh thread ends first (the stop is set)
         viz = getattr(self, "viz", None)
         if viz is not None:
             viz.flush()
         if self.ticks:
             self.log.info("%d ticks: %.2f ms per tick (%.0f%% of it Rerun logging), %d tree updates, "
-                          "%d plan waits and %d map waits timed out, %d maps came after the observation, "
-                          "%d plans reused (changed only in k)",
+                          "%d plan waits and %d map waits timed out, %d maps came after the observation",
                           self.ticks, 1e3 * self.t_act / self.ticks, 100 * self.t_viz / max(self.t_act, 1e-9),
-                          self.state.tree.updates, self.plan_waits, self.map_waits, self.map_late,
-                          self.plan_cache.reused)
+                          self.state.tree.updates, self.plans.timeouts, self.map_waits, self.map_late)
         if hasattr(self, "mlog"):
             try:
                 self.mlog.sync()
             finally:
                 self.mlog.close()
-        self.plan_gate.close()
+        self.plans.close()
         for out in filter(None, (getattr(self, "cmd_out", None), getattr(self, "report_out", None))):
             out.close()
 

@@ -3,10 +3,10 @@
 Inputs (Zenoh threads only enqueue; the node's loop does the work):
 
 - ``robot/*/report`` → a queue of every report (so none is lost, late or not) and, in lockstep, the
-  :class:`runtime.lockstep.Gate` that counts who delivered k;
-- ``world/tick`` → the tick to plan for;
-- liveliness: agents joining (a first start, or a new incarnation: its log is pulled) and vanishing
-  (its assignments go to the others at the next plan).
+  :class:`runtime.lockstep.Barrier` that counts who delivered k;
+- ``world/tick`` → :class:`runtime.lockstep.Ticks`: the tick to plan for, who was live at each;
+- liveliness (:class:`runtime.lockstep.Peers`): agents joining (a first start, or a new incarnation:
+  its log is pulled) and vanishing (its assignments go to the others at the next plan).
 
 Each step k (lockstep: k by k, never skipping one, since the agents wait for Plan k−1, starting from
 the earliest report held; realtime: the newest tick):
@@ -41,8 +41,8 @@ from coordinator.viz import CoordViz
 from runtime import keys, trace
 from runtime.bus import Peer, RateLimitedLog
 from runtime.gaps import GapRepair, RoundTrip
-from runtime.lockstep import Gate
-from runtime.messages import AgentLog, Report, Tick, decoder_of, with_k
+from runtime.lockstep import Barrier, Peers, Ticks
+from runtime.messages import AgentLog, Report, Tick
 from runtime.node import Node, NodeArgs, parse_node_args, profiled
 from runtime.repair import Fetcher, Sender, serve
 
@@ -62,14 +62,12 @@ class CoordinatorNode(Node):
         # what the Zenoh handlers touch exists before the bus opens (on_peer runs before setup())
         self._run: str = args.run
         self.lockstep = args.lockstep
-        self.gate: Gate[int, bool] = Gate()
+        self.agents: Peers[int] = Peers()
+        self.ticks = Ticks()
+        # Report k of every agent live now and live at tick k (timeout and repair are set in setup)
+        self.barrier: Barrier[int, bool] = Barrier(self.agents.live, 0.0, stop=self.stop_event)
         self.reports: queue.SimpleQueue[Report] = queue.SimpleQueue()
         self.peers: queue.SimpleQueue[tuple[Peer, bool]] = queue.SimpleQueue()
-        # live agent tokens as seen by on_peer: robot id -> incarnations. Kept here (own small lock)
-        # rather than asked from the bus, because the gate evaluates it under its own lock while the
-        # bus calls on_peer under the bus's lock (no lock-order cycle).
-        self._agents: dict[int, set[int]] = {}
-        self._agents_lock = threading.Lock()
         self._gaps: set[int] = set()  # robots whose reports jumped in k: their logs are to be pulled
         self._planned = -1  # the last tick a plan was published for
 
@@ -78,12 +76,8 @@ class CoordinatorNode(Node):
             raise RuntimeError("the coordinator needs --scenario")
         self.core = Coordinator(self.scenario, self.incarnation)
         self.step_timeout = float(self.scenario.world.step_timeout)
-        self._tick_cv = threading.Condition()
-        self._tick: Tick | None = None
-        self._live_at: dict[int, frozenset[int]] = {}  # k -> robots the world had live at tick k
         self._lock = threading.Lock()  # guards self.core between the loop and the state queryable
         self._plan_bytes: bytes | None = None
-        self._plan_bytes_version: tuple[int, int] | None = None  # (version, incarnation) it encodes
         self._map_bytes: bytes = self.core.known_map().encode()
         self._done_bytes: bytes | None = None
         self._done_sent = 0
@@ -98,9 +92,9 @@ class CoordinatorNode(Node):
         # in; plans are served by k (an agent asks for a lost one), and without k the latest
         self.timer = RoundTrip()
         self.fetcher = Fetcher(self.bus, self.timer, timeout=self.step_timeout)
-        decode = decoder_of(Report)
-        self.repair: GapRepair[int] = GapRepair(self.timer, lambda r, k: self.fetcher.fetch(
-            keys.report(run, r), k, decode, self._on_report), sent=self._ticked_past)
+        self.barrier.repair = GapRepair(self.timer, lambda r, k: self.fetcher.fetch(
+            keys.report(run, r), k, Report.decode, self._on_report), sent=self._ticked_past)
+        self.barrier.timeout = self.step_timeout
         self.plan_out = Sender(keys.plan(run), keep=4)
         self._plan_q = serve(self.bus, keys.plan(run), lambda _key: self.plan_out, latest=lambda: self._plan_bytes)
         self.bus.serve(keys.done(run), lambda _p: self._done_bytes)
@@ -121,24 +115,16 @@ class CoordinatorNode(Node):
             return
         self.reports.put(rep)
         if self.lockstep:
-            self.gate.offer(rep.k, rep.robot, True)
+            self.barrier.offer(rep.k, rep.robot, True)
 
     def _on_tick(self, key: str, tick: Tick) -> None:
-        with self._tick_cv:
-            self._live_at[tick.k] = frozenset(tick.robots_live)
-            if len(self._live_at) > 1024:
-                for old in sorted(self._live_at)[:512]:
-                    del self._live_at[old]
-            if self._tick is None or tick.k > self._tick.k:
-                self._tick = tick
-                self._tick_cv.notify_all()
-        self.gate.poke()  # a barrier still waiting for Report k−1 asks for it now (_ticked_past)
+        self.ticks.offer(tick.k, tick.robots_live)
+        self.barrier.poke()  # a barrier still waiting for Report k−1 asks for it now (_ticked_past)
 
     def _ticked_past(self, k: int) -> frozenset[int]:
         """Robots that sent Command k, so Report k too: the world ticked k+1 with them live (it waits
         for their commands, unless its step timeout passes, and an agent reports right after it commands)."""
-        with self._tick_cv:
-            return self._live_at.get(k + 1, frozenset())
+        return self.ticks.live_at(k + 1) or frozenset()
 
     def on_peer(self, peer: Peer, alive: bool) -> None:
         if peer.role != "agent":
@@ -147,16 +133,9 @@ class CoordinatorNode(Node):
             rid = int(peer.id)
         except ValueError:
             return
-        with self._agents_lock:
-            incs = self._agents.setdefault(rid, set())
-            if alive:
-                incs.add(peer.incarnation)
-            else:
-                incs.discard(peer.incarnation)
-                if not incs:
-                    del self._agents[rid]
+        self.agents.update(rid, peer.incarnation, alive)
         self.peers.put((peer, alive))
-        self.gate.poke()
+        self.barrier.poke()
 
     def _serve_state(self, _payload: bytes | None) -> bytes:
         """CoordState, after merging the reports already queued (an end-of-run audit should not
@@ -187,25 +166,6 @@ class CoordinatorNode(Node):
                 self._gaps.add(rep.robot)
 
     # ------------------------------------------------------------------ helpers
-
-    def live_agents(self) -> set[int]:
-        """Robot ids with a live agent token."""
-        with self._agents_lock:
-            return set(self._agents)
-
-    def newest_agent(self, rid: int) -> int | None:
-        """The newest live incarnation of robot ``rid``'s agent, if any."""
-        with self._agents_lock:
-            incs = self._agents.get(rid)
-            return max(incs) if incs else None
-
-    def _owed(self, k: int) -> set[int]:
-        """Robots whose Report k we wait for: live now, and live in the world at tick k (an agent that
-        was away then, e.g. behind a cut link, never got Observation k and owes nothing)."""
-        with self._tick_cv:
-            at = self._live_at.get(k)
-        live = self.live_agents()
-        return live if at is None else live & at
 
     def pull_log(self, robot: int, recovery: bool) -> int:
         """Query ``robot/{id}/log`` and merge it (under the lock). Returns measurements new to us."""
@@ -241,7 +201,7 @@ class CoordinatorNode(Node):
                     if known is None or peer.incarnation > known.incarnation or not known.live:
                         joins.add(rid)
                     self.core.on_robot_joined(rid, peer.incarnation)
-                elif self.newest_agent(rid) is None:
+                elif rid not in self.agents.live():
                     self.core.on_robot_lost(rid, peer.incarnation)
         with self._lock:
             self._merge_queued_reports()
@@ -251,25 +211,17 @@ class CoordinatorNode(Node):
         for rid in sorted(gaps - joins):  # a lost report: repair from the log
             self.pull_log(rid, recovery=False)
 
-    def _wait_tick(self, after: int) -> Tick | None:
-        """The newest tick with k > ``after``, or None after a short wait (to keep Status going)."""
-        with self._tick_cv:
-            if self._tick is None or self._tick.k <= after:
-                self._tick_cv.wait(0.1)
-            t = self._tick
-        return t if t is not None and t.k > after else None
-
     # ------------------------------------------------------------------ the loop
 
     def recover(self) -> None:
         """Pull every live agent's log and rebuild (a first start finds them empty or absent)."""
-        agents = sorted(self.live_agents())
+        agents = sorted(self.agents.live())
         total = 0
         for rid in agents:
             total += self.pull_log(rid, recovery=True)
         with self._lock:
             for rid in agents:
-                inc = self.newest_agent(rid)
+                inc = self.agents.newest(rid)
                 if inc is not None:
                     self.core.on_robot_joined(rid, inc)
             self._map_bytes = self.core.known_map().encode()
@@ -281,9 +233,9 @@ class CoordinatorNode(Node):
         map_version = self.core.reg.map_version
         last_status = 0.0
         while not self.stopping:
-            tick = self._wait_tick(last_k)
+            newest = self.ticks.wait_newer(last_k, 0.1)  # (None after a short wait: Status goes on)
             now = time.monotonic()
-            if tick is None:
+            if newest is None:
                 self._absorb_inputs()
                 if now - last_status >= STATUS_PERIOD:
                     last_status = now
@@ -291,19 +243,14 @@ class CoordinatorNode(Node):
                         self.pub_status.put(self.core.status(max(self.core.k, 0)))
                 self._repeat_done(now)
                 continue
-            k = tick.k
+            k = newest
             if self.lockstep:
                 # never skip a step in lockstep: the agents wait for Plan k-1 before Report k, so the
                 # newest Tick may already be ahead of the plan we owe. The first step is the earliest
-                # report held (all of them from k = 0 on a first start: the world waits for our token)
-                first = self.gate.earliest() if last_k < 0 else None
-                if last_k >= 0 and k > last_k + 1:
-                    k = last_k + 1
-                elif first is not None and first < k:
-                    k = first
-            if self.lockstep:
-                got, missing = self.gate.wait(k, lambda k=k: self._owed(k), self.step_timeout, stop=self.stop_event,
-                                              repair=self.repair)
+                # report held (all of them from k = 0 on a first start: the world waits for our token).
+                # An agent that was away at tick k (e.g. behind a cut link) got no Observation k: it owes nothing.
+                k = self.barrier.step_after(last_k, newest)
+                _, missing = self.barrier.wait(k, at=lambda k=k: self.ticks.live_at(k))
                 trace.event("reports", k)
                 if missing and not self.stopping:
                     self._ratelog(30, "missing", "tick %d: no report from robot(s) %s within %.1f s; "
@@ -318,11 +265,7 @@ class CoordinatorNode(Node):
                     map_version = self.core.reg.map_version
                     self._map_bytes = self.core.known_map().encode()
                 status = self.core.status(k) if now - last_status >= STATUS_PERIOD else None
-            if self._plan_bytes is not None and (plan.version, plan.incarnation) == self._plan_bytes_version:
-                self._plan_bytes = with_k(self._plan_bytes, plan.k)  # nothing but k changed: no re-encoding
-            else:
-                self._plan_bytes = plan.encode()
-                self._plan_bytes_version = (plan.version, plan.incarnation)
+            self._plan_bytes = plan.encode()
             self.pub_plan.put(self._plan_bytes)
             self.plan_out.sent(k, self._plan_bytes)
             trace.event("plan", k)
@@ -337,7 +280,7 @@ class CoordinatorNode(Node):
             for e in events:
                 level = {"warn": 30, "debug": 10}.get(e.level, 20)
                 self.log.log(level, "k=%d %s", e.k, e.text)
-            self.viz.log_tick(k, plan, events)
+            self.viz.log_tick(k, plan, events)  # record
             last_k = self._planned = k
 
     def _repeat_done(self, now: float) -> None:
@@ -352,7 +295,7 @@ class CoordinatorNode(Node):
         core = getattr(self, "core", None)
         if core is None:
             return
-        self.gate.close()
+        self.barrier.close()
         self.plan_out.close()
         self.viz.flush()
         with self._lock:

@@ -1,19 +1,28 @@
-"""Barrier helpers for the lockstep protocol (DESIGN §3) and the realtime pacer. No Zenoh here.
+"""The lockstep participant (DESIGN §3; docs/INTERNALS.md "Lockstep") and the realtime pacer. No Zenoh here.
 
-:class:`Gate` collects messages keyed by (k, participant), e.g. ``Command k`` from agent 2, from
-Zenoh handlers (``gate.offer(k, who, msg)`` is quick and thread-safe), and the node's loop calls
-``gate.wait(k, participants, timeout)`` to get what arrived for k and who is still missing.
-``participants`` may be a callable returning the current live set: it is re-evaluated whenever the
-gate is poked (``gate.poke()``, e.g. from a ``bus.watch_alive`` handler), so a participant that dies
-during the wait stops being waited for at once.
+A node's shell feeds these from its Zenoh handlers and its loop, and hands what they release to its
+pure core (``WorldSim``, ``Coordinator``, ``agents.automaton.step``):
 
-:class:`Pacer` is the realtime clock: tick k is due at wall time t0 + k·dt/x. It never drifts (the
-schedule is absolute, not a chain of sleeps) and reports how late a tick is instead of catching up
-by skipping.
+- :class:`Peers`: who takes part. Liveliness tokens by (id, incarnation): a participant is live while
+  a token of the newest incarnation seen for it is; a message from an older incarnation is refused
+  (``current``); a newer incarnation is reported as such (its state starts afresh).
+- :class:`Barrier`: the messages of step k (Command k at the world, Report k at the coordinator,
+  Plan k−1 at an agent) from every participant live now and live at k (a late joiner, which did
+  not take part in k, owes nothing for it), with gap repair (runtime/gaps.py) asking a sender for a
+  lost message, and the step timeout as the last resort (``timeouts`` counts the steps it ended).
+- :class:`Ticks`: the world's Ticks as a follower sees them: the newest, who was live at each k, and
+  the step to take next (never skipping one in lockstep).
+- :class:`Sequencer`: who acts. Items (an agent's observations) are acted on one at a time and in
+  order; one whose inputs are all there is acted on by the thread that completed them (a Zenoh
+  handler), otherwise by the node's loop.
+- :class:`Gate` (messages by (k, participant), under the Barrier) and :class:`Pacer` (realtime: tick k
+  is due at wall time t0 + k·dt/x, an absolute schedule that never drifts and reports lateness
+  instead of skipping ticks).
 """
 
 from __future__ import annotations
 
+import collections
 import threading
 import time
 from collections.abc import Callable, Hashable, Iterable
@@ -81,6 +90,10 @@ class Gate(Generic[P, T]):
         with self._cv:
             self._closed = True
             self._cv.notify_all()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
 
     def release(self, k: int) -> None:
         """Forget everything before k and refuse later offers for it."""
@@ -198,3 +211,253 @@ class Pacer:
                 self.max_lag = max(self.max_lag, lag)
                 return lag
             self._sleep(left)
+
+
+class Peers(Generic[P]):
+    """The participants of one role by id, from their liveliness tokens (thread-safe).
+
+    ``update`` takes every token that appears or vanishes. A participant is live while a token of the
+    newest incarnation seen for it is alive, so an older incarnation still holding a token (a killed
+    process whose token has not timed out yet) does not count, and its messages are refused
+    (``current``)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._alive: dict[P, set[int]] = {}
+        self._newest: dict[P, int] = {}
+        self._live: frozenset[P] = frozenset()
+
+    def update(self, who: P, incarnation: int, alive: bool) -> bool:
+        """A token of ``who`` appeared (``alive``) or vanished. True if it is an incarnation newer
+        than any seen for ``who`` (the first one included): that participant starts afresh."""
+        with self._lock:
+            newer = alive and incarnation > self._newest.get(who, incarnation - 1)
+            if alive:
+                self._alive.setdefault(who, set()).add(incarnation)
+                if newer:
+                    self._newest[who] = incarnation
+            elif who in self._alive:
+                self._alive[who].discard(incarnation)
+                if not self._alive[who]:
+                    del self._alive[who]
+            self._live = frozenset(p for p, incs in self._alive.items() if self._newest[p] in incs)
+            return newer
+
+    def live(self) -> frozenset[P]:
+        return self._live
+
+    def newest(self, who: P) -> int | None:
+        """The newest incarnation seen for ``who`` (alive or not), or None."""
+        with self._lock:
+            return self._newest.get(who)
+
+    def current(self, who: P, incarnation: int) -> bool:
+        """Is a message from this incarnation of ``who`` to be taken (none newer seen)?"""
+        with self._lock:
+            newest = self._newest.get(who)
+        return newest is None or incarnation >= newest
+
+
+Among = Iterable[P] | Callable[[], Iterable[P] | None] | None
+
+
+class Barrier(Generic[P, T]):
+    """Step k's messages from its participants: those ``live()`` now and, given ``at``, live at k.
+
+    ``offer`` (from Zenoh handlers) and ``wait(k, at)`` (from the stepping thread) as on a
+    :class:`Gate`; ``at`` may be a callable, re-evaluated at each wake-up like ``live`` (None from it:
+    not known, everyone live counts). With ``repair``, a lost message is asked of its sender (runtime/gaps.py);
+    ``timeout`` ends a wait whose missing participants never answered, counted in ``timeouts``."""
+
+    def __init__(self, live: Callable[[], Iterable[P]], timeout: float, stop: threading.Event | None = None,
+                 repair: GapRepair[P] | None = None, keep: int = 64):
+        self.gate: Gate[P, T] = Gate(keep)
+        self.live = live
+        self.timeout = timeout
+        self.stop = stop
+        self.repair = repair
+        self.timeouts = 0
+
+    def offer(self, k: int, who: P, msg: T) -> bool:
+        return self.gate.offer(k, who, msg)
+
+    def poke(self) -> None:
+        self.gate.poke()
+
+    def close(self) -> None:
+        self.gate.close()
+
+    def release(self, k: int) -> None:
+        self.gate.release(k)
+
+    def owed(self, at: Among[P] = None) -> set[P]:
+        """Who owes a message: live now, and live at the step if ``at`` says who was."""
+        live = set(self.live())
+        among = at() if callable(at) else at
+        return live if among is None else live & set(among)
+
+    def complete(self, k: int, at: Among[P] = None) -> bool:
+        """Has every participant owed delivered k (nothing is waited for or released)?"""
+        return self.owed(at) <= self.gate.peek(k).keys()
+
+    def wait(self, k: int, at: Among[P] = None) -> tuple[dict[P, T], set[P]]:
+        """(got, missing) for step k, as :meth:`Gate.wait`; everything before k is dropped."""
+        got, missing = self.gate.wait(k, lambda: self.owed(at), self.timeout, stop=self.stop, repair=self.repair)
+        if missing and not self.gate.closed and not (self.stop is not None and self.stop.is_set()):
+            self.timeouts += 1
+        return got, missing
+
+    def step_after(self, last: int, newest: int) -> int:
+        """The step to take after ``last`` (−1: none yet) when the world is at ``newest`` (> last):
+        the next one, never skipping a step whose messages others wait on; the first is the earliest
+        k held (a restarted follower starts where its participants are)."""
+        if last >= 0:
+            return last + 1
+        first = self.gate.earliest()
+        return first if first is not None and first < newest else newest
+
+
+class Ticks:
+    """The world's Ticks as a follower sees them: the newest k and who was live at each (thread-safe)."""
+
+    def __init__(self, keep: int = 1024):
+        self.keep = keep
+        self._cv = threading.Condition()
+        self._newest: int | None = None
+        self._live_at: dict[int, frozenset[int]] = {}
+
+    def offer(self, k: int, live: Iterable[int]) -> None:
+        with self._cv:
+            self._live_at[k] = frozenset(live)
+            if len(self._live_at) > self.keep:
+                for old in sorted(self._live_at)[:self.keep // 2]:
+                    del self._live_at[old]
+            if self._newest is None or k > self._newest:
+                self._newest = k
+                self._cv.notify_all()
+
+    def live_at(self, k: int) -> frozenset[int] | None:
+        """Who the world had live at tick k (None: that Tick did not come)."""
+        with self._cv:
+            return self._live_at.get(k)
+
+    def wait_newer(self, after: int, timeout: float) -> int | None:
+        """The newest k > ``after``, waiting up to ``timeout`` for one; None if there is none."""
+        with self._cv:
+            if self._newest is None or self._newest <= after:
+                self._cv.wait(timeout)
+            k = self._newest
+        return k if k is not None and k > after else None
+
+
+class Sequencer(Generic[T]):
+    """Who acts: items (an agent's observations, by ``k_of``) acted on one at a time and in order.
+
+    ``push`` (a Zenoh handler) acts on an item at once, on that thread, when nothing is being acted
+    on, nothing older is queued and ``ready(k)`` holds; otherwise the item is queued. ``kick`` (the
+    handler of an input an item waits for) acts on the oldest queued item if it is now ready. The
+    node's loop ``take``s what is left (an item whose input did not come within its wait, every item
+    when not ``direct()``) and calls ``done`` after acting. ``ready`` may take other locks: it is
+    called without holding the sequencer's. A duplicate k (one of the last ``seen``) is dropped. An
+    exception from ``act`` on a handler's thread is raised by the loop's next ``take``."""
+
+    def __init__(self, k_of: Callable[[T], int], ready: Callable[[int], bool], act: Callable[[T], None],
+                 direct: Callable[[], bool], seen: int = 16):
+        self.k_of, self.ready, self.act, self.direct = k_of, ready, act, direct
+        self._queue: collections.deque[T] = collections.deque()
+        self._cv = threading.Condition()
+        self._acting = False
+        self._failure: BaseException | None = None
+        self._seen: collections.deque[int] = collections.deque([-1], maxlen=seen)
+
+    @property
+    def newest(self) -> int:
+        """The largest k pushed so far (−1: none)."""
+        with self._cv:
+            return max(self._seen)
+
+    def push(self, item: T) -> bool:
+        """An item arrived; False if it is a duplicate."""
+        k = self.k_of(item)
+        with self._cv:
+            if k in self._seen:
+                return False
+            self._seen.append(k)
+        direct = self.direct()
+        ready = direct and self.ready(k)
+        with self._cv:
+            if ready and not (self._acting or self._queue or self._failure is not None):
+                self._acting = True
+            else:
+                self._queue.append(item)
+                if not (direct and not self._acting and len(self._queue) == 1 and self._failure is None):
+                    self._cv.notify_all()
+                    return True
+        if ready:
+            self._act_here(item)
+        else:  # only its inputs are missing: the handler that brings them acts (asked again: one may have come)
+            self.kick()
+        return True
+
+    def kick(self) -> None:
+        """An input arrived: act here on the oldest queued item if it is now ready and nobody acts."""
+        if not self.direct():
+            return
+        with self._cv:
+            if self._acting or not self._queue or self._failure is not None:
+                return
+            k = self.k_of(self._queue[0])
+        if not self.ready(k):
+            return
+        with self._cv:
+            if self._acting or not self._queue or self.k_of(self._queue[0]) != k or self._failure is not None:
+                return
+            item = self._queue.popleft()
+            self._acting = True
+        self._act_here(item)
+
+    def _act_here(self, item: T) -> None:
+        try:
+            self.act(item)
+        except Exception as exc:
+            self._failure = exc
+        finally:
+            with self._cv:
+                self._acting = False
+                # wake the loop only if it has work: a needless wake-up costs a context switch a tick
+                if self._queue or self._failure is not None or not self.direct():
+                    self._cv.notify_all()
+
+    def take(self, timeout: float, newest: bool = False) -> tuple[T, list[T]] | None:
+        """(The loop.) The oldest queued item and, with ``newest``, the newest instead with the older
+        ones it skips; None if nothing came within ``timeout`` or somebody is acting. The caller
+        acts, then calls :meth:`done`."""
+        with self._cv:
+            if self._failure is not None:
+                raise RuntimeError("acting on an item failed") from self._failure
+            if self._acting or not self._queue:
+                self._cv.wait(timeout)
+                return None
+            item = self._queue.popleft()
+            skipped: list[T] = []
+            while newest and self._queue:
+                skipped.append(item)
+                item = self._queue.popleft()
+            self._acting = True
+            return item, skipped
+
+    def done(self) -> None:
+        with self._cv:
+            self._acting = False
+            self._cv.notify_all()
+
+    def wake(self) -> None:
+        """Let the loop decide now about a queued item (an input's source appeared or vanished)."""
+        with self._cv:
+            if self._queue:
+                self._cv.notify_all()
+
+    def idle(self, timeout: float) -> bool:
+        """Wait until nothing is being acted on (teardown); False after ``timeout``."""
+        with self._cv:
+            return self._cv.wait_for(lambda: not self._acting, timeout=timeout)

@@ -14,6 +14,11 @@ commands (zero-order hold) and logs a warning.
 Realtime (``--realtime X``): tick k at X × wall clock (runtime.lockstep.Pacer), never wait; each robot
 drives with the latest command that arrived.
 
+The protocol's parts are runtime/lockstep.py's: the agents' liveliness and incarnations
+(:class:`~runtime.lockstep.Peers`), the barrier for Command k with its gap repair
+(:class:`~runtime.lockstep.Barrier`); this shell hands the commands it releases to ``WorldSim.step``
+and publishes what ``WorldSim.sense`` returns.
+
 Either way, a command watchdog (``watchdog`` in world/sim.py) stops a robot whose newest command is
 more than world.command_timeout of sim time old (counted in ``Truth.watchdog_stops``); a robot whose
 agent is gone (its newest liveliness token vanished) gets v = w = 0 and stays in the world as an
@@ -37,8 +42,8 @@ import numpy as np
 from runtime import keys, trace
 from runtime.bus import Peer, RateLimitedLog
 from runtime.gaps import GapRepair, RoundTrip
-from runtime.lockstep import Gate, Pacer
-from runtime.messages import Command, Done, Tick, Truth, decoder_of
+from runtime.lockstep import Barrier, Pacer, Peers
+from runtime.messages import Command, Done, Tick, Truth
 from runtime.node import Node, NodeArgs
 from runtime.repair import Fetcher, Sender, serve
 from world.sim import WorldSim, watchdog
@@ -56,12 +61,11 @@ class WorldNode(Node):
         # state touched by Zenoh handlers, which may run before setup()
         self.n = 0
         self.sim_lock = threading.Lock()
-        self.gate: Gate[int, Command] = Gate()
+        self.agents: Peers[int] = Peers()
+        # Command k of every robot observed at k and live (its timeout and repair are set in setup)
+        self.cmds: Barrier[int, Command] = Barrier(self.live_robots, 0.0, stop=self.stop_event)
         self.latest: dict[int, Command] = {}  # the newest command per robot (lockstep: the newest applied)
-        self.newest_inc: dict[int, int] = {}
-        self._peer_version = 0  # grows with every change of newest_inc: see live_robots
-        self._live_cache: tuple[tuple[int, int], list[int]] | None = None
-        self._state_lock = threading.Lock()
+        self._state_lock = threading.Lock()  # latest, ignored_commands, events; taken before the Peers' lock
         self.ignored_commands = 0
         self.done: Done | None = None
         self.warn = RateLimitedLog(self.log, period=5.0)
@@ -90,10 +94,10 @@ class WorldNode(Node):
         # in; each robot's latest observations are served by k (an agent asks for a lost one)
         self.timer = RoundTrip()
         self.fetcher = Fetcher(self.bus, self.timer, timeout=sc.world.step_timeout)
-        decode = decoder_of(Command)
         # (the request carries Observation k: an agent that lost it acts on it at once)
-        self.repair: GapRepair[int] = GapRepair(self.timer, lambda r, k: self.fetcher.fetch(
-            keys.cmd(run, r), k, decode, self._on_cmd, payload=self.obs_out[r].box.get(k)))
+        self.cmds.repair = GapRepair(self.timer, lambda r, k: self.fetcher.fetch(
+            keys.cmd(run, r), k, Command.decode, self._on_cmd, payload=self.obs_out[r].box.get(k)))
+        self.cmds.timeout = sc.world.step_timeout
         self.obs_out = [Sender(keys.obs(run, i), keep=4) for i in range(self.n)]
         self._obs_q = serve(self.bus, keys.obs(run, "*"), self._obs_sender)
 
@@ -104,30 +108,25 @@ class WorldNode(Node):
                 r = int(peer.id)
             except ValueError:
                 return
-            if alive and r >= 0:
-                with self._state_lock:
-                    if peer.incarnation > self.newest_inc.get(r, peer.incarnation - 1):
-                        self.latest.pop(r, None)  # a new incarnation starts from its own commands
-                    self.newest_inc[r] = max(self.newest_inc.get(r, peer.incarnation), peer.incarnation)
-                    self._peer_version += 1  # (with newest_inc: see live_robots)
             with self._state_lock:
+                if r >= 0 and self.agents.update(r, peer.incarnation, alive):
+                    self.latest.pop(r, None)  # a new incarnation starts from its own commands
                 self.events.append(("INFO" if alive else "WARN",
                                     f"agent {peer.id} incarnation {peer.incarnation} {'joined' if alive else 'lost'}"))
-        self.gate.poke()
+        self.cmds.poke()
 
     def _on_cmd(self, key: str, msg: Command) -> None:
         r = keys.robot_of(self.run_id, key)
         if r is None or r != msg.robot or not 0 <= r < self.n:
             return
         with self._state_lock:
-            newest = self.newest_inc.get(r)
-            if newest is not None and msg.incarnation < newest:
+            if not self.agents.current(r, msg.incarnation):
                 self.ignored_commands += 1
                 return
             if self.args.lockstep:
                 if trace.ENABLED:  # (no string built per command otherwise)
                     trace.event(f"cmd/{r}", msg.k)
-                self.gate.offer(msg.k, r, msg)
+                self.cmds.offer(msg.k, r, msg)
             else:
                 self.latest[r] = msg
 
@@ -139,7 +138,7 @@ class WorldNode(Node):
         if self.done is None:
             self.done = msg
             self.log.info("done at k=%d (%s, %d classified)", msg.k, msg.reason, msg.classified)
-            self.gate.close()
+            self.cmds.close()
 
     def _serve_truth(self, payload: bytes | None) -> Truth:
         with self.sim_lock:
@@ -155,28 +154,8 @@ class WorldNode(Node):
 
     # ------------------------------------------------------------------ liveness
     def live_robots(self) -> list[int]:
-        """Robots whose newest agent incarnation holds a liveliness token.
-
-        Kept until the live set or newest_inc change (the tick loop asks several times per tick):
-        both versions are read before what they version, so a result is never kept past a change."""
-        with self._state_lock:
-            key = (self.bus.live_version, self._peer_version)
-            cached = self._live_cache
-            if cached is not None and cached[0] == key:
-                return list(cached[1])
-            newest = dict(self.newest_inc)
-        out = set()
-        for p in self.bus.live("agent"):
-            try:
-                r = int(p.id)
-            except ValueError:
-                continue
-            if 0 <= r < self.n and p.incarnation >= newest.get(r, p.incarnation):
-                out.add(r)
-        robots = sorted(out)
-        with self._state_lock:
-            self._live_cache = (key, robots)
-        return list(robots)
+        """Robots whose newest agent incarnation holds a liveliness token."""
+        return sorted(r for r in self.agents.live() if r < self.n)
 
     def _everyone_here(self, peers: Sequence[Peer]) -> bool:
         agents = {p.id for p in peers if p.role == "agent"}
@@ -217,7 +196,7 @@ class WorldNode(Node):
                 pacer.wait(k)
                 if self.stopping:
                     break
-            if pacer is None and not self.bus.live("agent") and not self.bus.live("coordinator"):
+            elif not self.bus.live("agent") and not self.bus.live("coordinator"):
                 # lockstep with nobody there (the router is gone, or a link is cut): stepping on alone
                 # would race sim time ahead of the fleet; wait for someone to come back
                 self.log.warning("tick %d: no agent and no coordinator live: pausing", k)
@@ -226,44 +205,9 @@ class WorldNode(Node):
                 continue
             live = self.live_robots()
             self._publish(k, live)
-            if self.done is not None:
+            if self.done is not None or (pacer is None and not self._barrier(k, live)):
                 break
-            if pacer is None:
-                # wait for the robots observed at k that are still live (one that joins mid-tick got
-                # no Observation k and starts at k+1; one that dies stops being waited for)
-                got, missing = self.gate.wait(k, lambda live=frozenset(live): live & set(self.live_robots()),
-                                              sc.world.step_timeout, stop=self.stop_event, repair=self.repair)
-                trace.event("cmds", k)
-                if self.stopping or (self.done is not None and missing):
-                    break
-                if missing:
-                    self.held_ticks += 1
-                    if self.warn(30, "barrier", "tick %d: no command from %s within %.1f s: holding their last",
-                                 k, sorted(missing), sc.world.step_timeout):
-                        self.viz.event(k, self.sim.t, f"tick {k}: no command from {sorted(missing)}: holding their "
-                                       "last", "WARN")
-                with self._state_lock:
-                    self.latest.update(got)  # (realtime: _on_cmd keeps it as commands come)
-            with self._state_lock:
-                newest = dict(self.latest)
-            cmds, stopped = watchdog(k, {r: (m.k, m.v, m.w) for r, m in newest.items()}, timeout_ticks)
-            if stopped:
-                self.watchdog_stops += len(stopped)
-                if self.warn(30, "watchdog", "tick %d: newest commands of %s are over %.2f s old: stopping them",
-                             k, stopped, sc.world.command_timeout):
-                    self.viz.event(k, self.sim.t, f"tick {k}: watchdog stops {stopped} (stale commands)", "WARN")
-            live_now = set(self.live_robots())
-            for r in range(self.n):
-                if r not in live_now or r not in cmds:  # gone, or no command from its incarnation yet
-                    cmds[r] = (0.0, 0.0)  # stops (and, if gone, stays an obstacle)
-            trace.event("step", k)
-            with self.sim_lock:
-                self.sim.step(cmds)
-                contacts = self.sim.physics.take_contacts()
-            for r, pair, other, (x, y) in contacts:
-                what = f"robot {r} hit {pair.split('-', 1)[1]}" + (f" {other}" if other is not None else "")
-                self.log.warning("tick %d: collision: %s at (%.2f, %.2f)", k, what, x, y)
-                self.viz.event(k, self.sim.t, f"tick {k}: collision: {what} at ({x:.2f}, {y:.2f})", "WARN")
+            self._step(k, timeout_ticks)
         why = "done" if self.done is not None else ("time limit" if self.sim.t > limit else "stopped")
         self.log.info("ticking ended at k=%d, t=%.1f s (%s); %d ticks held; %d watchdog stops; %d command(s) "
                       "asked for (%d answered, round trip %.2f ms); serving truth", self.sim.k, self.sim.t, why,
@@ -282,6 +226,49 @@ class WorldNode(Node):
         while not self.stop_event.wait(0.5):
             pass
 
+    def _barrier(self, k: int, live: list[int]) -> bool:
+        """(Lockstep.) Wait for Command k of the robots observed at k that are still live (one that joins
+        mid-tick got no Observation k and starts at k+1; one that dies stops being waited for); the
+        missing ones keep their last command. False: stop ticking (stopping, or Done meanwhile)."""
+        got, missing = self.cmds.wait(k, at=live)
+        trace.event("cmds", k)
+        if self.stopping or (self.done is not None and missing):
+            return False
+        if missing:
+            self.held_ticks += 1
+            if self.warn(30, "barrier", "tick %d: no command from %s within %.1f s: holding their last",
+                         k, sorted(missing), self.cmds.timeout):
+                self.viz.event(k, self.sim.t, f"tick {k}: no command from {sorted(missing)}: holding their "
+                               "last", "WARN")  # record
+        with self._state_lock:
+            self.latest.update(got)  # (realtime: _on_cmd keeps it as commands come)
+        return True
+
+    def _step(self, k: int, timeout_ticks: int) -> None:
+        """Step the physics by dt with each robot's newest command (watchdog: stale ones stop; a robot
+        that is gone, or whose incarnation sent nothing yet, stops and stays as an obstacle)."""
+        sc = self.scenario
+        with self._state_lock:
+            newest = dict(self.latest)
+        cmds, stopped = watchdog(k, {r: (m.k, m.v, m.w) for r, m in newest.items()}, timeout_ticks)
+        if stopped:
+            self.watchdog_stops += len(stopped)
+            if self.warn(30, "watchdog", "tick %d: newest commands of %s are over %.2f s old: stopping them",
+                         k, stopped, sc.world.command_timeout):
+                self.viz.event(k, self.sim.t, f"tick {k}: watchdog stops {stopped} (stale commands)", "WARN")  # record
+        live_now = set(self.live_robots())
+        for r in range(self.n):
+            if r not in live_now or r not in cmds:
+                cmds[r] = (0.0, 0.0)
+        trace.event("step", k)
+        with self.sim_lock:
+            self.sim.step(cmds)
+            contacts = self.sim.physics.take_contacts()
+        for r, pair, other, (x, y) in contacts:
+            what = f"robot {r} hit {pair.split('-', 1)[1]}" + (f" {other}" if other is not None else "")
+            self.log.warning("tick %d: collision: %s at (%.2f, %.2f)", k, what, x, y)
+            self.viz.event(k, self.sim.t, f"tick {k}: collision: {what} at ({x:.2f}, {y:.2f})", "WARN")  # record
+
     def _publish(self, k: int, live: list[int]) -> None:
         trace.event("sense", k)
         with self.sim_lock:
@@ -299,7 +286,7 @@ class WorldNode(Node):
             self.obs_out[o.robot].sent(k, payload)
         self.tick_pub.put(Tick(k=k, t=t, robots_live=live, mode="lockstep" if self.args.lockstep else "realtime"))
         trace.event("published", k)
-        if self.rec:  # after publishing: the recording overlaps with the agents' work on tick k
+        if self.rec:  # record: after publishing, so that it overlaps with the agents' work on tick k
             v0 = time.perf_counter()
             with self._state_lock:
                 events, self.events = self.events, []
@@ -310,7 +297,7 @@ class WorldNode(Node):
             self.viz_time += time.perf_counter() - v0
 
     def teardown(self) -> None:
-        self.gate.close()
+        self.cmds.close()
         for out in getattr(self, "obs_out", ()):
             out.close()
         viz = getattr(self, "viz", None)
