@@ -107,7 +107,7 @@ class AgentNode(Node):
                               limits=Limits.from_robots(sc.robots), dt=sc.world.dt, radius=sc.robots.radius,
                               km=self.km, rng=np.random.default_rng(seq), policy=policy, waypoints=waypoints)
         for t in sc.targets:  # the targets known beforehand: their reduced FOVs now, not on the first ticks
-            self.ctx.fov_reach(t.z_range)  # (one band took 25 ms at k = 1, with every agent waiting)
+            self.ctx.fov_reach(t.z_range)
         self.state = am.AgentState()
         path = log_path(self.args.out, self.robot) if self.args.out is not None else None
         self.mlog = MeasurementLog(self.robot, path)
@@ -193,21 +193,19 @@ class AgentNode(Node):
         if key:  # (not for a map the loop queried for: it is acting, or about to)
             self.inbox.kick()
 
-    def _map_in(self) -> bool:
-        """(Caller holds self._lock.) Has the map the current plan was made with
-        (``Plan.obstacles_version``) arrived? The coordinator sends it right after that plan, on
-        another key, so it can come after the next observation; acting without it would make a
-        lockstep run depend on timing."""
+    def _map_ready(self, locked: bool = False) -> bool:
+        """Has the map the current plan was made with (``Plan.obstacles_version``) arrived? The
+        coordinator sends it right after that plan, on another key, so it can come after the next
+        observation; acting without it would make a lockstep run depend on timing."""
+        if not locked:
+            with self._lock:
+                return self._map_ready(locked=True)
         return self.plan is None or self._map_version >= self.plan.obstacles_version
-
-    def _map_ready(self) -> bool:
-        with self._lock:
-            return self._map_in()
 
     def _wait_map(self, k: int, timeout: float) -> None:
         """Wait for the current plan's map (lockstep); after ``timeout``, ask for the latched map."""
         with self._map_cv:
-            if self._map_cv.wait_for(lambda: self.stopping or self._map_in(), timeout):
+            if self._map_cv.wait_for(lambda: self.stopping or self._map_ready(locked=True), timeout):
                 return
             want = self.plan.obstacles_version if self.plan is not None else -1
         self.map_waits += 1
@@ -233,17 +231,11 @@ class AgentNode(Node):
         if peer.role == "coordinator" and alive and peer.incarnation not in self._coord_incs:
             first = not self._coord_incs
             self._coord_incs.add(peer.incarnation)
-            if not first or self.mlog_size() > 0:
+            mlog = getattr(self, "mlog", None)  # (None: before setup)
+            if not first or (mlog is not None and (len(mlog) or mlog.obstacles or mlog.targets)):
                 self._resend = True
         self.plans.poke()
         self.inbox.wake()  # an observation queued for its plan: the loop decides now, not in 0.2 s
-
-    def mlog_size(self) -> int:
-        mlog = getattr(self, "mlog", None)
-        if mlog is None:
-            return 0
-        with self._lock:
-            return len(mlog.measurements) + len(mlog.obstacles) + len(mlog.targets)
 
     # ------------------------------------------------------------------ loop
 

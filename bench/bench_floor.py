@@ -7,13 +7,14 @@ of puts and the same barriers (DESIGN §3), but every process's work replaced by
 
 - the world senses once, at set-up (``WorldSim.sense`` of the paper scenario with N robots: real
   scans, neighbours and sightings), and then every tick puts those Observations again with k and t
-  of the tick, puts Tick k, and waits for Command k of every robot;
-- an agent, on Observation k and Plan k−1 (acting on the Zenoh thread that brings the second, as
-  the agent does), puts a Command and then a Report carrying the observation's pose, velocity and
-  measurements;
-- the coordinator, once every Report k is in, puts Plan k: every target of the scenario with its
-  polygon and a uniform belief, one assignment per robot, every robot's mode. Only k changes from
-  plan to plan, so the agents decode it as they decode a plan that changed only in k (SameButK);
+  of the tick, puts Tick k, and waits for Command k of every robot (a ``runtime.lockstep.Barrier``);
+- an agent, on Observation k and Plan k−1, puts a Command and then a Report carrying the
+  observation's pose, velocity and measurements; who acts is decided by a ``runtime.lockstep.Sequencer``
+  (the Zenoh thread that brings the second input, as in the agent), Plan k−1 is waited for by a Barrier;
+- the coordinator's loop waits for every Report k (a Barrier fed by its subscription, stepping with
+  ``Barrier.step_after`` over the Ticks it follows) and puts Plan k: every target of the scenario
+  with its polygon and a uniform belief, one assignment per robot, every robot's mode; the agents
+  decode every plan in full (``Plan.decode``), as the agent does;
 - this process subscribes to the Ticks, as the launcher does for its progress line.
 
 Each robot count is run twice, alternating which goes first: ``ours`` as above, and ``raw``, the same
@@ -52,7 +53,7 @@ if str(REPO) not in sys.path:
 
 from runtime import keys, sched  # noqa: E402
 from runtime.bus import Bus, BusConfig  # noqa: E402
-from runtime.lockstep import Gate  # noqa: E402
+from runtime.lockstep import Barrier, Sequencer, Ticks  # noqa: E402
 from runtime.messages import (  # noqa: E402
     Command,
     Measurement,
@@ -60,9 +61,7 @@ from runtime.messages import (  # noqa: E402
     Plan,
     PlanTarget,
     Report,
-    SameButK,
     Tick,
-    prepare_codecs,
 )
 
 SCENARIO = REPO / "scenarios" / "paper.toml"
@@ -114,14 +113,14 @@ def world(bus: Bus, robots: int, ticks: int, raw: bool) -> None:
     run = bus.run
     obs_pubs = [bus.publisher(keys.obs(run, r)) for r in range(robots)]
     tick_pub = bus.publisher(keys.tick(run))
-    gate: Gate[int, Any] = Gate()
-    everyone = set(range(robots))
+    everyone = frozenset(range(robots))
+    cmds: Barrier[int, Any] = Barrier(lambda: everyone, STEP_TIMEOUT)
     if raw:
         obs_bytes = [o.encode() for o in obs0]
         tick_bytes = Tick(k=0, t=0.0, robots_live=list(range(robots))).encode()
-        _raw_subscribe(bus, keys.cmd(run, "*"), lambda k, r, payload: gate.offer(k, r, payload))
+        _raw_subscribe(bus, keys.cmd(run, "*"), lambda k, r, payload: cmds.offer(k, r, payload))
     else:
-        bus.subscribe(keys.cmd(run, "*"), Command, lambda key, m: gate.offer(m.k, m.robot, m))
+        bus.subscribe(keys.cmd(run, "*"), Command, lambda key, m: cmds.offer(m.k, m.robot, m))
     print("ready", flush=True)
     sys.stdin.readline()  # "go": every process is ready
     for k in range(ticks + 1):
@@ -132,56 +131,44 @@ def world(bus: Bus, robots: int, ticks: int, raw: bool) -> None:
             tick_pub.put(_stamp(k, 0, tick_bytes))
         else:
             for o in obs0:
-                obs_pubs[o.robot].put(dataclasses.replace(o, k=k, t=t))
-            tick_pub.put(Tick(k=k, t=t, robots_live=list(range(robots))))
+                obs_pubs[o.robot].put(dataclasses.replace(o, k=k, t=t).encode())
+            tick_pub.put(Tick(k=k, t=t, robots_live=list(range(robots))).encode())
         if k == ticks:
             break  # (Tick ``ticks`` marks the end of the last measured tick)
-        _, missing = gate.wait(k, everyone, STEP_TIMEOUT)
+        _, missing = cmds.wait(k, at=everyone)
         if missing:
             raise RuntimeError(f"tick {k}: no command from {sorted(missing)} within {STEP_TIMEOUT} s")
 
 
 def agent(bus: Bus, robot: int, raw: bool) -> None:
     """On Observation k and Plan k−1, put Command k and Report k (on whichever thread brings the
-    second)."""
+    second, as the Sequencer decides; the loop, here the main thread, takes what is left)."""
     run = bus.run
     cmd_pub = bus.publisher(keys.cmd(run, robot))
     report_pub = bus.publisher(keys.report(run, robot))
-    lock = threading.Lock()
-    pending: dict[int, Any] = {}  # k -> its Observation (raw: its bytes)
-    plans: set[int] = set()
+    coordinator = frozenset({"coordinator"})
+    plans: Barrier[str, Any] = Barrier(lambda: coordinator, STEP_TIMEOUT, keep=8)
     cmd_like = Command(k=0, robot=robot, incarnation=1, v=0.5, w=0.1).encode()
     report_like = b""
 
-    def act(k: int, o: Any) -> None:
+    def act(ko: tuple[int, Any]) -> None:
+        k, o = ko
+        plans.release(k - 1)
         if raw:
             cmd_pub.put(_stamp(k, robot, cmd_like))
             report_pub.put(_stamp(k, robot, report_like))
             return
-        cmd_pub.put(Command(k=o.k, robot=robot, incarnation=1, v=0.5, w=0.1))
+        cmd_pub.put(Command(k=o.k, robot=robot, incarnation=1, v=0.5, w=0.1).encode())
         report_pub.put(Report(k=o.k, robot=robot, incarnation=1, pose=o.pose, vel=o.vel, mode="explore",
-                              distance=0.0, new_obstacles=[], new_targets=[], measurements=list(o.measurements)))
+                              distance=0.0, new_obstacles=[], new_targets=[],
+                              measurements=list(o.measurements)).encode())
 
-    def ready() -> tuple[int, Any] | None:  # (under the lock) what can be acted on now
-        for k in sorted(pending):
-            if k == 0 or k - 1 in plans:
-                plans.discard(k - 1)
-                return k, pending.pop(k)
-        return None
+    inbox: Sequencer[tuple[int, Any]] = Sequencer(lambda ko: ko[0], lambda k: k == 0 or plans.complete(k - 1),
+                                                  act, lambda: True)
 
-    def on_obs(k: int, o: Any) -> None:
-        with lock:
-            pending[k] = o
-            todo = ready()
-        if todo is not None:
-            act(*todo)
-
-    def on_plan(k: int) -> None:
-        with lock:
-            plans.add(k)
-            todo = ready()
-        if todo is not None:
-            act(*todo)
+    def on_plan(k: int, p: Any) -> None:
+        plans.offer(k, "coordinator", p)
+        inbox.kick()
 
     if raw:
         # for its size: a Report with two wide measurements, as the agents' first ones carry
@@ -190,12 +177,27 @@ def agent(bus: Bus, robot: int, raw: bool) -> None:
         report_like = Report(k=0, robot=robot, incarnation=1, pose=(12.5, 17.25, -2.5), vel=(0.6, 0.1),
                              mode="explore", distance=0.0, new_obstacles=[], new_targets=[],
                              measurements=seen).encode()
-        _raw_subscribe(bus, keys.obs(run, robot), lambda k, r, payload: on_obs(k, payload))
-        _raw_subscribe(bus, keys.plan(run), lambda k, r, payload: on_plan(k))
+        _raw_subscribe(bus, keys.obs(run, robot), lambda k, r, payload: inbox.push((k, payload)))
+        _raw_subscribe(bus, keys.plan(run), lambda k, r, payload: on_plan(k, payload))
     else:
-        bus.subscribe(keys.obs(run, robot), Observation, lambda key, o: on_obs(o.k, o))
-        bus.subscribe(keys.plan(run), Plan, lambda key, p: on_plan(p.k), decode=SameButK(Plan).decode)
+        bus.subscribe(keys.obs(run, robot), Observation, lambda key, o: inbox.push((o.k, o)))
+        bus.subscribe(keys.plan(run), Plan, lambda key, p: on_plan(p.k, p))
     print("ready", flush=True)
+
+    def loop() -> None:  # as AgentNode.loop: what no handler acted on (its plan late)
+        while True:
+            taken = inbox.take(0.2)
+            if taken is None:
+                continue
+            (k, o), _ = taken
+            try:
+                if k > 0:
+                    plans.wait(k - 1)
+                act((k, o))
+            finally:
+                inbox.done()
+
+    threading.Thread(target=loop, daemon=True).start()
 
 
 def coordinator(bus: Bus, robots: int, raw: bool) -> None:
@@ -210,8 +212,9 @@ def coordinator(bus: Bus, robots: int, raw: bool) -> None:
     ids = [t.id for t in sc.targets]
     assignments = {r: [ids[r % len(ids)]] for r in range(robots)} if ids else {}
     modes = {r: "explore" for r in range(robots)}
-    lock = threading.Lock()
-    reports: dict[int, set[int]] = {}
+    everyone = frozenset(range(robots))
+    reports: Barrier[int, bool] = Barrier(lambda: everyone, STEP_TIMEOUT)
+    ticks = Ticks()
 
     def plan(k: int) -> Plan:
         return Plan(k=k, version=1, incarnation=1, assignments=assignments, targets=targets, obstacles_version=0,
@@ -219,25 +222,31 @@ def coordinator(bus: Bus, robots: int, raw: bool) -> None:
 
     plan_like = plan(0).encode()
 
-    def on_report(k: int, robot: int) -> None:
-        with lock:
-            got = reports.setdefault(k, set())
-            got.add(robot)
-            if len(got) < robots:
-                return
-            del reports[k]
-        plan_pub.put(_stamp(k, 0, plan_like) if raw else plan(k))
+    def loop() -> None:  # as CoordinatorNode.loop: follow the Ticks, step by step, each after its Reports
+        last = -1
+        while True:
+            newest = ticks.wait_newer(last, 0.1)
+            if newest is None:
+                continue
+            k = reports.step_after(last, newest)
+            _, missing = reports.wait(k)
+            if missing:
+                print(f"tick {k}: no report from {sorted(missing)} within {STEP_TIMEOUT} s", file=sys.stderr)
+            plan_pub.put(_stamp(k, 0, plan_like) if raw else plan(k).encode())
+            last = k
 
     if raw:
-        _raw_subscribe(bus, keys.report(run, "*"), lambda k, r, payload: on_report(k, r))
+        _raw_subscribe(bus, keys.report(run, "*"), lambda k, r, payload: reports.offer(k, r, True))
+        _raw_subscribe(bus, keys.tick(run), lambda k, who, payload: ticks.offer(k, everyone))
     else:
-        bus.subscribe(keys.report(run, "*"), Report, lambda key, m: on_report(m.k, m.robot))
+        bus.subscribe(keys.report(run, "*"), Report, lambda key, m: reports.offer(m.k, m.robot, True))
+        bus.subscribe(keys.tick(run), Tick, lambda key, m: ticks.offer(m.k, m.robots_live))
+    threading.Thread(target=loop, daemon=True).start()
     print("ready", flush=True)
 
 
 def _role_main(a: argparse.Namespace) -> int:
     sched.apply("batch")  # as the launcher has every process of a lockstep run do, before Zenoh starts
-    prepare_codecs()
     bus = Bus(BusConfig(a.run, connect=[a.connect]), a.role, a.id if a.role == "agent" else 0, 1)
     try:
         if a.role == "world":

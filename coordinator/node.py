@@ -151,9 +151,7 @@ class CoordinatorNode(Node):
         In (k, robot, incarnation) order, not in order of arrival, which depends on timing: the merge
         order decides the registry's order of new objects and the order in which log-likelihoods are
         summed (floating-point addition does not associate: tests/test_coord_core.py shows the bits
-        differ), so the same lockstep run could classify a target a tick apart. One CI-suite run of
-        seed 1 ended at tick 160 instead of 159 (hash 2022c66a… against 4d1e70df…); this is the
-        order dependence found that can explain it."""
+        differ), so the same lockstep run could classify a target a tick apart."""
         batch: list[Report] = []
         while True:
             try:

@@ -35,9 +35,8 @@ P = TypeVar("P", bound=Hashable)
 Q = TypeVar("Q")
 
 # How many retry deadlines (RoundTrip.rto) to wait, once every other participant of k is in, before
-# asking the last one. 0 would ask at once: in the paper scenario (3 robots, seed 331, load about 20)
-# the world and the coordinator then asked on about 75 % of the fault-free ticks (222 and 182 of 292)
-# and the run's CPU time grew by 0.5-1 s, against 3-9 % of the ticks with 1 (bench_gaps --counts).
+# asking the last one: asking at once would ask on most fault-free ticks, for a message only late
+# (bench/bench_gaps.py --counts measures how often each asks).
 PATIENCE = 1.0
 
 

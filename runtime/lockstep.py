@@ -261,34 +261,23 @@ class Peers(Generic[P]):
 Among = Iterable[P] | Callable[[], Iterable[P] | None] | None
 
 
-class Barrier(Generic[P, T]):
+class Barrier(Gate[P, T]):
     """Step k's messages from its participants: those ``live()`` now and, given ``at``, live at k.
 
-    ``offer`` (from Zenoh handlers) and ``wait(k, at)`` (from the stepping thread) as on a
-    :class:`Gate`; ``at`` may be a callable, re-evaluated at each wake-up like ``live`` (None from it:
-    not known, everyone live counts). With ``repair``, a lost message is asked of its sender (runtime/gaps.py);
-    ``timeout`` ends a wait whose missing participants never answered, counted in ``timeouts``."""
+    A :class:`Gate` (``offer`` from Zenoh handlers, ``poke`` when liveliness changes) whose ``wait(k,
+    at)`` knows its participants: ``at`` may be a callable, re-evaluated at each wake-up like ``live``
+    (None from it: not known, everyone live counts). With ``repair``, a lost message is asked of its
+    sender (runtime/gaps.py); ``timeout`` ends a wait whose missing participants never answered,
+    counted in ``timeouts``."""
 
     def __init__(self, live: Callable[[], Iterable[P]], timeout: float, stop: threading.Event | None = None,
                  repair: GapRepair[P] | None = None, keep: int = 64):
-        self.gate: Gate[P, T] = Gate(keep)
+        super().__init__(keep)
         self.live = live
         self.timeout = timeout
         self.stop = stop
         self.repair = repair
         self.timeouts = 0
-
-    def offer(self, k: int, who: P, msg: T) -> bool:
-        return self.gate.offer(k, who, msg)
-
-    def poke(self) -> None:
-        self.gate.poke()
-
-    def close(self) -> None:
-        self.gate.close()
-
-    def release(self, k: int) -> None:
-        self.gate.release(k)
 
     def owed(self, at: Among[P] = None) -> set[P]:
         """Who owes a message: live now, and live at the step if ``at`` says who was."""
@@ -298,12 +287,12 @@ class Barrier(Generic[P, T]):
 
     def complete(self, k: int, at: Among[P] = None) -> bool:
         """Has every participant owed delivered k (nothing is waited for or released)?"""
-        return self.owed(at) <= self.gate.peek(k).keys()
+        return self.owed(at) <= self.peek(k).keys()
 
-    def wait(self, k: int, at: Among[P] = None) -> tuple[dict[P, T], set[P]]:
+    def wait(self, k: int, at: Among[P] = None) -> tuple[dict[P, T], set[P]]:  # type: ignore[override]
         """(got, missing) for step k, as :meth:`Gate.wait`; everything before k is dropped."""
-        got, missing = self.gate.wait(k, lambda: self.owed(at), self.timeout, stop=self.stop, repair=self.repair)
-        if missing and not self.gate.closed and not (self.stop is not None and self.stop.is_set()):
+        got, missing = super().wait(k, lambda: self.owed(at), self.timeout, stop=self.stop, repair=self.repair)
+        if missing and not self.closed and not (self.stop is not None and self.stop.is_set()):
             self.timeouts += 1
         return got, missing
 
@@ -313,7 +302,7 @@ class Barrier(Generic[P, T]):
         k held (a restarted follower starts where its participants are)."""
         if last >= 0:
             return last + 1
-        first = self.gate.earliest()
+        first = self.earliest()
         return first if first is not None and first < newest else newest
 
 

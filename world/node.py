@@ -2,8 +2,7 @@
 
 Start-up: before tick 0 the world waits until the coordinator and all robots.count agents have
 liveliness tokens, or until world.startup_timeout of wall time passes with no process appearing that
-had not been seen (each newcomer restarts the clock: 32 agents starting on 2 busy cores took 25–31 s
-between them, most of it their imports, so one fixed budget for all would not scale with the fleet).
+had not been seen (each newcomer restarts the clock, so the budget grows with the fleet).
 
 Lockstep (default): for k = 0, 1, …: publish each live robot's ``Observation k``, then ``Tick k``
 (robots_live); wait for ``Command k`` of every agent that got Observation k and is still live
