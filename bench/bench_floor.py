@@ -66,6 +66,8 @@ from runtime.messages import (  # noqa: E402
 
 SCENARIO = REPO / "scenarios" / "paper.toml"
 _KEEP: list[Any] = []
+_STOP = threading.Event()  # a role's loops end (set before its bus closes)
+_LOOPS: list[threading.Thread] = []
 STEP_TIMEOUT = 10.0  # s: a barrier that waits longer than this means a process is gone: the run fails
 
 
@@ -147,7 +149,7 @@ def agent(bus: Bus, robot: int, raw: bool) -> None:
     cmd_pub = bus.publisher(keys.cmd(run, robot))
     report_pub = bus.publisher(keys.report(run, robot))
     coordinator = frozenset({"coordinator"})
-    plans: Barrier[str, Any] = Barrier(lambda: coordinator, STEP_TIMEOUT, keep=8)
+    plans: Barrier[str, Any] = Barrier(lambda: coordinator, STEP_TIMEOUT, stop=_STOP, keep=8)
     cmd_like = Command(k=0, robot=robot, incarnation=1, v=0.5, w=0.1).encode()
     report_like = b""
 
@@ -164,7 +166,7 @@ def agent(bus: Bus, robot: int, raw: bool) -> None:
                               measurements=list(o.measurements)).encode())
 
     inbox: Sequencer[tuple[int, Any]] = Sequencer(lambda ko: ko[0], lambda k: k == 0 or plans.complete(k - 1),
-                                                  act, lambda: True)
+                                                  act, lambda: not _STOP.is_set())
 
     def on_plan(k: int, p: Any) -> None:
         plans.offer(k, "coordinator", p)
@@ -185,7 +187,7 @@ def agent(bus: Bus, robot: int, raw: bool) -> None:
     print("ready", flush=True)
 
     def loop() -> None:  # as AgentNode.loop: what no handler acted on (its plan late)
-        while True:
+        while not _STOP.is_set():
             taken = inbox.take(0.2)
             if taken is None:
                 continue
@@ -197,7 +199,7 @@ def agent(bus: Bus, robot: int, raw: bool) -> None:
             finally:
                 inbox.done()
 
-    threading.Thread(target=loop, daemon=True).start()
+    _start(loop)
 
 
 def coordinator(bus: Bus, robots: int, raw: bool) -> None:
@@ -213,7 +215,7 @@ def coordinator(bus: Bus, robots: int, raw: bool) -> None:
     assignments = {r: [ids[r % len(ids)]] for r in range(robots)} if ids else {}
     modes = {r: "explore" for r in range(robots)}
     everyone = frozenset(range(robots))
-    reports: Barrier[int, bool] = Barrier(lambda: everyone, STEP_TIMEOUT)
+    reports: Barrier[int, bool] = Barrier(lambda: everyone, STEP_TIMEOUT, stop=_STOP)
     ticks = Ticks()
 
     def plan(k: int) -> Plan:
@@ -224,12 +226,14 @@ def coordinator(bus: Bus, robots: int, raw: bool) -> None:
 
     def loop() -> None:  # as CoordinatorNode.loop: follow the Ticks, step by step, each after its Reports
         last = -1
-        while True:
+        while not _STOP.is_set():
             newest = ticks.wait_newer(last, 0.1)
             if newest is None:
                 continue
             k = reports.step_after(last, newest)
             _, missing = reports.wait(k)
+            if _STOP.is_set():
+                return
             if missing:
                 print(f"tick {k}: no report from {sorted(missing)} within {STEP_TIMEOUT} s", file=sys.stderr)
             plan_pub.put(_stamp(k, 0, plan_like) if raw else plan(k).encode())
@@ -241,8 +245,14 @@ def coordinator(bus: Bus, robots: int, raw: bool) -> None:
     else:
         bus.subscribe(keys.report(run, "*"), Report, lambda key, m: reports.offer(m.k, m.robot, True))
         bus.subscribe(keys.tick(run), Tick, lambda key, m: ticks.offer(m.k, m.robots_live))
-    threading.Thread(target=loop, daemon=True).start()
+    _start(loop)
     print("ready", flush=True)
+
+
+def _start(loop: Any) -> None:
+    t = threading.Thread(target=loop, daemon=True)
+    _LOOPS.append(t)
+    t.start()
 
 
 def _role_main(a: argparse.Namespace) -> int:
@@ -257,6 +267,9 @@ def _role_main(a: argparse.Namespace) -> int:
             coordinator(bus, a.robots, a.raw)
         sys.stdin.read()  # until the parent closes our stdin (or dies)
     finally:
+        _STOP.set()
+        for t in _LOOPS:
+            t.join(5.0)
         bus.close()
     return 0
 

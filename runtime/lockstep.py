@@ -6,18 +6,17 @@ pure core (``WorldSim``, ``Coordinator``, ``agents.automaton.step``):
 - :class:`Peers`: who takes part. Liveliness tokens by (id, incarnation): a participant is live while
   a token of the newest incarnation seen for it is; a message from an older incarnation is refused
   (``current``); a newer incarnation is reported as such (its state starts afresh).
-- :class:`Barrier`: the messages of step k (Command k at the world, Report k at the coordinator,
-  Plan k−1 at an agent) from every participant live now and live at k (a late joiner, which did
-  not take part in k, owes nothing for it), with gap repair (runtime/gaps.py) asking a sender for a
-  lost message, and the step timeout as the last resort (``timeouts`` counts the steps it ended).
-- :class:`Ticks`: the world's Ticks as a follower sees them: the newest, who was live at each k, and
-  the step to take next (never skipping one in lockstep).
+- :class:`Barrier`: the messages of step k, by (k, participant) (Command k at the world, Report k at
+  the coordinator, Plan k−1 at an agent), from every participant live now and live at k (a late
+  joiner, which did not take part in k, owes nothing for it), with gap repair (runtime/gaps.py)
+  asking a sender for a lost message, and the step timeout as the last resort.
+- :class:`Ticks`: the world's Ticks as a follower sees them: the newest, and who was live at each k
+  (``Barrier.step_after`` picks the step to take next, never skipping one in lockstep).
 - :class:`Sequencer`: who acts. Items (an agent's observations) are acted on one at a time and in
   order; one whose inputs are all there is acted on by the thread that completed them (a Zenoh
   handler), otherwise by the node's loop.
-- :class:`Gate` (messages by (k, participant), under the Barrier) and :class:`Pacer` (realtime: tick k
-  is due at wall time t0 + k·dt/x, an absolute schedule that never drifts and reports lateness
-  instead of skipping ticks).
+- :class:`Pacer`: realtime, tick k is due at wall time t0 + k·dt/x, an absolute schedule that never
+  drifts and reports lateness instead of skipping ticks.
 """
 
 from __future__ import annotations
@@ -33,22 +32,35 @@ from runtime.gaps import GapRepair
 T = TypeVar("T")
 P = TypeVar("P", bound=Hashable)
 
-Participants = Iterable[P] | Callable[[], Iterable[P]]
+Among = Iterable[P] | Callable[[], Iterable[P] | None] | None
 
 
-class Gate(Generic[P, T]):
-    """Messages by (k, participant) with a condition variable.
+class Barrier(Generic[P, T]):
+    """Step k's messages (k, participant) from its participants: those ``live()`` now and, given
+    ``at``, live at k (thread-safe; ``offer`` and ``poke`` from Zenoh handlers, ``wait`` from the
+    stepping thread).
 
     - The first message for a given (k, participant) is kept; later duplicates are ignored (a duplicated
       or re-sent message changes nothing).
     - Messages for future k are kept until their k is waited for.
-    - ``wait(k, ...)`` and ``release(k)`` drop everything older than k, and later offers for k' < k are
+    - ``wait(k)`` and ``release(k)`` drop everything older than k, and later offers for k' < k are
       refused (a straggler after its barrier timed out cannot leak into a later step). ``keep`` bounds how
       many distinct future k are held (the furthest ones are dropped first when exceeded).
+    - ``live`` and ``at`` (a callable, or who was live at k; None from it: not known) are re-evaluated
+      whenever the barrier is poked (``poke()``, e.g. from a liveliness handler), so a participant that
+      dies during the wait stops being waited for at once.
+    - With ``repair`` (runtime/gaps.py) a lost message is asked of its sender; ``timeout`` is the last
+      resort for a participant that never answers (counted in ``timeouts``).
     """
 
-    def __init__(self, keep: int = 64):
+    def __init__(self, live: Callable[[], Iterable[P]], timeout: float, stop: threading.Event | None = None,
+                 repair: GapRepair[P] | None = None, keep: int = 64):
+        self.live = live
+        self.timeout = timeout
+        self.stop = stop
+        self.repair = repair
         self.keep = keep
+        self.timeouts = 0
         self._by_k: dict[int, dict[P, T]] = {}
         self._floor = -(2**63)
         self._cv = threading.Condition()
@@ -80,7 +92,7 @@ class Gate(Generic[P, T]):
             return True
 
     def poke(self) -> None:
-        """Wake waiters so that they re-evaluate a callable ``participants`` (liveness changed)."""
+        """Wake waiters so that they re-evaluate who takes part (liveness changed)."""
         with self._cv:
             self._gen += 1
             self._cv.notify_all()
@@ -90,10 +102,6 @@ class Gate(Generic[P, T]):
         with self._cv:
             self._closed = True
             self._cv.notify_all()
-
-    @property
-    def closed(self) -> bool:
-        return self._closed
 
     def release(self, k: int) -> None:
         """Forget everything before k and refuse later offers for it."""
@@ -116,34 +124,43 @@ class Gate(Generic[P, T]):
         with self._cv:
             return dict(self._by_k.get(k, {}))
 
-    def wait(self, k: int, participants: Participants, timeout: float,
-             stop: threading.Event | None = None, repair: GapRepair[P] | None = None
-             ) -> tuple[dict[P, T], set[P]]:
-        """Wait until every participant has delivered k, or ``timeout`` seconds pass.
+    def owed(self, at: Among[P] = None) -> set[P]:
+        """Who owes a message: live now, and live at the step if ``at`` says who was."""
+        live = set(self.live())
+        among = at() if callable(at) else at
+        return live if among is None else live & set(among)
+
+    def complete(self, k: int, at: Among[P] = None) -> bool:
+        """Has every participant owed delivered k (nothing is waited for or released)?"""
+        return self.owed(at) <= self.peek(k).keys()
+
+    def wait(self, k: int, at: Among[P] = None) -> tuple[dict[P, T], set[P]]:
+        """Wait until every participant owed (:meth:`owed`) has delivered k, or ``timeout`` passes.
 
         Returns (got, missing): ``got`` maps each participant of the *current* set that delivered to
         its message, ``missing`` is who did not. Messages from non-participants are left out of
-        ``got``. Older k are dropped. Returns early when ``stop`` is set or the gate is closed.
-        With ``repair`` (runtime/gaps.py), it is polled whenever something changes and when it asks
-        to be: it requests the missing messages from their senders, whose answers are offered here
-        like the published ones; ``timeout`` stays the last resort.
+        ``got``. Older k are dropped. Returns early when ``stop`` is set or the barrier is closed.
+        With ``repair``, it is polled whenever something changes and when it asks to be: it
+        requests the missing messages from their senders, whose answers are offered here like the
+        published ones.
         """
-        current: Callable[[], Iterable[P]] = participants if callable(participants) else (
-            lambda ps=frozenset(participants): ps)
-        deadline = time.monotonic() + timeout
+        stop, repair = self.stop, self.repair
+        deadline = time.monotonic() + self.timeout
         with self._cv:
             self._release(k)
         while True:
             with self._cv:
                 gen = self._gen
-            # evaluated without holding the gate's lock: the callable may take other locks (the bus's
-            # liveliness lock, whose handlers poke this gate), and holding ours would invert the order
-            want = set(current())
+            # evaluated without holding our lock: the callables may take other locks (the bus's
+            # liveliness lock, whose handlers poke this barrier), and holding ours would invert the order
+            want = self.owed(at)
             with self._cv:
                 slot = self._by_k.get(k, {})
                 missing = want - slot.keys()
-                if not missing or self._closed or (stop is not None and stop.is_set()) \
-                        or deadline - time.monotonic() <= 0:
+                stopped = self._closed or (stop is not None and stop.is_set())
+                if not missing or stopped or deadline - time.monotonic() <= 0:
+                    if missing and not stopped:
+                        self.timeouts += 1
                     return {p: slot[p] for p in want if p in slot}, missing
                 have = set(slot)
                 ahead = {p for p in missing if any(p in s for j, s in self._by_k.items() if j > k)} \
@@ -159,6 +176,15 @@ class Gate(Generic[P, T]):
                     if left <= 0 or (stop is not None and stop.is_set()):
                         break
                     self._cv.wait(left if stop is None else min(left, 0.05))
+
+    def step_after(self, last: int, newest: int) -> int:
+        """The step to take after ``last`` (−1: none yet) when the world is at ``newest`` (> last):
+        the next one, never skipping a step whose messages others wait on; the first is the earliest
+        k held (a restarted follower starts where its participants are)."""
+        if last >= 0:
+            return last + 1
+        first = self.earliest()
+        return first if first is not None and first < newest else newest
 
 
 class Pacer:
@@ -256,54 +282,6 @@ class Peers(Generic[P]):
         with self._lock:
             newest = self._newest.get(who)
         return newest is None or incarnation >= newest
-
-
-Among = Iterable[P] | Callable[[], Iterable[P] | None] | None
-
-
-class Barrier(Gate[P, T]):
-    """Step k's messages from its participants: those ``live()`` now and, given ``at``, live at k.
-
-    A :class:`Gate` (``offer`` from Zenoh handlers, ``poke`` when liveliness changes) whose ``wait(k,
-    at)`` knows its participants: ``at`` may be a callable, re-evaluated at each wake-up like ``live``
-    (None from it: not known, everyone live counts). With ``repair``, a lost message is asked of its
-    sender (runtime/gaps.py); ``timeout`` ends a wait whose missing participants never answered,
-    counted in ``timeouts``."""
-
-    def __init__(self, live: Callable[[], Iterable[P]], timeout: float, stop: threading.Event | None = None,
-                 repair: GapRepair[P] | None = None, keep: int = 64):
-        super().__init__(keep)
-        self.live = live
-        self.timeout = timeout
-        self.stop = stop
-        self.repair = repair
-        self.timeouts = 0
-
-    def owed(self, at: Among[P] = None) -> set[P]:
-        """Who owes a message: live now, and live at the step if ``at`` says who was."""
-        live = set(self.live())
-        among = at() if callable(at) else at
-        return live if among is None else live & set(among)
-
-    def complete(self, k: int, at: Among[P] = None) -> bool:
-        """Has every participant owed delivered k (nothing is waited for or released)?"""
-        return self.owed(at) <= self.peek(k).keys()
-
-    def wait(self, k: int, at: Among[P] = None) -> tuple[dict[P, T], set[P]]:  # type: ignore[override]
-        """(got, missing) for step k, as :meth:`Gate.wait`; everything before k is dropped."""
-        got, missing = super().wait(k, lambda: self.owed(at), self.timeout, stop=self.stop, repair=self.repair)
-        if missing and not self.closed and not (self.stop is not None and self.stop.is_set()):
-            self.timeouts += 1
-        return got, missing
-
-    def step_after(self, last: int, newest: int) -> int:
-        """The step to take after ``last`` (−1: none yet) when the world is at ``newest`` (> last):
-        the next one, never skipping a step whose messages others wait on; the first is the earliest
-        k held (a restarted follower starts where its participants are)."""
-        if last >= 0:
-            return last + 1
-        first = self.earliest()
-        return first if first is not None and first < newest else newest
 
 
 class Ticks:

@@ -1,4 +1,4 @@
-"""Gate (lockstep barrier) and Pacer (realtime clock) semantics, without Zenoh."""
+"""Barrier (lockstep barrier) and Pacer (realtime clock) semantics, without Zenoh."""
 
 from __future__ import annotations
 
@@ -6,55 +6,64 @@ import threading
 
 import pytest
 
-from runtime.lockstep import Gate, Pacer
+from runtime.gaps import GapRepair
+from runtime.lockstep import Barrier, Pacer
+
+
+def wait(b: Barrier, k: int, participants, timeout: float, stop: threading.Event | None = None,
+         repair: GapRepair | None = None) -> tuple[dict, set]:
+    """``b.wait(k)`` with these participants (a set, or a callable re-evaluated at each poke)."""
+    b.live = participants if callable(participants) else (lambda: participants)
+    b.timeout, b.stop, b.repair = timeout, stop, repair
+    return b.wait(k)
 
 
 def test_gate_all_arrive_before_wait() -> None:
-    g: Gate[int, str] = Gate()
+    g: Barrier[int, str] = Barrier(lambda: (), 0.0)
     for p in (0, 1, 2):
         assert g.offer(5, p, f"cmd{p}")
-    got, missing = g.wait(5, {0, 1, 2}, timeout=1.0)
+    got, missing = wait(g, 5, {0, 1, 2}, timeout=1.0)
     assert got == {0: "cmd0", 1: "cmd1", 2: "cmd2"}
     assert missing == set()
 
 
 def test_gate_timeout_reports_missing_and_keeps_what_came() -> None:
-    g: Gate[int, str] = Gate()
+    g: Barrier[int, str] = Barrier(lambda: (), 0.0)
     g.offer(3, 0, "a")
-    got, missing = g.wait(3, [0, 1], timeout=0.05)
+    got, missing = wait(g, 3, [0, 1], timeout=0.05)
     assert got == {0: "a"}
     assert missing == {1}
 
 
 def test_gate_wakes_when_last_participant_arrives_from_another_thread() -> None:
-    g: Gate[int, int] = Gate()
+    g: Barrier[int, int] = Barrier(lambda: (), 0.0)
     g.offer(1, "w", 10)
     t = threading.Timer(0.05, g.offer, args=(1, "c", 20))
     t.start()
     try:
-        got, missing = g.wait(1, {"w", "c"}, timeout=30.0)
+        got, missing = wait(g, 1, {"w", "c"}, timeout=30.0)
     finally:
         t.join()
     assert got == {"w": 10, "c": 20} and missing == set()
 
 
 def test_gate_duplicates_are_idempotent_first_wins() -> None:
-    g: Gate[int, str] = Gate()
+    g: Barrier[int, str] = Barrier(lambda: (), 0.0)
     assert g.offer(2, 0, "first")
     assert not g.offer(2, 0, "second")
     assert g.duplicates == 1
-    got, _ = g.wait(2, {0}, timeout=0.1)
+    got, _ = wait(g, 2, {0}, timeout=0.1)
     assert got == {0: "first"}
 
 
 def test_gate_keeps_future_k_and_drops_old_k() -> None:
-    g: Gate[int, str] = Gate()
+    g: Barrier[int, str] = Barrier(lambda: (), 0.0)
     g.offer(7, 0, "early")  # arrives before the waiter reaches k = 7
     g.offer(4, 0, "k4")
-    got4, _ = g.wait(4, {0}, timeout=0.1)
+    got4, _ = wait(g, 4, {0}, timeout=0.1)
     assert got4 == {0: "k4"}
     assert g.peek(7) == {0: "early"}
-    got7, missing = g.wait(7, {0}, timeout=0.1)
+    got7, missing = wait(g, 7, {0}, timeout=0.1)
     assert got7 == {0: "early"} and not missing
     # k = 4 and everything below 7 is gone; a straggler for an old k is refused
     assert g.peek(4) == {}
@@ -63,16 +72,16 @@ def test_gate_keeps_future_k_and_drops_old_k() -> None:
 
 
 def test_gate_ignores_non_participants_in_result() -> None:
-    g: Gate[int, str] = Gate()
+    g: Barrier[int, str] = Barrier(lambda: (), 0.0)
     g.offer(0, 9, "zombie")
     g.offer(0, 1, "ok")
-    got, missing = g.wait(0, {1}, timeout=0.1)
+    got, missing = wait(g, 0, {1}, timeout=0.1)
     assert got == {1: "ok"} and missing == set()
 
 
 def test_gate_callable_participants_reevaluated_on_poke() -> None:
     """A participant that dies during the wait stops being waited for as soon as the gate is poked."""
-    g: Gate[int, str] = Gate()
+    g: Barrier[int, str] = Barrier(lambda: (), 0.0)
     live = {0, 1}
     g.offer(0, 0, "a")
 
@@ -83,28 +92,28 @@ def test_gate_callable_participants_reevaluated_on_poke() -> None:
     t = threading.Timer(0.05, agent_1_dies)
     t.start()
     try:
-        got, missing = g.wait(0, lambda: set(live), timeout=30.0)
+        got, missing = wait(g, 0, lambda: set(live), timeout=30.0)
     finally:
         t.join()
     assert got == {0: "a"} and missing == set()
 
 
 def test_gate_stop_event_and_close_end_the_wait() -> None:
-    g: Gate[int, str] = Gate()
+    g: Barrier[int, str] = Barrier(lambda: (), 0.0)
     stop = threading.Event()
     threading.Timer(0.05, stop.set).start()
-    got, missing = g.wait(0, {0}, timeout=30.0, stop=stop)
+    got, missing = wait(g, 0, {0}, timeout=30.0, stop=stop)
     assert got == {} and missing == {0}
-    g2: Gate[int, str] = Gate()
+    g2: Barrier[int, str] = Barrier(lambda: (), 0.0)
     t = threading.Timer(0.05, g2.close)
     t.start()
-    got, missing = g2.wait(0, {0}, timeout=30.0)
+    got, missing = wait(g2, 0, {0}, timeout=30.0)
     t.join()
     assert missing == {0}
 
 
 def test_gate_bounds_future_entries() -> None:
-    g: Gate[int, int] = Gate(keep=3)
+    g: Barrier[int, int] = Barrier(lambda: (), 0.0, keep=3)
     for k in (10, 11, 12):
         assert g.offer(k, 0, k)
     assert not g.offer(13, 0, 13)  # further than everything held: refused
@@ -113,7 +122,7 @@ def test_gate_bounds_future_entries() -> None:
 
 
 def test_gate_many_threads_offer_concurrently() -> None:
-    g: Gate[int, int] = Gate()
+    g: Barrier[int, int] = Barrier(lambda: (), 0.0)
     n = 16
 
     def offer_all(p: int) -> None:
@@ -126,7 +135,7 @@ def test_gate_many_threads_offer_concurrently() -> None:
     for t in threads:
         t.join()
     for k in range(50):
-        got, missing = g.wait(k, range(n), timeout=1.0)
+        got, missing = wait(g, k, range(n), timeout=1.0)
         assert not missing
         assert got == {p: k * 100 + p for p in range(n)}
 
@@ -186,7 +195,7 @@ def test_participants_callable_may_take_a_lock_whose_holder_pokes_the_gate() -> 
     participants callable reads the live set under that same lock. No deadlock either way round."""
     import threading
 
-    gate: Gate[str, int] = Gate()
+    gate: Barrier[str, int] = Barrier(lambda: (), 0.0)
     bus_lock = threading.Lock()
     inside = threading.Event()
     live = {"a", "b"}
@@ -205,7 +214,7 @@ def test_participants_callable_may_take_a_lock_whose_holder_pokes_the_gate() -> 
     gate.offer(1, "a", 1)
     t = threading.Thread(target=handler, daemon=True)
     t.start()
-    got, missing = gate.wait(1, participants, timeout=5.0)
+    got, missing = wait(gate, 1, participants, timeout=5.0)
     t.join(timeout=10.0)
     assert not t.is_alive(), "the handler is stuck in poke(): lock-order deadlock"
     assert got == {"a": 1} and missing == set()
