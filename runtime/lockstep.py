@@ -350,20 +350,12 @@ class Sequencer(Generic[T]):
             if k in self._seen:
                 return False
             self._seen.append(k)
-        direct = self.direct()
-        ready = direct and self.ready(k)
-        with self._cv:
-            if ready and not (self._acting or self._queue or self._failure is not None):
-                self._acting = True
-            else:
-                self._queue.append(item)
-                if not (direct and not self._acting and len(self._queue) == 1 and self._failure is None):
-                    self._cv.notify_all()
-                    return True
-        if ready:
-            self._act_here(item)
-        else:  # only its inputs are missing: the handler that brings them acts (asked again: one may have come)
-            self.kick()
+            self._queue.append(item)
+            alone = not self._acting and len(self._queue) == 1 and self._failure is None
+            if not (alone and self.direct()):  # older ones queued, or somebody acting: the loop's
+                self._cv.notify_all()
+                return True
+        self.kick()  # acted on here if ready; if only its inputs are missing, by the handler bringing them
         return True
 
     def kick(self) -> None:
