@@ -7,7 +7,7 @@ asks otherwise. ``--zenoh-config FILE`` (JSON5) is merged over those defaults.
 
 Threads: every handler given to :meth:`Bus.subscribe`, :meth:`Bus.watch_alive` and :meth:`Bus.serve`
 runs on one of Zenoh's callback threads, holding the GIL. Handlers must be quick: copy what you need
-into a ``queue.Queue`` (or a :class:`runtime.lockstep.Gate`) and return; a slow handler delays every
+into a ``queue.Queue`` (or a :class:`runtime.lockstep.Barrier`) and return; a slow handler delays every
 other message of the session. A handler that raises is logged (rate-limited) and does not stop the bus.
 
 A payload that fails validation (``MessageError``) is counted in ``bus.rejected[key]``, logged at most
