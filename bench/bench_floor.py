@@ -326,7 +326,8 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
             _raw_subscribe(bus, keys.tick(run), lambda k, who, payload: seen.put((k, time.perf_counter())))
         else:
             bus.subscribe(keys.tick(run), Tick, lambda key, m: seen.put((m.k, time.perf_counter())))
-        time.sleep(0.5)  # every subscription matched (the world waited for "go" with its publishers declared)
+        time.sleep(2.0)  # every subscription matched (the world waited for "go" with its publishers declared;
+        # under a load of 25-40 a Plan 0 put after 0.5 s could miss the agents' subscription and stall tick 1)
         world_p = procs[-1][1]
         assert world_p.stdin is not None
         world_p.stdin.write(b"go\n")
