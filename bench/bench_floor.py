@@ -327,7 +327,7 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
         else:
             bus.subscribe(keys.tick(run), Tick, lambda key, m: seen.put((m.k, time.perf_counter())))
         time.sleep(2.0)  # every subscription matched (the world waited for "go" with its publishers declared;
-        # under a load of 25-40 a Plan 0 put after 0.5 s could miss the agents' subscription and stall tick 1)
+        # a Plan 0 put before the agents' plan subscription has matched is lost, and tick 1 stalls)
         world_p = procs[-1][1]
         assert world_p.stdin is not None
         world_p.stdin.write(b"go\n")
