@@ -325,7 +325,7 @@ class AgentNode(Node):
         with self._lock:
             self.mlog.add(*fresh, self.incarnation)
         self.ticks += 1
-        if self.rec:
+        if self.rec:  # record: after the command and the report are out
             t1 = time.perf_counter()
             self.viz.tick(obs.pose, dec, self.state.tree, self.state.last_expansion if dec.tree_updated else None,
                           k=obs.k, t=obs.t)

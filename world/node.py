@@ -212,7 +212,7 @@ class WorldNode(Node):
                       "asked for (%d answered, round trip %.2f ms); serving truth", self.sim.k, self.sim.t, why,
                       self.held_ticks, self.watchdog_stops, self.fetcher.sent, self.fetcher.replies,
                       1e3 * self.timer.srtt)
-        v0 = time.perf_counter()
+        v0 = time.perf_counter()  # record: the end of the run, and the truth as it stands
         self.viz.flush()
         self.viz_time += time.perf_counter() - v0
         if self.rec:
@@ -237,8 +237,8 @@ class WorldNode(Node):
             self.held_ticks += 1
             if self.warn(30, "barrier", "tick %d: no command from %s within %.1f s: holding their last",
                          k, sorted(missing), self.cmds.timeout):
-                self.viz.event(k, self.sim.t, f"tick {k}: no command from {sorted(missing)}: holding their "
-                               "last", "WARN")  # record
+                self.viz.event(k, self.sim.t, f"tick {k}: no command from {sorted(missing)}: holding "
+                               "their last", "WARN")  # record
         with self._state_lock:
             self.latest.update(got)  # (realtime: _on_cmd keeps it as commands come)
         return True
