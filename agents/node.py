@@ -45,7 +45,7 @@ from runtime.bus import Peer
 from runtime.fov import reduced_fov
 from runtime.gaps import RoundTrip
 from runtime.lockstep import Gate
-from runtime.messages import Command, Done, Observation, Plan, Report, SameButK, decoder_of
+from runtime.messages import Command, Done, Observation, Plan, Report, decoder_of
 from runtime.messages import KnownMap as KnownMapMsg
 from runtime.node import Node, NodeArgs, add_node_args, profiled
 from runtime.repair import Fetcher, Sender, decoded, serve
@@ -127,8 +127,7 @@ class AgentNode(Node):
         self.report_pub = self.bus.publisher(keys.report(run, self.robot))
         self.cmd_pub = self.bus.publisher(keys.cmd(run, self.robot))
         self.bus.subscribe(keys.obs(run, self.robot), Observation, self._on_obs)
-        self.plan_cache = SameButK(Plan)  # a plan that changed only in k is not decoded again
-        self.bus.subscribe(keys.plan(run), Plan, self._on_plan, decode=self.plan_cache.decode)
+        self.bus.subscribe(keys.plan(run), Plan, self._on_plan)
         self.bus.subscribe(keys.known_map(run), KnownMapMsg, self._on_map)
         self.bus.subscribe(keys.done(run), Done, self._on_done)
         self.bus.serve(keys.log(run, self.robot), self._serve_log)
@@ -230,7 +229,7 @@ class AgentNode(Node):
                 self.fetcher.fetch(key, k, self._obs_decode, self._on_obs)
         elif newest == k and self._coordinator_in_step(k) and self._coord_participants() \
                 and "coordinator" not in self.plan_gate.peek(k - 1):
-            self.fetcher.fetch(keys.plan(self.run_id), k - 1, self.plan_cache.decode, self._on_plan)
+            self.fetcher.fetch(keys.plan(self.run_id), k - 1, Plan.decode, self._on_plan)
 
     def _on_plan(self, key: str, msg: Plan) -> None:
         with self._lock:
@@ -445,7 +444,7 @@ class AgentNode(Node):
         polys = self._polys
         for pt in plan.targets:
             if pt.id in ids and not pt.classified:
-                key = (pt.id, pt.polygon)  # the plan repeats the same polygons every tick: convert once
+                key = (pt.id, tuple(pt.polygon))  # the plan repeats the same polygons every tick: convert once
                 poly = polys.get(key)
                 if poly is None:
                     if len(polys) > 4096:
@@ -472,11 +471,9 @@ class AgentNode(Node):
             viz.flush()
         if self.ticks:
             self.log.info("%d ticks: %.2f ms per tick (%.0f%% of it Rerun logging), %d tree updates, "
-                          "%d plan waits and %d map waits timed out, %d maps came after the observation, "
-                          "%d plans reused (changed only in k)",
+                          "%d plan waits and %d map waits timed out, %d maps came after the observation",
                           self.ticks, 1e3 * self.t_act / self.ticks, 100 * self.t_viz / max(self.t_act, 1e-9),
-                          self.state.tree.updates, self.plan_waits, self.map_waits, self.map_late,
-                          self.plan_cache.reused)
+                          self.state.tree.updates, self.plan_waits, self.map_waits, self.map_late)
         if hasattr(self, "mlog"):
             try:
                 self.mlog.sync()

@@ -13,7 +13,7 @@ of puts and the same barriers (DESIGN §3), but every process's work replaced by
   measurements;
 - the coordinator, once every Report k is in, puts Plan k: every target of the scenario with its
   polygon and a uniform belief, one assignment per robot, every robot's mode. Only k changes from
-  plan to plan, so the agents decode it as they decode a plan that changed only in k (SameButK);
+  plan to plan;
 - this process subscribes to the Ticks, as the launcher does for its progress line.
 
 Each robot count is run twice, alternating which goes first: ``ours`` as above, and ``raw``, the same
@@ -60,9 +60,7 @@ from runtime.messages import (  # noqa: E402
     Plan,
     PlanTarget,
     Report,
-    SameButK,
     Tick,
-    prepare_codecs,
 )
 
 SCENARIO = REPO / "scenarios" / "paper.toml"
@@ -194,7 +192,7 @@ def agent(bus: Bus, robot: int, raw: bool) -> None:
         _raw_subscribe(bus, keys.plan(run), lambda k, r, payload: on_plan(k))
     else:
         bus.subscribe(keys.obs(run, robot), Observation, lambda key, o: on_obs(o.k, o))
-        bus.subscribe(keys.plan(run), Plan, lambda key, p: on_plan(p.k), decode=SameButK(Plan).decode)
+        bus.subscribe(keys.plan(run), Plan, lambda key, p: on_plan(p.k))
     print("ready", flush=True)
 
 
@@ -206,7 +204,8 @@ def coordinator(bus: Bus, robots: int, raw: bool) -> None:
     n_classes = len(sc.sensor_model.classes)
     targets = [PlanTarget(id=t.id, polygon=[(float(x), float(y)) for x, y in t.polygon],
                           z_range=(float(t.z_range[0]), float(t.z_range[1])), belief=[1.0 / n_classes] * n_classes,
-                          value=1.0, entropy=1.0, classified=False) for t in sc.targets]
+                          value=1.0, entropy=1.0, classified=False, condition=None)
+               for t in sc.targets]
     ids = [t.id for t in sc.targets]
     assignments = {r: [ids[r % len(ids)]] for r in range(robots)} if ids else {}
     modes = {r: "explore" for r in range(robots)}
@@ -237,7 +236,6 @@ def coordinator(bus: Bus, robots: int, raw: bool) -> None:
 
 def _role_main(a: argparse.Namespace) -> int:
     sched.apply("batch")  # as the launcher has every process of a lockstep run do, before Zenoh starts
-    prepare_codecs()
     bus = Bus(BusConfig(a.run, connect=[a.connect]), a.role, a.id if a.role == "agent" else 0, 1)
     try:
         if a.role == "world":

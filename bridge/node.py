@@ -40,13 +40,13 @@ from bridge.publish import RosNode
 from runtime import keys
 from runtime.bus import Peer
 from runtime.messages import Done as DoneMsg
-from runtime.messages import KnownMap, MessageError, Observation, Plan, Report, SameButK, Tick, decoder_of
+from runtime.messages import KnownMap, MessageError, Observation, Plan, Report, Tick, decoder_of
 from runtime.node import Node, add_node_args, profiled
 
 QUEUE = 512
 REPEAT = 100  # ticks between repetitions of the newest markers
 DECODERS = {"tick": decoder_of(Tick), "obs": decoder_of(Observation), "report": decoder_of(Report),
-            "plan": SameButK(Plan).decode, "map": decoder_of(KnownMap), "done": decoder_of(DoneMsg)}
+            "plan": decoder_of(Plan), "map": decoder_of(KnownMap), "done": decoder_of(DoneMsg)}
 
 
 def qos(depth: int) -> wire.Qos:

@@ -42,7 +42,7 @@ from runtime import keys, trace
 from runtime.bus import Peer, RateLimitedLog
 from runtime.gaps import GapRepair, RoundTrip
 from runtime.lockstep import Gate
-from runtime.messages import AgentLog, Report, Tick, decoder_of, with_k
+from runtime.messages import AgentLog, Report, Tick, decoder_of
 from runtime.node import Node, NodeArgs, parse_node_args, profiled
 from runtime.repair import Fetcher, Sender, serve
 
@@ -83,7 +83,6 @@ class CoordinatorNode(Node):
         self._live_at: dict[int, frozenset[int]] = {}  # k -> robots the world had live at tick k
         self._lock = threading.Lock()  # guards self.core between the loop and the state queryable
         self._plan_bytes: bytes | None = None
-        self._plan_bytes_version: tuple[int, int] | None = None  # (version, incarnation) it encodes
         self._map_bytes: bytes = self.core.known_map().encode()
         self._done_bytes: bytes | None = None
         self._done_sent = 0
@@ -318,11 +317,7 @@ class CoordinatorNode(Node):
                     map_version = self.core.reg.map_version
                     self._map_bytes = self.core.known_map().encode()
                 status = self.core.status(k) if now - last_status >= STATUS_PERIOD else None
-            if self._plan_bytes is not None and (plan.version, plan.incarnation) == self._plan_bytes_version:
-                self._plan_bytes = with_k(self._plan_bytes, plan.k)  # nothing but k changed: no re-encoding
-            else:
-                self._plan_bytes = plan.encode()
-                self._plan_bytes_version = (plan.version, plan.incarnation)
+            self._plan_bytes = plan.encode()
             self.pub_plan.put(self._plan_bytes)
             self.plan_out.sent(k, self._plan_bytes)
             trace.event("plan", k)

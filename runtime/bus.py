@@ -294,7 +294,7 @@ class Bus:
         Runs on Zenoh's thread, which receives for the whole session meanwhile: keep the handler quick
         (the longest one is an agent acting on an observation, a few ms; docs/INTERNALS.md, "Who acts").
         Returns the Zenoh subscriber (``undeclare()``).
-        ``decode`` replaces ``msg_type.decode`` (e.g. ``SameButK(Plan).decode``); it must validate alike.
+        ``decode`` replaces ``msg_type.decode``; it must validate alike.
         """
         decode = decode or decoder_of(msg_type)
         fixed = key if "*" not in key and "$" not in key else None  # a plain key: no need to ask zenoh

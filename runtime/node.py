@@ -42,7 +42,7 @@ from typing import Any, ClassVar
 from runtime import keys, sched, trace
 from runtime.bus import Bus, BusConfig, Peer, endpoints
 from runtime.faults import FaultSpecError, parse_faults
-from runtime.messages import Control, prepare_codecs
+from runtime.messages import Control
 from runtime.recording import close_recording, open_recording
 from runtime.scenario import Scenario, ScenarioError, load_scenario
 
@@ -324,7 +324,6 @@ class Node:
             self.bus.subscribe(keys.control(self.run_id), Control, self._on_control)
             self.bus.watch_alive(self._on_peer)
             self.setup()
-            prepare_codecs()  # one-off costs belong before the token: the world waits for it to tick
             self.bus.declare_alive()
             self.log.info("ready (incarnation %d, %s mode, scheduling %s)", self.incarnation,
                           "lockstep" if self.args.lockstep else f"realtime x{self.args.realtime:g}", policy)

@@ -204,7 +204,7 @@ def test_query_serve_large_agent_log(ep: str) -> None:
                                        or replies), timeout=15.0, interval=0.05)
         got = replies[0]
         assert (got.robot, got.incarnation) == (1, 4)
-        assert got.measurements == tuple(big.measurements)
+        assert got == big
         assert got.encode() == big.encode()
         keyed = coord.query_keyed(keys.log(run, "*"), AgentLog, timeout=10.0, payload=b"since=0")
         assert [k for k, _ in keyed] == [keys.log(run, 1)]

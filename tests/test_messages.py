@@ -1,16 +1,19 @@
-"""The wire codec: round trips of every message in ALL_MESSAGES, and every kind of bad payload refused
-with a MessageError that names the key and the field path."""
+"""The wire codec: every message kind round-trips, matches the layout docs/PROTOCOL.md documents (read
+with the plain ``msgpack`` package), and every kind of bad payload is refused with a MessageError that
+names the key and the field path."""
 
 from __future__ import annotations
 
-import copy
-import dataclasses
 import math
+import re
+import threading
 import types
 import typing
-from typing import Any, Literal
+from pathlib import Path
+from typing import Annotated, Any, Literal
 
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 
@@ -18,12 +21,30 @@ from runtime import messages as m
 from runtime.messages import ALL_MESSAGES, F32, MessageError
 
 KEY = "hs/r1/robot/0/cmd"
+PROTOCOL = Path(__file__).resolve().parent.parent / "docs" / "PROTOCOL.md"
+
+
+def _subclasses(base: type) -> list[type]:
+    out, todo = [], [base]
+    while todo:
+        for c in todo.pop().__subclasses__():
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+KINDS = [c for c in _subclasses(m.Message)]  # every message kind, so that a new one cannot be forgotten
+RECORDS = [c for c in _subclasses(m.Record) if not issubclass(c, m.Message)]
+
+
+def test_all_messages_lists_every_kind() -> None:
+    assert sorted(c.__name__ for c in KINDS) == sorted(c.__name__ for c in ALL_MESSAGES)
 
 
 # ------------------------------------------------------------------ a generator of valid instances
 
 
-def _value(tp: Any, rng: np.random.Generator, depth: int = 0) -> Any:
+def _value(tp: Any, rng: np.random.Generator) -> Any:
     """A random valid value of field type ``tp`` (lists of 3 so that polygons are polygons)."""
     if tp is float:
         return float(rng.uniform(-100, 100))
@@ -35,81 +56,216 @@ def _value(tp: Any, rng: np.random.Generator, depth: int = 0) -> Any:
         return bool(rng.integers(0, 2))
     if tp is F32:
         return rng.uniform(0, 10, size=7).astype("<f4")
-    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
-        return _instance(tp, rng, depth + 1)
+    if isinstance(tp, type) and issubclass(tp, msgspec.Struct):
+        return _instance(tp, rng)
     origin, args = typing.get_origin(tp), typing.get_args(tp)
     if origin is Literal:
         return args[int(rng.integers(0, len(args)))]
     if origin in (typing.Union, types.UnionType):
         inner = [a for a in args if a is not type(None)][0]
-        return None if rng.random() < 0.3 else _value(inner, rng, depth)
+        return None if rng.random() < 0.3 else _value(inner, rng)
     if origin is tuple:
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_value(args[0], rng, depth) for _ in range(3))
-        return tuple(_value(a, rng, depth) for a in args)
+        return tuple(_value(a, rng) for a in args)
     if origin is list:
-        return [_value(args[0], rng, depth) for _ in range(3)]
+        return [_value(args[0], rng) for _ in range(3)]
     if origin is dict:
-        return {_value(args[0], rng, depth): _value(args[1], rng, depth) for _ in range(3)}
+        return {_value(args[0], rng): _value(args[1], rng) for _ in range(3)}
     raise TypeError(f"no generator for {tp!r}")
 
 
-def _instance(cls: type, rng: np.random.Generator, depth: int = 0) -> Any:
-    hints = typing.get_type_hints(cls)
-    vals = {f.name: _value(hints[f.name], rng, depth) for f in dataclasses.fields(cls)}
+def _instance(cls: type, rng: np.random.Generator) -> Any:
+    hints = typing.get_type_hints(cls)  # without the Annotated bounds
+    vals = {name: _value(hints[name], rng) for name in cls.__struct_fields__}
     if "z_range" in vals:  # [low, high]
         vals["z_range"] = tuple(sorted(vals["z_range"]))
     if cls is m.Measurement:
         vals["id"] = (vals["robot"], vals["id"][1])
     if "scan_angles" in vals:
         vals["scan_ranges"] = rng.uniform(0, 10, size=len(vals["scan_angles"])).astype("<f4")
-    obj = cls(**vals)
-    check = getattr(obj, "check", None)
-    assert check is None or check() is None, f"generator made an invalid {cls.__name__}: {check()}"
-    return obj
+    return cls(**vals)
 
 
 def _same(a: Any, b: Any) -> bool:
-    """Structural equality that treats lists and tuples alike and compares float32 arrays by value."""
+    """Equality of exactly the same types (a list is not a tuple, an int not a float), with float32
+    arrays compared by value (``==`` on a Struct holding arrays is ambiguous)."""
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-        return np.array_equal(np.asarray(a, dtype="<f4"), np.asarray(b, dtype="<f4"))
-    if dataclasses.is_dataclass(a) and not isinstance(a, type):
-        return type(a) is type(b) and all(_same(getattr(a, f.name), getattr(b, f.name))
-                                          for f in dataclasses.fields(a))
-    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return type(a) is type(b) and a.dtype == b.dtype and np.array_equal(a, b)
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, msgspec.Struct):
+        return all(_same(getattr(a, f), getattr(b, f)) for f in a.__struct_fields__)
+    if isinstance(a, (list, tuple)):
         return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
-    if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
-    if isinstance(a, float) and isinstance(b, float):
-        return a == b or (math.isnan(a) and math.isnan(b))
-    return type(a) is type(b) and a == b
+    if isinstance(a, dict):
+        return list(a) == list(b) and all(_same(a[k], b[k]) for k in a)
+    return bool(a == b)
 
 
-@pytest.mark.parametrize("cls", ALL_MESSAGES, ids=lambda c: c.__name__)
-def test_round_trip_every_message(cls: type[m.Message]) -> None:
+@pytest.mark.parametrize("cls", KINDS, ids=lambda c: c.__name__)
+def test_decoded_equals_encoded(cls: type[m.Message]) -> None:
     rng = np.random.default_rng(1)
     for _ in range(5):
         msg = _instance(cls, rng)
         payload = msg.encode()
         back = cls.decode(payload, KEY)
         assert _same(msg, back), (msg, back)
+        if cls is not m.Observation:  # (arrays have no truth value)
+            assert back == msg
         assert back.encode() == payload  # decoding then encoding is the identity on the wire
-        raw = msgpack.unpackb(payload, strict_map_key=False)
-        assert raw[m.VERSION_KEY] == cls.VERSION
-        assert set(raw) == {f.name for f in dataclasses.fields(cls)} | {m.VERSION_KEY}
+        for given in (bytearray(payload), memoryview(payload)):
+            assert _same(cls.decode(given, KEY), msg)
+
+
+def test_a_list_changed_in_place_is_encoded_as_it_is_now() -> None:
+    tick = m.Tick(k=1, t=0.1, robots_live=[0, 1])
+    first = tick.encode()
+    tick.robots_live.append(2)
+    assert m.Tick.decode(tick.encode()).robots_live == [0, 1, 2] != m.Tick.decode(first).robots_live
+
+
+def test_messages_are_immutable() -> None:
+    cmd = m.Command.decode(m.Command(1, 0, 2, 0.5, 0.1).encode(), KEY)
+    with pytest.raises(AttributeError):
+        cmd.v = 3.0  # type: ignore[misc]
+    for cls in KINDS + RECORDS:
+        assert cls.__struct_config__.frozen and cls.__struct_config__.forbid_unknown_fields, cls
+
+
+def test_every_array_and_map_is_bounded_and_records_have_no_defaults() -> None:
+    """msgspec would take arrays of any length, and fill in an absent field that has a default."""
+    def walk(tp: Any, where: str) -> None:
+        if typing.get_origin(tp) is Annotated:
+            inner, *meta = typing.get_args(tp)
+            if typing.get_origin(inner) in (list, dict):
+                assert any(isinstance(x, msgspec.Meta) and x.max_length for x in meta), where
+            for a in typing.get_args(inner):
+                walk(a, where)
+            return
+        assert typing.get_origin(tp) not in (list, dict), f"{where}: unbounded {tp}"
+        for a in typing.get_args(tp):
+            walk(a, where)
+
+    for cls in KINDS + RECORDS:
+        for name, tp in typing.get_type_hints(cls, include_extras=True).items():
+            if name in cls.__struct_fields__:
+                walk(tp, f"{cls.__name__}.{name}")
+    for cls in RECORDS:
+        assert cls.__struct_defaults__ == (), cls
+
+
+def test_encoding_refuses_what_has_no_wire_form() -> None:
+    obs = _instance(m.Observation, np.random.default_rng(2))
+    for bad in (np.zeros((2, 2), "<f4"), np.arange(3)):  # 2-D, ints
+        with pytest.raises(TypeError):
+            msgspec.structs.replace(obs, scan_angles=bad, scan_ranges=bad).encode()
+    # numpy scalars travel as the Python numbers they are
+    cmd = m.Command(k=np.int64(3), robot=0, incarnation=1, v=np.float32(0.5), w=np.float64(0.25))  # type: ignore[arg-type]
+    assert msgpack.unpackb(cmd.encode()) == {"_v": 1, "k": 3, "robot": 0, "incarnation": 1, "v": 0.5, "w": 0.25}
+
+
+# ------------------------------------------------------------------ the layout of docs/PROTOCOL.md
+
+
+def _documented() -> dict[str, list[tuple[str, str]]]:
+    """Name -> [(field, type)] from every field table of PROTOCOL.md §4."""
+    text = PROTOCOL.read_text()
+    section = text[text.index("## 4. Messages"):text.index("## 5. ")]
+    out: dict[str, list[tuple[str, str]]] = {}
+    name = None
+    for line in section.splitlines():
+        head = re.match(r"#{3,4} (\w+)", line)
+        if head:
+            name = head[1]
+        elif line.startswith("| ") and name and not line.startswith("| field"):
+            cells = [c.strip() for c in re.split(r"(?<!\\)\|", line)[1:-1]]
+            out.setdefault(name, []).append((cells[0], cells[1].replace("\\|", "|")))
+    return out
+
+
+def _split_top(s: str) -> list[str]:
+    parts, depth, cur = [], 0, ""
+    for ch in s:
+        depth += (ch == "[") - (ch == "]")
+        if ch == "," and depth == 0:
+            parts.append(cur.strip())
+            cur = ""
+        else:
+            cur += ch
+    return [*parts, cur.strip()]
+
+
+def _check_value(v: Any, t: str, doc: dict[str, list[tuple[str, str]]], path: str) -> None:
+    """``v`` (as plain msgpack gives it) has the documented type ``t``."""
+    if t.endswith("| nil"):
+        if v is None:
+            return
+        t = t[:-len("| nil")].strip()
+    if t.startswith("enum"):
+        assert type(v) is str and v in re.findall(r"`([^`]*)`", t), (path, v, t)
+    elif t in ("int", "int ≥ 0"):
+        assert type(v) is int and abs(v) <= 2**62 and (t == "int" or v >= 0), (path, v)
+    elif t == "float":
+        assert type(v) is float and math.isfinite(v), (path, v)
+    elif t == "str":
+        assert type(v) is str, (path, v)
+    elif t == "bool":
+        assert type(v) is bool, (path, v)
+    elif t == "f32[]":
+        assert type(v) is bytes and len(v) % 4 == 0, (path, v)
+    elif t.startswith("list[") and t.endswith("]"):
+        assert type(v) is list, (path, v)
+        for i, x in enumerate(v):
+            _check_value(x, t[5:-1], doc, f"{path}[{i}]")
+    elif t.startswith("map "):
+        kt, vt = t[4:].split(" → ", 1)
+        assert type(v) is dict, (path, v)
+        for k, x in v.items():
+            _check_value(k, kt, doc, f"{path}.<key>")
+            _check_value(x, vt, doc, f"{path}[{k!r}]")
+    elif t.startswith("["):
+        parts = _split_top(t[1:-1])
+        assert type(v) is list and len(v) == len(parts), (path, v, t)
+        for i, (x, pt) in enumerate(zip(v, parts, strict=True)):
+            _check_value(x, pt, doc, f"{path}[{i}]")
+    elif t in doc:
+        _check_map(v, doc[t], doc, path)
+    else:
+        raise AssertionError(f"{path}: PROTOCOL.md type {t!r} unknown to this test")
+
+
+def _check_map(v: Any, fields: list[tuple[str, str]], doc: dict[str, list[tuple[str, str]]], path: str) -> None:
+    assert type(v) is dict and list(v) == [f for f, _ in fields], (path, list(v), fields)
+    for f, t in fields:
+        _check_value(v[f], t, doc, f"{path}.{f}")
+
+
+def test_protocol_documents_every_kind_and_record_with_its_fields() -> None:
+    doc = _documented()
+    for cls in KINDS + RECORDS:
+        assert cls.__name__ in doc, f"PROTOCOL.md has no table for {cls.__name__}"
+        assert [f for f, _ in doc[cls.__name__]] == list(cls.__struct_fields__), cls.__name__
+    assert set(doc) == {c.__name__ for c in KINDS + RECORDS}
+
+
+@pytest.mark.parametrize("cls", KINDS, ids=lambda c: c.__name__)
+def test_wire_layout_is_the_documented_one(cls: type[m.Message]) -> None:
+    """Read with the plain msgpack package: a map with "_v" = 1 first, then the documented fields in
+    order, each of its documented type (nested records as maps, tuples as arrays, f32[] as bin)."""
+    doc = _documented()
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        raw = msgpack.unpackb(_instance(cls, rng).encode(), strict_map_key=False)
+        assert type(raw) is dict and list(raw)[0] == m.VERSION_KEY and raw.pop(m.VERSION_KEY) == 1
+        assert type(cls.VERSION) is int
+        _check_map(raw, doc[cls.__name__], doc, cls.__name__)
 
 
 def test_f32_travels_as_little_endian_bin() -> None:
     obs = _instance(m.Observation, np.random.default_rng(2))
     raw = msgpack.unpackb(obs.encode(), strict_map_key=False)
-    assert isinstance(raw["scan_ranges"], bytes)
     assert raw["scan_ranges"] == np.asarray(obs.scan_ranges, dtype="<f4").tobytes()
-
-
-def test_decoded_messages_are_immutable() -> None:
-    cmd = m.Command.decode(m.Command(1, 0, 2, 0.5, 0.1).encode(), KEY)
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        cmd.v = 3.0  # type: ignore[misc]
+    back = m.Observation.decode(obs.encode())
+    assert back.scan_ranges.dtype == np.dtype("<f4") and not back.scan_ranges.flags.writeable
 
 
 # ------------------------------------------------------------------ rejections
@@ -128,8 +284,12 @@ def _refused(payload: bytes, cls: type[m.Message] = m.Command) -> MessageError:
     with pytest.raises(MessageError) as ei:
         cls.decode(payload, KEY)
     err = ei.value
-    assert err.key == KEY and str(err).startswith(KEY + ": ")
+    assert err.key == KEY and str(err) == f"{KEY}: {err.path or '.'}: {err.reason}"
     return err
+
+
+def _raw(msg: m.Message) -> dict:
+    return msgpack.unpackb(msg.encode(), strict_map_key=False)
 
 
 def test_random_bytes_refused() -> None:
@@ -139,223 +299,171 @@ def test_random_bytes_refused() -> None:
             _refused(rng.bytes(n))
 
 
-def test_truncated_msgpack_refused() -> None:
+def test_truncated_and_trailing_msgpack_refused() -> None:
     payload = m.Command(1, 0, 2, 0.5, 0.1).encode()
     for cut in range(len(payload)):
         _refused(payload[:cut])
-    err = _refused(payload + b"\x00")  # trailing bytes
-    assert "not msgpack" in err.reason
+    for bad in (payload + b"\x00", payload + payload):
+        assert "not msgpack" in _refused(bad).reason
+    assert m.Command.decode(payload, KEY) == m.Command(1, 0, 2, 0.5, 0.1)
 
 
 def test_not_a_map_refused() -> None:
-    assert "expected a map" in _refused(msgpack.packb([1, 2, 3])).reason
+    assert "map" in _refused(msgpack.packb([1, 2, 3])).reason
 
 
 @pytest.mark.parametrize(("field", "value", "path"), [
     ("v", "fast", ".v"), ("k", 1.5, ".k"), ("k", True, ".k"), ("robot", None, ".robot"),
-    ("w", [1.0], ".w"), ("incarnation", 2**63, ".incarnation"),
+    ("w", [1.0], ".w"), ("incarnation", 2**63, ".incarnation"), ("incarnation", -2**62 - 1, ".incarnation"),
+    ("v", True, ".v"),
 ])
 def test_wrong_types_refused_with_field_path(field: str, value: Any, path: str) -> None:
     err = _refused(msgpack.packb(_cmd_map(**{field: value})))
     assert err.path == path, err
 
 
+def test_an_int_is_taken_for_a_float() -> None:
+    cmd = m.Command.decode(msgpack.packb(_cmd_map(v=1)), KEY)
+    assert cmd.v == 1.0 and type(cmd.v) is float
+
+
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 def test_non_finite_floats_refused(bad: float) -> None:
     err = _refused(msgpack.packb(_cmd_map(v=bad)))
-    assert err.path == ".v" and "finite" in err.reason
+    assert err.path == ".v" and err.reason == f"expected a finite float, got {bad!r}"
 
 
 def test_non_finite_in_nested_and_f32_fields_refused() -> None:
     obs = _instance(m.Observation, np.random.default_rng(3))
-    raw = msgpack.unpackb(obs.encode(), strict_map_key=False)
+    raw = _raw(obs)
     ranges = np.frombuffer(raw["scan_ranges"], dtype="<f4").copy()
     ranges[2] = np.nan
     err = _refused(msgpack.packb({**raw, "scan_ranges": ranges.tobytes()}), m.Observation)
-    assert err.path == ".scan_ranges"
-    raw2 = msgpack.unpackb(obs.encode(), strict_map_key=False)
-    raw2["neighbors"][1]["pose"][2] = math.inf
-    err = _refused(msgpack.packb(raw2), m.Observation)
-    assert err.path == ".neighbors[1].pose[2]"
+    assert err.path == ".scan_ranges" and "non-finite" in err.reason
+    raw["neighbors"][1]["pose"][2] = math.inf
+    err = _refused(msgpack.packb(raw), m.Observation)
+    assert err.path == ".neighbors[1].pose[2]" and "finite" in err.reason
+    state = _raw(_instance(m.CoordState, np.random.default_rng(4)))
+    next(iter(state["beliefs"].values()))[1] = math.nan  # inside a map: msgspec does not name the key
+    err = _refused(msgpack.packb(state), m.CoordState)
+    assert err.path == ".beliefs[...][1]" and "finite" in err.reason
 
 
 def test_oversized_arrays_refused() -> None:
     obs = _instance(m.Observation, np.random.default_rng(4))
-    raw = msgpack.unpackb(obs.encode(), strict_map_key=False)
+    raw = _raw(obs)
     huge = np.zeros(m.MAX_LIST + 1, dtype="<f4").tobytes()
     err = _refused(msgpack.packb({**raw, "scan_angles": huge, "scan_ranges": huge}), m.Observation)
     assert err.path == ".scan_angles" and "longer" in err.reason
     raw["neighbors"] = [{"id": 1, "pose": [0.0, 0.0, 0.0]}] * (m.MAX_LIST + 1)
-    err = _refused(msgpack.packb(raw), m.Observation)
-    assert err.path == ".neighbors"
-    poly = [[0.0, 0.0]] * 65  # polygons hold at most 64 vertices
-    raw = msgpack.unpackb(obs.encode(), strict_map_key=False)
-    raw["seen_obstacles"][0]["polygon"] = poly
-    err = _refused(msgpack.packb(raw), m.Observation)
-    assert err.path == ".seen_obstacles[0].polygon"
+    assert _refused(msgpack.packb(raw), m.Observation).path == ".neighbors"
+    raw = _raw(obs)
+    raw["seen_obstacles"][0]["polygon"] = [[0.0, 0.0]] * 65  # polygons hold at most 64 vertices
+    assert _refused(msgpack.packb(raw), m.Observation).path == ".seen_obstacles[0].polygon"
+    raw = _raw(obs)
+    raw["seen_obstacles"][0]["polygon"] = [[0.0, 0.0], [1.0, 1.0]]  # and at least 3
+    assert _refused(msgpack.packb(raw), m.Observation).path == ".seen_obstacles[0].polygon"
+    control = {"_v": 1, "cmd": "shutdown", "reason": "x" * (m.MAX_STR + 1)}
+    assert _refused(msgpack.packb(control), m.Control).path == ".reason"
     # a payload bigger than the message's size limit is refused before parsing
     err = _refused(b"\x00" * (m.Command.MAX_SIZE + 1))
     assert "exceeds" in err.reason
 
 
 def test_f32_length_mismatch_and_odd_bytes_refused() -> None:
-    obs = _instance(m.Observation, np.random.default_rng(6))
-    raw = msgpack.unpackb(obs.encode(), strict_map_key=False)
+    raw = _raw(_instance(m.Observation, np.random.default_rng(6)))
     err = _refused(msgpack.packb({**raw, "scan_ranges": raw["scan_ranges"][:-4]}), m.Observation)
-    assert "differ in length" in err.reason
+    assert err.path == "" and "differ in length" in err.reason
     err = _refused(msgpack.packb({**raw, "scan_ranges": raw["scan_ranges"][:-1]}), m.Observation)
     assert err.path == ".scan_ranges" and "multiple of 4" in err.reason
+    err = _refused(msgpack.packb({**raw, "scan_ranges": [1.0, 2.0]}), m.Observation)
+    assert err.path == ".scan_ranges" and "bytes" in err.reason
 
 
 def test_missing_and_unknown_fields_refused() -> None:
     err = _refused(msgpack.packb(_cmd_map(w=_DEL)))
-    assert err.path == ".w" and "missing" in err.reason
+    assert err.path == ".w" and err.reason == "missing field"
     err = _refused(msgpack.packb(_cmd_map(colour="red")))
     assert "unknown field" in err.reason and "colour" in err.reason
-    rep = _instance(m.Report, np.random.default_rng(7))
-    raw = msgpack.unpackb(rep.encode(), strict_map_key=False)
+    raw = _raw(_instance(m.Report, np.random.default_rng(7)))
     del raw["measurements"][0]["sensor"]
-    err = _refused(msgpack.packb(raw), m.Report)
-    assert err.path == ".measurements[0].sensor"
+    assert _refused(msgpack.packb(raw), m.Report).path == ".measurements[0].sensor"
 
 
-@pytest.mark.parametrize("version", [_DEL, 0, 2, "1", True, None])
+@pytest.mark.parametrize(("cls", "field"), [(m.Tick, "mode"), (m.Report, "goal"), (m.Done, "measured"),
+                                            (m.Status, "measured"), (m.Control, "reason"), (m.Truth, "held_ticks")])
+def test_a_field_with_a_default_must_still_be_sent(cls: type[m.Message], field: str) -> None:
+    raw = _raw(_instance(cls, np.random.default_rng(8)))
+    del raw[field]
+    err = _refused(msgpack.packb(raw), cls)
+    assert err.path == "." + field and err.reason == "missing field"
+
+
+def test_a_duplicated_key_does_not_stand_in_for_an_absent_one() -> None:
+    """A map of as many entries as the message has keys, one of them twice and "_v" absent."""
+    entries = [("k", 3), ("k", 3), ("robot", 0), ("incarnation", 1), ("v", 0.5), ("w", 0.1)]
+    payload = bytes([0x80 + len(entries)]) + b"".join(msgpack.packb(a) + msgpack.packb(b) for a, b in entries)
+    assert _refused(payload).path == "._v"
+
+
+@pytest.mark.parametrize("version", [_DEL, 0, 2, "1", True, None, 1.0])
 def test_wrong_version_refused(version: Any) -> None:
     err = _refused(msgpack.packb(_cmd_map(_v=version)))
-    assert err.path == "._v" and "version" in err.reason
+    assert err.path == "._v" and "schema version" in err.reason
 
 
 def test_enum_and_check_constraints_refused() -> None:
     rep = _instance(m.Report, np.random.default_rng(8))
-    raw = msgpack.unpackb(rep.encode(), strict_map_key=False)
-    err = _refused(msgpack.packb({**raw, "mode": "dance"}), m.Report)
-    assert err.path == ".mode"
-    raw = msgpack.unpackb(rep.encode(), strict_map_key=False)
+    raw = _raw(rep)
+    assert _refused(msgpack.packb({**raw, "mode": "dance"}), m.Report).path == ".mode"
+    raw = _raw(rep)
     raw["measurements"][0]["sensor"] = "sonar"
     assert _refused(msgpack.packb(raw), m.Report).path == ".measurements[0].sensor"
-    raw = msgpack.unpackb(rep.encode(), strict_map_key=False)
+    raw = _raw(rep)
     raw["measurements"][0]["id"][0] = raw["measurements"][0]["robot"] + 1  # id must be (robot, seq)
-    assert _refused(msgpack.packb(raw), m.Report).path == ".measurements[0]"
-    raw = msgpack.unpackb(rep.encode(), strict_map_key=False)
+    err = _refused(msgpack.packb(raw), m.Report)
+    assert err.path == ".measurements[0]" and err.reason == "id[0] must equal robot"
+    raw = _raw(rep)
+    raw["measurements"][1]["z"] = -1  # a class index
+    assert _refused(msgpack.packb(raw), m.Report).path == ".measurements[1].z"
+    raw = _raw(rep)
     raw["new_targets"][0]["z_range"] = [2.0, 1.0]
-    assert _refused(msgpack.packb(raw), m.Report).path == ".new_targets[0]"
-    raw = msgpack.unpackb(rep.encode(), strict_map_key=False)
-    raw["new_obstacles"][0]["polygon"] = [[0.0, 0.0], [1.0, 1.0]]
-    assert _refused(msgpack.packb(raw), m.Report).path == ".new_obstacles[0]"
+    err = _refused(msgpack.packb(raw), m.Report)
+    assert err.path == ".new_targets[0]" and "z_range" in err.reason
+    raw = _raw(rep)
+    raw["new_targets"][0]["z_range"] = [2.0, 1.0, 3.0]
+    assert _refused(msgpack.packb(raw), m.Report).path == ".new_targets[0].z_range"
+
+
+def test_a_record_checks_itself_when_built_too() -> None:
+    with pytest.raises(ValueError, match="id"):
+        m.Measurement(id=(1, 0), robot=2, target=0, sensor="wide", z=0, condition=0, k=0, t=0.0)
 
 
 def test_deep_nesting_refused_without_crash() -> None:
     # {"v": [[[[...1...]]]]}, 100,000 levels deep, written byte by byte
-    blob = b"\x81\xa1v" + b"\x91" * 100_000 + b"\x01"
-    _refused(blob)
+    _refused(b"\x81\xa1v" + b"\x91" * 100_000 + b"\x01")
 
 
 def test_map_keys_must_have_the_declared_type() -> None:
-    plan = _instance(m.Plan, np.random.default_rng(9))
-    raw = msgpack.unpackb(plan.encode(), strict_map_key=False)
+    raw = _raw(_instance(m.Plan, np.random.default_rng(9)))
     raw["assignments"] = {"zero": [1, 2]}
-    err = _refused(msgpack.packb(raw), m.Plan)
-    assert err.path == ".assignments.<key>"
+    assert _refused(msgpack.packb(raw), m.Plan).path == ".assignments.<key>"
 
 
-# ------------------------------------------------------------------ the generated fast path
-
-
-def _all_codecs() -> list[type]:
-    seen: list[type] = []
-
-    def walk(cls: type) -> None:
-        if cls in seen:
-            return
-        seen.append(cls)
-        for tp in typing.get_type_hints(cls).values():
-            stack = [tp]
-            while stack:
-                t = stack.pop()
-                if isinstance(t, type) and dataclasses.is_dataclass(t):
-                    walk(t)
-                stack.extend(typing.get_args(t))
-
-    for c in ALL_MESSAGES:
-        walk(c)
-    return seen
-
-
-@pytest.mark.parametrize("cls", _all_codecs(), ids=lambda c: c.__name__)
-def test_generated_codec_agrees_with_reference(cls: type) -> None:
-    """The straight-line codec gives the same objects and the same wire maps as the reference one."""
-    codec = m._codec_of(cls)
-    rng = np.random.default_rng(11)
-    for _ in range(5):
-        obj = _instance(cls, rng)
-        assert msgpack.packb(codec.encode_obj(obj)) == msgpack.packb(codec.encode_checked(obj))
-        wire = msgpack.unpackb(msgpack.packb(codec.encode_obj(obj), use_bin_type=True), strict_map_key=False)
-        fast = codec.fast_decode(wire, "")
-        assert fast is not None  # the common case takes the fast path
-        assert _same(fast, codec.decode_checked(wire, ""))
-
-
-def test_fast_path_defers_on_anything_unusual() -> None:
-    """Ints in float fields, tuples sent as maps, extra keys: the reference decoder decides."""
-    codec = m._codec_of(m.Command)
-    wire = _cmd_map(v=1)  # an int where a float is expected: accepted, converted
-    assert codec.fast_decode(wire, "") is None
-    assert m.Command.decode(msgpack.packb(wire), KEY).v == 1.0
-    assert isinstance(m.Command.decode(msgpack.packb(wire), KEY).v, float)
-    assert codec.fast_decode(_cmd_map(extra=1), "") is None
-    assert codec.fast_decode(_cmd_map(k=_DEL), "") is None
-    assert codec.fast_decode(_cmd_map(w=math.nan), "") is None
-
-
-@pytest.mark.parametrize("cls", ALL_MESSAGES, ids=lambda c: c.__name__)
-def test_generated_message_codec_agrees_with_reference_and_takes_the_fast_path(
-        cls: type[m.Message], monkeypatch: pytest.MonkeyPatch) -> None:
-    """From bytes and to bytes in one generated function: the same objects as the reference path
-    (``_decode_message``) and the same bytes as ``msgpack.packb``, without calling the reference
-    path for a valid message (given as bytes, bytearray or memoryview)."""
-    codec = m._codec_of(cls)
-    assert cls.decode is codec.message_decode and cls.encode is codec.message_encode  # installed on the class
-    rng = np.random.default_rng(12)
-    calls: list[object] = []
-    for _ in range(5):
-        obj = _instance(cls, rng)
-        payload = obj.encode()
-        d = codec.encode_checked(obj)
-        d["_v"] = cls.VERSION
-        assert payload == msgpack.packb(d, use_bin_type=True)
-        ref = m._decode_message(cls, payload, KEY)
-        monkeypatch.setitem(codec.message_decode.__globals__, "SLOW", lambda *a: calls.append(a))
-        for given in (payload, bytearray(payload), memoryview(payload)):
-            assert _same(cls.decode(given, KEY), ref)
-        monkeypatch.undo()
-        assert calls == []
-
-
-def test_generated_decode_refuses_as_the_reference_and_recovers() -> None:
-    """Trailing and truncated bytes, a float version, an oversized payload: the reference path decides
-    (and names the problem), and the thread's Unpacker is fresh for the next message."""
-    good = m.Command(1, 0, 2, 0.5, 0.1).encode()
-    for bad in (good + b"\x00", good + good, good[:-3]):
-        err = _refused(bad)
-        assert "not msgpack" in err.reason
-        assert m.Command.decode(good, KEY) == m.Command(1, 0, 2, 0.5, 0.1)
-    assert m.Command.decode(msgpack.packb(_cmd_map(_v=1.0)), KEY).k == 3  # 1.0 == 1: the reference accepts it
+def test_a_large_agent_log_round_trips() -> None:
     big = m.AgentLog(robot=0, incarnation=1, obstacles=[], targets=[], measurements=[
         m.Measurement(id=(0, i), robot=0, target=i % 7, sensor="wide", z=1, condition=0, k=i, t=0.1 * i)
         for i in range(20_000)])
     payload = big.encode()
-    assert len(payload) > m.MAX_BYTES  # decoded by the reference path; the grown packer is not kept
-    assert _same(m.AgentLog.decode(payload, KEY), big)
-    assert "packer" not in m._TLS.__dict__
+    assert len(payload) > m.MAX_BYTES  # over the default limit, within AgentLog's
+    assert m.AgentLog.decode(payload, KEY) == big
 
 
 def test_codec_is_safe_on_many_threads() -> None:
-    """Each thread has its own Packer and Unpacker: messages encoded and decoded on 4 threads at once,
-    bad ones among them, come out whole."""
-    import threading
-
+    """Messages encoded and decoded on 4 threads at once, bad ones among them, come out whole."""
     rng = np.random.default_rng(13)
-    objs = [_instance(c, rng) for c in ALL_MESSAGES for _ in range(3)]
+    objs = [_instance(c, rng) for c in KINDS for _ in range(3)]
     wires = [(type(o), o.encode()) for o in objs]
     wrong: list[str] = []
 
@@ -379,171 +487,3 @@ def test_codec_is_safe_on_many_threads() -> None:
     for t in threads:
         t.join()
     assert wrong == []
-
-
-def test_float_and_point_lists_fast_path_agrees_and_defers() -> None:
-    """list[float] and list[Point] decode in one loop in the common case; anything else (an int, a
-    non-finite float, a 3-vector, a tuple) goes to the checked decoder, with its error path."""
-    tgt = m.PlanTarget(id=1, polygon=[(0.0, 0.0), (1.0, 0.0), (1.0, 1.0)], z_range=(0.0, 1.0),
-                       belief=[0.25, 0.75], value=0.5, entropy=0.8, classified=False)
-    plan = m.Plan(k=3, version=1, incarnation=1, assignments={0: [1]}, targets=[tgt], obstacles_version=0,
-                  robot_modes={0: "exploit"}, classified=0, goal=2)
-    back = m.Plan.decode(plan.encode())
-    assert back.k == 3 and back.assignments == {0: (1,)}
-    assert back.targets[0].polygon == ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0))
-    assert type(back.targets[0].polygon[0]) is tuple and back.targets[0].belief == (0.25, 0.75)
-    raw = msgpack.unpackb(plan.encode(), strict_map_key=False)
-    for path, bad, why in [(("polygon", 1), [1.0, float("nan")], "finite"), (("polygon", 2), [1.0, 2.0, 3.0], "2"),
-                           (("belief", 0), "x", "float")]:
-        d = copy.deepcopy(raw)
-        d["targets"][0][path[0]][path[1]] = bad
-        with pytest.raises(m.MessageError, match=why) as err:
-            m.Plan.decode(msgpack.packb(d))
-        assert f".targets[0].{path[0]}[{path[1]}]" in str(err.value)
-    d = copy.deepcopy(raw)
-    d["targets"][0]["belief"][1] = 1  # an int where a float is due: accepted as the checked decoder does
-    assert m.Plan.decode(msgpack.packb(d)).targets[0].belief == (0.25, 1.0)
-
-
-# ---------------------------------------------------------------- messages that change only in k
-
-
-def _plan(k: int, version: int = 3, beliefs: float = 0.3) -> m.Plan:
-    pts = [m.PlanTarget(id=j, polygon=[(0.0, 0.0), (1.0, 0.0), (1.0, float(j + 1))], z_range=(0.0, 1.0),
-                      belief=[beliefs, 0.7 - beliefs, 0.3], value=0.5, entropy=1.2, classified=False,
-                      condition=None) for j in range(12)]
-    return m.Plan(k=k, version=version, incarnation=1, assignments={0: [1, 2], 1: [3]}, targets=pts,
-                obstacles_version=2, robot_modes={0: "explore", 1: "exploit"}, classified=2, goal=6)
-
-
-@pytest.mark.parametrize("k", [0, 1, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**40])
-def test_with_k_is_what_encoding_with_that_k_gives(k: int) -> None:
-    from runtime.messages import with_k
-
-    assert with_k(_plan(100).encode(), k) == _plan(k).encode()
-    assert with_k(m.Command(k=5, robot=1, incarnation=2, v=0.1, w=0.2).encode(), k) == \
-        m.Command(k=k, robot=1, incarnation=2, v=0.1, w=0.2).encode()
-
-
-def test_same_but_k_reuses_the_last_plan_and_decodes_anything_else() -> None:
-    from runtime.messages import SameButK, with_k
-
-    cache = SameButK(m.Plan)
-    first = _plan(7).encode()
-    assert cache.decode(first, "p") == m.Plan.decode(first) and cache.reused == 0
-    for k in (8, 9, 300, 70000):  # the same plan at later ticks: reused, with the new k
-        assert cache.decode(with_k(first, k), "p") == m.Plan.decode(with_k(first, k))
-    assert cache.reused == 4
-    changed = _plan(70001, version=4, beliefs=0.2).encode()  # anything else: decoded in full
-    assert cache.decode(changed, "p") == m.Plan.decode(changed) and cache.reused == 4
-    with pytest.raises(MessageError) as e:  # the last plan with a k out of range: refused, naming the key
-        cache.decode(with_k(changed, 2**63), "hs/r/coord/plan")
-    assert "hs/r/coord/plan" in str(e.value) and ".k" in str(e.value)
-    with pytest.raises(MessageError):
-        cache.decode(b"\x81\xa1k\xc3", "p")  # k = true: not an int, and not the last plan either
-    with pytest.raises(TypeError):
-        SameButK(m.PlanTarget)  # its first field is not k
-
-
-# ------------------------------------------------------------------ memo fields (MEMO metadata)
-
-def _obs_with(obstacles: list[Any]) -> dict:
-    o = m.Observation(k=3, t=0.3, robot=0, pose=(1.0, 2.0, 0.1), vel=(0.0, 0.0), scan_angles=np.zeros(2, "<f4"),
-                      scan_ranges=np.ones(2, "<f4"), seen_obstacles=[], seen_targets=[], measurements=[], neighbors=[])
-    d = m._codec_of(m.Observation).encode_checked(o)
-    d["_v"] = m.Observation.VERSION
-    d["seen_obstacles"] = obstacles
-    return d
-
-
-def test_memo_field_elements_are_decoded_once_and_shared() -> None:
-    """An element whose bytes were decoded before (a polygon seen again next tick) is the object
-    decoded then; the message equals the reference decoder's either way."""
-    a = {"id": 4, "polygon": [[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]]}
-    b = {"id": 5, "polygon": [[2.0, 0.0], [3.0, 0.0], [2.5, 1.5], [2.0, 1.0]]}
-    p1 = msgpack.packb(_obs_with([a, b]), use_bin_type=True)
-    p2 = msgpack.packb(_obs_with([b]), use_bin_type=True)
-    o1 = m.Observation.decode(p1, KEY)
-    o2 = m.Observation.decode(p2, KEY)
-    assert o2.seen_obstacles[0] is o1.seen_obstacles[1]
-    assert _same(o1, m._decode_message(m.Observation, p1, KEY)) and _same(o2, m._decode_message(m.Observation, p2, KEY))
-    assert o1.seen_obstacles == (m.ObstacleInfo(4, ((0.0, 0.0), (1.0, 0.0), (0.5, 1.0))),
-                                 m.ObstacleInfo(5, ((2.0, 0.0), (3.0, 0.0), (2.5, 1.5), (2.0, 1.0))))
-
-
-@pytest.mark.parametrize("bad", [
-    [{"id": 4, "polygon": [[0.0, 0.0], [1.0, 0.0]]}],  # two vertices
-    [{"id": 4, "polygon": [[0.0, 0.0], [1.0, float("nan")], [0.5, 1.0]]}],
-    [{"id": 4, "polygon": [[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]], "extra": 1}],
-    [{"id": 4, "polygon": [[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]]}] * (m.MAX_LIST + 1),
-    {"id": 4},  # not an array
-    [7],
-])
-def test_a_bad_memo_element_is_refused_as_the_reference_refuses_it(bad: Any) -> None:
-    """Also after a good element was memoised: the error (and its field path) is the reference's, and
-    a good message decodes right after."""
-    good = msgpack.packb(_obs_with([{"id": 4, "polygon": [[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]]}]), use_bin_type=True)
-    m.Observation.decode(good, KEY)
-    payload = msgpack.packb(_obs_with(bad), use_bin_type=True)
-    with pytest.raises(MessageError) as ref:
-        m._decode_message(m.Observation, payload, KEY)
-    err = _refused(payload, m.Observation)
-    assert str(err) == str(ref.value) and ".seen_obstacles" in str(err)
-    assert m.Observation.decode(good, KEY).seen_obstacles[0].id == 4
-
-
-def test_memo_keeps_at_most_its_cap_and_stays_right(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(m, "MEMO_CAP", 8)
-    for i in range(40):
-        obst = [{"id": i + j, "polygon": [[float(i), 0.0], [1.0, 0.0], [0.5, float(j + 1)]]} for j in range(3)]
-        p = msgpack.packb(_obs_with(obst), use_bin_type=True)
-        assert _same(m.Observation.decode(p, KEY), m._decode_message(m.Observation, p, KEY))
-    memo = m.Observation.decode.__globals__["M7"].__closure__
-    sizes = [len(c.cell_contents) for c in memo if isinstance(c.cell_contents, dict)]
-    assert sizes and max(sizes) <= 8
-
-
-def test_memo_field_elements_are_encoded_once_per_object_and_follow_new_objects(
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    """The encoder keeps each element object's map: the bytes are the reference encoder's whether the
-    element is met for the first time or again, and another object (even with the same id) is encoded
-    from what it holds."""
-    monkeypatch.setattr(m, "MEMO_CAP", 8)
-    ref_codec = m._codec_of(m.Observation)
-
-    def reference(o: m.Observation) -> bytes:
-        d = ref_codec.encode_checked(o)
-        d["_v"] = m.Observation.VERSION
-        return msgpack.packb(d, use_bin_type=True)
-
-    def obs(obstacles: list[m.ObstacleInfo]) -> m.Observation:
-        return m.Observation(k=3, t=0.3, robot=0, pose=(1.0, 2.0, 0.1), vel=(0.0, 0.0),
-                             scan_angles=np.zeros(2, "<f4"), scan_ranges=np.ones(2, "<f4"),
-                             seen_obstacles=obstacles, seen_targets=[], measurements=[], neighbors=[])
-
-    a = m.ObstacleInfo(4, [(0.0, 0.0), (1.0, 0.0), (0.5, 1.0)])
-    b = m.ObstacleInfo(5, [(2.0, 0.0), (3.0, 0.0), (2.5, 1.5)])
-    first = obs([a, b]).encode()
-    assert first == reference(obs([a, b])) and obs([a, b]).encode() == first
-    assert obs([b]).encode() == reference(obs([b]))
-    for i in range(40):  # new objects every time (past the cap): each encoded from its own contents
-        c = m.ObstacleInfo(i, [(float(i), 0.0), (1.0, 0.0), (0.5, float(i + 1))])
-        assert obs([c, a]).encode() == reference(obs([c, a]))
-        assert m.Observation.decode(obs([c]).encode(), KEY).seen_obstacles[0].id == i
-    memo = m.Observation.encode.__globals__["E7"].__closure__
-    sizes = [len(cell.cell_contents) for cell in memo if isinstance(cell.cell_contents, dict)]
-    assert sizes and max(sizes) <= 8
-
-
-def test_a_fixed_tuple_of_the_wrong_length_is_not_encoded() -> None:
-    """The written-out encoders of fixed tuples (pose, id) fall back to the reference for any other
-    length, which raises, rather than dropping or inventing an element."""
-    bad_id = m.Measurement(id=(1, 2, 3), robot=1, target=0, sensor="wide", z=0, condition=0, k=0, t=0.0)  # type: ignore[arg-type]
-    with pytest.raises(ValueError):
-        m._codec_of(m.Measurement).encode_checked(bad_id)
-    with pytest.raises(ValueError):
-        m._codec_of(m.Measurement).encode_obj(bad_id)
-    short_pose = m.Report(k=1, robot=1, incarnation=1, pose=(0.0, 1.0), vel=(0.0, 0.0), mode="explore",  # type: ignore[arg-type]
-                        distance=0.0, new_obstacles=[], new_targets=[], measurements=[])
-    with pytest.raises(ValueError):
-        short_pose.encode()
