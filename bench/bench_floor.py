@@ -34,7 +34,6 @@ detections, plans change).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import platform
@@ -45,6 +44,8 @@ import threading
 import time
 from pathlib import Path
 from typing import Any
+
+import msgspec
 
 REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
@@ -130,7 +131,7 @@ def world(bus: Bus, robots: int, ticks: int, raw: bool) -> None:
             tick_pub.put(_stamp(k, 0, tick_bytes))
         else:
             for o in obs0:
-                obs_pubs[o.robot].put(dataclasses.replace(o, k=k, t=t))
+                obs_pubs[o.robot].put(msgspec.structs.replace(o, k=k, t=t))
             tick_pub.put(Tick(k=k, t=t, robots_live=list(range(robots))))
         if k == ticks:
             break  # (Tick ``ticks`` marks the end of the last measured tick)

@@ -33,7 +33,6 @@ import sys
 import typing
 from typing import Annotated, Any, ClassVar, TypeVar
 
-import msgpack
 import msgspec
 import numpy as np
 from msgspec import Meta
@@ -152,9 +151,9 @@ _FINITE = re.compile(r"Expected `float` [<>]= ")
 
 
 def _value_at(payload: Any, path: str) -> tuple[bool, Any]:
-    """(found, value) at ``path`` (``.a[2].b``) in the plain msgpack reading of ``payload``."""
+    """(found, value) at ``path`` (``.a[2].b``) in the untyped reading of ``payload``."""
     try:
-        x = msgpack.unpackb(payload, strict_map_key=False)
+        x = msgspec.msgpack.decode(payload)
         for name, index in _STEP.findall(path):
             if index == "...":  # msgspec does not say which map key
                 return False, None
