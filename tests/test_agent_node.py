@@ -79,7 +79,7 @@ def test_agent_commands_then_reports_logs_persists_and_re_reports() -> None:
                     assert rec.commands[k].incarnation == 1 and r.mode == "explore"
                     assert 0.0 <= rec.commands[k].v <= 1.0
                 assert [t.id for t in rec.reports[0].new_targets] == [3]
-                assert rec.reports[1].new_targets == ()  # a detection is reported once
+                assert rec.reports[1].new_targets == []  # a detection is reported once
             logs = world.query(keys.log(run, 0), AgentLog, timeout=5.0)
             assert len(logs) == 1 and len(logs[0].measurements) == 12 and [t.id for t in logs[0].targets] == [3]
 
