@@ -322,9 +322,11 @@ def test_wrong_types_refused_with_field_path(field: str, value: Any, path: str) 
     assert err.path == path, err
 
 
-def test_an_int_is_taken_for_a_float() -> None:
+def test_an_int_and_a_float32_are_taken_for_a_float() -> None:
     cmd = m.Command.decode(msgpack.packb(_cmd_map(v=1)), KEY)
     assert cmd.v == 1.0 and type(cmd.v) is float
+    single = msgpack.packb(_cmd_map(v=0.5, w=-0.25), use_single_float=True)
+    assert b"\xca" in single and m.Command.decode(single, KEY) == m.Command(3, 0, 1, 0.5, -0.25)
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
