@@ -366,7 +366,7 @@ class AgentNode(Node):
         polys = self._polys
         for pt in plan.targets:
             if pt.id in ids and not pt.classified:
-                key = (pt.id, pt.polygon)  # the plan repeats the same polygons every tick: convert once
+                key = (pt.id, tuple(pt.polygon))  # the plan repeats the same polygons every tick: convert once
                 poly = polys.get(key)
                 if poly is None:
                     if len(polys) > 4096:

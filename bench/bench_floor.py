@@ -35,7 +35,6 @@ detections, plans change).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import platform
@@ -46,6 +45,8 @@ import threading
 import time
 from pathlib import Path
 from typing import Any
+
+import msgspec
 
 REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
@@ -133,7 +134,7 @@ def world(bus: Bus, robots: int, ticks: int, raw: bool) -> None:
             tick_pub.put(_stamp(k, 0, tick_bytes))
         else:
             for o in obs0:
-                obs_pubs[o.robot].put(dataclasses.replace(o, k=k, t=t).encode())
+                obs_pubs[o.robot].put(msgspec.structs.replace(o, k=k, t=t).encode())
             tick_pub.put(Tick(k=k, t=t, robots_live=list(range(robots))).encode())
         if k == ticks:
             break  # (Tick ``ticks`` marks the end of the last measured tick)
@@ -210,7 +211,8 @@ def coordinator(bus: Bus, robots: int, raw: bool) -> None:
     n_classes = len(sc.sensor_model.classes)
     targets = [PlanTarget(id=t.id, polygon=[(float(x), float(y)) for x, y in t.polygon],
                           z_range=(float(t.z_range[0]), float(t.z_range[1])), belief=[1.0 / n_classes] * n_classes,
-                          value=1.0, entropy=1.0, classified=False) for t in sc.targets]
+                          value=1.0, entropy=1.0, classified=False, condition=None)
+               for t in sc.targets]
     ids = [t.id for t in sc.targets]
     assignments = {r: [ids[r % len(ids)]] for r in range(robots)} if ids else {}
     modes = {r: "explore" for r in range(robots)}

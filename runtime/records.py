@@ -15,99 +15,106 @@ them); the file names each record's type, so a reader refuses an unknown one by 
 
 from __future__ import annotations
 
-import dataclasses
-from typing import ClassVar, Literal
+from typing import Annotated, ClassVar, Literal, TypeVar
 
-from runtime.messages import MAX_STR, Message, ObstacleInfo, Point, Pose, Truth
+from msgspec import Meta
 
-BIG = {"max": 1 << 16}  # longer arrays than the bus allows (a world frame of many robots, a long trajectory)
+from runtime.messages import (
+    MAX_STR,
+    Float,
+    Int,
+    Message,
+    ObstacleInfo,
+    Point,
+    Polygon,
+    Pose,
+    Record,
+    Seq,
+    Str,
+    Truth,
+)
+
+_T = TypeVar("_T")
+Big = Annotated[list[_T], Meta(max_length=1 << 16)]  # longer than the bus allows (many robots, a long trajectory)
 Level = Literal["DEBUG", "INFO", "WARN", "ERROR"]
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class Header(Message):
+class Header(Message, frozen=True):
     """The first record of every capture file: who wrote it."""
 
-    run: str
-    role: str
-    id: str
-    incarnation: int
-    pid: int
-    host: str
+    run: Str
+    role: Str
+    id: Str
+    incarnation: Int
+    pid: Int
+    host: Str
 
 
 # ---------------------------------------------------------------------------- world
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class SceneTarget:
-    id: int
-    polygon: list[Point] = dataclasses.field(metadata={"max": 64})
-    z_range: tuple[float, float]
+class SceneTarget(Record, frozen=True):
+    id: Int
+    polygon: Polygon
+    z_range: tuple[Float, Float]
     grounded: bool  # blocks robots (drawn as an obstacle) or airborne (robots pass under it)
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class WorldScene(Message):
+class WorldScene(Message, frozen=True):
     """Static, once: the workspace, obstacles and targets, and what the frames need to be drawn."""
 
     MAX_SIZE: ClassVar[int] = 16 << 20
 
-    size: tuple[float, float]  # m, the workspace [0, w] × [0, h]
-    robots: int
-    robot_radius: float  # m
-    obstacles: list[ObstacleInfo] = dataclasses.field(metadata=BIG)
-    targets: list[SceneTarget] = dataclasses.field(metadata=BIG)
-    scan_angles: list[float] = dataclasses.field(metadata=BIG)  # rad, robot frame: the range fan's rays
-    fov_outlines: list[list[Point]] = dataclasses.field(metadata=BIG)  # robot frame: G, then each band's S
-    fov_every: int  # the FOV outlines are drawn on the frames with k % fov_every == 0
+    size: tuple[Float, Float]  # m, the workspace [0, w] × [0, h]
+    robots: Int
+    robot_radius: Float  # m
+    obstacles: Big[ObstacleInfo]
+    targets: Big[SceneTarget]
+    scan_angles: Big[Float]  # rad, robot frame: the range fan's rays
+    fov_outlines: Big[Big[Point]]  # robot frame: G, then each band's S
+    fov_every: Int  # the FOV outlines are drawn on the frames with k % fov_every == 0
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class TruthTarget:
-    id: int
-    polygon: list[Point] = dataclasses.field(metadata={"max": 64})
-    true_class: int
-    class_name: str
-    condition_name: str  # λ
+class TruthTarget(Record, frozen=True):
+    id: Int
+    polygon: Polygon
+    true_class: Int
+    class_name: Str
+    condition_name: Str  # λ
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class TruthScene(Message):
+class TruthScene(Message, frozen=True):
     """Static: every target's true class and condition (the viewer hides it by default)."""
 
     MAX_SIZE: ClassVar[int] = 16 << 20
 
-    targets: list[TruthTarget] = dataclasses.field(metadata=BIG)
+    targets: Big[TruthTarget]
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class WorldFrame(Message):
+class WorldFrame(Message, frozen=True):
     """The world at tick k: every robot's pose, the range readings of the robots that sensed, and
     where a measurement was taken."""
 
     MAX_SIZE: ClassVar[int] = 16 << 20
 
-    k: int
-    t: float
-    poses: list[Pose] = dataclasses.field(metadata=BIG)  # robot i's (x, y, θ)
-    sensing: list[int] = dataclasses.field(metadata=BIG)  # the robots that sensed this tick
-    ranges: list[float] = dataclasses.field(metadata={"max": 1 << 22})  # m, len(sensing) × rays, row-major
-    measured: list[Point] = dataclasses.field(metadata=BIG)  # the position of each measuring robot
+    k: Int
+    t: Float
+    poses: Big[Pose]  # robot i's (x, y, θ)
+    sensing: Big[Int]  # the robots that sensed this tick
+    ranges: Annotated[list[Float], Meta(max_length=1 << 22)]  # m, len(sensing) × rays, row-major
+    measured: Big[Point]  # the position of each measuring robot
 
-    def check(self) -> str | None:
+    def __post_init__(self) -> None:
         if self.sensing and len(self.ranges) % len(self.sensing):
-            return "ranges is not len(sensing) rows of equal length"
-        return None
+            raise ValueError("ranges is not len(sensing) rows of equal length")
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class Event(Message):
+class Event(Message, frozen=True):
     """A line of the run's event log (detections, classifications, robots lost and joined, faults)."""
 
-    k: int
-    t: float
-    text: list[str]  # the line, cut in pieces of at most MAX_STR characters (the codec's longest string)
+    k: Int
+    t: Float
+    text: Seq[Str]  # the line, cut in pieces of at most MAX_STR characters (the codec's longest string)
     level: Level = "INFO"
 
     @classmethod
@@ -122,99 +129,91 @@ class Event(Message):
 # ---------------------------------------------------------------------------- agents
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class ModeChange(Message):
+class ModeChange(Message, frozen=True):
     """Robot ``robot``'s mode changed at tick k, or its automaton reported events."""
 
-    k: int
-    t: float
-    robot: int
-    mode: str  # explore, exploit, idle, or avoid (exploring or exploiting while avoiding)
-    events: list[str]
+    k: Int
+    t: Float
+    robot: Int
+    mode: Str  # explore, exploit, idle, or avoid (exploring or exploiting while avoiding)
+    events: Seq[Str]
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class TreeUpdate(Message):
+class TreeUpdate(Message, frozen=True):
     """Robot ``robot``'s local tree was rebuilt at tick k: its milestones with their value R, the
     predicted paths to them, and the committed path."""
 
     MAX_SIZE: ClassVar[int] = 16 << 20
 
-    k: int
-    t: float
-    robot: int
-    mode: str
-    milestones: list[Point] = dataclasses.field(metadata=BIG)
-    values: list[float | None] = dataclasses.field(metadata=BIG)  # R of each milestone; None: −inf (infeasible)
-    feasible: list[bool] = dataclasses.field(metadata=BIG)
-    branches: list[list[Point]] = dataclasses.field(metadata=BIG)  # the predicted path to each tree node
-    path: list[Point] = dataclasses.field(metadata=BIG)  # the committed path (empty: none)
+    k: Int
+    t: Float
+    robot: Int
+    mode: Str
+    milestones: Big[Point]
+    values: Big[Float | None]  # R of each milestone; None: −inf (infeasible)
+    feasible: Big[bool]
+    branches: Big[Big[Point]]  # the predicted path to each tree node
+    path: Big[Point]  # the committed path (empty: none)
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class AgentPose(Message):
+class AgentPose(Message, frozen=True):
     """Robot ``robot``'s position as its agent saw it at tick k, and its mode."""
 
-    k: int
-    t: float
-    robot: int
-    x: float
-    y: float
-    mode: str
+    k: Int
+    t: Float
+    robot: Int
+    x: Float
+    y: Float
+    mode: Str
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class Trajectory(Message):
+class Trajectory(Message, frozen=True):
     """Robot ``robot``'s trajectory up to tick k (decimated by the agent)."""
 
     MAX_SIZE: ClassVar[int] = 16 << 20
 
-    k: int
-    t: float
-    robot: int
-    points: list[Point] = dataclasses.field(metadata=BIG)
+    k: Int
+    t: Float
+    robot: Int
+    points: Big[Point]
 
 
 # ---------------------------------------------------------------------------- coordinator
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class BeliefRow(Message):
+class BeliefRow(Message, frozen=True):
     """Target ``target``'s fused belief b_j(x) changed at tick k; with H(X_j) and V_j (bits)."""
 
-    k: int
-    t: float
-    target: int
-    belief: list[float]
-    entropy: float
-    value: float
+    k: Int
+    t: Float
+    target: Int
+    belief: Seq[Float]
+    entropy: Float
+    value: Float
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class AssignLine:
-    robot: int
-    target: int
+class AssignLine(Record, frozen=True):
+    robot: Int
+    target: Int
     start: Point  # the robot's position
     end: Point  # the target's centroid
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class Assignments(Message):
+class Assignments(Message, frozen=True):
     """The assignment at tick k, one line per (robot, target) pair; none: nothing is assigned."""
 
-    k: int
-    t: float
-    lines: list[AssignLine] = dataclasses.field(metadata=BIG)
+    k: Int
+    t: Float
+    lines: Big[AssignLine]
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class Progress(Message):
+class Progress(Message, frozen=True):
     """A series point: targets classified by tick k and the team's distance so far (m)."""
 
-    k: int
-    t: float
-    classified: int
-    distance: float
+    k: Int
+    t: Float
+    classified: Int
+    distance: Float
 
 
 RECORD_TYPES: tuple[type[Message], ...] = (

@@ -168,7 +168,7 @@ def test_a_bad_record_is_refused_and_named_and_the_others_are_drawn(tmp_path: Pa
     assert len(refused) == 3 and sum(refused.values()) == 3, refused
     assert any(k.startswith("world-0-1.hsrec: WorldFrame: RenderError: tick 5: 1 poses for 2 robots") for k in refused)
     assert any("Nope: unknown record type" in k for k in refused)
-    assert any(re.match(r"world-0-1\.hsrec: Event: .*not msgpack", k) for k in refused), refused
+    assert any(re.match(r"world-0-1\.hsrec: Event: .*not UTF-8", k) for k in refused), refused
     info = inspect_rrd(tmp_path / "run.rrd")
     assert info["entities"]["/world/robots/0"] == 4  # the four good frames, drawn together
     assert [e["text"] for e in info["events"] if e["entity"] == "/events"] == ["after"]
