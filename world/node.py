@@ -278,7 +278,7 @@ class WorldNode(Node):
             meas = self.sim.last_measurements
         trace.event("sensed", k)
         # the observations first: the agents are on the tick's critical path, the Tick's readers (the
-        # coordinator, the launcher) are not (a put took 90 µs of the world's time in a 3-robot run)
+        # coordinator, the launcher) are not
         for o in obs:
             payload = o.encode()
             self.obs_pubs[o.robot].put(payload)
