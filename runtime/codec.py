@@ -27,9 +27,9 @@ counts the map's distinct keys, and a nested record may not declare defaults at 
 
 from __future__ import annotations
 
-import functools
 import re
 import sys
+import threading
 import typing
 from typing import Annotated, Any, ClassVar, TypeVar
 
@@ -140,9 +140,30 @@ _ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
 _KEYS = msgspec.msgpack.Decoder(dict[str, msgspec.Raw])  # the top-level keys, values left unread
 
 
-@functools.cache
+_DECODERS: dict[type, msgspec.msgpack.Decoder] = {}
+_BUILDING = threading.Lock()
+
+
+def prepare(*classes: type) -> None:
+    """Make the decoder of each class now, on this thread.
+
+    msgspec works out a Struct type's decoding information when a Decoder of it is first made, in
+    Python code that lets other threads run; a thread that decodes meanwhile, with another decoder
+    sharing a nested type, can crash the process (a segmentation fault: tests/test_codec_threads.py).
+    So the modules that declare messages prepare them when they are imported, before a process starts
+    the threads that decode (Zenoh's), and a decoder made later is made under a lock."""
+    for cls in classes:
+        _decoder(cls)
+
+
 def _decoder(cls: type) -> msgspec.msgpack.Decoder:
-    return msgspec.msgpack.Decoder(cls, dec_hook=_dec_hook)
+    dec = _DECODERS.get(cls)
+    if dec is None:
+        with _BUILDING:
+            dec = _DECODERS.get(cls)
+            if dec is None:
+                dec = _DECODERS[cls] = msgspec.msgpack.Decoder(cls, dec_hook=_dec_hook)
+    return dec
 
 
 # ---------------------------------------------------------------- naming a problem (only when there is one)

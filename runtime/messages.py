@@ -31,6 +31,7 @@ from runtime.codec import (
     Seq,
     Str,
     decoder_of,
+    prepare,
 )
 
 __all__ = [
@@ -263,3 +264,4 @@ class CoordState(Message, frozen=True):
 ALL_MESSAGES: tuple[type[Message], ...] = (
     Tick, Observation, Command, Report, Plan, KnownMap, Done, Status, Control, AgentLog, Truth, CoordState,
 )
+prepare(*ALL_MESSAGES)  # every decoder made before any thread decodes (runtime.codec.prepare)

@@ -19,6 +19,7 @@ from typing import Annotated, ClassVar, Literal, TypeVar
 
 from msgspec import Meta
 
+from runtime.codec import prepare
 from runtime.messages import (
     MAX_STR,
     Float,
@@ -222,3 +223,4 @@ RECORD_TYPES: tuple[type[Message], ...] = (
     BeliefRow, Assignments, Progress,
 )
 BY_NAME: dict[str, type[Message]] = {c.__name__: c for c in RECORD_TYPES}
+prepare(*RECORD_TYPES)  # every decoder made before any thread decodes (runtime.codec.prepare)
