@@ -1,11 +1,11 @@
 """``hysense export mcap RUN``: a run as one MCAP file (profile ``ros2``, CDR), the bridge's topics and encoders.
 
-Built from the run's recording ``run.rrd`` read with rerun's own reader (``rerun.chunk.RrdReader``),
-through :class:`RecordingSource`, the one place that knows the recording's entity paths (docs/
-INTERNALS.md): nothing here reads the processes' capture files. The resolved ``scenario.json`` beside
-the recording gives the range sensor's reach and the fan's angles, the class names and τ. The
-messages are made by bridge/convert.py and serialized by bridge/wire.py, as the live bridge does, on
-the topics of bridge/convert.py, with what the recording holds:
+Built from the run's recording ``run.rrd`` read with the recorder's reader of Rerun files
+(recorder/rrd.py), through :class:`RecordingSource`, the one place here that knows the recording's
+entity paths (docs/INTERNALS.md): nothing here reads the processes' capture files. The resolved
+``scenario.json`` beside the recording gives the range sensor's reach and the fan's angles, the
+class names and τ. The messages are made by bridge/convert.py and serialized by bridge/wire.py, as
+the live bridge does, on the topics of bridge/convert.py, with what the recording holds:
 
 - ``/clock`` per tick, one ``/tf`` and one ``/robot{i}/odom`` per robot per tick, from ``world/robots/{i}`` (the
   pose is the arrow's origin and direction, float32 as recorded; the twist is the difference of two
@@ -36,6 +36,7 @@ import numpy as np
 
 from bridge import convert as cv
 from bridge import wire
+from recorder.rrd import column
 
 _ROBOT_RE = re.compile(r"^/world/robots/(\d+)$")
 _SCAN_RE = re.compile(r"^/world/scan/(\d+)$")
@@ -49,26 +50,20 @@ class ExportError(Exception):
     """The run cannot be exported (no recording, not a hysense recording)."""
 
 
-def _col(batch: Any, name: str) -> list[Any] | None:
-    from launch.inspect import _column  # the one reader of rerun's columns (time columns as int64)
-
-    return _column(batch, name)
-
-
 class RecordingSource:
-    """A run's recording as per-entity rows: the adapter between rerun's reader and the export."""
+    """A run's recording as per-entity rows: the adapter between the recorder's reader (recorder/rrd.py)
+    and the export."""
 
     def __init__(self, rrd: Path):
-        from rerun.chunk import RrdReader
+        from recorder.rrd import RrdError, open_rrd
 
         try:
-            reader = RrdReader(str(rrd))
-            recs = reader.recordings()
-        except Exception as exc:
-            raise ExportError(f"{rrd}: not a readable Rerun recording ({type(exc).__name__}: {exc})") from None
-        if not recs:
+            f = open_rrd(rrd)
+        except RrdError as exc:
+            raise ExportError(str(exc)) from None
+        if not f.recordings:
             raise ExportError(f"{rrd}: holds no recording")
-        self.recording_id = recs[0].recording_id
+        self.recording_id = f.recordings[0].recording_id
         self.poses: dict[int, dict[int, tuple[float, float, float, float]]] = defaultdict(dict)  # k -> (t, x, y, θ)
         self.scans: dict[int, dict[int, np.ndarray]] = defaultdict(dict)  # k -> ranges
         self.beliefs: list[tuple[int, float, int, list[float]]] = []  # (k, t, target, belief)
@@ -76,12 +71,12 @@ class RecordingSource:
         self.events: list[tuple[int, float, str]] = []
         self.obstacles: list[tuple[int, list[list[float]]]] = []
         self.targets: list[tuple[int, list[list[float]]]] = []
-        for ch in reader.stream(store=recs[0]).to_chunks():
+        for ch in f.stream(f.recordings[0]).to_chunks():
             self._chunk(str(ch.entity_path), ch.to_record_batch())
 
     @staticmethod
     def _outlines(batch: Any) -> list[tuple[int, list[list[float]]]]:
-        strips, labels = _col(batch, "LineStrips2D:strips") or [], _col(batch, "LineStrips2D:labels") or []
+        strips, labels = column(batch, "LineStrips2D:strips") or [], column(batch, "LineStrips2D:labels") or []
         out = []
         for row, labs in zip(strips, labels or [None] * len(strips), strict=False):
             for n, strip in enumerate(row or []):
@@ -99,33 +94,33 @@ class RecordingSource:
         if e == "/world/targets":
             self.targets = self._outlines(b)
             return
-        ks, ts = _col(b, "tick"), _col(b, "sim_time")
+        ks, ts = column(b, "tick"), column(b, "sim_time")
         if ks is None or ts is None:
             return
         if m := _ROBOT_RE.match(e):
             i = int(m.group(1))
-            for k, t, org, vec in zip(ks, ts, _col(b, "Arrows2D:origins") or [], _col(b, "Arrows2D:vectors") or [],
+            for k, t, org, vec in zip(ks, ts, column(b, "Arrows2D:origins") or [], column(b, "Arrows2D:vectors") or [],
                                       strict=False):
                 if org and vec:
                     self.poses[i][k] = (t / 1e9, org[0][0], org[0][1], math.atan2(vec[0][1], vec[0][0]))
         elif m := _SCAN_RE.match(e):
             i = int(m.group(1))
-            for k, strips in zip(ks, _col(b, "LineStrips2D:strips") or [], strict=False):
+            for k, strips in zip(ks, column(b, "LineStrips2D:strips") or [], strict=False):
                 seg = np.asarray(strips or [], dtype=np.float64).reshape(-1, 2, 2)
                 r = np.hypot(seg[:, 1, 0] - seg[:, 0, 0], seg[:, 1, 1] - seg[:, 0, 1]).astype(np.float32)
                 if len(r) and np.any(r > 0):
                     self.scans[i][k] = r
         elif m := _BELIEF_RE.match(e):
-            for k, t, v in zip(ks, ts, _col(b, "BarChart:values") or [], strict=False):
+            for k, t, v in zip(ks, ts, column(b, "BarChart:values") or [], strict=False):
                 if v:
                     self.beliefs.append((k, t / 1e9, int(m.group(1)), [float(x) for x in v[0]["buffer"]]))
         elif m := _PATH_RE.match(e):
-            for k, t, strips in zip(ks, ts, _col(b, "LineStrips2D:strips") or [], strict=False):
+            for k, t, strips in zip(ks, ts, column(b, "LineStrips2D:strips") or [], strict=False):
                 if strips and strips[0]:
                     self.goals.append((k, t / 1e9, int(m.group(1)), tuple(strips[0][-1])))
         elif e == "/events" or _MODE_RE.match(e):
             who = "" if e == "/events" else f"robot {_MODE_RE.match(e).group(1)} mode "  # type: ignore[union-attr]
-            for k, t, text in zip(ks, ts, _col(b, "TextLog:text") or [], strict=False):
+            for k, t, text in zip(ks, ts, column(b, "TextLog:text") or [], strict=False):
                 if text:
                     self.events.append((k, t / 1e9, who + str(text[0])))
 

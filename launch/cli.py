@@ -13,6 +13,7 @@ import logging
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from runtime import sched
 from runtime.scenario import ScenarioError, load_scenario
@@ -24,6 +25,17 @@ ROLES = {"world": "world", "coordinator": "coordinator", "agent": "agents", "rou
 BENCHES = {"bus": "bench.bench_bus", "world": "bench.bench_world", "planner": "bench.bench_planner",
            "scale": "bench.bench_scale", "floor": "bench.bench_floor", "recording": "bench.bench_recording",
            "faults": "bench.bench_faults"}
+
+
+# the recorder's commands: `hysense NAME ARGS…` becomes `python -m MODULE ARGS…` (launch/ never imports recorder/)
+RECORDER_COMMANDS = {  # name -> (module, the help line of `hysense --help`)
+    "render": ("recorder", "render a run's capture files (DIR/rrd/*.hsrec) into DIR/run.rrd "
+                           "(python -m recorder DIR …; --help for its options)"),
+    "screenshots": ("recorder.screenshots", "the viewer's screenshots of a run at some ticks "
+                                            "(python -m recorder.screenshots RUN …; --help for its options)"),
+    "report": ("recorder.report", "draw a run's paths and measurements (the paper's Fig. 7) as paths.png"),
+    "inspect": ("recorder.inspect", "summarise a run's Rerun recording (processes, entities, ticks, events)"),
+}
 
 
 class UsageError(Exception):
@@ -96,18 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("rest", nargs=argparse.REMAINDER)
 
-    for name, module, what in (
-            ("render", "recorder", "render a run's capture files (DIR/rrd/*.hsrec) into DIR/run.rrd "
-                                   "(python -m recorder DIR …; --help for its options)"),
-            ("screenshots", "recorder.screenshots", "the viewer's screenshots of a run at some ticks "
-                                                    "(python -m recorder.screenshots RUN …; --help for its options)")):
-        rp = sub.add_parser(name, help=what, description=f"Runs `python -m {module} ARGS…` (the recorder owns "
-                                                          "rerun; the launcher only starts it).", add_help=False)
-        rp.add_argument("args", nargs=argparse.REMAINDER)
-        rp.set_defaults(func=lambda a, module=module: _exec_module(module, a.args))
-
-    for module in ("launch.sweep", "launch.report", "launch.inspect", "launch.fleet",
-                   "bridge.cli"):
+    for name in ("render", "screenshots"):
+        _add_recorder_command(sub, name)
+    for module in ("launch.sweep", "report", "inspect", "launch.fleet", "bridge.cli"):
+        if module in RECORDER_COMMANDS:
+            _add_recorder_command(sub, module)
+            continue
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as exc:
@@ -240,6 +246,24 @@ def _ros2_args(a: argparse.Namespace, scen) -> int | None:
         raise UsageError(str(exc)) from None
 
 
+def _add_recorder_command(sub: Any, name: str) -> None:
+    module, what = RECORDER_COMMANDS[name]
+    rp = sub.add_parser(name, help=what, description=f"Runs `python -m {module} ARGS…` (the recorder owns "
+                                                      "rerun; the launcher only starts it).", add_help=False)
+    rp.add_argument("args", nargs=argparse.REMAINDER)
+    rp.set_defaults(func=lambda a, module=module: _exec_module(module, a.args))
+
+
+def _mcap_to_inspect(args: list[str]) -> tuple[Path, bool] | None:
+    """``hysense inspect RUN.mcap [--json]``: the export's path and --json (an MCAP file is read by the
+    bridge's exporter, bridge/mcap_export.py, not by the recorder); None for any other arguments."""
+    rest = [x for x in args if x != "--"]
+    paths = [x for x in rest if not x.startswith("-")]
+    if len(paths) == 1 and Path(paths[0]).suffix == ".mcap" and set(rest) - set(paths) <= {"--json"}:
+        return Path(paths[0]), "--json" in rest
+    return None
+
+
 def _exec_module(module: str, args: list[str]) -> int:
     """Become ``python -m module args`` (the recorder's commands: launch/ never imports recorder/)."""
     os.execv(sys.executable, [sys.executable, "-m", module, *[x for x in args if x != "--"]])
@@ -276,13 +300,17 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     return 0
 
 
-RECORDER_COMMANDS = {"render": "recorder", "screenshots": "recorder.screenshots"}
 
 
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
+    mcap = _mcap_to_inspect(args[1:]) if args[:1] == ["inspect"] else None
+    if mcap is not None:
+        from bridge.cli import cmd_inspect_mcap
+
+        return cmd_inspect_mcap(*mcap)
     if args and args[0] in RECORDER_COMMANDS:  # all their arguments are the recorder's (--help too)
-        return _exec_module(RECORDER_COMMANDS[args[0]], args[1:])
+        return _exec_module(RECORDER_COMMANDS[args[0]][0], args[1:])
     ap = build_parser()
     a = ap.parse_args(argv)
     logging.basicConfig(level=getattr(logging, str(getattr(a, "log_level", "warning")).upper(), logging.WARNING),

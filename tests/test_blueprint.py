@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from launch.inspect import inspect_rrd
 from recorder.blueprint import map_contents, write_blueprint
+from recorder.inspect import inspect_rrd
 from recorder.session import render
 from runtime.recording import close_recording, open_recording
 from runtime.records import AgentPose

@@ -13,6 +13,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import textwrap
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from launch.inspect import InspectError, format_report, inspect_rrd
+from recorder.inspect import InspectError, format_report, inspect_rrd
 from recorder.session import render
 from runtime.messages import ObstacleInfo
 from runtime.recording import close_recording, open_recording
@@ -108,15 +109,15 @@ def test_merged_recording_lists_processes_entities_ticks_and_sorted_events(tmp_p
 
 
 def test_cli_json_and_text(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from launch.cli import main
+    from recorder.inspect import main
 
     run = run_id("insp")
     rrd = _merged(tmp_path, run, ticks=5)
-    assert main(["inspect", str(rrd), "--json"]) == 0
+    assert main([str(rrd), "--json"]) == 0
     obj = json.loads(capsys.readouterr().out)
     assert {"recording_id", "processes", "entities", "ticks", "events"} <= set(obj)
     assert obj["recording_id"] == run and obj["ticks"] == [0, 9]  # events reach tick 9
-    assert main(["inspect", str(rrd)]) == 0
+    assert main([str(rrd)]) == 0
     text = capsys.readouterr().out
     assert run in text and "processes (4)" in text and "/coordinator/entropy/3" in text
     assert "fault injected: kill:agent:1" in text
@@ -137,23 +138,42 @@ def test_cli_json_and_text(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     ("/events", "robot 0 joined (incarnation 1)", "other"),
 ])
 def test_event_kinds(entity: str, text: str, kind: str) -> None:
-    from launch.inspect import KINDS, event_kind
+    from recorder.inspect import KINDS, event_kind
 
     assert event_kind(entity, text) == kind and kind in KINDS
 
 
 def test_not_a_recording_is_refused_with_status_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from launch.cli import main
+    from recorder.inspect import main
 
     bad = tmp_path / "notes.rrd"
     bad.write_text("not a recording\n")
     with pytest.raises(InspectError):
         inspect_rrd(bad)
-    assert main(["inspect", str(bad)]) == 2
-    assert main(["inspect", str(tmp_path / "missing.rrd")]) == 2
-    assert main(["inspect", str(tmp_path)]) == 2  # a directory without run.rrd
+    assert main([str(bad)]) == 2
+    assert main([str(tmp_path / "missing.rrd")]) == 2
+    assert main([str(tmp_path)]) == 2  # a directory without run.rrd
     err = capsys.readouterr().err
     assert "not a readable Rerun file" in err and "no such file" in err
+
+
+def test_hysense_inspect_runs_the_recorders_command(tmp_path: Path) -> None:
+    """The launcher does not import the recorder: ``hysense inspect`` becomes ``python -m recorder.inspect``."""
+    rrd = _merged(tmp_path, run_id("disp"), ticks=5)
+
+    def hysense(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "launch", "inspect", *args], cwd=REPO, env=child_env(),
+                              capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+
+    r = hysense(str(rrd), "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["entities"] == inspect_rrd(rrd)["entities"]
+    r = hysense(str(tmp_path / "missing.rrd"))
+    assert r.returncode == 2 and r.stderr.strip() == f"hysense: inspect: {tmp_path / 'missing.rrd'}: no such file"
+    r = hysense("--help")
+    assert r.returncode == 0 and r.stdout.startswith("usage: hysense inspect [-h] [--json] rrd")
+    r = hysense(str(rrd), "--bogus")
+    assert r.returncode == 2 and r.stderr.strip() == "hysense: unrecognized arguments: --bogus"
 
 
 _WRITER = textwrap.dedent("""

@@ -19,7 +19,7 @@ ALLOWED = {
     "coordinator": {"runtime"},
     "recorder": {"runtime"},
     "launch": {"runtime", "bridge"},
-    "bridge": {"runtime", "launch"},
+    "bridge": {"runtime", "launch", "recorder"},  # recorder: its reader of Rerun files, for the MCAP export
 }
 
 

@@ -98,7 +98,7 @@ def test_every_record_comes_back_equal(tmp_path: Path) -> None:
 
 
 def test_each_record_type_is_drawn_as_its_entities(tmp_path: Path) -> None:
-    from launch.inspect import inspect_rrd
+    from recorder.inspect import inspect_rrd
     from recorder.session import render
 
     run = run_id("types")
@@ -144,7 +144,7 @@ def test_reader_follows_a_growing_file_and_drops_a_cut_last_record(tmp_path: Pat
 
 
 def test_a_bad_record_is_refused_and_named_and_the_others_are_drawn(tmp_path: Path) -> None:
-    from launch.inspect import inspect_rrd
+    from recorder.inspect import inspect_rrd
     from recorder.session import render
 
     run = run_id("bad")
@@ -192,7 +192,7 @@ def test_recorder_follows_a_run_and_finishes_when_stdin_closes(tmp_path: Path) -
         assert p.returncode == 0, kids.stderr(p)
     summary = json.loads(out.decode().strip().splitlines()[-1])
     assert summary["files"] == 2 and summary["records"] == 31 and summary["rrd"] == str(tmp_path / "run.rrd")
-    from launch.inspect import inspect_rrd
+    from recorder.inspect import inspect_rrd
 
     info = inspect_rrd(tmp_path / "run.rrd")
     assert info["recording_id"] == run and info["entities"]["/robots/0/mode"] == 30
@@ -208,7 +208,7 @@ def test_recorder_finishes_its_file_on_sigterm(tmp_path: Path) -> None:
         time.sleep(1.0)
         p.send_signal(signal.SIGTERM)
         assert p.wait(120) == 0, kids.stderr(p)
-    from launch.inspect import inspect_rrd
+    from recorder.inspect import inspect_rrd
 
     assert inspect_rrd(tmp_path / "run.rrd")["entities"]["/events"] == 5
 

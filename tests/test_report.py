@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from launch import cli
-from launch.report import (
+from recorder import report
+from recorder.report import (
     MeasurementRec,
     Track,
     accurate_footprints,
@@ -177,7 +177,7 @@ def test_target_verdicts() -> None:
 
 def test_report_command_draws_paths_png(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     rd, _ = _run_dir(tmp_path)
-    assert cli.main(["report", str(rd)]) == 0
+    assert report.main([str(rd)]) == 0
     out = capsys.readouterr().out
     assert "2 robots from run.rrd" in out and "3 accurate-FOV footprints of 3 accurate measurements" in out
     png = (rd / "paths.png").read_bytes()
@@ -191,10 +191,22 @@ def test_report_prefers_a_trajectory_file_and_refuses_a_non_run(tmp_path: Path, 
     np.savez(rd / "trajectory.npz", k=np.array([0, 5, 10]), poses=poses)
     tracks = read_tracks_npz(rd / "trajectory.npz")
     assert sorted(tracks) == [0, 1] and tracks[0].at(7)[0] == 2.0
-    assert cli.main(["report", str(rd), "--out", str(tmp_path / "f.png")]) == 0
+    assert report.main([str(rd), "--out", str(tmp_path / "f.png")]) == 0
     assert "from trajectory.npz" in capsys.readouterr().out and (tmp_path / "f.png").exists()
-    assert cli.main(["report", str(tmp_path / "nothing")]) == 2
+    assert report.main([str(tmp_path / "nothing")]) == 2
     assert "result.json: missing" in capsys.readouterr().err
+
+
+def test_hysense_report_runs_the_recorders_command(tmp_path: Path) -> None:
+    """The launcher does not import the recorder: ``hysense report`` becomes ``python -m recorder.report``."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "launch", "report", str(tmp_path / "nothing")], cwd=REPO,
+                       capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert r.returncode == 2
+    assert r.stderr.strip() == (f"hysense: {tmp_path / 'nothing' / 'result.json'}: missing "
+                                f"(is {tmp_path / 'nothing'} the directory of a `hysense run`?)")
 
 
 def test_tracks_from_a_batched_robots_entity(tmp_path: Path) -> None:

@@ -232,8 +232,8 @@ def test_the_export_opens_with_mcap_rosbags_and_rerun(ros_run: tuple[lk.Run, Ros
     from mcap.reader import make_reader
     from rosbags.rosbag2 import Reader
 
-    from launch.inspect import inspect_rrd
     from launch.run import rerun_exe
+    from recorder.inspect import inspect_rrd
 
     r, _ = ros_run
     out = tmp_path / "run.mcap"

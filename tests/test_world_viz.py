@@ -61,7 +61,7 @@ def test_recording_holds_the_scene_poses_scans_fovs_and_truth(tmp_path):
     per_tick = [len(s) for rb in fov for s in rb.column("LineStrips2D:strips").to_pylist()]
     assert per_tick == [1 + len({t.z_range for t in sc.targets})] * 5
     # the report's reader gets the same tracks back
-    from launch.report import read_tracks_rrd
+    from recorder.report import read_tracks_rrd
 
     tracks = read_tracks_rrd(path)
     assert set(tracks) == {0, 1, 2}

@@ -1,7 +1,7 @@
 """``hysense inspect RUN.rrd [--json]``: what a run's recording holds, read without a viewer or GPU.
 
-Reads the file with ``rerun.chunk.RrdReader`` (a run's ``run.rrd``, an .rrd cut short by a kill, or
-one process's capture file ``DIR/rrd/*.hsrec``, rendered first) and reports:
+Reads the file through recorder/rrd.py (a run's ``run.rrd``, an .rrd cut short by a kill, or one
+process's capture file ``DIR/rrd/*.hsrec``, rendered first) and reports:
 
 - ``recording_id`` (and ``application_id``) of the recording; every recording in the file under
   ``recordings``;
@@ -19,6 +19,7 @@ one process's capture file ``DIR/rrd/*.hsrec``, rendered first) and reports:
   hidden by default), or null.
 
 ``inspect_rrd(path)`` is the pure function behind the command; ``--json`` prints its result.
+``hysense inspect RUN.mcap`` (an export) is answered by the launcher with bridge/mcap_export.py.
 """
 
 from __future__ import annotations
@@ -27,9 +28,11 @@ import argparse
 import json
 import re
 import sys
-import warnings
 from pathlib import Path
 from typing import Any
+
+from recorder import command
+from recorder.rrd import Rrd, RrdError, column, first, open_rrd
 
 APP_ID = "hysense"  # the same as runtime.recording.APP_ID (not imported: inspect needs no runtime)
 TICK = "tick"
@@ -69,80 +72,32 @@ class InspectError(Exception):
 # ---------------------------------------------------------------------------- reading helpers
 
 
-def _column(batch: Any, name: str) -> list[Any] | None:
-    """A column of a record batch as Python values; time columns as int64 (sequence or ns)."""
-    import pyarrow as pa
-
-    idx = batch.schema.get_field_index(name)
-    if idx < 0:
-        return None
-    col = batch.column(idx)
-    if pa.types.is_duration(col.type) or pa.types.is_timestamp(col.type):
-        col = col.cast(pa.int64())
-    return col.to_pylist()
-
-
-def _first(cell: Any) -> Any:
-    """The first element of a component cell (components are lists per row)."""
-    if isinstance(cell, list):
-        return cell[0] if cell else None
-    return cell
-
-
 def _row_order(batch: Any) -> list[bytes]:
-    ids = _column(batch, "rerun.controls.RowId")
+    ids = column(batch, "rerun.controls.RowId")
     return [bytes(x) if x is not None else b"" for x in ids] if ids is not None else [b""] * batch.num_rows
-
-
-def _open(path: Path) -> tuple[Any, list[str]]:
-    from rerun.chunk import RrdReader
-
-    notes: list[str] = []
-    if not path.exists():
-        raise InspectError(f"{path}: no such file")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
-            reader = RrdReader(str(path))
-            entries = reader.recordings() + reader.blueprints()
-        except Exception as exc:
-            raise InspectError(f"{path}: not a readable Rerun file ({type(exc).__name__}: {exc})") from None
-    for w in caught:
-        text = str(w.message)
-        if "footer" in text:
-            notes.append("the file has no footer (a writer was cut short, or it was not merged): read by a scan")
-        else:
-            notes.append(text)
-    if not entries:
-        raise InspectError(f"{path}: holds no recording and no blueprint")
-    return reader, notes
-
-
-def _chunks(reader: Any, entry: Any) -> list[Any]:
-    return list(reader.stream(store=entry).to_chunks())
 
 
 # ---------------------------------------------------------------------------- the summary
 
 
-def _blueprint_summary(reader: Any, entry: Any) -> dict[str, Any]:
+def _blueprint_summary(rrd: Rrd, entry: Any) -> dict[str, Any]:
     views: list[dict[str, Any]] = []
     hidden: list[str] = []
-    for ch in _chunks(reader, entry):
+    for ch in rrd.chunks(entry):
         path = str(ch.entity_path)
         rb = ch.to_record_batch()
         m = _HIDDEN_RE.match(path)
         if m is not None:
-            vis = _column(rb, "EntityBehavior:visible")
-            if vis is not None and any(_first(v) is False for v in vis):
+            vis = column(rb, "EntityBehavior:visible")
+            if vis is not None and any(first(v) is False for v in vis):
                 hidden.append("/" + m.group(1))
             continue
-        cls = _column(rb, "ViewBlueprint:class_identifier")
+        cls = column(rb, "ViewBlueprint:class_identifier")
         if cls is not None:
-            names = _column(rb, "ViewBlueprint:display_name") or [None] * len(cls)
-            origins = _column(rb, "ViewBlueprint:space_origin") or [None] * len(cls)
+            names = column(rb, "ViewBlueprint:display_name") or [None] * len(cls)
+            origins = column(rb, "ViewBlueprint:space_origin") or [None] * len(cls)
             for c, n, o in zip(cls, names, origins, strict=True):
-                views.append({"class": _first(c), "name": _first(n), "origin": _first(o)})
+                views.append({"class": first(c), "name": first(n), "origin": first(o)})
     views.sort(key=lambda v: (str(v["name"]), str(v["class"])))
     return {"application_id": entry.application_id, "id": entry.recording_id, "views": views,
             "hidden": sorted(set(hidden))}
@@ -200,9 +155,13 @@ def inspect_rrd(path: str | Path) -> dict[str, Any]:
         path = path / "run.rrd"
     if path.suffix == ".hsrec":
         return _inspect_capture(path)
-    reader, notes = _open(path)
-    recordings = reader.recordings()
-    blueprints = reader.blueprints()
+    if path.suffix == ".mcap":  # hysense inspect reads these itself (bridge/mcap_export.py, launch/cli.py)
+        raise InspectError(f"{path}: an MCAP export, not a Rerun file (`hysense inspect` reads it)")
+    try:
+        rrd = open_rrd(path)
+    except RrdError as exc:
+        raise InspectError(str(exc)) from None
+    recordings, blueprints, notes = rrd.recordings, rrd.blueprints, list(rrd.notes)
     ours = [r for r in recordings if r.application_id == APP_ID] or recordings
     if len(ours) > 1:
         notes.append(f"{len(ours)} recordings in the file; this summary is of the first")
@@ -220,7 +179,7 @@ def inspect_rrd(path: str | Path) -> dict[str, Any]:
         "notes": notes,
     }
     if blueprints:
-        bps = [_blueprint_summary(reader, b) for b in blueprints]
+        bps = [_blueprint_summary(rrd, b) for b in blueprints]
         mine = [b for b in bps if b["application_id"] == out["application_id"]] or bps
         out["blueprint"] = mine[0] if len(mine) == 1 else {"stores": mine}
     if not ours:
@@ -233,7 +192,7 @@ def inspect_rrd(path: str | Path) -> dict[str, Any]:
     t_hi: int | None = None
     events: list[tuple[tuple[int, int, bytes], dict[str, Any]]] = []
     modes: list[tuple[tuple[int, int, bytes], dict[str, Any]]] = []
-    for ch in _chunks(reader, ours[0]):
+    for ch in rrd.chunks(ours[0]):
         ep = str(ch.entity_path)
         if ep.startswith("/__"):
             continue
@@ -242,8 +201,8 @@ def inspect_rrd(path: str | Path) -> dict[str, Any]:
         if n == 0:
             continue
         rb = ch.to_record_batch()
-        ticks = _column(rb, TICK) if not ch.is_static else None
-        times = _column(rb, SIM_TIME) if not ch.is_static else None
+        ticks = column(rb, TICK) if not ch.is_static else None
+        times = column(rb, SIM_TIME) if not ch.is_static else None
         present = [k for k in (ticks or []) if k is not None]
         if present:
             lo, hi = min(present), max(present)
@@ -259,18 +218,18 @@ def inspect_rrd(path: str | Path) -> dict[str, Any]:
             _read_processes(rb, pm, procs)
         mm = _MODE_RE.match(ep)
         if ep == "/events" or mm is not None:
-            texts = _column(rb, "TextLog:text")
+            texts = column(rb, "TextLog:text")
             if texts is None:
                 continue
-            levels = _column(rb, "TextLog:level") or [None] * n
+            levels = column(rb, "TextLog:level") or [None] * n
             order = _row_order(rb)
             for i in range(n):
-                text = _first(texts[i])
+                text = first(texts[i])
                 if text is None:
                     continue
                 k = ticks[i] if ticks else None
                 t = times[i] if times else None
-                ev = {"tick": k, "sim_time": None if t is None else round(t / 1e9, 6), "level": _first(levels[i]),
+                ev = {"tick": k, "sim_time": None if t is None else round(t / 1e9, 6), "level": first(levels[i]),
                       "text": str(text), "entity": ep, "source": _source(str(text), mm),
                       "kind": event_kind(ep, str(text))}
                 key = (-1 if k is None else int(k), -1 if t is None else int(t), order[i])
@@ -286,12 +245,12 @@ def inspect_rrd(path: str | Path) -> dict[str, Any]:
 
 
 def _read_processes(rb: Any, m: re.Match[str], procs: dict[tuple[str, str, str], dict[str, Any]]) -> None:
-    cols = {name: _column(rb, name) for name in ("role", "id", "incarnation", "pid", "host")}
+    cols = {name: column(rb, name) for name in ("role", "id", "incarnation", "pid", "host")}
     for i in range(rb.num_rows):
         rec: dict[str, Any] = {"role": m.group(1), "id": m.group(2), "incarnation": m.group(3)}
         for name, col in cols.items():
-            if col is not None and _first(col[i]) is not None:
-                rec[name] = _first(col[i])
+            if col is not None and first(col[i]) is not None:
+                rec[name] = first(col[i])
         if isinstance(rec.get("incarnation"), str) and rec["incarnation"].lstrip("-").isdigit():
             rec["incarnation"] = int(rec["incarnation"])
         rec["entity"] = m.group(0)
@@ -366,10 +325,6 @@ def format_report(info: dict[str, Any]) -> str:
 
 
 def cmd_inspect(a: argparse.Namespace) -> int:
-    if Path(a.rrd).suffix == ".mcap":  # an export of hysense export mcap (bridge/mcap_export.py)
-        from bridge.cli import cmd_inspect_mcap
-
-        return cmd_inspect_mcap(a.rrd, a.json)
     try:
         info = inspect_rrd(a.rrd)
     except InspectError as exc:
@@ -382,14 +337,17 @@ def cmd_inspect(a: argparse.Namespace) -> int:
     return 0
 
 
-def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(
-        "inspect", help="summarise a run's Rerun recording (processes, entities, ticks, events)",
-        description="Read RUN.rrd with rerun.chunk.RrdReader (no viewer needed) and print the recording id, "
-                    "the processes that logged, every entity path with its row count, the tick range and "
-                    "the timeline of events.")
+def main(argv: list[str] | None = None) -> int:
+    """``hysense inspect`` (``python -m recorder.inspect``)."""
+    p = command.parser(
+        "inspect", description="Read RUN.rrd with rerun.chunk.RrdReader (no viewer needed) and print the "
+                               "recording id, the processes that logged, every entity path with its row count, "
+                               "the tick range and the timeline of events.")
     p.add_argument("rrd", type=Path, help="a recording: DIR/run.rrd (or the run directory DIR), or one "
                                           "process's DIR/rrd/*.hsrec or *.rrd; or an export, RUN.mcap")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=cmd_inspect)
-    return p
+    return command.run(cmd_inspect, p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

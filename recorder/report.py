@@ -11,7 +11,7 @@ Inputs, all in the run directory:
 - ``result.json`` (``hysense run``): ``beliefs``, ``true_classes``, η, W1, D;
 - ``scenario.json``: the resolved scenario (``runtime.scenario.load_scenario``);
 - the robots' poses per tick: the world's Rerun entities ``world/robots/{id}`` in ``run.rrd``
-  (read with ``rerun.chunk.RrdReader``), or ``trajectory.npz`` (``k`` (T,), ``poses`` (T, N, 3));
+  (read with recorder/rrd.py), or ``trajectory.npz`` (``k`` (T,), ``poses`` (T, N, 3));
 - the measurements: the agents' persisted logs ``state/agent-{id}.log`` (msgpack ``AgentLog``
   records: robot, target, sensor, k of each measurement).
 """
@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from recorder import command
+from recorder.command import UsageError
 from runtime.scenario import Scenario, load_scenario
 
 ROBOT_ENTITY = re.compile(r"^/?world/robots(?:/(\d+))?(/.*)?$")
@@ -175,15 +177,11 @@ def read_tracks_rrd(path: Path) -> dict[int, Track]:
     heading: an ``Arrows2D:vectors`` column if the world logs one for every tick, else from the
     direction of motion. One pose per tick (the last one logged).
     """
-    from rerun.chunk import RrdReader
+    from recorder.rrd import open_rrd
 
     pos: dict[int, dict[int, tuple[tuple[bool, int], np.ndarray]]] = {}
     head: dict[int, dict[int, float]] = {}
-    stream = (
-        RrdReader(str(path))
-        .stream()
-        .filter(content=["/world/robots", "/world/robots/**"], has_timeline="tick")
-    )
+    stream = open_rrd(path).stream(content=["/world/robots", "/world/robots/**"], has_timeline="tick")
     for ch in stream:
         m = ROBOT_ENTITY.match(str(ch.entity_path))
         if m is None:
@@ -388,23 +386,12 @@ def make_report(run_dir: Path, out: Path | None = None) -> tuple[Path, dict[str,
     return dst, drawn
 
 
-def add_parser(sub: Any) -> None:
-    p = sub.add_parser(
-        "report",
-        help="draw a run's paths and measurements (the paper's Fig. 7) as paths.png",
-        description=__doc__.split("\n\n")[0],
-    )
-    p.add_argument("run_dir", metavar="RUN_DIR", help="directory of one `hysense run` (with result.json)")
-    p.add_argument("--out", metavar="FILE", help="image file (default RUN_DIR/paths.png)")
-    p.set_defaults(func=cmd_report)
-
-
 def cmd_report(a: argparse.Namespace) -> int:
-    from launch.cli import UsageError
+    from recorder.rrd import RrdError
 
     try:
         dst, drawn = make_report(Path(a.run_dir), Path(a.out) if a.out else None)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, RrdError) as exc:
         raise UsageError(str(exc)) from None
     print(
         f"paths:   {dst} ({drawn['robots']} robots from {drawn['poses_from']}, "
@@ -418,3 +405,15 @@ def cmd_report(a: argparse.Namespace) -> int:
         )
         return 1
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``hysense report`` (``python -m recorder.report``)."""
+    p = command.parser("report", description=__doc__.split("\n\n")[0])
+    p.add_argument("run_dir", metavar="RUN_DIR", help="directory of one `hysense run` (with result.json)")
+    p.add_argument("--out", metavar="FILE", help="image file (default RUN_DIR/paths.png)")
+    return command.run(cmd_report, p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
