@@ -155,6 +155,8 @@ def test_not_a_recording_is_refused_with_status_2(tmp_path: Path, capsys: pytest
     assert main([str(tmp_path)]) == 2  # a directory without run.rrd
     err = capsys.readouterr().err
     assert "not a readable Rerun file" in err and "no such file" in err
+    assert main([str(tmp_path / "run.mcap")]) == 2  # an export: the launcher reads it (bridge/mcap_export.py)
+    assert "an MCAP export, not a Rerun file" in capsys.readouterr().err
 
 
 def test_hysense_inspect_runs_the_recorders_command(tmp_path: Path) -> None:
