@@ -27,6 +27,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from agents import frontier as fr
 from agents.control import Gains, Limits, tracking_controls
 from agents.geodesic import DetourCache
 from agents.known_map import KnownMap
@@ -34,6 +35,7 @@ from agents.potential import Neighbour, field_controls, field_force, neighbours_
 from agents.sampler import rotate_direction
 from agents.tree import Expansion, LocalTree, expand
 from agents.value import ctarget_overlap, exploit_key, exploit_rho_t, explore_value, sat_axes
+from runtime import coverage as cov
 from runtime.fov import reduced_fov
 
 EXPLORE, EXPLOIT, IDLE = "explore", "exploit", "idle"
@@ -60,6 +62,7 @@ class Inputs:
     assigned: Sequence[TargetView] = ()
     done: bool = False
     map_changed: bool = False
+    coverage: fr.CoverageView | None = None  # the team's coverage grid (planner.explore = "frontier")
 
 
 @dataclasses.dataclass
@@ -78,6 +81,9 @@ class Context:
     waypoints: np.ndarray | None = None  # lawnmower
     detours: DetourCache = dataclasses.field(default_factory=DetourCache)
     fov_vertices: int = 24
+    robot: int = 0  # this robot's id (its own goal claims nothing against it)
+    wide: tuple[float, float] = (10.0, math.pi)  # the wide FOV G: (R_G, full angle), for the frontier value
+    _free: tuple[object, np.ndarray] | None = None  # (grid spec, map version) → cells outside known obstacles
     # per band: (reduced FOV, its r_far, its separating axes); per polygon object: its bounding disc
     _fovs: dict[tuple[float, float], tuple[np.ndarray | None, float, np.ndarray | None]] = \
         dataclasses.field(default_factory=dict)
@@ -119,6 +125,13 @@ class Context:
     def fov_reach(self, z_range: tuple[float, float]) -> float:
         """r_far of the reduced FOV: no point of it is farther from the robot's centre."""
         return self._reduced(z_range)[1]
+
+    def free_cells(self, spec: cov.GridSpec) -> np.ndarray:
+        """The coverage cells outside every obstacle of the known map (kept per map version)."""
+        key = (spec, self.km.version)
+        if self._free is None or self._free[0] != key:
+            self._free = (key, cov.free_cells(spec, list(self.km.polygons.values())))
+        return self._free[1]
 
 
 @dataclasses.dataclass
@@ -181,10 +194,41 @@ def _value_fn(state: AgentState, inputs: Inputs, ctx: Context):  # noqa: ANN202 
 
         return exploit
 
+    if getattr(ctx.planner, "explore", "paper") == "frontier" and inputs.coverage is not None:
+        frontier = _frontier_fn(inputs, ctx)
+        if frontier is not None:
+            return frontier
+
     def explore(end: np.ndarray, xy: np.ndarray) -> np.ndarray:
         return explore_value(xy, pose)  # (16)
 
     return explore
+
+
+def _frontier_fn(inputs: Inputs, ctx: Context):  # noqa: ANN202 - closure
+    """The frontier value of agents.frontier, or None when no open cell is left ((16) then)."""
+    view = inputs.coverage
+    assert view is not None
+    radius, fov = ctx.wide
+    open_ = fr.open_cells(view, ctx.robot, radius, ctx.free_cells(view.spec))
+    if not open_.any():
+        return None
+    pose = inputs.pose
+    km = ctx.km
+    obstacles = list(km.polygons.values())
+    eps = float(ctx.planner.epsilon)  # type: ignore[attr-defined]
+
+    def frontier(end: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        g = fr.gains(view, open_, pose, end, radius, fov, obstacles)
+        if (g > 0).any():
+            return fr.frontier_value(g, xy, pose, eps)
+        cell = fr.nearest_open(view, open_, pose)
+        assert cell is not None
+        f = view.spec.centres()[cell]
+        field = ctx.detours.get(km, ("frontier", cell), f[None], reach=0.5 * view.spec.cell)
+        return -(np.hypot(xy[:, 0] - f[0], xy[:, 1] - f[1]) + field(xy))
+
+    return frontier
 
 
 def _advance_waypoint(state: AgentState, inputs: Inputs, ctx: Context) -> None:

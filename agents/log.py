@@ -5,7 +5,8 @@ The file ``DIR/state/agent-{id}.log`` is a stream of msgpack maps, each one a
 ``runtime.messages.AgentLog`` holding the items appended at that moment; reading it back merges them
 all. A record cut short by a kill (the tail of the file) is ignored and truncated away on reopening,
 so a restarted agent holds exactly what its predecessor wrote in full. Measurements are unique by id,
-detections by (kind, id); adding one twice changes nothing.
+detections by (kind, id); adding one twice changes nothing. The log also holds the robot's pose of
+every tick it acted on, unique by k, from which a restarted coordinator redraws its coverage grid.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ class MeasurementLog:
         self.measurements: dict[tuple[int, int], Measurement] = {}
         self.obstacles: dict[int, ObstacleInfo] = {}
         self.targets: dict[int, TargetInfo] = {}
+        self.poses: dict[int, tuple[int, float, float, float]] = {}  # k → (k, x, y, θ)
         self.reloaded = 0  # items read back from the file at start
         self.dropped_tail = 0  # bytes of a cut-short last record that were discarded
         self._fh = None
@@ -57,6 +59,8 @@ class MeasurementLog:
                 except MessageError:
                     break
                 self._merge(rec.measurements, rec.obstacles, rec.targets)
+                for p in rec.poses:
+                    self.poses[int(p[0])] = p
                 self.reloaded += len(rec.measurements) + len(rec.obstacles) + len(rec.targets)
                 good = up.tell()
         except (ValueError, msgpack.exceptions.ExtraData):
@@ -82,14 +86,20 @@ class MeasurementLog:
     # ------------------------------------------------------------------ API
 
     def add(self, measurements: Iterable[Measurement] = (), obstacles: Iterable[ObstacleInfo] = (),
-            targets: Iterable[TargetInfo] = (), incarnation: int = 0) -> int:
-        """Add what was just reported; append the new items to the file (flushed). Returns how many
-        items were new."""
+            targets: Iterable[TargetInfo] = (), incarnation: int = 0,
+            pose: tuple[int, float, float, float] | None = None) -> int:
+        """Add what was just reported (and the pose ``(k, x, y, θ)`` it was reported at); append the new
+        items to the file (flushed). Returns how many items were new (poses not counted)."""
         new_m, new_o, new_t = self._merge(measurements, obstacles, targets)
         n = len(new_m) + len(new_o) + len(new_t)
-        if n and self._fh is not None:
+        new_p = []
+        if pose is not None and int(pose[0]) not in self.poses:
+            p = (int(pose[0]), float(pose[1]), float(pose[2]), float(pose[3]))
+            self.poses[p[0]] = p
+            new_p.append(p)
+        if (n or new_p) and self._fh is not None:
             rec = AgentLog(robot=self.robot, incarnation=int(incarnation), measurements=new_m, obstacles=new_o,
-                           targets=new_t)
+                           targets=new_t, poses=new_p)
             self._fh.write(rec.encode())
             self._fh.flush()
         return n
@@ -105,7 +115,8 @@ class MeasurementLog:
         return AgentLog(robot=self.robot, incarnation=int(incarnation),
                         measurements=sorted(self.measurements.values(), key=lambda m: m.id),
                         obstacles=sorted(self.obstacles.values(), key=lambda o: o.id),
-                        targets=sorted(self.targets.values(), key=lambda t: t.id))
+                        targets=sorted(self.targets.values(), key=lambda t: t.id),
+                        poses=[self.poses[k] for k in sorted(self.poses)])
 
     def close(self) -> None:
         if self._fh is not None:

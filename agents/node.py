@@ -33,7 +33,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from agents import automaton as am
-from agents import policies
+from agents import frontier, policies
 from agents.control import Gains, Limits
 from agents.known_map import KnownMap
 from agents.log import MeasurementLog, Resend, log_path
@@ -45,7 +45,7 @@ from runtime.bus import Peer
 from runtime.fov import reduced_fov
 from runtime.gaps import RoundTrip
 from runtime.lockstep import Gate
-from runtime.messages import Command, Done, Observation, Plan, Report, SameButK, decoder_of
+from runtime.messages import Command, Coverage, Done, Observation, Plan, Report, SameButK, decoder_of
 from runtime.messages import KnownMap as KnownMapMsg
 from runtime.node import Node, NodeArgs, add_node_args, profiled
 from runtime.repair import Fetcher, Sender, decoded, serve
@@ -85,6 +85,7 @@ class AgentNode(Node):
         self.t_viz = 0.0  # s of it spent logging to Rerun
         self._polys: dict[tuple, np.ndarray] = {}  # (target id, plan polygon) -> geo.as_poly of it
         self._obs_seen: collections.deque[int] = collections.deque([-1], maxlen=16)  # k of the latest ones
+        self._coverage: frontier.CoverageView | None = None  # coverage (issue 17): the latest coord/coverage
 
     # ------------------------------------------------------------------ set-up
 
@@ -107,7 +108,9 @@ class AgentNode(Node):
         seq = np.random.SeedSequence([int(sc.seed), 0xA6E, self.robot])
         self.ctx = am.Context(planner=pl, accurate=sc.accurate, gains=Gains.from_cfg(pl),
                               limits=Limits.from_robots(sc.robots), dt=sc.world.dt, radius=sc.robots.radius,
-                              km=self.km, rng=np.random.default_rng(seq), policy=policy, waypoints=waypoints)
+                              km=self.km, rng=np.random.default_rng(seq), policy=policy, waypoints=waypoints,
+                              robot=self.robot, wide=(sc.wide.range, sc.wide.fov))  # (robot, wide: issue 17)
+        self._frontier = pl.explore == "frontier"  # coverage (issue 17): then wait for the plan's coverage
         for t in sc.targets:  # the targets known beforehand: their reduced FOVs now, not on the first ticks
             self.ctx.fov_reach(t.z_range)  # (one band took 25 ms at k = 1, with every agent waiting)
         self.state = am.AgentState()
@@ -130,6 +133,7 @@ class AgentNode(Node):
         self.plan_cache = SameButK(Plan)  # a plan that changed only in k is not decoded again
         self.bus.subscribe(keys.plan(run), Plan, self._on_plan, decode=self.plan_cache.decode)
         self.bus.subscribe(keys.known_map(run), KnownMapMsg, self._on_map)
+        self.bus.subscribe(keys.coverage(run), Coverage, self._on_map)  # coverage (issue 17)
         self.bus.subscribe(keys.done(run), Done, self._on_done)
         self.bus.serve(keys.log(run, self.robot), self._serve_log)
         # gap repair (docs/PROTOCOL.md §5): our last Commands and Reports by k; see _chase
@@ -241,10 +245,13 @@ class AgentNode(Node):
         self.plan_gate.offer(msg.k, "coordinator", msg)
         self._act_queued()
 
-    def _on_map(self, key: str, msg: KnownMapMsg) -> None:
+    def _on_map(self, key: str, msg: KnownMapMsg | Coverage) -> None:
         with self._map_cv:
-            self._maps.append(msg)
-            self._map_version = msg.version
+            if isinstance(msg, Coverage):  # coverage (issue 17)
+                self._coverage = frontier.view_of(msg)
+            else:
+                self._maps.append(msg)
+                self._map_version = msg.version
             self._map_cv.notify_all()
         if key:  # (not for a map the loop queried for: it is acting, or about to)
             self._act_queued()
@@ -254,6 +261,9 @@ class AgentNode(Node):
         (``Plan.obstacles_version``) arrived? The coordinator sends it right after that plan, on
         another key, so it can come after the next observation; acting without it would make a
         lockstep run depend on timing."""
+        if self._frontier and self.plan is not None and (self._coverage is None  # coverage (issue 17)
+                                                         or self._coverage.version < self.plan.coverage_version):
+            return False
         return self.plan is None or self._map_version >= self.plan.obstacles_version
 
     def _map_ready(self) -> bool:
@@ -272,11 +282,13 @@ class AgentNode(Node):
 
     def _query_map(self, timeout: float, level: int) -> None:
         """Ask ``coord/map`` for the latched map and take what comes (a failure is logged at ``level``)."""
-        try:
-            for m in self.bus.query(keys.known_map(self.run_id), KnownMapMsg, timeout=timeout):
-                self._on_map("", m)
-        except Exception as exc:
-            self.log.log(level, "known-map query: %s", exc)
+        for key, cls in ((keys.known_map(self.run_id), KnownMapMsg),  # (and coverage: issue 17)
+                         *(((keys.coverage(self.run_id), Coverage),) if self._frontier else ())):
+            try:
+                for m in self.bus.query(key, cls, timeout=timeout):
+                    self._on_map("", m)
+            except Exception as exc:
+                self.log.log(level, "%s query: %s", key, exc)
 
     def _on_done(self, key: str, msg: Done) -> None:
         self._done = True
@@ -366,7 +378,7 @@ class AgentNode(Node):
             scan_angles=np.asarray(obs.scan_angles, dtype=float),
             scan_ranges=np.asarray(obs.scan_ranges, dtype=float),
             neighbours=self._neighbours(obs, plan), assigned=self._assigned(plan), done=self._done,
-            map_changed=changed)
+            map_changed=changed, coverage=self._coverage)  # (coverage: issue 17)
         self.state, dec = am.step(self.state, inputs, self.ctx)
         # the command first: the world's barrier waits for it, while the report is needed only for the
         # next plan; a put wakes the router and the receiver, which on a busy machine can preempt us
@@ -402,7 +414,7 @@ class AgentNode(Node):
         # the log (and its file) holds what was reported: written after the put, so a kill between the
         # two loses a measurement in flight (counted as unreported), never one the log claims to hold
         with self._lock:
-            self.mlog.add(*fresh, self.incarnation)
+            self.mlog.add(*fresh, self.incarnation, pose=(obs.k, *map(float, obs.pose)))  # (pose: issue 17)
         self.ticks += 1
         if self.rec:
             t1 = time.perf_counter()

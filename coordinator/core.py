@@ -32,9 +32,22 @@ import numpy as np
 
 from coordinator import assign as asg
 from coordinator import info
+from coordinator.coverage import CoverageMap
 from coordinator.fusion import MeasId
 from coordinator.registry import AddResult, Registry, TargetStatus
-from runtime.messages import AgentLog, CoordState, Done, KnownMap, Measurement, Plan, PlanTarget, Report, Status
+from runtime import coverage as cov
+from runtime.messages import (
+    AgentLog,
+    CoordState,
+    Coverage,
+    Done,
+    KnownMap,
+    Measurement,
+    Plan,
+    PlanTarget,
+    Report,
+    Status,
+)
 from runtime.scenario import POLICY_ALIASES, Scenario
 from runtime.sensor_model import SensorModel
 
@@ -107,6 +120,9 @@ class Coordinator:
         self._slots: dict[int, tuple[int, np.ndarray]] = {}
         self._commit: dict[int, tuple[int, int]] = {}  # robot → (target, its accurate readings when assigned)
         self.rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(RNG_KEY,)))
+        self.coverage = CoverageMap(cov.GridSpec(sc.world.size, sc.coordinator.coverage_cell), sc.wide.range,
+                                    sc.wide.fov)
+        self._obstacle_polys: tuple[int, list[np.ndarray]] = (-1, [])
 
     # ------------------------------------------------------------------ inputs
 
@@ -161,6 +177,7 @@ class Coordinator:
                 r.last_k = rep.k
                 r.pose = rep.pose
                 r.mode = rep.mode
+                self.coverage.observe(rep.robot, rep.k, rep.pose, rep.goal)
                 # odometry: credit increments; a counter that restarted from 0 is credited from 0
                 d = rep.distance
                 r.distance += d - r.odometry if d >= r.odometry else d
@@ -196,6 +213,8 @@ class Coordinator:
         k = max(self.k, 0)
         res = self.reg.add(log.targets, log.obstacles, self._in_mission(log.measurements), k=k)
         self._absorb(res, k, f"log of robot {log.robot}")
+        for pk, x, y, th in log.poses:
+            self.coverage.observe(log.robot, pk, (x, y, th))
         n = len(res.fused)
         if recovery:
             self.recovered_from += n
@@ -230,6 +249,7 @@ class Coordinator:
             return
         r.live = False
         r.lost_incarnation = max(r.lost_incarnation, r.incarnation)
+        self.coverage.forget_goal(rid)
         held = self.assignments.pop(rid, [])
         self._dirty = True
         self._event(max(self.k, 0), f"robot {rid} lost; its targets {held} are reassigned", "warn")
@@ -391,19 +411,34 @@ class Coordinator:
             targets.append(pt)
         modes = {r: self.robots[r].mode for r in live}
         classified = len(self.reg.classified())
+        self.coverage.flush(self.obstacle_polygons())
         key = (tuple(sorted((r, tuple(a)) for r, a in assignments.items())), tuple(targets),
-               self.reg.map_version, tuple(sorted(modes.items())), classified)
+               self.reg.map_version, tuple(sorted(modes.items())), classified, self.coverage.version)
         if key != self._plan_key:
             self._plan_key = key
             self.plan_version += 1
         return Plan(k=k, version=self.plan_version, incarnation=self.incarnation, assignments=assignments,
                     targets=targets, obstacles_version=self.reg.map_version, robot_modes=modes,
-                    classified=classified, goal=self.cfg.goal)
+                    classified=classified, goal=self.cfg.goal, coverage_version=self.coverage.version)
 
     # ------------------------------------------------------------------ other messages
 
     def known_map(self) -> KnownMap:
         return KnownMap(version=self.reg.map_version, obstacles=self.reg.obstacle_list())
+
+    def obstacle_polygons(self) -> list[np.ndarray]:
+        """The known obstacles' polygons (cached per map version): what blocks the coverage's view."""
+        if self._obstacle_polys[0] != self.reg.map_version:
+            polys = [np.asarray(o.polygon, dtype=float) for o in self.reg.obstacle_list()]
+            self._obstacle_polys = (self.reg.map_version, polys)
+        return self._obstacle_polys[1]
+
+    def coverage_message(self, k: int) -> Coverage:
+        return self.coverage.message(k)
+
+    def coverage_share(self) -> float:
+        """The share of the cells outside every known obstacle that the team's wide FOV has seen."""
+        return self.coverage.share(cov.free_cells(self.coverage.spec, self.obstacle_polygons()))
 
     def done(self, k: int) -> Done | None:
         """``Done`` once the goal number of targets is classified (``mission.stop = "classified"``) or

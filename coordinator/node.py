@@ -107,6 +107,10 @@ class CoordinatorNode(Node):
         self.bus.serve(keys.coord_state(run), self._serve_state)
         self.pub_plan = self.bus.publisher(keys.plan(run))
         self.pub_map = self.bus.publisher(keys.known_map(run))
+        # coverage (issue 17): latched on coord/coverage, sent after the plan that names its version
+        self._cov_bytes: bytes = self.core.coverage_message(0).encode()
+        self.pub_cov = self.bus.publisher(keys.coverage(run))
+        self.bus.serve(keys.coverage(run), lambda _p: self._cov_bytes)
         self.pub_done = self.bus.publisher(keys.done(run))
         self.pub_status = self.bus.publisher(keys.status(run), block=False)
         # recover before the token is declared: the world does not tick until the coordinator is
@@ -279,6 +283,8 @@ class CoordinatorNode(Node):
         self.pub_map.put(self._map_bytes)
         last_k = -1
         map_version = self.core.reg.map_version
+        cov_version = 0  # coverage (issue 17)
+        self.pub_cov.put(self._cov_bytes)
         last_status = 0.0
         while not self.stopping:
             tick = self._wait_tick(last_k)
@@ -318,6 +324,9 @@ class CoordinatorNode(Node):
                     map_version = self.core.reg.map_version
                     self._map_bytes = self.core.known_map().encode()
                 status = self.core.status(k) if now - last_status >= STATUS_PERIOD else None
+                fresh_cov = self.core.coverage.version != cov_version  # coverage (issue 17)
+                cov_bytes = self.core.coverage_message(k).encode() if fresh_cov else None
+                cov_version = self.core.coverage.version
             if self._plan_bytes is not None and (plan.version, plan.incarnation) == self._plan_bytes_version:
                 self._plan_bytes = with_k(self._plan_bytes, plan.k)  # nothing but k changed: no re-encoding
             else:
@@ -328,6 +337,9 @@ class CoordinatorNode(Node):
             trace.event("plan", k)
             if new_map:
                 self.pub_map.put(self._map_bytes)
+            if cov_bytes is not None:  # coverage (issue 17)
+                self._cov_bytes = cov_bytes
+                self.pub_cov.put(cov_bytes)
             if done is not None and self._done_bytes is None:
                 self._done_bytes = done.encode()
             self._repeat_done(now)

@@ -44,6 +44,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--assignment", choices=("paper", "hungarian"), help="coordinator.assignment")
     p.add_argument("--known-targets", choices=("all", "none"), help="prior.targets")
     p.add_argument("--known-obstacles", choices=("all", "none"), help="prior.obstacles")
+    p.add_argument("--explore", choices=("paper", "frontier"), help="planner.explore: (16) or the frontier value")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any scenario value, e.g. --set planner.l0=1.5 (repeatable)")
     p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
@@ -122,6 +123,8 @@ def scenario_from_args(a: argparse.Namespace):  # -> Scenario
         overrides.append(f'prior.targets="{a.known_targets}"')
     if a.known_obstacles:
         overrides.append(f'prior.obstacles="{a.known_obstacles}"')
+    if getattr(a, "explore", None):
+        overrides.append(f'planner.explore="{a.explore}"')
     return load_scenario(a.scenario, seed=a.seed, overrides=overrides)
 
 

@@ -54,6 +54,13 @@ CONDITIONS: dict[str, dict[str, str]] = {
     },
     "info-gain": {"policy": "info-gain", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
     "info-voi": {"policy": "info-voi", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
+    # issue 17: exploring an unmapped workspace by the team's coverage grid (agents/frontier.py)
+    "info-unknown-frontier": {"policy": "info", "known-targets": "none", "known-obstacles": "all",
+                              "assignment": "paper", "explore": "frontier"},
+    "info-blind": {"policy": "info", "known-targets": "none", "known-obstacles": "none", "assignment": "paper",
+                   "explore": "frontier"},
+    "info-blind-paper": {"policy": "info", "known-targets": "none", "known-obstacles": "none",
+                         "assignment": "paper", "explore": "paper"},
 }
 ALIASES = {"random-known": "random-assignment"}  # old condition names → names
 CONDITION_SETS: dict[str, tuple[str, ...]] = {
@@ -77,7 +84,8 @@ def resolve_conditions(spec: str) -> list[str]:
 
 
 def condition_args(name: str) -> list[str]:
-    return [x for k, v in CONDITIONS[name].items() for x in (f"--{k}", v)]
+    """The ``hysense run`` options of a condition (``--explore paper``, (16), unless it says otherwise)."""
+    return [x for k, v in {"explore": "paper", **CONDITIONS[name]}.items() for x in (f"--{k}", v)]
 
 
 HARD_TIMEOUT = 3600.0  # s of wall time per run when --run-timeout is not given (hysense run has its own)

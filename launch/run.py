@@ -395,6 +395,10 @@ class Mission:
             if r:
                 got["coord"] = r[0]
                 break
+        from launch.score import coverage_share  # coverage (issue 17): the share seen at the end
+        from runtime.messages import Coverage
+        r = self.bus.query(keys.coverage(run), Coverage, timeout=5.0)
+        got["coverage"] = coverage_share(r[0], self.s) if r else None
         return got
 
     def shutdown(self) -> None:
@@ -513,6 +517,7 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "distance": round(distance, 3),
         "distance_per_robot": {str(r.id): round(r.distance, 3) for r in truth.robots} if truth else {},
         "eta": round(eta(w1, w0, distance), 6),
+        "coverage": got.get("coverage"),  # share of the free workspace G has seen (issue 17)
         "collisions": sum(truth.collisions.values()) if truth else None,
         "collisions_by_type": dict(truth.collisions) if truth else {},
         "measurements": {"wide": truth.measurements_wide if truth else 0,

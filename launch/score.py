@@ -83,3 +83,17 @@ def unreported_measurements(taken: int, fused: Iterable[tuple[int, int]], held: 
     step past Done before Done reaches it); one whose tick is unknown counts as taken in time."""
     in_time = sum(1 for i in set(map(tuple, fused)) if held.get(i, until) <= until)
     return taken - in_time
+
+
+def coverage_share(msg: object | None, scenario: Scenario) -> float | None:
+    """The share of the coverage cells outside every obstacle of the scenario (known or not) that the
+    team's wide FOV saw, from the coordinator's last ``Coverage`` (None without one)."""
+    if msg is None:
+        return None
+    from runtime import coverage as cov
+
+    seen = cov.decode_rows(msg.rows, msg.nx, msg.ny)  # type: ignore[attr-defined]
+    spec = cov.GridSpec((msg.nx * msg.cell, msg.ny * msg.cell), msg.cell)  # type: ignore[attr-defined]
+    free = cov.free_cells(spec, [o.polygon for o in scenario.obstacles])
+    n = int(free.sum())
+    return round(float((seen & free).sum() / n), 4) if n else None

@@ -432,6 +432,7 @@ def cmd_sweep(a: argparse.Namespace) -> int:
             f'prior.targets="{o["known-targets"]}"',
             f'prior.obstacles="{o["known-obstacles"]}"',
             f'coordinator.assignment="{o["assignment"]}"',
+            f'planner.explore="{o.get("explore", "paper")}"',
         ]
         if a.robots is not None:
             ov.append(f"robots.count={a.robots}")

@@ -52,6 +52,11 @@ def known_map(run: str) -> str:
     return f"{prefix(run)}/coord/map"
 
 
+def coverage(run: str) -> str:
+    """Latched coverage grid of the coordinator (Coverage)."""
+    return f"{prefix(run)}/coord/coverage"
+
+
 def done(run: str) -> str:
     return f"{prefix(run)}/coord/done"
 
@@ -112,7 +117,7 @@ def robot_of(run: str, key: str) -> int | None:
 # (drop, delay, duplicate) or the garbage publisher can touch. Replies of queryables and liveliness
 # tokens are not puts; ``{i}`` is a robot id.
 PUT_KEYS = ("world/tick", "robot/{i}/obs", "robot/{i}/cmd", "robot/{i}/report", "coord/plan", "coord/map",
-            "coord/done", "coord/status", "control")
+            "coord/coverage", "coord/done", "coord/status", "control")
 _HEADS = ("world", "robot", "coord", "control")
 
 

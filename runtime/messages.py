@@ -894,6 +894,7 @@ class Plan(Message):
     robot_modes: dict[int, str]
     classified: int
     goal: int
+    coverage_version: int = 0  # the Coverage (coord/coverage) this plan was made with
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -949,6 +950,9 @@ class AgentLog(Message):
     measurements: list[Measurement] = dataclasses.field(metadata={"max": 200_000})
     obstacles: list[ObstacleInfo] = dataclasses.field(metadata={"max": 4096})
     targets: list[TargetInfo] = dataclasses.field(metadata={"max": 4096})
+    # (k, x, y, θ) of every tick it acted on: the coverage grid is rebuilt from them (issue 17)
+    poses: list[tuple[int, float, float, float]] = dataclasses.field(default_factory=list,
+                                                                     metadata={"max": 1_000_000})
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -996,6 +1000,36 @@ class CoordState(Message):
     restarts_seen: int
 
 
+# ---------------------------------------------------------------- coverage (issue 17)
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Coverage(Message):
+    """``coord/coverage``: the cells the team's wide FOV has seen (runtime/coverage.py), latched.
+
+    ``rows[j]`` is row j (y index) run-length coded: lengths alternating unseen, seen, …, starting
+    with unseen, adding up to ``nx``. ``goals``: each robot's current goal (the frontier it chose)."""
+
+    MAX_SIZE: ClassVar[int] = 16 << 20
+
+    version: int
+    k: int
+    cell: float  # m
+    nx: int
+    ny: int
+    rows: list[list[int]] = dataclasses.field(metadata={"max": 65536})
+    goals: dict[int, tuple[float, float]]
+
+    def check(self) -> str | None:
+        if len(self.rows) != self.ny:
+            return f"{len(self.rows)} rows for ny = {self.ny}"
+        for j, r in enumerate(self.rows):
+            if any(n < 0 for n in r) or sum(r) != self.nx:
+                return f"row {j} does not add up to nx = {self.nx}"
+        return None
+
+
 ALL_MESSAGES: tuple[type[Message], ...] = (
     Tick, Observation, Command, Report, Plan, KnownMap, Done, Status, Control, AgentLog, Truth, CoordState,
+    Coverage,
 )

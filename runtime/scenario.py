@@ -142,6 +142,9 @@ class PlannerCfg:
     min_step: float = 0.8  # m, not in the paper: milestones closer than this are not added
     replan_period: float = 3.0  # s, not in the paper: at most this long on one milestone before regrowing
     margin: float = 0.1  # m, not in the paper: added to the robot radius when inflating the known map
+    # EXPLORE's milestone value: "paper" is (16), R(q) = ρ_i(q); "frontier" is the unseen area G would see
+    # from q, less what the other robots' goals will see, per metre (agents/frontier.py)
+    explore: Literal["paper", "frontier"] = "paper"
     dwell: bool = True  # not in the paper: in EXPLOIT, hold still while the accurate FOV meets an assigned
     # target (measurements keep coming at the sensor's interval; moving on would only add distance)
 
@@ -161,6 +164,7 @@ class CoordinatorCfg:
     v_min: float = 0.05  # bits: policy info-gain (ours) skips a reading worth less than this
     gain_offset: float = 2.0  # m: info-gain ranks pairs by V / (distance + this), so a target at hand is not
     # infinite; info-voi's rate λ is the best G / (distance + this)
+    coverage_cell: float = 5.0  # m, side of a cell of the coverage grid (about half the wide FOV's range)
 
 
 POLICY_ALIASES = {"random": "random-assignment"}  # old name → name
@@ -638,7 +642,7 @@ def _check_sections(s: dict[str, Any], world: WorldCfg, src: str) -> None:
     if c.max_per_robot < 1:
         raise ScenarioError(src, "coordinator.max_per_robot", "expected at least 1")
     _check_positive(src, "coordinator", c, ["beta", "hysteresis", "v_min"], allow_zero=True)
-    _check_positive(src, "coordinator", c, ["gain_offset"])
+    _check_positive(src, "coordinator", c, ["gain_offset", "coverage_cell"])
 
 
 def _parse_poly(src: str, path: str, pts: Any) -> tuple[tuple[float, float], ...]:

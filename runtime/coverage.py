@@ -1,0 +1,154 @@
+"""Where the wide FOV G has looked: a grid over the workspace, pure numpy.
+
+A cell is *seen* from a pose when its centre lies in G placed at that pose (a sector of radius R_G and
+full angle ``fov`` ahead of the robot, DESIGN §5: the paper's half disc when fov = π) and the segment
+from the robot to the centre crosses no known obstacle. A cell whose centre lies inside an obstacle is
+never seen (every segment to it crosses the obstacle's boundary). The coordinator keeps the team's
+grid (``coordinator.coverage``); agents value milestones by it (``agents.frontier``); the launcher
+scores the share seen at the end. Both sides use these functions, so they agree cell for cell.
+
+On the wire (``Coverage.rows``) a grid is run-length coded row by row: row j (the cells of y index j,
+x from 0 to nx−1) is a list of run lengths alternating unseen, seen, unseen, …, starting with unseen
+(so a row that starts seen begins with a 0); the lengths add up to nx.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class GridSpec:
+    """A grid of square cells of side ``cell`` over a ``size`` workspace, indexed [i (x), j (y)]."""
+
+    size: tuple[float, float]
+    cell: float
+
+    def __post_init__(self) -> None:
+        if not (self.cell > 0 and math.isfinite(self.cell)):
+            raise ValueError(f"coverage cell: expected a positive size, got {self.cell}")
+
+    @property
+    def nx(self) -> int:
+        return max(1, int(math.ceil(self.size[0] / self.cell - 1e-9)))
+
+    @property
+    def ny(self) -> int:
+        return max(1, int(math.ceil(self.size[1] / self.cell - 1e-9)))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.nx, self.ny
+
+    def centres(self) -> np.ndarray:
+        """(nx, ny, 2) cell centres."""
+        xs = (np.arange(self.nx) + 0.5) * self.cell
+        ys = (np.arange(self.ny) + 0.5) * self.cell
+        cx, cy = np.meshgrid(xs, ys, indexing="ij")
+        return np.stack([cx, cy], axis=-1)
+
+    def empty(self) -> np.ndarray:
+        return np.zeros(self.shape, dtype=bool)
+
+
+def in_sector(pts: np.ndarray, pose: Sequence[float], radius: float, fov: float) -> np.ndarray:
+    """Points (..., 2) inside G at ``pose``: within ``radius`` and within fov/2 of the heading (the
+    robot's own position counts as inside)."""
+    pts = np.asarray(pts, dtype=float)
+    dx = pts[..., 0] - float(pose[0])
+    dy = pts[..., 1] - float(pose[1])
+    r = np.hypot(dx, dy)
+    ang = np.arctan2(dy, dx) - float(pose[2])
+    ang = (ang + np.pi) % (2 * np.pi) - np.pi
+    return (r <= radius) & ((np.abs(ang) <= 0.5 * fov + 1e-12) | (r < 1e-9))
+
+
+def _edges(polygons: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    if not polygons:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    a = np.concatenate([np.asarray(p, dtype=float) for p in polygons])
+    b = np.concatenate([np.roll(np.asarray(p, dtype=float), -1, axis=0) for p in polygons])
+    return a, b
+
+
+def segments_blocked(origin: Sequence[float], ends: np.ndarray, polygons: Sequence[np.ndarray]) -> np.ndarray:
+    """(m,) for segments origin → ends[i] (m, 2): does the segment touch an edge of any polygon?
+    (A segment that ends inside a polygon crosses its boundary, so it is blocked too.)"""
+    ends = np.asarray(ends, dtype=float).reshape(-1, 2)
+    a, b = _edges(polygons)
+    if len(a) == 0 or len(ends) == 0:
+        return np.zeros(len(ends), dtype=bool)
+    o = np.asarray(origin, dtype=float)[:2]
+    d = ends - o  # (m, 2)
+    e = b - a  # (E, 2)
+    # solve o + t d = a + u e for every (segment, edge) pair
+    den = d[:, None, 0] * e[None, :, 1] - d[:, None, 1] * e[None, :, 0]  # (m, E)
+    ao = a[None, :, :] - o[None, None, :]  # (1, E, 2)
+    t_num = ao[..., 0] * e[None, :, 1] - ao[..., 1] * e[None, :, 0]
+    u_num = ao[..., 0] * d[:, None, 1] - ao[..., 1] * d[:, None, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = t_num / den
+        u = u_num / den
+    hit = (np.abs(den) > 1e-12) & (t >= 0.0) & (t <= 1.0) & (u >= 0.0) & (u <= 1.0)
+    return hit.any(axis=1)
+
+
+def seen_cells(spec: GridSpec, pose: Sequence[float], radius: float, fov: float,
+               obstacles: Sequence[np.ndarray], centres: np.ndarray | None = None) -> np.ndarray:
+    """(nx, ny) bool: the cells seen from ``pose`` (module doc), line of sight past ``obstacles``."""
+    c = spec.centres() if centres is None else centres
+    out = in_sector(c, pose, radius, fov)
+    idx = np.flatnonzero(out.ravel())
+    if len(idx) and obstacles:
+        blocked = segments_blocked(pose, c.reshape(-1, 2)[idx], obstacles)
+        flat = out.ravel()
+        flat[idx[blocked]] = False
+        out = flat.reshape(out.shape)
+    return out
+
+
+def free_cells(spec: GridSpec, obstacles: Sequence[np.ndarray]) -> np.ndarray:
+    """(nx, ny) bool: the cells whose centre lies inside no obstacle (the ones that can be seen)."""
+    from runtime import geometry as geo  # (geometry imports nothing of ours either)
+
+    c = spec.centres().reshape(-1, 2)
+    inside = np.zeros(len(c), dtype=bool)
+    for p in obstacles:
+        poly = geo.as_poly(p)
+        inside |= geo.point_polygon_distance(poly, c) <= 0.0
+    return ~inside.reshape(spec.shape)
+
+
+def encode_rows(grid: np.ndarray) -> list[list[int]]:
+    """Run-length rows of a (nx, ny) grid (module doc)."""
+    g = np.asarray(grid, dtype=bool)
+    rows = []
+    for j in range(g.shape[1]):
+        row = g[:, j]
+        change = np.flatnonzero(row[1:] != row[:-1]) + 1
+        bounds = np.concatenate([[0], change, [len(row)]])
+        runs = np.diff(bounds).tolist()
+        if len(row) and row[0]:
+            runs = [0, *runs]
+        rows.append([int(r) for r in runs])
+    return rows
+
+
+def decode_rows(rows: Sequence[Sequence[int]], nx: int, ny: int) -> np.ndarray:
+    """The (nx, ny) grid of run-length rows; ValueError when they do not fit the shape."""
+    if len(rows) != ny:
+        raise ValueError(f"coverage: {len(rows)} rows for a grid of {ny}")
+    g = np.zeros((nx, ny), dtype=bool)
+    for j, runs in enumerate(rows):
+        if any(int(r) < 0 for r in runs) or sum(int(r) for r in runs) != nx:
+            raise ValueError(f"coverage: row {j} does not add up to {nx} cells")
+        x = 0
+        for n, r in enumerate(runs):
+            if n % 2:
+                g[x:x + int(r), j] = True
+            x += int(r)
+    return g
