@@ -1,14 +1,13 @@
 """The team's coverage grid: every cell the wide FOV G of some robot has seen (``runtime.coverage``),
 kept by the coordinator from the robots' reported poses and published latched on ``coord/coverage``.
 
-Poses are rasterised when a plan is made (``flush``), after every report of that tick has been merged,
-so the obstacles a tick's reports bring are known before that tick's poses are drawn, whatever the
-order the reports came in. Seeing is monotone (a cell once seen stays seen) and a pose drawn twice
-changes nothing, so a restarted coordinator that draws every pose of the agents' logs
-(``AgentLog.poses``) ends with the grid it had, up to cells seen through an obstacle that was not
-known yet when the pose was first drawn (a blocker of G's view lies inside G and is normally
-detected by that very observation, so this does not arise in practice; the e2e test compares cell
-by cell).
+The grid is, at every plan, exactly the union over every pose reported so far of the cells seen from
+it with line of sight past the obstacles known *now*: a newly detected obstacle takes back the cells
+it hid (each pose's cells are kept, and the poses within its reach are drawn again). The grid thus
+depends only on the set of poses and the set of known obstacles, not on the order they came in, so
+a restarted coordinator that draws every pose of the agents' logs (``AgentLog.poses``) against the
+obstacles of those logs ends with the grid it had, cell for cell. Poses are drawn when a plan is
+made (``flush``), after every report of that tick has been merged.
 
 Besides the grid, the message carries each robot's current goal (the milestone it approaches): the
 frontier it chose, which the other robots' frontier values discount (``agents.frontier``).
@@ -21,6 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from runtime import coverage as cov
+from runtime import geometry as geo
 from runtime.messages import Coverage
 
 
@@ -37,16 +37,24 @@ class CoverageMap:
         self._centres = spec.centres()
         self._pending: list[tuple[float, float, float]] = []
         self._drawn: set[tuple[int, int]] = set()  # (robot, k) of every pose drawn or pending
+        self._last: dict[int, tuple[float, float, float]] = {}  # robot → its latest pose queued
+        self._poses: list[tuple[float, float, float]] = []  # every distinct pose drawn …
+        self._masks: list[np.ndarray] = []  # … and the cells seen from it, as of the obstacles known
+        self._obstacles: set[bytes] = set()  # the obstacles the masks were drawn with
         self._goals_changed = False
 
     def observe(self, robot: int, k: int, pose: Sequence[float],
                 goal: Sequence[float] | None | bool = False) -> None:
-        """Queue robot's pose of tick k (drawn at the next ``flush``; a (robot, k) seen before is
-        skipped). ``goal``: its current goal, None for none, False to leave the goal as it is."""
+        """Queue robot's pose of tick k (drawn at the next ``flush``; a (robot, k) seen before, or the
+        same pose as the robot's previous one, is skipped). ``goal``: its current goal, None for none,
+        False to leave the goal as it is."""
         key = (int(robot), int(k))
+        p = (float(pose[0]), float(pose[1]), float(pose[2]))
         if key not in self._drawn:
             self._drawn.add(key)
-            self._pending.append((float(pose[0]), float(pose[1]), float(pose[2])))
+            if self._last.get(int(robot)) != p:
+                self._last[int(robot)] = p
+                self._pending.append(p)
         if goal is not False:
             g = None if goal is None else (float(goal[0]), float(goal[1]))  # type: ignore[index]
             if self.goals.get(int(robot)) != g:
@@ -61,16 +69,36 @@ class CoverageMap:
         if self.goals.pop(int(robot), None) is not None:
             self._goals_changed = True
 
+    def _draw(self, pose: tuple[float, float, float], obstacles: Sequence[np.ndarray]) -> np.ndarray:
+        return cov.seen_cells(self.spec, pose, self.radius, self.fov, obstacles, self._centres)
+
     def flush(self, obstacles: Sequence[np.ndarray]) -> bool:
-        """Draw the queued poses with line of sight past ``obstacles``. True if anything changed."""
+        """Draw the queued poses, and again the poses a newly known obstacle may hide cells from, with
+        line of sight past ``obstacles`` (all the known ones). True if anything changed."""
         changed = self._goals_changed
         self._goals_changed = False
+        polys = [np.asarray(p, dtype=float) for p in obstacles]
+        keys = [p.tobytes() for p in polys]
+        new = [p for p, key in zip(polys, keys, strict=True) if key not in self._obstacles]
+        grid = self.grid
+        if new:
+            self._obstacles = set(keys)
+            xy = np.array([p[:2] for p in self._poses]).reshape(-1, 2)
+            near = np.zeros(len(xy), dtype=bool)
+            for p in new if len(xy) else ():  # a pose farther than R_G from it: nothing it could hide
+                near |= geo.point_polygon_distance(geo.as_poly(p), xy) <= self.radius
+            for i in np.flatnonzero(near):
+                self._masks[i] = self._draw(self._poses[i], polys)
+            grid = np.logical_or.reduce(self._masks) if self._masks else self.spec.empty()
         pending, self._pending = self._pending, []
         for pose in pending:
-            seen = cov.seen_cells(self.spec, pose, self.radius, self.fov, obstacles, self._centres)
-            if (seen & ~self.grid).any():
-                self.grid |= seen
-                changed = True
+            m = self._draw(pose, polys)
+            self._poses.append(pose)
+            self._masks.append(m)
+            grid = grid | m
+        if not np.array_equal(grid, self.grid):
+            self.grid = grid
+            changed = True
         if changed:
             self.version += 1
         return changed

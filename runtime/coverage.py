@@ -20,6 +20,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from runtime import geometry as geo
+
 
 @dataclasses.dataclass(frozen=True)
 class GridSpec:
@@ -99,9 +101,12 @@ def segments_blocked(origin: Sequence[float], ends: np.ndarray, polygons: Sequen
 
 def seen_cells(spec: GridSpec, pose: Sequence[float], radius: float, fov: float,
                obstacles: Sequence[np.ndarray], centres: np.ndarray | None = None) -> np.ndarray:
-    """(nx, ny) bool: the cells seen from ``pose`` (module doc), line of sight past ``obstacles``."""
+    """(nx, ny) bool: the cells seen from ``pose`` (module doc), line of sight past ``obstacles``
+    (from a pose inside an obstacle, none: every segment from there meets it)."""
     c = spec.centres() if centres is None else centres
     out = in_sector(c, pose, radius, fov)
+    if obstacles and _inside_any(pose, obstacles):
+        return np.zeros_like(out)  # every segment from inside an obstacle meets it
     idx = np.flatnonzero(out.ravel())
     if len(idx) and obstacles:
         blocked = segments_blocked(pose, c.reshape(-1, 2)[idx], obstacles)
@@ -111,10 +116,13 @@ def seen_cells(spec: GridSpec, pose: Sequence[float], radius: float, fov: float,
     return out
 
 
+def _inside_any(pt: Sequence[float], polygons: Sequence[np.ndarray]) -> bool:
+    q = np.array([[float(pt[0]), float(pt[1])]])
+    return any(geo.point_polygon_distance(geo.as_poly(p), q)[0] <= 0.0 for p in polygons)
+
+
 def free_cells(spec: GridSpec, obstacles: Sequence[np.ndarray]) -> np.ndarray:
     """(nx, ny) bool: the cells whose centre lies inside no obstacle (the ones that can be seen)."""
-    from runtime import geometry as geo  # (geometry imports nothing of ours either)
-
     c = spec.centres().reshape(-1, 2)
     inside = np.zeros(len(c), dtype=bool)
     for p in obstacles:
