@@ -47,6 +47,7 @@ class RunRow:
     distance: float = math.nan
     sim_time: float = math.nan
     wall_time: float = math.nan
+    coverage: float | None = None  # share of the free workspace the wide FOV saw by the end
     exit_code: int | None = None
     reason: str = ""
     run_dir: str = ""
@@ -88,6 +89,7 @@ class RunRow:
             distance=num("distance"),
             sim_time=num("sim_time"),
             wall_time=num("wall_time"),
+            coverage=float(d["coverage"]) if d.get("coverage") not in ("", None) else None,
             exit_code=int(code) if code not in ("", None) else None,
             reason=d.get("reason", ""),
             run_dir=d.get("run_dir", ""),
@@ -108,6 +110,7 @@ CSV_COLUMNS = (
     "distance",
     "sim_time",
     "wall_time",
+    "coverage",
     "exit_code",
     "reason",
     "run_dir",
@@ -132,6 +135,7 @@ def row_from_result(
         distance=float(result.get("distance", math.nan)),
         sim_time=float(result.get("sim_time", math.nan)),
         wall_time=float(result.get("wall_time", math.nan)),
+        coverage=float(result["coverage"]) if result.get("coverage") is not None else None,
         exit_code=exit_code,
         reason=str(result.get("reason", "")),
         run_dir=run_dir,
@@ -244,6 +248,7 @@ def condition_stats(rows: Sequence[RunRow], n_boot: int = 10_000) -> dict[str, A
         "distance_mean": _mean(r.distance for r in scored),
         "sim_time_mean": _mean(r.sim_time for r in scored),
         "wall_time_mean": _mean(r.wall_time for r in scored),
+        "coverage_mean": _mean(r.coverage for r in scored if r.coverage is not None),
     }
 
 
@@ -343,8 +348,9 @@ def render_table(summary: Mapping[str, Any], paper: Mapping[str, float] = PAPER_
     paper_base = paper.get(PAPER_ROW3)  # the paper's ratios are over its own row 3, whatever our baseline
     lines = [
         f"| condition | n | η mean ± sd | η 95% CI | ratio over {base} [95% CI] | p (Wilcoxon) | paper η "
-        "| paper ratio over its row 3 | success | collisions | wrong | D mean (m) | sim time mean (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| paper ratio over its row 3 | success | collisions | wrong | D mean (m) | sim time mean (s) "
+        "| covered at the end |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in summary["conditions"].items():
         ci = s.get("eta_ci") or [None, None]
@@ -369,6 +375,7 @@ def render_table(summary: Mapping[str, Any], paper: Mapping[str, float] = PAPER_
             str(s.get("wrong", 0)),
             _f(s.get("distance_mean"), 1),
             _f(s.get("sim_time_mean"), 1),
+            _f(s.get("coverage_mean"), 2),
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

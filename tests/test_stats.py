@@ -189,8 +189,10 @@ def test_row_from_result_reads_the_launchers_result() -> None:
         "sim_time": 900.0,
         "wall_time": 81.5,
         "reason": "the time limit passed",
+        "coverage": 0.62,
     }
     r = row_from_result("info-known", 3, result, exit_code=1, run_dir="x/s3")
+    assert r.coverage == 0.62 and row_from_result("c", 0, {}, 0).coverage is None
     assert r.status == "failed" and not r.success and r.scored
     assert (r.eta, r.W1, r.wrong, r.distance, r.exit_code) == (0.0123, 4, 1, 325.2, 1)
     assert row_from_result("c", 0, dict(result, completed=True), 0).success
