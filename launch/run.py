@@ -399,6 +399,8 @@ class Mission:
         from runtime.messages import Coverage
         r = self.bus.query(keys.coverage(run), Coverage, timeout=5.0)
         got["coverage"] = coverage_share(r[0], self.s) if r else None
+        got["coverage_grid"] = {"k": r[0].k, "cell": r[0].cell, "nx": r[0].nx, "ny": r[0].ny,
+                                "rows": [list(x) for x in r[0].rows]} if r else None
         return got
 
     def shutdown(self) -> None:
@@ -518,6 +520,7 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "distance_per_robot": {str(r.id): round(r.distance, 3) for r in truth.robots} if truth else {},
         "eta": round(eta(w1, w0, distance), 6),
         "coverage": got.get("coverage"),  # share of the free workspace G has seen (issue 17)
+        "coverage_grid": got.get("coverage_grid"),  # the coordinator's last Coverage (issue 17)
         "collisions": sum(truth.collisions.values()) if truth else None,
         "collisions_by_type": dict(truth.collisions) if truth else {},
         "measurements": {"wide": truth.measurements_wide if truth else 0,
