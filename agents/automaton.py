@@ -215,7 +215,7 @@ def _frontier_fn(inputs: Inputs, ctx: Context):  # noqa: ANN202 - closure
         return None
     pose = inputs.pose
     km = ctx.km
-    obstacles = list(km.polygons.values())
+    obstacles = cov.Occluders.of(list(km.polygons.values()))
     eps = float(ctx.planner.epsilon)  # type: ignore[attr-defined]
 
     def frontier(end: np.ndarray, xy: np.ndarray) -> np.ndarray:

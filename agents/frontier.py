@@ -50,7 +50,7 @@ def open_cells(view: CoverageView, me: int, radius: float, free: np.ndarray) -> 
 
 
 def gains(view: CoverageView, open_: np.ndarray, pose: Sequence[float], ends: np.ndarray, radius: float,
-          fov: float, obstacles: Sequence[np.ndarray]) -> np.ndarray:
+          fov: float, obstacles: Sequence[np.ndarray] | cov.Occluders) -> np.ndarray:
     """gain(q) (m²) for each end pose (n, 3): the open cells G sees from it or from the midpoint of
     the straight way from ``pose`` to it (heading along the way), line of sight past ``obstacles``."""
     ends = np.asarray(ends, dtype=float).reshape(-1, 3)
@@ -61,6 +61,7 @@ def gains(view: CoverageView, open_: np.ndarray, pose: Sequence[float], ends: np
     if not open_.any():
         return out
     x0, y0 = float(pose[0]), float(pose[1])
+    obstacles = cov.Occluders.of(obstacles)
     for i, (x, y, th) in enumerate(ends):
         seen = cov.seen_cells(spec, (x, y, th), radius, fov, obstacles, centres)
         dx, dy = x - x0, y - y0

@@ -69,7 +69,7 @@ class CoverageMap:
         if self.goals.pop(int(robot), None) is not None:
             self._goals_changed = True
 
-    def _draw(self, pose: tuple[float, float, float], obstacles: Sequence[np.ndarray]) -> np.ndarray:
+    def _draw(self, pose: tuple[float, float, float], obstacles: cov.Occluders) -> np.ndarray:
         return cov.seen_cells(self.spec, pose, self.radius, self.fov, obstacles, self._centres)
 
     def flush(self, obstacles: Sequence[np.ndarray]) -> bool:
@@ -81,6 +81,7 @@ class CoverageMap:
         keys = [p.tobytes() for p in polys]
         new = [p for p, key in zip(polys, keys, strict=True) if key not in self._obstacles]
         grid = self.grid
+        occ = cov.Occluders.of(polys)
         if new:
             self._obstacles = set(keys)
             xy = np.array([p[:2] for p in self._poses]).reshape(-1, 2)
@@ -88,11 +89,11 @@ class CoverageMap:
             for p in new if len(xy) else ():  # a pose farther than R_G from it: nothing it could hide
                 near |= geo.point_polygon_distance(geo.as_poly(p), xy) <= self.radius
             for i in np.flatnonzero(near):
-                self._masks[i] = self._draw(self._poses[i], polys)
+                self._masks[i] = self._draw(self._poses[i], occ)
             grid = np.logical_or.reduce(self._masks) if self._masks else self.spec.empty()
         pending, self._pending = self._pending, []
         for pose in pending:
-            m = self._draw(pose, polys)
+            m = self._draw(pose, occ)
             self._poses.append(pose)
             self._masks.append(m)
             grid = grid | m
@@ -121,6 +122,7 @@ def rebuild(spec: cov.GridSpec, radius: float, fov: float, poses: Sequence[Seque
     """The grid drawn from scratch from ``poses`` (x, y, θ) with line of sight past ``obstacles``."""
     grid = spec.empty()
     centres = spec.centres()
+    occ = cov.Occluders.of(obstacles)
     for pose in poses:
-        grid |= cov.seen_cells(spec, pose, radius, fov, obstacles, centres)
+        grid |= cov.seen_cells(spec, pose, radius, fov, occ, centres)
     return grid

@@ -69,19 +69,52 @@ def in_sector(pts: np.ndarray, pose: Sequence[float], radius: float, fov: float)
     return (r <= radius) & ((np.abs(ang) <= 0.5 * fov + 1e-12) | (r < 1e-9))
 
 
-def _edges(polygons: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    if not polygons:
-        return np.zeros((0, 2)), np.zeros((0, 2))
-    a = np.concatenate([np.asarray(p, dtype=float) for p in polygons])
-    b = np.concatenate([np.roll(np.asarray(p, dtype=float), -1, axis=0) for p in polygons])
-    return a, b
+@dataclasses.dataclass(frozen=True)
+class Occluders:
+    """The edges of the polygons that block G's view, gathered once for many poses."""
+
+    a: np.ndarray  # (E, 2) edge starts
+    b: np.ndarray  # (E, 2) edge ends
+    first: np.ndarray  # (P,) index of each polygon's first edge
+    lo: np.ndarray  # (P, 2) bounding boxes
+    hi: np.ndarray
+
+    @classmethod
+    def of(cls, polygons: Sequence[np.ndarray] | Occluders) -> Occluders:
+        if isinstance(polygons, Occluders):
+            return polygons
+        ps = [np.asarray(p, dtype=float).reshape(-1, 2) for p in polygons]
+        if not ps:
+            z = np.zeros((0, 2))
+            return cls(z, z, np.zeros(0, dtype=int), z, z)
+        return cls(np.concatenate(ps), np.concatenate([np.roll(p, -1, axis=0) for p in ps]),
+                   np.cumsum([0] + [len(p) for p in ps[:-1]]), np.array([p.min(axis=0) for p in ps]),
+                   np.array([p.max(axis=0) for p in ps]))
+
+    def __len__(self) -> int:
+        return len(self.first)
+
+    def contains(self, pt: Sequence[float]) -> bool:
+        """Is ``pt`` inside some polygon (even-odd crossings of a ray toward +x, per polygon)?"""
+        x, y = float(pt[0]), float(pt[1])
+        if not len(self) or not ((self.lo[:, 0] <= x) & (x <= self.hi[:, 0])
+                                 & (self.lo[:, 1] <= y) & (y <= self.hi[:, 1])).any():
+            return False
+        a, b = self.a, self.b
+        straddle = (a[:, 1] > y) != (b[:, 1] > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xc = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+        cross = (straddle & (xc > x)).astype(int)
+        return bool((np.add.reduceat(cross, self.first) % 2).any())
 
 
-def segments_blocked(origin: Sequence[float], ends: np.ndarray, polygons: Sequence[np.ndarray]) -> np.ndarray:
+def segments_blocked(origin: Sequence[float], ends: np.ndarray,
+                     polygons: Sequence[np.ndarray] | Occluders) -> np.ndarray:
     """(m,) for segments origin → ends[i] (m, 2): does the segment touch an edge of any polygon?
     (A segment that ends inside a polygon crosses its boundary, so it is blocked too.)"""
     ends = np.asarray(ends, dtype=float).reshape(-1, 2)
-    a, b = _edges(polygons)
+    occ = Occluders.of(polygons)
+    a, b = occ.a, occ.b
     if len(a) == 0 or len(ends) == 0:
         return np.zeros(len(ends), dtype=bool)
     o = np.asarray(origin, dtype=float)[:2]
@@ -100,25 +133,21 @@ def segments_blocked(origin: Sequence[float], ends: np.ndarray, polygons: Sequen
 
 
 def seen_cells(spec: GridSpec, pose: Sequence[float], radius: float, fov: float,
-               obstacles: Sequence[np.ndarray], centres: np.ndarray | None = None) -> np.ndarray:
+               obstacles: Sequence[np.ndarray] | Occluders, centres: np.ndarray | None = None) -> np.ndarray:
     """(nx, ny) bool: the cells seen from ``pose`` (module doc), line of sight past ``obstacles``
     (from a pose inside an obstacle, none: every segment from there meets it)."""
     c = spec.centres() if centres is None else centres
     out = in_sector(c, pose, radius, fov)
-    if obstacles and _inside_any(pose, obstacles):
-        return np.zeros_like(out)  # every segment from inside an obstacle meets it
+    occ = Occluders.of(obstacles)
+    if len(occ) and occ.contains(pose):
+        return np.zeros_like(out)
     idx = np.flatnonzero(out.ravel())
-    if len(idx) and obstacles:
-        blocked = segments_blocked(pose, c.reshape(-1, 2)[idx], obstacles)
+    if len(idx) and len(occ):
+        blocked = segments_blocked(pose, c.reshape(-1, 2)[idx], occ)
         flat = out.ravel()
         flat[idx[blocked]] = False
         out = flat.reshape(out.shape)
     return out
-
-
-def _inside_any(pt: Sequence[float], polygons: Sequence[np.ndarray]) -> bool:
-    q = np.array([[float(pt[0]), float(pt[1])]])
-    return any(geo.point_polygon_distance(geo.as_poly(p), q)[0] <= 0.0 for p in polygons)
 
 
 def free_cells(spec: GridSpec, obstacles: Sequence[np.ndarray]) -> np.ndarray:
