@@ -4,11 +4,12 @@ Obstacles (black), targets (filled by their final MAP class, its posterior writt
 and marked correct / wrong / unclassified against the truth), each robot's path from its start
 (circle) to its end (square), and the accurate FOV S reduced to the measured target's height band
 (Fig. 4, ``runtime.fov``) at the robot's pose of every accurate measurement (red outlines; the wide
-FOV G is left out, as in the paper).
+FOV G is left out, as in the paper). Behind it all, light green, the cells of the coordinator's coverage
+grid that G saw by the end (``result.json`` ``coverage_grid``, ``runtime.coverage``), when the run has one.
 
 Inputs, all in the run directory:
 
-- ``result.json`` (``hysense run``): ``beliefs``, ``true_classes``, η, W1, D;
+- ``result.json`` (``hysense run``): ``beliefs``, ``true_classes``, η, W1, D, ``coverage_grid``;
 - ``scenario.json``: the resolved scenario (``runtime.scenario.load_scenario``);
 - the robots' poses per tick: the world's Rerun entities ``world/robots/{id}`` in ``run.rrd``
   (read with ``rerun.chunk.RrdReader``), or ``trajectory.npz`` (``k`` (T,), ``poses`` (T, N, 3));
@@ -256,6 +257,16 @@ def load_tracks(run_dir: Path) -> tuple[dict[int, Track], str]:
 # ------------------------------------------------------------------------------ the figure
 
 
+def coverage_cells(result: Mapping[str, Any]) -> tuple[np.ndarray, float] | None:
+    """(seen (nx, ny) bool, cell size) of ``result.json``'s ``coverage_grid``, or None without one."""
+    from runtime import coverage as cov
+
+    g = result.get("coverage_grid")
+    if not g:
+        return None
+    return cov.decode_rows(g["rows"], int(g["nx"]), int(g["ny"])), float(g["cell"])
+
+
 def draw_paths(
     scenario: Scenario,
     result: Mapping[str, Any],
@@ -279,6 +290,15 @@ def draw_paths(
     ax.add_patch(Polygon([[0, 0], [w, 0], [w, h], [0, h]], closed=True, fill=False, lw=1.2, ec="k"))
     for o in scenario.obstacles:
         ax.add_patch(Polygon(o.polygon, closed=True, fc="k", ec="k", zorder=2))
+    covered = coverage_cells(result)
+    if covered is not None:  # the covered area, behind the paths
+        seen, cell = covered
+        img = np.zeros((*seen.T.shape, 4))
+        img[seen.T] = (0.55, 0.85, 0.55, 0.45)
+        ax.imshow(img, origin="lower", extent=(0, seen.shape[0] * cell, 0, seen.shape[1] * cell),
+                  interpolation="nearest", zorder=0)
+        ax.set_xlim(0, w)
+        ax.set_ylim(0, h)
 
     classes = list(scenario.sensor_model.classes)
     verdicts = target_verdicts(
@@ -343,6 +363,7 @@ def draw_paths(
     handles += [
         Patch(fill=False, ec="red", label="accurate FOV at a measurement"),
         Patch(fc="k", label="obstacle"),
+        *([Patch(fc=(0.55, 0.85, 0.55, 0.45), label="seen by the wide FOV")] if covered is not None else []),
         Line2D([], [], ls="", marker="o", color="0.5", mec="k", label="start"),
         Line2D([], [], ls="", marker="s", color="#b8860b", mec="k", label="end"),
         Patch(fc="white", ec="0.3", ls="--", label="airborne target"),
@@ -366,6 +387,7 @@ def draw_paths(
         "robots": len(tracks),
         "footprints": len(feet),
         "accurate_measurements": sum(1 for m in measurements if m.sensor == "accurate"),
+        "covered_cells": int(covered[0].sum()) if covered is not None else None,
     }
 
 
@@ -409,7 +431,8 @@ def cmd_report(a: argparse.Namespace) -> int:
     print(
         f"paths:   {dst} ({drawn['robots']} robots from {drawn['poses_from']}, "
         f"{drawn['footprints']} accurate-FOV footprints of {drawn['accurate_measurements']} "
-        "accurate measurements)"
+        "accurate measurements" + (f", {drawn['covered_cells']} coverage cells seen by G behind them"
+                                   if drawn.get("covered_cells") is not None else "") + ")"
     )
     if not drawn["robots"]:
         print(

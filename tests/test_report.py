@@ -197,6 +197,30 @@ def test_report_prefers_a_trajectory_file_and_refuses_a_non_run(tmp_path: Path, 
     assert "result.json: missing" in capsys.readouterr().err
 
 
+def test_report_draws_the_covered_area_behind_the_paths(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from runtime import coverage as cov
+
+    rd, _ = _run_dir(tmp_path)
+    assert cli.main(["report", str(rd), "--out", str(tmp_path / "plain.png")]) == 0
+    assert "coverage cells" not in capsys.readouterr().out
+    seen = np.zeros((10, 10), dtype=bool)
+    seen[2:6, 1:4] = True
+    seen[9, 9] = True
+    result = json.loads((rd / "result.json").read_text())
+    result["coverage_grid"] = {"k": 40, "cell": 5.0, "nx": 10, "ny": 10, "rows": cov.encode_rows(seen)}
+    (rd / "result.json").write_text(json.dumps(result))
+    assert cli.main(["report", str(rd), "--out", str(tmp_path / "cov.png")]) == 0
+    assert "13 coverage cells seen by G behind them" in capsys.readouterr().out
+    import matplotlib.image as mpimg
+
+    plain, covered = mpimg.imread(tmp_path / "plain.png"), mpimg.imread(tmp_path / "cov.png")
+    assert plain.shape == covered.shape
+    diff = np.abs(plain[..., :3] - covered[..., :3]).sum(axis=-1) > 0.05
+    # the cells tinted green: more green than red where the two images differ
+    assert diff.sum() > 1000
+    assert (covered[diff][:, 1] >= covered[diff][:, 0]).mean() > 0.9
+
+
 def test_tracks_from_a_batched_robots_entity(tmp_path: Path) -> None:
     """The world may log every robot at once on ``world/robots`` (instance i = robot i)."""
     import rerun as rr
