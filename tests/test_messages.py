@@ -61,6 +61,8 @@ def _instance(cls: type, rng: np.random.Generator, depth: int = 0) -> Any:
         vals["z_range"] = tuple(sorted(vals["z_range"]))
     if cls is m.Measurement:
         vals["id"] = (vals["robot"], vals["id"][1])
+    if cls is m.Coverage:  # rows of run lengths that add up to nx, one per row of the grid
+        vals.update(nx=3, ny=3, rows=[[1, 2], [0, 3], [3]])
     if "scan_angles" in vals:
         vals["scan_ranges"] = rng.uniform(0, 10, size=len(vals["scan_angles"])).astype("<f4")
     obj = cls(**vals)
