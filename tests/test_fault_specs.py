@@ -35,7 +35,7 @@ REFUSED = [
 def test_patterns_that_touch_a_key_are_accepted_with_what_they_touch() -> None:
     assert check_fault_pattern("robot/*/report", 3) == ["robot/0/report", "robot/1/report", "robot/2/report"]
     assert check_fault_pattern("coord/plan", 3) == ["coord/plan"]
-    assert "control" in check_fault_pattern("**", 2) and len(check_fault_pattern("**", 2)) == 3 * 2 + 6
+    assert "control" in check_fault_pattern("**", 2) and len(check_fault_pattern("**", 2)) == 3 * 2 + 7
     assert check_fault_pattern("**/cmd", 2) == ["robot/0/cmd", "robot/1/cmd"]
     for spec, needle in [x for x in REFUSED if not x[0].startswith("kill:")]:
         with pytest.raises(ValueError, match=needle):
