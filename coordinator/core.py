@@ -159,6 +159,10 @@ class Coordinator:
         self.k = max(self.k, rep.k)
         r = self._robot(rep.robot)
         gap = False
+        hole = self.coverage.missing(rep.robot, rep.k) if rep.incarnation >= r.incarnation else None
+        if hole is not None:  # poses the coverage grid lacks (reports lost around a restart): pull the log
+            gap = True
+            self._event(rep.k, f"robot {rep.robot}: poses {hole[0]}..{hole[1]} missing; pulling its log", "debug")
         if rep.incarnation < r.incarnation:
             self.stale_reports += 1
         else:

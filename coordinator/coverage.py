@@ -37,6 +37,7 @@ class CoverageMap:
         self._centres = spec.centres()
         self._pending: list[tuple[float, float, float]] = []
         self._drawn: set[tuple[int, int]] = set()  # (robot, k) of every pose drawn or pending
+        self._newest: dict[int, int] = {}  # robot → the newest k of its poses here
         self._last: dict[int, tuple[float, float, float]] = {}  # robot → its latest pose queued
         self._poses: list[tuple[float, float, float]] = []  # every distinct pose drawn …
         self._masks: list[np.ndarray] = []  # … and the cells seen from it, as of the obstacles known
@@ -50,6 +51,7 @@ class CoverageMap:
         False to leave the goal as it is."""
         key = (int(robot), int(k))
         p = (float(pose[0]), float(pose[1]), float(pose[2]))
+        self._newest[key[0]] = max(self._newest.get(key[0], key[1]), key[1])
         if key not in self._drawn:
             self._drawn.add(key)
             if self._last.get(int(robot)) != p:
@@ -63,6 +65,14 @@ class CoverageMap:
                 else:
                     self.goals[int(robot)] = g
                 self._goals_changed = True
+
+    def missing(self, robot: int, k: int) -> tuple[int, int] | None:
+        """The ticks (first, last) of robot's poses the grid lacks before its pose of tick k: after
+        its newest pose here, before k (None when there are none, or no pose of it is here yet). A
+        restarted coordinator that pulled a robot's log and then missed its reports published while
+        it started has such a hole: the caller pulls the log again."""
+        n = self._newest.get(int(robot))
+        return (n + 1, int(k) - 1) if n is not None and int(k) > n + 1 else None
 
     def forget_goal(self, robot: int) -> None:
         """A robot that is gone claims nothing."""

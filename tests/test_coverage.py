@@ -179,3 +179,23 @@ def test_nearest_open_cell_when_all_around_is_explored() -> None:
     open_ = fr.open_cells(view, 0, 8.0, cov.free_cells(spec, []))
     assert fr.nearest_open(view, open_, (30.0, 10.0)) == (18, 3)
     assert fr.nearest_open(view, np.zeros_like(open_), (30.0, 10.0)) is None
+
+
+def test_a_hole_in_a_robots_poses_asks_for_its_log() -> None:
+    """A restarted coordinator that recovered a log up to tick 9 and then first hears of the robot at
+    tick 15 (the reports in between went out while it was starting) pulls the log again."""
+    sc = load_scenario(PAPER, seed=0).public()
+    c = Coordinator(sc, incarnation=2)
+    lg = MeasurementLog(0)
+    for k in range(10):
+        lg.add(pose=(k, 10.0 + k, 10.0, 0.0))
+    c.on_log(AgentLog.decode(lg.snapshot().encode()), recovery=True)
+
+    def rep(k: int) -> Report:
+        return Report(k=k, robot=0, incarnation=1, pose=(30.0, 10.0, 0.0), vel=(0.0, 0.0), mode="explore",
+                      distance=0.0, new_obstacles=[], new_targets=[], measurements=[])
+
+    assert c.on_report(rep(15)) is True
+    assert c.coverage.missing(0, 16) is None and c.on_report(rep(16)) is False
+    fresh = Coordinator(sc)
+    assert fresh.on_report(rep(0)) is False and fresh.on_report(rep(1)) is False
