@@ -415,7 +415,7 @@ class Coordinator:
             targets.append(pt)
         modes = {r: self.robots[r].mode for r in live}
         classified = len(self.reg.classified())
-        self.coverage.flush(self.obstacle_polygons())
+        self.coverage.flush(self.obstacle_polygons(), k)
         key = (tuple(sorted((r, tuple(a)) for r, a in assignments.items())), tuple(targets),
                self.reg.map_version, tuple(sorted(modes.items())), classified, self.coverage.version)
         if key != self._plan_key:

@@ -35,7 +35,7 @@ class CoverageMap:
         self.version = 0
         self.goals: dict[int, tuple[float, float]] = {}
         self._centres = spec.centres()
-        self._pending: list[tuple[float, float, float]] = []
+        self._pending: list[tuple[int, tuple[float, float, float]]] = []  # (k, pose)
         self._drawn: set[tuple[int, int]] = set()  # (robot, k) of every pose drawn or pending
         self._newest: dict[int, int] = {}  # robot → the newest k of its poses here
         self._last: dict[int, tuple[float, float, float]] = {}  # robot → its latest pose queued
@@ -56,7 +56,7 @@ class CoverageMap:
             self._drawn.add(key)
             if self._last.get(int(robot)) != p:
                 self._last[int(robot)] = p
-                self._pending.append(p)
+                self._pending.append((key[1], p))
         if goal is not False:
             g = None if goal is None else (float(goal[0]), float(goal[1]))  # type: ignore[index]
             if self.goals.get(int(robot)) != g:
@@ -82,9 +82,11 @@ class CoverageMap:
     def _draw(self, pose: tuple[float, float, float], obstacles: cov.Occluders) -> np.ndarray:
         return cov.seen_cells(self.spec, pose, self.radius, self.fov, obstacles, self._centres)
 
-    def flush(self, obstacles: Sequence[np.ndarray]) -> bool:
-        """Draw the queued poses, and again the poses a newly known obstacle may hide cells from, with
-        line of sight past ``obstacles`` (all the known ones). True if anything changed."""
+    def flush(self, obstacles: Sequence[np.ndarray], k: int | None = None) -> bool:
+        """Draw the queued poses of ticks up to ``k`` (all of them without a k; later ones stay queued:
+        the grid of plan k is that of the poses up to tick k, even when logs brought later ones), and
+        again the poses a newly known obstacle may hide cells from, with line of sight past
+        ``obstacles`` (all the known ones). True if anything changed."""
         changed = self._goals_changed
         self._goals_changed = False
         polys = [np.asarray(p, dtype=float) for p in obstacles]
@@ -101,7 +103,8 @@ class CoverageMap:
             for i in np.flatnonzero(near):
                 self._masks[i] = self._draw(self._poses[i], occ)
             grid = np.logical_or.reduce(self._masks) if self._masks else self.spec.empty()
-        pending, self._pending = self._pending, []
+        pending = [p for pk, p in self._pending if k is None or pk <= k]
+        self._pending = [(pk, p) for pk, p in self._pending if k is not None and pk > k]
         for pose in pending:
             m = self._draw(pose, occ)
             self._poses.append(pose)

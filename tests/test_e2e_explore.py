@@ -48,7 +48,8 @@ def test_blind_run_completes_without_collisions_and_its_grid_is_its_poses(tmp_pa
 
 def test_a_killed_coordinator_comes_back_with_the_same_coverage_grid(tmp_path: Path) -> None:
     spec = "kill:coordinator@5"
-    r = lk.run([lk.PAPER, "--robots", "3", "--seed", "1", "--fault", spec, *BLIND], tmp_path, "covkill")
+    # the default step timeout (2 s): a restarted coordinator catches up with the world's ticks
+    r = lk.run([lk.PAPER, "--robots", "3", "--seed", "1", "--fault", spec, *BLIND[:-2]], tmp_path, "covkill")
     assert r.code == 0, r
     res = r.result
     procs = {(p["role"], p["id"]): p for p in res["processes"]}
