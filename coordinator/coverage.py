@@ -7,7 +7,10 @@ it hid (each pose's cells are kept, and the poses within its reach are drawn aga
 depends only on the set of poses and the set of known obstacles, not on the order they came in, so
 a restarted coordinator that draws every pose of the agents' logs (``AgentLog.poses``) against the
 obstacles of those logs ends with the grid it had, cell for cell. Poses are drawn when a plan is
-made (``flush``), after every report of that tick has been merged.
+made (``flush``), after every report of that tick has been merged, and only those up to that tick:
+the grid of plan k is that of the poses up to tick k, also for a restarted coordinator whose pulled
+logs hold later ones. A robot whose first report after a restart leaves a hole after its newest pose
+here (``missing``) has its log pulled again.
 
 Besides the grid, the message carries each robot's current goal (the milestone it approaches): the
 frontier it chose, which the other robots' frontier values discount (``agents.frontier``).
