@@ -109,6 +109,8 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "distance": round(distance, 3),
         "distance_per_robot": {str(r.id): round(r.distance, 3) for r in truth.robots} if truth else {},
         "eta": round(eta(w1, w0, distance), 6),
+        "coverage": got.get("coverage"),  # share of the free workspace G has seen
+        "coverage_grid": got.get("coverage_grid"),  # the coordinator's last Coverage
         "collisions": sum(truth.collisions.values()) if truth else None,
         "collisions_by_type": dict(truth.collisions) if truth else {},
         "measurements": {"wide": truth.measurements_wide if truth else 0,

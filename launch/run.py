@@ -400,6 +400,12 @@ class Mission:
             if r:
                 got["coord"] = r[0]
                 break
+        from launch.score import coverage_share  # coverage (issue 17): the share seen at the end
+        from runtime.messages import Coverage
+        r = self.bus.query(keys.coverage(run), Coverage, timeout=5.0)
+        got["coverage"] = coverage_share(r[0], self.s) if r else None
+        got["coverage_grid"] = {"k": r[0].k, "cell": r[0].cell, "nx": r[0].nx, "ny": r[0].ny,
+                                "rows": [list(x) for x in r[0].rows]} if r else None
         return got
 
     def shutdown(self) -> None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import Annotated, ClassVar, Literal
 
+import msgspec
 from msgspec import Meta
 
 from runtime.codec import (
@@ -37,7 +38,7 @@ from runtime.codec import (
 __all__ = [
     "F32", "MAX_BYTES", "MAX_LIST", "MAX_STR", "SCHEMA_VERSION", "VERSION_KEY", "ALL_MESSAGES", "Message",
     "MessageError", "Record", "decoder_of", "Sensor", "Mode", "Point", "Pose", "Polygon",
-    "Tick", "ObstacleInfo", "TargetInfo", "Neighbor", "Measurement", "Observation", "Command", "Report",
+    "Coverage", "Tick", "ObstacleInfo", "TargetInfo", "Neighbor", "Measurement", "Observation", "Command", "Report",
     "PlanTarget", "Plan", "KnownMap", "Done", "Status", "Control", "AgentLog", "RobotTruth", "Truth", "CoordState",
 ]
 
@@ -167,6 +168,7 @@ class Plan(Message, frozen=True):
     robot_modes: Map[Int, Str]
     classified: Int
     goal: Int
+    coverage_version: Int = 0  # the Coverage (coord/coverage) this plan was made with
 
 
 class KnownMap(Message, frozen=True):
@@ -217,6 +219,9 @@ class AgentLog(Message, frozen=True):
     measurements: Annotated[list[Measurement], Meta(max_length=200_000)]
     obstacles: Seq[ObstacleInfo]
     targets: Seq[TargetInfo]
+    # (k, x, y, θ) of every tick it acted on: a restarted coordinator redraws the coverage grid from them
+    poses: Annotated[list[tuple[Int, Float, Float, Float]], Meta(max_length=1_000_000)] = msgspec.field(
+        default_factory=list)
 
 
 class RobotTruth(Record, frozen=True):
@@ -261,7 +266,32 @@ class CoordState(Message, frozen=True):
     restarts_seen: Int
 
 
+class Coverage(Message, frozen=True):
+    """``coord/coverage``: the cells the team's wide FOV has seen (runtime/coverage.py), latched.
+
+    ``rows[j]`` is row j (y index) run-length coded: lengths alternating unseen, seen, …, starting
+    with unseen, adding up to ``nx``. ``goals``: each robot's current goal (the frontier it chose)."""
+
+    MAX_SIZE: ClassVar[int] = 16 << 20
+
+    version: Int
+    k: Int
+    cell: Float  # m
+    nx: Index
+    ny: Index
+    rows: Annotated[list[Seq[Index]], Meta(max_length=65536)]
+    goals: Map[Int, tuple[Float, Float]]
+
+    def __post_init__(self) -> None:
+        if len(self.rows) != self.ny:
+            raise ValueError(f"{len(self.rows)} rows for ny = {self.ny}")
+        for j, r in enumerate(self.rows):
+            if sum(r) != self.nx:
+                raise ValueError(f"row {j} does not add up to nx = {self.nx}")
+
+
 ALL_MESSAGES: tuple[type[Message], ...] = (
     Tick, Observation, Command, Report, Plan, KnownMap, Done, Status, Control, AgentLog, Truth, CoordState,
+    Coverage,
 )
 prepare(*ALL_MESSAGES)  # every decoder made before any thread decodes (runtime.codec.prepare)

@@ -112,7 +112,7 @@ def check_sections(s: dict[str, Any], world: WorldCfg, src: str) -> None:
     if c.max_per_robot < 1:
         raise ScenarioError(src, "coordinator.max_per_robot", "expected at least 1")
     _check_positive(src, "coordinator", c, ["beta", "hysteresis", "v_min"], allow_zero=True)
-    _check_positive(src, "coordinator", c, ["gain_offset"])
+    _check_positive(src, "coordinator", c, ["gain_offset", "coverage_cell"])
 
 
 def unique(src: str, field: str, ids: list[int]) -> None:
