@@ -270,7 +270,8 @@ class CoordinatorNode(Node):
                     self._map_bytes = self.core.known_map().encode()
                 status = self.core.status(k) if now - last_status >= STATUS_PERIOD else None
                 fresh_cov = self.core.coverage.version != cov_version
-                cov_bytes = self.core.coverage_message(k).encode() if fresh_cov else None
+                cov_msg = self.core.coverage_message(k) if fresh_cov else None
+                cov_bytes = cov_msg.encode() if cov_msg is not None else None
                 cov_version = self.core.coverage.version
             self._plan_bytes = plan.encode()
             self.pub_plan.put(self._plan_bytes)
@@ -281,6 +282,7 @@ class CoordinatorNode(Node):
             if cov_bytes is not None:
                 self._cov_bytes = cov_bytes
                 self.pub_cov.put(cov_bytes)
+                self.viz.coverage(cov_msg)  # record
             if done is not None and self._done_bytes is None:
                 self._done_bytes = done.encode()
             self._repeat_done(now)

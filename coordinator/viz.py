@@ -5,6 +5,8 @@
   follow the robots), the robots' positions and the targets' centroids resolved here;
 - a :class:`Progress` per tick: targets classified and the team's distance so far (the recorder
   derives classified per metre, the coordinator's stand-in for η (30), which needs the truth);
+- the :class:`runtime.messages.Coverage` grid whenever it changes (the cells G has seen, each
+  robot's goal);
 - an :class:`Event` for each of the core's events (detections, classifications, robots lost and
   joined, recovery, gaps, done).
 
@@ -21,7 +23,7 @@ import numpy as np
 
 from coordinator.core import Coordinator, Event
 from runtime import geometry as geo
-from runtime.messages import Message, Plan
+from runtime.messages import Coverage, Message, Plan
 from runtime.records import AssignLine, Assignments, BeliefRow, Progress
 from runtime.records import Event as EventRecord
 
@@ -70,6 +72,11 @@ class CoordViz:
         self._since_flush += 1
         if self._since_flush >= self.flush_every:
             self.flush()
+
+    def coverage(self, msg: Coverage) -> None:
+        """The coverage grid just published (it changed)."""
+        if self.rec:
+            self._out.append(msg)
 
     def _lines(self, plan: Plan) -> list[AssignLine]:
         centroids = {pt.id: geo.centroid(np.asarray(pt.polygon, dtype=float)) for pt in plan.targets}

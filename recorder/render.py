@@ -32,6 +32,9 @@ Entities, by record type:
   ``coordinator/value/{j}`` (Scalars, with a static SeriesLines naming ``target j`` in its colour);
 - ``Assignments``: ``coordinator/assignments`` (LineStrips2D robot → target centroid, labelled
   ``r→j``, or a Clear);
+- ``Coverage``: ``world/coverage`` (the cells the team's G has seen, a translucent green image of
+  ``nx`` × ``ny`` cells scaled to the map, under everything else) and ``world/coverage/goals`` (each
+  robot's goal, the frontier it heads for, labelled ``r{i}``);
 - ``Progress``: ``metrics/classified`` and ``metrics/classified_per_metre`` (Scalars; static
   SeriesLines names).
 """
@@ -47,7 +50,8 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from runtime.messages import Message, Truth
+from runtime.coverage import decode_rows
+from runtime.messages import Coverage, Message, Truth
 from runtime.recording import SIM_TIME, TICK, process_entity
 from runtime.records import (
     AgentPose,
@@ -78,6 +82,7 @@ SCAN = (120, 180, 255, 110)
 FOV_G = (80, 130, 255)
 FOV_S = (255, 170, 40)
 MEASURED = (255, 220, 0)
+COVERED = (60, 200, 90, 70)  # RGBA: a seen cell of the coverage grid
 
 
 class RenderError(ValueError):
@@ -164,6 +169,8 @@ def legend_text(s: WorldScene) -> str:
         "lines: its local tree; small dots: its milestones, green feasible, red not (hover for R); "
         "dark grey: its trajectory.",
         "- Lines `r→j`: robot r is assigned target j. Yellow dots: where a measurement was taken.",
+        "- Green cells (behind everything): where the team's wide FOV G has looked, the coordinator's "
+        "coverage grid; blue dots `r{id}` on it: each robot's goal, the frontier it heads for.",
         "- `/truth` (hidden; tick it in the Map's entity list) fills each target in its true class's colour.",
         "",
         "## Beliefs",
@@ -394,9 +401,28 @@ def progress(rec: rr.RecordingStream, scene: Scene, recs: list[Progress]) -> Non
                      columns=rr.Scalars.columns(scalars=per_metre))
 
 
+def coverage(rec: rr.RecordingStream, scene: Scene, recs: list[Coverage]) -> None:
+    for c in recs:
+        try:
+            seen = decode_rows(c.rows, c.nx, c.ny)  # (nx, ny)
+        except ValueError as exc:
+            raise RenderError(f"tick {c.k}: {exc}") from None
+        rgba = np.zeros((c.ny, c.nx, 4), dtype=np.uint8)  # image row j is the cells of y index j
+        rgba[seen.T] = COVERED
+        rec.reset_time()  # the grid has a tick, no sim time of its own
+        rec.set_time(TICK, sequence=int(c.k))
+        rec.log("world/coverage", rr.Image(rgba, draw_order=-10.0), rr.Transform3D(scale=[c.cell, c.cell, 1.0]))
+        if c.goals:
+            ids = sorted(c.goals)
+            rec.log("world/coverage/goals", rr.Points2D([c.goals[i] for i in ids], labels=[f"r{i}" for i in ids],
+                                                        colors=[FOV_G] * len(ids), radii=[0.4]))
+        else:
+            rec.log("world/coverage/goals", rr.Clear(recursive=False))
+
+
 RENDER: dict[type[Message], Callable[[rr.RecordingStream, Scene, list[Any]], None]] = {
     Header: header, WorldScene: world_scene, TruthScene: truth_scene, WorldFrame: world_frames,
     Event: events, Truth: truth, ModeChange: mode_changes, TreeUpdate: tree_updates,
     AgentPose: agent_poses, Trajectory: trajectories, BeliefRow: belief_rows,
-    Assignments: assignments, Progress: progress,
+    Assignments: assignments, Progress: progress, Coverage: coverage,
 }

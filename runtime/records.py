@@ -7,10 +7,11 @@ record type into Rerun entities (``recorder/render.py``). A record says what hap
 pose at tick k, a belief that changed, a mode change); how it looks (colours, labels, which
 archetype) is the recorder's.
 
-Every record but :class:`Header` and the static scenes carries ``k`` (tick) and ``t`` (sim time,
-s): the recorder puts it on the timelines ``tick`` and ``sim_time``. :data:`RECORD_TYPES` names
-every type a capture file may hold (the world's end-of-run :class:`runtime.messages.Truth` among
-them); the file names each record's type, so a reader refuses an unknown one by name.
+Every record but :class:`Header` and the static scenes carries ``k`` (tick) and, but for the
+coverage grid, ``t`` (sim time, s): the recorder puts them on the timelines ``tick`` and ``sim_time``. :data:`RECORD_TYPES` names
+every type a capture file may hold (the world's end-of-run :class:`runtime.messages.Truth` and the
+coordinator's :class:`runtime.messages.Coverage` among them); the file names each record's type, so
+a reader refuses an unknown one by name.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from msgspec import Meta
 from runtime.codec import prepare
 from runtime.messages import (
     MAX_STR,
+    Coverage,
     Float,
     Int,
     Message,
@@ -218,7 +220,7 @@ class Progress(Message, frozen=True):
 
 
 RECORD_TYPES: tuple[type[Message], ...] = (
-    Header, WorldScene, TruthScene, WorldFrame, Event, Truth,
+    Header, WorldScene, TruthScene, WorldFrame, Event, Truth, Coverage,
     ModeChange, TreeUpdate, AgentPose, Trajectory,
     BeliefRow, Assignments, Progress,
 )

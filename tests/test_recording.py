@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from runtime.messages import ObstacleInfo, RobotTruth, Truth
+from runtime.messages import Coverage, ObstacleInfo, RobotTruth, Truth
 from runtime.recording import MAGIC, RecordReader, RecordStream, frame, iter_records
 from runtime.records import (
     RECORD_TYPES,
@@ -70,6 +70,8 @@ def samples() -> list:
         Assignments(0, 0.0, [AssignLine(0, 1, (1.0, 2.0), (1.5, 1.5))]),
         Assignments(3, 0.3, []),
         *[Progress(k, 0.1 * k, k // 2, 0.5 * k) for k in range(4)],
+        Coverage(version=1, k=1, cell=5.0, nx=2, ny=2, rows=[[0, 2], [1, 1]], goals={0: (2.0, 3.0)}),
+        Coverage(version=2, k=3, cell=5.0, nx=2, ny=2, rows=[[0, 2], [0, 2]], goals={}),
         Truth(k=3, t=0.3, classes={1: 2}, conditions={1: 0}, robots=[RobotTruth(0, 1.5, {})], collisions={},
               trajectory_hash="h", measurements_wide=1, measurements_accurate=1, ignored_commands=0,
               watchdog_stops=0),
@@ -115,7 +117,7 @@ def test_each_record_type_is_drawn_as_its_entities(tmp_path: Path) -> None:
         "/robots/1/trajectory": 1, "/coordinator/beliefs/1": 2, "/coordinator/belief_bars/1": 2,
         "/coordinator/belief_bars/1/axes": 1, "/coordinator/entropy/1": 3, "/coordinator/value/1": 3,
         "/coordinator/assignments": 2, "/metrics/classified": 5, "/metrics/classified_per_metre": 5,
-        "/truth/summary": 1,
+        "/truth/summary": 1, "/world/coverage": 2, "/world/coverage/goals": 2,
     }
     assert e == want
     texts = [x["text"] for x in info["events"]]
