@@ -8,7 +8,8 @@ pose at tick k, a belief that changed, a mode change); how it looks (colours, la
 archetype) is the recorder's.
 
 Every record but :class:`Header` and the static scenes carries ``k`` (tick) and, but for the
-coverage grid, ``t`` (sim time, s): the recorder puts them on the timelines ``tick`` and ``sim_time``. :data:`RECORD_TYPES` names
+coverage grid, ``t`` (sim time, s): the recorder puts them on the timelines ``tick`` and
+``sim_time``. :data:`RECORD_TYPES` names
 every type a capture file may hold (the world's end-of-run :class:`runtime.messages.Truth` and the
 coordinator's :class:`runtime.messages.Coverage` among them); the file names each record's type, so
 a reader refuses an unknown one by name.
