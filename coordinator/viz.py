@@ -5,8 +5,8 @@
   follow the robots), the robots' positions and the targets' centroids resolved here;
 - a :class:`Progress` per tick: targets classified and the team's distance so far (the recorder
   derives classified per metre, the coordinator's stand-in for η (30), which needs the truth);
-- the :class:`runtime.messages.Coverage` grid whenever it changes (the cells G has seen, each
-  robot's goal);
+- the :class:`runtime.messages.Coverage` grid (the cells G has seen, each robot's goal) when it
+  changed, at most every ``lines_every`` ticks and at every flush (it changes nearly every tick);
 - an :class:`Event` for each of the core's events (detections, classifications, robots lost and
   joined, recovery, gaps, done).
 
@@ -44,6 +44,8 @@ class CoordViz:
         self._last_assign: object = None
         self._last_lines_k = -(10**9)
         self._since_flush = 0
+        self._coverage: Coverage | None = None  # the newest grid not yet written
+        self._coverage_k = -(10**9)
 
     def log_tick(self, k: int, plan: Plan, events: list[Event]) -> None:
         """Everything for tick k (the plan just published and the events drained since the last)."""
@@ -75,8 +77,17 @@ class CoordViz:
 
     def coverage(self, msg: Coverage) -> None:
         """The coverage grid just published (it changed)."""
-        if self.rec:
-            self._out.append(msg)
+        if not self.rec:
+            return
+        self._coverage = msg
+        if msg.k - self._coverage_k >= self.lines_every:
+            self._write_coverage()
+
+    def _write_coverage(self) -> None:
+        if self._coverage is not None:
+            self._out.append(self._coverage)
+            self._coverage_k = self._coverage.k
+            self._coverage = None
 
     def _lines(self, plan: Plan) -> list[AssignLine]:
         centroids = {pt.id: geo.centroid(np.asarray(pt.polygon, dtype=float)) for pt in plan.targets}
@@ -95,6 +106,7 @@ class CoordViz:
     def flush(self) -> None:
         """Write what is buffered with one write."""
         self._since_flush = 0
+        self._write_coverage()
         out, self._out = self._out, []
         if out and self.rec:
             self.rec.write_all(out)
