@@ -122,6 +122,8 @@ def _enc_hook(x: Any) -> Any:
 
 
 def _dec_hook(tp: Any, x: Any) -> Any:
+    """msgspec's hook for the types it does not know: only :data:`F32` is ours (msgspec's protocol:
+    NotImplementedError for any other type, which msgspec then reports as unsupported)."""
     if tp is not F32:
         raise NotImplementedError(tp)
     if not isinstance(x, bytes):
