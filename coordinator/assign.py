@@ -43,6 +43,7 @@ position to the target's polygon (0 inside it); see :func:`distance_matrix`.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -196,6 +197,16 @@ def assign_random(robots: Sequence[int], targets: Sequence[int], current: Mappin
     return out
 
 
+def _one_each(out: Assignment, pairs: Sequence[tuple[Any, int, int]], taken: set[int]) -> None:
+    """Take ``pairs`` (score, robot, target), best first, giving a robot that has none the target of
+    its pair if no robot holds it yet: each robot one target, each target once. ``taken`` grows."""
+    for _, r, t in pairs:
+        if out[r] or t in taken:
+            continue
+        out[r] = [int(t)]
+        taken.add(t)
+
+
 def assign_greedy_nearest(robots: Sequence[int], targets: Sequence[int], dist: np.ndarray) -> Assignment:
     """Nearest candidate per robot, no information value (module docstring)."""
     out = _empty(robots)
@@ -204,11 +215,7 @@ def assign_greedy_nearest(robots: Sequence[int], targets: Sequence[int], dist: n
     d = np.asarray(dist, dtype=float)
     pairs = sorted((d[i, j], robots[i], targets[j]) for i in range(len(robots)) for j in range(len(targets)))
     taken: set[int] = set()
-    for _, r, t in pairs:
-        if out[r] or t in taken:
-            continue
-        out[r] = [int(t)]
-        taken.add(t)
+    _one_each(out, pairs, taken)
     for i, r in enumerate(robots):
         if not out[r]:
             out[r] = [int(targets[int(np.argmin(d[i]))])]
@@ -261,11 +268,7 @@ def assign_info_gain(robots: Sequence[int], targets: Sequence[int], dist: np.nda
     rest = [col[t] for t in (needed or ()) if t in col]
     taken = {out[r][0] for r in robots if out[r]}
     pairs = sorted((d[i, j], robots[i], targets[j]) for i in sorted(free) for j in rest)
-    for _, r, t in pairs:
-        if out[r] or t in taken:
-            continue
-        out[r] = [int(t)]
-        taken.add(t)
+    _one_each(out, pairs, taken)
     return out
 
 
@@ -292,9 +295,5 @@ def assign_info_voi(robots: Sequence[int], targets: Sequence[int], dist: np.ndar
     score = g[None, :] - lam * d
     pairs = sorted((-score[i, j], robots[i], targets[j]) for i in range(n_r) for j in range(n_t))
     taken: set[int] = set()
-    for _, r, t in pairs:
-        if out[r] or t in taken:
-            continue
-        out[r] = [int(t)]
-        taken.add(t)
+    _one_each(out, pairs, taken)
     return out
