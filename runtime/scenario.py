@@ -71,6 +71,9 @@ class WideCfg:
     fov: float = math.pi  # rad, full angle (π = the paper's half circle)
     rays: int = 16  # n of (12)
     interval: float = 1.0  # s, at most one wide measurement per (robot, target) per interval
+    min_baseline: float = 0.0  # m, not in the paper: a new wide reading of a target only once the robot has
+    # moved this far (straight line) from where it took its last counted wide reading of that target (0: interval
+    # only); readings of a static scene from the same place are not independent evidence
 
 
 @dataclasses.dataclass(frozen=True)

@@ -66,6 +66,7 @@ def check_sections(s: dict[str, Any], world: WorldCfg, src: str) -> None:
     if r.count < 1 or r.count > 4096:
         raise ScenarioError(src, "robots.count", f"expected 1 to 4096 robots, got {r.count}")
     _check_positive(src, "sensors.wide", s["sensors.wide"], ["range", "fov", "interval"])
+    _check_positive(src, "sensors.wide", s["sensors.wide"], ["min_baseline"], allow_zero=True)
     if s["sensors.wide"].rays < 1:
         raise ScenarioError(src, "sensors.wide.rays", "expected at least 1 ray")
     if s["sensors.wide"].fov > 2 * math.pi:

@@ -93,3 +93,65 @@ def test_measurement_ids_count_per_robot_and_fields_are_consistent():
     assert all(m.k == 7 and m.t == 0.7 and m.robot == m.id[0] for m in ms)
     assert mm.counts == {"wide": 4, "accurate": 4}
     assert mm.measure(0, 4, "wide", 8, 0.8).id == (0, 4)
+
+
+# ------------------------------------------------------------------ the viewpoint rules against a replay
+
+
+def replay_counted(events: list[tuple[int, int, str, float, tuple[float, float]]], intervals: dict[str, float],
+                   baselines: dict[str, float]) -> list[bool]:
+    """Brute force: for each offered reading (robot, target, sensor, t, xy), scan every earlier one from
+    the start for the last one of the same (robot, target, sensor) that counted, and count this one iff
+    no such reading exists, or it is at least the interval older and at least the baseline away."""
+    out: list[bool] = []
+    for i, (r, j, s, t, xy) in enumerate(events):
+        last = None
+        for e, ok in zip(events[:i], out, strict=True):
+            if ok and e[:3] == (r, j, s):
+                last = e
+        if last is None:
+            out.append(True)
+            continue
+        far = np.hypot(xy[0] - last[4][0], xy[1] - last[4][1]) >= baselines[s] - 1e-9
+        out.append(t - last[3] >= intervals[s] - 1e-9 and (baselines[s] <= 0 or far))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("wide_base", [0.0, 0.7, 2.0])
+def test_viewpoint_rules_match_a_brute_force_replay(seed, wide_base):
+    """Random walks of 3 robots past 3 targets, both sensors offered at random ticks: the world counts
+    exactly the readings the replay counts, per (robot, target, sensor)."""
+    rng = np.random.default_rng(seed)
+    intervals = {"wide": 1.0, "accurate": 1.5}
+    baselines = {"wide": wide_base, "accurate": 1.5}
+    mm = MeasurementModel(SM, seed=seed, true_classes={0: 0, 1: 1, 2: 2}, intervals=intervals,
+                          min_baseline=baselines["accurate"], wide_baseline=wide_base)
+    pos = rng.uniform(0, 5, size=(3, 2))
+    events = []
+    for k in range(300):
+        pos = pos + rng.normal(0, 0.25, size=pos.shape) * (rng.random((3, 1)) < 0.6)  # some robots idle
+        for r in range(3):
+            for j in range(3):
+                for s in ("wide", "accurate"):
+                    if rng.random() < 0.5:
+                        events.append((r, j, s, 0.1 * k, (float(pos[r, 0]), float(pos[r, 1]))))
+    got = [mm.measure(r, j, s, int(round(t * 10)), t, xy) is not None for r, j, s, t, xy in events]
+    want = replay_counted(events, intervals, baselines)
+    assert got == want
+    wide = [g for g, e in zip(got, events, strict=True) if e[2] == "wide"]
+    assert 0 < sum(wide) < len(wide)  # the rules both let readings through and hold some back
+    if wide_base > 0:  # and the rule binds: fewer wide readings than the interval alone allows
+        plain = MeasurementModel(SM, seed=seed, true_classes={0: 0, 1: 1, 2: 2}, intervals=intervals,
+                                 min_baseline=1.5)
+        n_plain = sum(plain.measure(r, j, s, 0, t, xy) is not None for r, j, s, t, xy in events if s == "wide")
+        assert sum(wide) < n_plain
+
+
+def test_wide_viewpoint_rule_off_keeps_the_interval_rule_alone():
+    """wide.min_baseline = 0 (paper.toml): a robot standing still reads a target once per interval."""
+    mm = MeasurementModel(SM, seed=1, true_classes={0: 1}, intervals=INTERVALS, min_baseline=1.5)
+    assert all(mm.measure(0, 0, "wide", i, float(i), (2.0, 2.0)) is not None for i in range(5))
+    ruled = MeasurementModel(SM, seed=1, true_classes={0: 1}, intervals=INTERVALS, wide_baseline=1.0)
+    assert [ruled.measure(0, 0, "wide", i, float(i), (2.0 + 0.4 * i, 2.0)) is not None for i in range(6)] == \
+        [True, False, False, True, False, False]

@@ -7,9 +7,16 @@
   (robot, sensor): ``SeedSequence(seed, spawn_key=(STREAM_KEY, robot, sensor_index))`` — i.e.
   spawned from ``SeedSequence(seed)`` by robot index, so adding robots or targets leaves every
   other stream unchanged, and no result depends on the order robots are processed in.
-- At most one measurement per (robot, target, sensor) per measurement interval of sim time; an
-  accurate one, in addition, only once the robot stands at least ``min_baseline`` (straight line) from
-  where it took its last accurate reading of that target (a new viewpoint: ours, not the paper's).
+- At most one measurement per (robot, target, sensor) per measurement interval of sim time; and, for
+  a sensor with a viewpoint rule (``sensors.accurate.min_baseline``, ``sensors.wide.min_baseline``;
+  ours, not the paper's), only once the robot stands at least that far (straight line) from where it
+  took its last counted reading of that target with that sensor. Readings of a static scene from the
+  same place are not independent: the model (1) fuses every reading as independent evidence, so
+  without the rule a robot idling near a target would classify it by repetition alone. The rule is
+  per (robot, target, sensor), as the interval is: each robot's sensor is its own instrument with its
+  own noise stream, and a per-robot rule keeps every outcome independent of the order in which the
+  robots of one tick are processed (a team-wide "last place" would depend on it whenever two robots
+  read one target in the same tick). 0 turns a rule off (the paper's behaviour).
 - Measurement ids are (robot, seq); seq counts per robot for the whole run (agent restarts do not
   reset it: the world keeps counting).
 """
@@ -29,11 +36,11 @@ _EPS = 1e-9
 
 
 class MeasurementModel:
-    """Draws measurements on demand under the interval rule (and the accurate sensor's baseline rule)."""
+    """Draws measurements on demand under the interval rule and the sensors' viewpoint rules."""
 
     def __init__(self, model: SensorModel, seed: int, true_classes: dict[int, int],
                  intervals: dict[str, float], conditions: dict[int, int] | None = None,
-                 min_baseline: float = 0.0):
+                 min_baseline: float = 0.0, wide_baseline: float = 0.0):
         self.model = model
         self.seed = int(seed)
         self.true_classes = dict(true_classes)
@@ -41,11 +48,13 @@ class MeasurementModel:
         given = conditions or {}
         self.conditions = {tid: int(given[tid]) if tid in given else draw_condition(model.cond_prior, self.seed, tid)
                            for tid in sorted(true_classes)}
-        self.min_baseline = float(min_baseline)
+        self.min_baseline = float(min_baseline)  # the accurate sensor's viewpoint rule, m
+        self.baselines = {"accurate": self.min_baseline, "wide": float(wide_baseline)}
         self._cum = {s: np.cumsum(model.table(s), axis=-1) for s in SENSORS}
         self._streams: dict[tuple[int, int], np.random.Generator] = {}
         self._last: dict[tuple[int, int, str], float] = {}
-        self._last_xy: dict[tuple[int, int], tuple[float, float]] = {}  # (robot, target) → place of the last accurate
+        # (robot, target, sensor) → the place of the last counted reading (sensors with a viewpoint rule)
+        self._last_xy: dict[tuple[int, int, str], tuple[float, float]] = {}
         self.seq: dict[int, int] = {}
         self.counts = {s: 0 for s in SENSORS}
 
@@ -61,9 +70,10 @@ class MeasurementModel:
         last = self._last.get((robot, target, sensor))
         if last is not None and t - last < self.intervals[sensor] - _EPS:
             return False
-        if sensor == "accurate" and self.min_baseline > 0 and xy is not None:
-            prev = self._last_xy.get((robot, target))
-            if prev is not None and math.hypot(xy[0] - prev[0], xy[1] - prev[1]) < self.min_baseline - _EPS:
+        base = self.baselines.get(sensor, 0.0)
+        if base > 0 and xy is not None:
+            prev = self._last_xy.get((robot, target, sensor))
+            if prev is not None and math.hypot(xy[0] - prev[0], xy[1] - prev[1]) < base - _EPS:
                 return False
         return True
 
@@ -73,8 +83,8 @@ class MeasurementModel:
         if not self.due(robot, target, sensor, t, xy):
             return None
         self._last[(robot, target, sensor)] = t
-        if sensor == "accurate" and xy is not None:
-            self._last_xy[(robot, target)] = (float(xy[0]), float(xy[1]))
+        if xy is not None and self.baselines.get(sensor, 0.0) > 0:
+            self._last_xy[(robot, target, sensor)] = (float(xy[0]), float(xy[1]))
         lam = self.conditions[target]
         z = draw(self._cum[sensor][lam, self.true_classes[target]], self.rng(robot, sensor))
         seq = self.seq.get(robot, 0)

@@ -74,7 +74,7 @@ class WorldSim:
             {t.id: int(t.true_class) for t in scenario.targets},  # type: ignore[arg-type]
             {"wide": scenario.wide.interval, "accurate": scenario.accurate.interval},
             {t.id: int(t.condition) for t in scenario.targets if t.condition is not None},
-            scenario.accurate.min_baseline)
+            scenario.accurate.min_baseline, scenario.wide.min_baseline)
         self.k = 0
         self.v_cmd = np.zeros(self.n)
         self.w_cmd = np.zeros(self.n)
@@ -140,7 +140,7 @@ class WorldSim:
             d_t = [j for j in d if is_t[j]]
             ms: list[Measurement] = []
             for j in d_t:
-                m = measure(r, tid[j], "wide", k, t)
+                m = measure(r, tid[j], "wide", k, t, plist[r])
                 if m is not None:
                     ms.append(m)
             for j in m_s:
