@@ -32,6 +32,11 @@ position to the target's polygon (0 inside it); see :func:`distance_matrix`.
 - ``info-voi`` (ours, beyond the paper): one target per robot, greedy on the expected rise in
   correctly classified targets of a reading less its distance at the rate of the best next step
   (``assign_info_voi``).
+- ``info-tau`` (ours, beyond the paper): one target per robot, greedy on the expected rise of the
+  score (targets confirmed at τ less wrong_cost × wrong) of n = 1…3 more accurate readings, with the
+  wide readings their route brings, per metre of that route; a second robot joins a target only when
+  its own readings add to what the first one's are expected to bring, at a better rate than anything
+  else it could reach (``assign_info_tau``).
 - ``random-assignment`` (not the paper's row 3: it discards distance as well as information): a
   robot keeps its target until it is classified, otherwise it draws one uniformly among the
   candidates not held by another robot (among all candidates if every one is held).
@@ -42,7 +47,7 @@ position to the target's polygon (0 inside it); see :func:`distance_matrix`.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -296,4 +301,62 @@ def assign_info_voi(robots: Sequence[int], targets: Sequence[int], dist: np.ndar
     pairs = sorted((-score[i, j], robots[i], targets[j]) for i in range(n_r) for j in range(n_t))
     taken: set[int] = set()
     _one_each(out, pairs, taken)
+    return out
+
+
+def assign_info_tau(robots: Sequence[int], targets: Sequence[int], gain: Callable[[int, int, int], float],
+                    wide: np.ndarray, travel: np.ndarray, offset: float,
+                    fallback: np.ndarray | None = None, min_rate: float = 1e-6) -> Assignment:
+    """Ours, beyond the paper: the expected rise of the score per metre, one target per robot.
+
+    ``gain(j, n, w)`` is the expected rise of target j's score from n accurate and w wide readings
+    (coordinator/visit.py (V8), 0 for n = w = 0); ``wide[i, j, n]`` the wide readings robot i's visit
+    to target j with n accurate readings brings, ``travel[i, j, n]`` its route in metres (visit.py
+    (V2), (V3); index n = 1 … N, N = ``wide.shape[2] − 1``). Each target holds a plan of (n_j, w_j)
+    readings, at first none. While robots are free, the (robot i, target j, n ≤ N − n_j) whose
+    marginal rate
+
+        [gain(j, n_j + n, w_j + wide[i, j, n]) − gain(j, n_j, w_j)] / (travel[i, j, n] + offset)
+
+    is highest is taken (robot i gets target j; j's plan grows by i's readings), if it exceeds
+    ``min_rate``: a second robot joins a target only when its readings add to what the first one's
+    bring, at a better rate than anything else it could reach ("both pay"), and at most N accurate
+    readings of one target are planned. A robot left with nothing worth its trip takes, among the
+    targets nobody holds, the one of highest ``fallback[i, j]`` (e.g. information per metre), else
+    none (it explores).
+
+    Ties break on (robot id, target id, n), so the result is deterministic."""
+    out = _empty(robots)
+    n_r, n_t = len(robots), len(targets)
+    if not n_r or not n_t:
+        return out
+    wide = np.asarray(wide)
+    travel = np.asarray(travel, dtype=float)
+    n_max = wide.shape[2] - 1
+    plan_n = [0] * n_t
+    plan_w = [0] * n_t
+    free = set(range(n_r))
+    while free:
+        best: tuple[float, int, int, int, int, int] | None = None
+        for i in sorted(free):
+            for j in range(n_t):
+                base = gain(j, plan_n[j], plan_w[j])
+                for n in range(1, n_max - plan_n[j] + 1):
+                    rate = (gain(j, plan_n[j] + n, plan_w[j] + int(wide[i, j, n])) - base) / \
+                        (travel[i, j, n] + offset)
+                    key = (-rate, robots[i], targets[j], n, i, j)
+                    if rate > min_rate and (best is None or key < best):
+                        best = key
+        if best is None:
+            break
+        _, r, t, n, i, j = best
+        out[r] = [int(t)]
+        plan_n[j] += n
+        plan_w[j] += int(wide[i, j, n])
+        free.discard(i)
+    if fallback is not None and free:
+        taken = {out[r][0] for r in robots if out[r]}
+        f = np.asarray(fallback, dtype=float)
+        pairs = sorted((-f[i, j], robots[i], targets[j]) for i in sorted(free) for j in range(n_t))
+        _one_each(out, pairs, taken)
     return out

@@ -35,6 +35,7 @@ from coordinator import info
 from coordinator.coverage import CoverageMap
 from coordinator.fusion import MeasId
 from coordinator.registry import AddResult, Registry, TargetStatus
+from coordinator.tau import TauValues
 from runtime import coverage as cov
 from runtime.messages import (
     AgentLog,
@@ -123,6 +124,7 @@ class Coordinator:
         self.coverage = CoverageMap(cov.GridSpec(sc.world.size, sc.coordinator.coverage_cell), sc.wide.range,
                                     sc.wide.fov)
         self._obstacle_polys: tuple[int, list[np.ndarray]] = (-1, [])
+        self._tau = TauValues(sc, self.model, self.reg)  # info-tau's gains and routes (coordinator/tau.py)
 
     # ------------------------------------------------------------------ inputs
 
@@ -330,7 +332,7 @@ class Coordinator:
                 new = asg.assign_random(robots, cands, prev, self.rng)
             elif self.policy == "greedy-nearest":
                 new = asg.assign_greedy_nearest(robots, cands, dist)
-            elif self.policy in ("info-gain", "info-voi"):
+            elif self.policy in ("info-gain", "info-voi", "info-tau"):
                 new = self._assign_ours(robots, cands, dist)
             elif self.policy == "info-flat":  # the paper's rule with V ≡ 1 (Table I row 3)
                 new = asg.assign_paper(robots, cands, dist, np.ones(len(cands)), self.cfg.beta)
@@ -350,7 +352,7 @@ class Coordinator:
         return new
 
     def _assign_ours(self, robots: list[int], cands: list[int], dist: np.ndarray) -> asg.Assignment:
-        """info-gain and info-voi (assign.py), one target per robot, with commitment: a robot keeps its
+        """info-gain, info-voi and info-tau (assign.py), one target per robot, with commitment: a robot keeps its
         target until an accurate reading of it is fused (by anyone) or it leaves the candidates; the
         rule places only the robots that are free, among the targets nobody holds. (Beliefs move with
         every wide reading, and re-ranking on each would turn robots around mid-way.)"""
@@ -368,7 +370,9 @@ class Coordinator:
         rows = [robots.index(r) for r in free]
         cols = [cands.index(j) for j in open_t]
         d = dist[np.ix_(rows, cols)]
-        if self.policy == "info-gain":
+        if self.policy == "info-tau":
+            placed = self._tau.assign(free, open_t, d)
+        elif self.policy == "info-gain":
             sv = np.array([self.slot_values(j) for j in open_t]).reshape(len(open_t), MAX_SLOTS)
             placed = asg.assign_info_gain(free, open_t, d, sv, self.cfg.v_min, self.cfg.gain_offset,
                                           self._not_counted(open_t))

@@ -18,8 +18,8 @@ from typing import Any
 from runtime import sched
 from runtime.scenario import ScenarioError, load_scenario
 
-POLICIES = ("info", "info-flat", "info-gain", "info-voi", "explore-only", "random-assignment", "random",
-            "lawnmower", "greedy-nearest")  # "random" is the old name of random-assignment
+POLICIES = ("info", "info-flat", "info-gain", "info-voi", "info-tau", "explore-only", "random-assignment",
+            "random", "lawnmower", "greedy-nearest")  # "random" is the old name of random-assignment
 ROLES = {"world": "world", "coordinator": "coordinator", "agent": "agents", "router": "runtime.router",
          "ros2": "bridge"}
 BENCHES = {"bus": "bench.bench_bus", "world": "bench.bench_world", "planner": "bench.bench_planner",

@@ -54,6 +54,7 @@ CONDITIONS: dict[str, dict[str, str]] = {
     },
     "info-gain": {"policy": "info-gain", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
     "info-voi": {"policy": "info-voi", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
+    "info-tau": {"policy": "info-tau", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
     # issue 17: exploring an unmapped workspace by the team's coverage grid (agents/frontier.py)
     "info-unknown-frontier": {"policy": "info", "known-targets": "none", "known-obstacles": "all",
                               "assignment": "paper", "explore": "frontier"},

@@ -166,6 +166,10 @@ class CoordinatorCfg:
     hysteresis: float = 0.05  # bits: a new assignment must beat the current one by this much
     max_per_robot: int = 2  # targets assigned to one robot at once by the Hungarian rule (the paper's rule
     # gives every target to its nearest robot, with no such limit: §IV-A)
+    # policy info-tau (ours): pairs are ranked by the expected score rise / (route + tau_offset) m, so a target at
+    # hand is not infinite; tau_wide: count the wide readings a visit's route brings (false: accurate ones only)
+    tau_offset: float = 2.0
+    tau_wide: bool = True
     v_min: float = 0.05  # bits: policy info-gain (ours) skips a reading worth less than this
     gain_offset: float = 2.0  # m: info-gain ranks pairs by V / (distance + this), so a target at hand is not
     # infinite; info-voi's rate λ is the best G / (distance + this)
@@ -177,8 +181,8 @@ POLICY_ALIASES = {"random": "random-assignment"}  # old name → name
 
 @dataclasses.dataclass(frozen=True)
 class MissionCfg:
-    policy: Literal["info", "info-flat", "info-gain", "info-voi", "explore-only", "random-assignment", "random",
-                    "lawnmower", "greedy-nearest"] = "info"
+    policy: Literal["info", "info-flat", "info-gain", "info-voi", "info-tau", "explore-only", "random-assignment",
+                    "random", "lawnmower", "greedy-nearest"] = "info"
     # "measured": the paper's rule (§IV-A): stop once coordinator.goal distinct targets have had an accurate
     # measurement; "classified": ours, once that many have max_x b(x) ≥ τ
     stop: Literal["measured", "classified"] = "classified"
