@@ -40,6 +40,8 @@ from runtime.messages import (
     AgentLog,
     CoordState,
     Coverage,
+    CurveChange,
+    CurveRow,
     Done,
     KnownMap,
     Measurement,
@@ -123,6 +125,8 @@ class Coordinator:
         self.coverage = CoverageMap(cov.GridSpec(sc.world.size, sc.coordinator.coverage_cell), sc.wide.range,
                                     sc.wide.fov)
         self._obstacle_polys: tuple[int, list[np.ndarray]] = (-1, [])
+        self.curve: list[CurveRow] = []  # the beliefs' changes over the mission (CoordState.curve)
+        self._curve_key: dict[int, tuple[int, float]] = {}  # target → (readings fused, max b) last noted
 
     # ------------------------------------------------------------------ inputs
 
@@ -312,6 +316,9 @@ class Coordinator:
         """Recompute the assignment with the mission's policy (module docstring of assign.py)."""
         robots = [r for r in self.live_robots() if self.position(r) is not None]
         cands = self.reg.candidates()
+        cap = self.cfg.max_reads
+        if cap is not None:  # a target that has had its readings is passed over (coordinator.max_reads)
+            cands = [j for j in cands if self.reg.targets[j].belief.n_accurate < cap]
         prev = self.assignments
         if self.policy in ("lawnmower", "explore-only") or not robots:
             new: asg.Assignment = {r: [] for r in robots}
@@ -415,6 +422,7 @@ class Coordinator:
             targets.append(pt)
         modes = {r: self.robots[r].mode for r in live}
         classified = len(self.reg.classified())
+        self._curve_row(k)
         self.coverage.flush(self.obstacle_polygons(), k)
         key = (tuple(sorted((r, tuple(a)) for r, a in assignments.items())), tuple(targets),
                self.reg.map_version, tuple(sorted(modes.items())), classified, self.coverage.version)
@@ -424,6 +432,28 @@ class Coordinator:
         return Plan(k=k, version=self.plan_version, incarnation=self.incarnation, assignments=assignments,
                     targets=targets, obstacles_version=self.reg.map_version, robot_modes=modes,
                     classified=classified, goal=self.cfg.goal, coverage_version=self.coverage.version)
+
+    def _curve_row(self, k: int, final: bool = False) -> None:
+        """Note the targets whose belief changed since the last row (all of them at the first), with
+        the team's distance: a row of :attr:`curve` at tick k. ``final`` (Done) adds a row even when
+        nothing changed, so that the curve reaches the mission's end. After Done the distance stays
+        Done's (a measurement of the mission that arrives late still changes the beliefs)."""
+        changes = []
+        for j in sorted(self.reg.targets):
+            bel = self.reg.targets[j].belief
+            key = (bel.n, bel.top)
+            if self._curve_key.get(j) == key:
+                continue
+            self._curve_key[j] = key
+            b = bel.belief
+            changes.append(CurveChange(target=int(j), map_class=int(np.argmax(b)), top=float(bel.top),
+                                       entropy=float(info.entropy(b))))
+        last = self.curve[-1] if self.curve else None
+        if not changes and (not final or (last is not None and last.k == k)):
+            return
+        done = self._done if not final else None
+        dist = self.curve[-1].distance if done is not None and last is not None else self.total_distance()
+        self.curve.append(CurveRow(k=int(k), distance=float(dist), changes=changes))
 
     # ------------------------------------------------------------------ other messages
 
@@ -446,8 +476,11 @@ class Coordinator:
 
     def done(self, k: int) -> Done | None:
         """``Done`` once the goal number of targets is classified (``mission.stop = "classified"``) or
-        has had an accurate measurement (``"measured"``, the paper's rule, §IV-A), or t = k·dt reaches
-        the time limit; the same message from then on.
+        has had an accurate measurement (``"measured"``, the paper's rule, §IV-A), or, with ``"budget"``,
+        once the team's distance (the robots' reported odometry summed) reaches ``mission.budget`` or
+        t = k·dt reaches ``mission.budget_time`` (reason ``"budget"``), or every target known here is
+        classified (reason ``"goal"``: the coordinator cannot tell right from wrong, max b ≥ τ is all it
+        sees); or t reaches the time limit; the same message from then on.
 
         Its k is the newest tick known here: k itself, or a later one when this coordinator is
         catching up (a restarted one steps through every tick from the earliest report it holds,
@@ -456,20 +489,33 @@ class Coordinator:
         are not fused (see the module doc)."""
         if self._done is not None:
             return self._done
+        mission = self.scenario.mission
         n = len(self.reg.classified())
         n_measured = len(self.reg.measured())
-        count = n_measured if self.scenario.mission.stop == "measured" else n
+        count = n_measured if mission.stop == "measured" else n
         reason = None
-        if count >= self.cfg.goal:
-            reason = "goal"
-        elif k * self.dt >= self.time_limit - 1e-9:
+        if mission.stop == "budget":
+            count, goal = n, len(self.reg.targets)
+            if goal and n >= goal:
+                reason = "goal"
+            elif mission.budget is not None and self.total_distance() >= mission.budget:
+                reason = "budget"
+            elif mission.budget_time is not None and k * self.dt >= mission.budget_time - 1e-9:
+                reason = "budget"
+        else:
+            goal = self.cfg.goal
+            if count >= goal:
+                reason = "goal"
+        if reason is None and k * self.dt >= self.time_limit - 1e-9:
             reason = "time_limit"
         if reason is not None:
             end = max(k, self.k, self.newest_measurement)
             t = end * self.dt
             self._done = Done(k=end, t=t, reason=reason, classified=n, measured=n_measured)  # type: ignore[arg-type]
-            self._event(k, f"done: {reason} at t = {t:.1f} s, {count}/{self.cfg.goal} "
-                           f"{self.scenario.mission.stop} ({n} classified, {n_measured} measured)")
+            what = "classified" if mission.stop == "budget" else mission.stop
+            self._event(k, f"done: {reason} at t = {t:.1f} s, team distance {self.total_distance():.1f} m, "
+                           f"{count}/{goal} {what} ({n} classified, {n_measured} measured)")
+            self._curve_row(end, final=True)
         return self._done
 
     def status(self, k: int) -> Status:
@@ -483,7 +529,8 @@ class Coordinator:
         return CoordState(k=k, incarnation=self.incarnation, fused=self.reg.fused_ids(),
                           beliefs={j: [float(p) for p in b] for j, b in self.reg.beliefs().items()},
                           classified=self.reg.classified(), refusion_error=err if math.isfinite(err) else 1.0,
-                          recovered_from=self.recovered_from, restarts_seen=self.restarts_seen)
+                          recovered_from=self.recovered_from, restarts_seen=self.restarts_seen,
+                          curve=list(self.curve))
 
     def drain_events(self) -> list[Event]:
         ev, self.events = self.events, []

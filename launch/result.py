@@ -33,7 +33,7 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
     _, wrong, classified = correct_and_wrong(beliefs, tclasses, s.coordinator.tau)
     start = starting_beliefs(s)
     final = {**start, **beliefs}  # a target the coordinator never heard of is where it started
-    tau = s.coordinator.tau if s.mission.stop == "classified" else None
+    tau = s.coordinator.tau if s.mission.stop in ("classified", "budget") else None
     w0 = w_count(start, tclasses, tau)
     w1 = w_count(final, tclasses, tau)
     if truth is None:  # without the truth nothing can be scored right or wrong
@@ -48,17 +48,28 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
     # the truth's (the world reports as things stood at Done's k when it still can, else at its end)
     until = min(truth.k, done.k) if truth is not None and done is not None else (truth.k if truth else None)
     lost = lost_ids(held, fused, until=until)
-    completed = bool(done is not None and done.reason == "goal" and m.fail_reason is None)
-    if done is not None and done.reason != "goal":
-        n_stop = done.measured if s.mission.stop == "measured" else done.classified
-        reason = f"the time limit of {s.world.time_limit:.0f} s passed with {n_stop}/" \
-                 f"{s.coordinator.goal} targets {s.mission.stop}"
+    budget = s.mission.stop == "budget"
+    completed = bool(done is not None and done.reason in ("goal", "budget") and m.fail_reason is None)
+    if done is not None and done.reason == "time_limit":
+        if budget:
+            reason = f"the time limit of {s.world.time_limit:.0f} s passed before the budget was spent " \
+                     f"({budget_text(s)}), {done.classified} targets classified"
+        else:
+            n_stop = done.measured if s.mission.stop == "measured" else done.classified
+            reason = f"the time limit of {s.world.time_limit:.0f} s passed with {n_stop}/" \
+                     f"{s.coordinator.goal} targets {s.mission.stop}"
+    elif done is not None and done.reason not in ("goal", "budget"):
+        reason = f"the coordinator ended the mission: {done.reason}"
     elif m.fail_reason:
         reason = m.fail_reason
     elif m.stop_reason:
         reason = m.stop_reason
     elif truth is None:
         reason = "the world did not answer the truth query"
+    elif budget and done is not None and done.reason == "budget":
+        reason = f"budget spent ({budget_text(s)}) at t = {done.t:.1f} s: {done.classified} targets classified"
+    elif budget:
+        reason = f"every target classified before the budget ({budget_text(s)}) was spent"
     else:
         reason = f"goal reached: {done.measured if s.mission.stop == 'measured' and done else classified} " \
                  f"targets {s.mission.stop}"
@@ -150,6 +161,16 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "faults_injected": not any(f.get("not_injected") for f in result.get("faults", [])),
     }
     return result
+
+
+def budget_text(s: Any) -> str:
+    """The mission's budget in words: "150 m of team distance", "60 s", or both."""
+    parts = []
+    if s.mission.budget is not None:
+        parts.append(f"{s.mission.budget:g} m of team distance")
+    if s.mission.budget_time is not None:
+        parts.append(f"{s.mission.budget_time:g} s of sim time")
+    return " or ".join(parts)
 
 
 def read_rejected(state_dir: Path) -> dict[str, int]:

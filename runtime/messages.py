@@ -183,7 +183,7 @@ class Done(Message, frozen=True):
 
     k: Int
     t: Float
-    reason: Literal["goal", "time_limit", "shutdown"]
+    reason: Literal["goal", "time_limit", "shutdown", "budget"]
     classified: Int
     measured: Int = 0  # targets with at least one accurate measurement fused (the paper's stopping count)
 
@@ -247,12 +247,31 @@ class Truth(Message, frozen=True):
     held_ticks: Int = 0  # lockstep ticks stepped on held commands after the step timeout (not the seed's run)
 
 
+class CurveChange(Record, frozen=True):
+    """One target's belief as it stood after a change: its MAP class, max_x b(x) and H(X) (bits)."""
+
+    target: Int
+    map_class: Index
+    top: Float
+    entropy: Float
+
+
+class CurveRow(Record, frozen=True):
+    """The beliefs that changed at tick k and the team's distance (m) then; the launcher joins the rows
+    with the truth into the mission's curve of confirmed and wrong targets (launch/score.py)."""
+
+    k: Int
+    distance: Float
+    changes: Seq[CurveChange]
+
+
 class CoordState(Message, frozen=True):
     """Reply of ``coord/state``: what the coordinator has fused, for the end-of-run audit.
 
     ``fused`` lists every measurement id fused into the beliefs; ``refusion_error`` is the largest
     absolute difference between the incremental beliefs and a from-scratch fusion of those same
-    measurements (0 when recovery rebuilt the state exactly)."""
+    measurements (0 when recovery rebuilt the state exactly); ``curve`` holds a row per tick at which
+    some belief changed (the first row lists every target known then), and a last row at Done's k."""
 
     MAX_SIZE: ClassVar[int] = 64 << 20
 
@@ -264,6 +283,7 @@ class CoordState(Message, frozen=True):
     refusion_error: Float
     recovered_from: Int  # measurements pulled from agent logs at (re)start
     restarts_seen: Int
+    curve: Annotated[list[CurveRow], Meta(max_length=1_000_000)]
 
 
 class Coverage(Message, frozen=True):

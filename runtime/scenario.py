@@ -167,6 +167,10 @@ class CoordinatorCfg:
     gain_offset: float = 2.0  # m: info-gain ranks pairs by V / (distance + this), so a target at hand is not
     # infinite; info-voi's rate λ is the best G / (distance + this)
     coverage_cell: float = 5.0  # m, side of a cell of the coverage grid (about half the wide FOV's range)
+    # not in the paper: at most this many accurate readings of one target are sought; a target that has had
+    # them is passed over by assignment under every policy (None: unlimited). Readings taken anyway (a robot
+    # passing by) are still fused
+    max_reads: int | None = None
 
 
 POLICY_ALIASES = {"random": "random-assignment"}  # old name → name
@@ -177,8 +181,12 @@ class MissionCfg:
     policy: Literal["info", "info-flat", "info-gain", "info-voi", "explore-only", "random-assignment", "random",
                     "lawnmower", "greedy-nearest"] = "info"
     # "measured": the paper's rule (§IV-A): stop once coordinator.goal distinct targets have had an accurate
-    # measurement; "classified": ours, once that many have max_x b(x) ≥ τ
-    stop: Literal["measured", "classified"] = "classified"
+    # measurement; "classified": ours, once that many have max_x b(x) ≥ τ; "budget": ours, once the team has
+    # spent its budget of distance or time, or every target the coordinator knows is classified
+    stop: Literal["measured", "classified", "budget"] = "classified"
+    budget: float | None = None  # m of team distance (the robots' summed odometry), read with stop = "budget"
+    budget_time: float | None = None  # s of sim time, read with stop = "budget"
+    wrong_cost: float = 1.0  # score = confirmed − wrong_cost · wrong (launch/score.py)
 
 
 @dataclasses.dataclass(frozen=True)

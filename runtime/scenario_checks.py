@@ -21,6 +21,7 @@ if TYPE_CHECKING:
     from runtime.scenario import (
         AccurateCfg,
         CoordinatorCfg,
+        MissionCfg,
         Obstacle,
         PlannerCfg,
         PriorCfg,
@@ -113,6 +114,30 @@ def check_sections(s: dict[str, Any], world: WorldCfg, src: str) -> None:
         raise ScenarioError(src, "coordinator.max_per_robot", "expected at least 1")
     _check_positive(src, "coordinator", c, ["beta", "hysteresis", "v_min"], allow_zero=True)
     _check_positive(src, "coordinator", c, ["gain_offset", "coverage_cell"])
+    if c.max_reads is not None and c.max_reads < 1:
+        raise ScenarioError(src, "coordinator.max_reads", f"expected at least 1 reading (leave it out for no cap), "
+                                                          f"got {c.max_reads}")
+    check_mission(s["mission"], world, src)
+
+
+def check_mission(m: MissionCfg, world: WorldCfg, src: str) -> None:
+    """A budget stop needs a budget (distance, time or both), each positive; a time budget the time limit
+    cannot cut short. Budgets are read only with ``stop = "budget"``."""
+    for fld in ("budget", "budget_time"):
+        v = getattr(m, fld)
+        if v is not None and not v > 0:
+            what = "distance in m" if fld == "budget" else "time in s"
+            raise ScenarioError(src, f"mission.{fld}", f"expected a positive {what}, got {v}")
+    if m.wrong_cost < 0:
+        raise ScenarioError(src, "mission.wrong_cost", f"expected a non-negative cost, got {m.wrong_cost}")
+    if m.stop != "budget":
+        return
+    if m.budget is None and m.budget_time is None:
+        raise ScenarioError(src, "mission.budget", 'stop = "budget" needs mission.budget (m of team distance) '
+                                                   'or mission.budget_time (s of sim time), or both')
+    if m.budget_time is not None and m.budget_time > world.time_limit:
+        raise ScenarioError(src, "mission.budget_time", f"{m.budget_time} s exceeds world.time_limit "
+                                                        f"({world.time_limit} s), which would end the mission first")
 
 
 def unique(src: str, field: str, ids: list[int]) -> None:

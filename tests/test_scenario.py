@@ -202,10 +202,14 @@ def test_the_doc_defaults_are_the_code_defaults():
     checked = 0
     for key, cell in doc_tables().items():
         lit = re.fullmatch(r"`(.+)`", cell.strip())
-        if not lit:
-            continue
         section, name = key.rsplit(".", 1)
         default = next(f.default for f in dataclasses.fields(classes[section]) if f.name == name)
+        if cell.strip().startswith("none"):  # documented as absent: the code's default is None
+            assert default is None, key
+            checked += 1
+            continue
+        if not lit:
+            continue
         value = tomllib.loads(f"x = {lit.group(1)}")["x"]
         plain = json_like(default)
         assert value == pytest.approx(plain) if isinstance(plain, float) else value == plain, key
