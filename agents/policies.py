@@ -10,9 +10,8 @@
   anywhere on the map; the agent uses V(j) = 1. Not the paper's row 3: it discards distance too.
 - ``greedy-nearest``: the coordinator assigns the nearest unclassified target; the agent uses V(j) = 1.
 - ``info-tau`` (ours): the coordinator assigns by the expected rise of the score per metre
-  (coordinator/tau.py); the agent uses V(j) = 1 in (17): with one target per robot the assignment has
-  made the choice, and the paper's V (tiny for a buried target) would only shrink the target's
-  influence distance (19) and so the robot's pull toward it.
+  (coordinator/tau.py), and the plan's V(j), used in (17), is the best expected score rise per
+  accurate reading of the target (not the paper's V).
 
 The two baselines without information value (``random-assignment``, ``greedy-nearest``) draw from the
 targets the stopping rule still needs: with ``mission.stop = "measured"`` the unmeasured ones while
@@ -30,7 +29,7 @@ import numpy as np
 
 POLICIES = ("info", "info-flat", "info-gain", "info-voi", "info-tau", "explore-only", "random-assignment",
             "greedy-nearest", "lawnmower")
-INFORMATION_POLICIES = ("info", "info-gain", "info-voi")  # those whose agents weigh targets by V(j) in (17)
+INFORMATION_POLICIES = ("info", "info-gain", "info-voi", "info-tau")  # those whose agents weigh targets by V(j) in (17)
 
 
 def uses_information(policy: str) -> bool:

@@ -390,6 +390,8 @@ class Coordinator:
             placed = asg.assign_info_voi(free, open_t, d, gains, self.cfg.gain_offset)
         out: asg.Assignment = {r: [held[r]] if r in held else list(placed.get(r, [])) for r in robots}
         self._commit = {r: (ts[0], self.reg.targets[ts[0]].belief.n_accurate) for r, ts in out.items() if ts}
+        if self.policy == "info-tau":  # the robot's own target first, then those it may read on the way
+            out = self._tau.secondaries(out, robots, cands, dist)
         return out
 
     def _not_counted(self, cands: list[int]) -> list[int]:
@@ -420,7 +422,8 @@ class Coordinator:
                 continue
             pt = PlanTarget(
                 id=j, polygon=[(float(x), float(y)) for x, y in rec.polygon],  # type: ignore[union-attr]
-                z_range=rec.z_range or (0.0, 0.0), belief=[float(p) for p in v.belief], value=v.value,
+                z_range=rec.z_range or (0.0, 0.0), belief=[float(p) for p in v.belief],
+                value=self._tau.plan_value(j) if self.policy == "info-tau" else v.value,
                 entropy=v.entropy, classified=v.status == TargetStatus.CLASSIFIED, condition=v.condition)
             self._plan_targets[j] = (v, rec.polygon, rec.z_range, pt)
             targets.append(pt)

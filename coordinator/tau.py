@@ -30,6 +30,7 @@ from runtime.scenario import Scenario
 from runtime.sensor_model import SensorModel
 
 TAU_READINGS = 3  # n = 1 … 3 further accurate readings of a target are considered
+V_FLOOR = 0.05  # the least V(j) an assigned target gets in the agents' ordering (17)
 
 
 class TauValues:
@@ -44,6 +45,7 @@ class TauValues:
         self.wrong_cost = float(getattr(scenario.mission, "wrong_cost", 1.0))
         self.offset = float(scenario.coordinator.tau_offset)
         self.use_wide = bool(scenario.coordinator.tau_wide)
+        self.secondary = bool(scenario.coordinator.tau_secondary)
         w, a = scenario.wide, scenario.accurate
         self.acc_cfg = a
         self.route = visit.VisitModel.of(w.range, w.interval, w.min_baseline, a.interval, a.min_baseline,
@@ -121,6 +123,30 @@ class TauValues:
                     cache[w] = visit.visit_information(p, bl, self.acc, self.wide, 1, w)
                 out[i, j] = cache[w] / (travel[i, j, 1] + self.offset)
         return out
+
+    def plan_value(self, tid: int) -> float:
+        """V(j) the agents use in (17) under info-tau: the best expected score rise per accurate reading,
+        max_n ΔS(n, 0) / n over n = 1 … TAU_READINGS (at least ``V_FLOOR``, so that an assigned target
+        still pulls its robot)."""
+        return max(V_FLOOR, max(self.gain(tid, n, 0) / n for n in range(1, TAU_READINGS + 1)))
+
+    def secondaries(self, out: asg.Assignment, robots: Sequence[int], targets: Sequence[int],
+                    dist: np.ndarray) -> asg.Assignment:
+        """With ``coordinator.tau_secondary``: every candidate nobody holds whose readings would raise its
+        expected score (ΔS > 0 for some n ≤ TAU_READINGS, accurate readings alone) goes, after the
+        robot's own target, to its nearest robot (the paper's rule), so that the agent's ordering (17)
+        reads it when its route passes by."""
+        if not self.secondary or not robots:
+            return out
+        d = np.asarray(dist, dtype=float).reshape(len(robots), len(targets))
+        held = {t for ts in out.values() for t in ts}
+        extra: dict[int, list[tuple[float, int]]] = {r: [] for r in robots}
+        for j, tid in enumerate(targets):
+            if tid in held or self.plan_value(tid) <= V_FLOOR:
+                continue
+            i = min(range(len(robots)), key=lambda i, j=j: (d[i, j], robots[i]))
+            extra[robots[i]].append((float(d[i, j]), int(tid)))
+        return {r: list(out.get(r, [])) + [t for _, t in sorted(extra[r])] for r in robots}
 
     def assign(self, robots: Sequence[int], targets: Sequence[int], dist: np.ndarray) -> asg.Assignment:
         """``assign.assign_info_tau`` over these robots and targets (``dist``: (R, T) m)."""

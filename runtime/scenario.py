@@ -170,6 +170,7 @@ class CoordinatorCfg:
     # hand is not infinite; tau_wide: count the wide readings a visit's route brings (false: accurate ones only)
     tau_offset: float = 2.0
     tau_wide: bool = True
+    tau_secondary: bool = True  # info-tau: targets worth reading that nobody holds go to their nearest robot too
     v_min: float = 0.05  # bits: policy info-gain (ours) skips a reading worth less than this
     gain_offset: float = 2.0  # m: info-gain ranks pairs by V / (distance + this), so a target at hand is not
     # infinite; info-voi's rate λ is the best G / (distance + this)

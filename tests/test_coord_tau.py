@@ -112,6 +112,17 @@ def test_coordinator_runs_info_tau_deterministically():
             c.on_report(_report(r, 0, (10.0 + 12 * r, 25.0, 0.0)))
     first = a.update_assignments()
     assert first == b.update_assignments()
-    assert sum(len(v) for v in first.values()) == 3
+    primaries = [v[0] for v in first.values()]
+    assert len(primaries) == 3 and len(set(primaries)) == 3  # at the start no target is worth two robots
     held = [t for v in first.values() for t in v]
-    assert len(set(held)) == len(held)  # one target each at the start: no target is worth two robots yet
+    assert len(set(held)) == len(held)  # the others worth reading go to one robot each (tau_secondary)
+    assert len(held) > 3
+    one = Coordinator(_scenario(1, **{"coordinator.tau_secondary": "false"}), incarnation=1)
+    for r in range(3):
+        one.on_robot_joined(r, 1)
+        one.on_report(_report(r, 0, (10.0 + 12 * r, 25.0, 0.0)))
+    assert {r: v[:1] for r, v in first.items()} == one.update_assignments()
+    # the plan's V is info-tau's, not the paper's: the best expected score rise per accurate reading
+    plan = a.make_plan(1)
+    for pt in plan.targets:
+        assert pt.value == pytest.approx(a._tau.plan_value(pt.id))
