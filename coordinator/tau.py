@@ -11,7 +11,13 @@ For each candidate target j:
   wide readings and its travel from the robot's distance to the target, with r_S the middle of the
   target's reduced accurate FOV's radial range [r_near, r_far] (where the accurate sensor reads it);
 - the fallback for a robot that no target's score rewards (every reachable one hopeless within three
-  readings, or taken): the information of a one-reading visit (V6) per metre of its route.
+  readings, or taken): the information of a one-reading visit (V6) per metre of its route;
+- with ``coordinator.tau_secondary``, the targets nobody holds whose readings would raise their
+  expected score, each to its nearest robot after that robot's own target, and the plan's V(j) for
+  (17): the best expected score rise per accurate reading, max_n ΔS(n) / n. The robot's own target is
+  the one the rate chose (it keeps it until an accurate reading of it is fused); the others are
+  there so that (17) reads them when the route passes them, as the paper's method does with all of
+  its targets.
 
 Deterministic: pure functions of the beliefs, positions and scenario.
 """
