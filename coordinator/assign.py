@@ -306,7 +306,7 @@ def assign_info_voi(robots: Sequence[int], targets: Sequence[int], dist: np.ndar
 
 def assign_info_tau(robots: Sequence[int], targets: Sequence[int], gain: Callable[[int, int, int], float],
                     wide: np.ndarray, travel: np.ndarray, offset: float,
-                    fallback: np.ndarray | None = None, min_rate: float = 1e-6) -> Assignment:
+                    fallback: Callable[[], np.ndarray] | None = None, min_rate: float = 1e-6) -> Assignment:
     """Ours, beyond the paper: the expected rise of the score per metre, one target per robot.
 
     ``gain(j, n, w)`` is the expected rise of target j's score from n accurate and w wide readings
@@ -322,8 +322,8 @@ def assign_info_tau(robots: Sequence[int], targets: Sequence[int], gain: Callabl
     ``min_rate``: a second robot joins a target only when its readings add to what the first one's
     bring, at a better rate than anything else it could reach ("both pay"), and at most N accurate
     readings of one target are planned. A robot left with nothing worth its trip takes, among the
-    targets nobody holds, the one of highest ``fallback[i, j]`` (e.g. information per metre), else
-    none (it explores).
+    targets nobody holds, the one of highest ``fallback()[i, j]`` (e.g. information per metre; called
+    only then), else none (it explores).
 
     Ties break on (robot id, target id, n), so the result is deterministic."""
     out = _empty(robots)
@@ -356,7 +356,7 @@ def assign_info_tau(robots: Sequence[int], targets: Sequence[int], gain: Callabl
         free.discard(i)
     if fallback is not None and free:
         taken = {out[r][0] for r in robots if out[r]}
-        f = np.asarray(fallback, dtype=float)
+        f = np.asarray(fallback(), dtype=float)
         pairs = sorted((-f[i, j], robots[i], targets[j]) for i in sorted(free) for j in range(n_t))
         _one_each(out, pairs, taken)
     return out

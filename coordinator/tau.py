@@ -121,13 +121,15 @@ class TauValues:
         n_r, n_t = wide.shape[:2]
         out = np.zeros((n_r, n_t))
         for j, tid in enumerate(targets):
-            p, bl = self.lam_view(tid)
-            cache: dict[int, float] = {}
+            bn = self.reg.targets[tid].belief.n
             for i in range(n_r):
                 w = int(wide[i, j, 1])
-                if w not in cache:
-                    cache[w] = visit.visit_information(p, bl, self.acc, self.wide, 1, w)
-                out[i, j] = cache[w] / (travel[i, j, 1] + self.offset)
+                key = (tid, bn, -1, w)  # n = −1 marks (V6) in the cache of gains
+                v = self._gain.get(key)
+                if v is None:
+                    p, bl = self.lam_view(tid)
+                    v = self._gain[key] = visit.visit_information(p, bl, self.acc, self.wide, 1, w)
+                out[i, j] = v / (travel[i, j, 1] + self.offset)
         return out
 
     def plan_value(self, tid: int) -> float:
@@ -160,4 +162,4 @@ class TauValues:
         d = np.asarray(dist, dtype=float).reshape(len(robots), len(targets))
         wide, travel = self.routes(targets, d)
         return asg.assign_info_tau(robots, targets, lambda j, n, w: self.gain(targets[j], n, w), wide, travel,
-                                   self.offset, self.fallback(targets, wide, travel))
+                                   self.offset, lambda: self.fallback(targets, wide, travel))

@@ -90,12 +90,12 @@ def test_greedy_rule_rate_joins_and_fallback():
     fb = np.array([[0.1, 0.2], [0.1, 0.3]])
     # robot 0's best rate is one reading of target 0 (0.8 / 4); then robot 1's best is to add a reading to
     # it, (0.9 − 0.8) / (8 + 2), since target 1 is worth nothing
-    out = asg.assign_info_tau([0, 1], [10, 11], gain, wide, travel, offset=2.0, fallback=fb)
+    out = asg.assign_info_tau([0, 1], [10, 11], gain, wide, travel, offset=2.0, fallback=lambda: fb)
     assert out[0] == [10]
     assert out[1] == [10]  # its reading adds 0.9 − 0.8 > 0 at a rate above zero: both pay
     # nothing to add (two readings worth no more than one): robot 1 is not sent to target 0, but falls back
     g[(0, 2)] = g[(0, 3)] = 0.8
-    out = asg.assign_info_tau([0, 1], [10, 11], gain, wide, travel, offset=2.0, fallback=fb)
+    out = asg.assign_info_tau([0, 1], [10, 11], gain, wide, travel, offset=2.0, fallback=lambda: fb)
     assert out == {0: [10], 1: [11]}
     # no fallback: the robot is left free (it explores)
     assert asg.assign_info_tau([0, 1], [10, 11], gain, wide, travel, offset=2.0) == {0: [10], 1: []}
