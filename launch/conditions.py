@@ -7,8 +7,13 @@ import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 
-# name → the ``hysense run`` options that make it (launch/cli.py). Every option is explicit, so that a
-# scenario's own defaults cannot leak into a condition.
+# The cap of greedy-capped: at most this many accurate readings of one target (coordinator.max_reads). To be
+# chosen on development seeds only (``hysense sweep … --conditions greedy-nearest --set coordinator.max_reads=K``
+# for each K: a sweep's --set comes after the condition's own options, so it wins).
+GREEDY_CAP = 2
+
+# name → the ``hysense run`` options that make it (launch/cli.py; "set" is one ``--set KEY=VALUE``). Every option
+# is explicit, so that a scenario's own defaults cannot leak into a condition.
 CONDITIONS: dict[str, dict[str, str]] = {
     # the paper's Table I
     "info-known": {"policy": "info", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
@@ -46,6 +51,15 @@ CONDITIONS: dict[str, dict[str, str]] = {
         "known-obstacles": "all",
         "assignment": "paper",
     },
+    # the distance race without the sink of re-reading hopeless targets: greedy-nearest, at most GREEDY_CAP
+    # accurate readings of a target
+    "greedy-capped": {
+        "policy": "greedy-nearest",
+        "known-targets": "all",
+        "known-obstacles": "all",
+        "assignment": "paper",
+        "set": f"coordinator.max_reads={GREEDY_CAP}",
+    },
     "info-hungarian": {
         "policy": "info",
         "known-targets": "all",
@@ -81,6 +95,17 @@ def resolve_conditions(spec: str) -> list[str]:
             f"list of {', '.join(CONDITIONS)}"
         )
     return list(dict.fromkeys(names))
+
+
+def condition_overrides(name: str, extra: Sequence[str] = ()) -> list[str]:
+    """The scenario overrides a condition's run makes, with ``extra`` (a sweep's ``--set`` values) in the
+    order ``hysense run`` applies them: every ``--set`` (the condition's first), then the named options."""
+    o = CONDITIONS[name]
+    out = ([o["set"]] if "set" in o else []) + list(extra)
+    out += [f'mission.policy="{o["policy"]}"', f'prior.targets="{o["known-targets"]}"',
+           f'prior.obstacles="{o["known-obstacles"]}"', f'coordinator.assignment="{o["assignment"]}"',
+           f'planner.explore="{o.get("explore", "paper")}"']
+    return out
 
 
 def condition_args(name: str) -> list[str]:

@@ -23,19 +23,31 @@ log = logging.getLogger("hysense.run")
 
 
 def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None) -> dict[str, Any]:
-    from launch.score import correct_and_wrong, eta, lost_ids, starting_beliefs, unreported_measurements, w_count
+    from launch.score import (
+        CURVE_COLUMNS,
+        correct_and_wrong,
+        entropy_bits,
+        eta,
+        lost_ids,
+        score,
+        score_curve,
+        starting_beliefs,
+        unreported_measurements,
+        w_count,
+    )
 
     s = m.s
     truth = got.get("truth")
     coord = got.get("coord")
     beliefs = {int(k): list(v) for k, v in (coord.beliefs.items() if coord else [])}
     tclasses = dict(truth.classes) if truth else {}
-    _, wrong, classified = correct_and_wrong(beliefs, tclasses, s.coordinator.tau)
+    confirmed, wrong, classified = correct_and_wrong(beliefs, tclasses, s.coordinator.tau)
     start = starting_beliefs(s)
     final = {**start, **beliefs}  # a target the coordinator never heard of is where it started
     tau = s.coordinator.tau if s.mission.stop in ("classified", "budget") else None
     w0 = w_count(start, tclasses, tau)
     w1 = w_count(final, tclasses, tau)
+    curve = score_curve(coord.curve, start, tclasses, s.coordinator.tau) if coord and truth else []
     if truth is None:  # without the truth nothing can be scored right or wrong
         w0, w1, wrong = 0, 0, None
     distance = sum(r.distance for r in truth.robots) if truth else 0.0
@@ -117,6 +129,14 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "measured": done.measured if done is not None else None,
         "goal": s.coordinator.goal,
         "wrong": wrong,
+        # the score a user reads (launch/score.py): confirmed − mission.wrong_cost · wrong, at the mission's end
+        "confirmed": confirmed if truth else None,
+        "score": score(confirmed, wrong, s.mission.wrong_cost) if truth and wrong is not None else None,
+        "wrong_cost": s.mission.wrong_cost,
+        "budget": {"distance": s.mission.budget, "time": s.mission.budget_time} if s.mission.stop == "budget" else None,
+        "entropy": round(sum(entropy_bits(b) for b in final.values()), 4),  # bits, summed over every target
+        "curve_columns": list(CURVE_COLUMNS),
+        "curve": curve,  # one row per tick at which a belief changed, and the mission's end (score_curve)
         "distance": round(distance, 3),
         "distance_per_robot": {str(r.id): round(r.distance, 3) for r in truth.robots} if truth else {},
         "eta": round(eta(w1, w0, distance), 6),
@@ -161,6 +181,21 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "faults_injected": not any(f.get("not_injected") for f in result.get("faults", [])),
     }
     return result
+
+
+def score_record(m: Mission, got: dict[str, Any]) -> Any:
+    """The mission's score curve as a ``ScoreCurve`` record for the recording's Progress view (None
+    without the truth or the coordinator's state): the rows :func:`build_result` puts in ``curve``."""
+    from launch.score import score, score_curve, starting_beliefs
+    from runtime.records import ScoreCurve, ScorePoint
+
+    truth, coord = got.get("truth"), got.get("coord")
+    if truth is None or coord is None:
+        return None
+    s = m.s
+    rows = score_curve(coord.curve, starting_beliefs(s), dict(truth.classes), s.coordinator.tau)
+    return ScoreCurve([ScorePoint(k, k * s.world.dt, d, c, w, score(c, w, s.mission.wrong_cost), h)
+                       for k, d, c, w, h in rows])
 
 
 def budget_text(s: Any) -> str:

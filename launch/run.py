@@ -408,6 +408,15 @@ class Mission:
                                 "rows": [list(x) for x in r[0].rows]} if r else None
         return got
 
+    def record_score(self, got: dict[str, Any]) -> None:
+        """The score curve (joined with the truth) into the launcher's capture stream, for the recording."""
+        if self.rec:
+            from launch.result import score_record
+
+            rec = score_record(self, got)
+            if rec is not None:
+                self.rec.write(rec)
+
     def shutdown(self) -> None:
         from runtime.messages import Control
 
@@ -460,6 +469,7 @@ def run_mission(opts: RunOptions, mission: Callable[[RunOptions], Mission] | Non
         m.wait()
         if m.bus is not None and not m.stop_reason:
             got = m.collect()
+            m.record_score(got)
     except Exception as exc:
         m.fail_reason = m.fail_reason or f"launcher error: {type(exc).__name__}: {exc}"
         log.exception("launcher error")

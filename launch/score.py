@@ -1,14 +1,23 @@
-"""Scoring a finished run: (30) and the audit of measurements. Pure functions, no processes."""
+"""Scoring a finished run: (30), the score of a budget mission and its curve, and the audit of
+measurements. Pure functions, no processes.
+
+The score a user reads: ``confirmed`` (targets whose MAP class is the true class with max_x b(x) ≥ τ),
+``wrong`` (max_x b(x) ≥ τ on a wrong class) and ``score = confirmed − wrong_cost · wrong``. The
+coordinator never sees the truth: it records, per tick at which a belief changed, each changed target's
+MAP class, max b and entropy with the team's distance (``CoordState.curve``); :func:`score_curve`
+joins those rows with the world's true classes into the curve of the mission.
+"""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping, Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from runtime.prior import w_count
 
-__all__ = ["correct_and_wrong", "eta", "lost_ids", "lost_measurements", "starting_beliefs",
-           "unreported_measurements", "w_count"]
+__all__ = ["CURVE_COLUMNS", "correct_and_wrong", "entropy_bits", "eta", "lost_ids", "lost_measurements", "score",
+           "score_curve", "starting_beliefs", "unreported_measurements", "w_count"]
 
 if TYPE_CHECKING:
     from runtime.scenario import Scenario
@@ -32,6 +41,47 @@ def correct_and_wrong(beliefs: Mapping[int, Sequence[float]], truth: Mapping[int
         else:
             wrong += 1
     return correct, wrong, classified
+
+
+CURVE_COLUMNS = ("tick", "distance", "confirmed", "wrong", "entropy")
+
+
+def score(confirmed: int, wrong: int, wrong_cost: float) -> float:
+    """confirmed − wrong_cost · wrong."""
+    return confirmed - wrong_cost * wrong
+
+
+def entropy_bits(b: Sequence[float]) -> float:
+    """H(X) of a belief in bits (0 log 0 = 0), as the coordinator computes it."""
+    return float(-sum(p * math.log2(p) for p in b if p > 0))
+
+
+def score_curve(rows: Iterable[Any], start: Mapping[int, Sequence[float]], truth: Mapping[int, int],
+                tau: float) -> list[list[float]]:
+    """The mission's curve: one row ``[tick, distance, confirmed, wrong, entropy]`` per coordinator row.
+
+    ``rows`` are ``CurveRow``s (k, distance, changes of (target, map_class, top, entropy)) in order;
+    every target starts from ``start`` (its belief at t = 0: a target the coordinator never heard of
+    stays there) and takes each change as it comes. ``confirmed`` and ``wrong`` count as
+    :func:`correct_and_wrong` does; ``entropy`` is the sum of H(X) over every target, bits."""
+    state: dict[int, tuple[int, float, float]] = {}
+    for tid, b in start.items():
+        x = max(range(len(b)), key=lambda i: b[i]) if b else -1
+        state[tid] = (x, max(b) if b else 0.0, entropy_bits(b))
+    out = []
+    for row in rows:
+        for c in row.changes:
+            state[int(c.target)] = (int(c.map_class), float(c.top), float(c.entropy))
+        confirmed = wrong = 0
+        for tid, (x, top, _) in state.items():
+            if top >= tau:
+                if truth.get(tid) == x:
+                    confirmed += 1
+                else:
+                    wrong += 1
+        h = sum(v[2] for v in state.values())
+        out.append([int(row.k), round(float(row.distance), 3), confirmed, wrong, round(h, 4)])
+    return out
 
 
 def starting_beliefs(scenario: Scenario) -> dict[int, list[float]]:

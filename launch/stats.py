@@ -5,10 +5,14 @@ limit (or failed otherwise after it was scored) is a failure whose η still coun
 (EVALUATION.md); a run that produced no result (bad input, a crash of the launcher) is an *error* row:
 it is reported and counted, but it has no η and is left out of every statistic.
 
-Per condition: mean, standard deviation and 95 % percentile-bootstrap interval of η (30), success
-rate, collisions, wrongly classified targets, mean distance D and sim time. Against the baseline
-(``--baseline``, default ``random-assignment``): the ratio of mean η, and the p-value of a paired two-sided
-Wilcoxon signed-rank test over the seeds both conditions have (``scipy.stats.wilcoxon``).
+Per condition: mean, standard deviation and 95 % percentile-bootstrap interval of η (30) and of the
+score (confirmed − wrong_cost · wrong, launch/score.py), success rate, collisions, wrongly classified
+targets, mean distance D and sim time, and the area under the score curve (launch/curves.py). The
+*metric* of a sweep is the score for a budget mission (``mission.stop = "budget"``) and η otherwise.
+Against the baseline (``--baseline``, default ``random-assignment``): the ratio of the metric's means,
+and the p-value of a paired two-sided Wilcoxon signed-rank test over the seeds both conditions have
+(``scipy.stats.wilcoxon``), raw and Holm-corrected over the comparisons against the baseline (one per
+other condition swept). With the score as the metric, η's ratios and p-values stand beside it.
 """
 
 from __future__ import annotations
@@ -48,6 +52,9 @@ class RunRow:
     sim_time: float = math.nan
     wall_time: float = math.nan
     coverage: float | None = None  # share of the free workspace the wide FOV saw by the end
+    score: float | None = None  # confirmed − wrong_cost · wrong at the mission's end (None: not scored)
+    confirmed: int = 0
+    curve_area: float | None = None  # the score averaged over the distance axis [0, the budget] (launch/curves.py)
     exit_code: int | None = None
     reason: str = ""
     run_dir: str = ""
@@ -71,6 +78,10 @@ class RunRow:
             v = d.get(key, "")
             return float(v) if v not in ("", None) else math.nan
 
+        def opt(key: str) -> float | None:
+            v = d.get(key, "")
+            return float(v) if v not in ("", None, "None") else None
+
         def integer(key: str) -> int:
             v = d.get(key, "")
             return int(float(v)) if v not in ("", None) else 0
@@ -90,6 +101,9 @@ class RunRow:
             sim_time=num("sim_time"),
             wall_time=num("wall_time"),
             coverage=float(d["coverage"]) if d.get("coverage") not in ("", None) else None,
+            score=opt("score"),
+            confirmed=integer("confirmed"),
+            curve_area=opt("curve_area"),
             exit_code=int(code) if code not in ("", None) else None,
             reason=d.get("reason", ""),
             run_dir=d.get("run_dir", ""),
@@ -102,6 +116,9 @@ CSV_COLUMNS = (
     "status",
     "success",
     "eta",
+    "score",
+    "confirmed",
+    "curve_area",
     "W1",
     "W0",
     "classified",
@@ -121,7 +138,13 @@ def row_from_result(
     condition: str, seed: int, result: Mapping[str, Any], exit_code: int | None, run_dir: str = ""
 ) -> RunRow:
     """A row from a run's ``result.json`` (written by ``hysense run``, see ``launch.result.build_result``)."""
+    from launch.curves import curve_area, curve_extent
+
     collisions = result.get("collisions")
+    sc = result.get("score")
+    curve = result.get("curve") or []
+    area = curve_area(curve, float(result.get("wrong_cost", 1.0)), curve_extent(result)) if curve else math.nan
+    area_v = area if math.isfinite(area) else None
     return RunRow(
         condition=condition,
         seed=seed,
@@ -136,6 +159,9 @@ def row_from_result(
         sim_time=float(result.get("sim_time", math.nan)),
         wall_time=float(result.get("wall_time", math.nan)),
         coverage=float(result["coverage"]) if result.get("coverage") is not None else None,
+        score=float(sc) if sc is not None else None,
+        confirmed=int(result.get("confirmed") or 0),
+        curve_area=area_v,
         exit_code=exit_code,
         reason=str(result.get("reason", "")),
         run_dir=run_dir,
@@ -234,6 +260,8 @@ def condition_stats(rows: Sequence[RunRow], n_boot: int = 10_000) -> dict[str, A
     scored = [r for r in rows if r.scored]
     eta = np.array([r.eta for r in scored], dtype=float)
     eta = eta[np.isfinite(eta)]
+    sc = np.array([r.score for r in scored if r.score is not None], dtype=float)
+    area = np.array([r.curve_area for r in scored if r.curve_area is not None], dtype=float)
     n = len(scored)
     return {
         "n": n,
@@ -241,6 +269,13 @@ def condition_stats(rows: Sequence[RunRow], n_boot: int = 10_000) -> dict[str, A
         "eta_mean": float(eta.mean()) if eta.size else math.nan,
         "eta_std": float(eta.std(ddof=1)) if eta.size >= 2 else (0.0 if eta.size == 1 else math.nan),
         "eta_ci": list(bootstrap_ci(eta, n_boot=n_boot)),
+        "score_mean": float(sc.mean()) if sc.size else math.nan,
+        "score_std": float(sc.std(ddof=1)) if sc.size >= 2 else (0.0 if sc.size == 1 else math.nan),
+        "score_ci": list(bootstrap_ci(sc, n_boot=n_boot)),
+        "confirmed_mean": _mean(r.confirmed for r in scored if r.score is not None),
+        "wrong_mean": _mean(r.wrong for r in scored if r.score is not None),
+        "curve_area_mean": float(area.mean()) if area.size else math.nan,
+        "curve_area_ci": list(bootstrap_ci(area, n_boot=n_boot)),
         "success": (sum(r.success for r in scored) / n) if n else math.nan,
         "collisions": int(sum(r.collisions for r in scored)),
         "wrong": int(sum(r.wrong for r in scored)),
@@ -259,14 +294,59 @@ def eta_ratio(eta_mean: float, baseline_mean: float) -> float | None:
     return eta_mean / baseline_mean
 
 
+def paired_values(
+    rows: Sequence[RunRow], condition: str, baseline: str, metric: str = "eta"
+) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """Seeds both conditions scored, with their values of ``metric`` (a RunRow field) in seed order."""
+    def val(r: RunRow) -> float:
+        v = getattr(r, metric)
+        return math.nan if v is None else float(v)
+
+    a = {r.seed: val(r) for r in rows if r.condition == condition and r.scored}
+    b = {r.seed: val(r) for r in rows if r.condition == baseline and r.scored}
+    seeds = sorted(set(a) & set(b))
+    return seeds, np.array([a[s] for s in seeds], dtype=float), np.array([b[s] for s in seeds], dtype=float)
+
+
 def paired_etas(
     rows: Sequence[RunRow], condition: str, baseline: str
 ) -> tuple[list[int], np.ndarray, np.ndarray]:
     """Seeds both conditions scored, with their η values in seed order."""
-    a = {r.seed: r.eta for r in rows if r.condition == condition and r.scored}
-    b = {r.seed: r.eta for r in rows if r.condition == baseline and r.scored}
-    seeds = sorted(set(a) & set(b))
-    return seeds, np.array([a[s] for s in seeds], dtype=float), np.array([b[s] for s in seeds], dtype=float)
+    return paired_values(rows, condition, baseline, "eta")
+
+
+def holm(p: Mapping[str, float | None]) -> dict[str, float | None]:
+    """Holm's step-down correction of a family of p-values (None: no test, left out of the family):
+    sorted ascending, the i-th (from 0) of m becomes max over j ≤ i of min(1, (m − j) · p_(j))."""
+    tested = sorted((v, k) for k, v in p.items() if v is not None)
+    m = len(tested)
+    out: dict[str, float | None] = {k: None for k in p}
+    run = 0.0
+    for i, (v, k) in enumerate(tested):
+        run = max(run, min(1.0, (m - i) * v))
+        out[k] = run
+    return out
+
+
+def comparisons(rows: Sequence[RunRow], names: Sequence[str], baseline: str, metric: str,
+                means: Mapping[str, float], n_boot: int) -> dict[str, Any]:
+    """Ratios of means over the baseline's, their paired bootstrap intervals, raw and Holm-corrected
+    Wilcoxon p-values, for one metric (a RunRow field)."""
+    have_base = baseline in means
+    base_mean = means[baseline] if have_base else math.nan
+    ratios: dict[str, float | None] = {}
+    ratio_ci: dict[str, list[float] | None] = {}
+    p_values: dict[str, float | None] = {}
+    for c in names:
+        ratios[c] = eta_ratio(means[c], base_mean) if have_base else None
+        if c == baseline or not have_base:
+            p_values[c] = None
+            ratio_ci[c] = None
+        else:
+            _, a, b = paired_values(rows, c, baseline, metric)
+            p_values[c] = paired_wilcoxon(a, b)
+            ratio_ci[c] = list(bootstrap_ratio_ci(a, b, n_boot=n_boot))
+    return {"ratios": ratios, "ratio_ci": ratio_ci, "p_values": p_values, "p_holm": holm(p_values)}
 
 
 def summarize(
@@ -274,39 +354,35 @@ def summarize(
     baseline: str = BASELINE,
     conditions: Sequence[str] | None = None,
     n_boot: int = 10_000,
+    metric: str = "eta",
 ) -> dict[str, Any]:
-    """``summary.json``: ``conditions`` (name → statistics), ``ratios`` (name → η mean over the
-    baseline's), ``ratio_ci`` (its 95 % paired bootstrap interval over the seeds both have) and
-    ``p_values`` (name → paired Wilcoxon p against the baseline). Ratios, intervals and p are None
-    for the baseline itself and for a missing baseline; p is None with fewer than two paired seeds."""
+    """``summary.json``: ``metric`` ("eta" or "score"), ``conditions`` (name → statistics), ``ratios``
+    (name → the metric's mean over the baseline's), ``ratio_ci`` (its 95 % paired bootstrap interval over
+    the seeds both have), ``p_values`` (name → paired Wilcoxon p against the baseline) and ``p_holm``
+    (the same, Holm-corrected over the comparisons made; ``p_correction`` says so). With the score as
+    the metric, ``eta`` holds η's ratios and p-values. Ratios, intervals and p are None for the baseline
+    itself and for a missing baseline; p is None with fewer than two paired seeds."""
+    if metric not in ("eta", "score"):
+        raise ValueError(f"metric: expected eta or score, got {metric!r}")
     names = list(conditions) if conditions is not None else list(dict.fromkeys(r.condition for r in rows))
     stats = {c: condition_stats([r for r in rows if r.condition == c], n_boot=n_boot) for c in names}
-    have_base = baseline in stats
-    base_mean = stats[baseline]["eta_mean"] if have_base else math.nan
-    ratios: dict[str, float | None] = {}
-    ratio_ci: dict[str, list[float] | None] = {}
-    p_values: dict[str, float | None] = {}
-    for c in names:
-        ratios[c] = eta_ratio(stats[c]["eta_mean"], base_mean) if have_base else None
-        if c == baseline or not have_base:
-            p_values[c] = None
-            ratio_ci[c] = None
-        else:
-            _, a, b = paired_etas(rows, c, baseline)
-            p_values[c] = paired_wilcoxon(a, b)
-            ratio_ci[c] = list(bootstrap_ratio_ci(a, b, n_boot=n_boot))
-    return {
+    main = comparisons(rows, names, baseline, metric, {c: stats[c][f"{metric}_mean"] for c in names}, n_boot)
+    m = sum(1 for v in main["p_values"].values() if v is not None)
+    out: dict[str, Any] = {
+        "metric": metric,
         "baseline": baseline,
         "conditions": stats,
-        "ratios": ratios,
-        "ratio_ci": ratio_ci,
-        "p_values": p_values,
-        "errors": [
-            {"condition": r.condition, "seed": r.seed, "exit_code": r.exit_code, "reason": r.reason}
-            for r in rows
-            if not r.scored
-        ],
+        **main,
+        "p_correction": f"Holm over the {m} paired comparison(s) against {baseline}" if m else None,
     }
+    if metric == "score":
+        out["eta"] = comparisons(rows, names, baseline, "eta", {c: stats[c]["eta_mean"] for c in names}, n_boot)
+    out["errors"] = [
+        {"condition": r.condition, "seed": r.seed, "exit_code": r.exit_code, "reason": r.reason}
+        for r in rows
+        if not r.scored
+    ]
+    return out
 
 
 def json_safe(x: Any) -> Any:

@@ -43,6 +43,7 @@ from launch.conditions import (
     Job,
     build_jobs,
     condition_args,
+    condition_overrides,
     resolve_conditions,
 )
 from launch.snapshot import code_version, snapshot_code
@@ -384,15 +385,7 @@ def cmd_sweep(a: argparse.Namespace) -> int:
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     scen = None
     for c in conditions:
-        o = CONDITIONS[c]
-        ov = [
-            *a.set,
-            f'mission.policy="{o["policy"]}"',
-            f'prior.targets="{o["known-targets"]}"',
-            f'prior.obstacles="{o["known-obstacles"]}"',
-            f'coordinator.assignment="{o["assignment"]}"',
-            f'planner.explore="{o.get("explore", "paper")}"',
-        ]
+        ov = condition_overrides(c, a.set)
         if a.robots is not None:
             ov.append(f"robots.count={a.robots}")
         scen = load_scenario(a.scenario, seed=seeds[0], overrides=ov)
@@ -422,8 +415,13 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         if len(sys.argv) > 2 and sys.argv[1] == "sweep"
         else f"hysense sweep {a.scenario} --seeds {a.seeds}"
     )
+    budget = scen.mission.stop == "budget"
     meta: dict[str, Any] = {
         "scenario": scen.name,
+        # what the ratios and p-values are of: the score at the budget for a budget mission, else η (30)
+        "metric": "score" if budget else "eta",
+        "budget_distance": scen.mission.budget if budget else None,
+        "budget_time": scen.mission.budget_time if budget else None,
         "scenario_file": a.scenario,
         "seeds": seeds,
         "conditions": conditions,
@@ -452,6 +450,8 @@ def cmd_sweep(a: argparse.Namespace) -> int:
     )
     print(f"summary: {out / 'summary.json'}")
     print(f"plot:    {out / 'eta.png'}")
+    if budget:
+        print(f"score:   {out / 'score.png'}, curves {out / 'curve.png'} (metric: score; p Holm-corrected)")
     errors = summary.get("errors") or []
     if errors:
         print(

@@ -6,8 +6,10 @@ Left: the 2-D map (world, robots, FOVs, trees, assignments; ``/truth`` is in the
 default, one click in the viewer shows it; the milestones' R labels off, shown on hover), and below
 it the event log and each robot's mode.
 Right, in tabs: Series (entropy H and information value V per target, each target in its own
-colour in both charts), Progress (classified count; η so far: the coordinator's
-``metrics/classified_per_metre``, since the truth is unknown during the run), the Beliefs view
+colour in both charts), Progress (classified count; the score curve of confirmed and wrong targets,
+which the launcher joins with the truth at the end of the run, so it appears in the finished
+recording; η so far: the coordinator's ``metrics/classified_per_metre``, since the truth is unknown
+during the run; team distance and the beliefs' summed entropy), the Beliefs view
 (every target's belief as bars over the named classes on one 0–1 scale, recorder/beliefs.py), and
 the Legend (what the map's labels and colours mean). The time panel opens on the ``tick`` timeline,
 collapsed to its play bar; the selection and blueprint panels are collapsed, so that the views get
@@ -82,8 +84,13 @@ def make_blueprint(scenario: Scenario, tab: str = "series", at_end: bool = False
     )
     progress = rrb.Vertical(
         rrb.TimeSeriesView(name="Classified targets", origin="/metrics", contents=["+ /metrics/classified/**"]),
+        rrb.TimeSeriesView(name="Score, confirmed and wrong (joined with the truth at the end of the run)",
+                           origin="/metrics", contents=["+ /metrics/score/**", "+ /metrics/confirmed/**",
+                                                        "+ /metrics/wrong/**"]),
         rrb.TimeSeriesView(name="η so far (classified per metre; truth unknown during the run)",
                            origin="/metrics", contents=["+ /metrics/classified_per_metre/**", "+ /metrics/eta/**"]),
+        rrb.TimeSeriesView(name="Team distance (m) and summed entropy (bits)", origin="/metrics",
+                           contents=["+ /metrics/team_distance/**", "+ /metrics/entropy/**"]),
         name="Progress",
     )
     tabs: list[Any] = [series, progress]

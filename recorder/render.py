@@ -36,7 +36,10 @@ Entities, by record type:
   ``nx`` × ``ny`` cells scaled to the map, under everything else) and ``world/coverage/goals`` (each
   robot's goal, the frontier it heads for, labelled ``r{i}``);
 - ``Progress``: ``metrics/classified`` and ``metrics/classified_per_metre`` (Scalars; static
-  SeriesLines names).
+  SeriesLines names);
+- ``ScoreCurve`` (the launcher's, at the end: the coordinator's belief changes joined with the truth):
+  ``metrics/score``, ``metrics/confirmed``, ``metrics/wrong``, ``metrics/team_distance`` and
+  ``metrics/entropy`` (Scalars at each row's tick).
 """
 
 from __future__ import annotations
@@ -61,6 +64,7 @@ from runtime.records import (
     Header,
     ModeChange,
     Progress,
+    ScoreCurve,
     Trajectory,
     TreeUpdate,
     TruthScene,
@@ -401,6 +405,23 @@ def progress(rec: rr.RecordingStream, scene: Scene, recs: list[Progress]) -> Non
                      columns=rr.Scalars.columns(scalars=per_metre))
 
 
+SCORE_SERIES = (("score", "score (confirmed − wrong_cost · wrong)"), ("confirmed", "confirmed (right, max b ≥ τ)"),
+                ("wrong", "wrong (max b ≥ τ, wrong class)"), ("distance", "team distance (m)"),
+                ("entropy", "summed entropy of the beliefs (bits)"))
+
+
+def score_curve(rec: rr.RecordingStream, scene: Scene, recs: list[ScoreCurve]) -> None:
+    for sc in recs:
+        if not sc.points:
+            continue
+        idx = _times([p.k for p in sc.points], [p.t for p in sc.points])
+        for what, name in SCORE_SERIES:
+            path = f"metrics/{'team_distance' if what == 'distance' else what}"
+            _name_series(rec, scene, path, name)
+            rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(
+                scalars=np.array([getattr(p, what) for p in sc.points], dtype=np.float64)))
+
+
 def coverage(rec: rr.RecordingStream, scene: Scene, recs: list[Coverage]) -> None:
     for c in recs:
         try:
@@ -424,5 +445,5 @@ RENDER: dict[type[Message], Callable[[rr.RecordingStream, Scene, list[Any]], Non
     Header: header, WorldScene: world_scene, TruthScene: truth_scene, WorldFrame: world_frames,
     Event: events, Truth: truth, ModeChange: mode_changes, TreeUpdate: tree_updates,
     AgentPose: agent_poses, Trajectory: trajectories, BeliefRow: belief_rows,
-    Assignments: assignments, Progress: progress, Coverage: coverage,
+    Assignments: assignments, Progress: progress, Coverage: coverage, ScoreCurve: score_curve,
 }

@@ -220,10 +220,32 @@ class Progress(Message, frozen=True):
     distance: Float
 
 
+class ScorePoint(Record, frozen=True):
+    """One row of a mission's score curve (launch/score.py): at tick k, the team's distance (m),
+    targets confirmed (MAP class true, max b ≥ τ) and wrong (max b ≥ τ on a wrong class), the score
+    confirmed − wrong_cost · wrong and the beliefs' summed entropy (bits)."""
+
+    k: Int
+    t: Float
+    distance: Float
+    confirmed: Int
+    wrong: Int
+    score: Float
+    entropy: Float
+
+
+class ScoreCurve(Message, frozen=True):
+    """The launcher's, at the end of a run: the mission's score curve, joined with the world's truth."""
+
+    MAX_SIZE: ClassVar[int] = 16 << 20
+
+    points: Big[ScorePoint]
+
+
 RECORD_TYPES: tuple[type[Message], ...] = (
     Header, WorldScene, TruthScene, WorldFrame, Event, Truth, Coverage,
     ModeChange, TreeUpdate, AgentPose, Trajectory,
-    BeliefRow, Assignments, Progress,
+    BeliefRow, Assignments, Progress, ScoreCurve,
 )
 BY_NAME: dict[str, type[Message]] = {c.__name__: c for c in RECORD_TYPES}
 prepare(*RECORD_TYPES)  # every decoder made before any thread decodes (runtime.codec.prepare)

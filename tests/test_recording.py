@@ -31,6 +31,8 @@ from runtime.records import (
     ModeChange,
     Progress,
     SceneTarget,
+    ScoreCurve,
+    ScorePoint,
     Trajectory,
     TreeUpdate,
     TruthScene,
@@ -75,6 +77,8 @@ def samples() -> list:
         Truth(k=3, t=0.3, classes={1: 2}, conditions={1: 0}, robots=[RobotTruth(0, 1.5, {})], collisions={},
               trajectory_hash="h", measurements_wide=1, measurements_accurate=1, ignored_commands=0,
               watchdog_stops=0),
+        ScoreCurve([ScorePoint(0, 0.0, 0.0, 0, 0, 0.0, 1.58), ScorePoint(2, 0.2, 1.0, 1, 1, 0.0, 0.92),
+                    ScorePoint(3, 0.3, 1.5, 2, 1, 1.0, 0.5)]),
     ]
 
 
@@ -118,6 +122,9 @@ def test_each_record_type_is_drawn_as_its_entities(tmp_path: Path) -> None:
         "/coordinator/belief_bars/1/axes": 1, "/coordinator/entropy/1": 3, "/coordinator/value/1": 3,
         "/coordinator/assignments": 2, "/metrics/classified": 5, "/metrics/classified_per_metre": 5,
         "/truth/summary": 1, "/world/coverage": 2, "/world/coverage/goals": 2,
+        # the score curve: a static SeriesLines and one row per point
+        "/metrics/score": 4, "/metrics/confirmed": 4, "/metrics/wrong": 4, "/metrics/team_distance": 4,
+        "/metrics/entropy": 4,
     }
     assert e == want
     texts = [x["text"] for x in info["events"]]

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from launch import cli, sweep
+from launch.conditions import GREEDY_CAP
 from launch.sweep import CONDITION_SETS, CONDITIONS, Job, build_jobs, resolve_conditions
 
 REPO = Path(__file__).resolve().parent.parent
@@ -117,7 +118,7 @@ def test_conditions_resolve_and_are_valid_run_options(tmp_path: Path) -> None:
             j.seed,
             2,
             True,
-            ["world.time_limit=60"],
+            [*([want["set"]] if "set" in want else []), "world.time_limit=60"],  # the sweep's --set last: it wins
             j.run_dir,
         )
         scen = cli.scenario_from_args(a)  # and the scenario accepts them
@@ -334,3 +335,71 @@ def test_a_lockstep_run_that_held_a_tick_is_not_a_measurement(tmp_path: Path) ->
     res["held_ticks"] = 2
     assert "held commands" in (sweep._unscored(res) or "")
     assert sweep._unscored(dict(res, mode="realtime")) is None  # realtime never waits: nothing to hold
+
+
+BUDGET = str(REPO / "scenarios" / "budget.toml")
+FAKE_SCORE = {"greedy-nearest": 6.0, "greedy-capped": 8.0, "info-flat": 10.0}
+
+
+def budget_result(job: Job) -> dict:
+    """A budget run's result.json: score, η and a curve that reaches the fake score at 150 m."""
+    s = FAKE_SCORE.get(job.condition, 5.0) + (job.seed % 3)
+    wrong = 1
+    confirmed = int(s) + wrong
+    curve = [[0, 0.0, 0, 0, 50.0], [100, 60.0, confirmed // 2, 0, 40.0], [300, 150.0, confirmed, wrong, 30.0]]
+    return dict(fake_result(job, eta=0.01 * s), score=float(confirmed - wrong), confirmed=confirmed, wrong=wrong,
+                wrong_cost=1.0, budget={"distance": 150.0, "time": None}, curve=curve, distance=150.0,
+                reason="budget spent")
+
+
+def test_a_budget_sweep_reports_the_score_with_eta_beside_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[Job] = []
+
+    def runner(job: Job) -> int:
+        calls.append(job)
+        (job.run_dir / "result.json").write_text(json.dumps(budget_result(job)))
+        return 0
+
+    monkeypatch.setattr(sweep, "launch_run", runner)
+    out = tmp_path / "sw"
+    code = run_cli(["sweep", BUDGET, "--seeds", "4", "--first-seed", "100", "--out", str(out), "--quiet",
+                    "--conditions", "greedy-nearest,greedy-capped,info-flat", "--baseline", "greedy-capped",
+                    "--no-snapshot", "--set", "world.step_timeout=30"])
+    assert code == 0
+    capped = next(j for j in calls if j.condition == "greedy-capped")
+    args = list(capped.args)
+    assert args[args.index("--set") + 1] == f"coordinator.max_reads={GREEDY_CAP}"
+    s = json.loads((out / "summary.json").read_text())
+    assert s["metric"] == "score" and s["baseline"] == "greedy-capped" and "Holm" in s["p_correction"]
+    mean = {c: sum(FAKE_SCORE[c] + (sd % 3) for sd in range(100, 104)) / 4 for c in FAKE_SCORE}
+    for c in FAKE_SCORE:
+        assert s["conditions"][c]["score_mean"] == pytest.approx(mean[c])
+        assert s["conditions"][c]["eta_mean"] == pytest.approx(0.01 * mean[c])
+        assert s["ratios"][c] == pytest.approx(mean[c] / mean["greedy-capped"])
+        assert s["eta"]["ratios"][c] == pytest.approx(mean[c] / mean["greedy-capped"])
+        # the mean curve on [0, 150 m] ends at the mean score; the area by hand: 0 up to 60 m, then half the
+        # confirmed targets up to 150 m, then the score at 150 m (of zero length)
+        cv = s["curves"][c]
+        assert cv["distance"][0] == 0.0 and cv["distance"][-1] == 150.0 and cv["mean"][-1] == pytest.approx(mean[c])
+        area = [((int(FAKE_SCORE[c] + sd % 3) + 1) // 2) * 90 / 150 for sd in range(100, 104)]
+        assert s["conditions"][c]["curve_area_mean"] == pytest.approx(sum(area) / 4)
+    assert s["p_values"]["greedy-capped"] is None and s["p_values"]["info-flat"] == pytest.approx(2 / 16)
+    assert s["p_holm"]["info-flat"] == pytest.approx(min(1.0, 2 * s["p_values"]["info-flat"]))
+    with open(out / "runs.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {"score", "confirmed", "curve_area", "eta"} <= set(rows[0])
+    assert float(rows[0]["score"]) == FAKE_SCORE["greedy-nearest"] + 100 % 3
+    table = (out / "table.md").read_text()
+    assert "score mean ± sd" in table and "p (Holm)" in table and "η mean" in table
+    for png in ("eta.png", "score.png", "curve.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_every_condition_is_valid_on_the_budget_scenario(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(sweep, "launch_run", lambda job: (job.run_dir / "result.json").write_text(
+        json.dumps(budget_result(job))) and 0)
+    out = tmp_path / "all"
+    assert run_cli(["sweep", BUDGET, "--seeds", "1", "--out", str(out), "--quiet", "--conditions", "all",
+                    "--no-snapshot", "--no-record"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert set(s["conditions"]) == set(CONDITIONS) and "greedy-capped" in s["conditions"]
