@@ -369,6 +369,10 @@ class Mission:
             cls = f"{st.classified} | measured {st.measured}/{st.goal}" if st else cls
         eta = f"{st.classified / st.distance:.3f}" if st and st.distance > 0 else "-"
         dist = f"{st.distance:.0f} m" if st else "0 m"
+        if self.s.mission.stop == "budget":  # a budget mission: classified of every target, distance of the budget
+            cls = f"{st.classified if st else 0}/{len(self.s.targets)}"
+            if self.s.mission.budget is not None:
+                dist += f" of {self.s.mission.budget:g} m"
         line = (f"sim {self.sim_t:7.1f} s | classified {cls} | η≈{eta} (assuming correct) | distance {dist} | "
                 f"wall {time.monotonic() - self.t_wall0:5.1f} s")
         if tty:

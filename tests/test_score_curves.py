@@ -27,6 +27,10 @@ def test_curve_area_is_the_mean_score_over_the_budget_by_hand() -> None:
     # score 0 on [0, 2), 1 on [2, 5), 1.5 on [5, 8), 2.5 on [8, 10]: (0·2 + 1·3 + 1.5·3 + 2.5·2) / 10
     assert curve_area(curve, 0.5, 10.0) == pytest.approx(1.25)
     assert curve_area(curve, 0.5, 4.0) == pytest.approx((0 * 2 + 1 * 2) / 4)
+    # a run that ended a little past its budget (7.9 m): its last row counts at the budget
+    assert curve_area(curve, 0.5, 7.9) == pytest.approx((0 * 2 + 1 * 3 + 1.5 * 2.9) / 7.9)
+    end = mean_curve([(curve, 0.5)], np.array([0.0, 7.9]))
+    assert list(end["mean"]) == [0.0, 2.5]
     assert math.isnan(curve_area([], 1.0, 10.0)) and math.isnan(curve_area(curve, 1.0, None))
     assert curve_extent({"budget": {"distance": 150.0}, "curve": curve}) == 150.0
     assert curve_extent({"budget": {"distance": None, "time": 60.0}, "curve": curve}) == 8.0
