@@ -125,6 +125,8 @@ class Coordinator:
         self.coverage = CoverageMap(cov.GridSpec(sc.world.size, sc.coordinator.coverage_cell), sc.wide.range,
                                     sc.wide.fov)
         self._obstacle_polys: tuple[int, list[np.ndarray]] = (-1, [])
+        # every target is known a priori: only then can "every target classified" end a budget mission
+        self.all_targets_known = sc.prior.targets == "all"
         self.curve: list[CurveRow] = []  # the beliefs' changes over the mission (CoordState.curve)
         self._curve_key: dict[int, tuple[int, float]] = {}  # target → (readings fused, max b) last noted
 
@@ -478,9 +480,10 @@ class Coordinator:
         """``Done`` once the goal number of targets is classified (``mission.stop = "classified"``) or
         has had an accurate measurement (``"measured"``, the paper's rule, §IV-A), or, with ``"budget"``,
         once the team's distance (the robots' reported odometry summed) reaches ``mission.budget`` or
-        t = k·dt reaches ``mission.budget_time`` (reason ``"budget"``), or every target known here is
-        classified (reason ``"goal"``: the coordinator cannot tell right from wrong, max b ≥ τ is all it
-        sees); or t reaches the time limit; the same message from then on.
+        t = k·dt reaches ``mission.budget_time`` (reason ``"budget"``), or, when every target was known a
+        priori, every one is classified (reason ``"goal"``: the coordinator cannot tell right from wrong,
+        max b ≥ τ is all it sees; with targets still to be found the budget alone ends it); or t reaches
+        the time limit; the same message from then on.
 
         Its k is the newest tick known here: k itself, or a later one when this coordinator is
         catching up (a restarted one steps through every tick from the earliest report it holds,
@@ -496,7 +499,7 @@ class Coordinator:
         reason = None
         if mission.stop == "budget":
             count, goal = n, len(self.reg.targets)
-            if goal and n >= goal:
+            if goal and n >= goal and self.all_targets_known:
                 reason = "goal"
             elif mission.budget is not None and self.total_distance() >= mission.budget:
                 reason = "budget"

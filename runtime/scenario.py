@@ -271,8 +271,11 @@ class Scenario:
                         for t in self.targets if t.id in known_t)
         known_o = set(self.known_obstacle_ids())
         obstacles = tuple(o for o in self.obstacles if o.id in known_o)
+        # prior.targets stays "all" only when every target is known a priori (a budget mission may then end
+        # once all are classified); otherwise it lists the known ones, which are the public targets
+        known = "all" if self.prior.targets == "all" else sorted(known_t)
         return dataclasses.replace(self, targets=targets, obstacles=obstacles, public_view=True,
-                                   prior=PriorCfg(targets="all", obstacles="all", conditions=self.prior.conditions))
+                                   prior=PriorCfg(targets=known, obstacles="all", conditions=self.prior.conditions))
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able dict that ``load_scenario`` reads back to an equal Scenario."""

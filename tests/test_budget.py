@@ -8,6 +8,7 @@ import dataclasses
 import math
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -81,6 +82,28 @@ def test_every_known_target_classified_ends_a_budget_mission_early_as_goal() -> 
     c = Coordinator(budget_scenario(n_targets=2, budget=1000.0), incarnation=1)
     assert drive(c, 100, 0.3, script) == 9
     assert c.done(9).reason == "goal"  # type: ignore[union-attr]
+
+
+def test_with_targets_still_to_find_only_the_budget_ends_the_mission() -> None:
+    from runtime.messages import TargetInfo
+
+    sc = load_scenario(SCEN / "paper.toml", seed=0, overrides=['prior.targets="none"']).public()
+    assert sc.targets == () and sc.prior.targets == []
+    sc = dataclasses.replace(sc, mission=dataclasses.replace(sc.mission, stop="budget", budget=20.0))
+    c = Coordinator(sc, incarnation=1)
+    c.on_robot_joined(0, 1)
+    square = [(3.0, 3.0), (4.0, 3.0), (4.0, 4.0), (3.0, 4.0)]
+    c.on_report(msgspec.structs.replace(report(0, 0, 0.0), new_targets=[TargetInfo(0, square, (0.0, 1.0))]))
+    c.make_plan(0)
+    assert c.done(0) is None
+    for k in (1, 2):  # the one target found is classified ...
+        c.on_report(report(0, k, 0.0, (acc(0, k, 0, 1, k),)))
+        c.make_plan(k)
+    assert c.reg.classified() == [0]
+    assert c.done(2) is None  # ... but others may be out there: the mission goes on to its budget
+    c.on_report(report(0, 3, 20.0))
+    c.make_plan(3)
+    assert c.done(3).reason == "budget"  # type: ignore[union-attr]
 
 
 def test_score_and_curve_of_a_scripted_run_equal_a_hand_count() -> None:
