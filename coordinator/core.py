@@ -438,8 +438,8 @@ class Coordinator:
     def _curve_row(self, k: int, final: bool = False) -> None:
         """Note the targets whose belief changed since the last row (all of them at the first), with
         the team's distance: a row of :attr:`curve` at tick k. ``final`` (Done) adds a row even when
-        nothing changed, so that the curve reaches the mission's end. After Done the distance stays
-        Done's (a measurement of the mission that arrives late still changes the beliefs)."""
+        nothing changed, so that the curve reaches the mission's end. A change after Done (a measurement
+        of the mission that arrived late) is a row at Done's k and distance."""
         changes = []
         for j in sorted(self.reg.targets):
             bel = self.reg.targets[j].belief
@@ -454,7 +454,10 @@ class Coordinator:
         if not changes and (not final or (last is not None and last.k == k)):
             return
         done = self._done if not final else None
-        dist = self.curve[-1].distance if done is not None and last is not None else self.total_distance()
+        if done is not None and last is not None:  # a late measurement of the mission: at its end
+            k, dist = done.k, last.distance
+        else:
+            dist = self.total_distance()
         self.curve.append(CurveRow(k=int(k), distance=float(dist), changes=changes))
 
     # ------------------------------------------------------------------ other messages

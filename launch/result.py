@@ -1,8 +1,10 @@
 """``result.json`` of a run: the mission's figures from the truth, the coordinator's final state and
 what the processes left in ``DIR/state`` (docs/INTERNALS.md lists its keys; README has them all).
 
-W0 and W1 are counted by ``runtime.prior.w_count`` over the starting and final beliefs; η, the
-classified and wrong targets and the lost measurements by launch/score.py. Measurements are counted
+W0 and W1 are counted by ``runtime.prior.w_count`` over the starting and final beliefs (with τ under
+the stopping rules "classified" and "budget"); η, the classified, confirmed and wrong targets, the
+score and its curve (the coordinator's ``CoordState.curve`` joined with the world's true classes)
+and the lost measurements by launch/score.py. Measurements are counted
 from the agents' persisted logs as well as from the coordinator, so that a reading of an agent that
 died is not lost from the count.
 """

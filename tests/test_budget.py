@@ -140,10 +140,11 @@ def test_score_and_curve_of_a_scripted_run_equal_a_hand_count() -> None:
     beliefs = {j: list(b) for j, b in state.beliefs.items()}
     assert correct_and_wrong(beliefs, truth, sc.coordinator.tau) == (1, 1, 2)
     assert score(1, 1, sc.mission.wrong_cost) == 0.5
-    # after Done, no row moves the distance past Done's
-    c.on_report(report(0, 11, 20.0))
+    # after Done: a late measurement of the mission (taken at k = 9) is a row at Done's tick and distance
+    c.on_report(report(0, 11, 20.0, (acc(0, 5, 2, 0, 9),)))
     c.make_plan(11)
-    assert c.state(11).curve[-1].distance == 10.0
+    late = c.state(11).curve[-1]
+    assert (late.k, late.distance, [ch.target for ch in late.changes]) == (10, 10.0, [2])
 
 
 def test_max_reads_passes_over_a_target_that_had_its_readings() -> None:
