@@ -129,6 +129,7 @@ class Coordinator:
         self.all_targets_known = sc.prior.targets == "all"
         self.curve: list[CurveRow] = []  # the beliefs' changes over the mission (CoordState.curve)
         self._curve_key: dict[int, tuple[int, float]] = {}  # target → (readings fused, max b) last noted
+        self._curve_dirty: set[int] | None = None  # targets fused into since the last row (None: all, at first)
 
     # ------------------------------------------------------------------ inputs
 
@@ -157,6 +158,8 @@ class Coordinator:
             self._event(k, f"{res.rejected} measurement(s) from {who} do not fit the sensor model", "warn")
         if res.changed:
             self._dirty = True
+        if self._curve_dirty is not None:  # (before the first row every target is noted anyway)
+            self._curve_dirty.update(self.reg.measurements[i].target for i in res.fused)
 
     def on_report(self, rep: Report) -> bool:
         """Merge one report. Returns True when the agent's log should be pulled (a gap in k: a report
@@ -441,7 +444,8 @@ class Coordinator:
         nothing changed, so that the curve reaches the mission's end. A change after Done (a measurement
         of the mission that arrived late) is a row at Done's k and distance."""
         changes = []
-        for j in sorted(self.reg.targets):
+        dirty, self._curve_dirty = self._curve_dirty, set()
+        for j in sorted(self.reg.targets if dirty is None else dirty):
             bel = self.reg.targets[j].belief
             key = (bel.n, bel.top)
             if self._curve_key.get(j) == key:

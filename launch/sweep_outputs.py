@@ -99,7 +99,8 @@ def plot_eta(rows: Sequence[RunRow], summary: dict[str, Any], path: Path, title:
     if metric == "eta":
         ax.set_ylim(bottom=0)
     ax.grid(axis="y", alpha=0.3)
-    ax.scatter([], [], s=22, facecolors="C0", edgecolors="C0", label="run: goal reached")
+    ax.scatter([], [], s=22, facecolors="C0", edgecolors="C0",
+               label="run: goal reached" if metric == "eta" else "run: completed")
     ax.scatter([], [], s=22, facecolors="none", edgecolors="C0", label="run: failed")
     ax.legend(fontsize=7, loc="best")
     if two:

@@ -192,3 +192,40 @@ def test_budget_toml_resolves_a_drawn_map_with_the_budget_stop() -> None:
     assert all(t.condition_known and t.survey is not None for t in a.targets)
     capped = load_scenario(SCEN / "budget.toml", seed=100, overrides=["coordinator.max_reads=3"])
     assert capped.coordinator.max_reads == 3
+
+
+def test_the_curve_replays_to_the_final_beliefs_of_a_random_run() -> None:
+    """Whatever arrives (wide and accurate readings, duplicates, a log pulled mid-run), the targets'
+    last entries in the curve are their final beliefs: no change is missed."""
+    from runtime.messages import AgentLog
+
+    rng = np.random.default_rng(7)
+    c = Coordinator(budget_scenario(n_targets=6, budget=1e6), incarnation=1)
+    for r in range(2):
+        c.on_robot_joined(r, 1)
+    seq = [0, 0]
+    sent: list[Measurement] = []
+    for k in range(60):
+        for r in range(2):
+            ms = []
+            for _ in range(int(rng.integers(0, 3))):
+                sensor = str(rng.choice(["wide", "accurate"]))
+                ms.append(Measurement(id=(r, seq[r]), robot=r, target=int(rng.integers(0, 8)), sensor=sensor,  # type: ignore[arg-type]
+                                      z=int(rng.integers(3)), condition=int(rng.integers(2)), k=k, t=0.1 * k))
+                seq[r] += 1
+            if sent and rng.random() < 0.3:
+                ms.append(sent[int(rng.integers(len(sent)))])  # a duplicate: fused once
+            sent.extend(ms)
+            c.on_report(report(r, k, 0.1 * k, tuple(ms)))
+        if k == 30:
+            c.on_log(AgentLog(robot=0, incarnation=1, measurements=[m for m in sent if m.robot == 0], obstacles=[],
+                              targets=[]))
+        c.make_plan(k)
+    last: dict[int, tuple[int, float, float]] = {}
+    for row in c.state(59).curve:
+        for ch in row.changes:
+            last[ch.target] = (ch.map_class, ch.top, ch.entropy)
+    assert set(last) == set(c.reg.targets)  # the 6 known and the 2 that readings named
+    for j, rec in c.reg.targets.items():
+        b = rec.belief.belief
+        assert last[j][:2] == (int(np.argmax(b)), float(b.max())), j
