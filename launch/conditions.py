@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 # The cap of greedy-capped: at most this many accurate readings of one target (coordinator.max_reads). To be
 # chosen on development seeds only (``hysense sweep … --conditions greedy-nearest --set coordinator.max_reads=K``
@@ -83,34 +84,70 @@ CONDITION_SETS: dict[str, tuple[str, ...]] = {
 }
 
 
-def resolve_conditions(spec: str) -> list[str]:
-    """``table1``, ``all`` or a comma-separated list of condition names."""
+Table = dict[str, dict[str, Any]]
+
+
+def resolve_conditions(spec: str, table: Table | None = None) -> list[str]:
+    """``table1``, ``all`` or a comma-separated list of condition names (of ``table``: the conditions
+    and a sweep's variants)."""
+    table = CONDITIONS if table is None else table
     if spec in CONDITION_SETS:
         return list(CONDITION_SETS[spec])
     names = [ALIASES.get(s.strip(), s.strip()) for s in spec.split(",") if s.strip()]
-    bad = [n for n in names if n not in CONDITIONS]
+    bad = [n for n in names if n not in table]
     if bad or not names:
         raise ValueError(
             f"unknown condition {bad[0] if bad else spec!r}; expected table1, all or a comma-separated "
-            f"list of {', '.join(CONDITIONS)}"
+            f"list of {', '.join(table)}"
         )
     return list(dict.fromkeys(names))
 
 
-def condition_overrides(name: str, extra: Sequence[str] = ()) -> list[str]:
+def parse_variant(spec: str, table: Table | None = None) -> tuple[str, dict[str, Any]]:
+    """``NAME=CONDITION:KEY=VALUE[:KEY=VALUE…]``: a condition of the sweep's own, CONDITION with these
+    scenario overrides (after the condition's own), e.g. ``cap1=greedy-nearest:coordinator.max_reads=1``.
+    Raises ValueError naming what is wrong; the overrides themselves are checked with the scenario."""
+    table = CONDITIONS if table is None else table
+    name, sep, rest = spec.partition("=")
+    base, *sets = rest.split(":")
+    name, base = name.strip(), base.strip()
+    if not sep or not name or not base:
+        raise ValueError(f"{spec!r}: expected NAME=CONDITION:KEY=VALUE[:KEY=VALUE…]")
+    if name in table or name in ALIASES or name in CONDITION_SETS or "," in name or "/" in name:
+        raise ValueError(f"{spec!r}: {name!r} is taken (a condition or set) or has a ',' or '/'")
+    if base not in table:
+        raise ValueError(f"{spec!r}: unknown condition {base!r}; expected one of {', '.join(table)}")
+    bad = [x for x in sets if "=" not in x]
+    if not sets or bad:
+        raise ValueError(f"{spec!r}: expected KEY=VALUE overrides after the condition, got {bad or 'none'}")
+    o = dict(table[base])
+    own = o.pop("set", ())
+    o["set"] = [*([own] if isinstance(own, str) else own), *(x.strip() for x in sets)]
+    return name, o
+
+
+def _sets(o: dict[str, Any]) -> list[str]:
+    v = o.get("set", ())
+    return [v] if isinstance(v, str) else list(v)
+
+
+def condition_overrides(name: str, extra: Sequence[str] = (), table: Table | None = None) -> list[str]:
     """The scenario overrides a condition's run makes, with ``extra`` (a sweep's ``--set`` values) in the
     order ``hysense run`` applies them: every ``--set`` (the condition's first), then the named options."""
-    o = CONDITIONS[name]
-    out = ([o["set"]] if "set" in o else []) + list(extra)
+    o = (CONDITIONS if table is None else table)[name]
+    out = _sets(o) + list(extra)
     out += [f'mission.policy="{o["policy"]}"', f'prior.targets="{o["known-targets"]}"',
            f'prior.obstacles="{o["known-obstacles"]}"', f'coordinator.assignment="{o["assignment"]}"',
            f'planner.explore="{o.get("explore", "paper")}"']
     return out
 
 
-def condition_args(name: str) -> list[str]:
-    """The ``hysense run`` options of a condition (``--explore paper``, (16), unless it says otherwise)."""
-    return [x for k, v in {"explore": "paper", **CONDITIONS[name]}.items() for x in (f"--{k}", v)]
+def condition_args(name: str, table: Table | None = None) -> list[str]:
+    """The ``hysense run`` options of a condition (``--explore paper``, (16), unless it says otherwise;
+    each of its ``set`` values a ``--set``)."""
+    o = {"explore": "paper", **(CONDITIONS if table is None else table)[name]}
+    args = [x for k, v in o.items() if k != "set" for x in (f"--{k}", v)]
+    return args + [x for v in _sets(o) for x in ("--set", v)]
 
 
 HARD_TIMEOUT = 3600.0  # s of wall time per run when --run-timeout is not given (hysense run has its own)
@@ -138,15 +175,16 @@ def build_jobs(
     record: bool = True,
     code: Path | None = None,
     code_id: str | None = None,
+    table: Table | None = None,
 ) -> list[Job]:
     """Seed-major order, so that a sweep cut short still has paired seeds. Paths are made absolute
-    (a run may execute in a code snapshot's directory)."""
+    (a run may execute in a code snapshot's directory). ``table``: the conditions and variants."""
     jobs = []
     scenario = str(Path(scenario).resolve())
     for seed in seeds:
         for c in conditions:
             run_dir = (out / "runs" / c / f"s{seed}").resolve()
-            args = [scenario, "--seed", str(seed), "--quiet", "--out", str(run_dir), *condition_args(c)]
+            args = [scenario, "--seed", str(seed), "--quiet", "--out", str(run_dir), *condition_args(c, table)]
             if robots is not None:
                 args += ["--robots", str(robots)]
             for o in overrides:

@@ -44,6 +44,7 @@ from launch.conditions import (
     build_jobs,
     condition_args,
     condition_overrides,
+    parse_variant,
     resolve_conditions,
 )
 from launch.snapshot import code_version, snapshot_code
@@ -310,6 +311,14 @@ def add_parser(sub: Any) -> None:
         help=f"table1 (the paper's rows), all, or a comma-separated list of {', '.join(CONDITIONS)}",
     )
     p.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="NAME=CONDITION:KEY=VALUE[:KEY=VALUE…]",
+        help="a condition of this sweep's own: CONDITION with these scenario overrides, swept beside the others "
+        "on the same seeds (repeatable), e.g. cap1=greedy-nearest:coordinator.max_reads=1",
+    )
+    p.add_argument(
         "--baseline",
         metavar="CONDITION",
         help=f"the condition ratios and p-values are taken against (default {stats.BASELINE}, where swept)",
@@ -371,13 +380,21 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         raise UsageError(f"--robots: expected a positive number, got {a.robots}")
     if a.run_timeout is not None and a.run_timeout <= 0:
         raise UsageError(f"--run-timeout: expected a positive number of seconds, got {a.run_timeout}")
+    table = dict(CONDITIONS)
+    for spec in a.variant:
+        try:
+            name, opts = parse_variant(spec, table)
+        except ValueError as exc:
+            raise UsageError(f"--variant: {exc}") from None
+        table[name] = opts
     try:
-        conditions = resolve_conditions(a.conditions)
+        conditions = resolve_conditions(a.conditions, table)
     except ValueError as exc:
         raise UsageError(f"--conditions: {exc}") from None
+    conditions += [n for n in table if n not in CONDITIONS and n not in conditions]  # every variant is swept
     baseline = ALIASES.get(a.baseline, a.baseline) if a.baseline else stats.BASELINE
-    if baseline not in CONDITIONS:
-        raise UsageError(f"--baseline: unknown condition {a.baseline!r}; expected one of {', '.join(CONDITIONS)}")
+    if baseline not in table:
+        raise UsageError(f"--baseline: unknown condition {a.baseline!r}; expected one of {', '.join(table)}")
     if a.baseline and baseline not in conditions:
         raise UsageError(f"--baseline: {baseline} is not among the conditions swept ({', '.join(conditions)}); "
                          f"add it to --conditions")
@@ -385,7 +402,7 @@ def cmd_sweep(a: argparse.Namespace) -> int:
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     scen = None
     for c in conditions:
-        ov = condition_overrides(c, a.set)
+        ov = condition_overrides(c, a.set, table)
         if a.robots is not None:
             ov.append(f"robots.count={a.robots}")
         scen = load_scenario(a.scenario, seed=seeds[0], overrides=ov)
@@ -409,6 +426,7 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         record=not a.no_record,
         code=code_dir,
         code_id=code_id,
+        table=table,
     )
     command = (
         " ".join(["hysense", "sweep", *sys.argv[2:]])
@@ -425,6 +443,7 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         "scenario_file": a.scenario,
         "seeds": seeds,
         "conditions": conditions,
+        "variants": {n: table[n] for n in conditions if n not in CONDITIONS},
         "baseline": baseline,
         "robots": scen.robots.count,
         "overrides": list(a.set),

@@ -342,13 +342,13 @@ FAKE_SCORE = {"greedy-nearest": 6.0, "greedy-capped": 8.0, "info-flat": 10.0}
 
 
 def budget_result(job: Job) -> dict:
-    """A budget run's result.json: score, η and a curve that reaches the fake score at 150 m."""
+    """A budget run's result.json: score, η and a curve that reaches the fake score at the budget, 100 m."""
     s = FAKE_SCORE.get(job.condition, 5.0) + (job.seed % 3)
     wrong = 1
     confirmed = int(s) + wrong
-    curve = [[0, 0.0, 0, 0, 50.0], [100, 60.0, confirmed // 2, 0, 40.0], [300, 150.0, confirmed, wrong, 30.0]]
+    curve = [[0, 0.0, 0, 0, 50.0], [100, 60.0, confirmed // 2, 0, 40.0], [300, 100.2, confirmed, wrong, 30.0]]
     return dict(fake_result(job, eta=0.01 * s), score=float(confirmed - wrong), confirmed=confirmed, wrong=wrong,
-                wrong_cost=1.0, budget={"distance": 150.0, "time": None}, curve=curve, distance=150.0,
+                wrong_cost=1.0, budget={"distance": 100.0, "time": None}, curve=curve, distance=100.3,
                 reason="budget spent")
 
 
@@ -377,11 +377,11 @@ def test_a_budget_sweep_reports_the_score_with_eta_beside_it(tmp_path: Path, mon
         assert s["conditions"][c]["eta_mean"] == pytest.approx(0.01 * mean[c])
         assert s["ratios"][c] == pytest.approx(mean[c] / mean["greedy-capped"])
         assert s["eta"]["ratios"][c] == pytest.approx(mean[c] / mean["greedy-capped"])
-        # the mean curve on [0, 150 m] ends at the mean score; the area by hand: 0 up to 60 m, then half the
-        # confirmed targets up to 150 m, then the score at 150 m (of zero length)
+        # the mean curve on [0, 100 m] ends at the mean score (the last row, 0.2 m past the budget, counts at
+        # it); the area by hand: 0 up to 60 m, then half the confirmed targets up to 100 m
         cv = s["curves"][c]
-        assert cv["distance"][0] == 0.0 and cv["distance"][-1] == 150.0 and cv["mean"][-1] == pytest.approx(mean[c])
-        area = [((int(FAKE_SCORE[c] + sd % 3) + 1) // 2) * 90 / 150 for sd in range(100, 104)]
+        assert cv["distance"][0] == 0.0 and cv["distance"][-1] == 100.0 and cv["mean"][-1] == pytest.approx(mean[c])
+        area = [((int(FAKE_SCORE[c] + sd % 3) + 1) // 2) * 40 / 100 for sd in range(100, 104)]
         assert s["conditions"][c]["curve_area_mean"] == pytest.approx(sum(area) / 4)
     assert s["p_values"]["greedy-capped"] is None and s["p_values"]["info-flat"] == pytest.approx(2 / 16)
     assert s["p_holm"]["info-flat"] == pytest.approx(min(1.0, 2 * s["p_values"]["info-flat"]))
@@ -403,3 +403,38 @@ def test_every_condition_is_valid_on_the_budget_scenario(tmp_path: Path, monkeyp
                     "--no-snapshot", "--no-record"]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert set(s["conditions"]) == set(CONDITIONS) and "greedy-capped" in s["conditions"]
+
+
+def test_variants_are_conditions_of_the_sweeps_own_on_the_same_seeds(tmp_path: Path,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[Job] = []
+
+    def runner(job: Job) -> int:
+        calls.append(job)
+        (job.run_dir / "result.json").write_text(json.dumps(budget_result(job)))
+        return 0
+
+    monkeypatch.setattr(sweep, "launch_run", runner)
+    out = tmp_path / "var"
+    assert run_cli(["sweep", BUDGET, "--seeds", "2", "--first-seed", "100", "--out", str(out), "--quiet",
+                    "--no-snapshot", "--conditions", "greedy-nearest", "--baseline", "cap1",
+                    "--variant", "cap1=greedy-nearest:coordinator.max_reads=1",
+                    "--variant", "cap3t9=greedy-capped:coordinator.max_reads=3:coordinator.tau=0.9"]) == 0
+    assert sorted({j.condition for j in calls}) == ["cap1", "cap3t9", "greedy-nearest"] and len(calls) == 6
+    parser = cli.build_parser()
+    for j in calls:
+        a = parser.parse_args(["run", *j.args])
+        sc = cli.scenario_from_args(a)
+        assert a.policy == "greedy-nearest" and (j.run_dir.parent.name == j.condition)
+        assert (sc.coordinator.max_reads, sc.coordinator.tau) == {
+            "greedy-nearest": (None, 0.95), "cap1": (1, 0.95), "cap3t9": (3, 0.9)}[j.condition]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["baseline"] == "cap1" and set(s["conditions"]) == {"greedy-nearest", "cap1", "cap3t9"}
+    assert s["meta"]["variants"]["cap1"]["set"] == ["coordinator.max_reads=1"]
+    # a bad variant, or a bad override in one, is refused before anything runs
+    for bad in ("cap1", "x=nope:coordinator.max_reads=1", "greedy-nearest=greedy-nearest:coordinator.tau=0.9",
+                "y=greedy-nearest", "z=greedy-nearest:coordinator.max_reads=0"):
+        n = len(calls)
+        assert run_cli(["sweep", BUDGET, "--seeds", "1", "--out", str(tmp_path / "bad"), "--quiet", "--no-snapshot",
+                        "--conditions", "greedy-nearest", "--variant", bad]) == 2, bad
+        assert len(calls) == n
