@@ -9,8 +9,10 @@ from pathlib import Path
 from typing import Any
 
 # The cap of greedy-capped: at most this many accurate readings of one target (coordinator.max_reads). To be
-# chosen on development seeds only (``hysense sweep … --conditions greedy-nearest --set coordinator.max_reads=K``
-# for each K: a sweep's --set comes after the condition's own options, so it wins).
+# chosen on development seeds only, e.g. in one paired sweep ``hysense sweep scenarios/budget.toml --seeds 20
+# --first-seed 100 --conditions greedy-nearest --variant cap1=greedy-nearest:coordinator.max_reads=1 --variant
+# cap2=…`` (or ``--conditions greedy-capped --set coordinator.max_reads=K``: a sweep's --set comes after the
+# condition's own, so it wins).
 GREEDY_CAP = 2
 
 # name → the ``hysense run`` options that make it (launch/cli.py; "set" is one ``--set KEY=VALUE``). Every option
