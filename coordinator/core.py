@@ -127,8 +127,11 @@ class Coordinator:
                                     sc.wide.fov)
         self._obstacle_polys: tuple[int, list[np.ndarray]] = (-1, [])
         self._tau = TauValues(sc, self.model, self.reg)  # info-tau's gains and routes (coordinator/tau.py)
+        # every target is known a priori: only then can "every target classified" end a budget mission
+        self.all_targets_known = sc.prior.targets == "all"
         self.curve: list[CurveRow] = []  # the beliefs' changes over the mission (CoordState.curve)
         self._curve_key: dict[int, tuple[int, float]] = {}  # target → (readings fused, max b) last noted
+        self._curve_dirty: set[int] | None = None  # targets fused into since the last row (None: all, at first)
 
     # ------------------------------------------------------------------ inputs
 
@@ -157,6 +160,8 @@ class Coordinator:
             self._event(k, f"{res.rejected} measurement(s) from {who} do not fit the sensor model", "warn")
         if res.changed:
             self._dirty = True
+        if self._curve_dirty is not None:  # (before the first row every target is noted anyway)
+            self._curve_dirty.update(self.reg.measurements[i].target for i in res.fused)
 
     def on_report(self, rep: Report) -> bool:
         """Merge one report. Returns True when the agent's log should be pulled (a gap in k: a report
@@ -443,10 +448,11 @@ class Coordinator:
     def _curve_row(self, k: int, final: bool = False) -> None:
         """Note the targets whose belief changed since the last row (all of them at the first), with
         the team's distance: a row of :attr:`curve` at tick k. ``final`` (Done) adds a row even when
-        nothing changed, so that the curve reaches the mission's end. After Done the distance stays
-        Done's (a measurement of the mission that arrives late still changes the beliefs)."""
+        nothing changed, so that the curve reaches the mission's end. A change after Done (a measurement
+        of the mission that arrived late) is a row at Done's k and distance."""
         changes = []
-        for j in sorted(self.reg.targets):
+        dirty, self._curve_dirty = self._curve_dirty, set()
+        for j in sorted(self.reg.targets if dirty is None else dirty):
             bel = self.reg.targets[j].belief
             key = (bel.n, bel.top)
             if self._curve_key.get(j) == key:
@@ -459,7 +465,10 @@ class Coordinator:
         if not changes and (not final or (last is not None and last.k == k)):
             return
         done = self._done if not final else None
-        dist = self.curve[-1].distance if done is not None and last is not None else self.total_distance()
+        if done is not None and last is not None:  # a late measurement of the mission: at its end
+            k, dist = done.k, last.distance
+        else:
+            dist = self.total_distance()
         self.curve.append(CurveRow(k=int(k), distance=float(dist), changes=changes))
 
     # ------------------------------------------------------------------ other messages
@@ -485,9 +494,10 @@ class Coordinator:
         """``Done`` once the goal number of targets is classified (``mission.stop = "classified"``) or
         has had an accurate measurement (``"measured"``, the paper's rule, §IV-A), or, with ``"budget"``,
         once the team's distance (the robots' reported odometry summed) reaches ``mission.budget`` or
-        t = k·dt reaches ``mission.budget_time`` (reason ``"budget"``), or every target known here is
-        classified (reason ``"goal"``: the coordinator cannot tell right from wrong, max b ≥ τ is all it
-        sees); or t reaches the time limit; the same message from then on.
+        t = k·dt reaches ``mission.budget_time`` (reason ``"budget"``), or, when every target was known a
+        priori, every one is classified (reason ``"goal"``: the coordinator cannot tell right from wrong,
+        max b ≥ τ is all it sees; with targets still to be found the budget alone ends it); or t reaches
+        the time limit; the same message from then on.
 
         Its k is the newest tick known here: k itself, or a later one when this coordinator is
         catching up (a restarted one steps through every tick from the earliest report it holds,
@@ -503,7 +513,7 @@ class Coordinator:
         reason = None
         if mission.stop == "budget":
             count, goal = n, len(self.reg.targets)
-            if goal and n >= goal:
+            if goal and n >= goal and self.all_targets_known:
                 reason = "goal"
             elif mission.budget is not None and self.total_distance() >= mission.budget:
                 reason = "budget"

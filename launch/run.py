@@ -369,6 +369,10 @@ class Mission:
             cls = f"{st.classified} | measured {st.measured}/{st.goal}" if st else cls
         eta = f"{st.classified / st.distance:.3f}" if st and st.distance > 0 else "-"
         dist = f"{st.distance:.0f} m" if st else "0 m"
+        if self.s.mission.stop == "budget":  # a budget mission: classified of every target, distance of the budget
+            cls = f"{st.classified if st else 0}/{len(self.s.targets)}"
+            if self.s.mission.budget is not None:
+                dist += f" of {self.s.mission.budget:g} m"
         line = (f"sim {self.sim_t:7.1f} s | classified {cls} | η≈{eta} (assuming correct) | distance {dist} | "
                 f"wall {time.monotonic() - self.t_wall0:5.1f} s")
         if tty:
@@ -407,6 +411,15 @@ class Mission:
         got["coverage_grid"] = {"k": r[0].k, "cell": r[0].cell, "nx": r[0].nx, "ny": r[0].ny,
                                 "rows": [list(x) for x in r[0].rows]} if r else None
         return got
+
+    def record_score(self, got: dict[str, Any]) -> None:
+        """The score curve (joined with the truth) into the launcher's capture stream, for the recording."""
+        if self.rec:
+            from launch.result import score_record
+
+            rec = score_record(self, got)
+            if rec is not None:
+                self.rec.write(rec)
 
     def shutdown(self) -> None:
         from runtime.messages import Control
@@ -460,6 +473,7 @@ def run_mission(opts: RunOptions, mission: Callable[[RunOptions], Mission] | Non
         m.wait()
         if m.bus is not None and not m.stop_reason:
             got = m.collect()
+            m.record_score(got)
     except Exception as exc:
         m.fail_reason = m.fail_reason or f"launcher error: {type(exc).__name__}: {exc}"
         log.exception("launcher error")

@@ -43,6 +43,8 @@ from launch.conditions import (
     Job,
     build_jobs,
     condition_args,
+    condition_overrides,
+    parse_variant,
     resolve_conditions,
 )
 from launch.snapshot import code_version, snapshot_code
@@ -309,6 +311,14 @@ def add_parser(sub: Any) -> None:
         help=f"table1 (the paper's rows), all, or a comma-separated list of {', '.join(CONDITIONS)}",
     )
     p.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="NAME=CONDITION:KEY=VALUE[:KEY=VALUE…]",
+        help="a condition of this sweep's own: CONDITION with these scenario overrides, swept beside the others "
+        "on the same seeds (repeatable), e.g. cap1=greedy-nearest:coordinator.max_reads=1",
+    )
+    p.add_argument(
         "--baseline",
         metavar="CONDITION",
         help=f"the condition ratios and p-values are taken against (default {stats.BASELINE}, where swept)",
@@ -370,13 +380,21 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         raise UsageError(f"--robots: expected a positive number, got {a.robots}")
     if a.run_timeout is not None and a.run_timeout <= 0:
         raise UsageError(f"--run-timeout: expected a positive number of seconds, got {a.run_timeout}")
+    table = dict(CONDITIONS)
+    for spec in a.variant:
+        try:
+            name, opts = parse_variant(spec, table)
+        except ValueError as exc:
+            raise UsageError(f"--variant: {exc}") from None
+        table[name] = opts
     try:
-        conditions = resolve_conditions(a.conditions)
+        conditions = resolve_conditions(a.conditions, table)
     except ValueError as exc:
         raise UsageError(f"--conditions: {exc}") from None
+    conditions += [n for n in table if n not in CONDITIONS and n not in conditions]  # every variant is swept
     baseline = ALIASES.get(a.baseline, a.baseline) if a.baseline else stats.BASELINE
-    if baseline not in CONDITIONS:
-        raise UsageError(f"--baseline: unknown condition {a.baseline!r}; expected one of {', '.join(CONDITIONS)}")
+    if baseline not in table:
+        raise UsageError(f"--baseline: unknown condition {a.baseline!r}; expected one of {', '.join(table)}")
     if a.baseline and baseline not in conditions:
         raise UsageError(f"--baseline: {baseline} is not among the conditions swept ({', '.join(conditions)}); "
                          f"add it to --conditions")
@@ -384,15 +402,7 @@ def cmd_sweep(a: argparse.Namespace) -> int:
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     scen = None
     for c in conditions:
-        o = CONDITIONS[c]
-        ov = [
-            *a.set,
-            f'mission.policy="{o["policy"]}"',
-            f'prior.targets="{o["known-targets"]}"',
-            f'prior.obstacles="{o["known-obstacles"]}"',
-            f'coordinator.assignment="{o["assignment"]}"',
-            f'planner.explore="{o.get("explore", "paper")}"',
-        ]
+        ov = condition_overrides(c, a.set, table)
         if a.robots is not None:
             ov.append(f"robots.count={a.robots}")
         scen = load_scenario(a.scenario, seed=seeds[0], overrides=ov)
@@ -416,17 +426,24 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         record=not a.no_record,
         code=code_dir,
         code_id=code_id,
+        table=table,
     )
     command = (
         " ".join(["hysense", "sweep", *sys.argv[2:]])
         if len(sys.argv) > 2 and sys.argv[1] == "sweep"
         else f"hysense sweep {a.scenario} --seeds {a.seeds}"
     )
+    budget = scen.mission.stop == "budget"
     meta: dict[str, Any] = {
         "scenario": scen.name,
+        # what the ratios and p-values are of: the score at the budget for a budget mission, else η (30)
+        "metric": "score" if budget else "eta",
+        "budget_distance": scen.mission.budget if budget else None,
+        "budget_time": scen.mission.budget_time if budget else None,
         "scenario_file": a.scenario,
         "seeds": seeds,
         "conditions": conditions,
+        "variants": {n: table[n] for n in conditions if n not in CONDITIONS},
         "baseline": baseline,
         "robots": scen.robots.count,
         "overrides": list(a.set),
@@ -452,6 +469,8 @@ def cmd_sweep(a: argparse.Namespace) -> int:
     )
     print(f"summary: {out / 'summary.json'}")
     print(f"plot:    {out / 'eta.png'}")
+    if budget:
+        print(f"score:   {out / 'score.png'}, curves {out / 'curve.png'} (metric: score; p Holm-corrected)")
     errors = summary.get("errors") or []
     if errors:
         print(
