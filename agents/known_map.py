@@ -1,6 +1,11 @@
 """The robot's own known map: prior and detected obstacles, grounded targets and the workspace
 boundary, in a pymunk space of its own, inflated by the robot's radius (plus a margin).
 
+The boundary is an obstacle like any other for every query: the collision checks and the clearance
+grid hold it, and the potential field (7)/(11) sees it through ``polygons_near`` as four walls (boxes
+of thickness ``WALL`` just outside the workspace, as the world models it). ``polygons`` holds only
+the obstacles and targets themselves (what blocks a line of sight or covers a cell).
+
 Never the world's truth: only what the scenario's public view, the coordinator's map and the robot's
 own detections say. Collision checks are exact pymunk segment queries (the robot's radius as the
 query radius, the margin as the shapes' radius: together the Minkowski sum of each polygon with a disc
@@ -20,6 +25,7 @@ import pymunk
 
 from runtime import geometry as geo
 
+WALL = 1.0  # m, thickness of the boundary walls (as world.physics.WALL)
 GROUND_CLEARANCE = 0.5  # m, as runtime.scenario.GROUND_CLEARANCE: a lower band below it collides
 _CAT = 0x1
 _FILTER = pymunk.ShapeFilter(categories=_CAT, mask=_CAT)
@@ -57,6 +63,9 @@ class KnownMap:
             seg.filter = _FILTER
             self.space.add(seg)
         self._slack = self.cell * math.sqrt(0.5)
+        t = WALL
+        self.walls: list[np.ndarray] = [geo.rect(-t, -t, w + t, 0.0), geo.rect(-t, h, w + t, h + t),
+                                        geo.rect(-t, 0.0, 0.0, h), geo.rect(w, 0.0, w + t, h)]
 
     # ------------------------------------------------------------------ contents
 
@@ -98,9 +107,11 @@ class KnownMap:
 
     def polygons_near(self, xy: Sequence[float], radius: float, reach: float) -> list[np.ndarray]:
         """The known polygons p with ``point_polygon_distance(p, xy) - radius <= reach``, in the order
-        of ``polygons``: the obstacles the potential field (7)/(11) sees. A polygon whose bounding box
-        is already farther than that is skipped without the exact distance (the box holds the polygon,
-        so the box's distance is never larger)."""
+        of ``polygons``, then the boundary walls within that reach: the obstacles the potential field
+        (7)/(11) sees. Without the walls the field would push a robot straight through the boundary
+        (away from a neighbour near a corner, say). A polygon whose bounding box is already farther
+        than that is skipped without the exact distance (the box holds the polygon, so the box's
+        distance is never larger); a wall's distance is its box's."""
         x, y = float(xy[0]), float(xy[1])
         pt = np.asarray([(x, y)])
         out = []
@@ -110,6 +121,9 @@ class KnownMap:
             dy = max(y0 - y, 0.0, y - y1)
             if math.hypot(dx, dy) - radius > reach + 1e-9:
                 continue
+            if geo.point_polygon_distance(p, pt)[0] - radius <= reach:
+                out.append(p)
+        for p in self.walls:
             if geo.point_polygon_distance(p, pt)[0] - radius <= reach:
                 out.append(p)
         return out

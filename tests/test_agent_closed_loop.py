@@ -89,3 +89,22 @@ def test_exploit_drives_the_accurate_fov_onto_the_target_and_stands_off_an_airbo
         if z[0] > 1.0:
             assert d >= rf.r_near - 1.0  # it stands off: the target is not in the near blind zone
         assert not bot.collided
+
+
+def test_explorers_near_a_corner_stay_inside_the_workspace() -> None:
+    """Three explorers (16) started close together near the corner (50, 50) of the paper's workspace:
+    (16) sends each to the farthest feasible milestone, the neighbours put them in the potential field
+    (7), and the field must keep them off the boundary walls as off any other obstacle."""
+    size = (50.0, 50.0)
+    for trial in range(10):
+        rng = np.random.default_rng(trial)
+        starts: list[tuple[float, float, float]] = []
+        while len(starts) < 3:
+            p = (rng.uniform(43, 49.5), rng.uniform(43, 49.5), rng.uniform(-math.pi, math.pi))
+            if all(math.hypot(p[0] - q[0], p[1] - q[1]) > 1.0 for q in starts):
+                starts.append(p)
+        bots = [make_bot(p, size, [], seed=trial * 10 + i, policy="explore-only") for i, p in enumerate(starts)]
+        run(bots, [], size, 40)
+        for i, b in enumerate(bots):
+            assert not b.collided, (trial, i, b.pose, b.min_clear)
+        assert sum(b.travelled for b in bots) > 3.0  # they do move

@@ -62,7 +62,8 @@ def test_head_on_repulsion_has_a_sideways_share() -> None:
 
 def test_polygons_near_equals_the_exact_distance_filter() -> None:
     """The obstacles the field sees: the bounding-box shortcut keeps exactly the polygons (and their
-    order) that the exact distance test keeps, on random maps and points."""
+    order) that the exact distance test keeps, then the boundary walls within reach, on random maps
+    and points."""
     from agents.known_map import KnownMap
 
     rng = np.random.default_rng(7)
@@ -76,7 +77,32 @@ def test_polygons_near_equals_the_exact_distance_filter() -> None:
         for _ in range(20):
             xy = (float(rng.uniform(0, 30)), float(rng.uniform(0, 20)))
             reach = float(rng.uniform(0.0, 3.0))
-            want = [p for p in km.polygons.values()
+            want = [p for p in [*km.polygons.values(), *km.walls]
                     if geo.point_polygon_distance(p, np.asarray([xy]))[0] - km.radius <= reach]
             got = km.polygons_near(xy, km.radius, reach)
             assert len(got) == len(want) and all(a is b for a, b in zip(got, want, strict=True)), (trial, xy)
+
+
+def test_the_field_sees_the_boundary_walls_and_pushes_away_from_them() -> None:
+    """A robot 0.5 m from the right wall with a neighbour on its inner side: the walls within ρ0 are
+    among the field's obstacles, and the force points back into the workspace (without the walls it
+    points through the boundary)."""
+    from agents.known_map import KnownMap
+
+    km = KnownMap((50.0, 50.0), radius=R)
+    xy = (49.5, 25.0)
+    walls = km.polygons_near(xy, R, RHO0)
+    assert len(walls) == 1 and walls[0] is km.walls[3]  # the right wall only
+    assert len(km.polygons_near((49.5, 49.5), R, RHO0)) == 2  # a corner: two walls
+    assert km.polygons_near((25.0, 25.0), R, RHO0) == []
+    nb = [Neighbour((48.0, 25.0), False)]
+    assert field_force(xy, nb, [], R, ETA, RHO0)[0] > 0  # the neighbour alone: into the wall
+    f = field_force(xy, nb, walls, R, ETA, RHO0)
+    assert f[0] < 0
+    # every wall pushes along its inward normal, and only within ρ0 of the C-obstacle
+    for wall, inward in zip(km.walls, [(0, 1), (0, -1), (1, 0), (-1, 0)], strict=True):
+        for d in (0.35, 0.8, 1.5, 2.2):  # centre distances to the wall
+            p = np.array([25.0, 25.0]) - 25.0 * np.asarray(inward) + d * np.asarray(inward)
+            got = field_force(tuple(p), [], [wall], R, ETA, RHO0)
+            mag = 0.0 if d - R > RHO0 else ETA * (1 / (d - R) - 1 / RHO0) / (d - R) ** 2
+            assert np.allclose(got, mag * np.asarray(inward)), (inward, d, got)
