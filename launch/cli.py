@@ -1,7 +1,8 @@
 """The ``hysense`` command: run, node, bench (and sweep, report, inspect, render, fleet where installed).
 
-Exit status: 0 for a completed mission, 1 with a one-line reason for a mission that failed,
-2 for bad input (nothing is started).
+Exit status: 0 for a completed mission whose invariants all hold, 1 with a one-line reason for a
+mission that failed, 2 for bad input (nothing is started), 3 for a mission that completed but broke an
+invariant of result.json (named on the summary line and on stderr).
 """
 
 from __future__ import annotations
@@ -36,6 +37,12 @@ RECORDER_COMMANDS = {  # name -> (module, the help line of `hysense --help`)
     "report": ("recorder.report", "draw a run's paths and measurements (the paper's Fig. 7) as paths.png"),
     "inspect": ("recorder.inspect", "summarise a run's Rerun recording (processes, entities, ticks, events)"),
 }
+
+
+RUN_EXIT_STATUS = ("exit status: 0 the mission completed and every invariant of result.json holds; "
+                   "1 the mission failed (the reason on stderr); 2 bad input, nothing started; "
+                   "3 the mission completed but an invariant failed (lost or unreported measurements, "
+                   "held ticks, a collision, an orphan, a fault not injected: named on the summary line)")
 
 
 class UsageError(Exception):
@@ -73,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="hysense", description="Coordinated robotic sensor planning: a fleet of processes over Zenoh.")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    r = sub.add_parser("run", help="run one mission and score it")
+    r = sub.add_parser("run", help="run one mission and score it", epilog=RUN_EXIT_STATUS)
     _add_run_args(r)
     r.add_argument("--out", metavar="DIR", help="run directory (default runs/RUN_ID)")
     r.add_argument("--realtime", type=float, default=0.0, metavar="X",
@@ -145,19 +152,21 @@ def scenario_from_args(a: argparse.Namespace):  # -> Scenario
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
-    from launch.run import DEFAULT_RESTART, RunOptions, new_run_id, run_mission
+    from launch.run import DEFAULT_RESTART, RunOptions, check_out_dir, new_run_id, parse_endpoint, run_mission
     from launch.supervisor import RestartPolicy
 
     scen = scenario_from_args(a)
     restart = {}
     for item in a.restart:
-        role, _, pol = item.partition("=")
+        role, eq, pol = item.partition("=")
+        if not eq:
+            raise UsageError(f"--restart {item}: expected ROLE=POLICY, e.g. agent=on-failure,cap=3")
         if role not in DEFAULT_RESTART:
             raise UsageError(f"--restart {item}: unknown role {role!r}; expected one of {', '.join(DEFAULT_RESTART)}")
         try:
             RestartPolicy.parse(pol)
         except ValueError as exc:
-            raise UsageError(f"--restart: {exc}") from None
+            raise UsageError(f"--restart {item}: {exc}") from None
         restart[role] = pol
     faults = list(scen.faults) + list(a.fault)
     if faults:
@@ -189,9 +198,16 @@ def _cmd_run(a: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UsageError(f"--run-id: {exc}") from None
     out = Path(a.out) if a.out else Path("runs") / run_id
-    for p in (out, out / "logs"):
-        if p.exists() and not p.is_dir():
-            raise UsageError(f"--out {out}: {p} exists and is not a directory")
+    try:
+        check_out_dir(out)
+    except ValueError as exc:
+        raise UsageError(f"--out {out}: {exc}") from None
+    for opt, ep in (("--listen", a.listen), ("--connect", a.connect)):
+        try:
+            if ep is not None:
+                parse_endpoint(ep)
+        except ValueError as exc:
+            raise UsageError(f"{opt}: {exc}") from None
     viewer_url = a.connect_viewer
     viewer_proc = None
     if a.viewer:
@@ -218,19 +234,20 @@ def _cmd_run(a: argparse.Namespace) -> int:
 
 def print_outcome(result: dict, out: Path, code: int) -> None:
     """The summary line of a mission, where its files are, and the one-line reason of a failure."""
-    summary = (f"{'completed' if result['completed'] else 'FAILED'}: {result['reason']}; "
-               f"W1={result['W1']} wrong={result['wrong']} D={result['distance']:.1f} m "
-               f"eta={result['eta']:.4f} collisions={result['collisions']} "
-               f"sim {result['sim_time']:.1f} s in {result['wall_time']:.1f} s wall")
-    missed = [f["spec"] for f in result.get("faults", []) if f.get("not_injected")]
-    if missed:  # a fault that did not happen must not pass for one the fleet survived
-        summary += f"; faults NOT injected: {', '.join(missed)}"
+    from launch.result import summary_line
+
+    summary = summary_line(result)
     print(summary)
     print(f"result:    {out / 'result.json'}")
     print(f"recording: {result['rrd'] or '(none)'}")
     print(f"logs:      {out / 'logs'}")
-    if code != 0:
+    if code == 1:
         print(f"hysense: mission failed: {result['reason']}", file=sys.stderr)
+    elif code != 0:
+        from launch.result import failed_invariants
+
+        print(f"hysense: mission completed, but invariants failed: {', '.join(failed_invariants(result))}",
+              file=sys.stderr)
 
 
 def _ros2_args(a: argparse.Namespace, scen) -> int | None:

@@ -1,4 +1,4 @@
-"""Fault injection by the launcher (DESIGN §4; issue 8).
+"""Fault injection by the launcher.
 
 Specs, on the command line (``--fault SPEC``, repeatable) or in the scenario (``[[faults]]``):
 
@@ -12,28 +12,26 @@ Specs, on the command line (``--fault SPEC``, repeatable) or in the scenario (``
 KEY is a key expression relative to ``hs/{run}/`` (``robot/*/report``); one that touches no key that
 messages are put on (docs/PROTOCOL.md §3: written with the ``hs/{run}/`` prefix, naming a robot or a key
 that does not exist, or only queryables) is refused before anything starts (runtime/keys.py,
-``check_fault_pattern``), so that a fault cannot silently miss. What follows a kill is the
-role's restart policy (``--restart ROLE=never|on-failure``). Each fault's time injected, detected
-(the process's liveliness token vanished, or a reject counted) and recovered (its work moved on or
-it came back) go to ``result.json`` under ``faults`` and to the Rerun ``events`` log.
+``check_fault_pattern``), so that a fault cannot silently miss; so is a number that is not one, not
+finite or out of its range (a delay over a minute, a garbage rate over 10 000/s, a time like 1.2.3).
+Every spec is parsed by ``runtime.faults.parse_spec``, the launcher's and the nodes' one parser.
+What follows a kill is the role's restart policy (``--restart ROLE=never|on-failure``). Each
+fault's time injected, detected (the process's liveliness token vanished, or a reject counted) and
+recovered (its work moved on or it came back) go to ``result.json`` under ``faults`` and to the Rerun ``events`` log.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import re
 import signal
 import sys
 import time
 from typing import Any
 
-from runtime.keys import check_fault_pattern
+from runtime.faults import BUS_KINDS, ROLES, SIGNAL_KINDS, parse_spec
 from runtime.scenario import Scenario
 
-SIGNAL_KINDS = ("kill", "stop")
-BUS_KINDS = ("drop", "delay", "duplicate")
-ROLES = ("world", "coordinator", "agent", "router")
-_SIG_RE = re.compile(r"^(kill|stop):(world|coordinator|agent|router)(?::(\d+))?@([0-9.]+)(?:\+([0-9.]+))?$")
+__all__ = ["BUS_KINDS", "ROLES", "SIGNAL_KINDS", "Fault", "FaultPlan", "parse_fault"]
 
 
 @dataclasses.dataclass
@@ -78,46 +76,10 @@ class Fault:
 
 
 def parse_fault(spec: str, scenario: Scenario) -> Fault:
-    """Parse and check one spec; ValueError with a one-line reason."""
-    text = spec.strip()
-    kind = text.split(":", 1)[0]
-    if kind in SIGNAL_KINDS:
-        m = _SIG_RE.match(text)
-        if not m:
-            form = "kill:ROLE[:ID]@T" if kind == "kill" else "stop:ROLE[:ID]@T+D"
-            raise ValueError(f"{spec!r}: expected {form} with ROLE one of {', '.join(ROLES)} and T in sim seconds")
-        _, role, nid, at, dur = m.groups()
-        if kind == "stop" and dur is None:
-            raise ValueError(f"{spec!r}: expected stop:ROLE[:ID]@T+D (D: seconds stopped)")
-        if kind == "kill" and dur is not None:
-            raise ValueError(f"{spec!r}: kill takes no +D")
-        if role == "agent":
-            nid = nid if nid is not None else "0"
-            if int(nid) >= scenario.robots.count:
-                raise ValueError(f"{spec!r}: robot {nid} does not exist: expected a robot id 0.."
-                                 f"{scenario.robots.count - 1} ({scenario.robots.count} robots)")
-        elif nid not in (None, "0"):
-            raise ValueError(f"{spec!r}: there is one {role}; its id is 0")
-        return Fault(spec, kind, role, nid or "0", float(at), float(dur) if dur else None)
-    if kind in BUS_KINDS or kind == "garbage":
-        parts = text.split(":")
-        if len(parts) != 3 or not parts[1]:
-            unit = {"delay": "MS", "garbage": "RATE"}.get(kind, "P")
-            raise ValueError(f"{spec!r}: expected {kind}:KEYPATTERN:{unit}")
-        try:
-            value = float(parts[2])
-        except ValueError:
-            raise ValueError(f"{spec!r}: {parts[2]!r} is not a number") from None
-        if kind in ("drop", "duplicate") and not 0 <= value <= 1:
-            raise ValueError(f"{spec!r}: a probability must be in [0, 1]")
-        if kind in ("delay", "garbage") and value < 0:
-            raise ValueError(f"{spec!r}: expected a non-negative number")
-        try:
-            check_fault_pattern(parts[1], scenario.robots.count)
-        except ValueError as exc:
-            raise ValueError(f"{spec!r}: {exc}") from None
-        return Fault(spec, kind, key=parts[1], value=value)
-    raise ValueError(f"{spec!r}: unknown fault kind {kind!r}; expected kill, stop, drop, delay, duplicate or garbage")
+    """Parse and check one spec; ValueError with a one-line reason. The one parser of every kind is
+    ``runtime.faults.parse_spec``, which the nodes use too."""
+    f = parse_spec(spec, scenario.robots.count)
+    return Fault(spec, f.kind, f.role, f.node_id, f.at, f.duration, f.key, f.value)
 
 
 class FaultPlan:

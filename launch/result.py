@@ -95,6 +95,7 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "completed": completed,
         "reason": reason,
         "ticks": (truth.k if truth else max(m.tick_k, 0)),
+        "done_k": done.k if done is not None else None,  # the tick the coordinator's Done names
         "sim_time": round(truth.t if truth else m.sim_t, 3),
         "wall_time": round(wall, 3),
         "startup_wall": round(m.first_tick_wall - m.t_wall0, 3) if m.first_tick_wall else None,
@@ -140,9 +141,15 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         result.update(m.fault_plan.report(m, result))
     orphans = [pid for c in m.sup.children for pid in c.pids if pid_alive(pid)]
     result["orphans"] = orphans
+    lockstep = m.o.realtime <= 0
     result["invariants"] = {
         "mission_completed": completed,
-        "no_lost_measurements": result["lost_measurements"] == 0,
+        # lockstep: no tick was stepped on held commands, so the run is the seed's trajectory
+        # (realtime runs are not repeatable by design: null)
+        "deterministic": (truth is not None and result["held_ticks"] == 0) if lockstep else None,
+        # every measurement taken up to Done was fused: none held by an agent and unfused (lost), none
+        # taken by the world and never reported (unreported)
+        "no_lost_measurements": result["lost_measurements"] == 0 and result["unreported_measurements"] == 0,
         "no_collisions": result["collisions"] == 0,
         "no_orphan_process": not orphans,
         "no_stale_command_applied": bool(truth is not None and getattr(truth, "stale_applied", 0) == 0),
@@ -150,6 +157,65 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "faults_injected": not any(f.get("not_injected") for f in result.get("faults", [])),
     }
     return result
+
+
+# exit status of `hysense run` (README, "Exit status"; the CLI's help)
+EXIT_OK = 0  # the mission completed and every invariant holds
+EXIT_FAILED = 1  # the mission did not complete (the reason is on the summary line)
+EXIT_USAGE = 2  # bad input: nothing was started
+EXIT_INVARIANTS = 3  # the mission completed, but an invariant failed (named on the summary line)
+
+
+def failed_invariants(result: dict[str, Any]) -> list[str]:
+    """The invariants that are False (None: does not apply to this run, e.g. ``deterministic`` in realtime)."""
+    return [k for k, v in (result.get("invariants") or {}).items() if v is False]
+
+
+def exit_status(result: dict[str, Any]) -> int:
+    """0, 1 or 3 (``EXIT_*``): a run that completed but broke an invariant does not pass for a good one."""
+    if not result.get("completed"):
+        return EXIT_FAILED
+    return EXIT_INVARIANTS if failed_invariants(result) else EXIT_OK
+
+
+def summary_line(result: dict[str, Any]) -> str:
+    """The one line a run ends with: the outcome, the figures, and every count that says the run is
+    not what it seems when it is not zero (held ticks, watchdog stops of live robots, lost and
+    unreported measurements, faults not injected, failed invariants)."""
+    line = (f"{'completed' if result['completed'] else 'FAILED'}: {result['reason']}; "
+            f"W1={result['W1']} wrong={result['wrong']} D={result['distance']:.1f} m "
+            f"eta={result['eta']:.4f} collisions={result['collisions']} "
+            f"sim {result['sim_time']:.1f} s in {result['wall_time']:.1f} s wall")
+    for key, words in (("held_ticks", "held ticks (not the seed's trajectory)"),
+                       ("watchdog_stops", "watchdog stops of live robots"),
+                       ("lost_measurements", "lost measurements"),
+                       ("unreported_measurements", "unreported measurements")):
+        n = result.get(key)
+        if n:
+            line += f"; {n} {words}"
+    missed = [f["spec"] for f in result.get("faults", []) if f.get("not_injected")]
+    if missed:  # a fault that did not happen must not pass for one the fleet survived
+        line += f"; faults NOT injected: {', '.join(missed)}"
+    bad = failed_invariants(result)
+    if bad and result.get("completed"):
+        line += f"; invariants FAILED: {', '.join(bad)}"
+    return line
+
+
+def write_result(path: Path, result: dict[str, Any]) -> None:
+    """Write ``result.json`` atomically: a reader (or a crash) sees the old file or the new one, never
+    half of one (a temporary file in the same directory, fsynced, then ``os.replace``)."""
+    import os
+
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(json.dumps(result, indent=1, default=str))
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def read_rejected(state_dir: Path) -> dict[str, int]:

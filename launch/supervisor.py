@@ -47,18 +47,30 @@ class RestartPolicy:
 
     @classmethod
     def parse(cls, text: str) -> RestartPolicy:
+        """``never`` or ``on-failure[,delay=S][,cap=N]``: S a finite number of seconds in [0, 3600], N a
+        whole number in [0, 1000]; ValueError naming the policy and the option otherwise."""
+        from runtime.faults import number
+
+        form = "never or on-failure[,delay=S][,cap=N]"
         mode, _, rest = text.partition(",")
         if mode not in ("never", "on-failure"):
-            raise ValueError(f"restart policy {text!r}: expected never or on-failure[,delay=S][,cap=N]")
+            raise ValueError(f"restart policy {text!r}: expected {form}")
         pol = cls(mode)
-        for part in filter(None, rest.split(",")):
-            k, _, v = part.partition("=")
-            if k == "delay":
-                pol.delay = float(v)
-            elif k == "cap":
-                pol.cap = int(v)
-            else:
-                raise ValueError(f"restart policy {text!r}: unknown option {k!r}")
+        for part in rest.split(",") if rest else ():
+            k, eq, v = part.partition("=")
+            try:
+                if not eq:
+                    raise ValueError(f"option {part!r} has no value")
+                if k == "delay":
+                    pol.delay = number(v, "delay", 0.0, 3600.0)
+                elif k == "cap":
+                    if not v.strip().isdigit() or int(v) > 1000:
+                        raise ValueError(f"cap {v!r} is not a whole number in [0, 1000]")
+                    pol.cap = int(v)
+                else:
+                    raise ValueError(f"unknown option {k!r}")
+            except ValueError as exc:
+                raise ValueError(f"restart policy {text!r}: {exc}; expected {form}") from None
         return pol
 
 

@@ -8,7 +8,9 @@ A node started with ``--fault SPEC`` (repeatable) passes the specs to its bus. T
 - ``duplicate:KEYPATTERN:P``  each message is sent a second time with probability P.
 
 KEYPATTERN is a Zenoh key expression relative to ``hs/{run}/`` (``robot/*/report``, ``coord/**``).
-Other kinds (``kill:agent:1@30``, …) belong to the launcher and are ignored here, not rejected.
+Other kinds (``kill:agent:1@30``, ``stop:…``, ``garbage:…``) belong to the launcher: the bus does not
+apply them, but checks them like its own (``parse_spec``, the one parser of every kind, which the
+launcher uses too), so that a node refuses what the launcher would.
 
 Decisions are drawn from one seeded stream *per key* (SeedSequence of the seed and a stable hash of
 the key), so whether message n on a key is dropped does not depend on how threads interleave: a run
@@ -22,6 +24,8 @@ import dataclasses
 import heapq
 import itertools
 import logging
+import math
+import re
 import threading
 import time
 import zlib
@@ -39,7 +43,114 @@ Send = Callable[[bytes], None]
 
 
 class FaultSpecError(ValueError):
-    """A bus fault spec that cannot be applied (names the spec and what was expected)."""
+    """A fault spec that cannot be applied (names the spec and what was expected)."""
+
+
+# every kind of fault spec; the launcher injects the signal kinds and starts the garbage publisher, the
+# nodes' buses apply the bus kinds. Both parse every spec with :func:`parse_spec`, so that a spec one
+# side would refuse is refused by the other too, before anything starts.
+SIGNAL_KINDS = ("kill", "stop")
+ALL_KINDS = (*SIGNAL_KINDS, *BUS_KINDS, "garbage")
+ROLES = ("world", "coordinator", "agent", "router")
+MAX_DELAY_MS = 60_000.0  # a delay longer than a minute is no link's: a typo (s for ms) or a unit mix-up
+MAX_GARBAGE_RATE = 10_000.0  # puts per second of the rogue publisher: beyond this it only loads the machine
+MAX_TIME_S = 1e7  # sim seconds of a kill or stop; wall seconds a stop lasts
+_NUMBER = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
+
+
+def number(text: str, what: str, lo: float, hi: float) -> float:
+    """``text`` as a finite number in [lo, hi]; ValueError naming ``what`` otherwise (nan, inf, 1.2.3, x)."""
+    t = text.strip()
+    if not _NUMBER.match(t):
+        raise ValueError(f"{what} {text!r} is not a number: expected a decimal number in [{lo:g}, {hi:g}]")
+    x = float(t)
+    if not math.isfinite(x) or not lo <= x <= hi:
+        raise ValueError(f"{what} {text!r} is out of range: expected a number in [{lo:g}, {hi:g}]")
+    return x
+
+
+@dataclasses.dataclass(frozen=True)
+class FaultSpec:
+    """One parsed fault spec of any kind (module docstring; launch/faults.py for the launcher's)."""
+
+    spec: str
+    kind: str
+    role: str | None = None  # kill, stop
+    node_id: str | None = None  # kill, stop: "0" but for an agent's robot id
+    at: float | None = None  # kill, stop: sim time
+    duration: float | None = None  # stop: wall seconds stopped
+    key: str | None = None  # bus kinds, garbage: pattern relative to hs/{run}/
+    value: float | None = None  # drop, duplicate: probability; delay: ms; garbage: puts per second
+
+
+_SIG_FORM = {"kill": "kill:ROLE[:ID]@T", "stop": "stop:ROLE[:ID]@T+D"}
+_UNIT = {"drop": "P", "duplicate": "P", "delay": "MS", "garbage": "RATE"}
+
+
+def parse_spec(spec: str, robots: int | None = None) -> FaultSpec:
+    """Parse and check one fault spec of any kind; FaultSpecError (one line naming the spec and what
+    was expected) for a malformed one. With ``robots``, a robot id must exist and a key pattern must
+    touch a key that messages are put on (``keys.check_fault_pattern``)."""
+    text = spec.strip()
+    kind = text.split(":", 1)[0].strip()
+    if kind not in ALL_KINDS:
+        raise FaultSpecError(f"fault {spec!r}: unknown kind {kind!r}; expected one of {', '.join(ALL_KINDS)}")
+    try:
+        if kind in SIGNAL_KINDS:
+            return _parse_signal(spec, text, kind, robots)
+        return _parse_keyed(spec, text, kind, robots)
+    except FaultSpecError:
+        raise
+    except ValueError as exc:
+        raise FaultSpecError(f"fault {spec!r}: {exc}") from None
+
+
+def _parse_signal(spec: str, text: str, kind: str, robots: int | None) -> FaultSpec:
+    form = _SIG_FORM[kind]
+    head, at_sep, when = text.partition("@")
+    parts = head.split(":")
+    if not at_sep or len(parts) not in (2, 3) or parts[1] not in ROLES:
+        raise ValueError(f"expected {form} with ROLE one of {', '.join(ROLES)} and T in sim seconds")
+    role = parts[1]
+    nid = parts[2] if len(parts) == 3 else None
+    if nid is not None and not nid.isdigit():
+        raise ValueError(f"the id {nid!r} is not a whole number: expected {form}")
+    t_text, plus, d_text = when.partition("+")
+    at = number(t_text, "the time T", 0.0, MAX_TIME_S)
+    duration = None
+    if kind == "stop":
+        if not plus:
+            raise ValueError(f"expected {form} (D: wall seconds stopped)")
+        duration = number(d_text, "the duration D", 0.0, MAX_TIME_S)
+    elif plus:
+        raise ValueError("kill takes no +D: expected kill:ROLE[:ID]@T")
+    if role == "agent":
+        nid = str(int(nid)) if nid is not None else "0"
+        if robots is not None and int(nid) >= robots:
+            raise ValueError(f"robot {nid} does not exist: expected a robot id 0..{robots - 1} ({robots} robots)")
+    elif nid is not None and int(nid) != 0:
+        raise ValueError(f"there is one {role}: expected no id, or 0")
+    return FaultSpec(spec, kind, role, nid or "0", at, duration)
+
+
+def _parse_keyed(spec: str, text: str, kind: str, robots: int | None) -> FaultSpec:
+    _, _, rest = text.partition(":")
+    pattern, sep, value_text = rest.rpartition(":")
+    if not sep or not pattern:
+        raise ValueError(f"expected {kind}:KEYPATTERN:{_UNIT[kind]}")
+    if kind in ("drop", "duplicate"):
+        value = number(value_text, "the probability", 0.0, 1.0)
+    elif kind == "delay":
+        value = number(value_text, "the delay (ms)", 0.0, MAX_DELAY_MS)
+    else:
+        value = number(value_text, "the rate (puts/s)", 0.0, MAX_GARBAGE_RATE)
+    try:
+        zenoh.KeyExpr(f"{keys.ROOT}/run/{pattern}")
+    except Exception as exc:  # zenoh raises ZError for an invalid key expression
+        raise ValueError(f"{pattern!r} is not a key expression ({exc})") from None
+    if robots is not None:
+        keys.check_fault_pattern(pattern, robots)
+    return FaultSpec(spec, kind, key=pattern, value=value)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,37 +165,17 @@ class FaultRule:
 
 
 def parse_fault(spec: str, robots: int | None = None) -> FaultRule | None:
-    """Parse one ``--fault`` spec. Returns None for kinds that are not the bus's (e.g. ``kill:``).
-    With ``robots``, a pattern that touches no key of the run is refused (``keys.check_fault_pattern``)."""
-    kind, sep, rest = spec.partition(":")
-    kind = kind.strip()
-    if kind not in BUS_KINDS:
+    """Parse one ``--fault`` spec (any kind: :func:`parse_spec` checks it). Returns the bus's rule, or
+    None for the launcher's kinds (``kill:``, ``stop:``, ``garbage:``)."""
+    f = parse_spec(spec, robots)
+    if f.kind not in BUS_KINDS:
         return None
-    pattern, sep2, value_text = rest.rpartition(":")
-    if not sep or not sep2 or not pattern:
-        raise FaultSpecError(f"fault {spec!r}: expected {kind}:KEYPATTERN:VALUE")
-    try:
-        value = float(value_text)
-    except ValueError:
-        raise FaultSpecError(f"fault {spec!r}: {value_text!r} is not a number") from None
-    if kind in ("drop", "duplicate") and not 0.0 <= value <= 1.0:
-        raise FaultSpecError(f"fault {spec!r}: probability must be in [0, 1]")
-    if kind == "delay" and not 0.0 <= value <= 3_600_000.0:
-        raise FaultSpecError(f"fault {spec!r}: delay must be in [0, 3600000] ms")
-    try:
-        zenoh.KeyExpr(f"{keys.ROOT}/run/{pattern}")
-    except Exception as exc:  # zenoh raises ZError for an invalid key expression
-        raise FaultSpecError(f"fault {spec!r}: {pattern!r} is not a key expression ({exc})") from None
-    if robots is not None:
-        try:
-            keys.check_fault_pattern(pattern, robots)
-        except ValueError as exc:
-            raise FaultSpecError(f"fault {spec!r}: {exc}") from None
-    return FaultRule(kind, pattern, value)
+    assert f.key is not None and f.value is not None
+    return FaultRule(f.kind, f.key, f.value)
 
 
 def parse_faults(specs: Iterable[str], robots: int | None = None) -> list[FaultRule]:
-    """Parse every bus spec among ``specs``; launcher kinds are skipped."""
+    """Parse every spec among ``specs`` (all are checked); the bus's rules, launcher kinds skipped."""
     rules = []
     for s in specs:
         r = parse_fault(s, robots)

@@ -480,7 +480,7 @@ def test_node_refuses_a_bad_fault_spec() -> None:
     with Children() as kids:
         bad = kids.spawn(_node_cmd(run, free_endpoint(), "--fault", "drop:robot/*/cmd:2"))
         assert bad.wait(20.0) == 2, kids.stderr(bad)
-        assert "probability must be in [0, 1]" in kids.stderr(bad)
+        assert "probability '2' is out of range" in kids.stderr(bad)
 
 
 def test_unknown_zenoh_endpoint_is_a_bus_error() -> None:

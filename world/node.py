@@ -250,12 +250,13 @@ class WorldNode(Node):
         with self._state_lock:
             newest = dict(self.latest)
         cmds, stopped = watchdog(k, {r: (m.k, m.v, m.w) for r, m in newest.items()}, timeout_ticks)
+        live_now = set(self.live_robots())
+        stopped = [r for r in stopped if r in live_now]  # a robot whose agent is gone stops anyway (below)
         if stopped:
             self.watchdog_stops += len(stopped)
             if self.warn(30, "watchdog", "tick %d: newest commands of %s are over %.2f s old: stopping them",
                          k, stopped, sc.world.command_timeout):
                 self.viz.event(k, self.sim.t, f"tick {k}: watchdog stops {stopped} (stale commands)", "WARN")  # record
-        live_now = set(self.live_robots())
         for r in range(self.n):
             if r not in live_now or r not in cmds:
                 cmds[r] = (0.0, 0.0)
