@@ -16,7 +16,7 @@ tick is acted on at a time, in order.
 Lost messages (runtime/gaps.py): the last Commands and Reports are served by k; a request for one
 not sent yet is held until it is, and makes the agent ask for what it misses (``_chase``).
 
-The measurement log (``agents.log``) is written before a report goes out, served on
+The measurement log (``agents.log``) is written before the command and the report go out, served on
 ``robot/{id}/log`` and re-reported in full (chunked over the next reports) whenever a new coordinator
 incarnation appears.
 """
@@ -122,6 +122,8 @@ class AgentNode(Node):
                 self.km.add_obstacle(o.id, o.polygon)
             for t in self.mlog.targets.values():
                 self.km.add_target(t.id, t.polygon, t.z_range)
+        if self._coord_incs and (len(self.mlog) or self.mlog.obstacles or self.mlog.targets):
+            self._resend = True  # a coordinator was seen before the log was loaded (on_peer runs before setup)
         self.ctx.detours.prepare(self.km)  # the path-distance grid of the map known so far, before tick 0
         self.viz = AgentViz(self.rec, self.robot)
         run = self.run_id
@@ -306,8 +308,14 @@ class AgentNode(Node):
             neighbours=self._neighbours(obs, plan), assigned=self._assigned(plan), done=self._done,
             map_changed=changed, coverage=self._coverage)
         self.state, dec = am.step(self.state, inputs, self.ctx)
-        # the command first: the world's barrier waits for it, while the report is needed only for the
-        # next plan; a put wakes the router and the receiver, which on a busy machine can preempt us
+        # the log (and its file) first: a Command k tells the world that Observation k's measurements
+        # are held here (until then it sends them again, to a next incarnation if we die), and a
+        # restarted coordinator pulls them from the log if our report does not reach it
+        measurements = list({m.id: m for ob in (*skipped, obs) for m in ob.measurements}.values())
+        with self._lock:
+            self.mlog.add(measurements, incarnation=self.incarnation)
+        # the command, then the report: the world's barrier waits for the command, while the report is
+        # needed only for the next plan; a put wakes the router and the receiver, which can preempt us
         cmd = Command(k=obs.k, robot=self.robot, incarnation=self.incarnation, v=float(dec.v), w=float(dec.w)).encode()
         self.cmd_pub.put(cmd)
         self.cmd_out.sent(obs.k, cmd)
@@ -320,7 +328,6 @@ class AgentNode(Node):
         seen_t = {t.id: t for ob in (*skipped, obs) for t in ob.seen_targets}
         new_o = [o for i, o in seen_o.items() if i not in self.reported_obstacles]
         new_t = [t for i, t in seen_t.items() if i not in self.reported_targets]
-        measurements = list({m.id: m for ob in (*skipped, obs) for m in ob.measurements}.values())
         fresh = (list(measurements), list(new_o), list(new_t))
         self.reported_obstacles |= {o.id for o in new_o}
         self.reported_targets |= {t.id for t in new_t}
@@ -337,8 +344,7 @@ class AgentNode(Node):
         self.report_pub.put(report)
         self.report_out.sent(obs.k, report)
         trace.event("report", obs.k)
-        # the log (and its file) holds what was reported: written after the put, so a kill between the
-        # two loses a measurement in flight (counted as unreported), never one the log claims to hold
+        # the detections and the pose (the measurements are in already)
         with self._lock:
             self.mlog.add(*fresh, self.incarnation, pose=(obs.k, *map(float, obs.pose)))
         self.ticks += 1

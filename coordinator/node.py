@@ -15,7 +15,8 @@ the earliest report held; realtime: the newest tick):
    (``Tick.robots_live``), up to world.step_timeout (then go on without the missing ones, with a
    warning); realtime: no wait;
 2. merge liveliness changes and every queued report; pull the log of an agent whose k jumped (a lost
-   report) or that just joined;
+   report), that just joined, or whose incarnation's log was not pulled yet (its first report came
+   before its token);
 3. publish ``Plan k`` (every tick; its version bumps on change), ``KnownMap`` on ``coord/map`` when it
    changed, ``Done`` on ``coord/done`` (three times 0.2 s apart, then kept available by query), and
    log to Rerun.
@@ -24,8 +25,9 @@ the earliest report held; realtime: the newest tick):
 restart too) the node pulls every live agent's measurement log and rebuilds its state from it.
 Queryables: ``coord/map`` (latched map), ``coord/plan`` (latest plan), ``coord/done`` (once done) and
 ``coord/state`` (``CoordState``: fused ids, beliefs, refusion error, for the end-of-run audit; its k
-is the last tick planned, every report up to it merged, and the reports already queued are merged
-before it answers).
+is the last tick planned, every report up to it merged). Until Done it reads the core as it stands
+and merges nothing, so a query never changes what the loop merges when; once Done is out it merges
+the reports already queued before it answers.
 """
 
 from __future__ import annotations
@@ -69,6 +71,7 @@ class CoordinatorNode(Node):
         self.reports: queue.SimpleQueue[Report] = queue.SimpleQueue()
         self.peers: queue.SimpleQueue[tuple[Peer, bool]] = queue.SimpleQueue()
         self._gaps: set[int] = set()  # robots whose reports jumped in k: their logs are to be pulled
+        self._pulled: dict[int, int] = {}  # robot → the newest incarnation whose log was pulled
         self._planned = -1  # the last tick a plan was published for
 
     def setup(self) -> None:
@@ -142,10 +145,15 @@ class CoordinatorNode(Node):
         self.barrier.poke()
 
     def _serve_state(self, _payload: bytes | None) -> bytes:
-        """CoordState, after merging the reports already queued (an end-of-run audit should not
-        count a measurement that is here but not yet fused as lost). Gaps found are left to the loop."""
+        """CoordState. While the mission runs, the core as it stands (read under the lock, so between
+        two of the loop's changes), nothing merged: a query is a read, and merging queued reports
+        here, on Zenoh's thread, would change the order the loop merges them in, and with it the bits
+        of a lockstep run. Once Done is out, the reports already queued are merged first (nothing is
+        planned any more, and an end-of-run audit should not count a measurement that is here but not
+        yet fused as lost); gaps found are left to the loop."""
         with self._lock:
-            self._merge_queued_reports()
+            if self._done_bytes is not None:
+                self._merge_queued_reports()
             # k = the last tick planned: every Report up to it was waited for (lockstep) and merged
             return self.core.state(max(self._planned, 0)).encode()
 
@@ -181,6 +189,7 @@ class CoordinatorNode(Node):
             for lg in logs:
                 if lg.robot == robot:
                     n += self.core.on_log(lg, recovery=recovery)
+                    self._pulled[robot] = max(self._pulled.get(robot, -1), lg.incarnation)
         if not logs:
             self.log.warning("log of robot %d: no reply within %.1f s", robot, LOG_TIMEOUT)
         return n
@@ -200,7 +209,8 @@ class CoordinatorNode(Node):
             with self._lock:
                 if alive:
                     known = self.core.robots.get(rid)
-                    if known is None or peer.incarnation > known.incarnation or not known.live:
+                    if known is None or peer.incarnation > known.incarnation or not known.live \
+                            or peer.incarnation > self._pulled.get(rid, -1):
                         joins.add(rid)
                     self.core.on_robot_joined(rid, peer.incarnation)
                 elif rid not in self.agents.live():
@@ -208,6 +218,11 @@ class CoordinatorNode(Node):
         with self._lock:
             self._merge_queued_reports()
             gaps, self._gaps = self._gaps, set()
+            # an incarnation whose log was never pulled (its first report came before its token: the
+            # join above did not see it as new), for whatever its predecessor logged and did not report
+            live = self.agents.live()
+            joins |= {rid for rid, r in self.core.robots.items()
+                      if rid in live and r.incarnation > self._pulled.get(rid, -1)}
         for rid in sorted(joins):  # a new agent, or a new incarnation: rebuild from its log
             self.pull_log(rid, recovery=True)
         for rid in sorted(gaps - joins):  # a lost report: repair from the log

@@ -106,7 +106,14 @@ def test_truth_at_a_past_tick_is_what_it_was_then():
     assert a.truth(at=20).encode() == b.truth().encode()
     assert a.truth(at=20).k == 20 and a.truth().k == 30
     assert a.truth(at=20).trajectory_hash != a.truth().trajectory_hash
-    assert a.truth(at=3).k == 30  # older than the snapshots kept: now
+    # a Done far behind (a coordinator restarted late catches up from its earliest report): still at k
+    c = WorldSim(sc)
+    for k in range(4):
+        c.sense()
+        c.step(cmds[k])
+    c.sense()
+    assert a.truth(at=4).encode() == c.truth().encode() and a.truth(at=4).k == 4
+    assert a.truth(at=99).k == 30  # a tick never sensed: now
 
 
 def test_watchdog_stops_robots_whose_newest_command_is_too_old():

@@ -8,7 +8,9 @@ Lockstep (default): for k = 0, 1, …: publish each live robot's ``Observation k
 (robots_live); wait for ``Command k`` of every agent that got Observation k and is still live
 (agents wait for Plan k−1 themselves, so the world does not wait for plans); step the physics by
 dt; k+1. A barrier that waits longer than world.step_timeout holds the missing robots' last
-commands (zero-order hold) and logs a warning.
+commands (zero-order hold) and logs a warning. A robot's measurements go out again in its next
+observations until a Command computed on them comes (the agent logs an observation's measurements
+before it commands): those of an agent killed before it logged them reach its next incarnation.
 
 Realtime (``--realtime X``): tick k at X × wall clock (runtime.lockstep.Pacer), never wait; each robot
 drives with the latest command that arrived.
@@ -78,7 +80,7 @@ class WorldNode(Node):
             raise ValueError("the world needs --scenario")
         sc = self.scenario
         run = self.run_id
-        self.sim = WorldSim(sc)
+        self.sim = WorldSim(sc, redeliver=self.args.lockstep)  # (a measurement unacknowledged goes out again)
         self.sim.geom.warm_up()  # before we are live: a first compile takes seconds (world/kernels.py)
         self.n = len(sc.starts)
         self.tick_pub = self.bus.publisher(keys.tick(run))
@@ -126,6 +128,7 @@ class WorldNode(Node):
                 if trace.ENABLED:  # (no string built per command otherwise)
                     trace.event(f"cmd/{r}", msg.k)
                 self.cmds.offer(msg.k, r, msg)
+                self.sim.ack(r, msg.k)  # the agent logged Observation k's measurements before commanding
             else:
                 self.latest[r] = msg
 

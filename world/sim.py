@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-from collections import deque
+import threading
 from collections.abc import Iterable, Mapping
 
 import numpy as np
@@ -21,8 +21,6 @@ from runtime.sensor_model import SensorModel
 from world.model import MeasurementModel
 from world.physics import PAIR_TYPES, Physics
 from world.sensors import Geometry, SenseResult
-
-SNAPSHOTS = 16  # truth snapshots kept, one per sensed tick
 
 
 def watchdog(k: int, newest: Mapping[int, tuple[int, float, float]], timeout_ticks: int
@@ -60,7 +58,7 @@ class Snapshot:
 class WorldSim:
     """The simulated world of one scenario. Robots are 0…N−1 in ``scenario.starts`` order."""
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, redeliver: bool = False):
         if scenario.public_view:
             raise ValueError("the world needs the full scenario (with truth), not its public view")
         self.scenario = scenario
@@ -88,7 +86,16 @@ class WorldSim:
         self._angles32 = self.geom.angles.astype(np.float32)
         self.last: SenseResult | None = None
         self.last_measurements: list[Measurement] = []
-        self._snapshots: deque[Snapshot] = deque(maxlen=SNAPSHOTS)
+        # a truth snapshot of every sensed tick: a Done can name any tick (a coordinator restarted late
+        # catches up from the earliest report it holds while the world goes on; its Done can be tens of
+        # ticks behind). About 8·N + 200 bytes a tick: collision counts are shared while unchanged.
+        self._snapshots: dict[int, Snapshot] = {}
+        # redeliver: each robot's measurements go out again in its next observations until a command
+        # computed on them acknowledges them (``ack``), so that a measurement whose agent died before
+        # logging it reaches the robot's next incarnation instead of being lost with the process
+        self.redeliver = redeliver
+        self._unacked: dict[int, dict[tuple[int, int], Measurement]] = {}
+        self._ack_lock = threading.Lock()  # ack() is called from the bus's threads
 
     @property
     def t(self) -> float:
@@ -149,6 +156,8 @@ class WorldSim:
                     ms.append(m)
             if ms:
                 allm.extend(ms)
+            if self.redeliver:
+                ms = self._with_unacked(r, ms)
             seen_t = sorted(set(d_t).union(m_s)) if m_s else d_t
             out.append(Observation(
                 k=k, t=t, robot=r, pose=plist[r], vel=vel[r],  # type: ignore[arg-type]
@@ -156,8 +165,36 @@ class WorldSim:
                 seen_obstacles=seen_o, seen_targets=[infos[j] for j in seen_t],  # type: ignore[misc]
                 measurements=ms, neighbors=[Neighbor(j, plist[j]) for j in nbs[nb_cut[row]:nb_cut[row + 1]]]))
         self.last_measurements = allm
-        self._snapshots.append(self.snapshot())
+        snap = self.snapshot()
+        prev = self._snapshots.get(snap.k - 1)
+        if prev is not None and np.array_equal(prev.pair_counts, snap.pair_counts) \
+                and np.array_equal(prev.robot_counts, snap.robot_counts):
+            snap = dataclasses.replace(snap, pair_counts=prev.pair_counts, robot_counts=prev.robot_counts)
+        self._snapshots[snap.k] = snap
         return out
+
+    def _with_unacked(self, r: int, ms: list[Measurement]) -> list[Measurement]:
+        """``ms`` after robot ``r``'s measurements not acknowledged yet (oldest first); remembers ``ms``."""
+        with self._ack_lock:
+            pending = self._unacked.setdefault(r, {})
+            out = [*pending.values(), *ms] if pending else ms
+            for m in ms:
+                pending[m.id] = m
+        return out
+
+    def ack(self, robot: int, k: int) -> None:
+        """Robot ``robot``'s agent sent a command computed on observation ``k``: it holds (has logged)
+        every measurement of its observations up to k, so they need not go out again."""
+        with self._ack_lock:
+            pending = self._unacked.get(robot)
+            if pending:
+                for mid in [i for i, m in pending.items() if m.k <= k]:
+                    del pending[mid]
+
+    def unacked(self, robot: int) -> int:
+        """How many of ``robot``'s measurements are waiting for an acknowledgement."""
+        with self._ack_lock:
+            return len(self._unacked.get(robot, ()))
 
     def snapshot(self) -> Snapshot:
         ph = self.physics
@@ -169,11 +206,11 @@ class WorldSim:
               held_ticks: int = 0) -> Truth:
         """The end-of-run truth: classes, conditions, distances, collisions, trajectory hash.
 
-        ``at``: as it stood when observation ``at`` was taken (the tick a ``Done`` names), if that is
-        one of the last SNAPSHOTS sensed ticks; else (and by default) now. In lockstep the world may
+        ``at``: as it stood when observation ``at`` was taken (the tick a ``Done`` names), if that
+        tick was sensed; else (and by default) now. In lockstep the world may
         have stepped a tick or two past the coordinator's Done by the time it arrives (how far
         depends on timing); reporting the truth at the Done's tick keeps a run repeatable."""
-        snap = next((s for s in self._snapshots if s.k == at), None) if at is not None else None
+        snap = self._snapshots.get(at) if at is not None else None
         if snap is None:
             snap = self.snapshot()
         robots = [RobotTruth(i, float(snap.distance[i]), dict(zip(PAIR_TYPES, snap.robot_counts[i].tolist(),
