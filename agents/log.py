@@ -3,21 +3,26 @@ memory, persisted append-only and reloaded at start (no bus, no rerun here).
 
 The file ``DIR/state/agent-{id}.log`` is a stream of msgpack maps, each one a
 ``runtime.messages.AgentLog`` holding the items appended at that moment; reading it back merges them
-all. A record cut short by a kill (the tail of the file) is ignored and truncated away on reopening,
-so a restarted agent holds exactly what its predecessor wrote in full. Measurements are unique by id,
+all (runtime/agentlog.py reads it). A record cut short by a kill (the tail of the file) is ignored
+and truncated away on reopening, so a restarted agent holds exactly what its predecessor wrote in
+full. Bytes in the middle that do not decode are skipped up to the next whole record, said (how many
+bytes, where) in the agent's log, and the damaged file is kept beside as ``agent-{id}.log.corrupt``
+while the agent goes on with a file of the whole records. Measurements are unique by id,
 detections by (kind, id); adding one twice changes nothing. The log also holds the robot's pose of
 every tick it acted on, unique by k, from which a restarted coordinator redraws its coverage grid.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Iterable
 from pathlib import Path
 
-import msgpack
+from runtime.agentlog import LogScan, scan_agent_log
+from runtime.messages import AgentLog, Measurement, ObstacleInfo, TargetInfo
 
-from runtime.messages import AgentLog, Measurement, MessageError, ObstacleInfo, TargetInfo
+log = logging.getLogger("hysense.agent.log")
 
 
 def log_path(out_dir: str | Path, robot: int) -> Path:
@@ -36,6 +41,8 @@ class MeasurementLog:
         self.poses: dict[int, tuple[int, float, float, float]] = {}  # k → (k, x, y, θ)
         self.reloaded = 0  # items read back from the file at start
         self.dropped_tail = 0  # bytes of a cut-short last record that were discarded
+        self.dropped_corrupt = 0  # bytes that did not decode, with whole records after them
+        self.scan: LogScan | None = None  # what reading the file back found (runtime/agentlog.py)
         self._fh = None
         if self.path is not None:
             self._reload()
@@ -49,26 +56,38 @@ class MeasurementLog:
         if not self.path.exists():
             return
         data = self.path.read_bytes()
-        up = msgpack.Unpacker(raw=False, strict_map_key=False, max_buffer_size=max(len(data), 1 << 20))
-        up.feed(data)
-        good = 0
-        try:
-            for obj in up:
-                try:
-                    rec = AgentLog.decode(msgpack.packb(obj, use_bin_type=True))
-                except MessageError:
-                    break
-                self._merge(rec.measurements, rec.obstacles, rec.targets)
-                for p in rec.poses:
-                    self.poses[int(p[0])] = p
-                self.reloaded += len(rec.measurements) + len(rec.obstacles) + len(rec.targets)
-                good = up.tell()
-        except (ValueError, msgpack.exceptions.ExtraData):
-            pass
-        if good < len(data):
-            self.dropped_tail = len(data) - good
+        scan = scan_agent_log(data)
+        for rec in scan.records:
+            if rec.robot != self.robot:  # another robot's file in our place: read nothing of it
+                log.error("%s holds robot %d's records, not robot %d's: not reloaded", self.path, rec.robot,
+                          self.robot)
+                continue
+            self._merge(rec.measurements, rec.obstacles, rec.targets)
+            for p in rec.poses:
+                self.poses[int(p[0])] = p
+            self.reloaded += len(rec.measurements) + len(rec.obstacles) + len(rec.targets)
+        self.scan = scan
+        self.dropped_tail = scan.cut_tail
+        self.dropped_corrupt = scan.corrupt_bytes
+        if scan.corrupt:
+            # keep the damaged file as evidence and go on with a file of whole records only
+            keep = self.path.with_name(self.path.name + ".corrupt")
+            os.replace(self.path, keep)
+            tmp = self.path.with_name(self.path.name + ".tmp")
+            with open(tmp, "wb") as fh:
+                for a, b in scan.spans:
+                    fh.write(data[a:b])
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, self.path)
+            log.error("%s: %d corrupt byte(s) in %d stretch(es) dropped (%s), %d record(s) read; the damaged "
+                      "file is kept as %s", self.path, scan.corrupt_bytes, len(scan.corrupt),
+                      ", ".join(f"{n} at offset {o}" for o, n in scan.corrupt[:5]), len(scan.records), keep.name)
+        elif scan.cut_tail:
             with open(self.path, "r+b") as fh:
-                fh.truncate(good)
+                fh.truncate(len(data) - scan.cut_tail)
+            log.warning("%s: a cut last record (%d byte(s)) dropped, %d record(s) read", self.path,
+                        scan.cut_tail, len(scan.records))
 
     def _merge(self, ms: Iterable[Measurement], obs: Iterable[ObstacleInfo], tgs: Iterable[TargetInfo]
                ) -> tuple[list[Measurement], list[ObstacleInfo], list[TargetInfo]]:

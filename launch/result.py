@@ -39,7 +39,8 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
     if truth is None:  # without the truth nothing can be scored right or wrong
         w0, w1, wrong = 0, 0, None
     distance = sum(r.distance for r in truth.robots) if truth else 0.0
-    held: dict[tuple[int, int], int] = read_persisted_logs(m.out / "state")  # id -> tick taken
+    damage: dict[str, dict[str, int]] = {}
+    held: dict[tuple[int, int], int] = read_persisted_logs(m.out / "state", damage)  # id -> tick taken
     for lg in got["logs"].values():
         held.update((tuple(mm.id), mm.k) for mm in lg.measurements)
     fused = [tuple(x) for x in coord.fused] if coord else []
@@ -137,6 +138,7 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "targets": per_target,
     }
     result["rejected"] = read_rejected(m.out / "state")
+    result["damaged_logs"] = damage  # agent logs with a cut tail or corrupt bytes: what each dropped
     if m.fault_plan is not None:
         result.update(m.fault_plan.report(m, result))
     orphans = [pid for c in m.sup.children for pid in c.pids if pid_alive(pid)]
@@ -231,21 +233,26 @@ def read_rejected(state_dir: Path) -> dict[str, int]:
     return dict(sorted(total.items()))
 
 
-def read_persisted_logs(state_dir: Path) -> dict[tuple[int, int], int]:
+def read_persisted_logs(state_dir: Path, damage: dict[str, dict[str, int]] | None = None
+                        ) -> dict[tuple[int, int], int]:
     """Measurement ids in the agents' persisted logs (DIR/state/agent-*.log: a stream of AgentLog
-    records, docs/PROTOCOL.md), dead agents' included, each with the tick it was taken at."""
-    import msgpack
+    records, docs/PROTOCOL.md), dead agents' included, each with the tick it was taken at. A file
+    with a cut tail or corrupt bytes is read as far as it goes (runtime/agentlog.py), and what it
+    dropped goes into ``damage`` by file name."""
+    from runtime.agentlog import scan_agent_log
 
     ids: dict[tuple[int, int], int] = {}
     for p in sorted(state_dir.glob("agent-*.log")):
         try:
-            with open(p, "rb") as fh:
-                for rec in msgpack.Unpacker(fh, raw=False, strict_map_key=False):
-                    for mm in rec.get("measurements", ()) if isinstance(rec, dict) else ():
-                        mid = mm.get("id") if isinstance(mm, dict) else None
-                        if isinstance(mid, (list, tuple)) and len(mid) == 2:
-                            k = mm.get("k")
-                            ids[(int(mid[0]), int(mid[1]))] = int(k) if isinstance(k, int) else -1
-        except (OSError, ValueError) as exc:  # a file cut short by a kill: keep what was read
-            log.debug("reading %s: %s", p, exc)
+            scan = scan_agent_log(p.read_bytes())
+        except OSError as exc:
+            log.warning("reading %s: %s", p, exc)
+            if damage is not None:
+                damage[p.name] = {"unreadable": 1}
+            continue
+        if scan.dropped_bytes and damage is not None:
+            damage[p.name] = scan.summary()
+        for rec in scan.records:
+            for mm in rec.measurements:
+                ids[(int(mm.id[0]), int(mm.id[1]))] = int(mm.k)
     return ids

@@ -134,7 +134,10 @@ def _inspect_capture(path: Path) -> dict[str, Any]:
     info["notes"] = [n for n in info["notes"] if "footer" not in n]
     info["notes"].append(f"capture file: {summary['records']} records rendered")
     if summary["truncated"]:
-        info["notes"].append("its last record was cut short (the process was killed while writing it)")
+        info["notes"].append(f"its last record was cut short (the process was killed while writing it): "
+                             f"{summary.get('truncated_bytes', '?')} byte(s) dropped")
+    for name, n in (summary.get("corrupt_bytes") or {}).items():
+        info["notes"].append(f"{name}: {n} corrupt byte(s) skipped (the records after them were read)")
     for name, err in summary["errors"].items():
         info["notes"].append(f"{name}: {err}")
     if summary["refused"]:

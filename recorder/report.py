@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import math
 import re
 import sys
@@ -34,6 +35,7 @@ from recorder import command
 from recorder.command import UsageError
 from runtime.scenario import Scenario, load_scenario
 
+log = logging.getLogger("hysense.report")
 ROBOT_ENTITY = re.compile(r"^/?world/robots(?:/(\d+))?(/.*)?$")
 # component columns that hold a robot's position, in order of preference
 POSITION_COLUMNS = ("Points2D:positions", "Arrows2D:origins", "Boxes2D:centers", "Transform3D:translation")
@@ -133,29 +135,27 @@ def target_verdicts(
 
 def read_measurement_logs(state_dir: Path) -> list[MeasurementRec]:
     """Measurements in the agents' persisted logs (``state/agent-*.log``: a msgpack stream of
-    ``runtime.messages.AgentLog`` records, agents/log.py), deduplicated by measurement id. A record
-    that does not decode (the tail of a file cut short by a kill) ends that file."""
-    import msgpack
-
-    from runtime.messages import AgentLog, MessageError
+    ``runtime.messages.AgentLog`` records, agents/log.py), deduplicated by measurement id. A file cut
+    short by a kill, or with corrupt bytes, is read as far as it goes (runtime/agentlog.py); what it
+    dropped is logged."""
+    from runtime.agentlog import scan_agent_log
 
     seen: set[tuple[int, int]] = set()
     out: list[MeasurementRec] = []
     for p in sorted(Path(state_dir).glob("agent-*.log")):
         try:
-            with open(p, "rb") as fh:
-                for obj in msgpack.Unpacker(fh, raw=False, strict_map_key=False):
-                    try:
-                        rec = AgentLog.decode(msgpack.packb(obj, use_bin_type=True))
-                    except MessageError:
-                        break
-                    for m in rec.measurements:
-                        mid = (int(m.id[0]), int(m.id[1]))
-                        if mid not in seen:
-                            seen.add(mid)
-                            out.append(MeasurementRec(int(m.robot), int(m.target), str(m.sensor), int(m.k)))
-        except (OSError, ValueError):  # a truncated record at the end: keep what was read
+            scan = scan_agent_log(p.read_bytes())
+        except OSError:
             continue
+        if scan.dropped_bytes:
+            log.warning("%s: %d byte(s) dropped (%d of a cut tail, %d corrupt)", p.name, scan.dropped_bytes,
+                        scan.cut_tail, scan.corrupt_bytes)
+        for rec in scan.records:
+            for m in rec.measurements:
+                mid = (int(m.id[0]), int(m.id[1]))
+                if mid not in seen:
+                    seen.add(mid)
+                    out.append(MeasurementRec(int(m.robot), int(m.target), str(m.sensor), int(m.k)))
     out.sort(key=lambda m: (m.k, m.robot))
     return out
 

@@ -125,6 +125,8 @@ class Renderer:
                 refused[f"{p.name}: {key}"] = refused.get(f"{p.name}: {key}", 0) + n
         return {"files": len(self.readers), "records": self.records,
                 "truncated": sum(r.truncated for r in self.readers.values()),
+                "truncated_bytes": sum(r.truncated_bytes for r in self.readers.values()),
+                "corrupt_bytes": {p.name: r.corrupt_bytes for p, r in self.readers.items() if r.corrupt_bytes},
                 "errors": {p.name: r.error for p, r in self.readers.items() if r.error},
                 "refused": refused, "rrd": str(self.rrd) if self.rrd else None}
 

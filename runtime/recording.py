@@ -14,8 +14,11 @@ record's encoding (:meth:`runtime.messages.Message.encode`). The first record is
 :class:`runtime.records.Header` (run, role, id, incarnation, pid, host). A batch of records is
 written with one ``os.write`` (the callers batch: a capture file gets a few hundred writes per run),
 so a process killed mid-run leaves every record written but perhaps a cut last one, which the
-reader drops. A record that does not decode is counted and named by the reader, and reading goes on
-with the next one; only a broken frame (a length beyond :data:`MAX_RECORD`) stops a file.
+reader drops and counts (``truncated``, ``truncated_bytes``). A record that does not decode is counted
+and named by the reader, and reading goes on with the next one. A frame whose length cannot be right
+is damage, not a cut tail: the reader skips to the next whole frame and counts the bytes it skipped
+(``corrupt``, ``corrupt_bytes``); damage in the very last frame, with nothing whole after it and bytes
+that could begin a record, cannot be told from a cut and counts as one.
 
 A process started by hand (no launcher to render for it) renders its own file at close, into
 ``out_dir/rrd/{role}-{id}-{incarnation}.rrd`` (a ``python -m recorder`` subprocess), which
@@ -143,9 +146,12 @@ class RecordStream:
 class RecordReader:
     """Reads a capture file as it grows: :meth:`read` returns the records completed since the last
     call (the header is kept in ``header``). A cut last record is kept for the next call;
-    ``final=True`` drops it and counts it in ``truncated``. A record that does not decode, or of an
-    unknown type, is counted in ``bad`` (by type and reason) and skipped; a broken frame stops the
-    file (``error`` says why)."""
+    ``final=True`` drops it and counts it in ``truncated`` (and its bytes in ``truncated_bytes``). A
+    record that does not decode, or of an unknown type, is counted in ``bad`` (by type and reason)
+    and skipped. A frame whose length cannot be right (0, over :data:`MAX_RECORD`, or, at the end,
+    past the end of a file that has whole records after it, or before bytes that cannot begin a
+    record) is damage, not a cut tail: reading resynchronises on the next frame that decodes whole,
+    and the bytes skipped are counted in ``corrupt`` (stretches) and ``corrupt_bytes``."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -155,6 +161,9 @@ class RecordReader:
         self.header: Header | None = None
         self.records = 0
         self.truncated = 0
+        self.truncated_bytes = 0
+        self.corrupt = 0
+        self.corrupt_bytes = 0
         self.bad: Counter[str] = Counter()
         self.error: str | None = None
 
@@ -176,6 +185,49 @@ class RecordReader:
         if not self.bad:
             log.warning("%s: record refused: %s", self.path.name, key)
         self.bad[key] += 1
+
+    @staticmethod
+    def _frame_at(buf: bytes, q: int) -> int | None:
+        """The end of a whole frame at ``q`` that decodes (a known type, a valid record), or None."""
+        if len(buf) - q < _LEN.size + 2:
+            return None
+        (n,) = _LEN.unpack_from(buf, q)
+        end = q + _LEN.size + n
+        if not 0 < n <= MAX_RECORD or end > len(buf):
+            return None
+        data = buf[q + _LEN.size:end]
+        m = data[0]
+        cls = BY_NAME.get(data[1:1 + m].decode("ascii", "replace")) if 0 < m < len(data) else None
+        if cls is None:
+            return None
+        try:
+            cls.decode(data[1 + m:], key=cls.__name__)
+        except MessageError:
+            return None
+        return end
+
+    def _resync(self, buf: bytes, pos: int) -> int | None:
+        """The start of the first whole frame after ``pos`` (see ``_frame_at``), or None."""
+        for q in range(pos + 1, len(buf) - _LEN.size - 1):
+            if self._frame_at(buf, q) is not None:
+                return q
+        return None
+
+    @staticmethod
+    def _could_begin_a_record(rest: bytes) -> bool:
+        """Could ``rest`` (what follows a frame's length, to the end of the file) be the start of a
+        record cut short: a name length, then (a prefix of) a known type's name?"""
+        if not rest:
+            return True
+        m = rest[0]
+        got = rest[1:1 + m].decode("ascii", "replace")
+        return 0 < m <= 64 and any(name.startswith(got) and len(name) == m for name in BY_NAME)
+
+    def _skip(self, pos: int, to: int) -> None:
+        if not self.corrupt:
+            log.warning("%s: %d corrupt byte(s) at offset %d skipped", self.path.name, to - pos, pos)
+        self.corrupt += 1
+        self.corrupt_bytes += to - pos
 
     def read(self, final: bool = False) -> list[Message]:
         if self.error is not None:
@@ -202,10 +254,22 @@ class RecordReader:
             self._magic, pos = True, len(MAGIC)
         while len(buf) - pos >= _LEN.size:
             (n,) = _LEN.unpack_from(buf, pos)
-            if n > MAX_RECORD or n == 0:
-                self.error = f"broken frame (a record of {n} bytes)"
-                break
-            if len(buf) - pos - _LEN.size < n:
+            whole = 0 < n <= MAX_RECORD and len(buf) - pos - _LEN.size >= n
+            if not whole:
+                broken = not 0 < n <= MAX_RECORD
+                if not broken and not final:
+                    break  # the rest of the record is still being written (or cut: decided at the end)
+                q = self._resync(buf, pos)
+                if q is not None:
+                    self._skip(pos, q)
+                    pos = q
+                    continue
+                if not broken and self._could_begin_a_record(buf[pos + _LEN.size:]):
+                    break  # a cut tail: dropped below (final)
+                if not final:
+                    break  # a frame may yet follow (the file grows): decide then
+                self._skip(pos, len(buf))
+                pos = len(buf)
                 break
             data = buf[pos + _LEN.size:pos + _LEN.size + n]
             pos += _LEN.size + n
@@ -226,6 +290,7 @@ class RecordReader:
         if final:
             if self._buf and self.error is None:
                 self.truncated += 1
+                self.truncated_bytes += len(self._buf)
             self._buf = b""
             self.close()
         return out

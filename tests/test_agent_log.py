@@ -59,3 +59,53 @@ def test_a_record_cut_short_by_a_kill_is_dropped_and_the_rest_kept(tmp_path: Pat
     again.add([_m(5)])  # appends after the truncated tail, so the file stays readable
     again.close()
     assert set(MeasurementLog(2, path).measurements) == {(2, 1), (2, 2), (2, 3), (2, 5)}
+
+
+def _records(n: int) -> list[bytes]:
+    return [AgentLog(robot=2, incarnation=0, measurements=[_m(i)], obstacles=[], targets=[]).encode()
+            for i in range(n)]
+
+
+def test_scan_tells_a_cut_tail_from_a_corrupt_stretch_and_counts_what_it_dropped() -> None:
+    from runtime.agentlog import scan_agent_log
+
+    recs = _records(6)
+    whole = b"".join(recs)
+    assert scan_agent_log(whole).summary() == {"records": 6, "bytes": len(whole), "cut_tail_bytes": 0,
+                                               "corrupt_bytes": 0, "corrupt_stretches": 0}
+    cut = scan_agent_log(whole[:-5])  # a kill mid-write: the last record is incomplete
+    assert len(cut.records) == 5 and cut.cut_tail == len(recs[-1]) - 5 and cut.clean
+    # a wrong byte in the third record's header: the two records after it are read, 1 record's bytes dropped
+    bad = bytearray(whole)
+    start = len(recs[0]) + len(recs[1])
+    bad[start] = 0xC1  # never used by msgpack
+    scan = scan_agent_log(bytes(bad))
+    assert [r.measurements[0].id[1] for r in scan.records] == [0, 1, 3, 4, 5]
+    assert scan.corrupt == [(start, len(recs[2]))] and scan.cut_tail == 0 and not scan.clean
+    # a length that claims far more than is there (an array of 2^31 measurements): not a cut tail,
+    # since whole records follow it
+    bad = bytearray(whole)
+    i = bytes(bad).index(b"measurements", start) + len(b"measurements")
+    assert bad[i] == 0x91  # fixarray of 1
+    bad[i:i + 1] = b"\xdd\x7f\xff\xff\xff"  # array32 of 2^31 − 1
+    scan = scan_agent_log(bytes(bad))
+    assert [r.measurements[0].id[1] for r in scan.records] == [0, 1, 3, 4, 5]
+    assert scan.cut_tail == 0 and scan.corrupt_bytes == len(recs[2]) + 4
+
+
+def test_a_corrupt_log_is_kept_aside_and_the_agent_goes_on_with_its_whole_records(tmp_path: Path) -> None:
+    path = log_path(tmp_path, 2)
+    recs = _records(4)
+    bad = bytearray(b"".join(recs))
+    bad[len(recs[0])] = 0xC1
+    path.parent.mkdir(parents=True)
+    path.write_bytes(bytes(bad))
+    log = MeasurementLog(2, path)
+    assert set(log.measurements) == {(2, 0), (2, 2), (2, 3)}
+    assert log.dropped_corrupt == len(recs[1]) and log.dropped_tail == 0
+    assert path.with_name(path.name + ".corrupt").read_bytes() == bytes(bad)
+    log.add([_m(7)])
+    log.close()
+    again = MeasurementLog(2, path)
+    assert set(again.measurements) == {(2, 0), (2, 2), (2, 3), (2, 7)} and again.dropped_corrupt == 0
+    again.close()

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from runtime.messages import Coverage, ObstacleInfo, RobotTruth, Truth
-from runtime.recording import MAGIC, RecordReader, RecordStream, frame, iter_records
+from runtime.recording import MAGIC, MAX_RECORD, RecordReader, RecordStream, frame, iter_records
 from runtime.records import (
     RECORD_TYPES,
     AgentPose,
@@ -139,10 +139,38 @@ def test_reader_follows_a_growing_file_and_drops_a_cut_last_record(tmp_path: Pat
         f.write(data[9:])
         f.flush()
     assert [r.line for r in reader.read()] == ["two"]
+    cut = frame(Event.of(2, 0.2, "three"))[:-3]  # a write interrupted mid-record
     with open(path, "ab") as f:
-        f.write(struct.pack("<I", 100) + b"cut")
+        f.write(cut)
     assert reader.read(final=True) == [] and reader.truncated == 1 and reader.error is None
+    assert reader.truncated_bytes == len(cut) and reader.corrupt == 0
     assert [r.line for r in iter_records(path)] == ["one", "two"]
+
+
+def test_a_corrupt_length_is_not_taken_for_a_cut_tail(tmp_path: Path) -> None:
+    """A length that cannot be right (0, too large, past the end with whole records after it, or
+    before bytes no record starts with) is damage: the reader skips to the next whole frame and says
+    how many bytes it skipped; the records after it are read."""
+    frames = [frame(Event.of(i, 0.1 * i, f"e{i}")) for i in range(5)]
+
+    def read(body: bytes) -> tuple[list[str], RecordReader]:
+        path = tmp_path / "c.hsrec"
+        path.write_bytes(b"")
+        s = RecordStream(path, "r", "agent", "1", 2)
+        s._write(body)
+        r = RecordReader(path)
+        return [x.line for x in r.read(final=True)], r
+
+    lines, r = read(b"".join(frames))
+    assert lines == [f"e{i}" for i in range(5)] and r.corrupt == 0 and r.truncated == 0
+    for bogus in (0, MAX_RECORD + 1, 10_000):  # zero, beyond any record, past the end of the file
+        damaged = frames[2][:0] + struct.pack("<I", bogus) + frames[2][4:]
+        lines, r = read(b"".join([*frames[:2], damaged, *frames[3:]]))
+        assert lines == ["e0", "e1", "e3", "e4"], bogus
+        assert (r.corrupt, r.corrupt_bytes, r.truncated) == (1, len(frames[2]), 0), bogus
+    # the last frame's length past the end, before bytes no record starts with: corrupt, not cut
+    lines, r = read(b"".join(frames[:4]) + struct.pack("<I", 500) + b"\xff\xfegarbage")
+    assert lines == ["e0", "e1", "e2", "e3"] and r.truncated == 0 and r.corrupt_bytes == 4 + 9
 
 
 def test_a_bad_record_is_refused_and_named_and_the_others_are_drawn(tmp_path: Path) -> None:
