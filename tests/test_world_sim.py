@@ -137,3 +137,30 @@ def test_a_stopped_robot_brakes_within_its_acceleration_limit():
     assert v0 > 0.9 and abs(sim.physics.velocities()[0][0]) < 1e-3 and sum(sim.physics.collisions.values()) == 0
     # stopping distance v²/(2 a_max) = 0.5 m at 1 m/s and 1 m/s²; the first-order lag adds a little
     assert 0.3 < sim.poses()[0][0] - x0 < 0.5 + sc.robots.tau_v * v0 + 0.05
+
+
+def test_measurements_go_out_again_until_a_command_acknowledges_them():
+    """An agent killed before logging an observation's measurements (no Command for it) gets them
+    again in its robot's next observations; a Command on observation k acknowledges every one up to k.
+    The draws do not change: the same world without re-delivery takes the same measurements."""
+    sc = load_scenario(PAPER, seed=6)
+    cmds = {i: (0.9, 0.3 * (i - 1)) for i in range(3)}
+    a, b = WorldSim(sc, redeliver=True), WorldSim(sc)
+    taken: dict[int, list] = {0: [], 1: [], 2: []}
+    for k in range(60):
+        obs_a, obs_b = a.sense(), b.sense()
+        for oa, ob in zip(obs_a, obs_b, strict=True):
+            taken[ob.robot] += list(ob.measurements)
+            ids_a = [m.id for m in oa.measurements]
+            assert len(ids_a) == len(set(ids_a))
+            if ob.robot == 1:  # robot 1's agent never commands: everything it was sent comes again
+                assert ids_a == [m.id for m in taken[1]]
+            else:  # the others command every tick: nothing comes twice
+                assert ids_a == [m.id for m in ob.measurements]
+                a.ack(ob.robot, k)
+        a.step(cmds)
+        b.step(cmds)
+    assert taken[1], "robot 1 measured nothing in 60 ticks: the test shows nothing"
+    assert a.unacked(1) == len(taken[1]) and a.unacked(0) == 0
+    a.ack(1, 59)  # its next incarnation commands: all acknowledged
+    assert a.unacked(1) == 0 and a.truth().encode() == b.truth().encode()
