@@ -80,7 +80,7 @@ def test_a_timed_fault_the_mission_ended_before_shows_as_not_injected(tmp_path: 
     late = "kill:coordinator@800"  # the paper mission reaches its goal long before 800 s of sim time
     r = lk.run([lk.PAPER, "--robots", "2", "--seed", "1", "--no-record", "--fault", late,
                 "--fault", "duplicate:robot/*/report:0.1"], tmp_path, "late")
-    assert r.code == 0, r
+    assert r.code == 3, r  # completed, but a fault it was asked for did not happen: not a pass
     assert r.result["sim_time"] < 800
     faults = {f["spec"]: f for f in r.result["faults"]}
     f = faults[late]
@@ -91,6 +91,7 @@ def test_a_timed_fault_the_mission_ended_before_shows_as_not_injected(tmp_path: 
     assert r.result["invariants"]["mission_completed"] is True
     summary = r.stdout.splitlines()[0]
     assert summary.startswith("completed") and f"faults NOT injected: {late}" in summary, r.stdout
+    assert "invariants FAILED: faults_injected" in summary, r.stdout
     assert any(e["text"].startswith(f"fault NOT injected: {late}") for e in r.result["events"])
 
 
