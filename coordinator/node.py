@@ -192,6 +192,10 @@ class CoordinatorNode(Node):
                     self._pulled[robot] = max(self._pulled.get(robot, -1), lg.incarnation)
         if not logs:
             self.log.warning("log of robot %d: no reply within %.1f s", robot, LOG_TIMEOUT)
+            with self._lock:  # not asked again for this incarnation (a join or a gap asks again)
+                inc = self.agents.newest(robot)
+                if inc is not None:
+                    self._pulled[robot] = max(self._pulled.get(robot, -1), inc)
         return n
 
     def _absorb_inputs(self) -> None:
