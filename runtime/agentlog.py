@@ -84,25 +84,43 @@ def _resync(data: bytes, pos: int) -> tuple[int, AgentLog, int] | None:
 
 
 def scan_agent_log(data: bytes) -> LogScan:
-    """Every record of ``data`` that decodes, and what did not (module docstring)."""
+    """Every record of ``data`` that decodes, and what did not (module docstring). One pass with one
+    unpacker while the records are whole; damage costs a search for the next record."""
     scan = LogScan([], len(data), [])
     pos = 0
     while pos < len(data):
-        rec, end, ran_out = _one(data, pos)
-        if rec is not None:
+        up = msgpack.Unpacker(raw=False, strict_map_key=False, max_buffer_size=max(len(data) - pos, 1 << 16))
+        up.feed(memoryview(data)[pos:])
+        base, bad, ran_out = pos, None, False
+        while base + up.tell() < len(data):
+            start = base + up.tell()
+            try:
+                up.skip()
+            except msgpack.OutOfData:
+                bad, ran_out = start, True
+                break
+            except (ValueError, msgpack.exceptions.ExtraData, msgpack.exceptions.StackError):
+                bad = start
+                break
+            end = base + up.tell()
+            try:
+                rec = AgentLog.decode(data[start:end])
+            except MessageError:
+                bad = start
+                break
             scan.records.append(rec)
-            scan.spans.append((pos, end))
-            pos = end
-            continue
-        nxt = _resync(data, pos)
+            scan.spans.append((start, end))
+        if bad is None:
+            break
+        nxt = _resync(data, bad)
         if nxt is None:
             if ran_out:
-                scan.cut_tail = len(data) - pos
+                scan.cut_tail = len(data) - bad
             else:
-                scan.corrupt.append((pos, len(data) - pos))
+                scan.corrupt.append((bad, len(data) - bad))
             break
         q, rec, end = nxt
-        scan.corrupt.append((pos, q - pos))
+        scan.corrupt.append((bad, q - bad))
         scan.records.append(rec)
         scan.spans.append((q, end))
         pos = end
