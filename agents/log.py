@@ -20,13 +20,14 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from runtime.agentlog import LogScan, scan_agent_log
+from runtime.agentlog import log_path as agent_log_path
 from runtime.messages import AgentLog, Measurement, ObstacleInfo, TargetInfo
 
 log = logging.getLogger("hysense.agent.log")
 
 
 def log_path(out_dir: str | Path, robot: int) -> Path:
-    return Path(out_dir) / "state" / f"agent-{robot}.log"
+    return agent_log_path(out_dir, robot)
 
 
 class MeasurementLog:

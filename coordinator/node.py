@@ -22,7 +22,10 @@ the earliest report held; realtime: the newest tick):
    log to Rerun.
 
 ``Status`` goes out on ``coord/status`` about twice per second of wall time. At start (so after a
-restart too) the node pulls every live agent's measurement log and rebuilds its state from it.
+restart too) the node pulls every live agent's measurement log and rebuilds its state from it; the
+log of an agent that is not live (dead, or not back yet) is read from its file in ``DIR/state`` when
+that file is on this host, at start and whenever an agent's token vanishes, so what a dead agent
+logged and never reported is fused even if it never comes back.
 Queryables: ``coord/map`` (latched map), ``coord/plan`` (latest plan), ``coord/done`` (once done) and
 ``coord/state`` (``CoordState``: fused ids, beliefs, refusion error, for the end-of-run audit; its k
 is the last tick planned, every report up to it merged). Until Done it reads the core as it stands
@@ -41,6 +44,8 @@ from collections.abc import Sequence
 from coordinator.core import Coordinator
 from coordinator.viz import CoordViz
 from runtime import keys, trace
+from runtime.agentlog import log_path as agent_log_path
+from runtime.agentlog import merged, scan_agent_log
 from runtime.bus import Peer, RateLimitedLog
 from runtime.gaps import GapRepair, RoundTrip
 from runtime.lockstep import Barrier, Peers, Ticks
@@ -198,9 +203,34 @@ class CoordinatorNode(Node):
                     self._pulled[robot] = max(self._pulled.get(robot, -1), inc)
         return n
 
+    def read_dead_log(self, robot: int) -> int:
+        """Merge what agent ``robot`` persisted (``DIR/state/agent-{id}.log``, when that file is on
+        this host) while no incarnation of it is live: a measurement it logged and had not reported
+        when it died is then not lost, even if it never comes back, or comes back after the mission.
+        Returns measurements new to us."""
+        if self.args.out is None:
+            return 0
+        path = agent_log_path(self.args.out, robot)
+        try:
+            data = path.read_bytes()
+        except OSError:
+            return 0
+        scan = scan_agent_log(data)
+        if scan.dropped_bytes:
+            self.log.warning("%s: %d byte(s) dropped (%d of a cut tail, %d corrupt)", path, scan.dropped_bytes,
+                             scan.cut_tail, scan.corrupt_bytes)
+        lg = merged(scan.records, robot)
+        if lg is None:
+            return 0
+        with self._lock:
+            if robot in self.agents.live():  # it came back meanwhile: its log is pulled from it
+                return 0
+            return self.core.on_log(lg, recovery=True)
+
     def _absorb_inputs(self) -> None:
         """Liveliness changes, then every queued report; logs pulled for joins and gaps."""
         joins: set[int] = set()
+        gone: set[int] = set()
         while True:
             try:
                 peer, alive = self.peers.get_nowait()
@@ -219,6 +249,7 @@ class CoordinatorNode(Node):
                     self.core.on_robot_joined(rid, peer.incarnation)
                 elif rid not in self.agents.live():
                     self.core.on_robot_lost(rid, peer.incarnation)
+                    gone.add(rid)
         with self._lock:
             self._merge_queued_reports()
             gaps, self._gaps = self._gaps, set()
@@ -231,6 +262,8 @@ class CoordinatorNode(Node):
             self.pull_log(rid, recovery=True)
         for rid in sorted(gaps - joins):  # a lost report: repair from the log
             self.pull_log(rid, recovery=False)
+        for rid in sorted(gone - joins):  # an agent that died: what it persisted and did not report
+            self.read_dead_log(rid)
 
     # ------------------------------------------------------------------ the loop
 
@@ -240,6 +273,9 @@ class CoordinatorNode(Node):
         total = 0
         for rid in agents:
             total += self.pull_log(rid, recovery=True)
+        for rid in range(self.scenario.robots.count):  # the dead ones: what they persisted, if it is here
+            if rid not in agents:
+                total += self.read_dead_log(rid)
         with self._lock:
             for rid in agents:
                 inc = self.agents.newest(rid)

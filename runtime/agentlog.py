@@ -18,12 +18,29 @@ a cut tail (both run out of bytes; the stream carries no checksum).
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import msgpack
 
 from runtime.messages import AgentLog, MessageError
 
 _KEY_V = b"\xa2_v"  # the "_v" key every record's map starts with
+
+
+def log_path(out_dir: str | Path, robot: int | str) -> Path:
+    """Where agent ``robot`` of the run in ``out_dir`` persists its log."""
+    return Path(out_dir) / "state" / f"agent-{robot}.log"
+
+
+def merged(records: list[AgentLog], robot: int) -> AgentLog | None:
+    """Robot ``robot``'s records as one AgentLog (the newest incarnation's number), None if none."""
+    own = [r for r in records if r.robot == robot]
+    if not own:
+        return None
+    return AgentLog(robot=robot, incarnation=max(r.incarnation for r in own),
+                    measurements=[m for r in own for m in r.measurements],
+                    obstacles=[o for r in own for o in r.obstacles], targets=[t for r in own for t in r.targets],
+                    poses=[p for r in own for p in r.poses])
 
 
 @dataclasses.dataclass

@@ -86,3 +86,17 @@ def test_a_small_fault_soak_loses_nothing(tmp_path: Path) -> None:
             row["baseline"] = one_run(seed, [], [], 3, tmp_path / f"s{seed}-clean", 400.0)
         assert not verdict(row), (seed, kind, faults, verdict(row), row["run"])
         assert row["run"]["lost"] == 0 and row["run"]["unreported"] == 0
+
+
+def test_a_coordinator_restarted_while_an_agent_is_dead_fuses_what_that_agent_logged(tmp_path: Path) -> None:
+    """The coordinator dies, then an agent that never comes back: the restarted coordinator cannot
+    ask the agent, and reads its persisted log instead (it is on this host), so nothing the agent
+    held is lost."""
+    r = lk.run([lk.PAPER, "--robots", "3", "--seed", "900", "--no-record", *STEADY,
+                "--fault", "kill:coordinator@7.1", "--fault", "kill:agent:1@8.5",
+                "--restart", "coordinator=on-failure", "--restart", "agent=never"], tmp_path, "deadlog")
+    assert r.result["completed"], r
+    held_by_1 = [s for s in (r.result["lost_sample"] or [])]
+    assert r.result["lost_measurements"] == 0, held_by_1
+    assert r.result["invariants"]["no_lost_measurements"] == (r.result["unreported_measurements"] == 0)
+    assert r.code == (0 if r.result["unreported_measurements"] == 0 else 3), r
