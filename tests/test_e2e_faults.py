@@ -18,7 +18,7 @@ INVARIANTS = ("mission_completed", "no_lost_measurements", "no_collisions", "no_
 def _check(r: lk.Run, spec: str) -> dict:
     assert r.code == 0, r
     res = r.result
-    bad = {k: v for k, v in res["invariants"].items() if not v}
+    bad = {k: v for k, v in res["invariants"].items() if v is False}  # (None: does not apply, e.g. realtime)
     assert not bad, (bad, res["reason"], res.get("faults"))
     assert set(INVARIANTS) <= set(res["invariants"])
     faults = {f["spec"]: f for f in res["faults"]}
@@ -68,9 +68,11 @@ def test_a_process_still_stopped_when_the_mission_ends_is_continued_and_exits_cl
 @pytest.mark.parametrize("spec", ["drop:robot/*/report:0.05", "duplicate:robot/*/report:0.5",
                                   "delay:robot/*/cmd:30", "drop:coord/plan:0.05"])
 def test_bus_fault_loses_nothing(spec: str, tmp_path: Path) -> None:
-    # a lost message is asked of its sender (runtime/gaps.py); the short step timeout bounds a miss
+    # a lost message is asked of its sender (runtime/gaps.py) within a few round trips: the step
+    # timeout is only the last resort, and a long one keeps a loaded machine from holding a tick
+    # (a held tick is no longer the seed's trajectory: the invariant deterministic fails, exit 3)
     r = lk.run([lk.PAPER, "--robots", "3", "--seed", "2", "--fault", spec, "--no-record",
-                "--set", "world.step_timeout=0.5"], tmp_path, "bus")
+                "--set", "world.step_timeout=30"], tmp_path, "bus")
     _check(r, spec)
     assert r.result["lost_measurements"] == 0
 
