@@ -152,7 +152,8 @@ def scenario_from_args(a: argparse.Namespace):  # -> Scenario
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
-    from launch.run import DEFAULT_RESTART, RunOptions, check_out_dir, new_run_id, parse_endpoint, run_mission
+    from launch.inputs import check_out_dir, parse_endpoint
+    from launch.run import DEFAULT_RESTART, RunOptions, new_run_id, run_mission
     from launch.supervisor import RestartPolicy
 
     scen = scenario_from_args(a)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from launch.run import check_out_dir, parse_endpoint
+from launch.inputs import check_out_dir, parse_endpoint
 from launch.supervisor import RestartPolicy
 from runtime.faults import FaultSpecError, parse_spec
 from tests import launchkit as lk
