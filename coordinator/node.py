@@ -15,17 +15,22 @@ the earliest report held; realtime: the newest tick):
    (``Tick.robots_live``), up to world.step_timeout (then go on without the missing ones, with a
    warning); realtime: no wait;
 2. merge liveliness changes and every queued report; pull the log of an agent whose k jumped (a lost
-   report) or that just joined;
+   report), that just joined, or whose incarnation's log was not pulled yet (its first report came
+   before its token);
 3. publish ``Plan k`` (every tick; its version bumps on change), ``KnownMap`` on ``coord/map`` when it
    changed, ``Done`` on ``coord/done`` (three times 0.2 s apart, then kept available by query), and
    log to Rerun.
 
 ``Status`` goes out on ``coord/status`` about twice per second of wall time. At start (so after a
-restart too) the node pulls every live agent's measurement log and rebuilds its state from it.
+restart too) the node pulls every live agent's measurement log and rebuilds its state from it; the
+log of an agent that is not live (dead, or not back yet) is read from its file in ``DIR/state`` when
+that file is on this host, at start and whenever an agent's token vanishes, so what a dead agent
+logged and never reported is fused even if it never comes back.
 Queryables: ``coord/map`` (latched map), ``coord/plan`` (latest plan), ``coord/done`` (once done) and
 ``coord/state`` (``CoordState``: fused ids, beliefs, refusion error, for the end-of-run audit; its k
-is the last tick planned, every report up to it merged, and the reports already queued are merged
-before it answers).
+is the last tick planned, every report up to it merged). Until Done it reads the core as it stands
+and merges nothing, so a query never changes what the loop merges when; once Done is out it merges
+the reports already queued before it answers.
 """
 
 from __future__ import annotations
@@ -39,6 +44,8 @@ from collections.abc import Sequence
 from coordinator.core import Coordinator
 from coordinator.viz import CoordViz
 from runtime import keys, trace
+from runtime.agentlog import log_path as agent_log_path
+from runtime.agentlog import merged, scan_agent_log
 from runtime.bus import Peer, RateLimitedLog
 from runtime.gaps import GapRepair, RoundTrip
 from runtime.lockstep import Barrier, Peers, Ticks
@@ -69,6 +76,7 @@ class CoordinatorNode(Node):
         self.reports: queue.SimpleQueue[Report] = queue.SimpleQueue()
         self.peers: queue.SimpleQueue[tuple[Peer, bool]] = queue.SimpleQueue()
         self._gaps: set[int] = set()  # robots whose reports jumped in k: their logs are to be pulled
+        self._pulled: dict[int, int] = {}  # robot → the newest incarnation whose log was pulled
         self._planned = -1  # the last tick a plan was published for
 
     def setup(self) -> None:
@@ -142,10 +150,15 @@ class CoordinatorNode(Node):
         self.barrier.poke()
 
     def _serve_state(self, _payload: bytes | None) -> bytes:
-        """CoordState, after merging the reports already queued (an end-of-run audit should not
-        count a measurement that is here but not yet fused as lost). Gaps found are left to the loop."""
+        """CoordState. While the mission runs, the core as it stands (read under the lock, so between
+        two of the loop's changes), nothing merged: a query is a read, and merging queued reports
+        here, on Zenoh's thread, would change the order the loop merges them in, and with it the bits
+        of a lockstep run. Once Done is out, the reports already queued are merged first (nothing is
+        planned any more, and an end-of-run audit should not count a measurement that is here but not
+        yet fused as lost); gaps found are left to the loop."""
         with self._lock:
-            self._merge_queued_reports()
+            if self._done_bytes is not None:
+                self._merge_queued_reports()
             # k = the last tick planned: every Report up to it was waited for (lockstep) and merged
             return self.core.state(max(self._planned, 0)).encode()
 
@@ -181,13 +194,43 @@ class CoordinatorNode(Node):
             for lg in logs:
                 if lg.robot == robot:
                     n += self.core.on_log(lg, recovery=recovery)
+                    self._pulled[robot] = max(self._pulled.get(robot, -1), lg.incarnation)
         if not logs:
             self.log.warning("log of robot %d: no reply within %.1f s", robot, LOG_TIMEOUT)
+            with self._lock:  # not asked again for this incarnation (a join or a gap asks again)
+                inc = self.agents.newest(robot)
+                if inc is not None:
+                    self._pulled[robot] = max(self._pulled.get(robot, -1), inc)
         return n
+
+    def read_dead_log(self, robot: int) -> int:
+        """Merge what agent ``robot`` persisted (``DIR/state/agent-{id}.log``, when that file is on
+        this host) while no incarnation of it is live: a measurement it logged and had not reported
+        when it died is then not lost, even if it never comes back, or comes back after the mission.
+        Returns measurements new to us."""
+        if self.args.out is None:
+            return 0
+        path = agent_log_path(self.args.out, robot)
+        try:
+            data = path.read_bytes()
+        except OSError:
+            return 0
+        scan = scan_agent_log(data)
+        if scan.dropped_bytes:
+            self.log.warning("%s: %d byte(s) dropped (%d of a cut tail, %d corrupt)", path, scan.dropped_bytes,
+                             scan.cut_tail, scan.corrupt_bytes)
+        lg = merged(scan.records, robot)
+        if lg is None:
+            return 0
+        with self._lock:
+            if robot in self.agents.live():  # it came back meanwhile: its log is pulled from it
+                return 0
+            return self.core.on_log(lg, recovery=True)
 
     def _absorb_inputs(self) -> None:
         """Liveliness changes, then every queued report; logs pulled for joins and gaps."""
         joins: set[int] = set()
+        gone: set[int] = set()
         while True:
             try:
                 peer, alive = self.peers.get_nowait()
@@ -200,18 +243,27 @@ class CoordinatorNode(Node):
             with self._lock:
                 if alive:
                     known = self.core.robots.get(rid)
-                    if known is None or peer.incarnation > known.incarnation or not known.live:
+                    if known is None or peer.incarnation > known.incarnation or not known.live \
+                            or peer.incarnation > self._pulled.get(rid, -1):
                         joins.add(rid)
                     self.core.on_robot_joined(rid, peer.incarnation)
                 elif rid not in self.agents.live():
                     self.core.on_robot_lost(rid, peer.incarnation)
+                    gone.add(rid)
         with self._lock:
             self._merge_queued_reports()
             gaps, self._gaps = self._gaps, set()
+            # an incarnation whose log was never pulled (its first report came before its token: the
+            # join above did not see it as new), for whatever its predecessor logged and did not report
+            live = self.agents.live()
+            joins |= {rid for rid, r in self.core.robots.items()
+                      if rid in live and r.incarnation > self._pulled.get(rid, -1)}
         for rid in sorted(joins):  # a new agent, or a new incarnation: rebuild from its log
             self.pull_log(rid, recovery=True)
         for rid in sorted(gaps - joins):  # a lost report: repair from the log
             self.pull_log(rid, recovery=False)
+        for rid in sorted(gone - joins):  # an agent that died: what it persisted and did not report
+            self.read_dead_log(rid)
 
     # ------------------------------------------------------------------ the loop
 
@@ -221,6 +273,9 @@ class CoordinatorNode(Node):
         total = 0
         for rid in agents:
             total += self.pull_log(rid, recovery=True)
+        for rid in range(self.scenario.robots.count):  # the dead ones: what they persisted, if it is here
+            if rid not in agents:
+                total += self.read_dead_log(rid)
         with self._lock:
             for rid in agents:
                 inc = self.agents.newest(rid)

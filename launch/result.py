@@ -53,7 +53,8 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
     if truth is None:  # without the truth nothing can be scored right or wrong
         w0, w1, wrong = 0, 0, None
     distance = sum(r.distance for r in truth.robots) if truth else 0.0
-    held: dict[tuple[int, int], int] = read_persisted_logs(m.out / "state")  # id -> tick taken
+    damage: dict[str, dict[str, int]] = {}
+    held: dict[tuple[int, int], int] = read_persisted_logs(m.out / "state", damage)  # id -> tick taken
     for lg in got["logs"].values():
         held.update((tuple(mm.id), mm.k) for mm in lg.measurements)
     fused = [tuple(x) for x in coord.fused] if coord else []
@@ -120,6 +121,7 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "completed": completed,
         "reason": reason,
         "ticks": (truth.k if truth else max(m.tick_k, 0)),
+        "done_k": done.k if done is not None else None,  # the tick the coordinator's Done names
         "sim_time": round(truth.t if truth else m.sim_t, 3),
         "wall_time": round(wall, 3),
         "startup_wall": round(m.first_tick_wall - m.t_wall0, 3) if m.first_tick_wall else None,
@@ -169,13 +171,20 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "targets": per_target,
     }
     result["rejected"] = read_rejected(m.out / "state")
+    result["damaged_logs"] = damage  # agent logs with a cut tail or corrupt bytes: what each dropped
     if m.fault_plan is not None:
         result.update(m.fault_plan.report(m, result))
     orphans = [pid for c in m.sup.children for pid in c.pids if pid_alive(pid)]
     result["orphans"] = orphans
+    lockstep = m.o.realtime <= 0
     result["invariants"] = {
         "mission_completed": completed,
-        "no_lost_measurements": result["lost_measurements"] == 0,
+        # lockstep: no tick was stepped on held commands, so the run is the seed's trajectory
+        # (realtime runs are not repeatable by design: null)
+        "deterministic": (truth is not None and result["held_ticks"] == 0) if lockstep else None,
+        # every measurement taken up to Done was fused: none held by an agent and unfused (lost), none
+        # taken by the world and never reported (unreported)
+        "no_lost_measurements": result["lost_measurements"] == 0 and result["unreported_measurements"] == 0,
         "no_collisions": result["collisions"] == 0,
         "no_orphan_process": not orphans,
         "no_stale_command_applied": bool(truth is not None and getattr(truth, "stale_applied", 0) == 0),
@@ -210,6 +219,65 @@ def budget_text(s: Any) -> str:
     return " or ".join(parts)
 
 
+# exit status of `hysense run` (README, "Exit status"; the CLI's help)
+EXIT_OK = 0  # the mission completed and every invariant holds
+EXIT_FAILED = 1  # the mission did not complete (the reason is on the summary line)
+EXIT_USAGE = 2  # bad input: nothing was started
+EXIT_INVARIANTS = 3  # the mission completed, but an invariant failed (named on the summary line)
+
+
+def failed_invariants(result: dict[str, Any]) -> list[str]:
+    """The invariants that are False (None: does not apply to this run, e.g. ``deterministic`` in realtime)."""
+    return [k for k, v in (result.get("invariants") or {}).items() if v is False]
+
+
+def exit_status(result: dict[str, Any]) -> int:
+    """0, 1 or 3 (``EXIT_*``): a run that completed but broke an invariant does not pass for a good one."""
+    if not result.get("completed"):
+        return EXIT_FAILED
+    return EXIT_INVARIANTS if failed_invariants(result) else EXIT_OK
+
+
+def summary_line(result: dict[str, Any]) -> str:
+    """The one line a run ends with: the outcome, the figures, and every count that says the run is
+    not what it seems when it is not zero (held ticks, watchdog stops of live robots, lost and
+    unreported measurements, faults not injected, failed invariants)."""
+    line = (f"{'completed' if result['completed'] else 'FAILED'}: {result['reason']}; "
+            f"W1={result['W1']} wrong={result['wrong']} D={result['distance']:.1f} m "
+            f"eta={result['eta']:.4f} collisions={result['collisions']} "
+            f"sim {result['sim_time']:.1f} s in {result['wall_time']:.1f} s wall")
+    for key, words in (("held_ticks", "held ticks (not the seed's trajectory)"),
+                       ("watchdog_stops", "watchdog stops of live robots"),
+                       ("lost_measurements", "lost measurements"),
+                       ("unreported_measurements", "unreported measurements")):
+        n = result.get(key)
+        if n:
+            line += f"; {n} {words}"
+    missed = [f["spec"] for f in result.get("faults", []) if f.get("not_injected")]
+    if missed:  # a fault that did not happen must not pass for one the fleet survived
+        line += f"; faults NOT injected: {', '.join(missed)}"
+    bad = failed_invariants(result)
+    if bad and result.get("completed"):
+        line += f"; invariants FAILED: {', '.join(bad)}"
+    return line
+
+
+def write_result(path: Path, result: dict[str, Any]) -> None:
+    """Write ``result.json`` atomically: a reader (or a crash) sees the old file or the new one, never
+    half of one (a temporary file in the same directory, fsynced, then ``os.replace``)."""
+    import os
+
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(json.dumps(result, indent=1, default=str))
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def read_rejected(state_dir: Path) -> dict[str, int]:
     """Bad messages refused by the nodes' subscribers, per key (DIR/state/rejected-*.json)."""
     total: dict[str, int] = {}
@@ -223,21 +291,26 @@ def read_rejected(state_dir: Path) -> dict[str, int]:
     return dict(sorted(total.items()))
 
 
-def read_persisted_logs(state_dir: Path) -> dict[tuple[int, int], int]:
+def read_persisted_logs(state_dir: Path, damage: dict[str, dict[str, int]] | None = None
+                        ) -> dict[tuple[int, int], int]:
     """Measurement ids in the agents' persisted logs (DIR/state/agent-*.log: a stream of AgentLog
-    records, docs/PROTOCOL.md), dead agents' included, each with the tick it was taken at."""
-    import msgpack
+    records, docs/PROTOCOL.md), dead agents' included, each with the tick it was taken at. A file
+    with a cut tail or corrupt bytes is read as far as it goes (runtime/agentlog.py), and what it
+    dropped goes into ``damage`` by file name."""
+    from runtime.agentlog import scan_agent_log
 
     ids: dict[tuple[int, int], int] = {}
     for p in sorted(state_dir.glob("agent-*.log")):
         try:
-            with open(p, "rb") as fh:
-                for rec in msgpack.Unpacker(fh, raw=False, strict_map_key=False):
-                    for mm in rec.get("measurements", ()) if isinstance(rec, dict) else ():
-                        mid = mm.get("id") if isinstance(mm, dict) else None
-                        if isinstance(mid, (list, tuple)) and len(mid) == 2:
-                            k = mm.get("k")
-                            ids[(int(mid[0]), int(mid[1]))] = int(k) if isinstance(k, int) else -1
-        except (OSError, ValueError) as exc:  # a file cut short by a kill: keep what was read
-            log.debug("reading %s: %s", p, exc)
+            scan = scan_agent_log(p.read_bytes())
+        except OSError as exc:
+            log.warning("reading %s: %s", p, exc)
+            if damage is not None:
+                damage[p.name] = {"unreadable": 1}
+            continue
+        if scan.dropped_bytes and damage is not None:
+            damage[p.name] = scan.summary()
+        for rec in scan.records:
+            for mm in rec.measurements:
+                ids[(int(mm.id[0]), int(mm.id[1]))] = int(mm.k)
     return ids

@@ -24,7 +24,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from launch.result import build_result
+from launch.inputs import parse_endpoint
+from launch.result import build_result, exit_status, write_result
 from launch.supervisor import Child, RestartPolicy, Supervisor, child_setup, python_module_argv
 from runtime import keys, sched
 from runtime.scenario import Scenario
@@ -171,8 +172,7 @@ class Mission:
             return
         if self.o.router_listen:
             self.router_ep = self.o.router_listen
-            host, _, p = self.router_ep.split("/", 1)[1].rpartition(":")
-            host, port = host.strip("[]"), int(p)
+            _, host, port = parse_endpoint(self.router_ep)
         self.secure_dir = self._credentials()
         router_args = [*(x for ep in self._router_listen() for x in ("--listen", ep)), "--sched",
                        self.o.sched_policy, *self._router_extra()]
@@ -488,5 +488,5 @@ def run_mission(opts: RunOptions, mission: Callable[[RunOptions], Mission] | Non
             rrd = None
             log.warning("no recording: the recorder wrote no run.rrd (see %s)", m.out / "logs" / "recorder.log")
     result = build_result(m, got, wall, rrd)
-    (m.out / "result.json").write_text(json.dumps(result, indent=1, default=str))
-    return (0 if result["completed"] else 1), result
+    write_result(m.out / "result.json", result)
+    return exit_status(result), result
