@@ -48,7 +48,7 @@ from runtime.lockstep import Barrier, Sequencer
 from runtime.messages import Command, Coverage, Done, Observation, Plan, Report
 from runtime.messages import KnownMap as KnownMapMsg
 from runtime.node import Node, NodeArgs, add_node_args, profiled
-from runtime.repair import Fetcher, Sender, decoded, serve
+from runtime.repair import Fetcher, Sender, serve
 
 RESEND_CHUNK = 1000  # measurements re-reported per Report after a coordinator (re)start
 
@@ -165,18 +165,15 @@ class AgentNode(Node):
             return True
         return self.plans.complete(k - 1) and self._map_ready()
 
-    def _chase(self, k: int, payload: bytes | None) -> None:
-        """(Zenoh's thread.) Asked for our k before we sent it: get Observation k, else Plan k−1 (§5)."""
+    def _chase(self, k: int) -> None:
+        """(Zenoh's thread.) Asked for our k before we sent it: fetch Observation k from the world, else
+        Plan k−1 from the coordinator (§5): what we act on comes only from its own sender."""
         if not self.args.lockstep or self.stopping:
             return
         newest = self.inbox.newest
         key = keys.obs(self.run_id, self.robot)
         if newest < k:
-            obs = decoded(Observation.decode, payload, key)
-            if obs is not None:
-                self._on_obs(key, obs)
-            else:
-                self.fetcher.fetch(key, k, Observation.decode, self._on_obs)
+            self.fetcher.fetch(key, k, Observation.decode, self._on_obs)
         elif newest == k and self._coordinator_in_step(k) and not self.plans.complete(k - 1):
             self.fetcher.fetch(keys.plan(self.run_id), k - 1, Plan.decode, self._on_plan)
 
@@ -240,7 +237,7 @@ class AgentNode(Node):
     def _on_done(self, key: str, msg: Done) -> None:
         self._done = True
 
-    def _serve_log(self, payload: bytes | None) -> object:
+    def _serve_log(self) -> object:
         with self._lock:
             return self.mlog.snapshot(self.incarnation)
 

@@ -95,7 +95,7 @@ class RosAgent:
             mode="explore" if (v, w) != (0.0, 0.0) else "idle", distance=self.distance,
             new_obstacles=new_obs, new_targets=new_tg, measurements=list(o.measurements), goal=None))
 
-    def serve_log(self, payload: bytes | None) -> AgentLog:
+    def serve_log(self) -> AgentLog:
         with self._lock:
             return AgentLog(robot=self.robot, incarnation=self.incarnation, measurements=list(self.log_measurements),
                             obstacles=list(self.log_obstacles), targets=list(self.log_targets))

@@ -87,7 +87,7 @@ class CoordinatorNode(Node):
         run = self._run
         self.bus.subscribe(keys.report(run, "*"), Report, self._on_report)
         self.bus.subscribe(keys.tick(run), Tick, self._on_tick)
-        self.bus.serve(keys.known_map(run), lambda _p: self._map_bytes)
+        self.bus.serve(keys.known_map(run), lambda: self._map_bytes)
         # gap repair (runtime/gaps.py): a missing Report k is asked of its agent once the others are
         # in; plans are served by k (an agent asks for a lost one), and without k the latest
         self.timer = RoundTrip()
@@ -97,14 +97,14 @@ class CoordinatorNode(Node):
         self.barrier.timeout = self.step_timeout
         self.plan_out = Sender(keys.plan(run), keep=4)
         self._plan_q = serve(self.bus, keys.plan(run), lambda _key: self.plan_out, latest=lambda: self._plan_bytes)
-        self.bus.serve(keys.done(run), lambda _p: self._done_bytes)
+        self.bus.serve(keys.done(run), lambda: self._done_bytes)
         self.bus.serve(keys.coord_state(run), self._serve_state)
         self.pub_plan = self.bus.publisher(keys.plan(run))
         self.pub_map = self.bus.publisher(keys.known_map(run))
         # the coverage grid: latched on coord/coverage, sent after the plan that names its version
         self._cov_bytes: bytes = self.core.coverage_message(0).encode()
         self.pub_cov = self.bus.publisher(keys.coverage(run))
-        self.bus.serve(keys.coverage(run), lambda _p: self._cov_bytes)
+        self.bus.serve(keys.coverage(run), lambda: self._cov_bytes)
         self.pub_done = self.bus.publisher(keys.done(run))
         self.pub_status = self.bus.publisher(keys.status(run), block=False)
         # recover before the token is declared: the world does not tick until the coordinator is
@@ -141,7 +141,7 @@ class CoordinatorNode(Node):
         self.peers.put((peer, alive))
         self.barrier.poke()
 
-    def _serve_state(self, _payload: bytes | None) -> bytes:
+    def _serve_state(self) -> bytes:
         """CoordState, after merging the reports already queued (an end-of-run audit should not
         count a measurement that is here but not yet fused as lost). Gaps found are left to the loop."""
         with self._lock:

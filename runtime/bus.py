@@ -11,6 +11,10 @@ other message of the session. A handler that raises is logged (rate-limited) and
 
 A payload that fails validation (``MessageError``) is counted in ``bus.rejected[key]``, logged at most
 once per key per second, and never reaches the handler.
+
+A query is a read: a queryable's handler is never given the query's payload (or attachment). One that
+carries either is still answered as a plain query, and counted in ``bus.rejected`` under ``KEY (query
+payload)`` (docs/SECURITY.md: under ``--secure`` the router drops such queries before they arrive).
 """
 
 from __future__ import annotations
@@ -110,7 +114,7 @@ class Publisher:
 
 Handler = Callable[[str, Any], None]
 AliveHandler = Callable[[Peer, bool], None]
-ServeHandler = Callable[[bytes | None], "Message | bytes | None"]
+ServeHandler = Callable[[], "Message | bytes | None"]
 
 
 class Bus:
@@ -215,6 +219,16 @@ class Bus:
             self._entities.append(sub)
         return sub
 
+    def query_payload(self, key: str, query: zenoh.Query) -> bool:
+        """Count a query on ``key`` that carries a payload or an attachment (True), which nothing reads."""
+        if (query.payload is None or not query.payload.to_bytes()) and query.attachment is None:
+            return False
+        name = f"{key} (query payload)"
+        with self._rej_lock:
+            self.rejected[name] = self.rejected.get(name, 0) + 1
+        self._ratelog(logging.WARNING, name, "a query on %s carried data: ignored (a query is a read)", key)
+        return True
+
     def _reject(self, key: str, err: MessageError) -> None:
         with self._rej_lock:
             self.rejected[key] = self.rejected.get(key, 0) + 1
@@ -303,7 +317,8 @@ class Bus:
     # ------------------------------------------------------------------ queries
 
     def serve(self, key: str, handler: ServeHandler) -> Any:
-        """A queryable on ``key``: ``handler(query payload or None) -> Message | bytes | None``.
+        """A queryable on ``key``: ``handler() -> Message | bytes | None`` (the query's payload, if any,
+        is counted by :meth:`query_payload` and never handed over).
 
         None sends no reply. A handler that raises sends an error reply with the exception's text.
         Runs on Zenoh's thread. Returns the Zenoh queryable.
@@ -311,9 +326,9 @@ class Bus:
 
         def on_query(query: zenoh.Query) -> None:
             try:
-                payload = query.payload.to_bytes() if query.payload is not None else None
+                self.query_payload(key, query)
                 try:
-                    out = handler(payload)
+                    out = handler()
                 except Exception as exc:
                     text = f"{type(exc).__name__}: {exc}"
                     del exc  # no reference to the query may outlive the call (see below)
@@ -333,19 +348,17 @@ class Bus:
             self._entities.append(q)
         return q
 
-    def query(self, key: str, msg_type: type[M], timeout: float = 2.0,
-              payload: Message | bytes | None = None) -> list[M]:
+    def query(self, key: str, msg_type: type[M], timeout: float = 2.0) -> list[M]:
         """Ask every queryable matching ``key``; the decoded replies (bad ones counted, error replies
-        logged). Blocks the calling thread up to ``timeout`` seconds: never call it from a handler."""
-        return [m for _, m in self.query_keyed(key, msg_type, timeout, payload)]
+        logged). Blocks the calling thread up to ``timeout`` seconds: never call it from a handler.
+        The query carries no payload: a query is a read."""
+        return [m for _, m in self.query_keyed(key, msg_type, timeout)]
 
-    def query_keyed(self, key: str, msg_type: type[M], timeout: float = 2.0,
-                    payload: Message | bytes | None = None) -> list[tuple[str, M]]:
+    def query_keyed(self, key: str, msg_type: type[M], timeout: float = 2.0) -> list[tuple[str, M]]:
         """Like :meth:`query`, with the key of each reply."""
         self._check_open()
-        body = payload.encode() if isinstance(payload, Message) else payload
         out: list[tuple[str, M]] = []
-        for reply in self.session.get(key, payload=body, timeout=timeout):
+        for reply in self.session.get(key, timeout=timeout):
             if reply.ok is None:
                 err = reply.err
                 text = err.payload.to_bytes()[:200] if err is not None else b""

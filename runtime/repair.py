@@ -11,6 +11,12 @@
 
 A reply is not subject to the bus's fault injection (runtime/faults.py acts on publications): a lost
 reply would only mean another request once the retry deadline passes.
+
+A query is a read (docs/SECURITY.md): a request carries no payload, and the payload of one that does
+is never looked at; it is counted in ``bus.rejected`` under ``KEY (query payload)``. What a fetch
+delivers is only ever a *reply* from the queryable of the message's sender, which the router's policy
+lets no other process declare or answer for; a sender asked for a message it has not produced yet asks
+in turn its own senders (agents/node.py), never the one who asked.
 """
 
 from __future__ import annotations
@@ -41,17 +47,6 @@ def _held_s(reply: zenoh.Sample) -> float:
         return 0.0
 
 
-def decoded(decode: Callable[[bytes, str], M], payload: bytes | None, key: str) -> M | None:
-    """``decode(payload, key)``, or None for no payload or one that does not validate (logged)."""
-    if not payload:
-        return None
-    try:
-        return decode(payload, key)
-    except MessageError as err:
-        log.warning("payload of a request: %s", err)
-        return None
-
-
 class Fetcher:
     """Requests for missing messages, sent on ``bus`` (thread-safe, never blocks)."""
 
@@ -63,10 +58,9 @@ class Fetcher:
         self.replies = 0
         self._lock = threading.Lock()
 
-    def fetch(self, key: str, k: int, decode: Callable[[bytes, str], M], deliver: Callable[[str, M], None],
-              payload: bytes | None = None) -> None:
+    def fetch(self, key: str, k: int, decode: Callable[[bytes, str], M], deliver: Callable[[str, M], None]) -> None:
         """Ask for message ``k`` of ``key`` (a plain key); deliver the answer as ``deliver(key, msg)``.
-        ``payload`` goes with the request (the world sends Observation k with its request for Command k)."""
+        The request is ``KEY?k=K`` and nothing else: a query carries no data."""
         t0 = time.monotonic()
 
         def on_reply(reply: zenoh.Reply) -> None:
@@ -89,7 +83,7 @@ class Fetcher:
         with self._lock:
             self.sent += 1
         try:
-            self.bus.session.get(f"{key}?k={int(k)}", handler=on_reply, payload=payload, timeout=self.timeout)
+            self.bus.session.get(f"{key}?k={int(k)}", handler=on_reply, timeout=self.timeout)
         except Exception as exc:  # a closed session (shutdown): nothing to repair any more
             log.debug("fetch %s k=%d: %s", key, k, exc)
 
@@ -113,10 +107,10 @@ def _let_go(query: zenoh.Query) -> None:
 class Sender:
     """The last ``keep`` messages published on ``key``, served by k (see :func:`serve`)."""
 
-    def __init__(self, key: str, keep: int = 8, on_held: Callable[[int, bytes | None], object] | None = None):
+    def __init__(self, key: str, keep: int = 8, on_held: Callable[[int], object] | None = None):
         self.key = key
         self.box: Outbox[zenoh.Query] = Outbox(keep)
-        # called (on Zenoh's thread) with k and the request's payload when a request for k is held
+        # called (on Zenoh's thread) with k when a request for k is held: a request holds no data
         self.on_held = on_held
         self.asked = 0
         self.held = 0
@@ -129,7 +123,7 @@ class Sender:
         for q in gone:
             _let_go(q)
 
-    def ask(self, k: int, query: zenoh.Query, payload: bytes | None = None) -> None:
+    def ask(self, k: int, query: zenoh.Query) -> None:
         self.asked += 1
         out = self.box.ask(k, query, time.monotonic())
         if out is Outbox.HELD:
@@ -137,7 +131,7 @@ class Sender:
             for q in self.box.overflow():
                 _let_go(q)
             if self.on_held is not None:
-                self.on_held(k, payload)
+                self.on_held(k)
             return
         if isinstance(out, bytes):
             _reply(query, self.key, out, 0.0)
@@ -152,11 +146,13 @@ class Sender:
 def serve(bus: Bus, key_expr: str, sender_of: Callable[[str], Sender | None],
           latest: Callable[[], bytes | None] | None = None) -> Any:
     """A queryable on ``key_expr``: ``KEY?k=K`` is answered by ``sender_of(KEY)`` (now, or when K
-    is sent); a query without ``k`` gets ``latest()`` (no reply if None or no ``latest``). Keep the
-    returned Zenoh queryable (it is undeclared with the session)."""
+    is sent); a query without ``k`` gets ``latest()`` (no reply if None or no ``latest``). A query's
+    payload is ignored and counted (``Bus.query_payload``). Keep the returned Zenoh queryable (it is
+    undeclared with the session)."""
 
     def on_query(query: zenoh.Query) -> None:
         key = str(query.key_expr)
+        bus.query_payload(key, query)
         text = query.parameters.get("k")
         if text is None:
             try:
@@ -174,6 +170,6 @@ def serve(bus: Bus, key_expr: str, sender_of: Callable[[str], Sender | None],
         if sender is None or k is None:
             _let_go(query)
             return
-        sender.ask(k, query, query.payload.to_bytes() if query.payload is not None else None)
+        sender.ask(k, query)
 
     return bus.session.declare_queryable(key_expr, on_query)

@@ -150,7 +150,7 @@ def test_lockstep_agent_acts_only_with_the_map_its_plan_was_made_with() -> None:
         latched = [KnownMap(version=0, obstacles=[])]
         try:
             world.watch_alive(lambda peer, alive: None)
-            coord.serve(keys.known_map(run), lambda payload: latched[-1])
+            coord.serve(keys.known_map(run), lambda: latched[-1])
             coord.declare_alive()
             rec = Recorder()
             world.subscribe(keys.cmd(run, 0), Command, rec.on_cmd)

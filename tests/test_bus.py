@@ -192,10 +192,10 @@ def test_query_serve_large_agent_log(ep: str) -> None:
     try:
         big = _big_log(40_000)
         assert len(big.encode()) > 2_500_000  # a few MB, as in a long run
-        asked: list[bytes | None] = []
+        asked: list[int] = []
 
-        def handler(payload: bytes | None) -> AgentLog:
-            asked.append(payload)
+        def handler() -> AgentLog:
+            asked.append(1)
             return big
 
         agent.serve(keys.log(run, 1), handler)
@@ -207,9 +207,13 @@ def test_query_serve_large_agent_log(ep: str) -> None:
         assert (got.robot, got.incarnation) == (1, 4)
         assert got == big
         assert got.encode() == big.encode()
-        keyed = coord.query_keyed(keys.log(run, "*"), AgentLog, timeout=10.0, payload=b"since=0")
+        keyed = coord.query_keyed(keys.log(run, "*"), AgentLog, timeout=10.0)
         assert [k for k, _ in keyed] == [keys.log(run, 1)]
-        assert asked[-1] == b"since=0"
+        assert agent.rejected == {}
+        # a query is a read: one that carries data gets the same answer, and its data is counted, unread
+        raw = list(coord.session.get(keys.log(run, 1), payload=b"since=0", timeout=10.0))
+        assert [AgentLog.decode(r.ok.payload.to_bytes(), "") for r in raw if r.ok is not None] == [big]
+        assert agent.rejected == {f"{keys.log(run, 1)} (query payload)": 1}
     finally:
         agent.close()
         coord.close()
@@ -221,14 +225,14 @@ def test_query_without_queryable_and_failing_queryable(ep: str) -> None:
     try:
         assert a.query(keys.truth(run), AgentLog, timeout=1.0) == []
 
-        called: list[bytes | None] = []
+        called: list[int] = []
 
-        def broken(payload: bytes | None) -> AgentLog:
-            called.append(payload)
+        def broken() -> AgentLog:
+            called.append(1)
             raise RuntimeError("truth not ready")
 
         b.serve(keys.truth(run), broken)
-        b.serve(keys.log(run, 5), lambda p: b"\x93garbage")
+        b.serve(keys.log(run, 5), lambda: b"\x93garbage")
         truth = keys.truth(run)
         # until the router knows the queryable a query is simply empty: ask until the handler runs
         assert wait_until(lambda: a.query(truth, AgentLog, timeout=2.0) == [] and called,

@@ -36,7 +36,7 @@ class FakeAgent:
         self.bus.serve(keys.log(run, rid), self._serve)
         self.bus.declare_alive()
 
-    def _serve(self, _payload: bytes | None) -> AgentLog:
+    def _serve(self) -> AgentLog:
         self.queries += 1
         return AgentLog(robot=self.rid, incarnation=self.inc, measurements=list(self.log), obstacles=[],
                         targets=[])

@@ -29,7 +29,7 @@ def test_fetch_is_answered_now_later_or_never() -> None:
             key = keys.cmd(run, 0)
             out = Sender(key, keep=2)
             held: list[int] = []
-            out.on_held = lambda k, payload: held.append(k) if payload == b"hint" else None
+            out.on_held = held.append
             serve(sender_bus, key, lambda k_: out if k_ == key else None, latest=lambda: _cmd(99))
             out.sent(1, _cmd(1))
             timer = RoundTrip(initial=0.5)
@@ -53,7 +53,7 @@ def test_fetch_is_answered_now_later_or_never() -> None:
             assert got[0].k == 1
             got.clear()
             t0 = time.monotonic()
-            fetcher.fetch(key, 2, decode, deliver, payload=b"hint")  # not sent yet: held (the payload goes along)
+            fetcher.fetch(key, 2, decode, deliver)  # not sent yet: held
             assert wait_until(lambda: held == [2], timeout=5.0)
             time.sleep(0.3)
             assert got == []
@@ -71,6 +71,10 @@ def test_fetch_is_answered_now_later_or_never() -> None:
             assert [m.k for m in got] == [3]
             replies = asker_bus.query(key, Command, timeout=5.0)  # no k: the latest
             assert [m.k for m in replies] == [99]
+            # a request that carries data is answered as a plain one, its data unread and counted
+            forged = asker_bus.session.get(f"{key}?k=3", payload=_cmd(77), timeout=5.0)
+            assert [decode(r.ok.payload.to_bytes(), key).k for r in forged if r.ok is not None] == [3]
+            assert sender_bus.rejected == {f"{key} (query payload)": 1}
             out.close()
         finally:
             asker_bus.close()

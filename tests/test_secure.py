@@ -299,7 +299,7 @@ def test_rogue_credentials_put_nothing(net: SecureNet) -> None:
     observer.session.declare_subscriber(net.k("**"), inbox)
     snapshot: list[set[str]] = []
 
-    def on_query(payload: bytes | None) -> None:
+    def on_query() -> None:
         snapshot.append(inbox.keys())  # what had arrived when the query (sent after the puts) came
 
     observer.serve(net.k("coord/audit"), on_query)
@@ -345,9 +345,9 @@ def test_liveliness_token_only_for_ones_own_identity(net: SecureNet) -> None:
 def test_only_the_owner_answers_its_queryable(net: SecureNet) -> None:
     world = net.bus("world", inc=7)
     a0, a1 = net.bus("agent", 0, inc=7), net.bus("agent", 1, inc=7)
-    a0.serve(keys.log(net.run, 1), lambda p: b"forged-by-0")  # declaration refused
-    a0.serve(keys.log(net.run, 0), lambda p: b"log-0")  # marker
-    a1.serve(keys.log(net.run, 1), lambda p: b"log-1")
+    a0.serve(keys.log(net.run, 1), lambda: b"forged-by-0")  # declaration refused
+    a0.serve(keys.log(net.run, 0), lambda: b"log-0")  # marker
+    a1.serve(keys.log(net.run, 1), lambda: b"log-1")
 
     def answers(key: str) -> list[bytes]:
         replies = world.session.get(key, timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE)

@@ -93,9 +93,9 @@ class WorldNode(Node):
         # in; each robot's latest observations are served by k (an agent asks for a lost one)
         self.timer = RoundTrip()
         self.fetcher = Fetcher(self.bus, self.timer, timeout=sc.world.step_timeout)
-        # (the request carries Observation k: an agent that lost it acts on it at once)
+        # (the request carries nothing: an agent that lost Observation k fetches it from obs_out)
         self.cmds.repair = GapRepair(self.timer, lambda r, k: self.fetcher.fetch(
-            keys.cmd(run, r), k, Command.decode, self._on_cmd, payload=self.obs_out[r].box.get(k)))
+            keys.cmd(run, r), k, Command.decode, self._on_cmd))
         self.cmds.timeout = sc.world.step_timeout
         self.obs_out = [Sender(keys.obs(run, i), keep=4) for i in range(self.n)]
         self._obs_q = serve(self.bus, keys.obs(run, "*"), self._obs_sender)
@@ -139,7 +139,7 @@ class WorldNode(Node):
             self.log.info("done at k=%d (%s, %d classified)", msg.k, msg.reason, msg.classified)
             self.cmds.close()
 
-    def _serve_truth(self, payload: bytes | None) -> Truth:
+    def _serve_truth(self) -> Truth:
         with self.sim_lock:
             return self._truth()
 
