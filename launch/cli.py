@@ -171,6 +171,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
             raise UsageError(f"--fault: {exc}") from None
     if a.secure and a.topology == "peer":
         raise UsageError("--secure needs --topology client: peers mesh past the router, whose policy would not apply")
+    if a.secure and a.listen and not a.listen.startswith("tls/"):
+        raise UsageError(f"--listen {a.listen}: --secure listens with TLS only; expected tls/HOST:PORT")
     if a.secure and a.zenoh_config:
         raise UsageError("--secure makes each process's zenoh configuration; it cannot be combined with --zenoh-config")
     if a.secure and a.connect:

@@ -309,17 +309,45 @@ def describe(f: Fleet, scen: Scenario, secure: Path | None = None) -> list[str]:
     return lines
 
 
+def check_modes(f: Fleet, secure: bool) -> None:
+    """A fleet is secure or open as a whole: with ``--secure`` every router listens and connects with
+    TLS (``tls/``), without it none does. FleetError naming the first host whose mode differs."""
+    want = "tls" if secure else "tcp, udp or quic"
+    for h in f.hosts.values():
+        eps = [("listen", h.listen), *((f"connect ({n or 'endpoint'})", ep) for n, ep in f.neighbours(h))]
+        for what, ep in eps:
+            if (ep.proto == "tls") != secure:
+                mode, fleet = ("open", "secure (--secure)") if secure else ("secure", "open (no --secure)")
+                raise FleetError(f"hosts.{h.name}.{what.split()[0]}: {ep} is {mode} in a fleet that is {fleet}: "
+                                 f"expected {want} on every host")
+
+
 def check_credentials(f: Fleet, secure: Path, host: str) -> Path:
-    """``secure/{host}`` if it holds every file that host needs, else FleetError."""
+    """``secure/{host}`` if it holds every file that host needs, each a regular file of ours with mode
+    0600 in a directory of ours with mode 0700, else FleetError."""
+    import os
+    import stat
+
+    from launch.certs import CA_CERT
     from launch.secure import username
-    from launch.secure_mesh import HOST_DICTIONARY, ROUTER_CONFIG
+    from launch.secure_mesh import HOST_DICTIONARY, ROUTER_CONFIG, router_user
 
     d = secure / host
-    need = [ROUTER_CONFIG, HOST_DICTIONARY, *[f"{username(r, i)}.json5" for r, i in f.placement()[host]]]
+    need = [ROUTER_CONFIG, HOST_DICTIONARY, CA_CERT, f"{router_user(host)}.pem", f"{router_user(host)}.key",
+            *[f"{username(r, i)}.{ext}" for r, i in f.placement()[host] for ext in ("json5", "pem", "key")]]
     missing = [n for n in need if not (d / n).is_file()]
     if missing:
         raise FleetError(f"--secure {secure}: {d / missing[0]} is missing; expected the directory that "
                          f"hysense fleet {f.path} --credentials DIR wrote for host {host}")
+    for path, mode in [(d, 0o700), *((d / n, 0o600) for n in need)]:
+        st = os.lstat(path)
+        if stat.S_ISLNK(st.st_mode):
+            raise FleetError(f"--secure {secure}: {path} is a symbolic link; expected the file itself")
+        if st.st_uid != os.getuid():
+            raise FleetError(f"--secure {secure}: {path} is owned by uid {st.st_uid}; expected ours ({os.getuid()})")
+        if stat.S_IMODE(st.st_mode) != mode:
+            raise FleetError(f"--secure {secure}: {path} has mode {stat.S_IMODE(st.st_mode):04o}; expected "
+                             f"{mode:04o} (chmod {mode:o} it, or write the credentials again)")
     return d
 
 
@@ -335,7 +363,10 @@ class HostMission(Mission):
         return (role, node_id) in self.host.processes()
 
     def _credentials(self) -> Path | None:
-        return self.creds
+        """The host's credentials with every path pointing where they are on this host."""
+        from launch.secure_mesh import localize
+
+        return localize(self.creds, self.out / "secure") if self.creds is not None else None
 
     def _router_listen(self) -> list[str]:
         return [str(self.host.listen)]
@@ -347,10 +378,10 @@ class HostMission(Mission):
         return extra
 
     def _router_config(self) -> Path:
-        from launch.secure_mesh import localize_router_config
+        from launch.secure_mesh import ROUTER_CONFIG
 
-        assert self.creds is not None
-        return localize_router_config(self.creds, self.out / "secure" / "router.json5")
+        assert self.secure_dir is not None
+        return self.secure_dir / ROUTER_CONFIG
 
     def _open_bus(self) -> None:
         if self.host.world:
@@ -426,10 +457,13 @@ def cmd_fleet(a: argparse.Namespace) -> int:
         if a.credentials is not None:
             from launch.secure_mesh import make_mesh_credentials
 
-            out = make_mesh_credentials(a.credentials, f.run, scen.robots.count, f.placement())
+            check_modes(f, secure=True)
+            names = {n: [h.listen.host.strip("[]"), *([h.address] if h.address else [])] for n, h in f.hosts.items()}
+            out = make_mesh_credentials(a.credentials, f.run, scen.robots.count, f.placement(), names)
             for name in f.hosts:
                 print(f"host {name}: copy {out / name}/ to that host (keep its mode) and pass --secure {out}")
             return 0
+        check_modes(f, secure=a.secure is not None)
         if a.secure is not None:
             for name in (f.hosts if a.check else [a.host] if a.host in f.hosts else []):
                 check_credentials(f, a.secure.resolve(), name)

@@ -163,7 +163,7 @@ class Mission:
         self.s.write_json(self.out / "scenario.json")
         host = self.o.listen_host
         port = free_port(host)
-        self.router_ep = f"tcp/{host}:{port}"
+        self.router_ep = f"{'tls' if self.o.secure else 'tcp'}/{host}:{port}"  # --secure: mutual TLS
         if self.o.connect:
             self.router_ep = self.o.connect
             self._open_bus()
@@ -197,7 +197,9 @@ class Mission:
             return None
         from launch.secure import make_credentials
 
-        return make_credentials(self.out / "secure", self.o.run_id, self.s.robots.count)
+        host = self.router_ep.split("/", 1)[1].rpartition(":")[0].strip("[]")  # the router's certificate names it
+        return make_credentials(self.out / "secure", self.o.run_id, self.s.robots.count,
+                                [host, self.o.listen_host, "127.0.0.1", "localhost"])
 
     def _router_listen(self) -> list[str]:
         return [self.router_ep]

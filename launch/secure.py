@@ -1,65 +1,50 @@
-"""``hysense run --secure``: per-process Zenoh credentials and the router's access-control policy.
+"""``hysense run --secure``: per-process identities, mutual TLS and the router's access-control policy.
 
-``make_credentials(dir, run_id, robots)`` writes, with mode 0600 in a 0700 directory:
+``make_credentials(dir, run_id, robots)`` makes a CA for the run and writes, with mode 0600 in a 0700
+directory (launch/certs.py: never through a symbolic link):
 
-- ``{role}-{id}.json5`` for every process of the run (``world-0``, ``coordinator-0``, ``agent-0`` …
-  ``agent-{N-1}``, ``launch-0``, ``rogue-0``): a Zenoh configuration fragment holding that process's
-  user name and a random password (``transport/auth/usrpwd``), passed to it as ``--zenoh-config``;
+- ``ca.pem`` (and ``ca.key``, which only signs: delete it once the run's files are made);
+- ``{role}-{id}.pem`` / ``.key``: the certificate of every process of the run (``world-0``,
+  ``coordinator-0``, ``agent-0`` … ``agent-{N-1}``, ``launch-0``, ``rogue-0``), its identity the
+  common name, and ``router-0.pem`` / ``.key`` for the router (also a server certificate, for the
+  addresses it listens on);
+- ``{role}-{id}.json5``: that process's Zenoh configuration fragment (``--zenoh-config``): TLS with its
+  certificate (``transport/link/tls``: the CA, ``connect_certificate``, ``connect_private_key``,
+  ``enable_mtls``, ``verify_name_on_connect``) and, as a second factor, its user name and a random
+  password (``transport/auth/usrpwd``);
 - ``usrpwd.txt``: the router's dictionary (``user:password`` lines);
-- ``router-0.json5``: the router's configuration: the dictionary (so that a session without valid
-  credentials cannot open a transport at all) and an ``access_control`` section, default deny.
+- ``router-0.json5``: the router's configuration: TLS with mutual authentication (a client without a
+  certificate of this CA cannot open a link), the dictionary, the ``access_control`` policy (default
+  deny; a subject is a certificate common name *and* the same user name) generated from the table of
+  roles (launch/policy.py), and a ``low_pass_filter`` that drops every query carrying a payload or an
+  attachment (a query is a read).
 
-The policy (docs/SECURITY.md) follows the data flow of DESIGN §2. The router filters what a subject
-sends in (``ingress``) and what it sends out to a subject (``egress``):
+The endpoints of a secure run are ``tls/HOST:PORT``. Nothing here imports zenoh: the files are plain
+JSON (a subset of JSON5).
 
-- every subject may declare subscribers, liveliness subscribers, queries and liveliness queries on
-  ``hs/{run}/**`` (ingress) and receive puts, replies, queries, and declarations on ``hs/{run}/**``
-  (egress), so that it gets what it subscribes to and its queries find their queryables;
-- put (ingress) only where the issue says: agent i on ``robot/i/cmd`` and ``robot/i/report``; the
-  world on ``world/tick`` and ``robot/*/obs``; the coordinator on ``coord/**``; the launcher on
-  ``control``;
-- declare a queryable and reply (ingress) only on one's own keys: agent i on ``robot/i/log``,
-  ``robot/i/cmd`` and ``robot/i/report``, the world on ``world/truth`` and ``robot/*/obs``, the
-  coordinator on ``coord/**``;
-- a liveliness token (ingress) only on one's own ``alive/{role}/{id}/*``;
-- the rogue publisher of the ``garbage`` fault gets the read rights and nothing else: every put it
-  makes is dropped at the router.
-
-Nothing here imports zenoh: the files are plain JSON (a subset of JSON5).
-
-For fleets started by hand on several hosts (docs/SECURITY.md): ``python -m launch.secure DIR --run RUN
---robots N`` writes the same files and prints which file goes to which process. For a mesh of routers,
-one per host (``hysense fleet``), ``make_mesh_credentials`` writes one directory per host (launch/secure_mesh.py).
+For processes started by hand (docs/SECURITY.md): ``python -m launch.secure DIR --run RUN --robots N
+[--router-name HOST …]`` writes the same files and prints which file goes to which process. For a mesh
+of routers, one per host (``hysense fleet``), ``make_mesh_credentials`` writes one directory per host
+(launch/secure_mesh.py).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import secrets
 import sys
 from pathlib import Path
 from typing import Any
 
+from launch import certs, policy
+from launch.certs import private_dir, write_private
 from runtime import keys
-
-# message kinds of zenoh 1.10's access control (zenoh_config::AclMessage)
-PUT = "put"
-DELETE = "delete"
-DECLARE_SUBSCRIBER = "declare_subscriber"
-QUERY = "query"
-REPLY = "reply"
-DECLARE_QUERYABLE = "declare_queryable"
-LIVELINESS_TOKEN = "liveliness_token"
-DECLARE_LIVELINESS_SUBSCRIBER = "declare_liveliness_subscriber"
-LIVELINESS_QUERY = "liveliness_query"
-
-INGRESS = "ingress"
-EGRESS = "egress"
 
 DICTIONARY = "usrpwd.txt"
 ROUTER_FILE = "router-0.json5"
+ROUTER_ID = "router-0"
+LOCAL_NAMES = ["127.0.0.1", "localhost", "::1"]
 
 
 def subjects(robots: int) -> list[tuple[str, str]]:
@@ -74,108 +59,86 @@ def username(role: str, node_id: str) -> str:
     return f"{role}-{node_id}"
 
 
-def grants(run_id: str, role: str, node_id: str) -> dict[str, list[str]]:
-    """What (role, id) may send in beyond the common read rights: message kind → key expressions."""
-    p = keys.prefix(run_id)
-    if role == "agent":
-        i = int(node_id)
-        # (cmd and report are served by k for gap repair: runtime/repair.py)
-        served = [keys.log(run_id, i), keys.cmd(run_id, i), keys.report(run_id, i)]
-        return {PUT: [keys.cmd(run_id, i), keys.report(run_id, i)], REPLY: served, DECLARE_QUERYABLE: served,
-                LIVELINESS_TOKEN: [f"{p}/alive/agent/{i}/*"]}
-    if role == "world":
-        served = [keys.truth(run_id), keys.obs(run_id, "*")]
-        return {PUT: [keys.tick(run_id), keys.obs(run_id, "*")], REPLY: served, DECLARE_QUERYABLE: served,
-                LIVELINESS_TOKEN: [f"{p}/alive/world/{node_id}/*"]}
-    if role == "coordinator":
-        return {PUT: [f"{p}/coord/**"], REPLY: [f"{p}/coord/**"], DECLARE_QUERYABLE: [f"{p}/coord/**"],
-                LIVELINESS_TOKEN: [f"{p}/alive/coordinator/{node_id}/*"]}
-    if role == "launch":
-        return {PUT: [keys.control(run_id)], LIVELINESS_TOKEN: [f"{p}/alive/launch/{node_id}/*"]}
-    if role == "rogue":
-        return {}
-    raise ValueError(f"role {role!r}: expected world, coordinator, agent, launch or rogue")
+def subject(identity: str) -> dict[str, Any]:
+    """A policy subject: the certificate's common name and the user name, both ``identity``."""
+    return {"id": identity, "cert_common_names": [identity], "usernames": [identity]}
 
 
 def acl_policy(run_id: str, robots: int) -> dict[str, Any]:
-    """The router's ``access_control`` section: default deny, one subject per process (by user name)."""
-    return _policy(run_id, subjects(robots))
+    """The router's ``access_control`` section: default deny, one subject per process."""
+    p = keys.prefix(run_id)
+    subs = subjects(robots)
+    return policy.acl(p, [subject(username(r, i)) for r, i in subs],
+                      {username(r, i): policy.rights(p, r, i, robots) for r, i in subs})
 
 
-def _policy(run_id: str, subs: list[tuple[str, str]]) -> dict[str, Any]:
-    everything = [f"{keys.prefix(run_id)}/**"]
-    rules: list[dict[str, Any]] = [
-        {"id": "read", "permission": "allow", "flows": [INGRESS],
-         "messages": [DECLARE_SUBSCRIBER, DECLARE_LIVELINESS_SUBSCRIBER, QUERY, LIVELINESS_QUERY],
-         "key_exprs": everything},
-        {"id": "receive", "permission": "allow", "flows": [EGRESS],
-         "messages": [PUT, REPLY, QUERY, DECLARE_SUBSCRIBER, DECLARE_QUERYABLE, LIVELINESS_TOKEN,
-                      DECLARE_LIVELINESS_SUBSCRIBER, LIVELINESS_QUERY],
-         "key_exprs": everything},
-    ]
-    subject_list: list[dict[str, Any]] = []
-    policies: list[dict[str, Any]] = [{"id": "everyone", "rules": ["read", "receive"],
-                                       "subjects": [username(r, i) for r, i in subs]}]
+# a query is a read: the router drops any query with a payload or an attachment (zenoh counts both
+# in the message's size), from any face, before it reaches a queryable
+NO_QUERY_PAYLOAD = [{"id": "a query is a read", "flows": ["ingress"], "messages": ["query"],
+                     "key_exprs": ["**"], "size_limit": 0}]
+
+
+def tls_client(d: Path, identity: str) -> dict[str, Any]:
+    """``transport/link/tls`` of a process that connects with ``d/{identity}.pem``."""
+    return {"root_ca_certificate": str(d / certs.CA_CERT), "connect_certificate": str(d / f"{identity}.pem"),
+            "connect_private_key": str(d / f"{identity}.key"), "enable_mtls": True,
+            "verify_name_on_connect": True}
+
+
+def tls_router(d: Path, identity: str) -> dict[str, Any]:
+    """``transport/link/tls`` of a router: listens and (in a mesh) connects with ``d/{identity}.pem``."""
+    return {**tls_client(d, identity), "listen_certificate": str(d / f"{identity}.pem"),
+            "listen_private_key": str(d / f"{identity}.key")}
+
+
+def process_config(d: Path, identity: str, password: str) -> str:
+    cfg = {"transport": {"auth": {"usrpwd": {"user": identity, "password": password}},
+                         "link": {"tls": tls_client(d, identity)}}}
+    return json.dumps(cfg, indent=2) + "\n"
+
+
+def make_credentials(dir: str | Path, run_id: str, robots: int, router_names: list[str] | None = None) -> Path:
+    """Write every process's certificate and configuration, the router's and its policy into ``dir``.
+
+    ``router_names``: the addresses (or DNS names) the router is reached by, written into its
+    certificate (default: loopback). Returns ``dir``. A second call for the same directory replaces
+    every file: a new CA, new keys, new passwords."""
+    keys.check_run_id(run_id)
+    out = private_dir(Path(dir).resolve())
+    subs = subjects(robots)
+    ca = certs.make_ca(out, run_id)
+    certs.issue(out, ca, ROUTER_ID, router_names or LOCAL_NAMES)
+    passwords = {username(r, i): secrets.token_urlsafe(24) for r, i in subs}
     for role, nid in subs:
         user = username(role, nid)
-        subject_list.append({"id": user, "usernames": [user]})
-        own: list[str] = []
-        for kind, exprs in grants(run_id, role, nid).items():
-            rid = f"{user}:{kind}"
-            rules.append({"id": rid, "permission": "allow", "flows": [INGRESS], "messages": [kind],
-                          "key_exprs": exprs})
-            own.append(rid)
-        if own:
-            policies.append({"id": f"{user}:own", "rules": own, "subjects": [user]})
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subject_list,
-            "policies": policies}
-
-
-def _write_private(path: Path, text: str) -> None:
-    """Write ``text`` to ``path``, readable by the owner only (created 0600, never world-readable)."""
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
-    os.chmod(path, 0o600)  # an existing file keeps its old mode through O_CREAT
-
-
-def make_credentials(dir: str | Path, run_id: str, robots: int) -> Path:
-    """Write every process's credentials, the router's dictionary and its policy into ``dir``.
-
-    Returns ``dir``. A second call for the same directory replaces every password.
-    """
-    keys.check_run_id(run_id)
-    out = Path(dir).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    os.chmod(out, 0o700)
-    subs = subjects(robots)
-    passwords = {username(r, i): secrets.token_urlsafe(24) for r, i in subs}
-    for (role, nid) in subs:
-        user = username(role, nid)
-        cfg = {"transport": {"auth": {"usrpwd": {"user": user, "password": passwords[user]}}}}
-        _write_private(out / f"{user}.json5", json.dumps(cfg, indent=2) + "\n")
-    _write_private(out / DICTIONARY, "".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
-    router_cfg = {  # the router only checks others: it needs the dictionary, no credentials of its own
-        "transport": {"auth": {"usrpwd": {"dictionary_file": str(out / DICTIONARY)}}},
+        certs.issue(out, ca, user)
+        write_private(out / f"{user}.json5", process_config(out, user, passwords[user]))
+    write_private(out / DICTIONARY, "".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
+    router_cfg = {  # the router checks the others; it needs the dictionary, no password of its own
+        "transport": {"auth": {"usrpwd": {"dictionary_file": str(out / DICTIONARY)}},
+                      "link": {"tls": tls_router(out, ROUTER_ID)}},
         "access_control": acl_policy(run_id, robots),
+        "low_pass_filter": NO_QUERY_PAYLOAD,
     }
-    _write_private(out / ROUTER_FILE, json.dumps(router_cfg, indent=2) + "\n")
+    write_private(out / ROUTER_FILE, json.dumps(router_cfg, indent=2) + "\n")
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m launch.secure",
-                                 description="Write a run's Zenoh credentials and the router's access-control policy.")
+                                 description="Write a run's certificates, Zenoh credentials and the router's policy.")
     ap.add_argument("dir", type=Path, help="directory for the files (created 0700)")
     ap.add_argument("--run", required=True, help="run id: the policy covers hs/RUN/** only")
     ap.add_argument("--robots", type=int, required=True, help="number of agents (ids 0 … N-1)")
+    ap.add_argument("--router-name", action="append", default=[], metavar="HOST",
+                    help="an address or DNS name the router is reached by (repeat; default: loopback)")
     a = ap.parse_args(argv)
     try:
-        out = make_credentials(a.dir, a.run, a.robots)
+        out = make_credentials(a.dir, a.run, a.robots, a.router_name or None)
     except ValueError as exc:
         print(f"launch.secure: {exc}", file=sys.stderr)
         return 2
-    print(f"router:      python -m runtime.router --listen EP --zenoh-config {out / ROUTER_FILE}")
+    print(f"router:      python -m runtime.router --listen tls/HOST:PORT --zenoh-config {out / ROUTER_FILE}")
     for role, nid in subjects(a.robots):
         print(f"{role + ' ' + nid:14s} --zenoh-config {out / (username(role, nid) + '.json5')}")
     return 0

@@ -1,38 +1,56 @@
 """Credentials and access control for a mesh of routers, one per host (``hysense fleet --secure``).
 
-``make_mesh_credentials(dir, run_id, robots, hosts)`` writes one directory per host, ``DIR/{host}/``
-(0700, every file 0600), holding exactly what that host needs and nothing of the others' secrets:
+``make_mesh_credentials(dir, run_id, robots, hosts)`` makes one CA for the fleet (``DIR/ca.pem``,
+``DIR/ca.key``: the key stays there, on the machine that made the fleet's files) and writes one
+directory per host, ``DIR/{host}/`` (0700, every file 0600, launch/certs.py), holding exactly what that
+host needs and nothing of the others' secrets:
 
-- ``{role}-{id}.json5`` for each process the host runs (as ``launch.secure`` writes them);
-- ``router.json5``: its router's configuration: a fixed Zenoh id, its own user name
-  (``router-{host}``) and password (to authenticate where it connects), the path of its dictionary,
-  and the ``access_control`` policy;
+- ``ca.pem``: the fleet's CA, which every link is checked against (mutual TLS);
+- ``{role}-{id}.pem`` / ``.key`` / ``.json5`` for each process the host runs (as ``launch.secure``
+  writes them: its certificate, key, and TLS configuration with its user name and password);
+- ``router-{host}.pem`` / ``.key``: its router's certificate, for the addresses the router is reached
+  by (the fleet file's ``listen`` host and ``address``), which also authenticates it to the routers
+  it connects to;
+- ``router.json5``: its router's configuration: a fixed Zenoh id, TLS with mutual authentication,
+  its own user name (``router-{host}``) and password (to authenticate where it connects), the path of
+  its dictionary, the ``access_control`` policy and the filter that drops queries with a payload;
 - ``usrpwd.txt``: the dictionary of that router only: its own processes and the other routers.
 
-Why each router has a fixed id: Zenoh's user/password check is one way. A router that *accepts* a
-neighbour's link knows the neighbour's user name; the router that *opened* the link knows only the
-neighbour's Zenoh id. So a router's policy names each neighbour twice, as ``usernames: [router-X]``
-and as ``zids: [X's id]``. The ids are random, written only in the routers' files; a session that
-claims a connected router's id is refused by Zenoh (the id is taken), and each router listens where
-only what should reach it can (the fleet file says where).
+How a neighbour router is named in a policy. Zenoh's user/password check is one way: a router that
+*accepts* a neighbour's link knows the neighbour's user name; the router that *opened* the link knows
+only its Zenoh id and its certificate. So a router's policy names each neighbour twice: as its
+certificate's common name with its user name, and as its certificate's common name with its Zenoh id
+(random, written only in the routers' files). A subject matches only when every field matches.
 
-The policy of the router on host H: every process of H as ``launch.secure`` says (its own keys, the
-read rights of all), and every neighbour router may read everything and put, reply, declare
-queryables and liveliness tokens exactly where the processes that are *not* on H may. So a process
-on H cannot forge another process's messages (its router refuses them, as on one host), and a router
-on another host, even a compromised one, cannot forge the messages of H's own processes to H (a robot
-host cannot pose as the world or the coordinator to the base station).
+The policy of the router on host H: every process of H as the table of roles says (launch/policy.py);
+every neighbour router may send in and receive what the processes that are *not* on H may (the union
+of their rights: it relays their subscriptions, queries, puts and replies). So a process on H cannot
+forge another process's messages (its router refuses them, as on one host), and a router on another
+host, even a compromised one, cannot forge the messages of H's own processes to H (a robot host cannot
+pose as the world or the coordinator to the base station).
+
+A fleet is secure or open as a whole: a secure router listens on ``tls/`` only and connects with TLS
+only, so an open neighbour can neither join it nor be joined (``hysense fleet --check`` names a host
+whose mode differs).
 """
 
 from __future__ import annotations
 
 import json
-import os
 import secrets
 from pathlib import Path
 from typing import Any
 
-from launch.secure import INGRESS, _policy, _write_private, grants, subjects, username
+from launch import certs, policy
+from launch.certs import private_dir, write_private
+from launch.secure import (
+    NO_QUERY_PAYLOAD,
+    process_config,
+    subject,
+    subjects,
+    tls_router,
+    username,
+)
 from runtime import keys
 
 ROUTER_CONFIG = "router.json5"
@@ -49,42 +67,34 @@ def _zid() -> str:
 
 
 def mesh_policy(run_id: str, here: str, hosts: dict[str, list[tuple[str, str]]],
-                zids: dict[str, str]) -> dict[str, Any]:
+                zids: dict[str, str], robots: int) -> dict[str, Any]:
     """The ``access_control`` section of the router on host ``here`` (see the module docstring)."""
-    pol = _policy(run_id, hosts[here])
-    union: dict[str, list[str]] = {}
+    p = keys.prefix(run_id)
+    subs = [subject(username(r, i)) for r, i in hosts[here]]
+    grants = {username(r, i): policy.rights(p, r, i, robots) for r, i in hosts[here]}
+    union: dict[tuple[str, str], list[str]] = {}
     for host, procs in hosts.items():
         if host == here:
             continue
         for role, nid in procs:
-            for kind, exprs in grants(run_id, role, nid).items():
-                union.setdefault(kind, []).extend(e for e in exprs if e not in union.get(kind, []))
-    neighbours = [h for h in hosts if h != here]
-    if not neighbours:
-        return pol
-    ids = []
-    for h in neighbours:
-        pol["subjects"] += [{"id": router_user(h), "usernames": [router_user(h)]},
-                            {"id": f"{router_user(h)}:zid", "zids": [zids[h]]}]
-        ids += [router_user(h), f"{router_user(h)}:zid"]
-    pol["policies"][0]["subjects"] += ids  # read and receive on hs/{run}/**
-    # and what the routers relay from the read rights (subscriptions, queries of remote processes)
-    rules = []
-    for kind, exprs in sorted(union.items()):
-        rid = f"mesh:{kind}"
-        pol["rules"].append({"id": rid, "permission": "allow", "flows": [INGRESS], "messages": [kind],
-                             "key_exprs": exprs})
-        rules.append(rid)
-    if rules:
-        pol["policies"].append({"id": "mesh", "rules": rules, "subjects": ids})
-    return pol
+            for fm, exprs in policy.rights(p, role, nid, robots).items():
+                union.setdefault(fm, []).extend(e for e in exprs if e not in union.get(fm, []))
+    for h in hosts:
+        if h == here:
+            continue
+        me = router_user(h)
+        subs += [{"id": me, "cert_common_names": [me], "usernames": [me]},
+                 {"id": f"{me}:zid", "cert_common_names": [me], "zids": [zids[h]]}]
+        grants[me] = grants[f"{me}:zid"] = union
+    return policy.acl(p, subs, grants)
 
 
-def make_mesh_credentials(dir: str | Path, run_id: str, robots: int,
-                          hosts: dict[str, list[tuple[str, str]]]) -> Path:
+def make_mesh_credentials(dir: str | Path, run_id: str, robots: int, hosts: dict[str, list[tuple[str, str]]],
+                          names: dict[str, list[str]] | None = None) -> Path:
     """Write ``DIR/{host}/`` for every host. ``hosts``: host name → the (role, id) of the processes it
     runs; together they must be every subject of ``launch.secure.subjects(robots)``, once each.
-    Returns ``DIR``; a second call replaces every password and id."""
+    ``names``: host → the addresses its router is reached by (its certificate names them; default
+    loopback). Returns ``DIR``; a second call replaces every key, password and id."""
     keys.check_run_id(run_id)
     placed = [p for procs in hosts.values() for p in procs]
     want = subjects(robots)
@@ -93,40 +103,49 @@ def make_mesh_credentials(dir: str | Path, run_id: str, robots: int,
                          f"got {', '.join(username(r, i) for r, i in placed)}")
     for host in hosts:
         keys.check_run_id(host)  # a host name stands in a user name and a path: the same characters
-    out = Path(dir).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    os.chmod(out, 0o700)
+    out = private_dir(Path(dir).resolve())
+    ca = certs.make_ca(out, run_id)
     zids = {h: _zid() for h in hosts}
     passwords = {username(r, i): secrets.token_urlsafe(24) for r, i in want}
     passwords.update({router_user(h): secrets.token_urlsafe(24) for h in hosts})
     for host, procs in hosts.items():
-        d = out / host
-        d.mkdir(exist_ok=True)
-        os.chmod(d, 0o700)
+        d = private_dir(out / host)
+        write_private(d / certs.CA_CERT, (out / certs.CA_CERT).read_bytes())
         for role, nid in procs:
             user = username(role, nid)
-            cfg = {"transport": {"auth": {"usrpwd": {"user": user, "password": passwords[user]}}}}
-            _write_private(d / f"{user}.json5", json.dumps(cfg, indent=2) + "\n")
+            certs.issue(d, ca, user)
+            write_private(d / f"{user}.json5", process_config(d, user, passwords[user]))
         users = [username(r, i) for r, i in procs] + [router_user(h) for h in hosts if h != host]
-        _write_private(d / HOST_DICTIONARY, "".join(f"{u}:{passwords[u]}\n" for u in users))
+        write_private(d / HOST_DICTIONARY, "".join(f"{u}:{passwords[u]}\n" for u in users))
         me = router_user(host)
+        certs.issue(d, ca, me, [*(names or {}).get(host, []), "127.0.0.1", "localhost", "::1"])
         router_cfg = {
             "id": zids[host],
             "transport": {"auth": {"usrpwd": {"user": me, "password": passwords[me],
-                                              "dictionary_file": str(d / HOST_DICTIONARY)}}},
-            "access_control": mesh_policy(run_id, host, hosts, zids),
+                                              "dictionary_file": str(d / HOST_DICTIONARY)}},
+                          "link": {"tls": tls_router(d, me)}},
+            "access_control": mesh_policy(run_id, host, hosts, zids, robots),
+            "low_pass_filter": NO_QUERY_PAYLOAD,
         }
-        _write_private(d / ROUTER_CONFIG, json.dumps(router_cfg, indent=2) + "\n")
+        write_private(d / ROUTER_CONFIG, json.dumps(router_cfg, indent=2) + "\n")
     return out
 
 
-def localize_router_config(host_dir: Path, dest: Path) -> Path:
-    """``host_dir/router.json5`` with its dictionary path pointing into ``host_dir`` as this host sees
-    it (the directory was made on another host, or moved), written 0600 to ``dest``."""
-    cfg = json.loads((host_dir / ROUTER_CONFIG).read_text())
-    cfg["transport"]["auth"]["usrpwd"]["dictionary_file"] = str((host_dir / HOST_DICTIONARY).resolve())
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    os.chmod(dest.parent, 0o700)
-    _write_private(dest, json.dumps(cfg, indent=2) + "\n")
-    return dest
-
+def localize(host_dir: Path, dest_dir: Path) -> Path:
+    """The host's files as this host sees them (the directory was made on another host, or moved):
+    every ``.json5`` of ``host_dir`` rewritten 0600 into ``dest_dir`` with its paths pointing into
+    ``host_dir``. Returns ``dest_dir``."""
+    src = host_dir.resolve()
+    private_dir(dest_dir)
+    for f in sorted(src.glob("*.json5")):
+        cfg = json.loads(f.read_text())
+        tr = cfg.get("transport", {})
+        usr = tr.get("auth", {}).get("usrpwd", {})
+        if "dictionary_file" in usr:
+            usr["dictionary_file"] = str(src / HOST_DICTIONARY)
+        tls = tr.get("link", {}).get("tls", {})
+        for k, v in list(tls.items()):
+            if isinstance(v, str) and k.endswith(("_certificate", "_key")):
+                tls[k] = str(src / Path(v).name)
+        write_private(dest_dir / f.name, json.dumps(cfg, indent=2) + "\n")
+    return dest_dir

@@ -1,12 +1,13 @@
-"""``--secure``: credentials and the router's access-control policy (issue 8, item 5).
+"""``--secure``: certificates, mutual TLS, credentials and the router's filters (docs/SECURITY.md).
 
 A router runs as its own process (``python -m runtime.router``) from the configuration that
-``launch.secure.make_credentials`` writes, on a free loopback port; sessions join it with the
-generated per-process files, exactly as the nodes do (``Bus`` with ``--zenoh-config``).
+``launch.secure.make_credentials`` writes, on a free loopback ``tls/`` port; sessions join it with the
+generated per-process files, exactly as the nodes do (``Bus`` with ``--zenoh-config``). The role ×
+key × verb table is enumerated in tests/test_policy.py; the insider's mission in tests/test_insider.py.
 
-Refusals are checked without sleeping: a sender's forbidden put is followed by an allowed one (a
-marker) on the same session; the observer's subscription gets both in order if both pass the router,
-so once the marker has arrived a forbidden put that was let through would have arrived before it.
+Refusals are checked without sleeping: a sender's forbidden action is followed by an allowed one (a
+marker) on the same session; the observer gets both in order if both pass the router, so once the
+marker has arrived a forbidden one that was let through would have arrived before it.
 """
 
 from __future__ import annotations
@@ -20,18 +21,15 @@ import stat
 import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
 
-import numpy as np
 import pytest
 import zenoh
 
-from launch import rogue
+from launch import certs
 from launch.secure import DICTIONARY, ROUTER_FILE, make_credentials, subjects, username
 from runtime import keys
 from runtime.bus import Bus, BusConfig
-from runtime.messages import Command, Control, Done, KnownMap, Plan, Status, Tick
-from runtime.repair import Sender, serve
+from runtime.messages import Command
 from tests import launchkit as lk
 from tests.helpers import Children, free_endpoint, run_id, wait_until
 
@@ -75,12 +73,12 @@ class SecureNet:
         self.ep = ep
         self.buses: list[Bus] = []
 
-    def bus(self, role: str, node_id: int | str = 0, cfg_file: str | None = "auto", inc: int = 1,
-            mode: str = "client", timeout_ms: int = 5000) -> Bus:
+    def bus(self, role: str, node_id: int | str = 0, cfg_file: str | Path | None = "auto", inc: int = 1,
+            mode: str = "client", timeout_ms: int = 5000, ep: str | None = None) -> Bus:
         """A session with (role, id)'s credentials (``cfg_file=None``: none at all)."""
         zc = self.cred / f"{username(role, str(node_id))}.json5" if cfg_file == "auto" else cfg_file
-        b = Bus(BusConfig(self.run, connect=[self.ep], mode=mode, zenoh_config=zc, connect_timeout_ms=timeout_ms),
-                role=role, node_id=node_id, incarnation=inc)
+        b = Bus(BusConfig(self.run, connect=[ep or self.ep], mode=mode, zenoh_config=zc,
+                          connect_timeout_ms=timeout_ms), role=role, node_id=node_id, incarnation=inc)
         self.buses.append(b)
         return b
 
@@ -97,13 +95,17 @@ def _port_open(ep: str) -> bool:
         return False
 
 
+def tls(ep: str) -> str:
+    return "tls/" + ep.split("/", 1)[1]
+
+
 @contextlib.contextmanager
-def secure_router(tmp: Path, robots: int = ROBOTS) -> Iterator[SecureNet]:
+def secure_router(tmp: Path, robots: int = ROBOTS, cred: Path | None = None) -> Iterator[SecureNet]:
     run = run_id("sec")
-    cred = make_credentials(tmp / "secure", run, robots)
+    cred = cred or make_credentials(tmp / "secure", run, robots)
     with Children() as kids:
         for _ in range(3):  # a port taken between free_endpoint() and bind: try another
-            ep = free_endpoint()
+            ep = tls(free_endpoint())
             p = kids.spawn(["-m", "runtime.router", "--listen", ep, "--zenoh-config", str(cred / ROUTER_FILE)])
             if wait_until(lambda p=p, ep=ep: p.poll() is not None or _port_open(ep), timeout=20.0) \
                     and p.poll() is None:
@@ -132,35 +134,108 @@ def handshake(sender: Bus, key: str, inbox: Inbox, payload: bytes) -> None:
     assert ok, f"{key}: an allowed put never arrived; got {sorted(inbox.keys())}"
 
 
+class Relay:
+    """A TCP relay on a free loopback port to ``target`` that keeps every byte it passes (both ways):
+    what a capture of the loopback interface would see of those connections."""
+
+    def __init__(self, target: str):
+        host, _, port = target.split("/", 1)[1].rpartition(":")
+        self.target = (host, int(port))
+        self.srv = socket.create_server(("127.0.0.1", 0))
+        self.port = self.srv.getsockname()[1]
+        self.seen = bytearray()
+        self.lock = threading.Lock()
+        self.socks: list[socket.socket] = []
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def endpoint(self, proto: str) -> str:
+        return f"{proto}/127.0.0.1:{self.port}"
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                a, _ = self.srv.accept()
+            except OSError:
+                return
+            b = socket.create_connection(self.target)
+            self.socks += [a, b]
+            for src, dst in ((a, b), (b, a)):
+                threading.Thread(target=self._pump, args=(src, dst), daemon=True).start()
+
+    def _pump(self, src: socket.socket, dst: socket.socket) -> None:
+        while True:
+            try:
+                data = src.recv(65536)
+            except OSError:
+                data = b""
+            if not data:
+                with contextlib.suppress(OSError):
+                    dst.shutdown(socket.SHUT_WR)
+                return
+            with self.lock:
+                self.seen += data
+            with contextlib.suppress(OSError):
+                dst.sendall(data)
+
+    def captured(self) -> bytes:
+        with self.lock:
+            return bytes(self.seen)
+
+    def close(self) -> None:
+        self.srv.close()
+        for s in self.socks:
+            with contextlib.suppress(OSError):
+                s.close()
+
+
 # ---------------------------------------------------------------- the files
 
 
-def test_files_are_private_and_every_password_distinct(tmp_path: Path) -> None:
+def test_files_are_private_and_every_secret_distinct(tmp_path: Path) -> None:
     run = run_id("files")
     d = make_credentials(tmp_path / "sec", run, 3)
     assert stat.S_IMODE(os.stat(d).st_mode) == 0o700
     names = {p.name for p in d.iterdir()}
     users = [username(r, i) for r, i in subjects(3)]
-    assert names == {f"{u}.json5" for u in users} | {DICTIONARY, ROUTER_FILE}
+    assert names == ({f"{u}.{ext}" for u in users for ext in ("json5", "pem", "key")}
+                     | {DICTIONARY, ROUTER_FILE, "ca.pem", "ca.key", "router-0.pem", "router-0.key"})
     for p in d.iterdir():
-        assert stat.S_IMODE(os.stat(p).st_mode) == 0o600, p
+        assert stat.S_IMODE(os.stat(p).st_mode) == 0o600 and os.stat(p).st_uid == os.getuid(), p
     passwords = {}
     for u in users:
-        cfg = json.loads((d / f"{u}.json5").read_text())["transport"]["auth"]["usrpwd"]
-        assert cfg["user"] == u and len(cfg["password"]) >= 24
-        passwords[u] = cfg["password"]
+        cfg = json.loads((d / f"{u}.json5").read_text())["transport"]
+        assert cfg["auth"]["usrpwd"]["user"] == u and len(cfg["auth"]["usrpwd"]["password"]) >= 24
+        assert cfg["link"]["tls"]["enable_mtls"] is True
+        assert certs.common_name(Path(cfg["link"]["tls"]["connect_certificate"])) == u  # its identity
+        passwords[u] = cfg["auth"]["usrpwd"]["password"]
         zenoh.Config.from_file(str(d / f"{u}.json5"))  # zenoh accepts the file
     assert len(set(passwords.values())) == len(users)
+    assert len({(d / f"{u}.key").read_bytes() for u in users}) == len(users)
     lines = (d / DICTIONARY).read_text().splitlines()
     assert sorted(lines) == sorted(f"{u}:{pw}" for u, pw in passwords.items())
     router = json.loads((d / ROUTER_FILE).read_text())
     assert router["access_control"]["enabled"] is True
     assert router["access_control"]["default_permission"] == "deny"
+    assert router["low_pass_filter"][0]["messages"] == ["query"] and router["low_pass_filter"][0]["size_limit"] == 0
     assert not any(pw in (d / ROUTER_FILE).read_text() for pw in passwords.values())
     zenoh.Config.from_file(str(d / ROUTER_FILE))  # zenoh accepts the policy's schema
-    again = make_credentials(tmp_path / "sec", run, 3)  # a second run replaces every password
+    again = make_credentials(tmp_path / "sec", run, 3)  # a second run replaces every secret
     new = json.loads((again / "agent-0.json5").read_text())["transport"]["auth"]["usrpwd"]["password"]
     assert new != passwords["agent-0"]
+
+
+def test_credentials_never_write_through_a_link(tmp_path: Path) -> None:
+    target = tmp_path / "elsewhere"
+    target.write_text("untouched")
+    d = tmp_path / "sec"
+    d.mkdir(mode=0o755)
+    (d / "agent-0.key").symlink_to(target)
+    make_credentials(d, run_id("link"), 1)
+    assert target.read_text() == "untouched"
+    assert not (d / "agent-0.key").is_symlink() and stat.S_IMODE(os.stat(d).st_mode) == 0o700
+    (tmp_path / "linked").symlink_to(d)
+    with pytest.raises(ValueError, match="link"):
+        certs.private_dir(tmp_path / "linked")
 
 
 def test_credentials_refuse_bad_input(tmp_path: Path) -> None:
@@ -170,7 +245,15 @@ def test_credentials_refuse_bad_input(tmp_path: Path) -> None:
         make_credentials(tmp_path / "b", "ok", 0)
 
 
-# ---------------------------------------------------------------- (a) a stranger cannot connect
+# ---------------------------------------------------------------- a stranger cannot connect
+
+
+def _variant(net: SecureNet, tmp: Path, name: str, edit: Callable[[dict], None]) -> Path:
+    cfg = json.loads((net.cred / "agent-0.json5").read_text())
+    edit(cfg)
+    out = tmp / f"{name}.json5"
+    out.write_text(json.dumps(cfg))
+    return out
 
 
 def test_a_session_without_credentials_cannot_open(net: SecureNet) -> None:
@@ -178,227 +261,135 @@ def test_a_session_without_credentials_cannot_open(net: SecureNet) -> None:
         net.bus("agent", 0, cfg_file=None, timeout_ms=1500)
 
 
-def test_a_wrong_password_cannot_open(net: SecureNet, tmp_path: Path) -> None:
-    cfg = json.loads((net.cred / "agent-0.json5").read_text())
-    cfg["transport"]["auth"]["usrpwd"]["password"] = json.loads(
-        (net.cred / "agent-1.json5").read_text())["transport"]["auth"]["usrpwd"]["password"]
-    bad = tmp_path / "swapped.json5"
-    bad.write_text(json.dumps(cfg))
+def test_a_client_without_a_certificate_is_refused(net: SecureNet, tmp_path: Path) -> None:
+    def no_cert(cfg: dict) -> None:
+        for k in ("connect_certificate", "connect_private_key"):
+            del cfg["transport"]["link"]["tls"][k]
+
     with pytest.raises(zenoh.ZError):
-        net.bus("agent", 0, cfg_file=str(bad), timeout_ms=1500)
+        net.bus("agent", 0, cfg_file=_variant(net, tmp_path, "nocert", no_cert), timeout_ms=1500)
+    net.bus("agent", 0, timeout_ms=5000)  # the same client with its certificate opens
 
 
-def test_a_stranger_peer_opens_alone_and_gets_nothing(net: SecureNet) -> None:
-    """A peer session opens without a router; with no credentials it never joins the run."""
-    world = net.bus("world")
-    watcher = net.bus("launch")
-    seen = Inbox()
-    watcher.session.declare_subscriber(net.k("world/tick"), seen)
-    stranger = net.bus("agent", 0, cfg_file=None, mode="peer", timeout_ms=1500)
+def test_a_certificate_of_another_ca_is_refused(net: SecureNet, tmp_path: Path) -> None:
+    other = certs.private_dir(tmp_path / "other")
+    crt, key = certs.issue(other, certs.make_ca(other, "stranger"), "agent-0")  # the same name, another CA
+
+    def foreign(cfg: dict) -> None:
+        cfg["transport"]["link"]["tls"].update(connect_certificate=str(crt), connect_private_key=str(key))
+
+    with pytest.raises(zenoh.ZError):
+        net.bus("agent", 0, cfg_file=_variant(net, tmp_path, "foreign", foreign), timeout_ms=1500)
+
+
+def test_a_wrong_password_cannot_open(net: SecureNet, tmp_path: Path) -> None:
+    pw = json.loads((net.cred / "agent-1.json5").read_text())["transport"]["auth"]["usrpwd"]["password"]
+    bad = _variant(net, tmp_path, "swapped", lambda c: c["transport"]["auth"]["usrpwd"].update(password=pw))
+    with pytest.raises(zenoh.ZError):
+        net.bus("agent", 0, cfg_file=bad, timeout_ms=1500)
+
+
+def test_plain_tcp_to_the_tls_port_is_refused(net: SecureNet) -> None:
+    with pytest.raises(zenoh.ZError):
+        net.bus("agent", 0, timeout_ms=1500, ep="tcp/" + net.ep.split("/", 1)[1])
+
+
+def test_another_processes_certificate_gets_nothing(net: SecureNet, tmp_path: Path) -> None:
+    """Agent 1's certificate with agent 0's password (or the other way round) opens a link, as TLS
+    and usrpwd each pass, but matches no subject of the policy: everything it sends is dropped."""
+    world = net.bus("world", inc=11)
+    inbox = Inbox()
+    world.session.declare_subscriber(keys.cmd(net.run, "*"), inbox)
+    one = json.loads((net.cred / "agent-1.json5").read_text())["transport"]["link"]["tls"]
+    mixed = _variant(net, tmp_path, "mixed", lambda c: c["transport"]["link"]["tls"].update(
+        connect_certificate=one["connect_certificate"], connect_private_key=one["connect_private_key"]))
+    impostor = net.bus("agent", 0, cfg_file=mixed, inc=11)
+    genuine = net.bus("agent", 0, inc=12)
+    handshake(genuine, keys.cmd(net.run, 0), inbox, b"genuine-0")
+    for rel in (keys.cmd(net.run, 0), keys.cmd(net.run, 1)):
+        impostor.session.put(rel, b"impostor")
+    genuine.session.put(keys.cmd(net.run, 0), b"marker")  # (another session: bounded by its own wait)
+    assert inbox.wait_for(lambda items: (keys.cmd(net.run, 0), b"marker") in items)
     got = Inbox()
-    stranger.session.declare_subscriber(net.k("**"), got)
-    handshake(world, net.k("world/tick"), seen, Tick(k=1, t=0.1, robots_live=[0]).encode())
-    assert list(stranger.session.info.routers_zid()) == [] and list(stranger.session.info.peers_zid()) == []
+    impostor.session.declare_subscriber(net.k("**"), got)
+    mark = Inbox()
+    world.session.declare_subscriber(keys.tick(net.run), mark)
+    listener = net.bus("coordinator", inc=11)
+    seen = Inbox()
+    listener.session.declare_subscriber(keys.tick(net.run), seen)
+    handshake(world, keys.tick(net.run), seen, b"tick-after")
+    assert b"impostor" not in inbox.payloads(keys.cmd(net.run, 0)) + inbox.payloads(keys.cmd(net.run, 1))
     assert got.items == []
 
 
-# ---------------------------------------------------------------- (b) a robot cannot drive another
+def test_a_query_with_a_payload_is_dropped_at_the_router(net: SecureNet) -> None:
+    """A query is a read: the router's filter drops a query that carries data (the nodes would ignore
+    it too); the same query without data is answered."""
+    coord = net.bus("coordinator", inc=13)
+    launcher = net.bus("launch", inc=13)
+    asked: list[int] = []
+    coord.serve(keys.coord_state(net.run), lambda: (asked.append(1), b"state")[1])
+
+    def answers(payload: bytes | None) -> list[bytes]:
+        rs = launcher.session.get(keys.coord_state(net.run), payload=payload, timeout=2.0)
+        return [r.ok.payload.to_bytes() for r in rs if r.ok is not None]
+
+    assert wait_until(lambda: answers(None) == [b"state"], WAIT, interval=0.05)
+    n = len(asked)
+    assert answers(Command(k=1, robot=0, incarnation=1, v=9.0, w=0.0).encode()) == []
+    assert answers(None) == [b"state"] and len(asked) == n + 1  # the forged one never reached it
+    assert coord.rejected == {}
 
 
-def test_agent_cannot_put_another_robots_cmd(net: SecureNet) -> None:
-    world = net.bus("world")
-    a0, a1 = net.bus("agent", 0), net.bus("agent", 1)
-    cmds: list[Command] = []
-    world.subscribe(keys.cmd(net.run, "*"), Command, lambda k, m: cmds.append(m))
+# ---------------------------------------------------------------- what the wire carries
+
+
+def _exchange(world: Bus, agent: Bus, marker: bytes) -> None:
     inbox = Inbox()
-    world.session.declare_subscriber(keys.cmd(net.run, "*"), inbox)
-    handshake(a0, keys.cmd(net.run, 0), inbox, Command(k=0, robot=0, incarnation=1, v=0.0, w=0.0).encode())
-    a0.put(keys.cmd(net.run, 1), Command(k=5, robot=1, incarnation=99, v=1.0, w=1.0))  # forged
-    a0.put(keys.cmd(net.run, 0), Command(k=6, robot=0, incarnation=1, v=0.5, w=0.0))  # marker
-    assert wait_until(lambda: any(c.k == 6 for c in cmds), WAIT)
-    assert keys.cmd(net.run, 1) not in inbox.keys()
-    assert not any(c.robot == 1 for c in cmds)
-    handshake(a1, keys.cmd(net.run, 1), inbox, Command(k=7, robot=1, incarnation=1, v=0.2, w=0.0).encode())
-    assert [c.incarnation for c in cmds if c.robot == 1] == [1]  # agent 1's own, never the forged one
+    world.session.declare_subscriber(keys.cmd(world.run, 0), inbox)
+    handshake(agent, keys.cmd(world.run, 0), inbox, marker)
+    agent.put(keys.cmd(world.run, 0), Command(k=1, robot=0, incarnation=1, v=0.25, w=0.0))
+    assert inbox.wait_for(lambda items: len(items) >= 2)
 
 
-# ---------------------------------------------------------------- (c) who may put what
-
-PLAN = Plan(k=1, version=1, incarnation=1, assignments={0: [1]}, targets=[], obstacles_version=0,
-            robot_modes={0: "explore"}, classified=0, goal=6)
-MESSAGES: dict[str, bytes] = {
-    "world/tick": Tick(k=1, t=0.1, robots_live=[0, 1]).encode(),
-    "robot/0/obs": b"obs-0", "robot/1/obs": b"obs-1",
-    "robot/0/cmd": Command(k=1, robot=0, incarnation=1, v=0.1, w=0.0).encode(),
-    "robot/1/cmd": Command(k=1, robot=1, incarnation=1, v=0.1, w=0.0).encode(),
-    "robot/0/report": b"report-0", "robot/1/report": b"report-1",
-    "coord/plan": PLAN.encode(), "coord/map": KnownMap(version=1, obstacles=[]).encode(),
-    "coord/done": Done(k=1, t=0.1, reason="goal", classified=6).encode(),
-    "coord/status": Status(k=1, t=0.1, classified=0, goal=6, distance=0.0, measurements_wide=0,
-                           measurements_accurate=0, detected=0).encode(),
-    "control": Control(cmd="shutdown").encode(),
-}
-ALLOWED = {  # the issue's table: everything else is refused
-    ("world", "0"): {"world/tick", "robot/0/obs", "robot/1/obs"},
-    ("coordinator", "0"): {"coord/plan", "coord/map", "coord/done", "coord/status"},
-    ("agent", "0"): {"robot/0/cmd", "robot/0/report"},
-    ("agent", "1"): {"robot/1/cmd", "robot/1/report"},
-    ("launch", "0"): {"control"},
-}
-
-
-@pytest.mark.parametrize("who", sorted(ALLOWED), ids=lambda w: f"{w[0]}-{w[1]}")
-def test_put_rights_follow_the_issue(net: SecureNet, who: tuple[str, str]) -> None:
-    """Each subject's forbidden puts are dropped; its allowed ones (the markers, sent last) arrive."""
-    role, nid = who
-    observer = net.bus("coordinator", inc=2)  # may subscribe to everything, like every process
-    inbox = Inbox()
-    observer.session.declare_subscriber(net.k("**"), inbox)
-    sender = net.bus(role, nid, inc=3)
-    allowed = sorted(ALLOWED[who])
-    handshake(sender, net.k(allowed[0]), inbox, b"probe")
-    for rel in sorted(set(MESSAGES) - set(allowed)):
-        sender.session.put(net.k(rel), MESSAGES[rel])
-    for rel in allowed:
-        sender.session.put(net.k(rel), MESSAGES[rel])
-    assert inbox.wait_for(lambda items: all((net.k(r), MESSAGES[r]) in items for r in allowed))
-    assert inbox.keys() == {net.k(r) for r in allowed}
+def test_the_wire_of_a_secure_run_carries_no_plaintext(net: SecureNet) -> None:
+    """Every byte between two processes and the router, through a relay on loopback: neither the run id
+    (in every key) nor a known payload appears; the same exchange over plain TCP shows both (the check
+    can fail)."""
+    relay = Relay(net.ep)
+    try:
+        world = net.bus("world", inc=14, ep=relay.endpoint("tls"))
+        agent = net.bus("agent", 0, inc=14, ep=relay.endpoint("tls"))
+        _exchange(world, agent, b"known-plaintext-" + net.run.encode())
+        wire = relay.captured()
+    finally:
+        relay.close()
+    assert len(wire) > 2000  # the handshake, declarations and messages went through it
+    assert net.run.encode() not in wire and b"known-plaintext" not in wire
+    with Children() as kids:
+        ep = free_endpoint()
+        p = kids.spawn(["-m", "runtime.router", "--listen", ep])
+        assert wait_until(lambda: p.poll() is not None or _port_open(ep), timeout=20.0) and p.poll() is None
+        open_relay = Relay(ep)
+        try:
+            run = run_id("plain")
+            buses = [Bus(BusConfig(run, connect=[open_relay.endpoint("tcp")]), role=r, node_id=0, incarnation=1)
+                     for r in ("world", "agent")]
+            try:
+                _exchange(buses[0], buses[1], b"known-plaintext-" + run.encode())
+            finally:
+                for b in buses:
+                    b.close()
+            plain = open_relay.captured()
+        finally:
+            open_relay.close()
+    assert run.encode() in plain and b"known-plaintext" in plain
 
 
-def test_plans_ticks_and_commands_reach_their_subscribers(net: SecureNet) -> None:
-    """The typed path the nodes use: world → tick, coordinator → plan, agent → cmd; agent 0 cannot plan."""
-    world, coord, a0 = net.bus("world", inc=4), net.bus("coordinator", inc=4), net.bus("agent", 0, inc=4)
-    ticks: list[Tick] = []
-    plans: list[Plan] = []
-    cmds: list[Command] = []
-    a0.subscribe(keys.tick(net.run), Tick, lambda k, m: ticks.append(m))
-    a0.subscribe(keys.plan(net.run), Plan, lambda k, m: plans.append(m))
-    world.subscribe(keys.cmd(net.run, 0), Command, lambda k, m: cmds.append(m))
-    seen = Inbox()
-    world.session.declare_subscriber(net.k("coord/**"), seen)
-    assert wait_until(lambda: (world.put(keys.tick(net.run), Tick(k=3, t=0.3, robots_live=[0])), ticks)[1], WAIT,
-                      interval=0.05)
-    assert wait_until(lambda: (coord.put(keys.plan(net.run), PLAN), plans)[1], WAIT, interval=0.05)
-    assert plans[0] == Plan.decode(PLAN.encode(), "plan") and ticks[0].k == 3
-    n_plans = len(seen.payloads(keys.plan(net.run)))
-    a0.put(keys.plan(net.run), Plan(k=9, version=99, incarnation=1, assignments={0: [1, 2, 3]}, targets=[],
-                                    obstacles_version=0, robot_modes={}, classified=0, goal=6))  # forged
-    a0.put(keys.cmd(net.run, 0), Command(k=9, robot=0, incarnation=4, v=0.0, w=0.0))  # marker, same session
-    assert wait_until(lambda: any(c.k == 9 for c in cmds), WAIT)
-    coord.put(keys.plan(net.run), PLAN)  # and a genuine one after it, for the world's plan subscriber
-    assert seen.wait_for(lambda items: sum(k == keys.plan(net.run) for k, _ in items) > n_plans)
-    assert all(Plan.decode(p, "plan").version != 99 for p in seen.payloads(keys.plan(net.run)))
-    # (agent 0's own plan subscriber does get its forged plan: zenoh delivers a session's puts to the
-    # same session's subscribers locally; the router's policy governs what crosses to other processes)
-
-
-def test_rogue_credentials_put_nothing(net: SecureNet) -> None:
-    """The garbage fault's rogue publisher authenticates but every put it makes is dropped."""
-    observer = net.bus("coordinator", inc=5)
-    inbox = Inbox()
-    observer.session.declare_subscriber(net.k("**"), inbox)
-    snapshot: list[set[str]] = []
-
-    def on_query() -> None:
-        snapshot.append(inbox.keys())  # what had arrived when the query (sent after the puts) came
-
-    observer.serve(net.k("coord/audit"), on_query)
-    # the marker method itself: a put followed by a query from the same session arrives first
-    world = net.bus("world", inc=5)
-    handshake(world, keys.tick(net.run), inbox, b"tick-probe")
-    world.session.put(keys.tick(net.run), b"tick-before-query")
-    list(world.session.get(net.k("coord/audit"), timeout=WAIT))
-    assert snapshot and keys.tick(net.run) in snapshot[-1] and b"tick-before-query" in inbox.payloads(
-        keys.tick(net.run))
-    inbox.items.clear()
-    snapshot.clear()
-    bad = net.bus("rogue", 0, inc=5)
-    rng = np.random.default_rng(3)
-    targets = [net.k(k) for k in rogue.expand("**", ROBOTS)]
-    assert len(targets) >= 10
-    for _ in range(5):
-        for key in targets:
-            bad.put(key, rogue.bad_payload(rng, None), block=False)
-    list(bad.session.get(net.k("coord/audit"), timeout=WAIT))
-    assert snapshot, "the rogue's query never reached the observer"
-    assert snapshot[-1] == set() and inbox.keys() == set()
-
-
-# ---------------------------------------------------------------- tokens and queryables
-
-
-def test_liveliness_token_only_for_ones_own_identity(net: SecureNet) -> None:
-    world = net.bus("world", inc=6)
-    a0 = net.bus("agent", 0, inc=6)
-    events: list[tuple[Any, bool]] = []
-    world.watch_alive(lambda peer, alive: events.append((peer, alive)))
-    forged = a0.session.liveliness().declare_token(keys.alive(net.run, "agent", 1, 777))
-    a0.declare_alive()  # marker: alive/agent/0/6
-    assert wait_until(lambda: world.newest("agent", 0) is not None and world.newest("agent", 0).incarnation == 6,
-                      WAIT)
-    assert not any(p.id == "1" and p.incarnation == 777 for p, _ in events)
-    a0.withdraw_alive()  # an own token also vanishes through the policy
-    assert wait_until(lambda: all(p.incarnation != 6 for p in world.live("agent")), WAIT)
-    forged.undeclare()
-
-
-def test_only_the_owner_answers_its_queryable(net: SecureNet) -> None:
-    world = net.bus("world", inc=7)
-    a0, a1 = net.bus("agent", 0, inc=7), net.bus("agent", 1, inc=7)
-    a0.serve(keys.log(net.run, 1), lambda: b"forged-by-0")  # declaration refused
-    a0.serve(keys.log(net.run, 0), lambda: b"log-0")  # marker
-    a1.serve(keys.log(net.run, 1), lambda: b"log-1")
-
-    def answers(key: str) -> list[bytes]:
-        replies = world.session.get(key, timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE)
-        return sorted(r.ok.payload.to_bytes() for r in replies if r.ok is not None)
-
-    assert wait_until(lambda: answers(keys.log(net.run, 0)) == [b"log-0"], WAIT, interval=0.05)
-    assert wait_until(lambda: answers(keys.log(net.run, 1)) == [b"log-1"], WAIT, interval=0.05)
-    assert answers(keys.log(net.run, 1)) == [b"log-1"]
-    # a reply under someone else's key is refused too: agent 0's own queryable answering as robot 1
-    own = a0.session.declare_queryable(keys.log(net.run, 0),
-                                       lambda q: q.reply(keys.log(net.run, 1), b"forged-reply"))
-    assert wait_until(lambda: answers(keys.log(net.run, "*")) == [b"log-0", b"log-1"], WAIT, interval=0.05)
-    assert answers(keys.log(net.run, "*")) == [b"log-0", b"log-1"]
-    own.undeclare()
-
-
-def test_only_the_sender_answers_a_repair_request(net: SecureNet) -> None:
-    """The ``KEY?k=K`` queryables of gap repair (runtime/repair.py): agent 1 serves its own cmd and
-    report, the world the observations; agent 0 posing as robot 1's command, or as the world, is refused."""
-    world = net.bus("world", inc=8)
-    coord = net.bus("coordinator", inc=8)
-    a0, a1 = net.bus("agent", 0, inc=8), net.bus("agent", 1, inc=8)
-    keep = [serve(a1, keys.cmd(net.run, 1), lambda _k: Sender(keys.cmd(net.run, 1)), latest=lambda: b"cmd-1"),
-            serve(a1, keys.report(net.run, 1), lambda _k: None, latest=lambda: b"report-1"),
-            serve(world, keys.obs(net.run, "*"), lambda _k: None, latest=lambda: b"obs"),
-            serve(a0, keys.cmd(net.run, 1), lambda _k: None, latest=lambda: b"forged-cmd"),  # refused
-            serve(a0, keys.obs(net.run, "*"), lambda _k: None, latest=lambda: b"forged-obs")]  # refused
-
-    def answers(bus: Bus, key: str) -> list[bytes]:
-        replies = bus.session.get(key, timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE)
-        return sorted(r.ok.payload.to_bytes() for r in replies if r.ok is not None)
-
-    assert wait_until(lambda: answers(world, keys.cmd(net.run, 1)) == [b"cmd-1"], WAIT, interval=0.05)
-    assert wait_until(lambda: answers(coord, keys.report(net.run, 1)) == [b"report-1"], WAIT, interval=0.05)
-    assert wait_until(lambda: answers(a1, keys.obs(net.run, 1)) == [b"obs"], WAIT, interval=0.05)
-    assert answers(world, keys.cmd(net.run, 1)) == [b"cmd-1"]
-    assert answers(a1, keys.obs(net.run, 1)) == [b"obs"]
-    for q in keep:
-        q.undeclare()
-
-
-# ---------------------------------------------------------------- (d) a whole mission
-
-
-def _has_nodes() -> bool:
-    root = Path(lk.REPO)
-    return all((root / pkg / "__main__.py").exists() for pkg in ("world", "agents", "coordinator"))
+# ---------------------------------------------------------------- a whole mission
 
 
 @pytest.mark.e2e
-@pytest.mark.skipif(not _has_nodes(), reason="the world, agents and coordinator node shells are not in the tree yet")
 def test_secure_mission_completes(tmp_path: Path) -> None:
     r = lk.run([lk.PAPER, "--secure", "--no-record", "--set", "world.time_limit=300",
                 "--fault", "garbage:robot/*/cmd:100"], tmp_path, "secure", timeout=300.0)
@@ -407,13 +398,13 @@ def test_secure_mission_completes(tmp_path: Path) -> None:
     assert res["completed"] is True and res["classified"] >= res["goal"]
     assert all(p["exit_code"] == 0 for p in res["processes"] if p["role"] != "rogue"), res["processes"]
     sec = r.out / "secure"
-    assert {p.name for p in sec.iterdir()} >= {"router-0.json5", "world-0.json5", "launch-0.json5", "rogue-0.json5"}
+    assert {p.name for p in sec.iterdir()} >= {"router-0.json5", "world-0.json5", "launch-0.json5", "rogue-0.json5",
+                                               "ca.pem", "world-0.pem", "world-0.key"}
     assert all(stat.S_IMODE(os.stat(p).st_mode) == 0o600 for p in sec.iterdir())
     logs = {p.name: p.read_text(errors="replace") for p in (r.out / "logs").glob("*.log")}
     sent = re.search(r"rogue: sent (\d+) bad payloads", logs.get("rogue-0.log", ""))
     assert sent and int(sent.group(1)) > 0, logs.get("rogue-0.log", "")[-2000:]  # the fault did run
-    # the rogue's garbage never reached the world: nothing was rejected on robot/*/cmd (without --secure the
-    # world's log names every rejected payload)
+    # the rogue's garbage never reached the world: nothing was rejected on robot/*/cmd
     assert not any("rejected message" in text and "/cmd" in text for name, text in logs.items()
                    if name.startswith("world")), logs.get("world-0.log", "")[-2000:]
 
@@ -421,10 +412,15 @@ def test_secure_mission_completes(tmp_path: Path) -> None:
 def test_command_line_writes_the_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from launch.secure import main
 
-    assert main([str(tmp_path / "c"), "--run", "demo-1", "--robots", "2"]) == 0
+    assert main([str(tmp_path / "c"), "--run", "demo-1", "--robots", "2", "--router-name", "192.0.2.10"]) == 0
     text = capsys.readouterr().out
     for u in ("router-0", "world-0", "coordinator-0", "agent-0", "agent-1", "launch-0"):
         assert str(tmp_path / "c" / f"{u}.json5") in text
         assert (tmp_path / "c" / f"{u}.json5").exists()
+    from cryptography import x509
+
+    alt = x509.load_pem_x509_certificate((tmp_path / "c" / "router-0.pem").read_bytes()).extensions \
+        .get_extension_for_class(x509.SubjectAlternativeName).value
+    assert "192.0.2.10" in [str(a) for a in alt.get_values_for_type(x509.IPAddress)]
     assert main([str(tmp_path / "d"), "--run", "a b", "--robots", "2"]) == 2
     assert not (tmp_path / "d").exists()
