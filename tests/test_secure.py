@@ -100,8 +100,9 @@ def tls(ep: str) -> str:
 
 
 @contextlib.contextmanager
-def secure_router(tmp: Path, robots: int = ROBOTS, cred: Path | None = None) -> Iterator[SecureNet]:
-    run = run_id("sec")
+def secure_router(tmp: Path, robots: int = ROBOTS, cred: Path | None = None, run: str | None = None
+                  ) -> Iterator[SecureNet]:
+    run = run or run_id("sec")
     cred = cred or make_credentials(tmp / "secure", run, robots)
     with Children() as kids:
         for _ in range(3):  # a port taken between free_endpoint() and bind: try another
