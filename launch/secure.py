@@ -8,12 +8,13 @@ directory (launch/certs.py: never through a symbolic link):
   ``coordinator-0``, ``agent-0`` … ``agent-{N-1}``, ``launch-0``, ``rogue-0``), its identity the
   common name, and ``router-0.pem`` / ``.key`` for the router (also a server certificate, for the
   addresses it listens on);
-- ``{role}-{id}.json5``: that process's Zenoh configuration fragment (``--zenoh-config``): TLS with its
+- ``{role}-{id}.json5``: that process's Zenoh configuration fragment (``--zenoh-config``): TLS only
+  (``transport/link/protocols``: no other link can be opened, listened on or connected to), with its
   certificate (``transport/link/tls``: the CA, ``connect_certificate``, ``connect_private_key``,
   ``enable_mtls``, ``verify_name_on_connect``) and, as a second factor, its user name and a random
   password (``transport/auth/usrpwd``);
 - ``usrpwd.txt``: the router's dictionary (``user:password`` lines);
-- ``router-0.json5``: the router's configuration: TLS with mutual authentication (a client without a
+- ``router-0.json5``: the router's configuration: TLS only, with mutual authentication (a client without a
   certificate of this CA cannot open a link), the dictionary, the ``access_control`` policy (default
   deny; a subject is a certificate common name *and* the same user name) generated from the table of
   roles (launch/policy.py), and a ``low_pass_filter`` that drops every query carrying a payload or an
@@ -93,7 +94,7 @@ def tls_router(d: Path, identity: str) -> dict[str, Any]:
 
 def process_config(d: Path, identity: str, password: str) -> str:
     cfg = {"transport": {"auth": {"usrpwd": {"user": identity, "password": password}},
-                         "link": {"tls": tls_client(d, identity)}}}
+                         "link": {"protocols": ["tls"], "tls": tls_client(d, identity)}}}
     return json.dumps(cfg, indent=2) + "\n"
 
 
@@ -116,7 +117,7 @@ def make_credentials(dir: str | Path, run_id: str, robots: int, router_names: li
     write_private(out / DICTIONARY, "".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
     router_cfg = {  # the router checks the others; it needs the dictionary, no password of its own
         "transport": {"auth": {"usrpwd": {"dictionary_file": str(out / DICTIONARY)}},
-                      "link": {"tls": tls_router(out, ROUTER_ID)}},
+                      "link": {"protocols": ["tls"], "tls": tls_router(out, ROUTER_ID)}},
         "access_control": acl_policy(run_id, robots),
         "low_pass_filter": NO_QUERY_PAYLOAD,
     }

@@ -123,7 +123,7 @@ def make_mesh_credentials(dir: str | Path, run_id: str, robots: int, hosts: dict
             "id": zids[host],
             "transport": {"auth": {"usrpwd": {"user": me, "password": passwords[me],
                                               "dictionary_file": str(d / HOST_DICTIONARY)}},
-                          "link": {"tls": tls_router(d, me)}},
+                          "link": {"protocols": ["tls"], "tls": tls_router(d, me)}},
             "access_control": mesh_policy(run_id, host, hosts, zids, robots),
             "low_pass_filter": NO_QUERY_PAYLOAD,
         }

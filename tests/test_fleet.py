@@ -86,7 +86,7 @@ def test_check_says_what_runs_where_and_what_must_be_reachable(tmp_path: Path) -
     assert f"  tcp/127.0.0.1:{pa} (base's router) from robots" in lines
     # refusals: one line, exit 2, nothing started
     for args, needle in [(["--host", "nowhere"], "expected one of base, robots"),
-                         (["--check", "--secure", str(tmp_path / "none")], "is missing")]:
+                         (["--check", "--secure", str(tmp_path / "none")], "is open in a fleet that is secure")]:
         r = hysense("fleet", str(fleet), *args)
         assert r.returncode == 2 and needle in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     bad = write(tmp_path, extra='set = ["planner.nope=1"]')
@@ -94,30 +94,65 @@ def test_check_says_what_runs_where_and_what_must_be_reachable(tmp_path: Path) -
     assert r.returncode == 2 and "planner.nope" in r.stderr, r.stderr
 
 
+def secure(fleet: Path) -> Path:
+    """The same fleet with TLS on every router (a secure fleet is secure as a whole)."""
+    fleet.write_text(fleet.read_text().replace('listen = "tcp/', 'listen = "tls/'))
+    return fleet
+
+
 def test_credentials_then_check_with_secure(tmp_path: Path) -> None:
     fleet = write(tmp_path)
     r = hysense("fleet", str(fleet), "--credentials", str(tmp_path / "creds"))
+    assert r.returncode == 2 and "hosts.base.listen" in r.stderr and "open in a fleet that is secure" in r.stderr
+    fleet = secure(fleet)
+    r = hysense("fleet", str(fleet), "--credentials", str(tmp_path / "creds"))
     assert r.returncode == 0, r.stderr
-    assert {p.name for p in (tmp_path / "creds").iterdir()} == {"base", "robots"}
-    assert {p.name for p in (tmp_path / "creds" / "robots").iterdir()} == {"agent-0.json5", "agent-1.json5",
-                                                                           "router.json5", "usrpwd.txt"}
-    r = hysense("fleet", str(fleet), "--check", "--secure", str(tmp_path / "creds"))
+    creds = tmp_path / "creds"
+    assert {p.name for p in creds.iterdir()} == {"base", "robots", "ca.pem", "ca.key"}
+    assert {p.name for p in (creds / "robots").iterdir()} == \
+        {f"{u}.{x}" for u in ("agent-0", "agent-1", "router-robots") for x in ("pem", "key")} | \
+        {"agent-0.json5", "agent-1.json5", "router.json5", "usrpwd.txt", "ca.pem"}
+    r = hysense("fleet", str(fleet), "--check", "--secure", str(creds))
     assert r.returncode == 0 and "--secure" in r.stdout.splitlines()[0], r.stderr
-    (tmp_path / "creds" / "robots" / "agent-1.json5").unlink()
-    r = hysense("fleet", str(fleet), "--host", "robots", "--secure", str(tmp_path / "creds"))
+    # a secure fleet file started open, and a host whose mode differs, are refused
+    r = hysense("fleet", str(fleet), "--check")
+    assert r.returncode == 2 and "is secure in a fleet that is open" in r.stderr, r.stderr
+    (tmp_path / "m").mkdir()
+    mixed = write(tmp_path / "m", fleet.read_text().replace('listen = "tls/127.0.0.1', 'listen = "tcp/127.0.0.1'))
+    r = hysense("fleet", str(mixed), "--check", "--secure", str(creds))
+    assert r.returncode == 2 and "hosts.robots.listen" in r.stderr and "is open" in r.stderr, r.stderr
+    # the files' mode and owner are checked
+    key = creds / "robots" / "agent-1.key"
+    key.chmod(0o644)
+    r = hysense("fleet", str(fleet), "--check", "--secure", str(creds))
+    assert r.returncode == 2 and "agent-1.key has mode 0644; expected 0600" in r.stderr, r.stderr
+    key.chmod(0o600)
+    (creds / "robots").chmod(0o755)
+    r = hysense("fleet", str(fleet), "--check", "--secure", str(creds))
+    assert r.returncode == 2 and "has mode 0755; expected 0700" in r.stderr, r.stderr
+    (creds / "robots").chmod(0o700)
+    (creds / "robots" / "agent-1.json5").unlink()
+    r = hysense("fleet", str(fleet), "--host", "robots", "--secure", str(creds))
     assert r.returncode == 2 and "agent-1.json5 is missing" in r.stderr, r.stderr
 
 
 @pytest.mark.e2e
-def test_a_two_host_fleet_on_loopback_runs_the_same_mission_as_hysense_run(tmp_path: Path) -> None:
+@pytest.mark.parametrize("mode", ["open", "secure"])
+def test_a_two_host_fleet_on_loopback_runs_the_same_mission_as_hysense_run(tmp_path: Path, mode: str) -> None:
     """Lockstep is deterministic: the same scenario and seed give the same trajectories, whether the
-    processes share one router or sit behind two meshed ones."""
+    processes share one router or sit behind two meshed ones, open or with TLS and the policy."""
     run = run_id("fl")
     fleet = write(tmp_path, run=run)
+    extra: list[str] = []
+    if mode == "secure":
+        secure(fleet)
+        assert hysense("fleet", str(fleet), "--credentials", str(tmp_path / "creds")).returncode == 0
+        extra = ["--secure", str(tmp_path / "creds")]
     env = child_env()
     with Children() as kids:
         procs = {h: kids.spawn(["-m", "launch", "fleet", str(fleet), "--host", h, "--out", str(tmp_path / h),
-                                "--quiet", "--no-record", "--timeout", "120"], env=env) for h in ("robots", "base")}
+                                "--quiet", "--no-record", "--timeout", "120", *extra], env=env)
+                 for h in ("robots", "base")}
         assert wait_until(lambda: all(p.poll() is not None for p in procs.values()), 150.0, 0.1), \
             {h: kids.stderr(p)[-2000:] for h, p in procs.items()}
         assert {h: p.returncode for h, p in procs.items()} == {"robots": 0, "base": 0}, \
