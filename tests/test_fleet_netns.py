@@ -4,7 +4,10 @@ Namespace A ("base") runs its router, the world and the coordinator; namespace B
 router and the agents; B's router connects to A's across a veth pair. Each side is started by
 ``hysense fleet FLEET.toml --host NAME``, exactly as on two machines. Once the mission is under way
 (an agent has persisted a measurement of tick ≥ 30) the link between the routers is cut for 2 s; the
-mission must complete with nothing lost, and both hosts must end cleanly. With ``--secure`` a process
+mission must complete with nothing lost, and both hosts must end cleanly. With ``--secure`` every link
+is TLS with mutual authentication, the mission's trajectory hash is an open ``hysense run``'s, a client
+without credentials dialling the base's port from the robots' namespace is refused, and a host started
+open from the secure fleet file is refused before it starts. Also with ``--secure``, a process
 on the robots' host that holds robot 0's credentials and poses as robot 1 (the impostor) is refused:
 had its liveliness token or its commands got through, the world would have taken it for robot 1's
 newest incarnation and ignored the real agent's commands (``ignored_commands`` would count them).
@@ -23,6 +26,7 @@ from pathlib import Path
 import pytest
 
 from launch.result import read_persisted_logs
+from tests import launchkit as lk
 from tests.helpers import PYTHON, Children, child_env, run_id, wait_until
 from tests.test_netns import ADDR_A, PAPER, PORT, namespaces
 
@@ -34,22 +38,22 @@ CUT_FOR = 2.0  # s of wall time the link stays down
 LIMIT = 150.0  # s of wall time for each host
 
 
-def fleet_file(tmp: Path, run: str) -> Path:
+def fleet_file(tmp: Path, run: str, proto: str = "tcp") -> Path:
     p = tmp / "fleet.toml"
     p.write_text(f'''run = "{run}"
 scenario = "{PAPER}"
 seed = 1
 robots = {ROBOTS}
-set = ["world.time_limit=300"]
+set = ["world.time_limit=300", "world.step_timeout=30"]  # (the 2 s cut a stall, not a held tick)
 
 [hosts.base]
-listen = "tcp/0.0.0.0:{PORT}"
+listen = "{proto}/0.0.0.0:{PORT}"
 address = "{ADDR_A}"
 world = true
 coordinator = true
 
 [hosts.robots]
-listen = "tcp/127.0.0.1:{PORT}"
+listen = "{proto}/127.0.0.1:{PORT}"
 connect = ["base"]
 agents = {list(range(ROBOTS))}
 ''')
@@ -61,9 +65,10 @@ def _newest_k(state: Path) -> int:
     return max(held.values(), default=-1)
 
 
-def _fleet(tmp: Path, secure: bool, record: bool) -> None:
+def _fleet(tmp: Path, secure: bool, record: bool) -> dict:
+    """The fleet's run; returns the base's result.json."""
     run = run_id("fleet")
-    fleet = fleet_file(tmp, run)
+    fleet = fleet_file(tmp, run, "tls" if secure else "tcp")
     env = child_env()
     extra = [] if record else ["--no-record"]
     with namespaces() as ns, Children() as kids:
@@ -81,7 +86,7 @@ def _fleet(tmp: Path, secure: bool, record: bool) -> None:
         if secure:  # robot 0's credentials, posing as robot 1 with a newer incarnation than the real one
             impostor = kids.spawn(ns.exec(ns.b, PYTHON, "-m", "agents", "--id", "1", "--run", run,
                                           "--scenario", PAPER, "--seed", "1", "--set", f"robots.count={ROBOTS}",
-                                          "--set", "world.time_limit=300", "--connect", f"tcp/127.0.0.1:{PORT}",
+                                          "--set", "world.time_limit=300", "--connect", f"tls/127.0.0.1:{PORT}",
                                           "--zenoh-config", str(tmp / "creds" / "robots" / "agent-0.json5"),
                                           "--incarnation", "99", "--no-record", "--log-level", "INFO"),
                                   python=False, env=env)
@@ -128,6 +133,16 @@ def _fleet(tmp: Path, secure: bool, record: bool) -> None:
         if impostor is not None:
             assert res["ignored_commands"] == 0, "the impostor's token or commands reached the world"
             assert wait_until(lambda: impostor.poll() is not None, 30.0), kids.stderr(impostor)
+        if secure:  # the fleet is secure as a whole: an open client, and an open start of a host, are refused
+            stranger = subprocess.run(ns.exec(ns.b, PYTHON, "-m", "launch.rogue", "--insider", "--run", run,
+                                              "--connect", f"tcp/{ADDR_A}:{PORT}", "--robots", str(ROBOTS)),
+                                      env=env, capture_output=True, text=True, timeout=60)
+            assert stranger.returncode != 0 and "Unable to connect" in stranger.stderr, stranger.stderr[-2000:]
+            open_host = subprocess.run([PYTHON, "-m", "launch", "fleet", str(fleet), "--host", "robots"], env=env,
+                                       capture_output=True, text=True, timeout=60)
+            assert open_host.returncode == 2 and "is secure in a fleet that is open" in open_host.stderr, \
+                open_host.stderr
+    return res
 
 
 def test_fleet_across_two_namespaces_survives_a_two_second_cut(tmp_path: Path) -> None:
@@ -135,4 +150,11 @@ def test_fleet_across_two_namespaces_survives_a_two_second_cut(tmp_path: Path) -
 
 
 def test_secure_fleet_survives_the_cut_and_refuses_another_robots_credentials(tmp_path: Path) -> None:
-    _fleet(tmp_path, secure=True, record=False)
+    """With TLS on every link and the policy on both routers, the same mission as an open run."""
+    res = _fleet(tmp_path, secure=True, record=False)
+    plain = lk.run([PAPER, "--robots", str(ROBOTS), "--seed", "1", "--no-record", "--set", "world.time_limit=300",
+                    "--set", "world.step_timeout=30"], tmp_path, "plain")
+    assert plain.code == 0, plain
+    assert res["held_ticks"] == 0, res["held_ticks"]  # (a held tick would be another run than the seed's)
+    assert res["trajectory_hash"] == plain.result["trajectory_hash"]
+    assert res["ticks"] == plain.result["ticks"] and res["classified"] == plain.result["classified"]

@@ -6,7 +6,8 @@ robots' host") runs the agents, which reach the router across the veth pair at 1
 namespaces and both veth ends are made here and deleted afterwards; the two addresses exist only in
 them, and no process is told any other address (A's own processes use A's loopback).
 
-The run uses ``--secure`` credentials (launch.secure), as docs/SECURITY.md asks for multi-host use.
+The run uses ``--secure`` credentials (launch.secure): mutual TLS and the policy, as docs/SECURITY.md asks
+for multi-host use.
 The driver holds no launcher token and the nodes run without ``--launcher-token``: every node stops
 as soon as a launcher token it has seen vanishes (runtime/node.py), and from the robots' side a cut
 link looks exactly like that, so with a token the agents would end themselves one lease (1 s) into
@@ -231,14 +232,14 @@ def test_mission_survives_a_two_second_cut_between_hosts(tmp_path: Path) -> None
     from launch.secure import make_credentials
 
     run = run_id("netns")
-    cred = make_credentials(tmp_path / "secure", run, ROBOTS)
+    cred = make_credentials(tmp_path / "secure", run, ROBOTS, [ADDR_A, "127.0.0.1"])  # (the router's names)
     scen = ["--scenario", PAPER, "--seed", "1", "--set", "world.time_limit=600"]
     common = ["--run", run, *scen, "--no-record", "--log-level", "INFO", "--incarnation", "1",
               "--realtime", str(REALTIME)]
-    local_ep, far_ep = f"tcp/127.0.0.1:{PORT}", f"tcp/{ADDR_A}:{PORT}"
+    local_ep, far_ep = f"tls/127.0.0.1:{PORT}", f"tls/{ADDR_A}:{PORT}"
     with namespaces() as ns, Children() as kids:
         env = child_env()
-        router = kids.spawn(ns.exec(ns.a, PYTHON, "-m", "runtime.router", "--listen", f"tcp/0.0.0.0:{PORT}",
+        router = kids.spawn(ns.exec(ns.a, PYTHON, "-m", "runtime.router", "--listen", f"tls/0.0.0.0:{PORT}",
                                     "--zenoh-config", str(cred / "router-0.json5")), python=False, env=env)
         ready = Lines(router).wait(lambda x: isinstance(x, str) and x.startswith("ready"), 30.0)
         assert ready, f"the router did not start: {kids.stderr(router)}"
