@@ -1,7 +1,7 @@
 """X.509 for ``--secure``: a CA made per run (or per fleet) and one certificate per process, for Zenoh's
 mutual TLS. Made with the ``cryptography`` package: ECDSA P-256 keys, SHA-256 signatures.
 
-- The CA (``ca.pem``; its key ``ca.key`` signs and may then be deleted: nothing reads it at run time)
+- The CA (``ca.pem``; its key ``ca.key`` only signs: launch.secure deletes it once every certificate is made)
   is valid for a certificate only: ``BasicConstraints(ca=True, path_length=0)``.
 - A process's certificate names its identity as the subject's common name (``agent-3``), which the
   router's policy matches (``cert_common_names``), and is usable for client authentication only.

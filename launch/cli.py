@@ -93,7 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--connect", metavar="ENDPOINT",
                    help="join an existing Zenoh router (e.g. zenohd on another host) instead of starting one")
     r.add_argument("--secure", action="store_true",
-                   help="per-process credentials and an access-control policy on the router")
+                   help="mutual TLS with a certificate per process and the router's access-control policy "
+                        "(docs/SECURITY.md)")
     r.add_argument("--ros2", action="store_true", help="also start the ROS 2 bridge (rmw_zenoh wire; docs/ROS2.md)")
     r.add_argument("--ros-domain", type=int, default=0, metavar="D", help="the bridge's ROS_DOMAIN_ID (default 0)")
     r.add_argument("--agent", metavar="ros2:I", help="robot I is driven from ROS 2 (/robotI/cmd_vel) through the "

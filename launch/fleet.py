@@ -33,8 +33,10 @@ recording; every other host renders its own processes' ``run.rrd``), then ends t
 
 ``--check`` prints what each host runs and which endpoints must be reachable from where, and refuses
 (exit 2, one line) a fleet that places a process twice or nowhere, names an unknown host, or whose
-routers do not form one mesh. ``--credentials DIR`` writes ``DIR/{host}/`` for ``--secure DIR``
-(launch/secure_mesh.py); copy each host's directory, and only that one, to that host.
+routers do not form one mesh, or a host whose mode (``tls/`` endpoints or not) differs from the fleet's
+(``--secure`` or not). ``--credentials DIR`` writes ``DIR/{host}/`` for ``--secure DIR``
+(launch/secure_mesh.py); copy each host's directory, and only that one, to that host; ``--check
+--secure DIR`` checks each file's mode and owner.
 
 The lease. A router announces ``lease_ms`` (default 5 s); a neighbour declares the link lost after
 that long without a word. A cut shorter than the lease is then a stall: TCP delivers what was queued
@@ -439,7 +441,8 @@ def add_parser(sub: Any) -> None:
     what.add_argument("--credentials", metavar="DIR", type=Path,
                       help="write DIR/{host}/ for --secure DIR (copy each to its host)")
     p.add_argument("--secure", metavar="DIR", type=Path,
-                   help="use the credentials in DIR/{host}/ (per-process passwords, access control on every router)")
+                   help="use the credentials in DIR/{host}/ (mutual TLS, a certificate per process, access "
+                        "control on every router; every router must listen on tls/)")
     p.add_argument("--out", metavar="DIR", help="this host's run directory (default runs/RUN-HOST)")
     p.add_argument("--timeout", type=float, metavar="SEC", help="wall-clock limit for this host")
     p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))

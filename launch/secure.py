@@ -3,7 +3,7 @@
 ``make_credentials(dir, run_id, robots)`` makes a CA for the run and writes, with mode 0600 in a 0700
 directory (launch/certs.py: never through a symbolic link):
 
-- ``ca.pem`` (and ``ca.key``, which only signs: delete it once the run's files are made);
+- ``ca.pem``: the run's CA (its key signs every certificate below and is then deleted);
 - ``{role}-{id}.pem`` / ``.key``: the certificate of every process of the run (``world-0``,
   ``coordinator-0``, ``agent-0`` … ``agent-{N-1}``, ``launch-0``, ``rogue-0``), its identity the
   common name, and ``router-0.pem`` / ``.key`` for the router (also a server certificate, for the
@@ -98,12 +98,14 @@ def process_config(d: Path, identity: str, password: str) -> str:
     return json.dumps(cfg, indent=2) + "\n"
 
 
-def make_credentials(dir: str | Path, run_id: str, robots: int, router_names: list[str] | None = None) -> Path:
+def make_credentials(dir: str | Path, run_id: str, robots: int, router_names: list[str] | None = None,
+                     keep_ca_key: bool = False) -> Path:
     """Write every process's certificate and configuration, the router's and its policy into ``dir``.
 
     ``router_names``: the addresses (or DNS names) the router is reached by, written into its
-    certificate (default: loopback). Returns ``dir``. A second call for the same directory replaces
-    every file: a new CA, new keys, new passwords."""
+    certificate (default: loopback). The CA's key is deleted once every certificate is signed (no
+    certificate can be added later) unless ``keep_ca_key``. Returns ``dir``. A second call for the
+    same directory replaces every file: a new CA, new keys, new passwords."""
     keys.check_run_id(run_id)
     out = private_dir(Path(dir).resolve())
     subs = subjects(robots)
@@ -122,6 +124,8 @@ def make_credentials(dir: str | Path, run_id: str, robots: int, router_names: li
         "low_pass_filter": NO_QUERY_PAYLOAD,
     }
     write_private(out / ROUTER_FILE, json.dumps(router_cfg, indent=2) + "\n")
+    if not keep_ca_key:
+        (out / certs.CA_KEY).unlink()
     return out
 
 

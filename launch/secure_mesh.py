@@ -1,7 +1,7 @@
 """Credentials and access control for a mesh of routers, one per host (``hysense fleet --secure``).
 
-``make_mesh_credentials(dir, run_id, robots, hosts)`` makes one CA for the fleet (``DIR/ca.pem``,
-``DIR/ca.key``: the key stays there, on the machine that made the fleet's files) and writes one
+``make_mesh_credentials(dir, run_id, robots, hosts)`` makes one CA for the fleet (``DIR/ca.pem``; its
+key signs every certificate and is then deleted: a new host means new credentials) and writes one
 directory per host, ``DIR/{host}/`` (0700, every file 0600, launch/certs.py), holding exactly what that
 host needs and nothing of the others' secrets:
 
@@ -128,6 +128,7 @@ def make_mesh_credentials(dir: str | Path, run_id: str, robots: int, hosts: dict
             "low_pass_filter": NO_QUERY_PAYLOAD,
         }
         write_private(d / ROUTER_CONFIG, json.dumps(router_cfg, indent=2) + "\n")
+    (out / certs.CA_KEY).unlink()
     return out
 
 

@@ -108,7 +108,7 @@ def test_credentials_then_check_with_secure(tmp_path: Path) -> None:
     r = hysense("fleet", str(fleet), "--credentials", str(tmp_path / "creds"))
     assert r.returncode == 0, r.stderr
     creds = tmp_path / "creds"
-    assert {p.name for p in creds.iterdir()} == {"base", "robots", "ca.pem", "ca.key"}
+    assert {p.name for p in creds.iterdir()} == {"base", "robots", "ca.pem"}  # (the CA's key is gone)
     assert {p.name for p in (creds / "robots").iterdir()} == \
         {f"{u}.{x}" for u in ("agent-0", "agent-1", "router-robots") for x in ("pem", "key")} | \
         {"agent-0.json5", "agent-1.json5", "router.json5", "usrpwd.txt", "ca.pem"}

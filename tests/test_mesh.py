@@ -117,7 +117,7 @@ def test_mesh_credentials_split_the_secrets_by_host(tmp_path: Path) -> None:
         {"agent-0.json5", "agent-1.json5", "router.json5", "usrpwd.txt", "ca.pem"}
     assert {"world-0.json5", "coordinator-0.json5", "launch-0.json5", "router.json5", "usrpwd.txt", "ca.pem",
             "router-base.pem", "router-base.key", "world-0.key"} <= base
-    assert "ca.key" not in base | robots  # the CA's key stays where the fleet's files were made
+    assert "ca.key" not in base | robots and not (cred / "ca.key").exists()  # signed, then deleted
     # a router's dictionary holds its own processes and the other routers, nobody else
     users = {ln.split(":")[0] for ln in (cred / "robots" / "usrpwd.txt").read_text().splitlines()}
     assert users == {"agent-0", "agent-1", router_user("base")}

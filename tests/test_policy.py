@@ -74,7 +74,7 @@ def add_audit(cred: Path, run: str) -> None:
 def net(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SecureNet]:
     tmp = tmp_path_factory.mktemp("policy")
     run = run_id("pol")
-    cred = make_credentials(tmp / "secure", run, ROBOTS)
+    cred = make_credentials(tmp / "secure", run, ROBOTS, keep_ca_key=True)
     add_audit(cred, run)
     with secure_router(tmp, ROBOTS, cred=cred, run=run) as n:
         yield n

@@ -199,7 +199,7 @@ def test_files_are_private_and_every_secret_distinct(tmp_path: Path) -> None:
     names = {p.name for p in d.iterdir()}
     users = [username(r, i) for r, i in subjects(3)]
     assert names == ({f"{u}.{ext}" for u in users for ext in ("json5", "pem", "key")}
-                     | {DICTIONARY, ROUTER_FILE, "ca.pem", "ca.key", "router-0.pem", "router-0.key"})
+                     | {DICTIONARY, ROUTER_FILE, "ca.pem", "router-0.pem", "router-0.key"})  # (no ca.key)
     for p in d.iterdir():
         assert stat.S_IMODE(os.stat(p).st_mode) == 0o600 and os.stat(p).st_uid == os.getuid(), p
     passwords = {}
