@@ -100,7 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--connect", metavar="ENDPOINT",
                    help="join an existing Zenoh router (e.g. zenohd on another host) instead of starting one")
     r.add_argument("--secure", action="store_true",
-                   help="per-process credentials and an access-control policy on the router")
+                   help="mutual TLS with a certificate per process and the router's access-control policy "
+                        "(docs/SECURITY.md)")
     r.add_argument("--ros2", action="store_true", help="also start the ROS 2 bridge (rmw_zenoh wire; docs/ROS2.md)")
     r.add_argument("--ros-domain", type=int, default=0, metavar="D", help="the bridge's ROS_DOMAIN_ID (default 0)")
     r.add_argument("--agent", metavar="ros2:I", help="robot I is driven from ROS 2 (/robotI/cmd_vel) through the "
@@ -181,6 +182,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
             raise UsageError(f"--fault: {exc}") from None
     if a.secure and a.topology == "peer":
         raise UsageError("--secure needs --topology client: peers mesh past the router, whose policy would not apply")
+    if a.secure and a.listen and not a.listen.startswith("tls/"):
+        raise UsageError(f"--listen {a.listen}: --secure listens with TLS only; expected tls/HOST:PORT")
     if a.secure and a.zenoh_config:
         raise UsageError("--secure makes each process's zenoh configuration; it cannot be combined with --zenoh-config")
     if a.secure and a.connect:
