@@ -20,7 +20,11 @@ layout of rmw_zenoh_cpp on ROS 2 Jazzy and later (Kilted, Rolling). What a ROS 2
   infinite durations, automatic liveliness), e.g. ``::,7:,:,:,,`` for keep last 7;
 - every sample's **attachment**, 33 bytes: the sequence number (int64 little-endian, per publisher,
   from 1), the source timestamp (int64 little-endian, ns since the UNIX epoch), one byte 16, and the
-  publisher's 16-byte GID;
+  publisher's 16-byte GID, XXH3-128 of its liveliness token as rmw_zenoh_cpp computes it (:func:`gid_of`);
+- **TRANSIENT_LOCAL** publishers (durability 1 in the token's QoS) as rmw_zenoh_cpp declares them: a
+  zenoh-ext AdvancedPublisher with a cache of ``depth`` samples, publisher detection, and (reliable)
+  sporadic heartbeats every 500 ms for sample-miss detection; a late subscriber with history
+  (an AdvancedSubscriber, as rmw_zenoh_cpp's TRANSIENT_LOCAL subscription is) queries that cache;
 - the **payload**: the message in CDR with its 4-byte encapsulation header (``00 01 00 00``: CDR,
   little-endian), as rosbags' ``serialize_cdr`` writes it.
 
@@ -32,9 +36,10 @@ the examples of the design document.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import struct
 from typing import Any
+
+import xxhash
 
 RMW_ZENOH_DESIGN = "ros2/rmw_zenoh docs/design.md @ 2feea92b2e423b74ae2a4c0171c56ac851db45af"
 ROS_DISTROS = ("jazzy", "kilted", "rolling")
@@ -51,6 +56,8 @@ TYPE_HASHES: dict[str, str] = {
     "visualization_msgs/msg/MarkerArray":
         "RIHS01_86cb8800b6fb05b5eff1abd7a56f62a5641d3ae9a1c29e78e67e704f1d067dcf",
     "geometry_msgs/msg/Twist": "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a",
+    "nav_msgs/msg/OccupancyGrid": "RIHS01_8d348150c12913a31ee0ec170fbf25089e4745d17035792a1ba94d6f0bc0cfc7",
+    "rcl_interfaces/msg/Log": "RIHS01_e28ce254ca8abc06abf92773b74602cdbf116ed34fbaf294fb9f81da9f318eac",
 }
 
 # rmw/types.h enum values
@@ -130,9 +137,13 @@ def entity_token(kind: str, domain: int, zid: str, nid: int, eid: int, node: str
 
 
 def gid_of(token: str) -> bytes:
-    """A publisher's 16-byte GID: the first 16 bytes of SHA-256 of its token (unique per entity and
-    session, which is what a GID must be; rmw_zenoh_cpp derives its own from a hash of the entity too)."""
-    return hashlib.sha256(token.encode()).digest()[:16]
+    """A ROS entity's 16-byte GID as rmw_zenoh_cpp makes it (``liveliness::Entity``'s constructor,
+    rmw_zenoh_cpp/src/detail/liveliness_utils.cpp): XXH3-128 (seed 0, the default secret) of the
+    liveliness token's characters, then the 128-bit value copied into the GID as two native uint64,
+    the low half first: on the little-endian machines ROS 2 runs on, bytes 0..7 are the low 64 bits
+    and bytes 8..15 the high 64 bits, each little-endian. That is the 128-bit integer little-endian,
+    i.e. the reverse of xxHash's canonical (big-endian) digest."""
+    return xxhash.xxh3_128_intdigest(token.encode()).to_bytes(16, "little")
 
 
 _ATT = struct.Struct("<qqB16s")

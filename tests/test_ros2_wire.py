@@ -66,7 +66,42 @@ def test_attachment_is_33_bytes_little_endian_and_checked() -> None:
         wire.parse_attachment(a[:16] + b"\x08" + a[17:])
     with pytest.raises(ValueError):
         wire.attachment(1, 0, b"short")
-    assert wire.gid_of("a") != wire.gid_of("b") and len(wire.gid_of("a")) == 16
+
+
+# XXH3-128 values printed by the reference implementation's command-line tool (xxhsum 0.8.1, Debian's
+# ``xxhash`` package: ``printf %s TOKEN | xxhsum -H2``), which prints the canonical form: the high 64
+# bits then the low 64 bits, big-endian.
+_EMPTY_XXH128 = "99aa06d3014798d86001c324468d497f"  # also the empty input's vector of xxHash's sanity test
+TALKER = ("@ros2_lv/2/8b20917502ee955ac4476e0266340d5c/0/10/MP/%/%/talker/%chatter/std_msgs::msg::dds_::String_/"
+          f"{STRING_HASH}/::,7:,:,:,,")  # 184 bytes: xxh3's 129..240-byte path
+TALKER_XXH128 = "1c7d90177a6dd80cffd9dcea310f17ac"
+LATCHED = ("@ros2_lv/0/8b20917502ee955ac4476e0266340d5c/0/7/MP/%/%hysense_robots_long_namespace/hysense_bridge/"
+           "%hysense%obstacles/visualization_msgs::msg::dds_::MarkerArray_/"
+           "RIHS01_86cb8800b6fb05b5eff1abd7a56f62a5641d3ae9a1c29e78e67e704f1d067dcf/:1:,1:,:,:,,")  # 246: the long path
+LATCHED_XXH128 = "813528e5862cd69fcc0c005f8c0377c3"
+
+
+def _gid_by_layout(canonical_hex: str) -> bytes:
+    """rmw_zenoh_cpp's layout: memcpy of the low uint64 into bytes 0..7 and of the high uint64 into
+    bytes 8..15, native order, i.e. little-endian on every machine ROS 2 runs on."""
+    high, low = int(canonical_hex[:16], 16), int(canonical_hex[16:], 16)
+    return low.to_bytes(8, "little") + high.to_bytes(8, "little")
+
+
+def test_gid_is_rmw_zenoh_cpps_xxh3_128_of_the_token_low_half_first() -> None:
+    """Golden pairs: tokens hashed by the reference xxhsum, laid out as rmw_zenoh_cpp's Entity does."""
+    assert wire.gid_of("") == _gid_by_layout(_EMPTY_XXH128)
+    assert wire.gid_of("") == bytes.fromhex("7f498d4624c30160d8984701d306aa99")
+    assert wire.gid_of(TALKER) == _gid_by_layout(TALKER_XXH128)
+    assert wire.gid_of(TALKER).hex() == "ac170f31eadcd9ff0cd86d7a17907d1c"
+    assert wire.gid_of(LATCHED) == _gid_by_layout(LATCHED_XXH128)
+    assert wire.entity_token("MP", 2, "8b20917502ee955ac4476e0266340d5c", 0, 10, "talker", "/chatter",
+                             "std_msgs/msg/String", wire.Qos(depth=7)) == TALKER
+    assert wire.entity_token("MP", 0, "8b20917502ee955ac4476e0266340d5c", 0, 7, "hysense_bridge",
+                             "/hysense/obstacles", "visualization_msgs/msg/MarkerArray",
+                             wire.Qos(durability=wire.TRANSIENT_LOCAL, depth=1),
+                             namespace="/hysense_robots_long_namespace") == LATCHED
+    assert wire.gid_of(TALKER[:-1]) != wire.gid_of(TALKER)  # every character counts
 
 
 def _roundtrip(msg: object, typename: str) -> object:
