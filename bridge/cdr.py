@@ -58,13 +58,17 @@ def odom(t: float, robot: int, pose: Sequence[float], vel: Sequence[float]) -> b
 
 
 def tf(t: float, poses: Iterable[tuple[int, Sequence[float]]]) -> bytes:
-    items = list(poses)
+    return tf_at((t, i, p) for i, p in poses)
+
+
+def tf_at(items: Iterable[tuple[float, int, Sequence[float]]]) -> bytes:
+    """One TFMessage of world → robot{i}/base_link for every (stamp, i, (x, y, θ))."""
+    items = list(items)
     b = bytearray(HEADER)
     b += _U32.pack(len(items))
-    st = _stamp(t)
-    for i, p in items:
+    for t, i, p in items:
         b += _pad(len(b) - 4, 4)
-        b += st
+        b += _stamp(t)
         _string(b, b"world")
         _string(b, f"robot{i}/base_link".encode())
         b += _pad(len(b) - 4, 8)

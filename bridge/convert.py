@@ -7,7 +7,7 @@ the same messages for the same state. Frames: ``world`` is the fixed frame (the 
 with ``use_sim_time``). Topics (:data:`TOPICS`):
 
 - ``/clock`` rosgraph_msgs/Clock, every tick;
-- ``/tf`` tf2_msgs/TFMessage: world → robot{i}/base_link, one message per robot per tick (with its odom);
+- ``/tf`` tf2_msgs/TFMessage: world → robot{i}/base_link, one message for all robots;
 - ``/robot{i}/odom`` nav_msgs/Odometry: pose in ``world``, twist (v, ω) in base_link, every tick;
 - ``/robot{i}/scan`` sensor_msgs/LaserScan: the range fan over the wide FOV (ranges clipped to the
   sensor's reach: a ray that hit nothing reads ``range_max``), every tick the robot sensed;
@@ -15,7 +15,10 @@ with ``use_sim_time``). Topics (:data:`TOPICS`):
 - ``/hysense/obstacles`` visualization_msgs/MarkerArray: one closed LINE_STRIP per obstacle, on change;
 - ``/hysense/targets`` visualization_msgs/MarkerArray: per target an outline coloured by its MAP class
   (alpha = the posterior of that class) and a text ``T{id} {class} {p}`` (``*`` once classified);
-- ``/hysense/events`` std_msgs/String: faults (processes lost or back), mode changes, the end.
+- ``/map`` nav_msgs/OccupancyGrid: the known obstacles rasterised (bridge/grid.py), frame ``world``;
+- ``/hysense/coverage`` nav_msgs/OccupancyGrid: the team's coverage grid (0 seen, −1 not yet);
+- ``/hysense/events`` std_msgs/String: faults (processes lost or back), mode changes, the end;
+- ``/rosout`` rcl_interfaces/Log: the same events with a level (rqt_console, ``ros2 topic echo /rosout``).
 Inbound: ``/robot{i}/cmd_vel`` geometry_msgs/Twist (linear.x = v, angular.z = ω).
 """
 
@@ -32,6 +35,7 @@ from bridge.wire import types
 WORLD = "world"
 CLOCK, TF, ODOM, SCAN, GOAL = "/clock", "/tf", "/robot{i}/odom", "/robot{i}/scan", "/robot{i}/goal"
 OBSTACLES, TARGETS, EVENTS, CMD_VEL = "/hysense/obstacles", "/hysense/targets", "/hysense/events", "/robot{i}/cmd_vel"
+MAP, COVERAGE, ROSOUT = "/map", "/hysense/coverage", "/rosout"
 TOPICS: dict[str, str] = {
     CLOCK: "rosgraph_msgs/msg/Clock",
     TF: "tf2_msgs/msg/TFMessage",
@@ -41,7 +45,12 @@ TOPICS: dict[str, str] = {
     OBSTACLES: "visualization_msgs/msg/MarkerArray",
     TARGETS: "visualization_msgs/msg/MarkerArray",
     EVENTS: "std_msgs/msg/String",
+    MAP: "nav_msgs/msg/OccupancyGrid",
+    COVERAGE: "nav_msgs/msg/OccupancyGrid",
+    ROSOUT: "rcl_interfaces/msg/Log",
 }
+# rcl_interfaces/msg/Log levels
+DEBUG, INFO, WARN, ERROR, FATAL = 10, 20, 30, 40, 50
 INBOUND: dict[str, str] = {CMD_VEL: "geometry_msgs/msg/Twist"}
 # the colours of the classes (as the recording's truth/targets: world/viz.py CLASS_COLOURS), 0..255
 CLASS_COLOURS = ((140, 140, 140), (230, 134, 46), (123, 79, 179), (42, 157, 143), (194, 24, 91), (21, 101, 192))
@@ -193,3 +202,19 @@ def targets(t: float, items: Iterable[tuple[int, Sequence[Sequence[float]], Sequ
 
 def event(text: str) -> Any:
     return _t()["std_msgs/msg/String"](data=str(text))
+
+
+def occupancy_grid(t: float, data: np.ndarray, resolution: float) -> Any:
+    """An OccupancyGrid of the int8 (ny, nx) ``data`` (row-major from the origin (0, 0) of ``world``,
+    x fastest: bridge/grid.py), cells of ``resolution`` m."""
+    T = _t()
+    d = np.ascontiguousarray(data, dtype=np.int8)
+    info = T["nav_msgs/msg/MapMetaData"](map_load_time=stamp(t), resolution=float(resolution), width=int(d.shape[1]),
+                                         height=int(d.shape[0]), origin=_pose(0.0, 0.0, 0.0))
+    return T["nav_msgs/msg/OccupancyGrid"](header=header(t, WORLD), info=info, data=d.ravel())
+
+
+def log(t: float, level: int, name: str, text: str) -> Any:
+    """A /rosout record: ``level`` one of DEBUG … FATAL, ``name`` the logger (e.g. ``hysense.coordinator``)."""
+    return _t()["rcl_interfaces/msg/Log"](stamp=stamp(t), level=int(level), name=str(name), msg=str(text),
+                                          file="", function="", line=0)

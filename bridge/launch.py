@@ -29,7 +29,7 @@ def start_bridge(m: Any) -> None:
 
     robot = m.o.ros2_agent
     role, node_id = ("agent", str(robot)) if robot is not None else ("bridge", "0")
-    extra = ["--ros-domain", str(m.o.ros_domain), "--no-record"]
+    extra = ["--ros-domain", str(m.o.ros_domain), "--rate", str(m.o.ros2_rate), "--no-record"]
     if robot is not None:
         extra += ["--agent", str(robot)]
 

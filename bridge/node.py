@@ -2,20 +2,26 @@
 
 A Zenoh client of the run's router, like every process of the run, with one ROS 2 node
 (``hysense_bridge`` unless ``--node-name`` says otherwise) in domain ``--ros-domain`` (default 0).
-It subscribes to ``world/tick``, ``robot/*/obs``, ``robot/*/report``, ``coord/plan``, ``coord/map`` and
-``coord/done`` and to the run's liveliness tokens, and republishes them as the topics of
+It subscribes to ``robot/*/obs``, ``robot/*/report``, ``coord/plan``, ``coord/map``, ``coord/coverage``
+and ``coord/done`` and to the run's liveliness tokens, and republishes them as the topics of
 bridge/convert.py, in the layout of bridge/wire.py. It changes nothing in the run: it holds no
 hysense token (unless it is an agent, below), it puts nothing on ``hs/`` keys, and the lockstep barriers
 do not know it.
 
-A slow ROS consumer never backs up into the run: the samples wait in bounded queues (``--queue``, 512
-samples each; when one is full its oldest is dropped): Zenoh ring channels for observations, reports,
-plans, the map and Done, and for the Ticks (whose callback wakes the worker) a queue that counts what
-it drops. One worker thread drains them, decodes, converts and publishes, each ROS publisher with
-congestion control DROP. The
-worker's counts (published, dropped) are in the log at exit. The markers are published when they
-change and again every 100 ticks, for a viewer that subscribes late; ``coord/map`` is asked for once
-at start (it is latched).
+What it costs the run is bounded by ``--rate`` (Hz of wall time, default :data:`RATE`): the hysense
+samples wait in Zenoh ring channels (bounded, the oldest dropped; no Python call on Zenoh's threads per
+sample) and one worker thread wakes ``rate`` times a second. Each time it publishes the newest state
+of the per-tick group: one ``/clock``, one ``/tf`` with every robot, and each robot's newest
+``odom`` and ``scan`` (``--rate 0``: every tick instead, each tick's ``/tf`` one message for all
+robots, polled every 5 ms). Every report is decoded, so that each mode change is one event; goals,
+markers, ``/map`` and ``/hysense/coverage`` are published when they change (the grids at most once a
+second of wall time), and those four are TRANSIENT_LOCAL (bridge/publish.py): a subscriber that joins
+late with that durability gets the newest at once; the markers also go again every 5 s of wall time
+for volatile subscribers. Events (``/hysense/events`` and ``/rosout``) are published once each, as
+they come: processes lost and back, mode changes, the first Done (the coordinator repeats Done).
+Topics are declared when they first have data (a robot's goal only once it has one). Every ROS
+publisher has congestion control DROP: a slow ROS consumer never backs up into the run. The worker's
+counts (published, dropped) are in the log at exit.
 
 ``--agent I``: the bridge is also robot I's agent (bridge/agent.py): the launcher starts no hysense
 agent for that robot (``hysense run --agent ros2:I``), and ``/robot{I}/cmd_vel`` drives it.
@@ -27,32 +33,43 @@ import argparse
 import collections
 import dataclasses
 import threading
+import time
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import zenoh
 
-from bridge import cdr, wire
+from bridge import cdr, grid, wire
 from bridge import convert as cv
 from bridge.agent import RosAgent
 from bridge.publish import RosNode
 from runtime import keys
 from runtime.bus import Peer
+from runtime.coverage import decode_rows
+from runtime.messages import Coverage, KnownMap, MessageError, Observation, Plan, Report, decoder_of
 from runtime.messages import Done as DoneMsg
-from runtime.messages import KnownMap, MessageError, Observation, Plan, Report, Tick, decoder_of
 from runtime.node import Node, add_node_args, profiled
+from runtime.scenario import load_scenario
 
 QUEUE = 512
-REPEAT = 100  # ticks between repetitions of the newest markers
-DECODERS = {"tick": decoder_of(Tick), "obs": decoder_of(Observation), "report": decoder_of(Report),
-            "plan": decoder_of(Plan), "map": decoder_of(KnownMap), "done": decoder_of(DoneMsg)}
+RATE = 20.0  # Hz of wall time: a viewer (rviz2) moves smoothly at 20 frames a second
+POLL = 0.005  # s between polls with --rate 0 (every tick)
+GRID_PERIOD = 1.0  # s of wall time at least between two /map (or /hysense/coverage) publications
+MARKER_REPEAT = 5.0  # s of wall time between repetitions of the markers, for volatile subscribers
+DECODERS = {"obs": decoder_of(Observation), "report": decoder_of(Report), "plan": decoder_of(Plan),
+            "map": decoder_of(KnownMap), "coverage": decoder_of(Coverage), "done": decoder_of(DoneMsg)}
+LATCHED = (cv.MAP, cv.COVERAGE, cv.OBSTACLES, cv.TARGETS)
 
 
 def qos(depth: int) -> wire.Qos:
-    """What our publishers are: reliable (Zenoh over TCP), volatile (no cache), keep last ``depth``
-    (the bridge's queue)."""
+    """The per-tick and event topics: reliable (Zenoh over TCP), volatile (no cache), keep last
+    ``depth`` (the bridge's queue)."""
     return wire.Qos(reliability=wire.RELIABLE, durability=wire.VOLATILE, history=wire.KEEP_LAST, depth=depth)
+
+
+LATCHED_QOS = wire.Qos(reliability=wire.RELIABLE, durability=wire.TRANSIENT_LOCAL, history=wire.KEEP_LAST, depth=1)
+ROSOUT_QOS = wire.Qos(reliability=wire.RELIABLE, durability=wire.TRANSIENT_LOCAL, history=wire.KEEP_LAST, depth=1000)
 
 
 class Bridge(Node):
@@ -67,19 +84,40 @@ class Bridge(Node):
             self.role = "agent"
         self.domain = int(extra.ros_domain)
         self.depth = int(extra.queue)
-        self._q: collections.deque[tuple[str, str, bytes]] = collections.deque()
+        self.rate = float(extra.rate)
+        self._events: collections.deque[tuple[int, str, str]] = collections.deque()  # (level, logger, text)
         self._cv = threading.Condition()
         self.dropped = 0
         self.published = 0
         self.ros: RosNode | None = None
         self.agent: RosAgent | None = None
         self._subs: list[Any] = []
-        self._rings: list[tuple[str, Any]] = []
+        self._rings: dict[str, Any] = {}
         self._goals: dict[int, tuple[float, float] | None] = {}
         self._modes: dict[int, str] = {}
+        self._report_k: dict[int, int] = {}
         self._plan_key: Any = None
         self._map_version = -1
+        self._obstacles: list[Any] = []
+        self._cov_version = -1
+        self._seen: np.ndarray | None = None
+        self._seen_cell = 0.0
+        self._map_due = self._cov_due = False
+        self._grids_at = -1e9
         self._markers: dict[str, Any] = {}  # the newest MarkerArray per topic
+        self._markers_at = 0.0
+        self._done = False
+        self._t = 0.0  # sim time of the newest observation
+        self.all_known = True
+
+    def load_scenario(self) -> Any:
+        """The public view, as the coordinator's; and whether every obstacle is known a priori (Table I's
+        column, a condition of the run, not truth): /map's free space is then known everywhere."""
+        if self.args.scenario is None:
+            return None
+        sc = load_scenario(self.args.scenario, self.args.seed, list(self.args.overrides))
+        self.all_known = sc.prior.obstacles == "all"
+        return sc.public()
 
     # ------------------------------------------------------------------ set-up
 
@@ -90,80 +128,133 @@ class Bridge(Node):
         self.range_max = float(sc.wide.range) if sc is not None else float("inf")
         self.classes = list(sc.sensor_model.classes) if sc is not None else []
         self.dt = float(sc.world.dt) if sc is not None else 0.0
+        self.size = tuple(sc.world.size) if sc is not None else (0.0, 0.0)
         self.ros = RosNode(self.bus.session, self.domain, self.extra.node_name)
         q = qos(self.depth)
-        for t in (cv.CLOCK, cv.TF, cv.OBSTACLES, cv.TARGETS, cv.EVENTS):
+        for t in (cv.CLOCK, cv.TF, cv.EVENTS):
             self.ros.publisher(t, cv.TOPICS[t], q)
-        if sc is not None:
-            for i in range(sc.robots.count):
-                self._robot_pubs(i)
+        self.ros.publisher(cv.ROSOUT, cv.TOPICS[cv.ROSOUT], ROSOUT_QOS)
+        for t in LATCHED:
+            if t != cv.MAP or sc is not None:
+                self.ros.publisher(t, cv.TOPICS[t], LATCHED_QOS)
         run = self.run_id
-        # the Ticks by a callback that wakes the worker; everything else into Zenoh ring channels (bounded,
-        # the oldest dropped), which the worker drains without a Python call on Zenoh's threads per sample
-        self._subs.append(self.bus.session.declare_subscriber(keys.tick(run), self._enqueue_fn("tick")))
-        for kind, key in (("obs", keys.obs(run, "*")), ("report", keys.report(run, "*")), ("plan", keys.plan(run)),
-                          ("map", keys.known_map(run)), ("done", keys.done(run))):
-            sub = self.bus.session.declare_subscriber(key, zenoh.handlers.RingChannel(self.depth))
+        # every hysense input in a Zenoh ring channel (bounded, the oldest dropped), drained by the worker
+        big = max(self.depth, 8 * (sc.robots.count if sc is not None else 16))
+        for kind, key, cap in (("obs", keys.obs(run, "*"), self.depth), ("report", keys.report(run, "*"), 4 * big),
+                               ("plan", keys.plan(run), 4), ("map", keys.known_map(run), 4),
+                               ("coverage", keys.coverage(run), 4), ("done", keys.done(run), 4)):
+            sub = self.bus.session.declare_subscriber(key, zenoh.handlers.RingChannel(cap))
             self._subs.append(sub)
-            self._rings.append((kind, sub))
+            self._rings[kind] = sub
         if self.agent_robot is not None:
             self.agent = RosAgent(self.bus, run, self.agent_robot, self.incarnation, sc)
             self.ros.subscribe(cv.topic(cv.CMD_VEL, self.agent_robot), cv.INBOUND[cv.CMD_VEL], q, self.agent.on_twist)
             self.agent.start()
-        self.log.info("ROS 2 node %s in domain %d (zid %s), following %s", self.extra.node_name, self.domain,
-                      self.ros.zid, wire.RMW_ZENOH_DESIGN)
+        self.log.info("ROS 2 node %s in domain %d (zid %s), %s, following %s", self.extra.node_name, self.domain,
+                      self.ros.zid, f"at most {self.rate:g} Hz" if self.rate > 0 else "every tick",
+                      wire.RMW_ZENOH_DESIGN)
 
-    def _robot_pubs(self, i: int) -> None:
-        q = qos(self.depth)
-        for t in (cv.ODOM, cv.SCAN, cv.GOAL):
-            name = cv.topic(t, i)
-            if name not in self.ros.publishers:  # type: ignore[union-attr]
-                self.ros.publisher(name, cv.TOPICS[t], q)  # type: ignore[union-attr]
-
-    def _enqueue_fn(self, kind: str) -> Any:
-        q, cv_, maxlen = self._q, self._cv, self.depth
-
-        def on_sample(sample: Any) -> None:  # Zenoh's thread: append and return
-            item = (kind, str(sample.key_expr), sample.payload.to_bytes())
-            with cv_:
-                if len(q) >= maxlen:
-                    q.popleft()
-                    self.dropped += 1
-                q.append(item)
-                cv_.notify()
-
-        return on_sample
+    def _pub(self, template: str, robot: int) -> Any:
+        """Robot ``robot``'s publisher of ``template``, declared when it first has data."""
+        name = cv.topic(template, robot)
+        pub = self.ros.publishers.get(name)  # type: ignore[union-attr]
+        return pub if pub is not None else self.ros.publisher(name, cv.TOPICS[template], qos(self.depth))  # type: ignore[union-attr]
 
     def on_peer(self, peer: Peer, alive: bool) -> None:
         if peer.role in ("world", "coordinator", "agent") and not (peer.role == "agent" and self.agent is not None
                                                                   and peer.id == str(self.agent_robot)):
             text = f"{peer.role} {peer.id} (incarnation {peer.incarnation}) {'is live' if alive else 'lost'}"
             with self._cv:
-                self._q.append(("event", "", text.encode()))
+                self._events.append((cv.INFO if alive else cv.WARN, f"hysense.{peer.role}.{peer.id}", text))
                 self._cv.notify()
 
     # ------------------------------------------------------------------ the worker
 
     def loop(self) -> None:
-        # coord/map is latched: ask once for what was published before our subscription
-        for m in self.bus.query(keys.known_map(self.run_id), KnownMap, timeout=2.0):
-            self._handle("map", keys.known_map(self.run_id), m.encode())
+        run = self.run_id
+        # coord/map and coord/coverage are latched: ask once for what was published before our subscriptions
+        for kind, key, typ in (("map", keys.known_map(run), KnownMap), ("coverage", keys.coverage(run), Coverage)):
+            for m in self.bus.query(key, typ, timeout=2.0):
+                self._guard(kind, lambda m=m, kind=kind: self._handle(kind, m))
+        period = 1.0 / self.rate if self.rate > 0 else POLL
+        next_slot = time.monotonic()
         while not self.stopping:
             with self._cv:
-                while not self._q and not self.stopping:
-                    self._cv.wait(0.2)
-                items = list(self._q)
-                self._q.clear()
-            for kind, sub in self._rings:
-                while (sample := sub.try_recv()) is not None:
-                    items.append((kind, str(sample.key_expr), sample.payload.to_bytes()))
-            for kind, key, payload in items:
-                try:
-                    self._handle(kind, key, payload)
-                except MessageError as exc:
-                    self.log.debug("skipped %s: %s", key, exc)
-                except Exception:
-                    self.log.exception("bridging %s failed", key)
+                left = next_slot - time.monotonic()
+                if not self._events and left > 0:
+                    self._cv.wait(min(left, 0.2))
+                events = list(self._events)
+                self._events.clear()
+            for level, name, text in events:
+                self._event(level, name, text)
+            now = time.monotonic()
+            if now >= next_slot:
+                self._slot(now)
+                next_slot = max(next_slot + period, now + 0.5 * period)
+
+    def _guard(self, what: str, fn: Any) -> None:
+        try:
+            fn()
+        except MessageError as exc:
+            self.log.debug("skipped %s: %s", what, exc)
+        except Exception:
+            self.log.exception("bridging %s failed", what)
+
+    def _drain(self, kind: str) -> list[tuple[str, bytes]]:
+        ring, out = self._rings[kind], []
+        while (sample := ring.try_recv()) is not None:
+            out.append((str(sample.key_expr), sample.payload.to_bytes()))
+        return out
+
+    def _slot(self, now: float) -> None:
+        """One wake-up of the worker: everything that came since the last, published."""
+        obs = self._drain("obs")
+        if self.rate > 0:  # the newest observation of each robot
+            obs = list({key: (key, p) for key, p in obs}.values())
+        decoded = []
+        for key, p in obs:
+            try:
+                decoded.append(DECODERS["obs"](p, key))
+            except MessageError as exc:
+                self.log.debug("skipped %s: %s", key, exc)
+        if decoded:
+            self._guard("observations", lambda: self._stream(decoded))
+        for kind in ("report", "plan", "map", "coverage", "done"):
+            items = self._drain(kind)
+            if kind in ("plan", "map", "coverage"):
+                items = items[-1:]  # the newest is all that matters
+            for key, p in items:
+                self._guard(key, lambda key=key, p=p, kind=kind: self._handle(kind, DECODERS[kind](p, key)))
+        if (self._map_due or self._cov_due) and now - self._grids_at >= GRID_PERIOD:
+            self._grids_at = now
+            self._guard("grids", self._grids)
+        if self._markers and now - self._markers_at >= MARKER_REPEAT:
+            self._markers_at = now
+            for topic, ma in self._markers.items():
+                self._put(topic, ma)
+
+    def _stream(self, obs: list[Observation]) -> None:
+        """The per-tick group: per tick present, one /clock and one /tf for every robot, odom and scan."""
+        by_k: dict[int, list[Observation]] = collections.defaultdict(list)
+        for o in obs:
+            by_k[o.k].append(o)
+        ks = sorted(by_k)
+        if self.rate > 0:  # one message of each: the newest tick's clock, every robot's newest pose
+            by_k = {ks[-1]: obs}
+            ks = ks[-1:]
+        for k in ks:
+            group = by_k[k]
+            t = max(o.t for o in group)
+            self._t = max(self._t, t)
+            self._put_cdr(cv.CLOCK, cdr.clock(t))
+            self._put_cdr(cv.TF, cdr.tf_at((o.t, o.robot, o.pose) for o in group))
+            for o in group:
+                self._pub(cv.ODOM, o.robot).put_cdr(cdr.odom(o.t, o.robot, o.pose, o.vel))
+                self.published += 1
+                if len(o.scan_ranges):
+                    self._pub(cv.SCAN, o.robot).put_cdr(cdr.scan(o.t, o.robot, np.asarray(o.scan_angles),
+                                                                 np.asarray(o.scan_ranges), self.range_max))
+                    self.published += 1
 
     def _put(self, topic: str, msg: Any) -> None:
         self.ros.publishers[topic].put(msg)  # type: ignore[union-attr]
@@ -173,61 +264,68 @@ class Bridge(Node):
         self.ros.publishers[topic].put_cdr(payload)  # type: ignore[union-attr]
         self.published += 1
 
-    def _handle(self, kind: str, key: str, payload: bytes) -> None:
-        if kind == "event":
-            self._put(cv.EVENTS, cv.event(payload.decode()))
-            return
-        msg = DECODERS[kind](payload, key)
-        if kind == "obs":
-            i = msg.robot
-            if cv.topic(cv.ODOM, i) not in self.ros.publishers:  # type: ignore[union-attr]
-                self._robot_pubs(i)
-            self._put_cdr(cv.topic(cv.ODOM, i), cdr.odom(msg.t, i, msg.pose, msg.vel))
-            self._put_cdr(cv.TF, cdr.tf(msg.t, [(i, msg.pose)]))
-            if len(msg.scan_ranges):
-                self._put_cdr(cv.topic(cv.SCAN, i), cdr.scan(msg.t, i, np.asarray(msg.scan_angles),
-                                                             np.asarray(msg.scan_ranges), self.range_max))
-        elif kind == "tick":
-            self._put_cdr(cv.CLOCK, cdr.clock(msg.t))
-            self._t = msg.t
-            if msg.k % REPEAT == 0:  # the markers again, for a viewer that joined late (they are volatile)
-                for topic, ma in self._markers.items():
-                    self._put(topic, ma)
-        elif kind == "report":
+    def _event(self, level: int, name: str, text: str) -> None:
+        """One event, once: ``/hysense/events`` and ``/rosout``."""
+        self._guard("event", lambda: (self._put(cv.EVENTS, cv.event(text)),
+                                      self._put(cv.ROSOUT, cv.log(self._t, level, name, text))))
+
+    def _handle(self, kind: str, msg: Any) -> None:
+        if kind == "report":
             self._report(msg)
         elif kind == "plan":
             pk = (msg.version, msg.classified)
             if pk != self._plan_key:
                 self._plan_key = pk
-                t = msg.k * self.dt if self.dt else self._now()  # the plan's tick
+                t = msg.k * self.dt if self.dt else self._t  # the plan's tick
                 ma = cv.targets(t, [(x.id, x.polygon, x.belief, x.classified) for x in msg.targets], self.classes)
                 self._markers[cv.TARGETS] = ma
                 self._put(cv.TARGETS, ma)
         elif kind == "map":
             if msg.version > self._map_version:
                 self._map_version = msg.version
-                ma = cv.obstacles(self._now(), [(o.id, o.polygon) for o in msg.obstacles])
+                self._obstacles = [(o.id, o.polygon) for o in msg.obstacles]
+                ma = cv.obstacles(self._t, self._obstacles)
                 self._markers[cv.OBSTACLES] = ma
                 self._put(cv.OBSTACLES, ma)
+                self._map_due = True
+                self._grids_at = -1e9  # the map grew: /map now, not a second later
+        elif kind == "coverage":
+            if msg.version > self._cov_version:
+                self._cov_version = msg.version
+                self._seen = decode_rows(msg.rows, msg.nx, msg.ny)
+                self._seen_cell = float(msg.cell)
+                self._cov_due = True
+                self._map_due = self._map_due or not self.all_known  # free space is where the team has looked
         elif kind == "done":
-            self._put(cv.EVENTS, cv.event(f"done at tick {msg.k} ({msg.t:.1f} s): {msg.reason}, "
-                                          f"{msg.classified} classified"))
+            if not self._done:  # the coordinator repeats Done (coordinator/node.py): one event for the run
+                self._done = True
+                self._event(cv.INFO, "hysense.coordinator", f"done at tick {msg.k} ({msg.t:.1f} s): {msg.reason}, "
+                            f"{msg.classified} classified")
 
-    _t = 0.0
-
-    def _now(self) -> float:
-        return self._t
+    def _grids(self) -> None:
+        """/map (when the scenario's workspace is known) and /hysense/coverage (once the coordinator sent it)."""
+        if self._map_due and cv.MAP in self.ros.publishers:  # type: ignore[union-attr]
+            self._map_due = False
+            occ = grid.occupancy([p for _, p in self._obstacles], self.size, grid.RESOLUTION, self.all_known,
+                                 self._seen, self._seen_cell)
+            self._put(cv.MAP, cv.occupancy_grid(self._t, occ, grid.RESOLUTION))
+        if self._cov_due and self._seen is not None:
+            self._cov_due = False
+            self._put(cv.COVERAGE, cv.occupancy_grid(self._t, grid.coverage_grid(self._seen), self._seen_cell))
 
     def _report(self, r: Report) -> None:
         i = r.robot
+        last = self._report_k.get(i)
+        if last is not None and r.k > last + 1:
+            self.dropped += r.k - last - 1
+        self._report_k[i] = max(r.k, last if last is not None else r.k)
         if r.goal is not None and r.goal != self._goals.get(i):
             self._goals[i] = r.goal
-            if cv.topic(cv.GOAL, i) not in self.ros.publishers:  # type: ignore[union-attr]
-                self._robot_pubs(i)
-            self._put(cv.topic(cv.GOAL, i), cv.goal(self._now(), r.goal))
+            self._pub(cv.GOAL, i).put(cv.goal(self._t, r.goal))
+            self.published += 1
         if r.mode != self._modes.get(i):
             self._modes[i] = r.mode
-            self._put(cv.EVENTS, cv.event(f"robot {i} mode {r.mode} at tick {r.k}"))
+            self._event(cv.INFO, f"hysense.agent.{i}", f"robot {i} mode {r.mode} at tick {r.k}")
 
     def teardown(self) -> None:
         for s in self._subs:
@@ -241,7 +339,7 @@ class Bridge(Node):
         if self.agent is not None:
             extra = (f"; agent of robot {self.agent_robot}: {self.agent.commands} commands "
                      f"({self.agent.driven} not zero), {self.agent.twists} twists")
-        self.log.info("published %d ROS messages, dropped %d hysense samples (queue %d)%s", self.published,
+        self.log.info("published %d ROS messages; %d reports missed (a full ring: queue %d)%s", self.published,
                       self.dropped, self.depth, extra)
 
     @classmethod
@@ -252,6 +350,9 @@ class Bridge(Node):
         g.add_argument("--ros-domain", type=int, default=0, help="ROS_DOMAIN_ID of the topics (default 0)")
         g.add_argument("--node-name", default="hysense_bridge", help="the ROS node's name")
         g.add_argument("--queue", type=int, default=QUEUE, help="bounded queue of hysense samples (default 512)")
+        g.add_argument("--rate", type=float, default=RATE, metavar="HZ",
+                       help=f"publications of the per-tick topics a second of wall time (default {RATE:g}; "
+                            "0: every tick)")
         g.add_argument("--agent", type=int, default=None, metavar="I",
                        help="also be robot I's agent, driven by /robotI/cmd_vel (no hysense agent for it)")
         ns = p.parse_args(argv)
@@ -259,6 +360,8 @@ class Bridge(Node):
             p.error(f"--ros-domain {ns.ros_domain}: expected 0..232")
         if ns.queue < 1:
             p.error("--queue: expected at least 1")
+        if not (ns.rate >= 0 and ns.rate <= 1000):
+            p.error(f"--rate {ns.rate}: expected 0 (every tick) to 1000 Hz")
         from runtime.node import NodeArgs
 
         try:

@@ -4,6 +4,11 @@
 publisher on a topic's data key (congestion control DROP: a slow or stuck ROS subscriber loses samples,
 it never makes the bridge wait) together with its ``MP`` token; :meth:`RosPublisher.put` sends a
 message in CDR with the 33-byte attachment (its sequence numbers start at 1 and grow by one per put).
+A TRANSIENT_LOCAL publisher is declared as rmw_zenoh_cpp's ``PublisherData::make`` declares one: a
+zenoh-ext AdvancedPublisher with a cache of ``depth`` samples (what a late subscriber's history query
+gets), publisher detection (so that such a subscriber finds it), and, being reliable, sample-miss
+detection by a sporadic heartbeat every 500 ms. The session needs no timestamping for it (checked with
+eclipse-zenoh 1.10: a late AdvancedSubscriber with history gets the cached sample and its attachment).
 :meth:`RosNode.subscribe` declares a subscription (``MS`` token) whose callback gets the decoded
 message. Everything is on the session it is given (the bridge's hysense bus session).
 """
@@ -17,16 +22,18 @@ from collections.abc import Callable
 from typing import Any
 
 import zenoh
+import zenoh.ext
 
 from bridge import wire
 
 log = logging.getLogger("hysense.bridge")
+HEARTBEAT = 0.5  # s: rmw_zenoh_cpp's SAMPLE_MISS_DETECTION_HEARTBEAT_PERIOD (500 ms)
 
 
 class RosPublisher:
     """A ROS 2 publisher of one topic (thread-safe ``put``)."""
 
-    def __init__(self, session: zenoh.Session, key: str, token: str, typename: str):
+    def __init__(self, session: zenoh.Session, key: str, token: str, typename: str, qos: wire.Qos | None = None):
         self.key = key
         self.token = token
         self.typename = typename
@@ -34,7 +41,16 @@ class RosPublisher:
         self.seq = 0
         self.sent = 0
         self._lock = threading.Lock()
-        self._pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
+        q = qos or wire.Qos()
+        self.latched = q.durability == wire.TRANSIENT_LOCAL
+        if self.latched:
+            self._pub: Any = zenoh.ext.declare_advanced_publisher(
+                session, key, congestion_control=zenoh.CongestionControl.DROP,
+                cache=zenoh.ext.CacheConfig(q.depth), publisher_detection=True,
+                sample_miss_detection=(zenoh.ext.MissDetectionConfig(sporadic_heartbeat=HEARTBEAT)
+                                       if q.reliability == wire.RELIABLE else None))
+        else:
+            self._pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
         self._token = session.liveliness().declare_token(token)
 
     def put(self, msg: Any) -> None:
@@ -80,7 +96,7 @@ class RosNode:
             token = wire.entity_token("MP", self.domain, self.zid, self.nid, self._eid(), self.name, topic,
                                       typename, qos)
             pub = self.publishers[topic] = RosPublisher(self.session, wire.data_key(self.domain, topic, typename),
-                                                        token, typename)
+                                                        token, typename, qos)
         return pub
 
     def subscribe(self, topic: str, typename: str, qos: wire.Qos, handler: Callable[[Any], None]) -> None:

@@ -96,6 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="per-process credentials and an access-control policy on the router")
     r.add_argument("--ros2", action="store_true", help="also start the ROS 2 bridge (rmw_zenoh wire; docs/ROS2.md)")
     r.add_argument("--ros-domain", type=int, default=0, metavar="D", help="the bridge's ROS_DOMAIN_ID (default 0)")
+    r.add_argument("--ros2-rate", type=float, default=20.0, metavar="HZ",
+                   help="the bridge's /clock, /tf, odom and scan: at most HZ a second of wall time (default 20; "
+                        "0: every tick): docs/ROS2.md")
     r.add_argument("--agent", metavar="ros2:I", help="robot I is driven from ROS 2 (/robotI/cmd_vel) through the "
                                                      "bridge instead of a hysense agent (implies --ros2)")
 
@@ -205,7 +208,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
                       log_level=a.log_level, mode=a.topology, zenoh_config=a.zenoh_config, faults=faults,
                       restart=restart, record=not a.no_record, progress=not a.quiet, viewer_url=viewer_url,
                       secure=a.secure, router_listen=a.listen, connect=a.connect, sched=a.sched,
-                      ros2=a.ros2 or ros2_agent is not None, ros_domain=a.ros_domain, ros2_agent=ros2_agent)
+                      ros2=a.ros2 or ros2_agent is not None, ros_domain=a.ros_domain, ros2_agent=ros2_agent,
+                      ros2_rate=a.ros2_rate)
     sched.apply(opts.sched, opts.realtime <= 0)  # the launcher's own threads too (it follows every tick)
     try:
         code, result = run_mission(opts)
@@ -237,6 +241,8 @@ def _ros2_args(a: argparse.Namespace, scen) -> int | None:
     """Check --ros2, --ros-domain and --agent; the robot driven from ROS 2, if any."""
     if not 0 <= a.ros_domain <= 232:
         raise UsageError(f"--ros-domain {a.ros_domain}: expected 0..232")
+    if not 0 <= a.ros2_rate <= 1000:
+        raise UsageError(f"--ros2-rate {a.ros2_rate}: expected 0 (every tick) to 1000 Hz")
     if (a.ros2 or a.agent) and a.secure:
         raise UsageError("--ros2 and --agent cannot be combined with --secure (the bridge has no credentials)")
     if not a.agent:

@@ -58,6 +58,7 @@ class RunOptions:
     ros2: bool = False  # start the ROS 2 bridge (bridge/launch.py)
     ros_domain: int = 0
     ros2_agent: int | None = None  # this robot's agent is the bridge, driven from ROS 2 (implies ros2)
+    ros2_rate: float = 20.0  # Hz of wall time of the bridge's per-tick topics (0: every tick)
 
     @property
     def sched_policy(self) -> str:

@@ -166,22 +166,3 @@ def test_bad_ros2_options_exit_2(tmp_path) -> None:
     bad = tmp_path / "x.mcap"
     bad.write_bytes(b"not an mcap file")
     assert main(["inspect", str(bad)]) == 2
-
-
-def test_the_bridges_queue_is_bounded_and_drops_the_oldest() -> None:
-    import collections
-    import threading
-
-    from bridge.node import Bridge
-
-    b = Bridge.__new__(Bridge)  # only the queue: no bus, no process
-    b._q, b._cv, b.depth, b.dropped = collections.deque(), threading.Condition(), 3, 0
-
-    class Sample:
-        def __init__(self, n: int):
-            self.key_expr, self.payload = f"k/{n}", type("P", (), {"to_bytes": lambda s, n=n: bytes([n])})()
-
-    put = b._enqueue_fn("obs")
-    for n in range(5):
-        put(Sample(n))
-    assert [p for _, _, p in b._q] == [b"\x02", b"\x03", b"\x04"] and b.dropped == 2
