@@ -7,7 +7,8 @@ entity paths (docs/INTERNALS.md): nothing here reads the processes' capture file
 class names and τ. The messages are made by bridge/convert.py and serialized by bridge/wire.py, as
 the live bridge does, on the topics of bridge/convert.py, with what the recording holds:
 
-- ``/clock`` per tick, one ``/tf`` and one ``/robot{i}/odom`` per robot per tick, from ``world/robots/{i}`` (the
+- ``/clock`` and one ``/tf`` (every robot) per tick, and one ``/robot{i}/odom`` per robot per tick, from
+  ``world/robots/{i}`` (the
   pose is the arrow's origin and direction, float32 as recorded; the twist is the difference of two
   consecutive poses over their sim time, the recording keeps no velocities); ``/robot{i}/scan`` from
   ``world/scan/{i}`` (each ray's length; a tick the robot did not sense, zero-length rays, has none);
@@ -16,7 +17,12 @@ the live bridge does, on the topics of bridge/convert.py, with what the recordin
   bridge shows those known to the team); ``/hysense/targets``: the outlines of ``world/targets``
   coloured by each belief of ``coordinator/beliefs/{j}``, whenever one changes (classified: the
   belief's top reaches coordinator.tau);
-- ``/hysense/events``: the TextLog rows of ``events`` and of ``robots/{i}/mode``.
+- ``/map``: the world's obstacles (``world/obstacles``) rasterised at bridge/grid.py's resolution, the
+  rest free (the recording holds the whole map, not what the team knew when); ``/hysense/coverage``:
+  the coordinator's coverage grid ``world/coverage`` (the image's seen cells, its scale the cell) at each
+  tick it is recorded;
+- ``/hysense/events``: the TextLog rows of ``events`` and of ``robots/{i}/mode``; ``/rosout``: the same
+  rows with their level, logger ``hysense.coordinator`` (``events``) or ``hysense.agent.{i}``.
 
 Each message's log and publish time is its sim time in ns (also its header stamp). The file opens with
 the ``mcap`` reader, rosbags (``rosbags.rosbag2.Reader``), Foxglove, ``ros2 bag`` (Jazzy's reads a bare
@@ -35,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from bridge import convert as cv
-from bridge import wire
+from bridge import grid, wire
 from recorder.rrd import column
 
 _ROBOT_RE = re.compile(r"^/world/robots/(\d+)$")
@@ -44,6 +50,8 @@ _BELIEF_RE = re.compile(r"^/coordinator/beliefs/(\d+)$")
 _PATH_RE = re.compile(r"^/robots/(\d+)/path$")
 _MODE_RE = re.compile(r"^/robots/(\d+)/mode$")
 _ID_RE = re.compile(r"^[a-z](\d+)")
+_LEVELS = {"TRACE": cv.DEBUG, "DEBUG": cv.DEBUG, "INFO": cv.INFO, "WARN": cv.WARN, "WARNING": cv.WARN,
+           "ERROR": cv.ERROR, "CRITICAL": cv.FATAL}
 
 
 class ExportError(Exception):
@@ -68,9 +76,10 @@ class RecordingSource:
         self.scans: dict[int, dict[int, np.ndarray]] = defaultdict(dict)  # k -> ranges
         self.beliefs: list[tuple[int, float, int, list[float]]] = []  # (k, t, target, belief)
         self.goals: list[tuple[int, float, int, tuple[float, float]]] = []
-        self.events: list[tuple[int, float, str]] = []
+        self.events: list[tuple[int, float, str, str, str]] = []  # (k, t, text, level, logger name)
         self.obstacles: list[tuple[int, list[list[float]]]] = []
         self.targets: list[tuple[int, list[list[float]]]] = []
+        self.coverage: list[tuple[int, np.ndarray, float]] = []  # (k, seen [i, j], cell)
         for ch in f.stream(f.recordings[0]).to_chunks():
             self._chunk(str(ch.entity_path), ch.to_record_batch())
 
@@ -95,6 +104,14 @@ class RecordingSource:
             self.targets = self._outlines(b)
             return
         ks, ts = column(b, "tick"), column(b, "sim_time")
+        if e == "/world/coverage" and ks is not None:
+            for k, buf, fmt, scale in zip(ks, column(b, "Image:buffer") or [], column(b, "Image:format") or [],
+                                          column(b, "Transform3D:scale") or [], strict=False):
+                if buf and fmt and scale:
+                    w, h = int(fmt[0]["width"]), int(fmt[0]["height"])
+                    rgba = np.asarray(buf[0], dtype=np.uint8).reshape(h, w, 4)
+                    self.coverage.append((int(k), rgba[:, :, 3].T > 0, float(scale[0][0])))
+            return
         if ks is None or ts is None:
             return
         if m := _ROBOT_RE.match(e):
@@ -119,10 +136,14 @@ class RecordingSource:
                 if strips and strips[0]:
                     self.goals.append((k, t / 1e9, int(m.group(1)), tuple(strips[0][-1])))
         elif e == "/events" or _MODE_RE.match(e):
-            who = "" if e == "/events" else f"robot {_MODE_RE.match(e).group(1)} mode "  # type: ignore[union-attr]
-            for k, t, text in zip(ks, ts, column(b, "TextLog:text") or [], strict=False):
+            m = _MODE_RE.match(e)
+            who = "" if m is None else f"robot {m.group(1)} mode "
+            name = "hysense.coordinator" if m is None else f"hysense.agent.{m.group(1)}"
+            texts = column(b, "TextLog:text") or []
+            levels = column(b, "TextLog:level") or [None] * len(texts)
+            for k, t, text, level in zip(ks, ts, texts, levels, strict=False):
                 if text:
-                    self.events.append((k, t / 1e9, who + str(text[0])))
+                    self.events.append((k, t / 1e9, who + str(text[0]), str(level[0]) if level else "INFO", name))
 
 
 def _scenario(run_dir: Path) -> dict[str, Any]:
@@ -151,8 +172,8 @@ def messages(src: RecordingSource, scenario: dict[str, Any]) -> list[tuple[int, 
         here = [(i, src.poses[i][k]) for i in robots if k in src.poses[i]]
         t = here[0][1][0]
         add(t, cv.CLOCK, cv.clock(t))
+        add(t, cv.TF, cv.tf(t, [(i, p[1:]) for i, p in here]), 1)
         for i, p in here:
-            add(t, cv.TF, cv.tf(t, [(i, p[1:])]), 1)
             prev = src.poses[i].get(k - 1)
             vel = (0.0, 0.0)
             if prev is not None and p[0] > prev[0]:
@@ -166,6 +187,13 @@ def messages(src: RecordingSource, scenario: dict[str, Any]) -> list[tuple[int, 
     t0 = min((p[0] for poses in src.poses.values() for p in poses.values()), default=0.0)
     if src.obstacles:
         add(t0, cv.OBSTACLES, cv.obstacles(t0, src.obstacles), 4)
+    size = scenario.get("world", {}).get("size")
+    if size:
+        occ = grid.occupancy([p for _, p in src.obstacles], size, grid.RESOLUTION, all_known=True)
+        add(t0, cv.MAP, cv.occupancy_grid(t0, occ, grid.RESOLUTION), 4)
+    tick_dt = float(scenario.get("world", {}).get("dt", 0.1))
+    for k, seen, cell in src.coverage:
+        add(k * tick_dt, cv.COVERAGE, cv.occupancy_grid(k * tick_dt, grid.coverage_grid(seen), cell), 4)
     belief: dict[int, list[float]] = {}
     polys = dict(src.targets)
     by_tick: dict[int, list[tuple[float, int, list[float]]]] = defaultdict(list)
@@ -180,8 +208,9 @@ def messages(src: RecordingSource, scenario: dict[str, Any]) -> list[tuple[int, 
             add(t, cv.TARGETS, cv.targets(t, items, classes), 5)
     for _k, t, i, xy in src.goals:
         add(t, cv.topic(cv.GOAL, i), cv.goal(t, xy), 6)
-    for _k, t, text in src.events:
+    for _k, t, text, level, name in src.events:
         add(t, cv.EVENTS, cv.event(text), 7)
+        add(t, cv.ROSOUT, cv.log(t, _LEVELS.get(level.upper(), cv.INFO), name, text), 7)
     out.sort(key=lambda x: (x[0], x[1]))
     return [(ns, topic, typename, msg) for ns, _o, topic, typename, msg in out]
 

@@ -108,6 +108,7 @@ class Bridge(Node):
         self._markers_at = 0.0
         self._done = False
         self._t = 0.0  # sim time of the newest observation
+        self._pending: dict[int, list[Observation]] = collections.defaultdict(list)  # (--rate 0) by tick
         self.all_known = True
 
     def load_scenario(self) -> Any:
@@ -129,6 +130,7 @@ class Bridge(Node):
         self.classes = list(sc.sensor_model.classes) if sc is not None else []
         self.dt = float(sc.world.dt) if sc is not None else 0.0
         self.size = tuple(sc.world.size) if sc is not None else (0.0, 0.0)
+        self.robots = int(sc.robots.count) if sc is not None else 1
         self.ros = RosNode(self.bus.session, self.domain, self.extra.node_name)
         q = qos(self.depth)
         for t in (cv.CLOCK, cv.TF, cv.EVENTS):
@@ -234,27 +236,32 @@ class Bridge(Node):
                 self._put(topic, ma)
 
     def _stream(self, obs: list[Observation]) -> None:
-        """The per-tick group: per tick present, one /clock and one /tf for every robot, odom and scan."""
-        by_k: dict[int, list[Observation]] = collections.defaultdict(list)
+        """The per-tick group: per tick published, one /clock and one /tf for every robot, odom and scan.
+        At a rate, one of each (every robot's newest pose); every tick (``--rate 0``), a tick waits until
+        every robot's observation of it is in or the next tick has begun (the world puts all of tick k's
+        observations before any of k + 1's, on one session: they arrive in that order)."""
+        if self.rate > 0:
+            self._publish_tick(obs)
+            return
         for o in obs:
-            by_k[o.k].append(o)
-        ks = sorted(by_k)
-        if self.rate > 0:  # one message of each: the newest tick's clock, every robot's newest pose
-            by_k = {ks[-1]: obs}
-            ks = ks[-1:]
-        for k in ks:
-            group = by_k[k]
-            t = max(o.t for o in group)
-            self._t = max(self._t, t)
-            self._put_cdr(cv.CLOCK, cdr.clock(t))
-            self._put_cdr(cv.TF, cdr.tf_at((o.t, o.robot, o.pose) for o in group))
-            for o in group:
-                self._pub(cv.ODOM, o.robot).put_cdr(cdr.odom(o.t, o.robot, o.pose, o.vel))
+            self._pending[o.k].append(o)
+        newest = max(self._pending)
+        for k in sorted(self._pending):
+            if k < newest or len(self._pending[k]) >= self.robots:
+                self._publish_tick(self._pending.pop(k))
+
+    def _publish_tick(self, group: list[Observation]) -> None:
+        t = max(o.t for o in group)
+        self._t = max(self._t, t)
+        self._put_cdr(cv.CLOCK, cdr.clock(t))
+        self._put_cdr(cv.TF, cdr.tf_at((o.t, o.robot, o.pose) for o in group))
+        for o in group:
+            self._pub(cv.ODOM, o.robot).put_cdr(cdr.odom(o.t, o.robot, o.pose, o.vel))
+            self.published += 1
+            if len(o.scan_ranges):
+                self._pub(cv.SCAN, o.robot).put_cdr(cdr.scan(o.t, o.robot, np.asarray(o.scan_angles),
+                                                             np.asarray(o.scan_ranges), self.range_max))
                 self.published += 1
-                if len(o.scan_ranges):
-                    self._pub(cv.SCAN, o.robot).put_cdr(cdr.scan(o.t, o.robot, np.asarray(o.scan_angles),
-                                                                 np.asarray(o.scan_ranges), self.range_max))
-                    self.published += 1
 
     def _put(self, topic: str, msg: Any) -> None:
         self.ros.publishers[topic].put(msg)  # type: ignore[union-attr]

@@ -10,6 +10,7 @@ to check every ROS sample against the hysense message it came from.
 from __future__ import annotations
 
 import collections
+import json
 import math
 import queue
 import subprocess
@@ -127,7 +128,7 @@ def ros_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[lk.Run, RosClient
     tmp = tmp_path_factory.mktemp("ros2")
     ep = f"tcp/127.0.0.1:{free_port()}"
     proc, out, run_id = lk.start([lk.PAPER, "--robots", "2", "--seed", "5", "--listen", ep, "--agent", "ros2:1",
-                                  "--set", "world.time_limit=30"], tmp, "ros2")
+                                  "--ros2-rate", "0", "--set", "world.time_limit=30"], tmp, "ros2")
     client = None
     try:
         client = RosClient(ep, run_id)
@@ -174,6 +175,10 @@ def test_every_sample_has_an_attachment_decodes_and_matches_its_hysense_message(
         typename = _BY_DDS[dds]
         assert domain == "0" and rihs == wire.TYPE_HASHES[typename]
         decoded["/" + "/".join(topic)].append(wire.from_cdr(payload, typename))
+    by_topic = {tuple(t.split("/")[9:11]): t for t in c.tokens if "/MP/" in t and "/hysense_bridge/" in t}
+    for key, gid in gid_of_key.items():  # each publisher's GID is XXH3-128 of its own token (rmw_zenoh_cpp's)
+        _d, *topic, dds, _h = key.split("/")
+        assert gid == wire.gid_of(by_topic[("%" + "%".join(topic), dds)]), key
     for s in seqs.values():
         assert all(b > a for a, b in zip(s, s[1:], strict=False)), "sequence numbers must grow per publisher"
         assert s[0] >= 1
@@ -191,10 +196,11 @@ def test_every_sample_has_an_attachment_decodes_and_matches_its_hysense_message(
             o = obs[(i, sc.header.stamp.sec * 1_000_000_000 + sc.header.stamp.nanosec)]
             assert np.array_equal(sc.ranges, np.asarray(o.scan_ranges))
             assert sc.angle_min == np.float32(o.scan_angles[0]) and sc.header.frame_id == f"robot{i}/base_link"
-    for msg in decoded["/tf"]:
+    for msg in decoded["/tf"]:  # one message a tick for every robot
+        assert sorted(tr.child_frame_id for tr in msg.transforms) == ["robot0/base_link", "robot1/base_link"]
         for tr in msg.transforms:
             i = int(tr.child_frame_id.split("/")[0][5:])
-            o = obs[(i, msg.transforms[0].header.stamp.sec * 1_000_000_000 + msg.transforms[0].header.stamp.nanosec)]
+            o = obs[(i, tr.header.stamp.sec * 1_000_000_000 + tr.header.stamp.nanosec)]
             assert (tr.transform.translation.x, tr.transform.translation.y) == (o.pose[0], o.pose[1])
     ticks = {round(o.t * 1e9) for o in c.hs["obs"]}
     assert {m.clock.sec * 1_000_000_000 + m.clock.nanosec for m in decoded["/clock"]} <= ticks
@@ -226,6 +232,8 @@ def test_the_graph_shows_the_bridge_node_its_publishers_and_the_cmd_vel_subscrip
     odom = wire.TYPE_HASHES["nav_msgs/msg/Odometry"]
     assert any(f"/MP/%/%/hysense_bridge/%robot0%odom/nav_msgs::msg::dds_::Odometry_/{odom}/" in t for t in toks)
     assert any("/MS/%/%/hysense_bridge/%robot1%cmd_vel/geometry_msgs::msg::dds_::Twist_/" in t for t in toks)
+    # only topics that carry data: robot 1, driven from ROS, has no milestones, so no /robot1/goal
+    assert not any("%robot1%goal" in t for t in toks) and any("%robot0%goal" in t for t in toks)
 
 
 def test_the_export_opens_with_mcap_rosbags_and_rerun(ros_run: tuple[lk.Run, RosClient], tmp_path: Path) -> None:
@@ -246,13 +254,31 @@ def test_the_export_opens_with_mcap_rosbags_and_rerun(ros_run: tuple[lk.Run, Ros
         assert reader.get_header().profile == "ros2"
         counts: collections.Counter[str] = collections.Counter(ch.topic for _s, ch, _m in reader.iter_messages())
     assert counts["/robot0/odom"] == counts["/robot1/odom"] == counts["/clock"] == ticks_recorded > 250
-    assert counts["/tf"] == 2 * ticks_recorded
+    assert counts["/tf"] == ticks_recorded  # one TFMessage a tick for both robots
+    assert counts["/map"] == 1 and counts["/hysense/coverage"] >= 1 and counts["/rosout"] == counts["/hysense/events"]
+    grids = []
     with Reader(out) as bag:
         n = 0
         for conn, _ts, raw in bag.messages():
-            wire.from_cdr(raw, conn.msgtype)
+            msg = wire.from_cdr(raw, conn.msgtype)
+            if conn.topic == "/map":
+                grids.append(msg)
             n += 1
         assert n == sum(counts.values()) and {c.topic for c in bag.connections} == set(counts)
+    (m,) = grids  # /map: every obstacle of the world in occupied cells, the start poses not
+    scen = json.loads((r.out / "scenario.json").read_text())
+    res, data = m.info.resolution, np.asarray(m.data).reshape(m.info.height, m.info.width)
+    assert m.header.frame_id == "world" and set(np.unique(data)) == {0, 100}
+    for ob in scen["obstacles"]:
+        poly = np.asarray(ob["polygon"], dtype=float)
+        inner = [poly.mean(axis=0) + f * (q - poly.mean(axis=0)) for q in poly for f in (0.0, 0.5, 0.9)]
+        for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):  # its outline and points inside
+            for u in np.linspace(0, 1, 40):
+                inner.append(a + u * (b - a))
+        for x, y in inner:
+            assert data[min(int(y // res), m.info.height - 1), min(int(x // res), m.info.width - 1)] == 100
+    for x, y, _th in scen["robots"]["starts"]:
+        assert data[int(y // res), int(x // res)] == 0
     insp = subprocess.run([*lk_cmd(), "inspect", str(out), "--json"], cwd=lk.REPO, capture_output=True,
                           text=True, timeout=60)
     assert insp.returncode == 0 and '"/robot1/odom"' in insp.stdout, insp.stderr
