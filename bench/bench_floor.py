@@ -279,12 +279,12 @@ def _role_main(a: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------------------------- runner
 
 def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, bridge: bool = False,
-            consumer: bool = True) -> dict[str, Any]:
+            consumer: bool = True, rate: float | None = None) -> dict[str, Any]:
     """One floor run with ``robots`` agents: RTF and CPU per tick per role over ``ticks`` ticks.
     ``raw``: the same run with bytes of the same sizes and plain Zenoh subscribers (no codec).
     ``bridge``: also the ROS 2 bridge (bridge/node.py), and this process subscribed to all its topics
     (a ROS consumer, as rviz2 would be; the samples it got are under ``ros_samples``) unless not
-    ``consumer``."""
+    ``consumer``; ``rate``: the bridge's ``--rate`` (None: its default)."""
     tag = "raw" if raw else "bridge" if bridge else "ours"
     run = f"floor-{os.getpid()}-{robots}-{tag}-{int(time.time() * 1e3) % 100000}"
     from launch.run import free_port  # (the runner's only: the roles need none of the launcher)
@@ -316,7 +316,7 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
         bus = Bus(BusConfig(run, connect=[ep]), "rogue", "floor", 0)
         ros_samples = [0]
         if bridge:
-            procs.insert(1, ("bridge", _start_bridge(run, ep, robots, env)))  # the world stays last
+            procs.insert(1, ("bridge", _start_bridge(run, ep, robots, env, rate)))  # the world stays last
 
             def count(sample: Any) -> None:
                 ros_samples[0] += 1
@@ -381,11 +381,11 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
                 p.wait(5)
 
 
-def _start_bridge(run: str, ep: str, robots: int, env: dict[str, str]) -> subprocess.Popen:
+def _start_bridge(run: str, ep: str, robots: int, env: dict[str, str], rate: float | None) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "bridge", "--run", run, "--connect", ep, "--scenario", str(SCENARIO),
                              "--seed", "1", "--set", f"robots.count={robots}", "--no-record", "--sched", "batch",
-                             "--log-level", "WARNING"], cwd=REPO, env=env, stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL)
+                             "--log-level", "WARNING", *(["--rate", str(rate)] if rate is not None else [])],
+                            cwd=REPO, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
 
 
 def _wait_ros_node(bus: Bus, timeout: float = 30.0) -> None:
@@ -410,6 +410,9 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
                     help="measure with and without the ROS 2 bridge (instead of ours and raw), alternating")
     ap.add_argument("--no-consumer", action="store_true",
                     help="with --bridge: nothing subscribes to the ROS topics (a viewer on another machine)")
+    ap.add_argument("--ros2-rate", type=float, default=None, metavar="HZ",
+                    help="with --bridge: the bridge's rate of the per-tick topics (default its own, 20 Hz of wall "
+                         "time; 0: every tick)")
     a = ap.parse_args(argv)
     try:
         counts = [int(x) for x in a.robots.split(",") if x.strip()]
@@ -424,13 +427,14 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
     for i, n in enumerate(counts):  # ours and raw (or bridge) alternate which goes first
         for mode in (("ours", other) if i % 2 == 0 else (other, "ours")):
             (raw if mode == other else res)[str(n)] = measure(n, a.ticks, a.warmup, dt, raw=mode == "raw",
-                                                              bridge=mode == "bridge", consumer=not a.no_consumer)
+                                                              bridge=mode == "bridge", consumer=not a.no_consumer,
+                                                              rate=a.ros2_rate)
     if a.bridge:
         out = {"rtf": {n: r["rtf"] for n, r in res.items()}, "bridge_rtf": {n: r["rtf"] for n, r in raw.items()},
                "tick_ms": {n: r["tick_ms"] for n, r in res.items()},
                "bridge_tick_ms": {n: r["tick_ms"] for n, r in raw.items()},
                "bridge_cost": {n: round(raw[n]["tick_ms"] / res[n]["tick_ms"] - 1, 4) for n in res},
-               "runs": res, "bridge_runs": raw, "ticks": a.ticks, "warmup": a.warmup,
+               "runs": res, "bridge_runs": raw, "ticks": a.ticks, "warmup": a.warmup, "ros2_rate": a.ros2_rate,
                "date": time.strftime("%Y-%m-%d %H:%M"),
                "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "load1": os.getloadavg()[0]}}
         if json_out:

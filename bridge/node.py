@@ -92,7 +92,7 @@ class Bridge(Node):
         self.ros: RosNode | None = None
         self.agent: RosAgent | None = None
         self._subs: list[Any] = []
-        self._rings: dict[str, Any] = {}
+        self._rings: dict[str, list[Any]] = {}
         self._goals: dict[int, tuple[float, float] | None] = {}
         self._modes: dict[int, str] = {}
         self._report_k: dict[int, int] = {}
@@ -131,6 +131,7 @@ class Bridge(Node):
         self.dt = float(sc.world.dt) if sc is not None else 0.0
         self.size = tuple(sc.world.size) if sc is not None else (0.0, 0.0)
         self.robots = int(sc.robots.count) if sc is not None else 1
+        wire.typestore()  # rosbags' type store (1.5 s of CPU to build) before the run, not at its first event
         self.ros = RosNode(self.bus.session, self.domain, self.extra.node_name)
         q = qos(self.depth)
         for t in (cv.CLOCK, cv.TF, cv.EVENTS):
@@ -140,14 +141,20 @@ class Bridge(Node):
             if t != cv.MAP or sc is not None:
                 self.ros.publisher(t, cv.TOPICS[t], LATCHED_QOS)
         run = self.run_id
-        # every hysense input in a Zenoh ring channel (bounded, the oldest dropped), drained by the worker
-        big = max(self.depth, 8 * (sc.robots.count if sc is not None else 16))
-        for kind, key, cap in (("obs", keys.obs(run, "*"), self.depth), ("report", keys.report(run, "*"), 4 * big),
-                               ("plan", keys.plan(run), 4), ("map", keys.known_map(run), 4),
-                               ("coverage", keys.coverage(run), 4), ("done", keys.done(run), 4)):
+        # every hysense input in a Zenoh ring channel (bounded, the oldest dropped), drained by the worker. At a
+        # rate only the newest observation of each robot, plan, map and grid matters: rings of one, one per
+        # robot, so that Zenoh replaces what the worker will not read without handing it to Python
+        big = max(self.depth, 8 * self.robots)
+        newest = 1 if self.rate > 0 else self.depth
+        obs_keys = ([keys.obs(run, i) for i in range(self.robots)] if self.rate > 0 and sc is not None
+                    else [keys.obs(run, "*")])
+        for kind, key, cap in ([("obs", k, newest) for k in obs_keys] +
+                               [("report", keys.report(run, "*"), 4 * big), ("plan", keys.plan(run), newest),
+                                ("map", keys.known_map(run), newest), ("coverage", keys.coverage(run), newest),
+                                ("done", keys.done(run), 4)]):
             sub = self.bus.session.declare_subscriber(key, zenoh.handlers.RingChannel(cap))
             self._subs.append(sub)
-            self._rings[kind] = sub
+            self._rings.setdefault(kind, []).append(sub)
         if self.agent_robot is not None:
             self.agent = RosAgent(self.bus, run, self.agent_robot, self.incarnation, sc)
             self.ros.subscribe(cv.topic(cv.CMD_VEL, self.agent_robot), cv.INBOUND[cv.CMD_VEL], q, self.agent.on_twist)
@@ -203,9 +210,10 @@ class Bridge(Node):
             self.log.exception("bridging %s failed", what)
 
     def _drain(self, kind: str) -> list[tuple[str, bytes]]:
-        ring, out = self._rings[kind], []
-        while (sample := ring.try_recv()) is not None:
-            out.append((str(sample.key_expr), sample.payload.to_bytes()))
+        out = []
+        for ring in self._rings[kind]:
+            while (sample := ring.try_recv()) is not None:
+                out.append((str(sample.key_expr), sample.payload.to_bytes()))
         return out
 
     def _slot(self, now: float) -> None:

@@ -143,9 +143,12 @@ def test_a_late_subscriber_gets_the_map_markers_and_past_log_from_the_cache(late
     late, before = late_run["late"], late_run["before"]
     for topic in LATE:
         assert late.get(topic), f"the late subscriber got nothing on {topic}"
-        first_seq = late[topic][0][0]
-        assert first_seq <= before[topic], (topic, first_seq, before[topic])  # published before it joined
-    m = wire.from_cdr(late[cv.MAP][0][1], cv.TOPICS[cv.MAP])
+    # /rosout keeps 1000: the late subscriber got the whole log, from its first record, long published.
+    # (The others keep 1, and /map, the markers change during the run: the one cached when the history
+    # query came may be newer than the newest published before B joined; tests/test_bridge_publish.py
+    # shows the cached sample delivered where nothing is published after the subscriber joins.)
+    assert min(seq for seq, _ in late[cv.ROSOUT]) == 1 <= before[cv.ROSOUT]
+    m = wire.from_cdr(min(late[cv.MAP])[1], cv.TOPICS[cv.MAP])
     assert m.header.frame_id == "world" and m.info.width * m.info.height == len(m.data)
     texts = [wire.from_cdr(p, cv.TOPICS[cv.ROSOUT]).msg for _, p in late[cv.ROSOUT]]
     assert any("is live" in t for t in texts), texts[:5]  # the start of the run, long before it joined
