@@ -78,6 +78,21 @@ def _scenario(robots: int) -> Any:
     return load_scenario(SCENARIO, seed=1, overrides=[f"robots.count={robots}"])
 
 
+def _thread_ticks(pid: int) -> dict[str, int]:
+    """utime + stime of each thread of ``pid`` in clock ticks, summed by thread name (/proc/PID/task)."""
+    out: dict[str, int] = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{tid}/comm") as fh:
+                name = fh.read().strip().rstrip("0123456789-")
+            with open(f"/proc/{pid}/task/{tid}/stat") as fh:
+                f = fh.read().rsplit(")", 1)[1].split()
+        except OSError:  # the thread ended
+            continue
+        out[name] = out.get(name, 0) + int(f[11]) + int(f[12])
+    return out
+
+
 def _cpu_ticks(pid: int) -> int:
     """utime + stime of ``pid`` in clock ticks (/proc/PID/stat)."""
     with open(f"/proc/{pid}/stat") as fh:
@@ -335,6 +350,7 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
         world_p.stdin.write(b"go\n")
         world_p.stdin.flush()
         marks: dict[int, tuple[float, dict[int, int]]] = {}
+        threads: dict[int, dict[str, int]] = {}  # the bridge's threads' CPU at the two marks
         deadline = time.monotonic() + 60 + 0.2 * (warmup + ticks) * robots
         while len(marks) < 2:
             left = deadline - time.monotonic()
@@ -348,6 +364,8 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
                 continue
             if k in (warmup, warmup + ticks):
                 marks[k] = (at, {p.pid: _cpu_ticks(p.pid) for _, p in procs})
+                if bridge:
+                    threads[k] = _thread_ticks(dict((r, p) for r, p in procs)["bridge"].pid)
         (t0, c0), (t1, c1) = marks[warmup], marks[warmup + ticks]
         hz = os.sysconf("SC_CLK_TCK")
         cpu: dict[str, list[float]] = {}
@@ -359,7 +377,10 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
                 "cpu_ms_per_tick": {r: round(sum(v), 3) for r, v in cpu.items()},
                 "cpu_ms_per_tick_each": cpu,
                 "cpu_ms_per_tick_total": round(sum(sum(v) for v in cpu.values()), 3),
-                **({"ros_samples": ros_samples[0]} if bridge else {})}
+                **({"ros_samples": ros_samples[0],
+                    "bridge_threads_ms_per_tick": {n: round((v - threads[warmup].get(n, 0)) / hz / ticks * 1e3, 3)
+                                                   for n, v in threads[warmup + ticks].items()
+                                                   if v > threads[warmup].get(n, 0)}} if bridge else {})}
     finally:
         _KEEP.clear()
         if bus is not None:

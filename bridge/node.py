@@ -13,8 +13,10 @@ samples wait in Zenoh ring channels (bounded, the oldest dropped; no Python call
 sample) and one worker thread wakes ``rate`` times a second. Each time it publishes the newest state
 of the per-tick group: one ``/clock``, one ``/tf`` with every robot, and each robot's newest
 ``odom`` and ``scan`` (``--rate 0``: every tick instead, each tick's ``/tf`` one message for all
-robots, polled every 5 ms). Every report is decoded, so that each mode change is one event; goals,
-markers, ``/map`` and ``/hysense/coverage`` are published when they change (the grids at most once a
+robots, polled every 5 ms). Reports are read the same way: at a rate each robot's newest (its goal and
+mode as of that moment: a mode held for less than one period may not show), every one with ``--rate
+0`` (each mode change one event). Goals, markers, ``/map`` and ``/hysense/coverage`` are published when
+they change (the grids at most once a
 second of wall time), and those four are TRANSIENT_LOCAL (bridge/publish.py): a subscriber that joins
 late with that durability gets the newest at once; the markers also go again every 5 s of wall time
 for volatile subscribers. Events (``/hysense/events`` and ``/rosout``) are published once each, as
@@ -146,10 +148,12 @@ class Bridge(Node):
         # robot, so that Zenoh replaces what the worker will not read without handing it to Python
         big = max(self.depth, 8 * self.robots)
         newest = 1 if self.rate > 0 else self.depth
-        obs_keys = ([keys.obs(run, i) for i in range(self.robots)] if self.rate > 0 and sc is not None
-                    else [keys.obs(run, "*")])
+        per_robot = self.rate > 0 and sc is not None
+        obs_keys = [keys.obs(run, i) for i in range(self.robots)] if per_robot else [keys.obs(run, "*")]
+        rep_keys = [keys.report(run, i) for i in range(self.robots)] if per_robot else [keys.report(run, "*")]
         for kind, key, cap in ([("obs", k, newest) for k in obs_keys] +
-                               [("report", keys.report(run, "*"), 4 * big), ("plan", keys.plan(run), newest),
+                               [("report", k, newest if per_robot else 4 * big) for k in rep_keys] +
+                               [("plan", keys.plan(run), newest),
                                 ("map", keys.known_map(run), newest), ("coverage", keys.coverage(run), newest),
                                 ("done", keys.done(run), 4)]):
             sub = self.bus.session.declare_subscriber(key, zenoh.handlers.RingChannel(cap))
@@ -331,7 +335,7 @@ class Bridge(Node):
     def _report(self, r: Report) -> None:
         i = r.robot
         last = self._report_k.get(i)
-        if last is not None and r.k > last + 1:
+        if self.rate == 0 and last is not None and r.k > last + 1:  # (at a rate, reports are sampled)
             self.dropped += r.k - last - 1
         self._report_k[i] = max(r.k, last if last is not None else r.k)
         if r.goal is not None and r.goal != self._goals.get(i):
