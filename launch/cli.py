@@ -243,8 +243,8 @@ def _ros2_args(a: argparse.Namespace, scen) -> int | None:
         raise UsageError(f"--ros-domain {a.ros_domain}: expected 0..232")
     if not 0 <= a.ros2_rate <= 1000:
         raise UsageError(f"--ros2-rate {a.ros2_rate}: expected 0 (every tick) to 1000 Hz")
-    if (a.ros2 or a.agent) and a.secure:
-        raise UsageError("--ros2 and --agent cannot be combined with --secure (the bridge has no credentials)")
+    if a.agent and a.secure:
+        raise UsageError("--agent ros2:I cannot be combined with --secure (no role may turn ROS input into commands)")
     if not a.agent:
         return None
     from bridge.launch import parse_agent_spec

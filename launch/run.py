@@ -198,7 +198,8 @@ class Mission:
             return None
         from launch.secure import make_credentials
 
-        return make_credentials(self.out / "secure", self.o.run_id, self.s.robots.count)
+        return make_credentials(self.out / "secure", self.o.run_id, self.s.robots.count,
+                                self.o.ros_domain if self.o.ros2 else None)
 
     def _router_listen(self) -> list[str]:
         return [self.router_ep]

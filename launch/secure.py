@@ -62,12 +62,13 @@ DICTIONARY = "usrpwd.txt"
 ROUTER_FILE = "router-0.json5"
 
 
-def subjects(robots: int) -> list[tuple[str, str]]:
-    """(role, id) of every process that gets credentials, in a fixed order."""
+def subjects(robots: int, ros2: bool = False) -> list[tuple[str, str]]:
+    """(role, id) of every process that gets credentials, in a fixed order; with ``ros2`` also the ROS 2
+    bridge (``bridge-0``) and one ROS 2 client (``ros-0``, for rmw_zenoh_cpp nodes on the ROS side)."""
     if robots < 1:
         raise ValueError(f"robots: expected at least 1, got {robots}")
     return [("world", "0"), ("coordinator", "0"), *[("agent", str(i)) for i in range(robots)],
-            ("launch", "0"), ("rogue", "0")]
+            ("launch", "0"), ("rogue", "0"), *([("bridge", "0"), ("ros", "0")] if ros2 else [])]
 
 
 def username(role: str, node_id: str) -> str:
@@ -94,15 +95,39 @@ def grants(run_id: str, role: str, node_id: str) -> dict[str, list[str]]:
         return {PUT: [keys.control(run_id)], LIVELINESS_TOKEN: [f"{p}/alive/launch/{node_id}/*"]}
     if role == "rogue":
         return {}
-    raise ValueError(f"role {role!r}: expected world, coordinator, agent, launch or rogue")
+    if role in ("bridge", "ros"):  # nothing on hs/: their ROS keys are in ros_rules
+        return {}
+    raise ValueError(f"role {role!r}: expected world, coordinator, agent, launch, rogue, bridge or ros")
 
 
-def acl_policy(run_id: str, robots: int) -> dict[str, Any]:
-    """The router's ``access_control`` section: default deny, one subject per process (by user name)."""
-    return _policy(run_id, subjects(robots))
+def ros_rules(domain: int) -> list[tuple[str, str, list[str], list[str]]]:
+    """The ROS 2 side (``--ros2``): (subject, flow, messages, key expressions) on domain ``domain``'s keys.
+
+    The bridge (``bridge-0``) reads hs/ as everyone does and may put only on ROS keys: data ``D/**``,
+    liveliness tokens ``@ros2_lv/D/**`` (its node and entities), and, for its TRANSIENT_LOCAL publishers
+    (zenoh-ext AdvancedPublisher), the ``D/**/@adv/**`` keys: their detection token, their cache's
+    queryable and replies, their heartbeats. The ROS client (``ros-0``) reads the ROS keys and may declare
+    its graph tokens and its subscribers' detection tokens; it may put nothing anywhere, so nothing it sends
+    becomes any process's input. Each receives (egress) what the ROS keys carry."""
+    data, graph, adv = f"{int(domain)}/**", f"@ros2_lv/{int(domain)}/**", f"{int(domain)}/**/@adv/**"
+    ros = [data, graph, adv]
+    read = [DECLARE_SUBSCRIBER, DECLARE_LIVELINESS_SUBSCRIBER, QUERY, LIVELINESS_QUERY]
+    receive = [PUT, REPLY, QUERY, DECLARE_SUBSCRIBER, DECLARE_QUERYABLE, LIVELINESS_TOKEN,
+               DECLARE_LIVELINESS_SUBSCRIBER, LIVELINESS_QUERY]
+    return [("bridge-0", INGRESS, read, ros), ("bridge-0", INGRESS, [PUT], [data, adv]),
+            ("bridge-0", INGRESS, [LIVELINESS_TOKEN], [graph, adv]),
+            ("bridge-0", INGRESS, [DECLARE_QUERYABLE, REPLY], [adv]), ("bridge-0", EGRESS, receive, ros),
+            ("ros-0", INGRESS, read, ros), ("ros-0", INGRESS, [LIVELINESS_TOKEN], [graph, adv]),
+            ("ros-0", EGRESS, receive, ros)]
 
 
-def _policy(run_id: str, subs: list[tuple[str, str]]) -> dict[str, Any]:
+def acl_policy(run_id: str, robots: int, ros_domain: int | None = None) -> dict[str, Any]:
+    """The router's ``access_control`` section: default deny, one subject per process (by user name);
+    with ``ros_domain``, the ROS 2 bridge's and client's rights (:func:`ros_rules`)."""
+    return _policy(run_id, subjects(robots, ros_domain is not None), ros_domain)
+
+
+def _policy(run_id: str, subs: list[tuple[str, str]], ros_domain: int | None = None) -> dict[str, Any]:
     everything = [f"{keys.prefix(run_id)}/**"]
     rules: list[dict[str, Any]] = [
         {"id": "read", "permission": "allow", "flows": [INGRESS],
@@ -115,7 +140,7 @@ def _policy(run_id: str, subs: list[tuple[str, str]]) -> dict[str, Any]:
     ]
     subject_list: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = [{"id": "everyone", "rules": ["read", "receive"],
-                                       "subjects": [username(r, i) for r, i in subs]}]
+                                       "subjects": [username(r, i) for r, i in subs if r != "ros"]}]
     for role, nid in subs:
         user = username(role, nid)
         subject_list.append({"id": user, "usernames": [user]})
@@ -127,6 +152,11 @@ def _policy(run_id: str, subs: list[tuple[str, str]]) -> dict[str, Any]:
             own.append(rid)
         if own:
             policies.append({"id": f"{user}:own", "rules": own, "subjects": [user]})
+    if ros_domain is not None:
+        for n, (user, flow, kinds, exprs) in enumerate(ros_rules(ros_domain)):
+            rid = f"{user}:ros{n}"
+            rules.append({"id": rid, "permission": "allow", "flows": [flow], "messages": kinds, "key_exprs": exprs})
+            policies.append({"id": f"{rid}:own", "rules": [rid], "subjects": [user]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subject_list,
             "policies": policies}
 
@@ -139,8 +169,9 @@ def _write_private(path: Path, text: str) -> None:
     os.chmod(path, 0o600)  # an existing file keeps its old mode through O_CREAT
 
 
-def make_credentials(dir: str | Path, run_id: str, robots: int) -> Path:
-    """Write every process's credentials, the router's dictionary and its policy into ``dir``.
+def make_credentials(dir: str | Path, run_id: str, robots: int, ros_domain: int | None = None) -> Path:
+    """Write every process's credentials, the router's dictionary and its policy into ``dir``; with
+    ``ros_domain`` (``--ros2``) also the bridge's and a ROS 2 client's (``ros-0.json5``).
 
     Returns ``dir``. A second call for the same directory replaces every password.
     """
@@ -148,7 +179,7 @@ def make_credentials(dir: str | Path, run_id: str, robots: int) -> Path:
     out = Path(dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     os.chmod(out, 0o700)
-    subs = subjects(robots)
+    subs = subjects(robots, ros_domain is not None)
     passwords = {username(r, i): secrets.token_urlsafe(24) for r, i in subs}
     for (role, nid) in subs:
         user = username(role, nid)
@@ -157,7 +188,7 @@ def make_credentials(dir: str | Path, run_id: str, robots: int) -> Path:
     _write_private(out / DICTIONARY, "".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
     router_cfg = {  # the router only checks others: it needs the dictionary, no credentials of its own
         "transport": {"auth": {"usrpwd": {"dictionary_file": str(out / DICTIONARY)}}},
-        "access_control": acl_policy(run_id, robots),
+        "access_control": acl_policy(run_id, robots, ros_domain),
     }
     _write_private(out / ROUTER_FILE, json.dumps(router_cfg, indent=2) + "\n")
     return out
