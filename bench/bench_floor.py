@@ -78,6 +78,21 @@ def _scenario(robots: int) -> Any:
     return load_scenario(SCENARIO, seed=1, overrides=[f"robots.count={robots}"])
 
 
+def _thread_ticks(pid: int) -> dict[str, int]:
+    """utime + stime of each thread of ``pid`` in clock ticks, summed by thread name (/proc/PID/task)."""
+    out: dict[str, int] = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{tid}/comm") as fh:
+                name = fh.read().strip().rstrip("0123456789-")
+            with open(f"/proc/{pid}/task/{tid}/stat") as fh:
+                f = fh.read().rsplit(")", 1)[1].split()
+        except OSError:  # the thread ended
+            continue
+        out[name] = out.get(name, 0) + int(f[11]) + int(f[12])
+    return out
+
+
 def _cpu_ticks(pid: int) -> int:
     """utime + stime of ``pid`` in clock ticks (/proc/PID/stat)."""
     with open(f"/proc/{pid}/stat") as fh:
@@ -279,12 +294,12 @@ def _role_main(a: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------------------------- runner
 
 def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, bridge: bool = False,
-            consumer: bool = True) -> dict[str, Any]:
+            consumer: bool = True, rate: float | None = None) -> dict[str, Any]:
     """One floor run with ``robots`` agents: RTF and CPU per tick per role over ``ticks`` ticks.
     ``raw``: the same run with bytes of the same sizes and plain Zenoh subscribers (no codec).
     ``bridge``: also the ROS 2 bridge (bridge/node.py), and this process subscribed to all its topics
     (a ROS consumer, as rviz2 would be; the samples it got are under ``ros_samples``) unless not
-    ``consumer``."""
+    ``consumer``; ``rate``: the bridge's ``--rate`` (None: its default)."""
     tag = "raw" if raw else "bridge" if bridge else "ours"
     run = f"floor-{os.getpid()}-{robots}-{tag}-{int(time.time() * 1e3) % 100000}"
     from launch.run import free_port  # (the runner's only: the roles need none of the launcher)
@@ -316,7 +331,7 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
         bus = Bus(BusConfig(run, connect=[ep]), "rogue", "floor", 0)
         ros_samples = [0]
         if bridge:
-            procs.insert(1, ("bridge", _start_bridge(run, ep, robots, env)))  # the world stays last
+            procs.insert(1, ("bridge", _start_bridge(run, ep, robots, env, rate)))  # the world stays last
 
             def count(sample: Any) -> None:
                 ros_samples[0] += 1
@@ -335,6 +350,7 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
         world_p.stdin.write(b"go\n")
         world_p.stdin.flush()
         marks: dict[int, tuple[float, dict[int, int]]] = {}
+        threads: dict[int, dict[str, int]] = {}  # the bridge's threads' CPU at the two marks
         deadline = time.monotonic() + 60 + 0.2 * (warmup + ticks) * robots
         while len(marks) < 2:
             left = deadline - time.monotonic()
@@ -348,6 +364,8 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
                 continue
             if k in (warmup, warmup + ticks):
                 marks[k] = (at, {p.pid: _cpu_ticks(p.pid) for _, p in procs})
+                if bridge:
+                    threads[k] = _thread_ticks(dict((r, p) for r, p in procs)["bridge"].pid)
         (t0, c0), (t1, c1) = marks[warmup], marks[warmup + ticks]
         hz = os.sysconf("SC_CLK_TCK")
         cpu: dict[str, list[float]] = {}
@@ -359,7 +377,10 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
                 "cpu_ms_per_tick": {r: round(sum(v), 3) for r, v in cpu.items()},
                 "cpu_ms_per_tick_each": cpu,
                 "cpu_ms_per_tick_total": round(sum(sum(v) for v in cpu.values()), 3),
-                **({"ros_samples": ros_samples[0]} if bridge else {})}
+                **({"ros_samples": ros_samples[0],
+                    "bridge_threads_ms_per_tick": {n: round((v - threads[warmup].get(n, 0)) / hz / ticks * 1e3, 3)
+                                                   for n, v in threads[warmup + ticks].items()
+                                                   if v > threads[warmup].get(n, 0)}} if bridge else {})}
     finally:
         _KEEP.clear()
         if bus is not None:
@@ -381,11 +402,11 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
                 p.wait(5)
 
 
-def _start_bridge(run: str, ep: str, robots: int, env: dict[str, str]) -> subprocess.Popen:
+def _start_bridge(run: str, ep: str, robots: int, env: dict[str, str], rate: float | None) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "bridge", "--run", run, "--connect", ep, "--scenario", str(SCENARIO),
                              "--seed", "1", "--set", f"robots.count={robots}", "--no-record", "--sched", "batch",
-                             "--log-level", "WARNING"], cwd=REPO, env=env, stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL)
+                             "--log-level", "WARNING", *(["--rate", str(rate)] if rate is not None else [])],
+                            cwd=REPO, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
 
 
 def _wait_ros_node(bus: Bus, timeout: float = 30.0) -> None:
@@ -410,6 +431,9 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
                     help="measure with and without the ROS 2 bridge (instead of ours and raw), alternating")
     ap.add_argument("--no-consumer", action="store_true",
                     help="with --bridge: nothing subscribes to the ROS topics (a viewer on another machine)")
+    ap.add_argument("--ros2-rate", type=float, default=None, metavar="HZ",
+                    help="with --bridge: the bridge's rate of the per-tick topics (default its own, 20 Hz of wall "
+                         "time; 0: every tick)")
     a = ap.parse_args(argv)
     try:
         counts = [int(x) for x in a.robots.split(",") if x.strip()]
@@ -424,13 +448,14 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
     for i, n in enumerate(counts):  # ours and raw (or bridge) alternate which goes first
         for mode in (("ours", other) if i % 2 == 0 else (other, "ours")):
             (raw if mode == other else res)[str(n)] = measure(n, a.ticks, a.warmup, dt, raw=mode == "raw",
-                                                              bridge=mode == "bridge", consumer=not a.no_consumer)
+                                                              bridge=mode == "bridge", consumer=not a.no_consumer,
+                                                              rate=a.ros2_rate)
     if a.bridge:
         out = {"rtf": {n: r["rtf"] for n, r in res.items()}, "bridge_rtf": {n: r["rtf"] for n, r in raw.items()},
                "tick_ms": {n: r["tick_ms"] for n, r in res.items()},
                "bridge_tick_ms": {n: r["tick_ms"] for n, r in raw.items()},
                "bridge_cost": {n: round(raw[n]["tick_ms"] / res[n]["tick_ms"] - 1, 4) for n in res},
-               "runs": res, "bridge_runs": raw, "ticks": a.ticks, "warmup": a.warmup,
+               "runs": res, "bridge_runs": raw, "ticks": a.ticks, "warmup": a.warmup, "ros2_rate": a.ros2_rate,
                "date": time.strftime("%Y-%m-%d %H:%M"),
                "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "load1": os.getloadavg()[0]}}
         if json_out:
