@@ -18,8 +18,28 @@ from typing import Any
 from runtime import sched
 from runtime.scenario import ScenarioError, load_scenario
 
-POLICIES = ("info", "info-flat", "info-gain", "info-voi", "explore-only", "random-assignment", "random",
-            "lawnmower", "greedy-nearest")  # "random" is the old name of random-assignment
+POLICIES = ("info", "info-flat", "info-gain", "info-voi", "explore-only", "random-assignment", "lawnmower",
+            "greedy-nearest")
+# what each sweep condition (launch/conditions.py) is for: the README's table of conditions is made from
+# these and CONDITIONS (condition_table), and a test checks that it is
+CONDITION_NOTES = {
+    "info-known": "the paper's method, every target known from the start (Table I, row 1)",
+    "info-unknown": "the paper's method, no target known: they are found by exploring (Table I, row 2)",
+    "info-flat": "the paper's row 3: the same method with the information value V ≡ 1 wherever V enters",
+    "explore-only": "the other reading of the paper's \"random search\": no assignment, every robot explores by (16)",
+    "random-assignment": "a random target anywhere on the map; discards distance as well as information "
+                         "(not the paper's row 3)",
+    "lawnmower": "coverage without targets: each robot drives the lanes of its own vertical strip of the map "
+                 "(boustrophedon), lanes one accurate FOV apart",
+    "greedy-nearest": "the nearest target the stopping rule still needs",
+    "info-hungarian": "the paper's method, targets assigned by the Hungarian algorithm (marginal information "
+                      "minus a distance cost) instead of each to its nearest robot",
+    "info-gain": "ours: expected information per metre, one target per robot, with the value of further readings",
+    "info-voi": "ours: the expected rise in correctly classified targets of a reading, less its distance",
+    "info-unknown-frontier": "info-unknown, exploring by the team's coverage grid (frontiers) instead of (16)",
+    "info-blind": "info-unknown-frontier with no obstacle known either",
+    "info-blind-paper": "info-blind exploring by (16)",
+}
 ROLES = {"world": "world", "coordinator": "coordinator", "agent": "agents", "router": "runtime.router",
          "ros2": "bridge"}
 BENCHES = {"bus": "bench.bench_bus", "world": "bench.bench_world", "planner": "bench.bench_planner",
@@ -29,10 +49,11 @@ BENCHES = {"bus": "bench.bench_bus", "world": "bench.bench_world", "planner": "b
 
 # the recorder's commands: `hysense NAME ARGS…` becomes `python -m MODULE ARGS…` (launch/ never imports recorder/)
 RECORDER_COMMANDS = {  # name -> (module, the help line of `hysense --help`)
-    "render": ("recorder", "render a run's capture files (DIR/rrd/*.hsrec) into DIR/run.rrd "
-                           "(python -m recorder DIR …; --help for its options)"),
-    "screenshots": ("recorder.screenshots", "the viewer's screenshots of a run at some ticks "
-                                            "(python -m recorder.screenshots RUN …; --help for its options)"),
+    "render": ("recorder", "render a run's capture files (DIR/rrd/*.hsrec) into DIR/run.rrd (--help for its options)"),
+    "view": ("recorder.view", "serve a run's recording with Rerun's web viewer, bound to 127.0.0.1 "
+                              "(prints the URL and the ssh line to reach it)"),
+    "screenshots": ("recorder.screenshots", "the desktop viewer's screenshots of a run at some ticks "
+                                            "(--help for its options)"),
     "report": ("recorder.report", "draw a run's paths and measurements (the paper's Fig. 7) as paths.png"),
     "inspect": ("recorder.inspect", "summarise a run's Rerun recording (processes, entities, ticks, events)"),
 }
@@ -49,7 +70,12 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _add_run_args(p: argparse.ArgumentParser) -> None:
+    from launch.conditions import ALIASES, CONDITIONS
+
     p.add_argument("scenario", help="scenario file (.toml)")
+    p.add_argument("--condition", choices=sorted({*CONDITIONS, *ALIASES}), metavar="NAME",
+                   help="a sweep condition: sets --policy, --known-targets, --known-obstacles, --assignment and "
+                        "--explore as hysense sweep does (the README's table); one of " + ", ".join(CONDITIONS))
     p.add_argument("--robots", type=int, help="number of robots (robots.count)")
     p.add_argument("--seed", type=int, help="seed: map (if generated), starts, true classes, noise")
     p.add_argument("--policy", choices=POLICIES, help="mission.policy (default: the scenario's)")
@@ -71,11 +97,12 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="hysense", description="Coordinated robotic sensor planning: a fleet of processes over Zenoh.")
+    ap.add_argument("--version", action="version", version=f"hysense {_version()}")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     r = sub.add_parser("run", help="run one mission and score it")
     _add_run_args(r)
-    r.add_argument("--out", metavar="DIR", help="run directory (default runs/RUN_ID)")
+    r.add_argument("-o", "--out", metavar="DIR", help="run directory (default runs/RUN_ID)")
     r.add_argument("--realtime", type=float, default=0.0, metavar="X",
                    help="run at X × wall clock instead of lockstep")
     r.add_argument("--timeout", type=float, metavar="SEC", help="wall-clock limit for the whole run")
@@ -88,6 +115,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--run-id", help="run id (default: derived from scenario, seed and a random suffix)")
     r.add_argument("--viewer", action="store_true", help="spawn the Rerun viewer and stream to it live")
     r.add_argument("--connect-viewer", metavar="URL", help="stream to a running Rerun viewer (gRPC URL)")
+    r.add_argument("--web-viewer", action="store_true",
+                   help="serve the run live with Rerun's web viewer (prints the URL and the ssh line to reach it; "
+                        "hysense view RUN serves it afterwards)")
+    r.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
+                   help="the address the web viewer listens on (default 127.0.0.1: this machine only)")
     r.add_argument("--listen", metavar="ENDPOINT",
                    help="where the run's router listens (default: a free port on 127.0.0.1), e.g. tcp/127.0.0.1:7447")
     r.add_argument("--connect", metavar="ENDPOINT",
@@ -109,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("rest", nargs=argparse.REMAINDER)
 
-    for name in ("render", "screenshots"):
+    for name in ("render", "view", "screenshots"):
         _add_recorder_command(sub, name)
     for module in ("launch.sweep", "report", "inspect", "launch.fleet", "bridge.cli"):
         if module in RECORDER_COMMANDS:
@@ -125,8 +157,18 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("hysense")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def scenario_from_args(a: argparse.Namespace):  # -> Scenario
     overrides = list(a.set)
+    _apply_condition(a)
     if a.robots is not None:
         if a.robots < 1:
             raise UsageError(f"--robots: expected a positive number, got {a.robots}")
@@ -142,6 +184,37 @@ def scenario_from_args(a: argparse.Namespace):  # -> Scenario
     if getattr(a, "explore", None):
         overrides.append(f'planner.explore="{a.explore}"')
     return load_scenario(a.scenario, seed=a.seed, overrides=overrides)
+
+
+def _apply_condition(a: argparse.Namespace) -> None:
+    """``--condition NAME``: fill in the run options the condition sets; an explicit option that
+    contradicts it is bad input."""
+    name = getattr(a, "condition", None)
+    if not name:
+        return
+    from launch.conditions import ALIASES, condition_args
+
+    name = ALIASES.get(name, name)
+    args = condition_args(name)
+    for flag, value in zip(args[::2], args[1::2], strict=True):
+        attr = flag[2:].replace("-", "_")
+        given = getattr(a, attr, None)
+        if given is not None and given != value:
+            raise UsageError(f"--condition {name} sets {flag} {value}; {flag} {given} contradicts it")
+        setattr(a, attr, value)
+
+
+def condition_table() -> str:
+    """The README's table: each sweep condition, the run options it sets, and what it is for."""
+    from launch.conditions import CONDITIONS, condition_args
+
+    lines = ["| condition | policy | targets known | obstacles known | assignment | explore | what it is |",
+             "|---|---|---|---|---|---|---|"]
+    for name in CONDITIONS:
+        o = dict(zip(condition_args(name)[::2], condition_args(name)[1::2], strict=True))
+        lines.append(f"| `{name}` | `{o['--policy']}` | {o['--known-targets']} | {o['--known-obstacles']} | "
+                     f"{o['--assignment']} | {o['--explore']} | {CONDITION_NOTES[name]} |")
+    return "\n".join(lines) + "\n"
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
@@ -194,6 +267,15 @@ def _cmd_run(a: argparse.Namespace) -> int:
             raise UsageError(f"--out {out}: {p} exists and is not a directory")
     viewer_url = a.connect_viewer
     viewer_proc = None
+    if sum(map(bool, (a.viewer, a.web_viewer, a.connect_viewer))) > 1:
+        raise UsageError("--viewer, --web-viewer and --connect-viewer: give one")
+    if a.web_viewer:
+        from launch.viewer import spawn_web_viewer
+
+        try:
+            viewer_proc, viewer_url = spawn_web_viewer(a.bind)
+        except RuntimeError as exc:
+            raise UsageError(f"--web-viewer: {exc}") from None
     if a.viewer:
         from launch.viewer import spawn_viewer
 
@@ -210,9 +292,13 @@ def _cmd_run(a: argparse.Namespace) -> int:
     try:
         code, result = run_mission(opts)
     finally:
-        if viewer_proc is not None and viewer_proc.poll() is None:
+        if viewer_proc is not None and viewer_proc.poll() is None and not a.web_viewer:
             print(f"the Rerun viewer (pid {viewer_proc.pid}) stays open; close it when done", file=sys.stderr)
     print_outcome(result, out, code)
+    if a.web_viewer and viewer_proc is not None:
+        from launch.viewer import keep_serving
+
+        keep_serving(viewer_proc)
     return code
 
 
@@ -220,7 +306,8 @@ def print_outcome(result: dict, out: Path, code: int) -> None:
     """The summary line of a mission, where its files are, and the one-line reason of a failure."""
     summary = (f"{'completed' if result['completed'] else 'FAILED'}: {result['reason']}; "
                f"W1={result['W1']} wrong={result['wrong']} D={result['distance']:.1f} m "
-               f"eta={result['eta']:.4f} collisions={result['collisions']} "
+               f"η={result['eta']:.4f} (efficiency, targets per m){_score_part(result)} "
+               f"collisions={result['collisions']} "
                f"sim {result['sim_time']:.1f} s in {result['wall_time']:.1f} s wall")
     missed = [f["spec"] for f in result.get("faults", []) if f.get("not_injected")]
     if missed:  # a fault that did not happen must not pass for one the fleet survived
@@ -231,6 +318,14 @@ def print_outcome(result: dict, out: Path, code: int) -> None:
     print(f"logs:      {out / 'logs'}")
     if code != 0:
         print(f"hysense: mission failed: {result['reason']}", file=sys.stderr)
+
+
+def _score_part(result: dict) -> str:
+    """The summary line's score of a budgeted mission (``result["score"]``, where the mission has one)."""
+    score = result.get("score")
+    if score is None:
+        return ""
+    return f" score={score:.4f}" if isinstance(score, (int, float)) else f" score={score}"
 
 
 def _ros2_args(a: argparse.Namespace, scen) -> int | None:
@@ -251,8 +346,7 @@ def _ros2_args(a: argparse.Namespace, scen) -> int | None:
 
 def _add_recorder_command(sub: Any, name: str) -> None:
     module, what = RECORDER_COMMANDS[name]
-    rp = sub.add_parser(name, help=what, description=f"Runs `python -m {module} ARGS…` (the recorder owns "
-                                                      "rerun; the launcher only starts it).", add_help=False)
+    rp = sub.add_parser(name, help=what, description=what, add_help=False)
     rp.add_argument("args", nargs=argparse.REMAINDER)
     rp.set_defaults(func=lambda a, module=module: _exec_module(module, a.args))
 

@@ -1,4 +1,5 @@
-"""``hysense run --viewer``: spawn the Rerun viewer bound to loopback and stream the run to it."""
+"""``hysense run --viewer`` and ``--web-viewer``: a Rerun viewer bound to loopback that the run streams to
+(the desktop viewer, or the web viewer served by ``python -m recorder.view --live``)."""
 
 from __future__ import annotations
 
@@ -37,3 +38,38 @@ def _end(proc: subprocess.Popen) -> None:
             os.killpg(proc.pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
+
+
+def spawn_web_viewer(bind: str = "127.0.0.1", timeout: float = 90.0) -> tuple[subprocess.Popen, str]:
+    """Start ``python -m recorder.view --live --bind ADDR`` (Rerun's web viewer and the gRPC proxy the
+    run's recorder streams into; the recorder owns rerun) and return (process, gRPC URL). Its first
+    line on standard output is ``{"grpc": URL, "url": URL}``; it prints the URL and the ssh line to reach
+    it on standard error, which the user sees."""
+    import json
+    import select
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "recorder.view", "--live", "--bind", bind],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True)
+    assert proc.stdout is not None
+    ready, _, _ = select.select([proc.stdout], [], [], timeout)
+    line = proc.stdout.readline() if ready else b""
+    try:
+        grpc = json.loads(line)["grpc"]
+    except (ValueError, KeyError, TypeError):
+        _end(proc)
+        raise RuntimeError("the web viewer did not start (see the line above)") from None
+    return proc, grpc
+
+
+def keep_serving(proc: subprocess.Popen) -> None:
+    """After the run: the web viewer serves the whole run until Ctrl-C, then ends."""
+    import sys
+
+    print("the web viewer keeps serving the run; Ctrl-C stops it", file=sys.stderr)
+    try:
+        proc.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        _end(proc)

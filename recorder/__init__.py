@@ -1,4 +1,4 @@
-"""The recorder: the one package that imports rerun (DESIGN §9).
+"""The recorder: the one package that imports rerun.
 
 Nodes write typed records (runtime/records.py) to capture files (runtime/recording.py); this
 package draws them: ``render.py`` (one function per record type) and ``beliefs.py`` (the Beliefs

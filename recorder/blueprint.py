@@ -1,10 +1,10 @@
-"""The default Rerun layout of a run (DESIGN §9): the recorder (recorder/session.py) sends it into
+"""The default Rerun layout of a run: the recorder (recorder/session.py) sends it into
 ``run.rrd`` and to a live viewer, as the active and default blueprint, so that the viewer opens on a
 ready layout.
 
-Left: the 2-D map (world, robots, FOVs, trees, assignments; ``/truth`` is in the view but hidden by
-default, one click in the viewer shows it; the milestones' R labels off, shown on hover), and below
-it the event log and each robot's mode.
+Left: the 2-D map, y up like the world frame (world, robots, FOVs, trees, assignments; ``/truth``
+is in the view but hidden by default, one click in the viewer shows it; the milestones' R labels
+off, shown on hover), and below it the event log and each robot's mode.
 Right, in tabs: Series (entropy H and information value V per target, each target in its own
 colour in both charts), Progress (classified count; η so far: the coordinator's
 ``metrics/classified_per_metre``, since the truth is unknown during the run), the Beliefs view
@@ -65,7 +65,8 @@ def make_blueprint(scenario: Scenario, tab: str = "series", at_end: bool = False
     map_view = rrb.Spatial2DView(
         name="Map", origin="/", contents=map_contents(n),
         overrides=map_overrides(rrb, n),
-        visual_bounds=rrb.VisualBounds2D(x_range=[-1.0, w + 1.0], y_range=[-1.0, h + 1.0]),
+        # (the view's frame is the map's mirrored, y up: recorder/render.py, orient)
+        visual_bounds=rrb.VisualBounds2D(x_range=[-1.0, w + 1.0], y_range=[-(h + 1.0), 1.0]),
     )
     events = rrb.TextLogView(name="Events", origin="/events",
                              **_text_columns(rrb, entity=False, level=True))

@@ -1,4 +1,4 @@
-"""``python -m recorder DIR``: render a run's capture files into one Rerun recording (DESIGN §9).
+"""``python -m recorder DIR``: render a run's capture files into one Rerun recording.
 
 The one process of a run that imports rerun. The launcher starts it like any process (with
 ``--follow``, and ``--idle`` unless a live viewer watches: SCHED_IDLE, so that it runs only on the
@@ -100,7 +100,7 @@ def cmd_render(a: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m recorder",
+    ap = argparse.ArgumentParser(prog="hysense render",
                                  description="Render a run's capture files into one .rrd")
     add_arguments(ap)
     ap.add_argument("--log-level", default="WARNING")

@@ -1,12 +1,13 @@
 """How each record type is drawn: one function per type of runtime/records.py, real ``rr.log`` and
-``rr.send_columns`` calls on one ``rr.RecordingStream`` (DESIGN §9; entity paths in docs/INTERNALS.md).
+``rr.send_columns`` calls on one ``rr.RecordingStream`` (entity paths also in docs/INTERNALS.md).
 
 Every function takes the stream, the :class:`Scene` (what earlier records told: the world's scene,
 class names) and a list of records of its type from one file, in order, and draws them; records
 with a tick are put on the timelines ``tick`` and ``sim_time``. Records that arrive together (a
 pump of the recorder) are sent as columns where an entity gets a row per tick. A record that cannot
 be drawn raises :class:`RenderError` (or whatever rerun raises); the caller then draws the records
-one by one, so that only the bad one is refused (recorder/session.py).
+one by one, so that only the bad one is refused (recorder/session.py). The map is drawn in the world
+frame, y up: :func:`orient` mirrors the 2-D view's y-down default once for all of its entities.
 
 Entities, by record type:
 
@@ -83,6 +84,20 @@ FOV_G = (80, 130, 255)
 FOV_S = (255, 170, 40)
 MEASURED = (255, 220, 0)
 COVERED = (60, 200, 90, 70)  # RGBA: a seen cell of the coverage grid
+
+
+# The map's entity trees. Rerun's 2-D view draws y down (the image convention) and has no setting for
+# it; the map is in the world frame, y up (docs/SCENARIO.md). So each tree gets one static transform
+# that mirrors y, and every picture of the map (the viewer, its screenshots, hysense report) has y up.
+# Labels are drawn upright whatever the transform; a hovered point still shows its world coordinates.
+MAP_ROOTS = ("world", "robots", "truth", "coordinator/assignments")
+Y_UP_SCALE = (1.0, -1.0, 1.0)
+
+
+def orient(rec: rr.RecordingStream) -> None:
+    """Put the map's trees in a y-up frame (a static transform on each, see MAP_ROOTS)."""
+    for path in MAP_ROOTS:
+        rec.log(path, rr.Transform3D(scale=list(Y_UP_SCALE)), static=True)
 
 
 class RenderError(ValueError):

@@ -72,7 +72,7 @@ def _shrink(png: Path, width: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m recorder.screenshots", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="hysense screenshots", description=__doc__.split("\n\n")[0])
     ap.add_argument("run", type=Path, help="a run directory (its rrd/ holds the capture files)")
     ap.add_argument("--ticks", required=True, help="comma-separated ticks, e.g. 40,100,186")
     ap.add_argument("--tabs", default="", help="the right-hand tab for each tick (series, progress, beliefs, legend)")

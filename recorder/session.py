@@ -1,4 +1,4 @@
-"""The recorder's stream: capture files in, one Rerun recording out (DESIGN §9).
+"""The recorder's stream: capture files in, one Rerun recording out.
 
 A :class:`Renderer` opens one ``rr.RecordingStream("hysense", recording_id=RUN)`` (to a file and/or
 a live viewer), sends the default blueprint (recorder/blueprint.py) as the active and default one,
@@ -22,7 +22,7 @@ from typing import Any
 
 import rerun as rr
 
-from recorder.render import RENDER, Scene
+from recorder.render import RENDER, Scene, orient
 from runtime.messages import Message
 from runtime.recording import APP_ID, SUFFIX, RecordReader
 
@@ -50,6 +50,7 @@ class Renderer:
                 self.rec.send_blueprint(blueprint, make_active=True, make_default=True)
             except Exception as exc:  # a run never fails for its layout
                 log.warning("blueprint not sent: %s", exc)
+        orient(self.rec)
         self.scene = scene or Scene()
         self.readers: dict[Path, RecordReader] = {}
         self.until = until  # draw only what happened up to this tick (a recording cut at tick k)

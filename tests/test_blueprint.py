@@ -172,3 +172,33 @@ def test_milestone_labels_are_off_in_the_map(merged: tuple[Path, str]) -> None:
     robots = load_scenario(PAPER, seed=2).robots.count
     assert off == {f"/robots/{i}/milestones" for i in range(robots)}
     assert inspect_rrd(rrd)["blueprint"]["hidden"] == ["/truth"]
+
+
+def test_the_map_is_drawn_y_up(merged: tuple[Path, str]) -> None:
+    """Rerun's 2-D view draws y down; every tree of the map carries one static transform mirroring y,
+    and the map's visual bounds are those of the mirrored workspace, so that the map has y up as the
+    world frame (and hysense report's paths.png) has: a point at (x, y) is drawn at (x, −y)."""
+    from recorder.render import MAP_ROOTS
+    from recorder.rrd import open_rrd
+
+    rrd, _ = merged
+    scales = {}
+    for ch in open_rrd(rrd).chunks():
+        rb = ch.to_record_batch()
+        i = rb.schema.get_field_index("Transform3D:scale")
+        if i >= 0 and ch.is_static:
+            scales[str(ch.entity_path).lstrip("/")] = rb.column(i).to_pylist()
+    assert {p: scales.get(p) for p in MAP_ROOTS} == {p: [[[1.0, -1.0, 1.0]]] for p in MAP_ROOTS}
+    # every entity the map view shows lies under one of them
+    assert all(r.split()[1].lstrip("/").split("/**")[0] in MAP_ROOTS or r.startswith("-")
+               for r in map_contents(3))
+    h = load_scenario(PAPER, seed=2).world.size[1]
+    ranges = []
+    for ch in _blueprint_chunks(rrd):
+        rb = ch.to_record_batch()
+        i = rb.schema.get_field_index("VisualBounds2D:range")
+        if i >= 0:
+            ranges += rb.column(i).to_pylist()
+    assert ranges, "the map view has visual bounds"
+    (y0, y1) = (ranges[0][0]["y_range"] if isinstance(ranges[0][0], dict) else ranges[0][0][1])
+    assert y0 == pytest.approx(-(h + 1.0)) and y1 == pytest.approx(1.0)

@@ -116,8 +116,9 @@ def test_each_record_type_is_drawn_as_its_entities(tmp_path: Path) -> None:
         "/robots/1/milestones": 2, "/robots/1/tree": 2, "/robots/1/path": 2, "/robots/1/position": 2,
         "/robots/1/trajectory": 1, "/coordinator/beliefs/1": 2, "/coordinator/belief_bars/1": 2,
         "/coordinator/belief_bars/1/axes": 1, "/coordinator/entropy/1": 3, "/coordinator/value/1": 3,
-        "/coordinator/assignments": 2, "/metrics/classified": 5, "/metrics/classified_per_metre": 5,
+        "/coordinator/assignments": 3, "/metrics/classified": 5, "/metrics/classified_per_metre": 5,
         "/truth/summary": 1, "/world/coverage": 2, "/world/coverage/goals": 2,
+        "/world": 1, "/robots": 1, "/truth": 1,  # (the map's y-up transform, recorder/render.py orient)
     }
     assert e == want
     texts = [x["text"] for x in info["events"]]
