@@ -423,7 +423,7 @@ class AgentNode(Node):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m agents", description="hysense agent: one robot's planner")
+    parser = argparse.ArgumentParser(prog="hysense node agent", description="hysense agent: one robot's planner")
     parser.add_argument("--id", dest="node_id", required=True, help="robot id (0 … N−1)")
     add_node_args(parser)
     ns = parser.parse_args(argv)

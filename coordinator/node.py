@@ -325,6 +325,6 @@ class CoordinatorNode(Node):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parse_node_args(argv, prog="python -m coordinator",
+    args = parse_node_args(argv, prog="hysense node coordinator",
                            description="The hysense coordinator: fusion, information value, assignment.")
     return profiled(CoordinatorNode(args, argparse.Namespace()))

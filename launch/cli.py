@@ -70,10 +70,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _add_run_args(p: argparse.ArgumentParser) -> None:
-    from launch.conditions import ALIASES, CONDITIONS
+    from launch.conditions import CONDITIONS
 
     p.add_argument("scenario", help="scenario file (.toml)")
-    p.add_argument("--condition", choices=sorted({*CONDITIONS, *ALIASES}), metavar="NAME",
+    p.add_argument("--condition", choices=list(CONDITIONS), metavar="NAME",
                    help="a sweep condition: sets --policy, --known-targets, --known-obstacles, --assignment and "
                         "--explore as hysense sweep does (the README's table); one of " + ", ".join(CONDITIONS))
     p.add_argument("--robots", type=int, help="number of robots (robots.count)")
@@ -192,9 +192,8 @@ def _apply_condition(a: argparse.Namespace) -> None:
     name = getattr(a, "condition", None)
     if not name:
         return
-    from launch.conditions import ALIASES, condition_args
+    from launch.conditions import condition_args
 
-    name = ALIASES.get(name, name)
     args = condition_args(name)
     for flag, value in zip(args[::2], args[1::2], strict=True):
         attr = flag[2:].replace("-", "_")

@@ -1,4 +1,4 @@
-"""``hysense fleet FLEET.toml``: one run across hosts, a router per host, meshed (issue 19, item 4).
+"""``hysense fleet FLEET.toml``: one run across hosts, a router per host, meshed.
 
 A fleet file says which host runs which processes and how the hosts' routers mesh::
 
@@ -409,7 +409,7 @@ def add_parser(sub: Any) -> None:
                       help="write DIR/{host}/ for --secure DIR (copy each to its host)")
     p.add_argument("--secure", metavar="DIR", type=Path,
                    help="use the credentials in DIR/{host}/ (per-process passwords, access control on every router)")
-    p.add_argument("--out", metavar="DIR", help="this host's run directory (default runs/RUN-HOST)")
+    p.add_argument("-o", "--out", metavar="DIR", help="this host's run directory (default runs/RUN-HOST)")
     p.add_argument("--timeout", type=float, metavar="SEC", help="wall-clock limit for this host")
     p.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
     p.add_argument("--no-record", action="store_true", help="do not write Rerun recordings")

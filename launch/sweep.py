@@ -314,7 +314,7 @@ def add_parser(sub: Any) -> None:
         help=f"the condition ratios and p-values are taken against (default {stats.BASELINE}, where swept)",
     )
     p.add_argument("--robots", type=int, metavar="R", help="number of robots (default: the scenario's)")
-    p.add_argument("--out", metavar="DIR", help="sweep directory (default runs/sweep-SCENARIO)")
+    p.add_argument("-o", "--out", metavar="DIR", help="sweep directory (default runs/sweep-SCENARIO)")
     p.add_argument(
         "--jobs",
         type=int,

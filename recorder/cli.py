@@ -50,7 +50,8 @@ def _stdin_closed(ev: threading.Event) -> None:
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("dir", type=Path, help="the run directory (its rrd/ holds the capture files)")
     ap.add_argument("--run-id", default=None, help="recording id (default: from the files, else the directory name)")
-    ap.add_argument("-o", "--output", type=Path, default=None, help="the .rrd to write (default DIR/run.rrd)")
+    ap.add_argument("-o", "--out", "--output", dest="output", type=Path, default=None,
+                    help="the .rrd to write (default DIR/run.rrd)")
     ap.add_argument("--files", type=Path, nargs="+", default=None, help="only these capture files")
     ap.add_argument("--scenario", type=Path, default=None,
                     help="scenario for the blueprint (default DIR/scenario.json)")

@@ -434,7 +434,7 @@ def main(argv: list[str] | None = None) -> int:
     """``hysense report`` (``python -m recorder.report``)."""
     p = command.parser("report", description=__doc__.split("\n\n")[0])
     p.add_argument("run_dir", metavar="RUN_DIR", help="directory of one `hysense run` (with result.json)")
-    p.add_argument("--out", metavar="FILE", help="image file (default RUN_DIR/paths.png)")
+    p.add_argument("-o", "--out", metavar="FILE", help="image file (default RUN_DIR/paths.png)")
     return command.run(cmd_report, p.parse_args(argv))
 
 

@@ -1,5 +1,5 @@
-"""``python -m recorder.screenshots RUN --ticks 40,100,186 [--tabs series,beliefs,legend] --out DIR``
-(also ``hysense screenshots``): what a person sees when RUN's recording opens, at a few ticks.
+"""``hysense screenshots RUN --ticks 40,100,186 [--tabs series,beliefs,legend] -o DIR``: what a person
+sees when RUN's recording opens in the desktop viewer, at a few ticks.
 
 For each tick k the run's capture files are rendered again with only what happened up to k
 (``python -m recorder RUN --until k --at-end``: the recording a live viewer had at tick k, opening
@@ -7,13 +7,12 @@ on its last tick and on the given right-hand tab), and the real viewer takes a s
 it: ``rerun --renderer vulkan --window-size WxH --screenshot-to DIR/tick-k.png``. The viewer runs
 on a private ``Xvfb`` (a free display number, stopped at the end) whose screen is larger than the
 window, so that the pointer (at the screen's centre) hovers over nothing; ``--display`` uses
-another one. On a machine without a GPU, Mesa's software Vulkan (Debian: ``xvfb``,
-``mesa-vulkan-drivers``) draws.
+another one. On a machine without a GPU, Mesa's software Vulkan draws. Missing packages are named
+before anything starts (Debian: ``apt-get install xvfb mesa-vulkan-drivers``).
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 import subprocess
 import sys
@@ -33,6 +32,24 @@ def _run_id(run: Path) -> str:
         if r.header is not None:
             return r.header.run
     return run.name
+
+
+APT = {"Xvfb": "xvfb", "software Vulkan (Mesa's lavapipe)": "mesa-vulkan-drivers"}
+
+
+def missing_packages(display: str | None) -> list[str]:
+    """The Debian packages this command needs that are not installed: Xvfb (unless ``--display``
+    names a display) and a Vulkan driver (Mesa's software one on a machine without a GPU)."""
+    import glob
+    import shutil
+
+    missing = []
+    if not display and shutil.which("Xvfb") is None:
+        missing.append(APT["Xvfb"])
+    icds = [p for d in ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d") for p in glob.glob(f"{d}/*.json")]
+    if not icds and not os.environ.get("VK_ICD_FILENAMES") and not os.environ.get("VK_DRIVER_FILES"):
+        missing.append(APT["software Vulkan (Mesa's lavapipe)"])
+    return missing
 
 
 def _xvfb(display: str | None) -> tuple[subprocess.Popen | None, str]:
@@ -72,11 +89,13 @@ def _shrink(png: Path, width: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="hysense screenshots", description=__doc__.split("\n\n")[0])
+    from recorder.command import Parser
+
+    ap = Parser(prog="hysense screenshots", description=__doc__.split("\n\n")[0])
     ap.add_argument("run", type=Path, help="a run directory (its rrd/ holds the capture files)")
     ap.add_argument("--ticks", required=True, help="comma-separated ticks, e.g. 40,100,186")
     ap.add_argument("--tabs", default="", help="the right-hand tab for each tick (series, progress, beliefs, legend)")
-    ap.add_argument("--out", type=Path, required=True, help="where tick-K.png go")
+    ap.add_argument("-o", "--out", type=Path, required=True, help="where tick-K.png go")
     ap.add_argument("--prefix", default="tick-", help="file name prefix")
     ap.add_argument("--size", default="1600x1000", help="the viewer's window size")
     ap.add_argument("--display", default=None, help="an X display to use instead of a private Xvfb")
@@ -90,6 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     tabs = [x.strip() for x in a.tabs.split(",")] if a.tabs else []
     if not (a.run / "rrd").is_dir():
         ap.error(f"{a.run}: no rrd/ folder of capture files")
+    missing = missing_packages(a.display)
+    if missing:
+        ap.error(f"the desktop viewer needs a display and a Vulkan driver here: apt-get install {' '.join(missing)} "
+                 "(or hysense view RUN for the web viewer)")
     a.out.mkdir(parents=True, exist_ok=True)
     run_id = _run_id(a.run)
     xvfb, display = _xvfb(a.display)

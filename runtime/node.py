@@ -356,7 +356,7 @@ class Node:
     @classmethod
     def main(cls, argv: Sequence[str] | None = None) -> int:
         """Parse the common arguments and run; a subclass with extra arguments overrides this."""
-        args = parse_node_args(argv, prog=f"python -m {cls.role}")
+        args = parse_node_args(argv, prog=f"hysense node {cls.role}")
         return profiled(cls(args))
 
 

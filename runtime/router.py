@@ -27,7 +27,7 @@ from runtime.zconfig import DEFAULT_ENDPOINT, start_router
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m runtime.router", description=__doc__)
+    p = argparse.ArgumentParser(prog="hysense node router", description=__doc__)
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help=f"endpoint to listen on, repeatable (default {DEFAULT_ENDPOINT})")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
