@@ -15,13 +15,14 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 DOCS = sorted((REPO / "docs").glob("*.md")) + [REPO / "README.md"]
-PENDING: set[str] = {"RESULTS.md"}  # rewritten on another branch; drop it from here once that is merged
+# rewritten on other branches; each leaves this set once that branch is merged
+PENDING: set[str] = {"RESULTS.md", "ROS2.md"}
 
 FORBIDDEN = {
     "an issue number": re.compile(r"\bissues?\s*#?\d+|(?<![\w/&;])#\d+\b", re.IGNORECASE),
     "a commit id": re.compile(r"(?<![\w./-])(?=[0-9a-f]*[a-f])(?=[0-9a-f]*\d)[0-9a-f]{7,40}(?![\w-])"),
     "a note the repository does not ship": re.compile(r"\bDESIGN\b|\bEVALUATION\b|DESIGN\.md|EVALUATION\.md"),
-    "a path outside the repository": re.compile(r"\.\./|(?<![\w$])/(?:work|shared|home|Users)/"),
+    "a path outside the repository": re.compile(r"(?<![\w$])/(?:work|shared|home|Users)/"),
     "development history": re.compile(r"uncommitted|\bsession \d+|\bold name\b|\bformerly\b", re.IGNORECASE),
 }
 TOP = ("docs", "bench", "launch", "recorder", "runtime", "world", "agents", "coordinator", "bridge", "scenarios",
@@ -37,6 +38,19 @@ def offences(text: str) -> list[str]:
         for m in pat.finditer(text):
             line = text.count("\n", 0, m.start()) + 1
             out.append(f"line {line}: {what}: {m.group(0)!r}")
+    return out
+
+
+UP = re.compile(r"(?:\.\./)+[\w./-]*")
+
+
+def outside(text: str, base: Path) -> list[str]:
+    """Relative paths (``../X``) that, seen from ``base``, leave the repository or name nothing."""
+    out = []
+    for m in UP.finditer(text):
+        target = (base / m.group(0)).resolve()
+        if not target.is_relative_to(REPO) or not target.exists():
+            out.append(f"line {text.count(chr(10), 0, m.start()) + 1}: {m.group(0)}")
     return out
 
 
@@ -56,7 +70,7 @@ def missing_paths(text: str) -> list[str]:
 @pytest.mark.parametrize("doc", [d for d in DOCS if d.name not in PENDING], ids=lambda d: d.name)
 def test_docs_stand_on_their_own(doc: Path) -> None:
     text = doc.read_text()
-    assert offences(text) == [] and missing_paths(text) == [], doc.name
+    assert offences(text) + missing_paths(text) + outside(text, doc.parent) == [], doc.name
 
 
 def _help_commands() -> list[list[str]]:
@@ -76,7 +90,7 @@ def test_help_texts_stand_on_their_own() -> None:
                            cwd=REPO)
         assert r.returncode == 0, (args, r.stderr[-500:])
         text = r.stdout + r.stderr
-        found = offences(text) + missing_paths(text)
+        found = offences(text) + missing_paths(text) + outside(text, REPO)
         if "usage: python -m" in text:
             found.append("names its program as python -m …")
         if found:
@@ -87,6 +101,8 @@ def test_help_texts_stand_on_their_own() -> None:
 def test_the_checks_catch_what_they_are_for() -> None:
     assert offences("see issue 17 and #12, fixed in 4e1f2a9c")  # issue numbers, a commit id
     assert offences("as DESIGN §3 says") and offences("in ../shared/EVALUATION.md")
+    assert outside("see ../shared/DESIGN.md", REPO / "docs") and outside("../../x", REPO)
+    assert not outside("[README](../README.md)", REPO / "docs")
     assert offences("from /work/shared/x") and offences("kept in uncommitted work")
     assert not offences("the paper's (16), row 3, 0.043, tcp/127.0.0.1:7447, 1600x1000, abc-1234567")
     assert missing_paths("see docs/NOPE.md") and not missing_paths("see docs/INTERNALS.md and runs/RUN/x")
