@@ -6,7 +6,8 @@ own subprocess, ``DIR/runs/{condition}/s{seed}/``; the sweep reads each ``result
 
 - ``DIR/runs.csv``      one row per run (``launch.stats.CSV_COLUMNS``),
 - ``DIR/summary.json``  per-condition statistics, ratios and p-values against the baseline
-                        (``--baseline``, ``random-assignment`` by default where it is swept),
+                        (``--baseline``; by default ``info-flat``, the paper's row 3, where it is
+                        swept),
 - ``DIR/table.md``      the table beside the paper's,
 - ``DIR/eta.png``       η per seed and condition, means with their 95 % intervals, the paper's η.
 
@@ -311,7 +312,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--baseline",
         metavar="CONDITION",
-        help=f"the condition ratios and p-values are taken against (default {stats.BASELINE}, where swept)",
+        help=f"the condition ratios and p-values are taken against (default {stats.PAPER_ROW3}, the paper's "
+        f"row 3, where it is swept; else {stats.BASELINE})",
     )
     p.add_argument("--robots", type=int, metavar="R", help="number of robots (default: the scenario's)")
     p.add_argument("-o", "--out", metavar="DIR", help="sweep directory (default runs/sweep-SCENARIO)")
@@ -358,6 +360,11 @@ def _run_code_versions(rows: Sequence[RunRow]) -> dict[str, int]:
     return out
 
 
+def default_baseline(conditions: Sequence[str]) -> str:
+    """The faithful ablation, the paper's row 3 (``info-flat``), where it is swept; else stats.BASELINE."""
+    return stats.PAPER_ROW3 if stats.PAPER_ROW3 in conditions else stats.BASELINE
+
+
 def cmd_sweep(a: argparse.Namespace) -> int:
     from launch.cli import UsageError
     from runtime.scenario import load_scenario
@@ -374,7 +381,7 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         conditions = resolve_conditions(a.conditions)
     except ValueError as exc:
         raise UsageError(f"--conditions: {exc}") from None
-    baseline = ALIASES.get(a.baseline, a.baseline) if a.baseline else stats.BASELINE
+    baseline = ALIASES.get(a.baseline, a.baseline) if a.baseline else default_baseline(conditions)
     if baseline not in CONDITIONS:
         raise UsageError(f"--baseline: unknown condition {a.baseline!r}; expected one of {', '.join(CONDITIONS)}")
     if a.baseline and baseline not in conditions:

@@ -13,12 +13,42 @@ from typing import Any
 from launch import stats
 from launch.stats import CSV_COLUMNS, RunRow
 
+PRIOR_KEYS = ("known-targets", "known-obstacles")  # the conditions' options that set what is known at the start
+
+
+def prior_differs(rows: Sequence[RunRow], conditions: Sequence[str], baseline: str) -> dict[str, str]:
+    """The conditions whose prior knowledge differs from the baseline's, each with what differs: the
+    targets or obstacles known a priori (launch/conditions.py), or W0 on the seeds both scored (a
+    survey or a prior the two do not share). Their ratio over the baseline measures what they knew as
+    well as how they planned, so the table sets them apart."""
+    from launch.conditions import CONDITIONS
+
+    base = CONDITIONS.get(baseline, {})
+    w0_base = {r.seed: r.W0 for r in rows if r.condition == baseline and r.scored}
+    out: dict[str, str] = {}
+    for c in conditions:
+        if c == baseline:
+            continue
+        why = [f"{k.replace('-', ' ')}: {CONDITIONS[c][k]} (baseline {base[k]})" for k in PRIOR_KEYS
+               if c in CONDITIONS and k in base and CONDITIONS[c].get(k) != base.get(k)]
+        w0 = {r.seed: r.W0 for r in rows if r.condition == c and r.scored}
+        both = sorted(set(w0) & set(w0_base))
+        n = sum(w0[sd] != w0_base[sd] for sd in both)
+        if n:
+            why.append(f"W0 differs on {n} of {len(both)} seeds")
+        if why:
+            out[c] = "; ".join(why)
+    return out
+
 
 def plot_eta(rows: Sequence[RunRow], summary: dict[str, Any], path: Path, title: str | None = None) -> None:
-    """Left: η of every run (filled: goal reached, hollow: failed), one grey line per seed across the
-    conditions, each condition's mean with its 95 % bootstrap interval, and the paper's η. Right: the
-    ratio of mean η over the baseline's with its paired 95 % interval, each seed's own ratio, and the
-    paper's ratio (the comparable figure: absolute η depends on the sensor model and the map)."""
+    """Two panels, one above the other, legible at the width of a README (about 1000 px wide, type of
+    12–13 pt). Top, η: η of every run (filled dot: goal reached, hollow: failed), one grey line per
+    seed across the conditions, each condition's mean with its 95 % bootstrap interval (black square
+    and bar), and the paper's η (red diamond). Bottom, the ratio of mean η over the baseline's with
+    its paired 95 % interval (black), each seed's own ratio (dots), the paper's ratio (red diamond)
+    and 1 (dashed); a condition whose prior knowledge differs from the baseline's (summary
+    ``prior_differs``) is hatched and drawn grey, since its ratio is not comparable with the others'."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -28,124 +58,85 @@ def plot_eta(rows: Sequence[RunRow], summary: dict[str, Any], path: Path, title:
     names = list(summary["conditions"])
     base = summary.get("baseline", stats.BASELINE)
     paper = summary.get("paper", {}) or {}
+    differ = summary.get("prior_differs") or {}
     xs = {c: k for k, c in enumerate(names)}
     others = [c for c in names if c != base]
     two = bool(others) and base in names
-    fig, axes = plt.subplots(
-        1,
-        2 if two else 1,
-        figsize=(max(5.0, 1.5 * len(names) + 1.5) * (1.7 if two else 1), 4.2),
-        dpi=110,
-        squeeze=False,
-        gridspec_kw={"width_ratios": [len(names), max(1, len(others))]} if two else None,
-    )
-    ax = axes[0, 0]
-    by_seed: dict[int, dict[str, float]] = {}
-    for r in rows:
-        if r.scored and r.condition in xs and math.isfinite(r.eta):
-            by_seed.setdefault(r.seed, {})[r.condition] = r.eta
-    jitter = {
-        sd: float(j)
-        for sd, j in zip(sorted(by_seed), np.linspace(-0.1, 0.1, max(1, len(by_seed))), strict=False)
-    }
-    for sd, vals in by_seed.items():
-        pts = sorted((xs[c] + jitter[sd], v) for c, v in vals.items())
-        if len(pts) > 1:
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], color="0.85", lw=0.8, zorder=1)
-    for r in rows:
-        if r.scored and r.condition in xs and math.isfinite(r.eta):
-            ax.scatter(
-                [xs[r.condition] + jitter.get(r.seed, 0.0)],
-                [r.eta],
-                s=22,
-                zorder=3,
-                facecolors="C0" if r.success else "none",
-                edgecolors="C0",
-            )
-    for k, c in enumerate(names):
-        s = summary["conditions"][c]
-        m, ci = s.get("eta_mean"), s.get("eta_ci") or [None, None]
-        if m is not None and ci[0] is not None:
-            ax.errorbar(
-                [xs[c] + 0.25],
-                [m],
-                yerr=[[max(0.0, m - ci[0])], [max(0.0, ci[1] - m)]],
-                fmt="s",
-                color="k",
-                ms=5,
-                capsize=4,
-                zorder=4,
-                label="mean, 95% CI" if k == 0 else None,
-            )
-        if paper.get(c) is not None:
-            ax.scatter(
-                [xs[c] + 0.38],
-                [paper[c]],
-                marker="D",
-                color="C3",
-                s=30,
-                zorder=5,
-                label="paper (Table I)" if c == next(n for n in names if paper.get(n) is not None) else None,
-            )
-    ax.set_xticks(range(len(names)), names, fontsize=8)
-    ax.set_xlim(-0.5, len(names) - 0.5)
-    ax.set_ylabel("η = (W1 − W0) / D  (targets per m)")
-    ax.set_ylim(bottom=0)
-    ax.grid(axis="y", alpha=0.3)
-    ax.scatter([], [], s=22, facecolors="C0", edgecolors="C0", label="run: goal reached")
-    ax.scatter([], [], s=22, facecolors="none", edgecolors="C0", label="run: failed")
-    ax.legend(fontsize=7, loc="best")
-    if two:
-        ax2 = axes[0, 1]
-        ax2.axhline(1.0, color="0.5", lw=0.8, ls="--")
-        base_eta = by_seed_cond(rows, base)
-        for k, c in enumerate(others):
-            mine = by_seed_cond(rows, c)
-            per = [mine[sd] / base_eta[sd] for sd in sorted(set(mine) & set(base_eta)) if base_eta[sd] > 0]
-            ax2.scatter(
-                k + np.linspace(-0.1, 0.1, max(1, len(per)))[: len(per)],
-                per,
-                s=14,
-                color="C0",
-                alpha=0.6,
-                zorder=3,
-                label="one seed" if k == 0 else None,
-            )
-            r = summary.get("ratios", {}).get(c)
-            rci = (summary.get("ratio_ci") or {}).get(c) or [None, None]
-            if r is not None and rci[0] is not None:
-                ax2.errorbar(
-                    [k + 0.25],
-                    [r],
-                    yerr=[[max(0.0, r - rci[0])], [max(0.0, rci[1] - r)]],  # a point may lie outside
-                    fmt="s",
-                    color="k",
-                    ms=5,
-                    capsize=4,
-                    zorder=4,
-                    label="ratio of means, 95% CI" if k == 0 else None,
-                )
-            if paper.get(c) is not None and paper.get(base):
-                ax2.scatter(
-                    [k + 0.38],
-                    [paper[c] / paper[base]],
-                    marker="D",
-                    color="C3",
-                    s=30,
-                    zorder=5,
-                    label="paper" if c == next(n for n in others if paper.get(n) is not None) else None,
-                )
-        ax2.set_xticks(range(len(others)), others, fontsize=8)
-        ax2.set_xlim(-0.5, len(others) - 0.5)
-        ax2.set_ylabel(f"η / η({base}) on the same seeds")
-        ax2.set_ylim(bottom=0)
-        ax2.grid(axis="y", alpha=0.3)
-        ax2.legend(fontsize=7, loc="best")
-    if title:
-        fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    rotate = 20 if max(len(names), len(others)) > 4 else 0
+    with plt.rc_context({"font.size": 13, "axes.titlesize": 13, "axes.labelsize": 13, "xtick.labelsize": 12,
+                         "ytick.labelsize": 12, "legend.fontsize": 11}):
+        fig, axes = plt.subplots(2 if two else 1, 1, figsize=(10.0, 11.5 if two else 6.0), dpi=100, squeeze=False)
+        ax = axes[0, 0]
+        by_seed: dict[int, dict[str, float]] = {}
+        for r in rows:
+            if r.scored and r.condition in xs and math.isfinite(r.eta):
+                by_seed.setdefault(r.seed, {})[r.condition] = r.eta
+        jitter = {sd: float(j) for sd, j in
+                  zip(sorted(by_seed), np.linspace(-0.12, 0.12, max(1, len(by_seed))), strict=False)}
+        for sd, vals in by_seed.items():
+            pts = sorted((xs[c] + jitter[sd], v) for c, v in vals.items())
+            if len(pts) > 1:
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], color="0.85", lw=0.9, zorder=1)
+        for r in rows:
+            if r.scored and r.condition in xs and math.isfinite(r.eta):
+                ax.scatter([xs[r.condition] + jitter.get(r.seed, 0.0)], [r.eta], s=36, zorder=3,
+                           facecolors="C0" if r.success else "none", edgecolors="C0")
+        for k, c in enumerate(names):
+            st = summary["conditions"][c]
+            m, ci = st.get("eta_mean"), st.get("eta_ci") or [None, None]
+            if m is not None and ci[0] is not None:
+                ax.errorbar([xs[c] + 0.28], [m], yerr=[[max(0.0, m - ci[0])], [max(0.0, ci[1] - m)]], fmt="s",
+                            color="k", ms=7, capsize=5, lw=1.6, zorder=4, label="mean, 95% CI" if k == 0 else None)
+            if paper.get(c) is not None:
+                first = next(n for n in names if paper.get(n) is not None)
+                ax.scatter([xs[c] + 0.4], [paper[c]], marker="D", color="C3", s=48, zorder=5,
+                           label="paper (Table I)" if c == first else None)
+        ax.set_xticks(range(len(names)), names, rotation=rotate, ha="right" if rotate else "center")
+        ax.set_xlim(-0.5, len(names) - 0.5)
+        ax.set_ylabel("η = (W1 − W0) / D  (targets per m)")
+        ax.set_ylim(bottom=0)
+        ax.grid(axis="y", alpha=0.3)
+        ax.scatter([], [], s=36, facecolors="C0", edgecolors="C0", label="one run: goal reached")
+        ax.scatter([], [], s=36, facecolors="none", edgecolors="C0", label="one run: failed")
+        ax.plot([], [], color="0.8", lw=0.9, label="one seed across conditions")
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2 if rotate else -0.1), ncol=3, frameon=False)
+        ax.set_title("η per run and condition")
+        if two:
+            ax2 = axes[1, 0]
+            ax2.axhline(1.0, color="0.5", lw=1.0, ls="--", label=f"= {base}")
+            base_eta = by_seed_cond(rows, base)
+            for k, c in enumerate(others):
+                odd = c in differ
+                if odd:
+                    ax2.axvspan(k - 0.45, k + 0.45, facecolor="none", edgecolor="0.75", hatch="//", lw=0, zorder=0,
+                                label="prior knowledge differs from the baseline's: not comparable"
+                                if c == next(n for n in others if n in differ) else None)
+                mine = by_seed_cond(rows, c)
+                per = [mine[sd] / base_eta[sd] for sd in sorted(set(mine) & set(base_eta)) if base_eta[sd] > 0]
+                ax2.scatter(k + np.linspace(-0.12, 0.12, max(1, len(per)))[: len(per)], per, s=22,
+                            color="0.55" if odd else "C0", alpha=0.6, zorder=3, label="one seed" if k == 0 else None)
+                r = summary.get("ratios", {}).get(c)
+                rci = (summary.get("ratio_ci") or {}).get(c) or [None, None]
+                if r is not None and rci[0] is not None:
+                    ax2.errorbar([k + 0.28], [r], yerr=[[max(0.0, r - rci[0])], [max(0.0, rci[1] - r)]],  # a point
+                                 fmt="s", color="0.45" if odd else "k", ms=7, capsize=5, lw=1.6, zorder=4,  # may lie
+                                 label="ratio of means, 95% CI" if k == 0 else None)  # outside
+                if paper.get(c) is not None and paper.get(base):
+                    first = next(n for n in others if paper.get(n) is not None)
+                    ax2.scatter([k + 0.4], [paper[c] / paper[base]], marker="D", color="C3", s=48, zorder=5,
+                                label="paper" if c == first else None)
+            ax2.set_xticks(range(len(others)), others, rotation=rotate, ha="right" if rotate else "center")
+            ax2.set_xlim(-0.5, len(others) - 0.5)
+            ax2.set_ylabel(f"η / η({base}), same seeds")
+            ax2.set_ylim(bottom=0)
+            ax2.grid(axis="y", alpha=0.3)
+            ax2.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2 if rotate else -0.1), ncol=3, frameon=False)
+            ax2.set_title(f"ratio over {base}")
+        if title:
+            fig.suptitle(title)
+        fig.tight_layout()
+        fig.savefig(path)
+        plt.close(fig)
 
 
 def write_outputs(
@@ -169,6 +160,7 @@ def write_outputs(
     summary = stats.json_safe(stats.summarize(rows, conditions=list(conditions), baseline=baseline))
     # the paper's figures stand beside ours only for its own set-up (scenarios/paper.toml)
     summary["paper"] = dict(stats.PAPER_TABLE1) if meta.get("scenario") == "paper" else {}
+    summary["prior_differs"] = prior_differs(rows, list(conditions), baseline)
     summary["meta"] = stats.json_safe(meta)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
     (out / "table.md").write_text(render_report_table(summary, meta))
@@ -195,7 +187,18 @@ def render_report_table(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     if errors:
         tail = ["", f"Error rows (no result, left out of the statistics): {len(errors)}", ""]
         tail += [f"- {e['condition']} seed {e['seed']}: exit {e['exit_code']}: {e['reason']}" for e in errors]
-    table = stats.render_table(summary, summary.get("paper", stats.PAPER_TABLE1))
+    paper = summary.get("paper", stats.PAPER_TABLE1)
+    differ = summary.get("prior_differs") or {}
+    same = {c: s for c, s in summary["conditions"].items() if c not in differ}
+    table = stats.render_table({**summary, "conditions": same}, paper)
+    if differ:
+        other = {c: s for c, s in summary["conditions"].items() if c in differ}
+        table += "\n".join([
+            "", f"Conditions whose prior knowledge differs from `{summary.get('baseline')}`'s: their ratio "
+            "measures what they knew at the start as well as how they planned, and is not comparable with the "
+            "ratios above.", "",
+            *[f"- `{c}`: {why}" for c, why in differ.items()], "", ""]) + stats.render_table(
+            {**summary, "conditions": other}, paper)
     return "\n".join(head) + "\n" + table + ("\n".join(tail) + "\n" if tail else "")
 
 

@@ -170,12 +170,14 @@ def test_sweep_aggregates_runs_and_writes_every_output(
     assert c["random-assignment"]["n"] == 4 and c["random-assignment"]["errors"] == 1
     eta = {k: [fake_result(Job(k, sd, Path(), (), 1.0))["eta"] for sd in range(1, 6)] for k in FAKE_ETA}
     eta["info-unknown"][1] = 0.004
-    mean_rk = sum(eta["random-assignment"][i] for i in (0, 1, 3, 4)) / 4
+    assert s["baseline"] == "info-flat"  # the paper's row 3 is the default baseline where it is swept
+    mean_flat = sum(eta["info-flat"]) / 5
     assert c["info-known"]["eta_mean"] == pytest.approx(sum(eta["info-known"]) / 5)
-    assert s["ratios"]["info-known"] == pytest.approx(sum(eta["info-known"]) / 5 / mean_rk)
-    assert s["ratios"]["random-assignment"] == pytest.approx(1.0)
-    assert s["p_values"]["random-assignment"] is None
-    assert s["p_values"]["info-known"] == pytest.approx(2 / 16)  # 4 paired seeds, all positive: exact p
+    assert s["ratios"]["info-known"] == pytest.approx(sum(eta["info-known"]) / 5 / mean_flat)
+    assert s["ratios"]["info-flat"] == pytest.approx(1.0)
+    assert s["p_values"]["info-flat"] is None
+    assert s["p_values"]["info-known"] == pytest.approx(2 / 32)  # 5 paired seeds, all positive: exact p
+    assert s["prior_differs"] == {"info-unknown": "known targets: none (baseline all)"}  # the fakes share W0
     assert s["meta"]["seeds"] == [1, 2, 3, 4, 5] and s["meta"]["executed"] == 25
     assert sum(s["meta"]["run_code_versions"].values()) == 25  # every run records the code it ran
     assert s["errors"][0]["condition"] == "random-assignment"
