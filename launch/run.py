@@ -349,8 +349,6 @@ class Mission:
                     last_line = now
                     self._progress(tty)
             time.sleep(0.05)
-        if self.o.progress:
-            self._progress(tty, final=True)
 
     def _ticking_ended(self, time_limit: float, quiet: float = 10.0) -> bool:
         """True once sim time is past the limit and no tick came for ``quiet`` wall seconds."""
@@ -369,8 +367,29 @@ class Mission:
             cls = f"{st.classified} | measured {st.measured}/{st.goal}" if st else cls
         eta = f"{st.classified / st.distance:.3f}" if st and st.distance > 0 else "-"
         dist = f"{st.distance:.0f} m" if st else "0 m"
-        line = (f"sim {self.sim_t:7.1f} s | classified {cls} | η≈{eta} (assuming correct) | distance {dist} | "
-                f"wall {time.monotonic() - self.t_wall0:5.1f} s")
+        line = (f"sim {self.sim_t:7.1f} s {self._share(self.sim_t)} | classified {cls} | η≈{eta} (assuming correct) | "
+                f"distance {dist} | wall {time.monotonic() - self.t_wall0:5.1f} s")
+        self._write_progress(line, tty, final)
+
+    def _share(self, sim_t: float) -> str:
+        """How far the mission is through its time limit (a budgeted mission would show its budget here)."""
+        limit = self.s.world.time_limit
+        return f"({100.0 * min(sim_t, limit) / limit:3.0f} % of {limit:g} s)" if limit > 0 else ""
+
+    def final_progress(self, result: dict[str, Any]) -> None:
+        """The progress line's last refresh, from the scored result: the counts, D and η it reports."""
+        goal = self.s.coordinator.goal
+        cls = f"classified {result.get('classified', 0)}/{goal}"
+        if self.s.mission.stop == "measured":
+            cls += f" | measured {result.get('measured', 0)}/{goal}"
+        t = float(result.get("sim_time") or 0.0)
+        eta = result.get("eta")
+        line = (f"sim {t:7.1f} s {self._share(t)} | {cls} | η={eta:.3f} | distance {result.get('distance', 0.0):.1f} m"
+                f" | wall {result.get('wall_time', 0.0):5.1f} s" if isinstance(eta, (int, float)) else
+                f"sim {t:7.1f} s {self._share(t)} | {cls} | wall {result.get('wall_time', 0.0):5.1f} s")
+        self._write_progress(line, sys.stderr.isatty(), True)
+
+    def _write_progress(self, line: str, tty: bool, final: bool) -> None:
         if tty:
             sys.stderr.write("\r" + line + ("\n" if final else ""))
         else:
@@ -475,4 +494,6 @@ def run_mission(opts: RunOptions, mission: Callable[[RunOptions], Mission] | Non
             log.warning("no recording: the recorder wrote no run.rrd (see %s)", m.out / "logs" / "recorder.log")
     result = build_result(m, got, wall, rrd)
     (m.out / "result.json").write_text(json.dumps(result, indent=1, default=str))
+    if opts.progress:
+        m.final_progress(result)
     return (0 if result["completed"] else 1), result

@@ -12,12 +12,13 @@ installs Chromium and sets it, so that there it fails instead).
 from __future__ import annotations
 
 import os
+import queue
 import re
-import select
 import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -56,26 +57,34 @@ def recorded_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _start_view(run: Path) -> tuple[subprocess.Popen, str]:
+    """Start ``hysense view RUN`` on free ports; the process and the URL it printed."""
     proc = subprocess.Popen([sys.executable, "-m", "launch", "view", str(run), "--web-port", "0", "--grpc-port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
                             cwd=launchkit.REPO)
-    assert proc.stdout is not None
-    lines: list[str] = []
+    lines: queue.Queue[str | None] = queue.Queue()
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.put(line)
+        lines.put(None)
+
+    threading.Thread(target=read, daemon=True).start()
+    seen: list[str] = []
     end = time.monotonic() + 120
     while time.monotonic() < end:
-        ready, _, _ = select.select([proc.stdout], [], [], 1.0)
-        if ready:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-            m = re.search(r"open:\s+(\S+)", line)
-            if m:
-                return proc, m.group(1)
-        if proc.poll() is not None:
+        try:
+            line = lines.get(timeout=1.0)
+        except queue.Empty:
+            continue
+        if line is None:
             break
+        seen.append(line)
+        m = re.search(r"open:\s+(\S+)", line)
+        if m:
+            return proc, m.group(1)
     _stop(proc)
-    raise AssertionError(f"hysense view printed no URL: {''.join(lines)} {proc.stderr.read() if proc.stderr else ''}")
+    raise AssertionError(f"hysense view printed no URL: {''.join(seen)} {proc.stderr.read() if proc.stderr else ''}")
 
 
 def _stop(proc: subprocess.Popen) -> None:
