@@ -33,8 +33,9 @@ Entities, by record type:
   ``coordinator/value/{j}`` (Scalars, with a static SeriesLines naming ``target j`` in its colour);
 - ``Assignments``: ``coordinator/assignments`` (LineStrips2D robot → target centroid, labelled
   ``r→j``, or a Clear);
-- ``Coverage``: ``world/coverage`` (the cells the team's G has seen, a translucent green image of
-  ``nx`` × ``ny`` cells scaled to the map, under everything else) and ``world/coverage/goals`` (each
+- ``Coverage``: ``world/coverage/grid`` (the cells the team's G has seen, a translucent green image of
+  ``nx`` × ``ny`` cells, scaled to the map by its own transform, under everything else) and
+  ``world/coverage/goals`` (in map coordinates: a sibling of the grid, not under its scale; each
   robot's goal, the frontier it heads for, labelled ``r{i}``);
 - ``Progress``: ``metrics/classified`` and ``metrics/classified_per_metre`` (Scalars; static
   SeriesLines names).
@@ -426,7 +427,8 @@ def coverage(rec: rr.RecordingStream, scene: Scene, recs: list[Coverage]) -> Non
         rgba[seen.T] = COVERED
         rec.reset_time()  # the grid has a tick, no sim time of its own
         rec.set_time(TICK, sequence=int(c.k))
-        rec.log("world/coverage", rr.Image(rgba, draw_order=-10.0), rr.Transform3D(scale=[c.cell, c.cell, 1.0]))
+        rec.log("world/coverage/grid", rr.Image(rgba, draw_order=-10.0),
+                rr.Transform3D(scale=[c.cell, c.cell, 1.0]))
         if c.goals:
             ids = sorted(c.goals)
             rec.log("world/coverage/goals", rr.Points2D([c.goals[i] for i in ids], labels=[f"r{i}" for i in ids],

@@ -117,10 +117,17 @@ def test_each_record_type_is_drawn_as_its_entities(tmp_path: Path) -> None:
         "/robots/1/trajectory": 1, "/coordinator/beliefs/1": 2, "/coordinator/belief_bars/1": 2,
         "/coordinator/belief_bars/1/axes": 1, "/coordinator/entropy/1": 3, "/coordinator/value/1": 3,
         "/coordinator/assignments": 3, "/metrics/classified": 5, "/metrics/classified_per_metre": 5,
-        "/truth/summary": 1, "/world/coverage": 2, "/world/coverage/goals": 2,
+        "/truth/summary": 1, "/world/coverage/grid": 2, "/world/coverage/goals": 2,
         "/world": 1, "/robots": 1, "/truth": 1,  # (the map's y-up transform, recorder/render.py orient)
     }
     assert e == want
+    # the only transforms: the map's y-up mirror on its trees, and the coverage grid's cell scale, which
+    # nothing else is under (the goals are drawn in map coordinates beside it)
+    from recorder.rrd import open_rrd
+
+    scaled = {str(ch.entity_path) for ch in open_rrd(tmp_path / "run.rrd").chunks()
+              if ch.to_record_batch().schema.get_field_index("Transform3D:scale") >= 0}
+    assert scaled == {"/world", "/robots", "/truth", "/coordinator/assignments", "/world/coverage/grid"}
     texts = [x["text"] for x in info["events"]]
     assert "target 1 detected (robot 0)" in texts and "x" * 600 in texts and "r1 exploit: assigned [1]" in texts
 
