@@ -163,3 +163,26 @@ def test_map_shown_tells_the_map_from_a_blank_or_error_page() -> None:
     drawn[200:205, 100:300] = GROUNDED
     drawn[300:305, 100:300] = AIRBORNE
     assert map_shown(drawn)[0]
+
+
+def test_live_mode_gives_the_launcher_a_loopback_proxy_and_ends_with_its_stdin() -> None:
+    """``hysense run --web-viewer``'s half: ``python -m recorder.view --live`` answers with the gRPC
+    address the run's recorder streams to, listens there on loopback, and ends when the launcher's end
+    of its standard input closes (a launcher that dies leaves no server behind)."""
+    import socket
+
+    from launch.viewer import spawn_web_viewer
+
+    proc, grpc = spawn_web_viewer("127.0.0.1")
+    try:
+        m = re.fullmatch(r"rerun\+http://127\.0\.0\.1:(\d+)/proxy", grpc)
+        assert m, grpc
+        with socket.create_connection(("127.0.0.1", int(m.group(1))), timeout=5):
+            pass
+        assert proc.stdin is not None
+        proc.stdin.close()
+        assert proc.wait(timeout=60) == 0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
