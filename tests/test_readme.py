@@ -106,3 +106,10 @@ def test_the_conditions_table_is_the_one_made_from_conditions() -> None:
                   r"table -->", README, flags=re.S)
     assert m, "the README has the conditions table between its markers"
     assert m.group(1) == condition_table()
+
+
+def test_every_condition_says_what_it_is() -> None:
+    from launch.cli import CONDITION_NOTES
+    from launch.conditions import CONDITIONS
+
+    assert set(CONDITION_NOTES) == set(CONDITIONS)
