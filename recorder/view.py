@@ -153,10 +153,11 @@ def resolve_rrd(target: Path) -> Path:
     if not any((target / "rrd").glob("*.hsrec")):
         raise UsageError(f"{target}: holds neither run.rrd nor capture files (rrd/*.hsrec); was it run with "
                          "--no-record?")
+    from recorder.cli import _run_id_from
     from recorder.session import render
 
     print(f"rendering {target}/rrd into {rrd} first", file=sys.stderr)
-    render(target, target.name, rrd=rrd)
+    render(target, _run_id_from(target, None) or target.name, rrd=rrd)
     return rrd
 
 
