@@ -132,7 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                      "bridge instead of a hysense agent (implies --ros2)")
 
     n = sub.add_parser("node", help="start one process of a run by hand (for fleets across machines)",
-                       description="Runs `python -m ROLE ARGS…`; see docs/INTERNALS.md for the node arguments.")
+                       description="Starts one process of a run; `hysense node ROLE --help` lists its arguments "
+                                   "(also in docs/INTERNALS.md).")
     n.add_argument("role", choices=sorted(ROLES))
     n.add_argument("args", nargs=argparse.REMAINDER, help="node arguments (--run, --scenario, --connect, …)")
 
