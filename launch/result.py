@@ -244,7 +244,8 @@ def summary_line(result: dict[str, Any]) -> str:
     unreported measurements, faults not injected, failed invariants)."""
     line = (f"{'completed' if result['completed'] else 'FAILED'}: {result['reason']}; "
             f"W1={result['W1']} wrong={result['wrong']} D={result['distance']:.1f} m "
-            f"eta={result['eta']:.4f} collisions={result['collisions']} "
+            f"η={result['eta']:.4f} (efficiency, targets per m){_score_part(result)} "
+            f"collisions={result['collisions']} "
             f"sim {result['sim_time']:.1f} s in {result['wall_time']:.1f} s wall")
     for key, words in (("held_ticks", "held ticks (not the seed's trajectory)"),
                        ("watchdog_stops", "watchdog stops of live robots"),
@@ -260,6 +261,13 @@ def summary_line(result: dict[str, Any]) -> str:
     if bad and result.get("completed"):
         line += f"; invariants FAILED: {', '.join(bad)}"
     return line
+
+
+def _score_part(result: dict[str, Any]) -> str:
+    """The summary line's score of a budgeted mission (confirmed − wrong_cost · wrong), where it has one."""
+    if result.get("stop") != "budget" or result.get("score") is None:
+        return ""
+    return f" score={result['score']:g} (confirmed {result.get('confirmed')} − wrong {result.get('wrong')})"
 
 
 def write_result(path: Path, result: dict[str, Any]) -> None:

@@ -352,8 +352,6 @@ class Mission:
                     last_line = now
                     self._progress(tty)
             time.sleep(0.05)
-        if self.o.progress:
-            self._progress(tty, final=True)
 
     def _ticking_ended(self, time_limit: float, quiet: float = 10.0) -> bool:
         """True once sim time is past the limit and no tick came for ``quiet`` wall seconds."""
@@ -366,18 +364,18 @@ class Mission:
     _last_tick_wall = 0.0
 
     def _progress(self, tty: bool, final: bool = False) -> None:
-        st = self.status
-        cls = f"{st.classified}/{st.goal}" if st else f"0/{self.s.coordinator.goal}"
-        if self.s.mission.stop == "measured":
-            cls = f"{st.classified} | measured {st.measured}/{st.goal}" if st else cls
-        eta = f"{st.classified / st.distance:.3f}" if st and st.distance > 0 else "-"
-        dist = f"{st.distance:.0f} m" if st else "0 m"
-        if self.s.mission.stop == "budget":  # a budget mission: classified of every target, distance of the budget
-            cls = f"{st.classified if st else 0}/{len(self.s.targets)}"
-            if self.s.mission.budget is not None:
-                dist += f" of {self.s.mission.budget:g} m"
-        line = (f"sim {self.sim_t:7.1f} s | classified {cls} | η≈{eta} (assuming correct) | distance {dist} | "
-                f"wall {time.monotonic() - self.t_wall0:5.1f} s")
+        from launch.progress import running_line
+
+        self._write_progress(running_line(self.s, self.status, self.sim_t, time.monotonic() - self.t_wall0),
+                             tty, final)
+
+    def final_progress(self, result: dict[str, Any]) -> None:
+        """The progress line's last refresh, from the scored result (launch/progress.py)."""
+        from launch.progress import final_line
+
+        self._write_progress(final_line(self.s, result), sys.stderr.isatty(), True)
+
+    def _write_progress(self, line: str, tty: bool, final: bool) -> None:
         if tty:
             sys.stderr.write("\r" + line + ("\n" if final else ""))
         else:
@@ -492,4 +490,6 @@ def run_mission(opts: RunOptions, mission: Callable[[RunOptions], Mission] | Non
             log.warning("no recording: the recorder wrote no run.rrd (see %s)", m.out / "logs" / "recorder.log")
     result = build_result(m, got, wall, rrd)
     write_result(m.out / "result.json", result)
+    if opts.progress:
+        m.final_progress(result)
     return exit_status(result), result

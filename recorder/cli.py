@@ -1,4 +1,4 @@
-"""``python -m recorder DIR``: render a run's capture files into one Rerun recording (DESIGN §9).
+"""``python -m recorder DIR``: render a run's capture files into one Rerun recording.
 
 The one process of a run that imports rerun. The launcher starts it like any process (with
 ``--follow``, and ``--idle`` unless a live viewer watches: SCHED_IDLE, so that it runs only on the
@@ -50,7 +50,8 @@ def _stdin_closed(ev: threading.Event) -> None:
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("dir", type=Path, help="the run directory (its rrd/ holds the capture files)")
     ap.add_argument("--run-id", default=None, help="recording id (default: from the files, else the directory name)")
-    ap.add_argument("-o", "--output", type=Path, default=None, help="the .rrd to write (default DIR/run.rrd)")
+    ap.add_argument("-o", "--out", "--output", dest="output", type=Path, default=None,
+                    help="the .rrd to write (default DIR/run.rrd)")
     ap.add_argument("--files", type=Path, nargs="+", default=None, help="only these capture files")
     ap.add_argument("--scenario", type=Path, default=None,
                     help="scenario for the blueprint (default DIR/scenario.json)")
@@ -100,7 +101,7 @@ def cmd_render(a: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m recorder",
+    ap = argparse.ArgumentParser(prog="hysense render",
                                  description="Render a run's capture files into one .rrd")
     add_arguments(ap)
     ap.add_argument("--log-level", default="WARNING")
