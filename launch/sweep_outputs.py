@@ -51,7 +51,8 @@ def plot_eta(rows: Sequence[RunRow], summary: dict[str, Any], path: Path, title:
     bootstrap interval (black square and bar), and the paper's η (red diamond). Bottom, the ratio of
     the metric's mean over the baseline's with its paired 95 % interval (black), each seed's own
     ratio (dots), the paper's ratio (red diamond) and 1 (dashed); a condition whose prior knowledge
-    differs from the baseline's (summary ``prior_differs``) is hatched and drawn grey, since its ratio is not comparable with the others'."""
+    differs from the baseline's (summary ``prior_differs``) is hatched and drawn grey, since its ratio
+    is not comparable with the others'."""
     import matplotlib
 
     matplotlib.use("Agg")
