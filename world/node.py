@@ -80,7 +80,7 @@ class WorldNode(Node):
             raise ValueError("the world needs --scenario")
         sc = self.scenario
         run = self.run_id
-        self.sim = WorldSim(sc, redeliver=self.args.lockstep)  # (a measurement unacknowledged goes out again)
+        self.sim = WorldSim(sc, redeliver=True)  # (a measurement unacknowledged goes out again)
         self.sim.geom.warm_up()  # before we are live: a first compile takes seconds (world/kernels.py)
         self.n = len(sc.starts)
         self.tick_pub = self.bus.publisher(keys.tick(run))
@@ -128,9 +128,11 @@ class WorldNode(Node):
                 if trace.ENABLED:  # (no string built per command otherwise)
                     trace.event(f"cmd/{r}", msg.k)
                 self.cmds.offer(msg.k, r, msg)
-                self.sim.ack(r, msg.k)  # the agent logged Observation k's measurements before commanding
             else:
                 self.latest[r] = msg
+        # the agent logged the measurements of Observation k, and of every observation it skipped
+        # (realtime), before commanding; each observation up to k carried those not acknowledged yet
+        self.sim.ack(r, msg.k)
 
     def _obs_sender(self, key: str) -> Sender | None:
         r = keys.robot_of(self.run_id, key)
