@@ -74,6 +74,16 @@ LATCHED_QOS = wire.Qos(reliability=wire.RELIABLE, durability=wire.TRANSIENT_LOCA
 ROSOUT_QOS = wire.Qos(reliability=wire.RELIABLE, durability=wire.TRANSIENT_LOCAL, history=wire.KEEP_LAST, depth=1000)
 
 
+def warm_up() -> None:
+    """Build rosbags' type store (1.5 s of CPU) and its serializers of the types it encodes here (code it
+    generates at a type's first use, about 1 s of CPU in all) before the run, not at its first events."""
+    for msg, typename in ((cv.event(""), cv.TOPICS[cv.EVENTS]), (cv.log(0.0, cv.INFO, "", ""), cv.TOPICS[cv.ROSOUT]),
+                          (cv.goal(0.0, (0.0, 0.0)), cv.TOPICS[cv.GOAL]),
+                          (cv.obstacles(0.0, [(0, [(0, 0), (1, 0), (0, 1)])]), cv.TOPICS[cv.OBSTACLES]),
+                          (cv.occupancy_grid(0.0, np.zeros((1, 1), np.int8), 1.0), cv.TOPICS[cv.MAP])):
+        wire.to_cdr(msg, typename)
+
+
 class Bridge(Node):
     role = "bridge"
 
@@ -133,7 +143,7 @@ class Bridge(Node):
         self.dt = float(sc.world.dt) if sc is not None else 0.0
         self.size = tuple(sc.world.size) if sc is not None else (0.0, 0.0)
         self.robots = int(sc.robots.count) if sc is not None else 1
-        wire.typestore()  # rosbags' type store (1.5 s of CPU to build) before the run, not at its first event
+        warm_up()
         self.ros = RosNode(self.bus.session, self.domain, self.extra.node_name)
         q = qos(self.depth)
         for t in (cv.CLOCK, cv.TF, cv.EVENTS):
