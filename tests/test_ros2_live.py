@@ -1,5 +1,6 @@
-"""With a real ROS 2 (Jazzy or newer, rmw_zenoh_cpp): the run's topics in ``ros2 topic list -t`` and an
-odometry message from ``ros2 topic echo``. Skipped where ``ros2`` is not on PATH (docs/ROS2.md)."""
+"""With a real ROS 2 (Jazzy or newer, rmw_zenoh_cpp): the run's topics in ``ros2 topic list -t``, an
+odometry message from ``ros2 topic echo``, and ``/map`` to a TRANSIENT_LOCAL subscriber that joins after it
+was published. Skipped where ``ros2`` is not on PATH (docs/ROS2.md)."""
 
 from __future__ import annotations
 
@@ -41,5 +42,9 @@ def test_ros2_cli_sees_the_run(tmp_path: Path) -> None:
         echo = subprocess.run(["ros2", "topic", "echo", "/robot0/odom", "--once", "--no-daemon"], env=env,
                               capture_output=True, text=True, timeout=60)
         assert echo.returncode == 0 and "child_frame_id: robot0/base_link" in echo.stdout, echo.stderr
+        latched = subprocess.run(["ros2", "topic", "echo", "/map", "--once", "--no-daemon", "--qos-durability",
+                                  "transient_local", "--qos-reliability", "reliable", "--field", "info.width"],
+                                 env=env, capture_output=True, text=True, timeout=60)
+        assert latched.returncode == 0 and latched.stdout.split()[0] == "200", latched.stderr
     finally:
         lk.kill_tree(proc, run_id)
