@@ -162,6 +162,8 @@ def test_bad_ros2_options_exit_2(tmp_path) -> None:
     assert main(["run", PAPER, "--agent", "ros2:9"]) == 2
     assert main(["run", PAPER, "--agent", "ros:1"]) == 2
     assert main(["run", PAPER, "--ros2", "--ros-domain", "300"]) == 2
+    assert main(["run", PAPER, "--ros2", "--ros2-rate", "-1"]) == 2
+    assert main(["run", PAPER, "--secure", "--agent", "ros2:1"]) == 2
     assert main(["export", "mcap", str(tmp_path)]) == 2  # no run.rrd there
     bad = tmp_path / "x.mcap"
     bad.write_bytes(b"not an mcap file")
