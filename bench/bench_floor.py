@@ -441,6 +441,8 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
         ap.error(f"--robots {a.robots!r}: expected robot counts such as 3,16")
     if not counts or any(n < 1 for n in counts) or a.ticks < 1 or a.warmup < 1:
         ap.error("--robots, --ticks and --warmup must be positive")
+    if a.ros2_rate is not None and not 0 <= a.ros2_rate <= 1000:
+        ap.error(f"--ros2-rate {a.ros2_rate}: expected 0 (every tick) to 1000 Hz")
     dt = _scenario(1).world.dt
     res: dict[str, Any] = {}
     raw: dict[str, Any] = {}
