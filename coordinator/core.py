@@ -32,6 +32,7 @@ import numpy as np
 
 from coordinator import assign as asg
 from coordinator import info
+from coordinator import mission as ms
 from coordinator.coverage import CoverageMap
 from coordinator.fusion import MeasId
 from coordinator.registry import AddResult, Registry, TargetStatus
@@ -40,8 +41,6 @@ from runtime.messages import (
     AgentLog,
     CoordState,
     Coverage,
-    CurveChange,
-    CurveRow,
     Done,
     KnownMap,
     Measurement,
@@ -125,11 +124,8 @@ class Coordinator:
         self.coverage = CoverageMap(cov.GridSpec(sc.world.size, sc.coordinator.coverage_cell), sc.wide.range,
                                     sc.wide.fov)
         self._obstacle_polys: tuple[int, list[np.ndarray]] = (-1, [])
-        # every target is known a priori: only then can "every target classified" end a budget mission
-        self.all_targets_known = sc.prior.targets == "all"
-        self.curve: list[CurveRow] = []  # the beliefs' changes over the mission (CoordState.curve)
-        self._curve_key: dict[int, tuple[int, float]] = {}  # target → (readings fused, max b) last noted
-        self._curve_dirty: set[int] | None = None  # targets fused into since the last row (None: all, at first)
+        self.all_targets_known = sc.prior.targets == "all"  # (then "all classified" ends a budget mission)
+        self.curve = ms.CurveLog()  # the beliefs' changes over the mission (CoordState.curve)
 
     # ------------------------------------------------------------------ inputs
 
@@ -158,8 +154,7 @@ class Coordinator:
             self._event(k, f"{res.rejected} measurement(s) from {who} do not fit the sensor model", "warn")
         if res.changed:
             self._dirty = True
-        if self._curve_dirty is not None:  # (before the first row every target is noted anyway)
-            self._curve_dirty.update(self.reg.measurements[i].target for i in res.fused)
+        self.curve.fused(self.reg.measurements[i].target for i in res.fused)
 
     def on_report(self, rep: Report) -> bool:
         """Merge one report. Returns True when the agent's log should be pulled (a gap in k: a report
@@ -427,7 +422,7 @@ class Coordinator:
             targets.append(pt)
         modes = {r: self.robots[r].mode for r in live}
         classified = len(self.reg.classified())
-        self._curve_row(k)
+        self.curve.row(k, self.reg.targets, self.total_distance())
         self.coverage.flush(self.obstacle_polygons(), k)
         key = (tuple(sorted((r, tuple(a)) for r, a in assignments.items())), tuple(targets),
                self.reg.map_version, tuple(sorted(modes.items())), classified, self.coverage.version)
@@ -437,32 +432,6 @@ class Coordinator:
         return Plan(k=k, version=self.plan_version, incarnation=self.incarnation, assignments=assignments,
                     targets=targets, obstacles_version=self.reg.map_version, robot_modes=modes,
                     classified=classified, goal=self.cfg.goal, coverage_version=self.coverage.version)
-
-    def _curve_row(self, k: int, final: bool = False) -> None:
-        """Note the targets whose belief changed since the last row (all of them at the first), with
-        the team's distance: a row of :attr:`curve` at tick k. ``final`` (Done) adds a row even when
-        nothing changed, so that the curve reaches the mission's end. A change after Done (a measurement
-        of the mission that arrived late) is a row at Done's k and distance."""
-        changes = []
-        dirty, self._curve_dirty = self._curve_dirty, set()
-        for j in sorted(self.reg.targets if dirty is None else dirty):
-            bel = self.reg.targets[j].belief
-            key = (bel.n, bel.top)
-            if self._curve_key.get(j) == key:
-                continue
-            self._curve_key[j] = key
-            b = bel.belief
-            changes.append(CurveChange(target=int(j), map_class=int(np.argmax(b)), top=float(bel.top),
-                                       entropy=float(info.entropy(b))))
-        last = self.curve[-1] if self.curve else None
-        if not changes and (not final or (last is not None and last.k == k)):
-            return
-        done = self._done if not final else None
-        if done is not None and last is not None:  # a late measurement of the mission: at its end
-            k, dist = done.k, last.distance
-        else:
-            dist = self.total_distance()
-        self.curve.append(CurveRow(k=int(k), distance=float(dist), changes=changes))
 
     # ------------------------------------------------------------------ other messages
 
@@ -484,13 +453,10 @@ class Coordinator:
         return self.coverage.share(cov.free_cells(self.coverage.spec, self.obstacle_polygons()))
 
     def done(self, k: int) -> Done | None:
-        """``Done`` once the goal number of targets is classified (``mission.stop = "classified"``) or
-        has had an accurate measurement (``"measured"``, the paper's rule, §IV-A), or, with ``"budget"``,
-        once the team's distance (the robots' reported odometry summed) reaches ``mission.budget`` or
-        t = k·dt reaches ``mission.budget_time`` (reason ``"budget"``), or, when every target was known a
-        priori, every one is classified (reason ``"goal"``: the coordinator cannot tell right from wrong,
-        max b ≥ τ is all it sees; with targets still to be found the budget alone ends it); or t reaches
-        the time limit; the same message from then on.
+        """``Done`` once the mission's stopping rule says so (coordinator/mission.py: the goal number of
+        targets classified, ``mission.stop = "classified"``, or measured by the accurate sensor,
+        ``"measured"``, the paper's rule, §IV-A; a budget spent, ``"budget"``), or t = k·dt reaches the
+        time limit; the same message from then on.
 
         Its k is the newest tick known here: k itself, or a later one when this coordinator is
         catching up (a restarted one steps through every tick from the earliest report it holds,
@@ -502,30 +468,18 @@ class Coordinator:
         mission = self.scenario.mission
         n = len(self.reg.classified())
         n_measured = len(self.reg.measured())
-        count = n_measured if mission.stop == "measured" else n
-        reason = None
-        if mission.stop == "budget":
-            count, goal = n, len(self.reg.targets)
-            if goal and n >= goal and self.all_targets_known:
-                reason = "goal"
-            elif mission.budget is not None and self.total_distance() >= mission.budget:
-                reason = "budget"
-            elif mission.budget_time is not None and k * self.dt >= mission.budget_time - 1e-9:
-                reason = "budget"
-        else:
-            goal = self.cfg.goal
-            if count >= goal:
-                reason = "goal"
-        if reason is None and k * self.dt >= self.time_limit - 1e-9:
-            reason = "time_limit"
+        p = ms.Progress(k * self.dt, self.total_distance(), n, n_measured, len(self.reg.targets),
+                        self.all_targets_known)
+        reason = ms.stop_reason(mission, self.cfg.goal, self.time_limit, p)
         if reason is not None:
             end = max(k, self.k, self.newest_measurement)
             t = end * self.dt
             self._done = Done(k=end, t=t, reason=reason, classified=n, measured=n_measured)  # type: ignore[arg-type]
-            what = "classified" if mission.stop == "budget" else mission.stop
-            self._event(k, f"done: {reason} at t = {t:.1f} s, team distance {self.total_distance():.1f} m, "
-                           f"{count}/{goal} {what} ({n} classified, {n_measured} measured)")
-            self._curve_row(end, final=True)
+            count = n_measured if mission.stop == "measured" else n
+            goal = p.targets if mission.stop == "budget" else self.cfg.goal
+            self._event(k, f"done: {reason} at t = {t:.1f} s, team distance {p.distance:.1f} m, {count}/{goal} "
+                           f"{mission.stop} ({n} classified, {n_measured} measured)")
+            self.curve.row(end, self.reg.targets, p.distance, end=True)
         return self._done
 
     def status(self, k: int) -> Status:
@@ -540,7 +494,7 @@ class Coordinator:
                           beliefs={j: [float(p) for p in b] for j, b in self.reg.beliefs().items()},
                           classified=self.reg.classified(), refusion_error=err if math.isfinite(err) else 1.0,
                           recovered_from=self.recovered_from, restarts_seen=self.restarts_seen,
-                          curve=list(self.curve))
+                          curve=list(self.curve.rows))
 
     def drain_events(self) -> list[Event]:
         ev, self.events = self.events, []

@@ -229,3 +229,28 @@ def test_the_curve_replays_to_the_final_beliefs_of_a_random_run() -> None:
     for j, rec in c.reg.targets.items():
         b = rec.belief.belief
         assert last[j][:2] == (int(np.argmax(b)), float(b.max())), j
+
+
+def test_stop_reason_of_every_rule() -> None:
+    from coordinator.mission import Progress, stop_reason
+    from runtime.scenario import MissionCfg
+
+    def p(t: float = 1.0, d: float = 5.0, c: int = 0, m: int = 0, n: int = 4, known: bool = True) -> Progress:
+        return Progress(t, d, c, m, n, known)
+
+    measured, classified = MissionCfg(stop="measured"), MissionCfg(stop="classified")
+    assert stop_reason(measured, 3, 900.0, p(m=3, c=0)) == "goal"
+    assert stop_reason(measured, 3, 900.0, p(m=2, c=4)) is None  # the paper's rule counts measured targets
+    assert stop_reason(classified, 3, 900.0, p(m=4, c=2)) is None
+    assert stop_reason(classified, 3, 900.0, p(c=3)) == "goal"
+    assert stop_reason(classified, 3, 900.0, p(t=900.0)) == "time_limit"
+    dist = MissionCfg(stop="budget", budget=50.0)
+    assert stop_reason(dist, 3, 900.0, p(d=49.99, c=3)) is None  # the goal is not read by a budget mission
+    assert stop_reason(dist, 3, 900.0, p(d=50.0)) == "budget"
+    assert stop_reason(dist, 3, 900.0, p(c=4, n=4)) == "goal"  # every target classified ...
+    assert stop_reason(dist, 3, 900.0, p(c=4, n=4, known=False)) is None  # ... unless more may be found
+    assert stop_reason(dist, 3, 900.0, p(c=0, n=0)) is None
+    assert stop_reason(dist, 3, 900.0, p(t=900.0)) == "time_limit"  # the budget was never spent: a failure
+    both = MissionCfg(stop="budget", budget=50.0, budget_time=30.0)
+    assert stop_reason(both, 3, 900.0, p(t=30.0 - 1e-12)) == "budget"  # k·dt rounding
+    assert stop_reason(both, 3, 900.0, p(t=29.9, d=20.0)) is None
