@@ -13,7 +13,7 @@ from typing import Any
 # --first-seed 100 --conditions greedy-nearest --variant cap1=greedy-nearest:coordinator.max_reads=1 --variant
 # cap2=…`` (or ``--conditions greedy-capped --set coordinator.max_reads=K``: a sweep's --set comes after the
 # condition's own, so it wins).
-GREEDY_CAP = 2
+GREEDY_CAP = 3
 
 # name → the ``hysense run`` options that make it (launch/cli.py; "set" is one ``--set KEY=VALUE``). Every option
 # is explicit, so that a scenario's own defaults cannot leak into a condition.
