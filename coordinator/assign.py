@@ -36,7 +36,8 @@ position to the target's polygon (0 inside it); see :func:`distance_matrix`.
   score (targets confirmed at τ less wrong_cost × wrong) of n = 1…3 more accurate readings, with the
   wide readings their route brings, per metre of that route; a second robot joins a target only when
   its own readings add to what the first one's are expected to bring, at a better rate than anything
-  else it could reach (``assign_info_tau``).
+  else it could reach (``assign_info_tau``). With ``coordinator.tau_secondary`` the targets nobody
+  holds that are still worth reading then go to their nearest robot after its own (coordinator/tau.py).
 - ``random-assignment`` (not the paper's row 3: it discards distance as well as information): a
   robot keeps its target until it is classified, otherwise it draws one uniformly among the
   candidates not held by another robot (among all candidates if every one is held).
