@@ -7,7 +7,9 @@
 (10) v_c = v + k‖F‖, pruned to v_max.
 
 ρ is the distance to the C-obstacle: for another disc robot of the same radius r, the centre distance
-less 2r; for a polygon, the distance from the centre to the polygon less r.
+less 2r; for a polygon, the distance from the centre to the polygon less r. The known obstacles are
+the known map's (``KnownMap.polygons_near``), the workspace boundary's four walls among them: a field
+blind to the boundary pushes a robot through it (away from a neighbour between it and the wall).
 
 Three refinements, each documented where the parameter is (PlannerCfg):
 - The paper adds the gradient to the controller that tracks the path τ_i; here that tracking term is a
