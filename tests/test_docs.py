@@ -16,7 +16,7 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 DOCS = sorted((REPO / "docs").glob("*.md")) + [REPO / "README.md"]
 # rewritten on other branches; each leaves this set once that branch is merged
-PENDING: set[str] = {"RESULTS.md"}
+PENDING: set[str] = set()
 
 FORBIDDEN = {
     "an issue number": re.compile(r"\bissues?\s*#?\d+|(?<![\w/&;])#\d+\b", re.IGNORECASE),
