@@ -425,3 +425,14 @@ def test_command_line_writes_the_files(tmp_path: Path, capsys: pytest.CaptureFix
     assert "192.0.2.10" in [str(a) for a in alt.get_values_for_type(x509.IPAddress)]
     assert main([str(tmp_path / "d"), "--run", "a b", "--robots", "2"]) == 2
     assert not (tmp_path / "d").exists()
+
+
+def test_a_secure_run_listens_with_tls_only(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "launch", "run", lk.PAPER, "--secure", "--listen", "tcp/127.0.0.1:7447",
+                        "--out", str(tmp_path / "out")], cwd=lk.REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "expected tls/HOST:PORT" in r.stderr and len(r.stderr.strip().splitlines()) == 1, \
+        r.stderr
+    assert not (tmp_path / "out").exists()
