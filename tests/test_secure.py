@@ -29,7 +29,7 @@ from launch import certs
 from launch.secure import DICTIONARY, ROUTER_FILE, make_credentials, subjects, username
 from runtime import keys
 from runtime.bus import Bus, BusConfig
-from runtime.messages import Command
+from runtime.messages import Command, Tick
 from tests import launchkit as lk
 from tests.helpers import Children, free_endpoint, run_id, wait_until
 
@@ -288,6 +288,20 @@ def test_a_wrong_password_cannot_open(net: SecureNet, tmp_path: Path) -> None:
     bad = _variant(net, tmp_path, "swapped", lambda c: c["transport"]["auth"]["usrpwd"].update(password=pw))
     with pytest.raises(zenoh.ZError):
         net.bus("agent", 0, cfg_file=bad, timeout_ms=1500)
+
+
+def test_a_stranger_peer_opens_alone_and_gets_nothing(net: SecureNet) -> None:
+    """A peer session opens without a router; with no credentials it never joins the run."""
+    world = net.bus("world")
+    watcher = net.bus("launch")
+    seen = Inbox()
+    watcher.session.declare_subscriber(net.k("world/tick"), seen)
+    stranger = net.bus("agent", 0, cfg_file=None, mode="peer", timeout_ms=1500)
+    got = Inbox()
+    stranger.session.declare_subscriber(net.k("**"), got)
+    handshake(world, net.k("world/tick"), seen, Tick(k=1, t=0.1, robots_live=[0]).encode())
+    assert list(stranger.session.info.routers_zid()) == [] and list(stranger.session.info.peers_zid()) == []
+    assert got.items == []
 
 
 def test_plain_tcp_to_the_tls_port_is_refused(net: SecureNet) -> None:
