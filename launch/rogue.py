@@ -148,7 +148,7 @@ def insider(a: argparse.Namespace, stop: threading.Event) -> dict[str, int]:
             for i in range(a.robots):
                 msgs = forged(k, i)
                 for rel in QUERYABLES:
-                    if i > 0 and "{i}" not in rel:
+                    if rel in a.skip or (i > 0 and "{i}" not in rel):
                         continue  # (the coordinator's and the world's keys once a round)
                     key = f"{p}/{rel.replace('{i}', str(i))}"
                     for name in ("obs", "plan", "cmd"):
@@ -180,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--insider", action="store_true", help="try to write through every queryable (see above)")
     ap.add_argument("--puts", action="store_true", help="insider: also put forged messages on others' keys")
     ap.add_argument("--identity", default="agent-0", help="insider: the ROLE-ID its credentials are of")
+    ap.add_argument("--skip", action="append", default=[], metavar="KEY",
+                    help="insider: leave out this queryable (as QUERYABLES spells it; repeat)")
     ap.add_argument("--robots", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--zenoh-config")
