@@ -29,7 +29,7 @@ from launch import certs
 from launch.secure import DICTIONARY, ROUTER_FILE, make_credentials, subjects, username
 from runtime import keys
 from runtime.bus import Bus, BusConfig
-from runtime.messages import Command
+from runtime.messages import Command, Tick
 from tests import launchkit as lk
 from tests.helpers import Children, free_endpoint, run_id, wait_until
 
@@ -290,6 +290,20 @@ def test_a_wrong_password_cannot_open(net: SecureNet, tmp_path: Path) -> None:
         net.bus("agent", 0, cfg_file=bad, timeout_ms=1500)
 
 
+def test_a_stranger_peer_opens_alone_and_gets_nothing(net: SecureNet) -> None:
+    """A peer session opens without a router; with no credentials it never joins the run."""
+    world = net.bus("world")
+    watcher = net.bus("launch")
+    seen = Inbox()
+    watcher.session.declare_subscriber(net.k("world/tick"), seen)
+    stranger = net.bus("agent", 0, cfg_file=None, mode="peer", timeout_ms=1500)
+    got = Inbox()
+    stranger.session.declare_subscriber(net.k("**"), got)
+    handshake(world, net.k("world/tick"), seen, Tick(k=1, t=0.1, robots_live=[0]).encode())
+    assert list(stranger.session.info.routers_zid()) == [] and list(stranger.session.info.peers_zid()) == []
+    assert got.items == []
+
+
 def test_plain_tcp_to_the_tls_port_is_refused(net: SecureNet) -> None:
     with pytest.raises(zenoh.ZError):
         net.bus("agent", 0, timeout_ms=1500, ep="tcp/" + net.ep.split("/", 1)[1])
@@ -425,3 +439,14 @@ def test_command_line_writes_the_files(tmp_path: Path, capsys: pytest.CaptureFix
     assert "192.0.2.10" in [str(a) for a in alt.get_values_for_type(x509.IPAddress)]
     assert main([str(tmp_path / "d"), "--run", "a b", "--robots", "2"]) == 2
     assert not (tmp_path / "d").exists()
+
+
+def test_a_secure_run_listens_with_tls_only(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "launch", "run", lk.PAPER, "--secure", "--listen", "tcp/127.0.0.1:7447",
+                        "--out", str(tmp_path / "out")], cwd=lk.REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "expected tls/HOST:PORT" in r.stderr and len(r.stderr.strip().splitlines()) == 1, \
+        r.stderr
+    assert not (tmp_path / "out").exists()
