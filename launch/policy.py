@@ -6,7 +6,10 @@ that the page holds exactly that text), and tests/test_policy.py enumerates ever
 against a real router. Keys are relative to ``hs/{run}/``; ``{i}`` is a robot id.
 
 Who: ``world``, ``coordinator``, ``launch`` (the launcher, which scores the run), ``agent`` (every
-agent), ``agent:i`` (agent i on the keys of robot i only). The rogue publisher of the ``garbage``
+agent), ``agent:i`` (agent i on the keys of robot i only), ``bridge`` (the ROS 2 bridge of ``--ros2``,
+an observer: it reads what it republishes and puts nothing on ``hs/``; its ROS keys are in
+:func:`ros_rights`, with those of ``ros``, a ROS 2 client that may read the ROS keys and put
+nothing). The rogue publisher of the ``garbage``
 fault authenticates and may do nothing at all. The recorder is no subject: it reads the capture files
 the processes write, not the bus.
 
@@ -27,31 +30,34 @@ from typing import Any
 
 PUT, SUBSCRIBE, QUERY, SERVE, LIVELINESS = "put", "subscribe", "query", "serve", "liveliness"
 VERBS = (PUT, SUBSCRIBE, QUERY, SERVE, LIVELINESS)
-ROLES = ("world", "coordinator", "agent", "launch", "rogue")
+ROLES = ("world", "coordinator", "agent", "launch", "rogue", "bridge", "ros")
 _AGENTS = ("agent",)
 
 # key → verb → who. Anything not named here is refused (the policy's default is deny).
 TABLE: tuple[tuple[str, dict[str, tuple[str, ...]]], ...] = (
     ("world/tick", {PUT: ("world",), SUBSCRIBE: ("coordinator", "launch")}),
     ("world/truth", {SERVE: ("world",), QUERY: ("launch",)}),
-    ("robot/{i}/obs", {PUT: ("world",), SERVE: ("world",), SUBSCRIBE: ("agent:i",), QUERY: ("agent:i",)}),
+    ("robot/{i}/obs", {PUT: ("world",), SERVE: ("world",), SUBSCRIBE: ("agent:i", "bridge"), QUERY: ("agent:i",)}),
     ("robot/{i}/cmd", {PUT: ("agent:i",), SERVE: ("agent:i",), SUBSCRIBE: ("world",), QUERY: ("world",)}),
-    ("robot/{i}/report", {PUT: ("agent:i",), SERVE: ("agent:i",), SUBSCRIBE: ("coordinator",),
+    ("robot/{i}/report", {PUT: ("agent:i",), SERVE: ("agent:i",), SUBSCRIBE: ("coordinator", "bridge"),
                           QUERY: ("coordinator",)}),
     ("robot/{i}/log", {SERVE: ("agent:i",), QUERY: ("coordinator", "launch")}),
-    ("coord/plan", {PUT: ("coordinator",), SERVE: ("coordinator",), SUBSCRIBE: ("agent", "launch"),
+    ("coord/plan", {PUT: ("coordinator",), SERVE: ("coordinator",), SUBSCRIBE: ("agent", "launch", "bridge"),
                     QUERY: ("agent", "launch")}),
-    ("coord/map", {PUT: ("coordinator",), SERVE: ("coordinator",), SUBSCRIBE: ("agent",), QUERY: ("agent",)}),
-    ("coord/coverage", {PUT: ("coordinator",), SERVE: ("coordinator",), SUBSCRIBE: ("agent",),
-                        QUERY: ("agent", "launch")}),
-    ("coord/done", {PUT: ("coordinator",), SERVE: ("coordinator",), SUBSCRIBE: ("world", "agent", "launch"),
-                    QUERY: ("world", "agent", "launch")}),
+    ("coord/map", {PUT: ("coordinator",), SERVE: ("coordinator",), SUBSCRIBE: ("agent", "bridge"),
+                   QUERY: ("agent", "bridge")}),
+    ("coord/coverage", {PUT: ("coordinator",), SERVE: ("coordinator",), SUBSCRIBE: ("agent", "bridge"),
+                        QUERY: ("agent", "launch", "bridge")}),
+    ("coord/done", {PUT: ("coordinator",), SERVE: ("coordinator",),
+                    SUBSCRIBE: ("world", "agent", "launch", "bridge"), QUERY: ("world", "agent", "launch")}),
     ("coord/status", {PUT: ("coordinator",), SUBSCRIBE: ("launch",)}),
     ("coord/state", {SERVE: ("coordinator",), QUERY: ("launch",)}),
     ("control", {PUT: ("launch",), SUBSCRIBE: ("world", "coordinator", "agent")}),
 )
-# liveliness tokens: each subject but the rogue on its own alive/{role}/{id}/* only
+# liveliness tokens: each subject but the rogue on its own alive/{role}/{id}/* only; the bridge holds
+# none but watches them (it reports a process lost or joined)
 TOKEN_ROLES = ("world", "coordinator", "agent", "launch")
+WATCH_ROLES = (*TOKEN_ROLES, "bridge")
 
 # zenoh 1.10's access-control message kinds (zenoh_config::AclMessage) and flows
 INGRESS, EGRESS = "ingress", "egress"
@@ -120,10 +126,36 @@ def rights(prefix: str, role: str, node_id: str, robots: int) -> dict[tuple[str,
                     add(fm, f"{prefix}/{key if i is None else key.replace('{i}', i)}")
     if role in TOKEN_ROLES:
         add((INGRESS, "liveliness_token"), f"{prefix}/alive/{role}/{node_id}/*")
+    if role in WATCH_ROLES:
         for m in ("declare_liveliness_subscriber", "liveliness_query"):
             add((INGRESS, m), f"{prefix}/alive/**")
         for fm in _ROUTING:
             add(fm, f"{prefix}/**")
+    return out
+
+
+def ros_rights(role: str, domain: int) -> dict[tuple[str, str], list[str]]:
+    """The ROS 2 side of ``--ros2``: (flow, message) → key expressions on ROS domain ``domain``'s keys.
+
+    The bridge puts only on ROS data keys ``D/**``, declares its graph tokens on ``@ros2_lv/D/**`` and,
+    for its TRANSIENT_LOCAL publishers (zenoh-ext AdvancedPublisher), serves their caches and holds
+    their detection tokens under ``D/**/@adv/**``. The ROS client (``ros``) reads those keys and
+    declares its graph and detection tokens; it may put and serve nothing, so nothing it sends becomes
+    any process's input. Both receive what the ROS keys carry. Other roles get nothing here."""
+    data, graph, adv = f"{int(domain)}/**", f"@ros2_lv/{int(domain)}/**", f"{int(domain)}/**/@adv/**"
+    ros = [data, graph, adv]
+    read = ("declare_subscriber", "declare_liveliness_subscriber", "query", "liveliness_query")
+    receive = ("put", "reply", "query", "declare_subscriber", "declare_queryable", "liveliness_token",
+               "declare_liveliness_subscriber", "liveliness_query")
+    if role not in ("bridge", "ros"):
+        return {}
+    out: dict[tuple[str, str], list[str]] = {(INGRESS, m): list(ros) for m in read}
+    out.update({(EGRESS, m): list(ros) for m in receive})
+    out[(INGRESS, "liveliness_token")] = [graph, adv]
+    if role == "bridge":
+        out[(INGRESS, "put")] = [data, adv]
+        out[(INGRESS, "declare_queryable")] = [adv]
+        out[(INGRESS, "reply")] = [adv]
     return out
 
 
@@ -157,5 +189,5 @@ def markdown() -> str:
     for key, verbs in TABLE:
         lines.append(f"| `{key.replace('{i}', 'i')}` | " + " | ".join(_who(verbs.get(v, ())) for v in VERBS[:4]) + " |")
     lines.append("| `alive/{role}/{id}/*` | liveliness token: its own only (" + ", ".join(TOKEN_ROLES)
-                 + "); every one of them may watch and query `alive/**` | | | |")
+                 + "); every one of them and the bridge may watch and query `alive/**` | | | |")
     return "\n".join(lines) + "\n"

@@ -200,7 +200,8 @@ class Mission:
 
         host = self.router_ep.split("/", 1)[1].rpartition(":")[0].strip("[]")  # the router's certificate names it
         return make_credentials(self.out / "secure", self.o.run_id, self.s.robots.count,
-                                [host, self.o.listen_host, "127.0.0.1", "localhost"])
+                                [host, self.o.listen_host, "127.0.0.1", "localhost"],
+                                ros_domain=self.o.ros_domain if self.o.ros2 else None)
 
     def _router_listen(self) -> list[str]:
         return [self.router_ep]

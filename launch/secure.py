@@ -48,12 +48,13 @@ ROUTER_ID = "router-0"
 LOCAL_NAMES = ["127.0.0.1", "localhost", "::1"]
 
 
-def subjects(robots: int) -> list[tuple[str, str]]:
-    """(role, id) of every process that gets credentials, in a fixed order."""
+def subjects(robots: int, ros2: bool = False) -> list[tuple[str, str]]:
+    """(role, id) of every process that gets credentials, in a fixed order; with ``ros2`` also the ROS 2
+    bridge (``bridge-0``) and one ROS 2 client (``ros-0``, for rmw_zenoh_cpp nodes on the ROS side)."""
     if robots < 1:
         raise ValueError(f"robots: expected at least 1, got {robots}")
     return [("world", "0"), ("coordinator", "0"), *[("agent", str(i)) for i in range(robots)],
-            ("launch", "0"), ("rogue", "0")]
+            ("launch", "0"), ("rogue", "0"), *([("bridge", "0"), ("ros", "0")] if ros2 else [])]
 
 
 def username(role: str, node_id: str) -> str:
@@ -65,12 +66,18 @@ def subject(identity: str) -> dict[str, Any]:
     return {"id": identity, "cert_common_names": [identity], "usernames": [identity]}
 
 
-def acl_policy(run_id: str, robots: int) -> dict[str, Any]:
-    """The router's ``access_control`` section: default deny, one subject per process."""
+def acl_policy(run_id: str, robots: int, ros_domain: int | None = None) -> dict[str, Any]:
+    """The router's ``access_control`` section: default deny, one subject per process; with
+    ``ros_domain`` (``--ros2``) the bridge's and a ROS 2 client's rights too (policy.ros_rights)."""
     p = keys.prefix(run_id)
-    subs = subjects(robots)
-    return policy.acl(p, [subject(username(r, i)) for r, i in subs],
-                      {username(r, i): policy.rights(p, r, i, robots) for r, i in subs})
+    subs = subjects(robots, ros_domain is not None)
+    grants = {}
+    for r, i in subs:
+        g = policy.rights(p, r, i, robots)
+        for fm, exprs in (policy.ros_rights(r, ros_domain) if ros_domain is not None else {}).items():
+            g.setdefault(fm, []).extend(e for e in exprs if e not in g.get(fm, []))
+        grants[username(r, i)] = g
+    return policy.acl(p, [subject(username(r, i)) for r, i in subs], grants)
 
 
 # a query is a read: the router drops any query with a payload or an attachment (zenoh counts both
@@ -99,16 +106,17 @@ def process_config(d: Path, identity: str, password: str) -> str:
 
 
 def make_credentials(dir: str | Path, run_id: str, robots: int, router_names: list[str] | None = None,
-                     keep_ca_key: bool = False) -> Path:
+                     keep_ca_key: bool = False, ros_domain: int | None = None) -> Path:
     """Write every process's certificate and configuration, the router's and its policy into ``dir``.
 
     ``router_names``: the addresses (or DNS names) the router is reached by, written into its
     certificate (default: loopback). The CA's key is deleted once every certificate is signed (no
     certificate can be added later) unless ``keep_ca_key``. Returns ``dir``. A second call for the
-    same directory replaces every file: a new CA, new keys, new passwords."""
+    same directory replaces every file: a new CA, new keys, new passwords. With ``ros_domain``
+    (``--ros2``) the bridge's and a ROS 2 client's (``ros-0.json5``) are written too."""
     keys.check_run_id(run_id)
     out = private_dir(Path(dir).resolve())
-    subs = subjects(robots)
+    subs = subjects(robots, ros_domain is not None)
     ca = certs.make_ca(out, run_id)
     certs.issue(out, ca, ROUTER_ID, router_names or LOCAL_NAMES)
     passwords = {username(r, i): secrets.token_urlsafe(24) for r, i in subs}
@@ -120,7 +128,7 @@ def make_credentials(dir: str | Path, run_id: str, robots: int, router_names: li
     router_cfg = {  # the router checks the others; it needs the dictionary, no password of its own
         "transport": {"auth": {"usrpwd": {"dictionary_file": str(out / DICTIONARY)}},
                       "link": {"protocols": ["tls"], "tls": tls_router(out, ROUTER_ID)}},
-        "access_control": acl_policy(run_id, robots),
+        "access_control": acl_policy(run_id, robots, ros_domain),
         "low_pass_filter": NO_QUERY_PAYLOAD,
     }
     write_private(out / ROUTER_FILE, json.dumps(router_cfg, indent=2) + "\n")

@@ -38,12 +38,6 @@ def _with_insider(tmp: Path, tag: str, secure: bool) -> tuple[lk.Run, dict[str, 
             argv = ["-m", "launch.rogue", "--insider", "--run", run, "--connect", ep, "--robots", "3", "--rate", "4"]
             if secure:
                 argv += ["--zenoh-config", str(cfg), "--puts"]
-            else:
-                # the coordinator answers coord/state after merging the reports queued so far, on Zenoh's
-                # thread: a query mid-run can change the order of a merge and so the bits of the beliefs
-                # (a read with a side effect, not a payload read). Until it answers from a snapshot taken
-                # between ticks, the open run leaves it out; the secure run's policy refuses it to agents.
-                argv += ["--skip", "coord/state"]
             ins = kids.spawn(argv)
             r = lk.finish(proc, out, run, timeout=400.0)
             ins.send_signal(signal.SIGTERM)

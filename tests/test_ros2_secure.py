@@ -27,15 +27,17 @@ def test_credentials_name_the_bridge_and_a_ros_client_only_with_ros2(tmp_path: P
     d = make_credentials(tmp_path / "b", run, 2, ros_domain=3)
     assert {username(r, i) for r, i in subjects(2, ros2=True)} >= {"bridge-0", "ros-0"}
     acl = json.loads((d / "router-0.json5").read_text())["access_control"]
-    everyone = next(p for p in acl["policies"] if p["id"] == "everyone")
-    assert "bridge-0" in everyone["subjects"] and "ros-0" not in everyone["subjects"]  # ros-0 reads no hs/
     rules = {r["id"]: r for r in acl["rules"]}
     mine = {u: [rules[rid] for p in acl["policies"] if p["subjects"] == [u] for rid in p["rules"]]
             for u in ("bridge-0", "ros-0")}
     puts = {u: [e for r in rs if "put" in r["messages"] and r["flows"] == ["ingress"] for e in r["key_exprs"]]
             for u, rs in mine.items()}
     assert puts["ros-0"] == [] and sorted(puts["bridge-0"]) == ["3/**", "3/**/@adv/**"]
-    assert not any(e.startswith("hs/") for rs in mine.values() for r in rs for e in r["key_exprs"])
+    hs = {u: [(r["flows"], r["messages"], e) for r in rs for e in r["key_exprs"] if e.startswith("hs/")]
+          for u, rs in mine.items()}
+    assert hs["ros-0"] == []  # the ROS client reads nothing of the run's own keys
+    assert all(f == ["egress"] or m[0] in ("declare_subscriber", "declare_liveliness_subscriber", "query",
+                                            "liveliness_query") for f, m, _ in hs["bridge-0"])  # it only reads hs/
 
 
 def _client(cred: Path, ep: str) -> Any:
