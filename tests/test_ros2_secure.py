@@ -55,7 +55,7 @@ def test_a_secure_run_with_the_bridge_publishes_to_a_ros_client_and_its_insiders
 
     from launch.run import free_port
 
-    ep = f"tcp/127.0.0.1:{free_port()}"
+    ep = f"tls/127.0.0.1:{free_port()}"  # --secure listens with TLS only
     proc, out, run_id = lk.start([lk.PAPER, "--robots", "2", "--secure", "--ros2", "--listen", ep, "--no-record",
                                   "--set", "world.time_limit=40", "--realtime", "2",
                                   "--fault", "garbage:robot/*/cmd:100"], tmp_path, "rossec")
