@@ -6,20 +6,15 @@ assignment and the mission's end. The process shell (``coordinator/node.py``) ca
 - ``on_report(report)`` for every ``Report`` (returns whether the agent's log must be pulled: a gap in k),
 - ``on_log(log, recovery)`` with every ``AgentLog`` pulled (at start, after a restart, on a gap),
 - ``on_robot_joined(id, incarnation)`` / ``on_robot_lost(id)`` from the liveliness tokens,
-- ``make_plan(k)`` once per tick (assignments are recomputed only when an event happened since the
-  last plan: a detection, a new obstacle, a fused measurement, a robot lost or joined — §IV-A),
-- ``done(k)``, ``status(k)``, ``state(k)``, ``known_map()`` for the other messages,
+- ``make_plan(k)`` once per tick (assignments recomputed only after an event: a detection, a new
+  obstacle, a fused measurement, a robot lost or joined — §IV-A),
+- ``done(k)``, ``status(k)``, ``state(k)``, ``known_map()`` for the other messages, and drains ``events``.
 
-and drains ``events`` (text lines for the log and the Rerun TextLog).
-
-The mission ends at Done(k): from then on a measurement taken after k is not fused (it is counted in
-``after_done``), so the beliefs, the classified targets and W1 read afterwards are the mission's as it
-stood at its end. The world can step once or twice past k before Done reaches it (in realtime mode it
-does not wait), and the robots' sensors go on; before this cut, such a measurement could lower a
-classified target's belief below τ after Done had counted it.
-
-Time is the lockstep tick: t = k · world.dt. Distances are Euclidean from the robot's last reported
-position (its start pose before its first report) to the target polygon.
+The mission ends at Done(k): a measurement taken after k is not fused (it is counted in
+``after_done``), so the beliefs and W1 read afterwards are the mission's at its end, though the world
+may step past k before Done reaches it. Time is the lockstep tick: t = k · world.dt. Distances are
+Euclidean from the robot's last reported position (its start pose before its first report) to the
+target polygon.
 """
 
 from __future__ import annotations
