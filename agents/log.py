@@ -1,12 +1,12 @@
 """The agent's measurement log: every Measurement and every detection the robot reported, kept in
 memory, persisted append-only and reloaded at start (no bus, no rerun here).
 
-The file ``DIR/state/agent-{id}.log`` is a stream of msgpack maps, each one a
+The file ``DIR/state/agent-{id}.msgpack`` is a stream of msgpack maps, each one a
 ``runtime.messages.AgentLog`` holding the items appended at that moment; reading it back merges them
 all (runtime/agentlog.py reads it). A record cut short by a kill (the tail of the file) is ignored
 and truncated away on reopening, so a restarted agent holds exactly what its predecessor wrote in
 full. Bytes in the middle that do not decode are skipped up to the next whole record, said (how many
-bytes, where) in the agent's log, and the damaged file is kept beside as ``agent-{id}.log.corrupt``
+bytes, where) in the agent's log, and the damaged file is kept beside as ``agent-{id}.msgpack.corrupt``
 while the agent goes on with a file of the whole records. Measurements are unique by id,
 detections by (kind, id); adding one twice changes nothing. The log also holds the robot's pose of
 every tick it acted on, unique by k, from which a restarted coordinator redraws its coverage grid.

@@ -2,7 +2,7 @@
 measurements, and what each one was worth.
 
 For every run of each condition in a sweep directory, every measurement the agents logged
-(``state/agent-*.log``) up to the mission's end is fused again in time order (by tick, then id) from
+(``state/agent-*.msgpack``) up to the mission's end is fused again in time order (by tick, then id) from
 the targets' starting beliefs (prior knowledge and survey), as the coordinator fuses them (1), in a
 ``coordinator.registry.Registry`` built from the run's scenario. Before each accurate measurement is
 fused, its target's state is read: its information value V (the paper's conditional mutual
@@ -30,6 +30,7 @@ if str(REPO) not in sys.path:
 from agents.log import MeasurementLog  # noqa: E402
 from coordinator import info  # noqa: E402
 from coordinator.registry import Registry  # noqa: E402
+from runtime.agentlog import LOG_GLOB  # noqa: E402
 from runtime.scenario import load_scenario  # noqa: E402
 
 LOW_V = 0.05  # bits
@@ -41,7 +42,7 @@ def replay(run_dir: Path) -> dict[str, float]:
     sc = load_scenario(run_dir / "scenario.json")
     reg = Registry.from_scenario(sc.public())
     table = reg.model.table("accurate")
-    ms = [m for f in sorted((run_dir / "state").glob("agent-*.log"))
+    ms = [m for f in sorted((run_dir / "state").glob(LOG_GLOB))
           for m in MeasurementLog(0, f).snapshot().measurements]
     ms = sorted({m.id: m for m in ms if m.k <= res.get("ticks", 1 << 62)}.values(), key=lambda m: (m.k, m.id))
     out = {"accurate": 0, "v_sum": 0.0, "low_v": 0, "of_classified": 0, "remeasured": 0,

@@ -2,7 +2,7 @@
 the targets it needed.
 
 For every run of the named conditions in a sweep directory, from the agents' persisted logs
-(``state/agent-{id}.log``: every measurement with its tick, and the robot's pose at every tick):
+(``state/agent-{id}.msgpack``: every measurement with its tick, and the robot's pose at every tick):
 
 - ``k_found``: the tick at which the mission's goal number of distinct targets (``coordinator.goal``)
   had had a measurement of any kind, i.e. had been seen by some robot (with targets known a priori,
@@ -28,6 +28,7 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from runtime.agentlog import LOG_GLOB  # noqa: E402
 from runtime.messages import AgentLog, MessageError  # noqa: E402
 
 
@@ -46,7 +47,7 @@ def read_log(path: Path) -> list[AgentLog]:
 
 
 def run_figures(run_dir: Path, goal: int) -> dict[str, float] | None:
-    logs = sorted((run_dir / "state").glob("agent-*.log"))
+    logs = sorted((run_dir / "state").glob(LOG_GLOB))
     if not logs:
         return None
     first: dict[int, int] = {}

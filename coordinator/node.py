@@ -204,7 +204,7 @@ class CoordinatorNode(Node):
         return n
 
     def read_dead_log(self, robot: int) -> int:
-        """Merge what agent ``robot`` persisted (``DIR/state/agent-{id}.log``, when that file is on
+        """Merge what agent ``robot`` persisted (``DIR/state/agent-{id}.msgpack``, when that file is on
         this host) while no incarnation of it is live: a measurement it logged and had not reported
         when it died is then not lost, even if it never comes back, or comes back after the mission.
         Returns measurements new to us."""

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from launch.supervisor import pid_alive
+from runtime.agentlog import LOG_GLOB
 
 if TYPE_CHECKING:
     from launch.run import Mission
@@ -301,14 +302,14 @@ def read_rejected(state_dir: Path) -> dict[str, int]:
 
 def read_persisted_logs(state_dir: Path, damage: dict[str, dict[str, int]] | None = None
                         ) -> dict[tuple[int, int], int]:
-    """Measurement ids in the agents' persisted logs (DIR/state/agent-*.log: a stream of AgentLog
+    """Measurement ids in the agents' persisted logs (DIR/state/agent-*.msgpack: a stream of AgentLog
     records, docs/PROTOCOL.md), dead agents' included, each with the tick it was taken at. A file
     with a cut tail or corrupt bytes is read as far as it goes (runtime/agentlog.py), and what it
     dropped goes into ``damage`` by file name."""
     from runtime.agentlog import scan_agent_log
 
     ids: dict[tuple[int, int], int] = {}
-    for p in sorted(state_dir.glob("agent-*.log")):
+    for p in sorted(state_dir.glob(LOG_GLOB)):
         try:
             scan = scan_agent_log(p.read_bytes())
         except OSError as exc:

@@ -13,7 +13,7 @@ Inputs, all in the run directory:
 - ``scenario.json``: the resolved scenario (``runtime.scenario.load_scenario``);
 - the robots' poses per tick: the world's Rerun entities ``world/robots/{id}`` in ``run.rrd``
   (read with recorder/rrd.py), or ``trajectory.npz`` (``k`` (T,), ``poses`` (T, N, 3));
-- the measurements: the agents' persisted logs ``state/agent-{id}.log`` (msgpack ``AgentLog``
+- the measurements: the agents' persisted logs ``state/agent-{id}.msgpack`` (msgpack ``AgentLog``
   records: robot, target, sensor, k of each measurement).
 """
 
@@ -33,6 +33,7 @@ import numpy as np
 
 from recorder import command
 from recorder.command import UsageError
+from runtime.agentlog import LOG_GLOB
 from runtime.scenario import Scenario, load_scenario
 
 log = logging.getLogger("hysense.report")
@@ -134,7 +135,7 @@ def target_verdicts(
 
 
 def read_measurement_logs(state_dir: Path) -> list[MeasurementRec]:
-    """Measurements in the agents' persisted logs (``state/agent-*.log``: a msgpack stream of
+    """Measurements in the agents' persisted logs (``state/agent-*.msgpack``: a msgpack stream of
     ``runtime.messages.AgentLog`` records, agents/log.py), deduplicated by measurement id. A file cut
     short by a kill, or with corrupt bytes, is read as far as it goes (runtime/agentlog.py); what it
     dropped is logged."""
@@ -142,7 +143,7 @@ def read_measurement_logs(state_dir: Path) -> list[MeasurementRec]:
 
     seen: set[tuple[int, int]] = set()
     out: list[MeasurementRec] = []
-    for p in sorted(Path(state_dir).glob("agent-*.log")):
+    for p in sorted(Path(state_dir).glob(LOG_GLOB)):
         try:
             scan = scan_agent_log(p.read_bytes())
         except OSError:

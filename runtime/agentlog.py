@@ -1,4 +1,4 @@
-"""Reading an agent's persisted measurement log (``DIR/state/agent-{id}.log``) back, damage included.
+"""Reading an agent's persisted measurement log (``DIR/state/agent-{id}.msgpack``) back, damage included.
 
 The file is a stream of msgpack maps, each one a :class:`runtime.messages.AgentLog` (docs/PROTOCOL.md).
 :func:`scan_agent_log` reads every record it can and says what it could not, in bytes:
@@ -25,11 +25,13 @@ import msgpack
 from runtime.messages import AgentLog, MessageError
 
 _KEY_V = b"\xa2_v"  # the "_v" key every record's map starts with
+SUFFIX = ".msgpack"  # an agent's log is a stream of msgpack records (AgentLog), not text
+LOG_GLOB = f"agent-*{SUFFIX}"  # every agent's log in DIR/state
 
 
 def log_path(out_dir: str | Path, robot: int | str) -> Path:
     """Where agent ``robot`` of the run in ``out_dir`` persists its log."""
-    return Path(out_dir) / "state" / f"agent-{robot}.log"
+    return Path(out_dir) / "state" / f"agent-{robot}{SUFFIX}"
 
 
 def merged(records: list[AgentLog], robot: int) -> AgentLog | None:

@@ -126,7 +126,7 @@ def test_coordinator_rebuilds_the_same_grid_from_the_agents_logs() -> None:
 
 
 def test_agent_log_keeps_poses_across_a_restart(tmp_path: Path) -> None:
-    path = tmp_path / "agent-0.log"
+    path = tmp_path / "agent-0.msgpack"
     lg = MeasurementLog(0, path)
     for k in range(5):
         lg.add(pose=(k, float(k), 2.0, 0.5))

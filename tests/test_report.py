@@ -65,7 +65,7 @@ def _write_rrd(path: Path, paths: dict[int, np.ndarray]) -> None:
 def _write_log(state: Path, robot: int, batches: list[list[Measurement]]) -> None:
     """As agents/log.py persists it: one AgentLog record per append."""
     state.mkdir(parents=True, exist_ok=True)
-    with open(state / f"agent-{robot}.log", "wb") as fh:
+    with open(state / f"agent-{robot}.msgpack", "wb") as fh:
         for ms in batches:
             fh.write(AgentLog(robot=robot, incarnation=1, measurements=ms, obstacles=[], targets=[]).encode())
         fh.write(
