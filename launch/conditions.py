@@ -8,12 +8,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-# The cap of greedy-capped: at most this many accurate readings of one target (coordinator.max_reads). To be
-# chosen on development seeds only, e.g. in one paired sweep ``hysense sweep scenarios/budget.toml --seeds 20
-# --first-seed 100 --conditions greedy-nearest --variant cap1=greedy-nearest:coordinator.max_reads=1 --variant
-# cap2=…`` (or ``--conditions greedy-capped --set coordinator.max_reads=K``: a sweep's --set comes after the
-# condition's own, so it wins).
-GREEDY_CAP = 3
+# The cap of greedy-capped: at most this many accurate readings of one target (coordinator.max_reads),
+# chosen on budget.toml's development seeds 100-119 among K = 1…4 by mean score (docs/RESULTS.md, "The
+# baseline of record"), then fixed. A sweep's ``--set coordinator.max_reads=K`` comes after the condition's
+# own, so it wins.
+GREEDY_CAP = 1
 
 # name → the ``hysense run`` options that make it (launch/cli.py; "set" is one ``--set KEY=VALUE``). Every option
 # is explicit, so that a scenario's own defaults cannot leak into a condition.
