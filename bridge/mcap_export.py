@@ -19,7 +19,7 @@ the live bridge does, on the topics of bridge/convert.py, with what the recordin
   belief's top reaches coordinator.tau);
 - ``/map``: the world's obstacles (``world/obstacles``) rasterised at bridge/grid.py's resolution, the
   rest free (the recording holds the whole map, not what the team knew when); ``/hysense/coverage``:
-  the coordinator's coverage grid ``world/coverage`` (the image's seen cells, its scale the cell) at each
+  the coordinator's coverage grid ``world/coverage/grid`` (the image's seen cells, its scale the cell) at each
   tick it is recorded;
 - ``/hysense/events``: the TextLog rows of ``events`` and of ``robots/{i}/mode``; ``/rosout``: the same
   rows with their level, logger ``hysense.coordinator`` (``events``) or ``hysense.agent.{i}``.
@@ -104,7 +104,7 @@ class RecordingSource:
             self.targets = self._outlines(b)
             return
         ks, ts = column(b, "tick"), column(b, "sim_time")
-        if e == "/world/coverage" and ks is not None:
+        if e == "/world/coverage/grid" and ks is not None:
             for k, buf, fmt, scale in zip(ks, column(b, "Image:buffer") or [], column(b, "Image:format") or [],
                                           column(b, "Transform3D:scale") or [], strict=False):
                 if buf and fmt and scale:
