@@ -205,7 +205,7 @@ def plot_curves(curves: dict[str, Any], path: Path, title: str | None = None) ->
 
     fig, ax = plt.subplots(figsize=(8.0, 4.6), dpi=110)
     for k, (c, cv) in enumerate(curves.items()):
-        colour = f"C{k % 10}"
+        colour = plt.get_cmap("tab20")(k % 20)  # distinct for up to 20 conditions (C0-C9 repeat after 10)
         ax.plot(cv["distance"], cv["mean"], color=colour, lw=1.5,
                 label=f"{c} (n = {cv['n']}, area {cv['area']:.2f})" if cv.get("area") is not None else c)
         ax.fill_between(cv["distance"], cv["lo"], cv["hi"], color=colour, alpha=0.15, lw=0)
