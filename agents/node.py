@@ -1,6 +1,6 @@
 """The agent process of one robot: wires the bus to the automaton (``python -m agents --id I …``).
 
-Loop (DESIGN §3, lockstep): on ``Observation k`` (and, when a coordinator is live and in step, ``Plan
+Loop (lockstep): on ``Observation k`` (and, when a coordinator is live and in step, ``Plan
 k−1``: waited for up to world.step_timeout, else the last plan is used) → update the known map (own
 detections, the coordinator's latched ``coord/map``, targets of the plan) → automaton → controls →
 publish ``Command k`` (first: the world's barrier waits for it), THEN ``Report k`` (pose, vel, mode,

@@ -1,4 +1,4 @@
-"""``hysense bench faults``: how fast a lost agent is noticed (issue 8's targets: SIGKILL ≤ 100 ms,
+"""``hysense bench faults``: how fast a lost agent is noticed (the targets: SIGKILL ≤ 100 ms,
 SIGSTOP ≤ 2 s). ``hysense bench faults --gaps …``: the RTF under lost messages (bench/bench_gaps.py).
 
 Ours: ``hysense run`` of the paper scenario with ``kill:agent:1@5`` or ``stop:agent:1@5+3``; the

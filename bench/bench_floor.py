@@ -3,7 +3,7 @@
 What a lockstep tick costs before any sensing, physics, planning or fusion: the same processes as
 ``hysense run`` (a router process; a world, a coordinator and N agents, each its own process and bus
 client of the router), the same keys, message types, codecs and congestion control, the same order
-of puts and the same barriers (DESIGN §3), but every process's work replaced by a copy:
+of puts and the same barriers, but every process's work replaced by a copy:
 
 - the world senses once, at set-up (``WorldSim.sense`` of the paper scenario with N robots: real
   scans, neighbours and sightings), and then every tick puts those Observations again with k and t

@@ -1,4 +1,4 @@
-"""``hysense bench faults --gaps``: the lockstep real-time factor under lost messages (issue 19).
+"""``hysense bench faults --gaps``: the lockstep real-time factor under lost messages.
 
 For each ``drop:KEY:P`` of ``--drops`` (default: reports, commands, observations, plans, P = 0.1), a
 pair of ``hysense run`` of the paper scenario with the same seed, one fault-free and one with the

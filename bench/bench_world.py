@@ -10,7 +10,7 @@
 
 The robots wander (random (v, w) commands, redrawn about every 2 s) in a generated map of
 400 m² per robot with the paper's density of obstacles and targets (11 and 12 per 2,500 m²).
-Targets (issue 3): rtf_100x16 ≥ 20, rtf_1000x8 ≥ 2 on a 2-core machine.
+Targets: rtf_100x16 ≥ 20, rtf_1000x8 ≥ 2 on a 2-core machine.
 """
 
 from __future__ import annotations

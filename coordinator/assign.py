@@ -238,7 +238,7 @@ def assign_info_gain(robots: Sequence[int], targets: Sequence[int], dist: np.nda
     counts the robots already given target j: a second robot joins a target only when the second
     reading is worth more per metre than anything else it could reach. A pair whose reading is worth
     less than ``v_min`` bits is never taken for its information. (Greedy allocation of a submodular
-    value is within a factor 1/2 of the optimum; EVALUATION.md.)
+    value is within a factor 1/2 of the optimum.)
 
     A robot left with nothing worth its trip goes to the nearest of ``needed`` (the targets the
     stopping rule still needs, e.g. not yet measured) that no robot holds, else explores (16): when

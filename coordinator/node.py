@@ -1,4 +1,4 @@
-"""The coordinator process: the bus wired to :class:`coordinator.core.Coordinator` (DESIGN §3, §4, §7).
+"""The coordinator process: the bus wired to :class:`coordinator.core.Coordinator`.
 
 Inputs (Zenoh threads only enqueue; the node's loop does the work):
 

@@ -1,4 +1,4 @@
-"""What the coordinator records (runtime/records.py); the recorder draws it (DESIGN §9).
+"""What the coordinator records (runtime/records.py); the recorder draws it.
 
 - a :class:`BeliefRow` whenever a target's fused belief b_j changes (with H(X_j) and V_j);
 - an :class:`Assignments` when the assignment changes, or every ``lines_every`` ticks (the lines

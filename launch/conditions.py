@@ -1,4 +1,4 @@
-"""The sweep's conditions, each a named set of ``hysense run`` options (EVALUATION.md, "Baselines"),
+"""The sweep's conditions, each a named set of ``hysense run`` options,
 and its jobs: one (condition, seed) run each."""
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ CONDITIONS: dict[str, dict[str, str]] = {
         "known-obstacles": "all",
         "assignment": "paper",
     },
-    # beyond the paper (EVALUATION.md "Baselines to beat"), and the coordinator's better rule
+    # beyond the paper, and the coordinator's better rule
     "lawnmower": {
         "policy": "lawnmower",
         "known-targets": "all",
@@ -71,7 +71,7 @@ CONDITIONS: dict[str, dict[str, str]] = {
     "info-gain": {"policy": "info-gain", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
     "info-voi": {"policy": "info-voi", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
     "info-tau": {"policy": "info-tau", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
-    # issue 17: exploring an unmapped workspace by the team's coverage grid (agents/frontier.py)
+    # exploring an unmapped workspace by the team's coverage grid (agents/frontier.py)
     "info-unknown-frontier": {"policy": "info", "known-targets": "none", "known-obstacles": "all",
                               "assignment": "paper", "explore": "frontier"},
     "info-blind": {"policy": "info", "known-targets": "none", "known-obstacles": "none", "assignment": "paper",

@@ -406,7 +406,7 @@ class Mission:
             if r:
                 got["coord"] = r[0]
                 break
-        from launch.score import coverage_share  # coverage (issue 17): the share seen at the end
+        from launch.score import coverage_share  # coverage: the share seen at the end
         from runtime.messages import Coverage
         r = self.bus.query(keys.coverage(run), Coverage, timeout=5.0)
         got["coverage"] = coverage_share(r[0], self.s) if r else None

@@ -1,8 +1,8 @@
-"""Statistics of a sweep (Table I, EVALUATION.md "Protocol"). Pure functions, no processes.
+"""Statistics of a sweep (Table I, docs/RESULTS.md). Pure functions, no processes.
 
 One row per (condition, seed) run. A run that reached the goal is a success; a run that hit the time
 limit (or failed otherwise after it was scored) is a failure whose η still counts, with W at the end
-(EVALUATION.md); a run that produced no result (bad input, a crash of the launcher) is an *error* row:
+(the paper's protocol); a run that produced no result (bad input, a crash of the launcher) is an *error* row:
 it is reported and counted, but it has no η and is left out of every statistic.
 
 Per condition: mean, standard deviation and 95 % percentile-bootstrap interval of η (30) and of the
@@ -27,7 +27,7 @@ import numpy as np
 
 BASELINE = "random-assignment"
 
-# The paper's Table I (§VI, 10 runs each): η by condition (EVALUATION.md). Its row 3, "random search …
+# The paper's Table I (§VI, 10 runs each): η by condition. Its row 3, "random search …
 # the expected information value was not considered", is the paper's method with V taken out: info-flat.
 PAPER_TABLE1: dict[str, float] = {"info-known": 0.043, "info-unknown": 0.038, "info-flat": 0.020}
 PAPER_ROW3 = "info-flat"

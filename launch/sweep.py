@@ -1,7 +1,7 @@
 """``hysense sweep``: the paper's Table I (and the baselines beyond it) on paired seeds.
 
 Every condition runs on the same seeds, so on the same maps, start poses, true classes and noise
-streams (the seed fixes them all, DESIGN §3). Each (condition, seed) is one ``hysense run`` in its
+streams (the seed fixes them all). Each (condition, seed) is one ``hysense run`` in its
 own subprocess, ``DIR/runs/{condition}/s{seed}/``; the sweep reads each ``result.json`` and writes
 
 - ``DIR/runs.csv``      one row per run (``launch.stats.CSV_COLUMNS``),

@@ -1,7 +1,7 @@
 """The wire codec: msgspec Structs as MessagePack maps, validated on decode, errors that name the field.
 
 Every message is a msgpack *map* from field name to value, plus the key ``"_v"`` holding the schema
-version (DESIGN §2). Nested records are maps too; tuples travel as arrays; float32 arrays (scan
+version. Nested records are maps too; tuples travel as arrays; float32 arrays (scan
 angles and ranges) travel as raw little-endian ``bin``. docs/PROTOCOL.md documents the same schema
 for clients in other languages.
 

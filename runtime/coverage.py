@@ -1,7 +1,7 @@
 """Where the wide FOV G has looked: a grid over the workspace, pure numpy.
 
 A cell is *seen* from a pose when its centre lies in G placed at that pose (a sector of radius R_G and
-full angle ``fov`` ahead of the robot, DESIGN §5: the paper's half disc when fov = π) and the segment
+full angle ``fov`` ahead of the robot: the paper's half disc when fov = π) and the segment
 from the robot to the centre crosses no known obstacle. A cell whose centre lies inside an obstacle is
 never seen (every segment to it crosses the obstacle's boundary). The coordinator keeps the team's
 grid (``coordinator.coverage``); agents value milestones by it (``agents.frontier``); the launcher

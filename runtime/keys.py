@@ -1,4 +1,4 @@
-"""Key expressions of a run: everything lives under ``hs/{run}/`` (DESIGN §2).
+"""Key expressions of a run: everything lives under ``hs/{run}/``.
 
 Every key a process publishes, subscribes to, queries or declares as a liveliness token is built
 here, so that a client in another language can read the whole key space from docs/PROTOCOL.md.

@@ -1,4 +1,4 @@
-"""The lockstep participant (DESIGN §3; docs/INTERNALS.md "Lockstep") and the realtime pacer. No Zenoh here.
+"""The lockstep participant (docs/INTERNALS.md "Lockstep") and the realtime pacer. No Zenoh here.
 
 A node's shell feeds these from its Zenoh handlers and its loop, and hands what they release to its
 pure core (``WorldSim``, ``Coordinator``, ``agents.automaton.step``):

@@ -1,4 +1,4 @@
-"""The wire messages (DESIGN §2), declared once as frozen msgspec Structs (runtime/codec.py).
+"""The wire messages, declared once as frozen msgspec Structs (runtime/codec.py).
 
 Each top-level message is a :class:`Message`: ``msg.encode() -> bytes`` and
 ``Cls.decode(payload, key="") -> Cls``, which validates everything the field types say and raises

@@ -1,4 +1,4 @@
-"""Recording: each process writes its records to a capture file; the recorder renders them (DESIGN §9).
+"""Recording: each process writes its records to a capture file; the recorder renders them.
 
 Every process opens :func:`open_recording`, which gives a :class:`RecordStream` writing
 ``out_dir/rrd/{role}-{id}-{incarnation}.hsrec``: the process's records (``runtime/records.py``),

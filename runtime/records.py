@@ -1,4 +1,4 @@
-"""Recording records: what a node records, as data (DESIGN §9).
+"""Recording records: what a node records, as data.
 
 A node does not call Rerun. It writes *records*, frozen message types encoded by the bus's own
 codec (:class:`runtime.messages.Message`: msgpack maps, validated on decode), to its capture file

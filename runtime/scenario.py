@@ -273,7 +273,7 @@ class Scenario:
         return _ids(self.prior.obstacles, [o.id for o in self.obstacles])
 
     def public(self) -> Scenario:
-        """The view for agents and the coordinator: no truth (DESIGN §1)."""
+        """The view for agents and the coordinator: no truth."""
         known_t = set(self.known_target_ids())
         targets = tuple(dataclasses.replace(t, true_class=None, condition=t.condition if t.condition_known else None)
                         for t in self.targets if t.id in known_t)

@@ -1,5 +1,5 @@
 """How a hysense process joins the run's Zenoh network: :class:`BusConfig`, the Zenoh configuration
-built from it, and a router session (docs/INTERNALS.md, DESIGN §4).
+built from it, and a router session (docs/INTERNALS.md).
 
 Our defaults: loopback endpoints, multicast scouting off, a short scouting delay, a lease of about
 1 s, and one worker thread for Zenoh's runtime (:data:`ZENOH_RUNTIME`). ``--zenoh-config FILE``

@@ -1,4 +1,4 @@
-"""The world process: the clock master of the run (DESIGN §3, §5), a thin shell around ``WorldSim``.
+"""The world process: the clock master of the run, a thin shell around ``WorldSim``.
 
 Start-up: before tick 0 the world waits until the coordinator and all robots.count agents have
 liveliness tokens, or until world.startup_timeout of wall time passes with no process appearing that

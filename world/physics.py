@@ -1,4 +1,4 @@
-"""The world's physics: a pymunk space with boundaries, obstacles, targets and robots (DESIGN §5).
+"""The world's physics: a pymunk space with boundaries, obstacles, targets and robots.
 
 - Boundaries are four thick static boxes just outside the workspace [0, W] × [0, H].
 - Obstacles and grounded targets are static polygons; airborne targets are static *sensor* polygons
