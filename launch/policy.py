@@ -155,7 +155,7 @@ def ros_rights(role: str, domain: int) -> dict[tuple[str, str], list[str]]:
     if role == "bridge":
         out[(INGRESS, "put")] = [data, adv]
         out[(INGRESS, "declare_queryable")] = [adv]
-        out[(INGRESS, "reply")] = [adv]
+        out[(INGRESS, "reply")] = [data, adv]  # a cache's reply carries the sample's own key (D/TOPIC/…)
     return out
 
 
