@@ -174,3 +174,19 @@ def serve_grpc(kids: Children, port: int, saved: Path) -> subprocess.Popen[bytes
 
     assert wait_until(listening, timeout=20, interval=0.05), kids.stderr(srv)
     return srv
+
+
+def forbid_processes(monkeypatch: Any) -> list[object]:
+    """Make every ``subprocess.Popen`` (the one way the launcher starts a child) fail, and return the
+    list of the argument tuples it was called with: a refused input must leave it empty."""
+    import subprocess
+
+    started: list[object] = []
+
+    class NoPopen:
+        def __init__(self, *args: object, **kw: object) -> None:
+            started.append(args)
+            raise AssertionError(f"a process was started: {args}")
+
+    monkeypatch.setattr(subprocess, "Popen", NoPopen)
+    return started

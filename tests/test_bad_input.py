@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import os
-import subprocess
 from pathlib import Path
 
 import pytest
@@ -105,15 +104,9 @@ def test_out_directories_that_cannot_be_made_are_refused(tmp_path: Path) -> None
 def test_each_bad_input_exits_2_with_one_line_and_starts_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     from launch import cli
+    from tests.helpers import forbid_processes
 
-    started: list[object] = []
-
-    class NoPopen:  # every child process of the launcher goes through subprocess.Popen
-        def __init__(self, *args: object, **kw: object) -> None:
-            started.append(args)
-            raise AssertionError(f"a process was started: {args}")
-
-    monkeypatch.setattr(subprocess, "Popen", NoPopen)
+    started = forbid_processes(monkeypatch)
     blocker = tmp_path / "blocker"
     blocker.write_text("a file, not a directory")
     cases = [*BAD_ARGS, (["--out", str(blocker / "run")], "not a directory"),

@@ -45,15 +45,9 @@ def test_patterns_that_touch_a_key_are_accepted_with_what_they_touch() -> None:
 def test_each_refused_spec_exits_2_with_one_line_and_starts_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     from launch import cli
+    from tests.helpers import forbid_processes
 
-    started: list[object] = []
-
-    class NoPopen:  # every child process of the launcher goes through subprocess.Popen
-        def __init__(self, *args: object, **kw: object) -> None:
-            started.append(args)
-            raise AssertionError(f"a process was started: {args}")
-
-    monkeypatch.setattr(subprocess, "Popen", NoPopen)
+    started = forbid_processes(monkeypatch)
     for spec, needle in REFUSED:
         run = lk.unique_run_id("refused")
         out = tmp_path / run
