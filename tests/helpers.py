@@ -179,8 +179,6 @@ def serve_grpc(kids: Children, port: int, saved: Path) -> subprocess.Popen[bytes
 def forbid_processes(monkeypatch: Any) -> list[object]:
     """Make every ``subprocess.Popen`` (the one way the launcher starts a child) fail, and return the
     list of the argument tuples it was called with: a refused input must leave it empty."""
-    import subprocess
-
     started: list[object] = []
 
     class NoPopen:
