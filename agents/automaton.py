@@ -12,6 +12,9 @@ changed), the mission goal reached (Done). Within either mode:
 - otherwise it follows its local tree: when the robot is within ε of the node being approached (or it
   has none, or the committed path got blocked by a new obstacle, or it has spent ``replan_period`` on
   it) the tree updates (``agents.tree.expand``); the controls are (21)–(22) toward the current node;
+- whichever drives it, the speed passes the execution guard (``agents.guard``) last: a command whose
+  braking path would take the robot into the margin of a known obstacle (or deeper into it) is
+  slowed or stopped, and the tree regrows from where the robot is;
 - if every direction is blocked (no reflex beyond l0) or no sample is feasible, the robot rotates in
   place (toward the more open side) and tries again on the next tick.
 
@@ -30,6 +33,7 @@ import numpy as np
 from agents import frontier as fr
 from agents.control import Gains, Limits, tracking_controls
 from agents.geodesic import DetourCache
+from agents.guard import guarded_speed
 from agents.known_map import KnownMap
 from agents.potential import Neighbour, field_controls, field_force, neighbours_in_range
 from agents.sampler import rotate_direction
@@ -143,6 +147,7 @@ class AgentState:
     rotating: bool = False
     measuring: bool = False
     waypoint: int = 0  # lawnmower: waypoints passed so far (waypoint_index maps it onto the sweep)
+    guarded: bool = False  # the execution guard lowered the last command's speed
     last_expansion: Expansion | None = None
 
 
@@ -263,6 +268,19 @@ def _in_view(inputs: Inputs, ctx: Context) -> bool:
     return False
 
 
+def _guard(s: AgentState, events: list[str], inputs: Inputs, ctx: Context, v: float, w: float) -> float:
+    """The command's speed through the execution guard (``agents.guard``). When it is lowered the
+    committed path is dropped, so that the tree regrows from where the robot actually is."""
+    safe = guarded_speed(inputs.pose, inputs.vel, v, w, ctx.km, ctx.limits, ctx.dt)
+    lowered = safe != v
+    if lowered:
+        if not s.guarded:
+            events.append("guard: slowed near an obstacle")
+        s.tree = LocalTree()
+    s.guarded = lowered
+    return safe
+
+
 def step(state: AgentState, inputs: Inputs, ctx: Context) -> tuple[AgentState, Decision]:
     """One tick of the automaton (see the module doc)."""
     s = dataclasses.replace(state)
@@ -314,6 +332,7 @@ def step(state: AgentState, inputs: Inputs, ctx: Context) -> tuple[AgentState, D
                             kappa=pl.kappa, goal=goal)  # type: ignore[attr-defined]
         v, w = field_controls(pose[2], inputs.vel[0], force, ctx.dt, ctx.limits.w_max, ctx.limits.v_max,
                               pl.k)  # type: ignore[attr-defined]
+        v = _guard(s, events, inputs, ctx, float(v), float(w))
         return s, Decision(v, w, s.mode, goal, True, False, False, tuple(events))
     if s.avoiding:
         s.avoiding = False
@@ -350,4 +369,5 @@ def step(state: AgentState, inputs: Inputs, ctx: Context) -> tuple[AgentState, D
     v, w = tracking_controls(np.float64(pose[0]), np.float64(pose[1]), np.float64(pose[2]),
                              np.float64(inputs.vel[0]), np.float64(inputs.vel[1]),
                              np.float64(goal[0]), np.float64(goal[1]), ctx.gains, ctx.limits)
-    return s, Decision(float(v), float(w), s.mode, goal, False, False, updated, tuple(events))
+    v = _guard(s, events, inputs, ctx, float(v), float(w))
+    return s, Decision(v, float(w), s.mode, goal, False, False, updated, tuple(events))

@@ -1,0 +1,99 @@
+"""The execution guard (agents/guard.py): its braking prediction against the analytic stopping
+distance, and, closed loop with the world's own velocity controller, that a robot commanded at full
+speed into a known obstacle is stopped short of it from any start, while one far from everything is
+left alone."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agents.control import Limits, stopping_distance
+from agents.guard import braking_path, guarded_speed
+from agents.known_map import KnownMap
+from runtime import geometry as geo
+from world.physics import Limits as WorldLimits
+from world.physics import track_velocity
+
+LIM = Limits(v_max=1.0, w_max=1.5, a_max=1.0, alpha_max=4.0, tau=0.2)
+WLIM = WorldLimits(1.0, 1.5, 1.0, 4.0, 0.2)
+BOX = geo.rect(10.0, 10.0, 12.0, 12.0)
+
+
+def _map() -> KnownMap:
+    km = KnownMap((30.0, 30.0), 0.3, margin=0.1)
+    km.add_obstacle(0, BOX)
+    return km
+
+
+def test_braking_path_without_lag_stops_at_the_analytic_distance() -> None:
+    lim = Limits(v_max=1.0, w_max=1.5, a_max=1.0, alpha_max=4.0, tau=0.0)
+    p = braking_path((0.0, 0.0, 0.0), (0.8, 0.0), 0.8, 0.0, lim, hold=0.1, step=0.001)
+    # 0.1 s at 0.8 m/s, then 0.8² / (2·1.0) braking
+    assert abs(p[-1, 0] - (0.08 + 0.32)) < 0.005
+    assert np.allclose(p[:, 1], 0.0)
+
+
+def test_braking_path_with_lag_goes_farther_than_without() -> None:
+    ideal = Limits(v_max=1.0, w_max=1.5, a_max=1.0, alpha_max=4.0, tau=0.0)
+    a = braking_path((0.0, 0.0, 0.0), (0.8, 0.0), 0.8, 0.0, ideal, hold=0.1)
+    b = braking_path((0.0, 0.0, 0.0), (0.8, 0.0), 0.8, 0.0, LIM, hold=0.1)
+    assert a[-1, 0] < b[-1, 0] <= 0.08 + float(stopping_distance(0.8, LIM))
+
+
+def test_far_from_everything_the_command_passes_unchanged() -> None:
+    km = _map()
+    assert guarded_speed((3.0, 3.0, 0.0), (0.9, 0.0), 1.0, 0.2, km, LIM, 0.1) == 1.0
+
+
+def test_heading_into_a_box_at_speed_is_slowed_and_away_from_it_is_not() -> None:
+    km = _map()
+    # 0.6 m from the box's face, less r: 0.3 m of clearance beyond the margin; braking needs more
+    pose_in = (9.1, 11.0, 0.0)
+    assert guarded_speed(pose_in, (0.9, 0.0), 1.0, 0.0, km, LIM, 0.1) < 1.0
+    pose_out = (9.1, 11.0, math.pi)
+    assert guarded_speed(pose_out, (0.9, 0.0), 1.0, 0.0, km, LIM, 0.1) == 1.0
+
+
+def _true_clearance(x: float, y: float) -> float:
+    return float(geo.point_polygon_distance(BOX, np.array([[x, y]]))[0]) - 0.3
+
+
+def test_closed_loop_full_speed_at_the_box_never_touches_it() -> None:
+    """A reckless controller (full speed, steering straight at the box's centre) through the guard,
+    integrated with the world's controller at 2 substeps a tick: from 30 random starts around the
+    box, moving at random speeds, the disc never touches it. Without the guard every start does."""
+    km = _map()
+    rng = np.random.default_rng(7)
+    dt, sub = 0.1, 2
+    touched_unguarded = 0
+    for _ in range(30):
+        ang = rng.uniform(0, 2 * math.pi)
+        dist = rng.uniform(1.5, 4.0)
+        x, y = 11.0 + (1.0 + dist) * math.cos(ang), 11.0 + (1.0 + dist) * math.sin(ang)
+        th = math.atan2(11.0 - y, 11.0 - x) + rng.uniform(-0.5, 0.5)
+        v0 = rng.uniform(0.0, 1.0)
+        for guarded in (True, False):
+            px, py, pth, v, w = x, y, th, v0, 0.0
+            least = math.inf
+            for _k in range(60):
+                bearing = math.atan2(11.0 - py, 11.0 - px)
+                err = (bearing - pth + math.pi) % (2 * math.pi) - math.pi
+                w_c = max(-1.5, min(1.5, 1.5 * err))
+                v_c = 1.0
+                if guarded:
+                    v_c = guarded_speed((px, py, pth), (v, w), v_c, w_c, km, LIM, dt)
+                h = dt / sub
+                for _s in range(sub):
+                    va, wa = track_velocity(np.float64(v), np.float64(w), np.float64(v_c), np.float64(w_c), h, WLIM)
+                    v, w = float(va), float(wa)
+                    px += v * h * math.cos(pth + 0.5 * w * h)
+                    py += v * h * math.sin(pth + 0.5 * w * h)
+                    pth += w * h
+                    least = min(least, _true_clearance(px, py))
+            if guarded:
+                assert least > 0.0, (x, y, th, v0, least)
+            else:
+                touched_unguarded += least <= 0.0
+    assert touched_unguarded == 30
