@@ -1,11 +1,10 @@
-"""The agent process of one robot: wires the bus to the automaton (``python -m agents --id I …``).
+"""The agent process of one robot: the bus wired to :class:`agents.core.AgentCore` (``python -m agents --id I …``).
 
-Loop (lockstep): on ``Observation k`` (and, when a coordinator is live and in step, ``Plan
-k−1``: waited for up to world.step_timeout, else the last plan is used) → update the known map (own
-detections, the coordinator's latched ``coord/map``, targets of the plan) → automaton → controls →
-publish ``Command k`` (first: the world's barrier waits for it), THEN ``Report k`` (pose, vel, mode,
-distance, new detections, the observation's measurements, goal). In realtime mode each observation is
-acted on as it comes, with the latest plan.
+Loop (lockstep): on ``Observation k`` (and, when a coordinator is live and in step, ``Plan k−1``
+with the map and coverage it names: waited for up to world.step_timeout, else the last plan is
+used) → ``AgentCore.act`` → publish ``Command k`` (first: the world's barrier waits for it), THEN
+``AgentCore.report`` → ``Report k``. In realtime mode each observation is acted on as it comes,
+with the latest plan.
 
 Who acts (docs/INTERNALS.md, "Who acts"; :class:`runtime.lockstep.Sequencer`): in lockstep, an
 observation that finds the agent idle and its plan there is acted on at once on the Zenoh thread that
@@ -25,32 +24,22 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import threading
 import time
 from collections.abc import Sequence
 
-import numpy as np
-
-from agents import automaton as am
-from agents import frontier, policies
-from agents.control import Gains, Limits
-from agents.known_map import KnownMap
-from agents.log import MeasurementLog, Resend, log_path
-from agents.potential import Neighbour
+from agents import frontier
+from agents.core import AgentCore, in_step, newer_plan, plan_ready
+from agents.log import MeasurementLog, log_path
 from agents.viz import AgentViz
-from runtime import geometry as geo
 from runtime import keys, trace
 from runtime.bus import Peer
-from runtime.fov import reduced_fov
 from runtime.gaps import RoundTrip
 from runtime.lockstep import Barrier, Sequencer
-from runtime.messages import Command, Coverage, Done, Observation, Plan, Report
+from runtime.messages import Coverage, Done, Observation, Plan
 from runtime.messages import KnownMap as KnownMapMsg
 from runtime.node import Node, NodeArgs, add_node_args, profiled
 from runtime.repair import Fetcher, Sender, serve
-
-RESEND_CHUNK = 1000  # measurements re-reported per Report after a coordinator (re)start
 
 
 class AgentNode(Node):
@@ -66,24 +55,17 @@ class AgentNode(Node):
         self.plans: Barrier[str, Plan] = Barrier(self._coord_participants, 0.0, stop=self.stop_event, keep=8)
         self.plan: Plan | None = None
         self._lock = threading.Lock()
-        self._maps: list[KnownMapMsg] = []
+        self._maps: list[KnownMapMsg] = []  # the coordinator's maps since the last tick
         self._map_version = -1  # of the latest coord/map received
         self._map_cv = threading.Condition(self._lock)
+        self._coverage: frontier.CoverageView | None = None  # the latest coord/coverage
         self._done = False
         self._coord_incs: set[int] = set()
-        self._resend = False
-        self._resending = Resend(RESEND_CHUNK)
-        self.reported_obstacles: set[int] = set()
-        self.reported_targets: set[int] = set()
-        self.distance = 0.0
-        self._last_xy: tuple[float, float] | None = None
-        self.ticks = 0
+        self.core: AgentCore | None = None
         self.map_late = 0  # observations that came before their plan's map (then waited for)
         self.map_waits = 0  # plans whose map did not come within the step timeout
         self.t_act = 0.0  # s spent in act(), recording included
         self.t_viz = 0.0  # s of it spent logging to Rerun
-        self._polys: dict[tuple, np.ndarray] = {}  # (target id, plan polygon) -> geo.as_poly of it
-        self._coverage: frontier.CoverageView | None = None  # the latest coord/coverage
 
     # ------------------------------------------------------------------ set-up
 
@@ -91,40 +73,14 @@ class AgentNode(Node):
         sc = self.scenario
         if sc is None:
             raise RuntimeError("the agent needs --scenario")
-        pl = sc.planner
-        self.km = KnownMap(sc.world.size, sc.robots.radius, margin=pl.margin)
-        self.km.add_many(((o.id, o.polygon) for o in sc.obstacles),
-                         ((t.id, t.polygon, t.z_range) for t in sc.targets))
-        policy = sc.mission.policy
-        waypoints = None
-        if policy == "lawnmower":
-            spacing = policies.fov_width(reduced_fov(sc.accurate, (0.0, 1.0)).polygon_local)
-            waypoints = policies.lawnmower_waypoints(sc.world.size, sc.robots.count, self.robot,
-                                                     spacing or 2 * sc.wide.range)
-            start = sc.starts[self.robot] if self.robot < len(sc.starts) else (0.0, 0.0, 0.0)
-            waypoints, _ = policies.lawnmower_start(waypoints, (start[0], start[1]))
-        seq = np.random.SeedSequence([int(sc.seed), 0xA6E, self.robot])
-        self.ctx = am.Context(planner=pl, accurate=sc.accurate, gains=Gains.from_cfg(pl),
-                              limits=Limits.from_robots(sc.robots), dt=sc.world.dt, radius=sc.robots.radius,
-                              km=self.km, rng=np.random.default_rng(seq), policy=policy, waypoints=waypoints,
-                              robot=self.robot, wide=(sc.wide.range, sc.wide.fov))
-        self._frontier = pl.explore == "frontier"  # then a plan's coverage is waited for like its map
-        for t in sc.targets:  # the targets known beforehand: their reduced FOVs now, not on the first ticks
-            self.ctx.fov_reach(t.z_range)
-        self.state = am.AgentState()
         path = log_path(self.args.out, self.robot) if self.args.out is not None else None
-        self.mlog = MeasurementLog(self.robot, path)
-        if self.mlog.reloaded:
-            self.log.info("reloaded %d logged items from %s", self.mlog.reloaded, path)
-            self.reported_obstacles |= set(self.mlog.obstacles)
-            self.reported_targets |= set(self.mlog.targets)
-            for o in self.mlog.obstacles.values():
-                self.km.add_obstacle(o.id, o.polygon)
-            for t in self.mlog.targets.values():
-                self.km.add_target(t.id, t.polygon, t.z_range)
-        if self._coord_incs and (len(self.mlog) or self.mlog.obstacles or self.mlog.targets):
-            self._resend = True  # a coordinator was seen before the log was loaded (on_peer runs before setup)
-        self.ctx.detours.prepare(self.km)  # the path-distance grid of the map known so far, before tick 0
+        mlog = MeasurementLog(self.robot, path)
+        if mlog.reloaded:
+            self.log.info("reloaded %d logged items from %s", mlog.reloaded, path)
+        core = AgentCore(sc, self.robot, self.incarnation, mlog)
+        if self._coord_incs and core.logged():
+            core.request_resend()  # a coordinator was seen before the log was loaded (on_peer runs before setup)
+        self.core = core
         self.viz = AgentViz(self.rec, self.robot)
         run = self.run_id
         self.report_pub = self.bus.publisher(keys.report(run, self.robot))
@@ -135,7 +91,7 @@ class AgentNode(Node):
         self.bus.subscribe(keys.known_map(run), KnownMapMsg, self._on_map)
         self.bus.subscribe(keys.coverage(run), Coverage, self._on_map)
         self.bus.subscribe(keys.done(run), Done, self._on_done)
-        self.bus.serve(keys.log(run, self.robot), self._serve_log)
+        self.bus.serve(keys.log(run, self.robot), core.snapshot)
         # gap repair (docs/PROTOCOL.md §5): our last Commands and Reports by k; see _chase
         self.fetcher = Fetcher(self.bus, RoundTrip(), timeout=float(sc.world.step_timeout))
         self.cmd_out, self.report_out = (Sender(key, on_held=self._chase) for key in (
@@ -181,8 +137,7 @@ class AgentNode(Node):
 
     def _on_plan(self, key: str, msg: Plan) -> None:
         with self._lock:
-            if self.plan is None or (msg.incarnation, msg.k) >= (self.plan.incarnation, self.plan.k) \
-                    or msg.incarnation != self.plan.incarnation:
+            if newer_plan(self.plan, msg):
                 self.plan = msg
         trace.event("plan", msg.k)
         self.plans.offer(msg.k, "coordinator", msg)
@@ -200,18 +155,12 @@ class AgentNode(Node):
             self.inbox.kick()
 
     def _map_ready(self, locked: bool = False) -> bool:
-        """Has the map the current plan was made with (``Plan.obstacles_version``) arrived? The
-        coordinator sends it right after that plan, on another key, so it can come after the next
-        observation; acting without it would make a lockstep run depend on timing. Exploring by
-        frontier, the plan's coverage grid (``Plan.coverage_version``) is waited for alike."""
+        """Has what the current plan was made with come (``agents.core.plan_ready``)?"""
         if not locked:
             with self._lock:
                 return self._map_ready(locked=True)
-        if self.plan is None:
-            return True
-        if self._frontier and (self._coverage is None or self._coverage.version < self.plan.coverage_version):
-            return False
-        return self._map_version >= self.plan.obstacles_version
+        by_frontier = self.core is not None and self.core.by_frontier
+        return plan_ready(self.plan, self._map_version, self._coverage, by_frontier)
 
     def _wait_map(self, k: int, timeout: float) -> None:
         """Wait for the current plan's map (lockstep); after ``timeout``, ask for the latched map."""
@@ -227,7 +176,7 @@ class AgentNode(Node):
         """Ask ``coord/map`` for the latched map (and ``coord/coverage`` for the latched grid when
         exploring by frontier) and take what comes (a failure is logged at ``level``)."""
         asks: list[tuple[str, type[KnownMapMsg] | type[Coverage]]] = [(keys.known_map(self.run_id), KnownMapMsg)]
-        if self._frontier:
+        if self.core is not None and self.core.by_frontier:
             asks.append((keys.coverage(self.run_id), Coverage))
         for key, cls in asks:
             try:
@@ -239,17 +188,13 @@ class AgentNode(Node):
     def _on_done(self, key: str, msg: Done) -> None:
         self._done = True
 
-    def _serve_log(self) -> object:
-        with self._lock:
-            return self.mlog.snapshot(self.incarnation)
-
     def on_peer(self, peer: Peer, alive: bool) -> None:
         if peer.role == "coordinator" and alive and peer.incarnation not in self._coord_incs:
             first = not self._coord_incs
             self._coord_incs.add(peer.incarnation)
-            mlog = getattr(self, "mlog", None)  # (None: before setup)
-            if not first or (mlog is not None and (len(mlog) or mlog.obstacles or mlog.targets)):
-                self._resend = True
+            core = self.core  # (None: before setup, which then looks at _coord_incs)
+            if core is not None and (not first or core.logged()):
+                core.request_resend()
         self.plans.poke()
         self.inbox.wake()  # an observation queued for its plan: the loop decides now, not in 0.2 s
 
@@ -282,144 +227,55 @@ class AgentNode(Node):
     def _coordinator_in_step(self, k: int) -> bool:
         with self._lock:
             plan = self.plan
-        # a live coordinator is in step unless its plans are stale (it is catching up after a restart)
-        return k > 0 and (plan is None or plan.k >= k - 2) and bool(self.bus.live("coordinator"))
+        return in_step(k, plan, bool(self.bus.live("coordinator")))
 
     # ------------------------------------------------------------------ one tick
 
     def act(self, obs: Observation, skipped: Sequence[Observation] = ()) -> None:
-        """One tick on ``obs``; ``skipped`` are older observations not acted on (realtime): their
-        detections and measurements are reported with this one, nothing is lost."""
+        """One tick on ``obs`` (``AgentCore.act``, then ``report``); ``skipped``: older observations
+        not acted on (realtime), reported with this one."""
+        core = self.core
+        assert core is not None
         t0 = time.perf_counter()
         trace.event("act", obs.k)
-        changed = False
-        for old in skipped:
-            changed |= self._update_map(old)
-        changed |= self._update_map(obs)
         with self._lock:
-            plan = self.plan
-        inputs = am.Inputs(
-            t=obs.t, pose=tuple(map(float, obs.pose)), vel=tuple(map(float, obs.vel)),  # type: ignore[arg-type]
-            scan_angles=np.asarray(obs.scan_angles, dtype=float),
-            scan_ranges=np.asarray(obs.scan_ranges, dtype=float),
-            neighbours=self._neighbours(obs, plan), assigned=self._assigned(plan), done=self._done,
-            map_changed=changed, coverage=self._coverage)
-        self.state, dec = am.step(self.state, inputs, self.ctx)
-        # the log (and its file) first: a Command k tells the world that Observation k's measurements
-        # are held here (until then it sends them again, to a next incarnation if we die), and a
-        # restarted coordinator pulls them from the log if our report does not reach it
-        measurements = list({m.id: m for ob in (*skipped, obs) for m in ob.measurements}.values())
-        with self._lock:
-            self.mlog.add(measurements, incarnation=self.incarnation)
+            plan, maps, self._maps, coverage = self.plan, self._maps, [], self._coverage
         # the command, then the report: the world's barrier waits for the command, while the report is
         # needed only for the next plan; a put wakes the router and the receiver, which can preempt us
-        cmd = Command(k=obs.k, robot=self.robot, incarnation=self.incarnation, v=float(dec.v), w=float(dec.w)).encode()
+        cmd = core.act(obs, plan, maps, coverage, self._done, skipped).encode()
         self.cmd_pub.put(cmd)
         self.cmd_out.sent(obs.k, cmd)
         trace.event("cmd", obs.k)
-        xy = (float(obs.pose[0]), float(obs.pose[1]))
-        if self._last_xy is not None:
-            self.distance += math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1])
-        self._last_xy = xy
-        seen_o = {o.id: o for ob in (*skipped, obs) for o in ob.seen_obstacles}
-        seen_t = {t.id: t for ob in (*skipped, obs) for t in ob.seen_targets}
-        new_o = [o for i, o in seen_o.items() if i not in self.reported_obstacles]
-        new_t = [t for i, t in seen_t.items() if i not in self.reported_targets]
-        fresh = (list(measurements), list(new_o), list(new_t))
-        self.reported_obstacles |= {o.id for o in new_o}
-        self.reported_targets |= {t.id for t in new_t}
-        extra_m, extra_o, extra_t = self._resend_chunk()
-        if extra_m or extra_o or extra_t:
-            seen = {m.id for m in measurements}
-            measurements += [m for m in extra_m if m.id not in seen]
-            new_o = new_o + [o for o in extra_o if o.id not in {x.id for x in new_o}]
-            new_t = new_t + [t for t in extra_t if t.id not in {x.id for x in new_t}]
-        mode = dec.mode if dec.mode in ("explore", "exploit", "idle") else "explore"
-        report = Report(k=obs.k, robot=self.robot, incarnation=self.incarnation, pose=obs.pose,
-                        vel=obs.vel, mode=mode, distance=self.distance, new_obstacles=new_o,  # type: ignore[arg-type]
-                        new_targets=new_t, measurements=measurements, goal=dec.goal).encode()
+        report = core.report().encode()
         self.report_pub.put(report)
         self.report_out.sent(obs.k, report)
         trace.event("report", obs.k)
-        # the detections and the pose (the measurements are in already)
-        with self._lock:
-            self.mlog.add(*fresh, self.incarnation, pose=(obs.k, *map(float, obs.pose)))
-        self.ticks += 1
         if self.rec:  # record: after the command and the report are out
             t1 = time.perf_counter()
-            self.viz.tick(obs.pose, dec, self.state.tree, self.state.last_expansion if dec.tree_updated else None,
-                          k=obs.k, t=obs.t)
+            core.record(self.viz)
             self.t_viz += time.perf_counter() - t1
         self.t_act += time.perf_counter() - t0
-        if dec.events:
+        dec = core.last_decision
+        if dec is not None and dec.events:
             self.log.debug("k=%d %s: %s (%.1f ms)", obs.k, dec.mode, "; ".join(dec.events),
                            1e3 * (time.perf_counter() - t0))
-
-    def _update_map(self, obs: Observation) -> bool:
-        changed = False
-        with self._lock:
-            maps, self._maps = self._maps, []
-            plan = self.plan
-        for m in maps:
-            for o in m.obstacles:
-                changed |= self.km.add_obstacle(o.id, o.polygon)
-        for o in obs.seen_obstacles:
-            changed |= self.km.add_obstacle(o.id, o.polygon)
-        for t in obs.seen_targets:
-            changed |= self.km.add_target(t.id, t.polygon, t.z_range)
-        if plan is not None:
-            for pt in plan.targets:
-                if not self.km.has("target", pt.id):
-                    changed |= self.km.add_target(pt.id, pt.polygon, pt.z_range)
-        return changed
-
-    def _neighbours(self, obs: Observation, plan: Plan | None) -> list[Neighbour]:
-        modes = plan.robot_modes if plan is not None else {}
-        return [Neighbour((float(n.pose[0]), float(n.pose[1])), modes.get(n.id) == "exploit")
-                for n in obs.neighbors if n.id != self.robot]
-
-    def _assigned(self, plan: Plan | None) -> list[am.TargetView]:
-        if plan is None or self.ctx.policy == "lawnmower":
-            return []
-        ids = set(plan.assignments.get(self.robot, ()))
-        out = []
-        polys = self._polys
-        for pt in plan.targets:
-            if pt.id in ids and not pt.classified:
-                key = (pt.id, tuple(pt.polygon))  # the plan repeats the same polygons every tick: convert once
-                poly = polys.get(key)
-                if poly is None:
-                    if len(polys) > 4096:
-                        polys.clear()
-                    poly = polys[key] = geo.as_poly(pt.polygon)
-                    poly.flags.writeable = False  # shared between ticks: nobody may change it
-                out.append(am.TargetView(pt.id, poly, (float(pt.z_range[0]), float(pt.z_range[1])),
-                                         policies.target_value(self.ctx.policy, pt.value)))
-        return out
-
-    def _resend_chunk(self) -> tuple[list, list, list]:
-        if self._resend:
-            self._resend = False
-            with self._lock:
-                snap = self.mlog.snapshot(self.incarnation)
-            self.log.info("new coordinator: re-reporting %s", self._resending.start(snap))
-        return self._resending.chunk()
 
     def teardown(self) -> None:
         self.inbox.idle(5.0)  # a tick being acted on by a Zenoh thread ends first (the stop is set)
         viz = getattr(self, "viz", None)
         if viz is not None:
             viz.flush()
-        if self.ticks:
+        core = self.core
+        if core is not None and core.ticks:
             self.log.info("%d ticks: %.2f ms per tick (%.0f%% of it Rerun logging), %d tree updates, "
                           "%d plan waits and %d map waits timed out, %d maps came after the observation",
-                          self.ticks, 1e3 * self.t_act / self.ticks, 100 * self.t_viz / max(self.t_act, 1e-9),
-                          self.state.tree.updates, self.plans.timeouts, self.map_waits, self.map_late)
-        if hasattr(self, "mlog"):
+                          core.ticks, 1e3 * self.t_act / core.ticks, 100 * self.t_viz / max(self.t_act, 1e-9),
+                          core.state.tree.updates, self.plans.timeouts, self.map_waits, self.map_late)
+        if core is not None:
             try:
-                self.mlog.sync()
+                core.mlog.sync()
             finally:
-                self.mlog.close()
+                core.mlog.close()
         self.plans.close()
         for out in filter(None, (getattr(self, "cmd_out", None), getattr(self, "report_out", None))):
             out.close()
