@@ -145,6 +145,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "0: every tick): docs/ROS2.md")
     r.add_argument("--agent", metavar="ros2:I", help="robot I is driven from ROS 2 (/robotI/cmd_vel) through the "
                                                      "bridge instead of a hysense agent (implies --ros2)")
+    r.add_argument("--engine", choices=("distributed", "local"), default="distributed",
+                   help="distributed (default): every role its own process over Zenoh; local: the world, the "
+                        "coordinator and every agent in this one process, in the same lockstep order and with "
+                        "the same trajectory (no faults, --secure, --ros2, --realtime or live viewer)")
 
     n = sub.add_parser("node", help="start one process of a run by hand (for fleets across machines)",
                        description="Starts one process of a run; `hysense node ROLE --help` lists its arguments "
@@ -298,6 +302,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
                 parse_endpoint(ep)
         except ValueError as exc:
             raise UsageError(f"{opt}: {exc}") from None
+    if a.engine == "local":
+        return _run_local(a, scen, faults, restart, run_id, out)
     viewer_url = a.connect_viewer
     viewer_proc = None
     if sum(map(bool, (a.viewer, a.web_viewer, a.connect_viewer))) > 1:
@@ -333,6 +339,27 @@ def _cmd_run(a: argparse.Namespace) -> int:
         from launch.viewer import keep_serving
 
         keep_serving(viewer_proc)
+    return code
+
+
+def _run_local(a: argparse.Namespace, scen: Any, faults: list[str], restart: dict[str, str], run_id: str,
+               out: Path) -> int:
+    """``hysense run --engine local``: refuse what needs processes (one line), else run in this process."""
+    from engine.run import refused, run_local
+    from launch.run import RunOptions
+
+    opts = RunOptions(scenario=scen, out=out, run_id=run_id, realtime=a.realtime, timeout=a.timeout,
+                      log_level=a.log_level, mode=a.topology, zenoh_config=a.zenoh_config, faults=faults,
+                      restart=restart, record=not a.no_record, progress=not a.quiet,
+                      viewer_url="live" if a.viewer or a.web_viewer or a.connect_viewer else None,
+                      secure=a.secure, router_listen=a.listen, connect=a.connect, sched=a.sched,
+                      ros2=a.ros2 or bool(a.agent), ros_domain=a.ros_domain)
+    why = refused(opts)
+    if why:
+        raise UsageError(why)
+    sched.apply(opts.sched, True)
+    code, result = run_local(opts)
+    print_outcome(result, out, code)
     return code
 
 

@@ -115,6 +115,8 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
         "assignment": s.coordinator.assignment,
         "known_targets": "all" if s.prior.targets == "all" else s.prior.targets,
         "known_obstacles": "all" if s.prior.obstacles == "all" else s.prior.obstacles,
+        # distributed: every role its own process over Zenoh; local: all in the launcher's (engine/)
+        "engine": getattr(m, "engine", "distributed"),
         "mode": "realtime" if m.o.realtime > 0 else "lockstep",
         "realtime": m.o.realtime,
         "topology": m.o.mode,
