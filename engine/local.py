@@ -22,7 +22,7 @@ process starts as incarnation 1 (the supervisor's first start) and every robot i
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +32,7 @@ from agents.core import AgentCore
 from agents.frontier import CoverageView, view_of
 from agents.log import MeasurementLog, log_path
 from coordinator.core import Coordinator
-from runtime.messages import Command, Coverage, CoordState, Done, KnownMap, Observation, Plan, Report, Truth
+from runtime.messages import Command, CoordState, Coverage, Done, KnownMap, Observation, Plan, Report, Truth
 from runtime.scenario import Scenario
 from world.sim import WorldSim, watchdog
 
@@ -77,7 +77,7 @@ class LocalEngine:
         self.planned = -1  # the last k planned
         coord = self.coordinator
         # the agents' liveliness tokens: each robot joins, and its (empty) log is pulled
-        for r, core in enumerate(self.agents):
+        for r in range(n):
             coord.on_robot_joined(r, INCARNATION)
         for core in self.agents:
             coord.on_log(core.snapshot(), recovery=True)
@@ -102,8 +102,9 @@ class LocalEngine:
 
     # ------------------------------------------------------------------ one tick
 
-    def tick(self) -> TickOutput:
-        """Tick k (module docstring, steps 1–5)."""
+    def tick(self, actions: Mapping[int, tuple[float, float]] | None = None) -> TickOutput:
+        """Tick k (module docstring, steps 1–5). ``actions``: (v, w) of some robots that replace
+        their agents' Command k (the agents still act and report); None: the agents drive."""
         if self.over:
             raise RuntimeError("the mission is over")
         world, coord = self.world, self.coordinator
@@ -125,6 +126,8 @@ class LocalEngine:
             if self.viz is not None:
                 self.viz.agent_tick(core)
         newest = {c.robot: (c.k, c.v, c.w) for c in cmds}  # 3
+        for r, (v, w) in (actions or {}).items():
+            newest[int(r)] = (k, float(v), float(w))
         applied, stopped = watchdog(k, newest, self.timeout_ticks)
         self.watchdog_stops += len(stopped)
         for r in robots:

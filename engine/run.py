@@ -65,6 +65,20 @@ class _Launcher:
         self.sup = types.SimpleNamespace(children=[])
 
 
+def launcher_for(opts: RunOptions, eng: LocalEngine, t_wall0: float) -> _Launcher:
+    """The launcher's view of ``eng`` as it stands (for ``build_result``)."""
+    m = _Launcher(opts)
+    m.t_wall0 = m.first_tick_wall = t_wall0
+    m.done = eng.done
+    m.tick_k, m.sim_t = eng.planned, eng.world.t
+    if eng.done is None and eng.over:
+        m.fail_reason = (f"the time limit of {opts.scenario.world.time_limit:.0f} s passed (the world stopped "
+                         f"ticking at {eng.world.t:.1f} s and no Done came)")
+    elif eng.done is None:
+        m.stop_reason = f"not over: at tick {eng.k}"
+    return m
+
+
 def prepare_dir(out: Path, scenario: Any) -> None:
     """The run directory as a distributed run starts it: nothing of a previous run left in it."""
     out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,63 @@
+"""The in-process engine is the distributed lockstep's statement: ``hysense run --engine local``
+and ``hysense run`` (every role a process, over Zenoh) of the same scenario, seed and options give
+the same trajectory hash and the same figures, over policies, both stop rules, frontier
+exploration, unknown targets and obstacles, 3 and 16 robots (a longer matrix: BENCHMARKS.md)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+SAME = ("trajectory_hash", "done_k", "ticks", "W1", "classified", "confirmed", "wrong", "score", "distance",
+        "eta", "beliefs", "collisions", "measurements", "curve", "coverage", "lost_measurements")
+
+# (scenario, condition, robots, seed): every policy family, both stop rules (measured/classified and
+# budget), frontier exploration with unknown obstacles and targets, 3 and 16 robots
+MATRIX = [
+    ("paper.toml", "info-known", 3, 2),
+    ("paper.toml", "greedy-nearest", 3, 1),
+    ("paper.toml", "info-voi", 3, 3),
+    ("paper.toml", "info-blind", 3, 0),
+    ("budget.toml", "info-tau", 3, 0),
+    ("paper.toml", "info-unknown", 16, 0),
+]
+
+
+def run(tmp: Path, scenario: str, condition: str, robots: int, seed: int, engine: str) -> dict:
+    out = tmp / engine
+    cmd = [sys.executable, "-m", "launch", "run", str(REPO / "scenarios" / scenario), "--condition", condition,
+           "--robots", str(robots), "--seed", str(seed), "--engine", engine, "--no-record", "--quiet",
+           "--set", "world.step_timeout=30", "--out", str(out)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=REPO)
+    assert r.returncode == 0, (engine, r.stdout[-1000:], r.stderr[-2000:])
+    return json.loads((out / "result.json").read_text())
+
+
+@pytest.mark.e2e
+@pytest.mark.slow
+@pytest.mark.parametrize(("scenario", "condition", "robots", "seed"), MATRIX,
+                         ids=[f"{s[:-5]}-{c}-{n}r-s{k}" for s, c, n, k in MATRIX])
+def test_local_and_distributed_lockstep_runs_are_the_same_run(tmp_path: Path, scenario: str, condition: str,
+                                                            robots: int, seed: int) -> None:
+    local = run(tmp_path, scenario, condition, robots, seed, "local")
+    dist = run(tmp_path, scenario, condition, robots, seed, "distributed")
+    assert (local["engine"], dist["engine"]) == ("local", "distributed")
+    assert dist["held_ticks"] == 0  # (a held tick makes the distributed run another trajectory)
+    assert {k: local[k] for k in SAME} == {k: dist[k] for k in SAME}
+
+
+def test_the_local_engine_refuses_what_needs_processes(tmp_path: Path) -> None:
+    paper = str(REPO / "scenarios" / "paper.toml")
+    for extra, named in ((["--fault", "kill:agent:0@5"], "--fault"), (["--secure"], "--secure"),
+                         (["--ros2"], "--ros2"), (["--realtime", "2"], "--realtime"),
+                         (["--restart", "agent=on-failure"], "--restart"), (["--viewer"], "live viewer")):
+        r = subprocess.run([sys.executable, "-m", "launch", "run", paper, "--engine", "local", "--out",
+                            str(tmp_path / "x"), *extra], capture_output=True, text=True, timeout=120, cwd=REPO)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1 and named in lines[0] and "--engine local" in lines[0], r.stderr
+        assert not (tmp_path / "x" / "result.json").exists()
