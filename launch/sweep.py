@@ -22,6 +22,7 @@ run again unless ``--force``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -354,6 +355,12 @@ def add_parser(sub: Any) -> None:
         help="run the working tree as it is at each run (default: every run executes a copy of the code and "
         "the scenario taken when the sweep starts, DIR/code)",
     )
+    p.add_argument(
+        "--engine",
+        choices=("distributed", "local"),
+        default="distributed",
+        help="each run's engine (hysense run --engine): distributed (default) or local, every run one process",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_sweep)
 
@@ -435,6 +442,8 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         code_id=code_id,
         table=table,
     )
+    if a.engine != "distributed":  # (the runs' arguments name it, so a resumed sweep reruns the other engine's)
+        jobs = [dataclasses.replace(j, args=(*j.args, "--engine", a.engine)) for j in jobs]
     command = (
         " ".join(["hysense", "sweep", *sys.argv[2:]])
         if len(sys.argv) > 2 and sys.argv[1] == "sweep"
@@ -456,6 +465,7 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         "overrides": list(a.set),
         "command": command,
         "jobs": a.jobs,
+        "engine": a.engine,
         "code_version": code_id,
         "title": f"{scen.name}: {len(seeds)} seeds × {len(conditions)} conditions, "
         f"{scen.robots.count} robots",
