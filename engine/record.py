@@ -33,6 +33,7 @@ class Recorders:
         self.world: WorldViz | None = None
         self.coord: CoordViz | None = None
         self.agents: dict[int, AgentViz] = {}
+        self._joined: list[str] = []
 
     def _open(self, role: str, node_id: int | str) -> Any:
         from engine.local import INCARNATION
@@ -48,11 +49,16 @@ class Recorders:
         self.world.truth_static(eng.world.model.conditions)
         self.coord = CoordViz(self._open("coordinator", 0), eng.coordinator)
         self.agents = {core.robot: AgentViz(self._open("agent", core.robot), core.robot) for core in eng.agents}
+        # the world logs each agent's liveliness token with its first frame
+        self._joined = [f"agent {core.robot} incarnation {core.incarnation} joined" for core in eng.agents]
 
     def world_tick(self, eng: LocalEngine, k: int) -> None:
         sim = eng.world
         res = sim.last
         assert self.world is not None
+        for text in self._joined:
+            self.world.event(k, sim.t, text, "INFO")
+        self._joined = []
         self.world.tick(k, sim.t, sim.poses(), res.ranges if res else None, np.arange(sim.n, dtype=np.int64),
                         sim.geom.angles, sim.last_measurements)
 

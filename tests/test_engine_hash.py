@@ -61,3 +61,26 @@ def test_the_local_engine_refuses_what_needs_processes(tmp_path: Path) -> None:
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2 and len(lines) == 1 and named in lines[0] and "--engine local" in lines[0], r.stderr
         assert not (tmp_path / "x" / "result.json").exists()
+
+
+@pytest.mark.slow
+def test_a_local_run_records_every_role_as_a_distributed_run_does(tmp_path: Path) -> None:
+    from runtime.recording import iter_records
+
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "launch", "run", str(REPO / "scenarios" / "paper.toml"), "--robots",
+                        "3", "--seed", "0", "--engine", "local", "--quiet", "--out", str(out)],
+                       capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert r.returncode == 0, r.stderr[-2000:]
+    result = json.loads((out / "result.json").read_text())
+    assert result["rrd"] and (out / "run.rrd").stat().st_size > 0
+    assert result["recorder"]["errors"] == {} and result["recorder"]["refused"] == {}
+    files = sorted(p.name for p in (out / "rrd").glob("*.hsrec"))
+    assert files == ["agent-0-1.hsrec", "agent-1-1.hsrec", "agent-2-1.hsrec", "coordinator-0-1.hsrec",
+                     "launch-0-1.hsrec", "world-0-1.hsrec"]
+    kinds = {name: {type(x).__name__ for x in iter_records(out / "rrd" / name)} for name in files}
+    assert {"WorldScene", "TruthScene", "WorldFrame", "Truth", "Event"} <= kinds["world-0-1.hsrec"]
+    assert {"Assignments", "BeliefRow", "Progress"} <= kinds["coordinator-0-1.hsrec"]
+    assert {"AgentPose", "TreeUpdate"} <= kinds["agent-0-1.hsrec"] and kinds["launch-0-1.hsrec"] == {"ScoreCurve"}
+    frames = [x.k for x in iter_records(out / "rrd" / "world-0-1.hsrec") if type(x).__name__ == "WorldFrame"]
+    assert frames == list(range(result["done_k"] + 1))  # every tick up to Done, once

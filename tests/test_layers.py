@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-OURS = {"runtime", "world", "agents", "coordinator", "launch", "recorder", "bridge", "bench"}
+OURS = {"runtime", "world", "agents", "coordinator", "engine", "launch", "recorder", "bridge", "bench"}
 # package -> the packages of ours it may import (besides itself)
 ALLOWED = {
     "runtime": set(),
@@ -18,7 +18,8 @@ ALLOWED = {
     "agents": {"runtime"},
     "coordinator": {"runtime"},
     "recorder": {"runtime"},
-    "launch": {"runtime", "bridge"},
+    "engine": {"runtime", "world", "agents", "coordinator", "launch"},  # the three cores in one process
+    "launch": {"runtime", "bridge", "engine"},  # engine: only for --engine local (launch/cli.py)
     "bridge": {"runtime", "launch", "recorder"},  # recorder: its reader of Rerun files, for the MCAP export
 }
 
