@@ -49,7 +49,7 @@ ROLES = {"world": "world", "coordinator": "coordinator", "agent": "agents", "rou
          "ros2": "bridge"}
 BENCHES = {"bus": "bench.bench_bus", "world": "bench.bench_world", "planner": "bench.bench_planner",
            "scale": "bench.bench_scale", "floor": "bench.bench_floor", "recording": "bench.bench_recording",
-           "faults": "bench.bench_faults", "soak": "bench.bench_soak"}
+           "faults": "bench.bench_faults", "soak": "bench.bench_soak", "engine": "bench.bench_engine"}
 
 
 # the recorder's commands: `hysense NAME ARGS…` becomes `python -m MODULE ARGS…` (launch/ never imports recorder/)

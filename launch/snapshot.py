@@ -15,7 +15,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 
 
-PACKAGES = ("runtime", "world", "agents", "coordinator", "engine", "launch", "bench", "bridge", "recorder")  # what a run imports
+# what a run imports
+PACKAGES = ("runtime", "world", "agents", "coordinator", "engine", "launch", "bench", "bridge", "recorder")
 
 
 def snapshot_code(dst: Path, scenario: str | Path | None = None) -> tuple[Path, str, Path | None]:
