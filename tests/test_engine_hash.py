@@ -13,8 +13,10 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
+# (not beliefs' keys nor coverage: the distributed world may tick once past Done before it hears of it, and
+# its coordinator merges that tick's reports' poses and detections, though no measurement of theirs)
 SAME = ("trajectory_hash", "done_k", "ticks", "W1", "classified", "confirmed", "wrong", "score", "distance",
-        "eta", "beliefs", "collisions", "measurements", "curve", "coverage", "lost_measurements")
+        "eta", "collisions", "measurements", "curve", "lost_measurements", "unreported_measurements")
 
 # (scenario, condition, robots, seed): every policy family, both stop rules (measured/classified and
 # budget), frontier exploration with unknown obstacles and targets, 3 and 16 robots
@@ -49,6 +51,7 @@ def test_local_and_distributed_lockstep_runs_are_the_same_run(tmp_path: Path, sc
     assert (local["engine"], dist["engine"]) == ("local", "distributed")
     assert dist["held_ticks"] == 0  # (a held tick makes the distributed run another trajectory)
     assert {k: local[k] for k in SAME} == {k: dist[k] for k in SAME}
+    assert local["beliefs"].items() <= dist["beliefs"].items()  # (same beliefs of every target local knows)
 
 
 def test_the_local_engine_refuses_what_needs_processes(tmp_path: Path) -> None:
