@@ -28,6 +28,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from agents import frontier as fr
+from agents import policies
 from agents.control import Gains, Limits, tracking_controls
 from agents.geodesic import DetourCache
 from agents.known_map import KnownMap
@@ -169,7 +170,7 @@ def waypoint_index(n: int, i: int) -> int:
 def _value_fn(state: AgentState, inputs: Inputs, ctx: Context):  # noqa: ANN202 - closure
     pose = inputs.pose
     km = ctx.km
-    if ctx.policy == "lawnmower" and ctx.waypoints is not None and len(ctx.waypoints):
+    if policies.ordering(ctx.policy) == "lawnmower" and ctx.waypoints is not None and len(ctx.waypoints):
         j = waypoint_index(len(ctx.waypoints), state.waypoint)
         wp = ctx.waypoints[j]
         field = ctx.detours.get(km, ("wp", j), wp[None], reach=0.5)
@@ -233,7 +234,7 @@ def _frontier_fn(inputs: Inputs, ctx: Context):  # noqa: ANN202 - closure
 
 def _advance_waypoint(state: AgentState, inputs: Inputs, ctx: Context) -> None:
     wps = ctx.waypoints
-    if ctx.policy != "lawnmower" or wps is None or len(wps) == 0:
+    if policies.ordering(ctx.policy) != "lawnmower" or wps is None or len(wps) == 0:
         return
     reach = max(2.0 * ctx.planner.epsilon, 1.5)  # type: ignore[attr-defined]
     for _ in range(len(wps)):
@@ -277,7 +278,7 @@ def step(state: AgentState, inputs: Inputs, ctx: Context) -> tuple[AgentState, D
         s.tree = LocalTree()
         return s, Decision(0.0, 0.0, IDLE, None, False, False, False, tuple(events))
     # ---- mode transitions on assignments (the plan)
-    ids = tuple(sorted(tv.id for tv in inputs.assigned)) if ctx.policy != "lawnmower" else ()
+    ids = tuple(sorted(tv.id for tv in inputs.assigned)) if policies.ordering(ctx.policy) != "lawnmower" else ()
     if ids != s.assigned:
         gained = set(ids) - set(s.assigned)
         lost = set(s.assigned) - set(ids)

@@ -97,7 +97,7 @@ class AgentNode(Node):
                          ((t.id, t.polygon, t.z_range) for t in sc.targets))
         policy = sc.mission.policy
         waypoints = None
-        if policy == "lawnmower":
+        if policies.ordering(policy) == "lawnmower":
             spacing = policies.fov_width(reduced_fov(sc.accurate, (0.0, 1.0)).polygon_local)
             waypoints = policies.lawnmower_waypoints(sc.world.size, sc.robots.count, self.robot,
                                                      spacing or 2 * sc.wide.range)
@@ -379,7 +379,7 @@ class AgentNode(Node):
                 for n in obs.neighbors if n.id != self.robot]
 
     def _assigned(self, plan: Plan | None) -> list[am.TargetView]:
-        if plan is None or self.ctx.policy == "lawnmower":
+        if plan is None or policies.ordering(self.ctx.policy) == "lawnmower":
             return []
         ids = set(plan.assignments.get(self.robot, ()))
         out = []

@@ -1,4 +1,6 @@
-"""Policies (scenario ``mission.policy``): how an agent values its targets and where it goes.
+"""Policies (scenario ``mission.policy``): how an agent values its targets and where it goes. Each
+policy's ordering ("value", "flat" or "lawnmower") is declared in runtime/policies.py's registry; this
+module reads it and holds the lawnmower's lanes.
 
 - ``info``: the paper's method: V(j) is the target's information value from the plan, in (17).
 - ``info-flat``: the paper's row 3 ("the expected information value was not considered"): the same
@@ -27,13 +29,17 @@ import math
 
 import numpy as np
 
-POLICIES = ("info", "info-flat", "info-gain", "info-voi", "info-tau", "explore-only", "random-assignment",
-            "greedy-nearest", "lawnmower")
-INFORMATION_POLICIES = ("info", "info-gain", "info-voi", "info-tau")  # those whose agents weigh targets by V(j) in (17)
+from runtime import policies
+
+
+def ordering(policy: str) -> str:
+    """The agent's ordering of this policy (runtime/policies.py): "value", "flat" or "lawnmower"."""
+    return policies.get(policy).ordering
 
 
 def uses_information(policy: str) -> bool:
-    return policy in INFORMATION_POLICIES
+    """Whether the agent weighs its targets by the plan's V(j) in (17)."""
+    return ordering(policy) == "value"
 
 
 def target_value(policy: str, value: float) -> float:

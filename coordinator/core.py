@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -33,6 +33,7 @@ from coordinator.fusion import MeasId
 from coordinator.registry import AddResult, Registry, TargetStatus
 from coordinator.tau import TauValues
 from runtime import coverage as cov
+from runtime import policies
 from runtime.messages import (
     AgentLog,
     CoordState,
@@ -45,7 +46,7 @@ from runtime.messages import (
     Report,
     Status,
 )
-from runtime.scenario import POLICY_ALIASES, Scenario
+from runtime.scenario import Scenario
 from runtime.sensor_model import SensorModel
 
 RNG_KEY = 0xC00D  # spawn key of the coordinator's own stream under SeedSequence(scenario.seed)
@@ -94,7 +95,12 @@ class Coordinator:
         self.model = SensorModel.from_cfg(sc.sensor_model)
         self.reg = Registry.from_scenario(sc, self.model)
         self.cfg = sc.coordinator
-        self.policy = POLICY_ALIASES.get(sc.mission.policy, sc.mission.policy)
+        self.policy = policies.canonical(sc.mission.policy)
+        spec = policies.get(self.policy)  # its rule and plan value resolved once (runtime/policies.py)
+        self._rule = None if spec.rule is None else policies.resolve(spec.rule, f"policy {self.policy}'s rule")
+        self._plan_value = None if spec.plan_value is None else policies.resolve(spec.plan_value,
+                                                                                 f"policy {self.policy}'s plan value")
+        self.policy_params = dict(sc.policy_params)  # the policy's own parameters ([policy], with defaults)
         self.dt = sc.world.dt
         self.time_limit = sc.world.time_limit
         self.table = self.model.table("accurate")
@@ -120,7 +126,7 @@ class Coordinator:
         self.coverage = CoverageMap(cov.GridSpec(sc.world.size, sc.coordinator.coverage_cell), sc.wide.range,
                                     sc.wide.fov)
         self._obstacle_polys: tuple[int, list[np.ndarray]] = (-1, [])
-        self._tau = TauValues(sc, self.model, self.reg)  # info-tau's gains and routes (coordinator/tau.py)
+        self.tau = TauValues(sc, self.model, self.reg)  # info-tau's gains and routes (coordinator/tau.py)
         self.all_targets_known = sc.prior.targets == "all"  # (then "all classified" ends a budget mission)
         self.curve = ms.CurveLog()  # the beliefs' changes over the mission (CoordState.curve)
 
@@ -317,35 +323,13 @@ class Coordinator:
         if cap is not None:  # a target that has had its readings is passed over (coordinator.max_reads)
             cands = [j for j in cands if self.reg.targets[j].belief.n_accurate < cap]
         prev = self.assignments
-        if self.policy in ("lawnmower", "explore-only") or not robots:
+        if self._rule is None or not robots:
             new: asg.Assignment = {r: [] for r in robots}
         else:
             pos = np.array([self.position(r) for r in robots], dtype=float).reshape(-1, 2)
             polys = [self.reg.targets[j].polygon for j in cands]
             dist = asg.distance_matrix(pos, polys)  # type: ignore[arg-type]
-            if self.policy in ("random-assignment", "greedy-nearest"):
-                # the baselines without information chase what the stopping rule counts: with "measured",
-                # the targets nobody has measured yet (while there are any), not a target already counted
-                keep = self._not_counted(cands)
-                if len(keep) < len(cands):
-                    dist = dist[:, [cands.index(j) for j in keep]]
-                    cands = keep
-            if self.policy == "random-assignment":
-                new = asg.assign_random(robots, cands, prev, self.rng)
-            elif self.policy == "greedy-nearest":
-                new = asg.assign_greedy_nearest(robots, cands, dist)
-            elif self.policy in ("info-gain", "info-voi", "info-tau"):
-                new = self._assign_ours(robots, cands, dist)
-            elif self.policy == "info-flat":  # the paper's rule with V ≡ 1 (Table I row 3)
-                new = asg.assign_paper(robots, cands, dist, np.ones(len(cands)), self.cfg.beta)
-            elif self.cfg.assignment == "hungarian":
-                sv = np.array([self.slot_values(j) for j in cands]).reshape(len(cands), MAX_SLOTS)
-                new = asg.assign_hungarian(robots, cands, dist, sv, self.cfg.beta, self.cfg.max_per_robot,
-                                           prev, self.cfg.hysteresis)
-            else:
-                values = np.array([self.view(j).value for j in cands])
-                # the paper's rule: every target to its nearest robot, no capacity (assign.py)
-                new = asg.assign_paper(robots, cands, dist, values, self.cfg.beta)
+            new = self._rule(self, robots, cands, dist)  # the policy's rule (runtime/policies.py)
         changes = [f"{r}→{new[r]}" for r in robots if new[r] != prev.get(r, [])]
         if changes:
             self._event(max(self.k, 0), "assignments: " + ", ".join(changes))
@@ -353,15 +337,12 @@ class Coordinator:
         self._dirty = False
         return new
 
-    def _assign_ours(self, robots: list[int], cands: list[int], dist: np.ndarray) -> asg.Assignment:
-        """info-gain, info-voi and info-tau (assign.py), one target per robot, with commitment: a robot keeps its
-        target until an accurate reading of it is fused (by anyone) or it leaves the candidates; the
-        rule places only the robots that are free, among the targets nobody holds. (Beliefs move with
-        every wide reading, and re-ranking on each would turn robots around mid-way.)"""
-        if self.policy == "info-voi":  # like the distance baselines, it chases what the stopping rule counts
-            keep = self._not_counted(cands)
-            dist = dist[:, [cands.index(j) for j in keep]]
-            cands = keep
+    def assign_committed(self, robots: list[int], cands: list[int], dist: np.ndarray,
+                         place: Callable[[list[int], list[int], np.ndarray], asg.Assignment]) -> asg.Assignment:
+        """One target per robot, with commitment (info-gain, info-voi, info-tau): a robot keeps its
+        target until an accurate reading of it is fused (by anyone) or it leaves the candidates;
+        ``place(free, open, dist)`` places only the robots that are free, among the targets nobody holds.
+        (Beliefs move with every wide reading, and re-ranking on each would turn robots around mid-way.)"""
         held: dict[int, int] = {}
         for r in robots:
             c = self._commit.get(r)
@@ -371,25 +352,12 @@ class Coordinator:
         open_t = [j for j in cands if j not in held.values()]
         rows = [robots.index(r) for r in free]
         cols = [cands.index(j) for j in open_t]
-        d = dist[np.ix_(rows, cols)]
-        if self.policy == "info-tau":
-            placed = self._tau.assign(free, open_t, d)
-        elif self.policy == "info-gain":
-            sv = np.array([self.slot_values(j) for j in open_t]).reshape(len(open_t), MAX_SLOTS)
-            placed = asg.assign_info_gain(free, open_t, d, sv, self.cfg.v_min, self.cfg.gain_offset,
-                                          self._not_counted(open_t))
-        else:
-            gains = np.array([info.classification_gain(self.reg.targets[j].belief.belief, self.table,
-                                                       self.reg.targets[j].belief.condition,
-                                                       self.model.cond_prior) for j in open_t])
-            placed = asg.assign_info_voi(free, open_t, d, gains, self.cfg.gain_offset)
+        placed = place(free, open_t, dist[np.ix_(rows, cols)])
         out: asg.Assignment = {r: [held[r]] if r in held else list(placed.get(r, [])) for r in robots}
         self._commit = {r: (ts[0], self.reg.targets[ts[0]].belief.n_accurate) for r, ts in out.items() if ts}
-        if self.policy == "info-tau":  # the robot's own target first, then those it may read on the way
-            out = self._tau.secondaries(out, robots, cands, dist)
         return out
 
-    def _not_counted(self, cands: list[int]) -> list[int]:
+    def not_counted(self, cands: list[int]) -> list[int]:
         """The candidates the stopping rule does not count yet (all of them with "classified", whose
         candidates are unclassified already; the unmeasured ones with "measured"), or all candidates
         when every one is counted."""
@@ -418,7 +386,7 @@ class Coordinator:
             pt = PlanTarget(
                 id=j, polygon=[(float(x), float(y)) for x, y in rec.polygon],  # type: ignore[union-attr]
                 z_range=rec.z_range or (0.0, 0.0), belief=[float(p) for p in v.belief],
-                value=self._tau.plan_value(j) if self.policy == "info-tau" else v.value,
+                value=v.value if self._plan_value is None else self._plan_value(self, j),
                 entropy=v.entropy, classified=v.status == TargetStatus.CLASSIFIED, condition=v.condition)
             self._plan_targets[j] = (v, rec.polygon, rec.z_range, pt)
             targets.append(pt)

@@ -16,11 +16,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from runtime import sched
+from runtime import policies, sched
 from runtime.scenario import ScenarioError, load_scenario
 
-POLICIES = ("info", "info-flat", "info-gain", "info-voi", "info-tau", "explore-only", "random-assignment",
-            "lawnmower", "greedy-nearest")
 # what each sweep condition (launch/conditions.py) is for: the README's table of conditions is made from
 # these and CONDITIONS (condition_table), and a test checks that it is
 CONDITION_NOTES = {
@@ -89,7 +87,9 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
                         "--explore as hysense sweep does (the README's table); one of " + ", ".join(CONDITIONS))
     p.add_argument("--robots", type=int, help="number of robots (robots.count)")
     p.add_argument("--seed", type=int, help="seed: map (if generated), starts, true classes, noise")
-    p.add_argument("--policy", choices=POLICIES, help="mission.policy (default: the scenario's)")
+    p.add_argument("--policy", metavar="NAME",
+                   help="mission.policy (default: the scenario's): " + ", ".join(x.name for x in policies.BUILTIN)
+                        + ", or a plug-in's (`hysense policies` lists those installed)")
     p.add_argument("--assignment", choices=("paper", "hungarian"), help="coordinator.assignment")
     p.add_argument("--known-targets", choices=("all", "none"), help="prior.targets")
     p.add_argument("--known-obstacles", choices=("all", "none"), help="prior.obstacles")
@@ -151,6 +151,11 @@ def build_parser() -> argparse.ArgumentParser:
                                    "(also in docs/INTERNALS.md).")
     n.add_argument("role", choices=sorted(ROLES))
     n.add_argument("args", nargs=argparse.REMAINDER, help="node arguments (--run, --scenario, --connect, …)")
+
+    pol = sub.add_parser("policies", help="list the policies: built-in and plug-ins (entry points of group "
+                                           f"{policies.GROUP})")
+    pol.add_argument("--check", action="store_true", help="import every plug-in (a broken one: exit 2)")
+    pol.set_defaults(func=_cmd_policies)
 
     b = sub.add_parser("bench", help="benchmarks (results go in BENCHMARKS.md)")
     b.add_argument("which", choices=sorted(BENCHES))
@@ -427,6 +432,18 @@ def _cmd_bench(a: argparse.Namespace) -> int:
 
 
 
+def _cmd_policies(a: argparse.Namespace) -> int:
+    """One line per policy: name, ordering, parameters and where it comes from (plug-ins imported with --check)."""
+    for name in policies.names():
+        if name in {p.name for p in policies.BUILTIN} or a.check:
+            p = policies.get(name)
+            params = ", ".join(f"{k}={v!r}" for k, v in p.params.items()) or "-"
+            print(f"{name}\tordering {p.ordering}\tparams {params}\t{p.source}")
+        else:
+            print(f"{name}\t(plug-in, not imported: --check imports it)")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     mcap = _mcap_to_inspect(args[1:]) if args[:1] == ["inspect"] else None
@@ -448,7 +465,7 @@ def main(argv: list[str] | None = None) -> int:
         if a.command == "bench":
             return _cmd_bench(a)
         return int(a.func(a))
-    except (ScenarioError, UsageError) as exc:
+    except (ScenarioError, UsageError, policies.PolicyError) as exc:
         print(f"hysense: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

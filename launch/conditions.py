@@ -8,6 +8,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from runtime import policies
+
 # The cap of greedy-capped: at most this many accurate readings of one target (coordinator.max_reads),
 # chosen on budget.toml's development seeds 100-119 among K = 1…4 by mean score (docs/RESULTS.md, "The
 # baseline of record"), then fixed. A sweep's ``--set coordinator.max_reads=K`` comes after the condition's
@@ -89,6 +91,23 @@ CONDITION_SETS: dict[str, tuple[str, ...]] = {
 Table = dict[str, dict[str, Any]]
 
 
+def policy_condition(policy: str) -> dict[str, str]:
+    """The condition of a policy that is no condition's name (a plug-in's, or a built-in's such as ``info``):
+    the policy with every target and obstacle known, the paper's assignment and exploration (16)."""
+    return {"policy": policy, "known-targets": "all", "known-obstacles": "all", "assignment": "paper"}
+
+
+def with_policies(names: Sequence[str], table: Table) -> Table:
+    """``table`` with a condition (``policy_condition``) for each of ``names`` that is no condition (nor an
+    alias or set) but a policy of the registry (runtime/policies.py; a plug-in is not imported here)."""
+    known = set(policies.names())
+    out = dict(table)
+    for n in (s.strip() for s in names):
+        if n and n not in out and n not in ALIASES and n not in CONDITION_SETS and n in known:
+            out[n] = policy_condition(n)
+    return out
+
+
 def resolve_conditions(spec: str, table: Table | None = None) -> list[str]:
     """``table1``, ``all`` or a comma-separated list of condition names (of ``table``: the conditions
     and a sweep's variants)."""
@@ -100,7 +119,7 @@ def resolve_conditions(spec: str, table: Table | None = None) -> list[str]:
     if bad or not names:
         raise ValueError(
             f"unknown condition {bad[0] if bad else spec!r}; expected table1, all or a comma-separated "
-            f"list of {', '.join(table)}"
+            f"list of {', '.join(table)} or of the policies {', '.join(policies.names())}"
         )
     return list(dict.fromkeys(names))
 

@@ -47,10 +47,12 @@ from launch.conditions import (
     condition_overrides,
     parse_variant,
     resolve_conditions,
+    with_policies,
 )
 from launch.snapshot import code_version, snapshot_code
 from launch.stats import RunRow, row_from_result
 from launch.sweep_outputs import write_outputs
+from runtime.policies import PolicyError
 
 __all__ = ["ALIASES", "CONDITIONS", "CONDITION_SETS", "Job", "build_jobs", "condition_args", "resolve_conditions",
            "run_sweep", "write_outputs"]
@@ -309,7 +311,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--conditions",
         default="table1",
-        help=f"table1 (the paper's rows), all, or a comma-separated list of {', '.join(CONDITIONS)}",
+        help=f"table1 (the paper's rows), all, or a comma-separated list of {', '.join(CONDITIONS)} and of "
+        "policies (each with every target and obstacle known; a plug-in's too: `hysense policies`)",
     )
     p.add_argument(
         "--variant",
@@ -387,7 +390,12 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         raise UsageError(f"--robots: expected a positive number, got {a.robots}")
     if a.run_timeout is not None and a.run_timeout <= 0:
         raise UsageError(f"--run-timeout: expected a positive number of seconds, got {a.run_timeout}")
-    table = dict(CONDITIONS)
+    # a policy's name is a condition too (built-in or plug-in): launch/conditions.py's policy_condition
+    named = [*a.conditions.split(","), *(v.partition("=")[2].split(":")[0] for v in a.variant)]
+    try:
+        table = with_policies(named, dict(CONDITIONS))
+    except PolicyError as exc:
+        raise UsageError(f"--conditions: {exc}") from None
     for spec in a.variant:
         try:
             name, opts = parse_variant(spec, table)

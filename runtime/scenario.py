@@ -22,10 +22,12 @@ from typing import Any, Literal
 import numpy as np
 
 from runtime import geometry as geo
+from runtime import policies
 from runtime.cfgparse import ScenarioError, apply_override, build_section, coerce, get_path, parse_override, read_raw
 from runtime.scenario_checks import (
     GROUND_CLEARANCE,
     check_map,
+    check_policy,
     check_sections,
     name_or_index,
     parse_target_prior,
@@ -181,13 +183,9 @@ class CoordinatorCfg:
     max_reads: int | None = None
 
 
-POLICY_ALIASES = {"random": "random-assignment"}  # old name → name
-
-
 @dataclasses.dataclass(frozen=True)
 class MissionCfg:
-    policy: Literal["info", "info-flat", "info-gain", "info-voi", "info-tau", "explore-only", "random-assignment",
-                    "random", "lawnmower", "greedy-nearest"] = "info"
+    policy: str = "info"  # a name of runtime/policies.py's registry (built-in or plug-in)
     # "measured": the paper's rule (§IV-A): stop once coordinator.goal distinct targets have had an accurate
     # measurement; "classified": ours, once that many have max_x b(x) ≥ τ; "budget": ours, once the team has
     # spent its budget of distance or time, or every target the coordinator knows is classified
@@ -264,6 +262,7 @@ class Scenario:
     faults: tuple[str, ...] = ()
     generate: GenerateCfg | None = None
     public_view: bool = False
+    policy_params: tuple[tuple[str, Any], ...] = ()  # the policy's own parameters ([policy]), defaults filled in
 
     # ---- derived
     def known_target_ids(self) -> list[int]:
@@ -289,6 +288,7 @@ class Scenario:
         """A JSON-able dict that ``load_scenario`` reads back to an equal Scenario."""
         d = _to_plain(dataclasses.asdict(self))
         d["robots"]["starts"] = [list(s) for s in self.starts]
+        d["policy"] = dict(d.pop("policy_params"))
         for key in ("starts", "public_view", "source", "generate", "seed"):
             d.pop(key, None)
         d["sensors"] = {"wide": d.pop("wide"), "accurate": d.pop("accurate")}
@@ -338,7 +338,7 @@ _SECTIONS: dict[str, type] = {
     "generate": GenerateCfg,
 }
 _TOP_KEYS = {"name", "world", "robots", "sensors", "sensor_model", "planner", "coordinator", "mission",
-             "prior", "generate", "obstacles", "targets", "faults", "public", "description"}
+             "prior", "generate", "obstacles", "targets", "faults", "public", "description", "policy"}
 
 
 def valid_keys() -> list[str]:
@@ -351,7 +351,13 @@ def load_scenario(path: str | Path, seed: int | None = None, overrides: list[str
     raw = read_raw(path)
     for text in overrides or []:
         key, value = parse_override(text)
-        apply_override(raw, key, value, _SECTIONS)
+        if key.startswith("policy.") and key.count(".") == 1:  # the policy's own parameter (check_policy)
+            table = raw.setdefault("policy", {})
+            if not isinstance(table, dict):
+                raise ScenarioError(str(path), "policy", f"expected a table of the policy's parameters, got {table!r}")
+            table[key.split(".", 1)[1]] = value
+        else:
+            apply_override(raw, key, value, _SECTIONS)
     return build_scenario(raw, str(path), seed)
 
 
@@ -380,8 +386,9 @@ def build_scenario(raw: dict, src: str, seed: int | None = None) -> Scenario:
     seed_v = world.seed
     check_sections(sections, world, src)
     mission: MissionCfg = sections["mission"]
-    if mission.policy in POLICY_ALIASES:
-        sections["mission"] = dataclasses.replace(mission, policy=POLICY_ALIASES[mission.policy])  # type: ignore[arg-type]
+    policy_params = check_policy(mission, raw.get("policy", {}), src)
+    if mission.policy != policies.canonical(mission.policy):
+        sections["mission"] = dataclasses.replace(mission, policy=policies.canonical(mission.policy))
 
     gen: GenerateCfg | None = sections["generate"]
     rng_map = np.random.default_rng(np.random.SeedSequence([seed_v, 1]))
@@ -440,7 +447,7 @@ def build_scenario(raw: dict, src: str, seed: int | None = None) -> Scenario:
         accurate=sections["sensors.accurate"], sensor_model=sm, planner=sections["planner"],
         coordinator=coord, mission=sections["mission"], prior=prior, obstacles=obstacles,
         targets=targets, starts=starts, faults=tuple(fault_specs), generate=gen,
-        public_view=bool(raw.get("public", False)),
+        public_view=bool(raw.get("public", False)), policy_params=policy_params,
     )
 
 

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from runtime import geometry as geo
+from runtime import policies
 from runtime.cfgparse import ScenarioError, coerce
 
 if TYPE_CHECKING:
@@ -139,6 +140,23 @@ def check_mission(m: MissionCfg, world: WorldCfg, src: str) -> None:
     if m.budget_time is not None and m.budget_time > world.time_limit:
         raise ScenarioError(src, "mission.budget_time", f"{m.budget_time} s exceeds world.time_limit "
                                                         f"({world.time_limit} s), which would end the mission first")
+
+
+def check_policy(m: MissionCfg, table: Any, src: str) -> tuple[tuple[str, Any], ...]:
+    """``mission.policy`` names a policy of the registry (runtime/policies.py: a plug-in is imported here, so
+    a broken one is refused before anything starts), and the ``[policy]`` table sets only that policy's
+    own parameters, each of its default's type. Returns them with the defaults filled in."""
+    if not isinstance(table, dict):
+        raise ScenarioError(src, "policy", f"expected a table of the policy's parameters, got {table!r}"[:200])
+    try:
+        spec = policies.get(m.policy)
+    except policies.PolicyError as exc:
+        raise ScenarioError(src, "mission.policy", str(exc)) from None
+    try:
+        return tuple(policies.check_params(spec, table).items())
+    except policies.PolicyError as exc:
+        key, _, what = str(exc).partition(": ")
+        raise ScenarioError(src, key, what) from None
 
 
 def unique(src: str, field: str, ids: list[int]) -> None:

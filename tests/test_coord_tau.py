@@ -34,7 +34,7 @@ def _brute_gain(c: Coordinator, tid: int, n: int, w: int) -> float:
     """E[score after n accurate and w wide readings] − score now, by enumeration of the true (x, λ) under
     the target's starting knowledge and every ordered outcome, each fused by coordinator.fusion; score
     +1 for max b ≥ τ on the true class, −wrong_cost on another."""
-    model, tau, wc = c.model, c._tau.tau, c._tau.wrong_cost
+    model, tau, wc = c.model, c.tau.tau, c.tau.wrong_cost
     wide = model.table("wide")
     rec = c.reg.targets[tid].belief
     prior = np.asarray(rec.prior)
@@ -72,8 +72,8 @@ def test_info_tau_gains_match_brute_force_enumeration(conditions):
     checked = 0
     for tid in tids:
         for n, w in [(1, 0), (2, 0), (1, 2), (2, 2), (3, 1)]:
-            assert c._tau.gain(tid, n, w) == pytest.approx(_brute_gain(c, tid, n, w), abs=1e-9)
-            checked += c._tau.gain(tid, n, w) != 0.0
+            assert c.tau.gain(tid, n, w) == pytest.approx(_brute_gain(c, tid, n, w), abs=1e-9)
+            checked += c.tau.gain(tid, n, w) != 0.0
     assert checked > 5  # not all zeros: the comparison means something
 
 
@@ -125,4 +125,4 @@ def test_coordinator_runs_info_tau_deterministically():
     # the plan's V is info-tau's, not the paper's: the best expected score rise per accurate reading
     plan = a.make_plan(1)
     for pt in plan.targets:
-        assert pt.value == pytest.approx(a._tau.plan_value(pt.id))
+        assert pt.value == pytest.approx(a.tau.plan_value(pt.id))
