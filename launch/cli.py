@@ -21,24 +21,13 @@ from runtime.scenario import ScenarioError, load_scenario
 
 # what each sweep condition (launch/conditions.py) is for: the README's table of conditions is made from
 # these and CONDITIONS (condition_table), and a test checks that it is
-CONDITION_NOTES = {
+CONDITION_NOTES = {  # a condition named after a policy is what the policy is (runtime/policies.py's summary)
     "info-known": "the paper's method, every target known from the start (Table I, row 1)",
     "info-unknown": "the paper's method, no target known: they are found by exploring (Table I, row 2)",
-    "info-flat": "the paper's row 3: the same method with the information value V ≡ 1 wherever V enters",
-    "explore-only": "the other reading of the paper's \"random search\": no assignment, every robot explores by (16)",
-    "random-assignment": "a random target anywhere on the map; discards distance as well as information "
-                         "(not the paper's row 3)",
-    "lawnmower": "coverage without targets: each robot drives the lanes of its own vertical strip of the map "
-                 "(boustrophedon), lanes one accurate FOV apart",
-    "greedy-nearest": "the nearest target the stopping rule still needs",
     "greedy-capped": "greedy-nearest that passes over a target once it has had K accurate readings (K chosen on "
                      "development seeds): the distance race without the sink of re-reading hopeless targets",
     "info-hungarian": "the paper's method, targets assigned by the Hungarian algorithm (marginal information "
                       "minus a distance cost) instead of each to its nearest robot",
-    "info-gain": "ours: expected information per metre, one target per robot, with the value of further readings",
-    "info-voi": "ours: the expected rise in correctly classified targets of a reading, less its distance",
-    "info-tau": "ours: the expected rise of the score (confirmed at τ less wrong) of 1–3 more readings, with the "
-                "wide readings their route brings, per metre of that route",
     "info-unknown-frontier": "info-unknown, exploring by the team's coverage grid (frontiers) instead of (16)",
     "info-blind": "info-unknown-frontier with no obstacle known either",
     "info-blind-paper": "info-blind exploring by (16)",
@@ -239,7 +228,8 @@ def condition_table() -> str:
         o = dict(zip(args[::2], args[1::2], strict=True))
         sets = ", ".join(f"`{v}`" for f, v in zip(args[::2], args[1::2], strict=True) if f == "--set") or "–"
         lines.append(f"| `{name}` | `{o['--policy']}` | {o['--known-targets']} | {o['--known-obstacles']} | "
-                     f"{o['--assignment']} | {o['--explore']} | {sets} | {CONDITION_NOTES[name]} |")
+                     f"{o['--assignment']} | {o['--explore']} | {sets} | "
+                     f"{CONDITION_NOTES.get(name) or policies.get(o['--policy']).summary} |")
     return "\n".join(lines) + "\n"
 
 

@@ -16,45 +16,27 @@ from runtime import policies
 # own, so it wins.
 GREEDY_CAP = 1
 
+
+def policy_condition(policy: str) -> dict[str, str]:
+    """The condition of a policy's own name (each built-in policy but ``info``, whose is ``info-known``; a
+    plug-in's when a sweep names it): the policy with every target and obstacle known, the paper's
+    assignment and exploration (16)."""
+    return {"policy": policy, "known-targets": "all", "known-obstacles": "all", "assignment": "paper"}
+
+
 # name → the ``hysense run`` options that make it (launch/cli.py; "set" is one ``--set KEY=VALUE``). Every option
 # is explicit, so that a scenario's own defaults cannot leak into a condition.
 CONDITIONS: dict[str, dict[str, str]] = {
-    # the paper's Table I
-    "info-known": {"policy": "info", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
+    # the paper's Table I (its row 3, two readings: info-flat and explore-only, below)
+    "info-known": policy_condition("info"),
     "info-unknown": {
         "policy": "info",
         "known-targets": "none",
         "known-obstacles": "all",
         "assignment": "paper",
     },
-    # the paper's row 3 ("the expected information value was not considered"), two readings
-    "info-flat": {"policy": "info-flat", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
-    "explore-only": {
-        "policy": "explore-only",
-        "known-targets": "all",
-        "known-obstacles": "all",
-        "assignment": "paper",
-    },
-    # a random target anywhere on the map: discards distance as well as information (not the paper's row 3)
-    "random-assignment": {
-        "policy": "random-assignment",
-        "known-targets": "all",
-        "known-obstacles": "all",
-        "assignment": "paper",
-    },
-    # beyond the paper, and the coordinator's better rule
-    "lawnmower": {
-        "policy": "lawnmower",
-        "known-targets": "all",
-        "known-obstacles": "all",
-        "assignment": "paper",
-    },
-    "greedy-nearest": {
-        "policy": "greedy-nearest",
-        "known-targets": "all",
-        "known-obstacles": "all",
-        "assignment": "paper",
-    },
+    # every other built-in policy under its own name (runtime/policies.py)
+    **{p.name: policy_condition(p.name) for p in policies.BUILTIN if p.name != "info"},
     # the distance race without the sink of re-reading hopeless targets: greedy-nearest, at most GREEDY_CAP
     # accurate readings of a target
     "greedy-capped": {
@@ -70,9 +52,6 @@ CONDITIONS: dict[str, dict[str, str]] = {
         "known-obstacles": "all",
         "assignment": "hungarian",
     },
-    "info-gain": {"policy": "info-gain", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
-    "info-voi": {"policy": "info-voi", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
-    "info-tau": {"policy": "info-tau", "known-targets": "all", "known-obstacles": "all", "assignment": "paper"},
     # exploring an unmapped workspace by the team's coverage grid (agents/frontier.py)
     "info-unknown-frontier": {"policy": "info", "known-targets": "none", "known-obstacles": "all",
                               "assignment": "paper", "explore": "frontier"},
@@ -89,12 +68,6 @@ CONDITION_SETS: dict[str, tuple[str, ...]] = {
 
 
 Table = dict[str, dict[str, Any]]
-
-
-def policy_condition(policy: str) -> dict[str, str]:
-    """The condition of a policy that is no condition's name (a plug-in's, or a built-in's such as ``info``):
-    the policy with every target and obstacle known, the paper's assignment and exploration (16)."""
-    return {"policy": policy, "known-targets": "all", "known-obstacles": "all", "assignment": "paper"}
 
 
 def with_policies(names: Sequence[str], table: Table) -> Table:

@@ -100,7 +100,8 @@ BUILTIN: tuple[Policy, ...] = (
     Policy("greedy-nearest", "one target per robot, the nearest one the stopping rule still needs",
            f"{_COORD}:greedy_nearest", "flat"),
     Policy("lawnmower", "coverage without targets: the workspace split into one vertical strip per robot, "
-           "each driven in lanes one accurate FOV apart, measuring what it passes", None, "lawnmower"),
+           "each driven in lanes one accurate FOV apart (boustrophedon), measuring what it passes", None,
+           "lawnmower"),
 )
 ALIASES = {"random": "random-assignment"}  # old name → name
 _BUILTIN = {p.name: p for p in BUILTIN}

@@ -178,3 +178,14 @@ def test_a_sweep_runs_a_plugin_beside_a_built_in(installed: Path, tmp_path: Path
     assert hashes["info", 0] != hashes["value-per-metre", 0] and hashes["info", 1] != hashes["value-per-metre", 1]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["baseline"] == "info" and set(summary["conditions"]) == {"info", "value-per-metre"}
+
+
+def test_hysense_policies_lists_plugins_without_importing_them(installed: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["policies"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [x.split("\t")[0] for x in lines] == policies.names()
+    assert any(x.startswith("value-per-metre\t(plug-in, not imported") for x in lines)
+    assert not policies._LOADED  # listing imported no plug-in
+    assert cli.main(["policies", "--check"]) == 2  # importing each: the broken ones are refused
+    assert "entry point broken-import =" in capsys.readouterr().err

@@ -109,7 +109,12 @@ def test_the_conditions_table_is_the_one_made_from_conditions() -> None:
 
 
 def test_every_condition_says_what_it_is() -> None:
+    """A condition named after a policy says what the policy's summary says (the registry's, once); every
+    other condition has a note of its own."""
     from launch.cli import CONDITION_NOTES
     from launch.conditions import CONDITIONS
+    from runtime.policies import BUILTIN
 
-    assert set(CONDITION_NOTES) == set(CONDITIONS)
+    own = {p.name for p in BUILTIN if p.summary}
+    assert set(CONDITION_NOTES) | (set(CONDITIONS) & own) == set(CONDITIONS)
+    assert not set(CONDITION_NOTES) & own
