@@ -33,6 +33,7 @@ from runtime.scenario_checks import (
     parse_target_prior,
     resolve_prior_knowledge,
     resolve_starts,
+    set_policy_param,
     unique,
 )
 
@@ -351,12 +352,7 @@ def load_scenario(path: str | Path, seed: int | None = None, overrides: list[str
     raw = read_raw(path)
     for text in overrides or []:
         key, value = parse_override(text)
-        if key.startswith("policy.") and key.count(".") == 1:  # the policy's own parameter (check_policy)
-            table = raw.setdefault("policy", {})
-            if not isinstance(table, dict):
-                raise ScenarioError(str(path), "policy", f"expected a table of the policy's parameters, got {table!r}")
-            table[key.split(".", 1)[1]] = value
-        else:
+        if not set_policy_param(raw, key, value, str(path)):
             apply_override(raw, key, value, _SECTIONS)
     return build_scenario(raw, str(path), seed)
 
@@ -387,8 +383,7 @@ def build_scenario(raw: dict, src: str, seed: int | None = None) -> Scenario:
     check_sections(sections, world, src)
     mission: MissionCfg = sections["mission"]
     policy_params = check_policy(mission, raw.get("policy", {}), src)
-    if mission.policy != policies.canonical(mission.policy):
-        sections["mission"] = dataclasses.replace(mission, policy=policies.canonical(mission.policy))
+    sections["mission"] = dataclasses.replace(mission, policy=policies.canonical(mission.policy))  # an alias named
 
     gen: GenerateCfg | None = sections["generate"]
     rng_map = np.random.default_rng(np.random.SeedSequence([seed_v, 1]))

@@ -159,6 +159,18 @@ def check_policy(m: MissionCfg, table: Any, src: str) -> tuple[tuple[str, Any], 
         raise ScenarioError(src, key, what) from None
 
 
+def set_policy_param(raw: dict, key: str, value: Any, src: str) -> bool:
+    """``--set policy.KEY=VALUE``: set the policy's own parameter in the raw ``[policy]`` table (checked with
+    the rest by ``check_policy``). Returns whether ``key`` was one."""
+    if not key.startswith("policy.") or key.count(".") != 1:
+        return False
+    table = raw.setdefault("policy", {})
+    if not isinstance(table, dict):
+        raise ScenarioError(src, "policy", f"expected a table of the policy's parameters, got {table!r}"[:200])
+    table[key.split(".", 1)[1]] = value
+    return True
+
+
 def unique(src: str, field: str, ids: list[int]) -> None:
     seen: set[int] = set()
     for i, x in enumerate(ids):
