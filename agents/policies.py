@@ -1,26 +1,8 @@
-"""Policies (scenario ``mission.policy``): how an agent values its targets and where it goes. Each
-policy's ordering ("value", "flat" or "lawnmower") is declared in runtime/policies.py's registry; this
-module reads it and holds the lawnmower's lanes.
-
-- ``info``: the paper's method: V(j) is the target's information value from the plan, in (17).
-- ``info-flat``: the paper's row 3 ("the expected information value was not considered"): the same
-  method with V(j) ≡ 1 wherever V enters: the coordinator's rule (every target to its nearest robot)
-  and the agent's ordering (17).
-- ``explore-only``: the other reading of "random search": no assignment, every robot explores by (16)
-  for the whole mission and its accurate FOV measures whatever it meets.
-- ``random-assignment`` (formerly ``random``): the coordinator assigns a random unclassified target
-  anywhere on the map; the agent uses V(j) = 1. Not the paper's row 3: it discards distance too.
-- ``greedy-nearest``: the coordinator assigns the nearest unclassified target; the agent uses V(j) = 1.
-- ``info-tau`` (ours): the coordinator assigns by the expected rise of the score per metre
-  (coordinator/tau.py), and the plan's V(j), used in (17), is the best expected score rise per
-  accurate reading of the target (not the paper's V).
-
-The two baselines without information value (``random-assignment``, ``greedy-nearest``) draw from the
-targets the stopping rule still needs: with ``mission.stop = "measured"`` the unmeasured ones while
-any remain (a strong reading of a distance race: no trip to a target that already counts).
-- ``lawnmower``: boustrophedon coverage: the workspace split into one vertical strip per robot, lanes
-  spaced by the accurate FOV's width, lane ends as waypoints followed with the same tree and
-  feasibility machinery, R(q) = −(path distance to the next waypoint) on the known map.
+"""How an agent weighs its targets in (17) by its policy's ordering, declared in runtime/policies.py's
+registry ("value": the plan's V(j); "flat": V(j) ≡ 1; "lawnmower": no targets), and the lanes of
+``lawnmower``: boustrophedon coverage, the workspace split into one vertical strip per robot, lanes
+spaced by the accurate FOV's width, lane ends as waypoints followed with the same tree and feasibility
+machinery, R(q) = −(path distance to the next waypoint) on the known map.
 """
 
 from __future__ import annotations
@@ -43,7 +25,7 @@ def uses_information(policy: str) -> bool:
 
 
 def target_value(policy: str, value: float) -> float:
-    """V(j) used in (17): the plan's information value for ``info``, 1 for the baselines."""
+    """V(j) used in (17): the plan's value with the "value" ordering, 1 with the others."""
     return float(value) if uses_information(policy) else 1.0
 
 

@@ -316,7 +316,8 @@ class Coordinator:
     # ------------------------------------------------------------------ assignment and plan
 
     def update_assignments(self) -> asg.Assignment:
-        """Recompute the assignment with the mission's policy (module docstring of assign.py)."""
+        """Recompute the assignment with the mission's policy: its rule from runtime/policies.py's registry
+        (the built-in ones in coordinator/rules.py), over the live robots and the candidates."""
         robots = [r for r in self.live_robots() if self.position(r) is not None]
         cands = self.reg.candidates()
         cap = self.cfg.max_reads
