@@ -2,8 +2,9 @@
 
 Inputs (Zenoh threads only enqueue; the node's loop does the work):
 
-- ``robot/*/report`` → a queue of every report (so none is lost, late or not) and, in lockstep, the
-  :class:`runtime.lockstep.Barrier` that counts who delivered k;
+- ``robot/*/report`` → one :class:`runtime.join.Join` that holds each report once: in lockstep it
+  counts who delivered k (exact), and every report it got, late or not, is drained into the core
+  (so none is lost);
 - ``world/tick`` → :class:`runtime.lockstep.Ticks`: the tick to plan for, who was live at each;
 - liveliness (:class:`runtime.lockstep.Peers`): agents joining (a first start, or a new incarnation:
   its log is pulled) and vanishing (its assignments go to the others at the next plan).
@@ -41,6 +42,8 @@ import threading
 import time
 from collections.abc import Sequence
 
+import msgspec
+
 from coordinator.core import Coordinator
 from coordinator.viz import CoordViz
 from runtime import keys, trace
@@ -48,8 +51,9 @@ from runtime.agentlog import log_path as agent_log_path
 from runtime.agentlog import merged, scan_agent_log
 from runtime.bus import Peer, RateLimitedLog
 from runtime.gaps import GapRepair, RoundTrip
-from runtime.lockstep import Barrier, Peers, Ticks
-from runtime.messages import AgentLog, Report, Tick
+from runtime.join import Join
+from runtime.lockstep import Peers, Ticks
+from runtime.messages import AgentLog, Coverage, KnownMap, Plan, Report, Tick
 from runtime.node import Node, NodeArgs, parse_node_args, profiled
 from runtime.repair import Fetcher, Sender, serve
 
@@ -71,9 +75,12 @@ class CoordinatorNode(Node):
         self.lockstep = args.lockstep
         self.agents: Peers[int] = Peers()
         self.ticks = Ticks()
-        # Report k of every agent live now and live at tick k (timeout and repair are set in setup)
-        self.barrier: Barrier[int, bool] = Barrier(self.agents.live, 0.0, stop=self.stop_event)
-        self.reports: queue.SimpleQueue[Report] = queue.SimpleQueue()
+        # every report, held once until merged; lockstep waits for Report k of every agent live now
+        # and live at tick k (timeout and repair are set in setup); a new incarnation's report for
+        # the same k replaces its predecessor's
+        self.reports: Join[int, Report] = Join(self.agents.live, 0.0, stop=self.stop_event, held=True,
+                                               policy="exact" if self.lockstep else "latest",
+                                               supersedes=lambda old, new: new.incarnation > old.incarnation)
         self.peers: queue.SimpleQueue[tuple[Peer, bool]] = queue.SimpleQueue()
         self._gaps: set[int] = set()  # robots whose reports jumped in k: their logs are to be pulled
         self._pulled: dict[int, int] = {}  # robot → the newest incarnation whose log was pulled
@@ -86,7 +93,10 @@ class CoordinatorNode(Node):
         self.step_timeout = float(self.scenario.world.step_timeout)
         self._lock = threading.Lock()  # guards self.core between the loop and the state queryable
         self._plan_bytes: bytes | None = None
-        self._map_bytes: bytes = self.core.known_map().encode()
+        self._map_msg = self.core.known_map()
+        self._map_bytes: bytes = self._map_msg.encode()
+        self._frontier = self.scenario.planner.explore == "frontier"  # (then plans carry the coverage grid)
+        self._send_whole = False  # an agent joined: the next plan carries the whole map (and grid)
         self._done_bytes: bytes | None = None
         self._done_sent = 0
         self._done_last = -float("inf")
@@ -100,9 +110,9 @@ class CoordinatorNode(Node):
         # in; plans are served by k (an agent asks for a lost one), and without k the latest
         self.timer = RoundTrip()
         self.fetcher = Fetcher(self.bus, self.timer, timeout=self.step_timeout)
-        self.barrier.repair = GapRepair(self.timer, lambda r, k: self.fetcher.fetch(
+        self.reports.repair = GapRepair(self.timer, lambda r, k: self.fetcher.fetch(
             keys.report(run, r), k, Report.decode, self._on_report), sent=self._ticked_past)
-        self.barrier.timeout = self.step_timeout
+        self.reports.timeout = self.step_timeout
         self.plan_out = Sender(keys.plan(run), keep=4)
         self._plan_q = serve(self.bus, keys.plan(run), lambda _key: self.plan_out, latest=lambda: self._plan_bytes)
         self.bus.serve(keys.done(run), lambda: self._done_bytes)
@@ -110,7 +120,8 @@ class CoordinatorNode(Node):
         self.pub_plan = self.bus.publisher(keys.plan(run))
         self.pub_map = self.bus.publisher(keys.known_map(run))
         # the coverage grid: latched on coord/coverage, sent after the plan that names its version
-        self._cov_bytes: bytes = self.core.coverage_message(0).encode()
+        self._cov_msg = self.core.coverage_message(0)
+        self._cov_bytes: bytes = self._cov_msg.encode()
         self.pub_cov = self.bus.publisher(keys.coverage(run))
         self.bus.serve(keys.coverage(run), lambda: self._cov_bytes)
         self.pub_done = self.bus.publisher(keys.done(run))
@@ -125,13 +136,11 @@ class CoordinatorNode(Node):
         if keys.robot_of(self._run, key) != rep.robot:
             self._ratelog(30, "report-key", "report for robot %d on key %s ignored", rep.robot, key)
             return
-        self.reports.put(rep)
-        if self.lockstep:
-            self.barrier.offer(rep.k, rep.robot, True)
+        self.reports.offer(rep.k, rep.robot, rep)
 
     def _on_tick(self, key: str, tick: Tick) -> None:
         self.ticks.offer(tick.k, tick.robots_live)
-        self.barrier.poke()  # a barrier still waiting for Report k−1 asks for it now (_ticked_past)
+        self.reports.poke()  # a barrier still waiting for Report k−1 asks for it now (_ticked_past)
 
     def _ticked_past(self, k: int) -> frozenset[int]:
         """Robots that sent Command k, so Report k too: the world ticked k+1 with them live (it waits
@@ -147,7 +156,7 @@ class CoordinatorNode(Node):
             return
         self.agents.update(rid, peer.incarnation, alive)
         self.peers.put((peer, alive))
-        self.barrier.poke()
+        self.reports.poke()
 
     def _serve_state(self) -> bytes:
         """CoordState. While the mission runs, the core as it stands (read under the lock, so between
@@ -158,25 +167,19 @@ class CoordinatorNode(Node):
         yet fused as lost); gaps found are left to the loop."""
         with self._lock:
             if self._done_bytes is not None:
-                self._merge_queued_reports()
+                self._merge_reports()
             # k = the last tick planned: every Report up to it was waited for (lockstep) and merged
             return self.core.state(max(self._planned, 0)).encode()
 
-    def _merge_queued_reports(self) -> None:
+    def _merge_reports(self) -> None:
         """Merge every queued report into the core (caller holds self._lock); remember gaps.
 
-        In (k, robot, incarnation) order, not in order of arrival, which depends on timing: the merge
-        order decides the registry's order of new objects and the order in which log-likelihoods are
-        summed (floating-point addition does not associate: tests/test_coord_core.py shows the bits
-        differ), so the same lockstep run could classify a target a tick apart."""
-        batch: list[Report] = []
-        while True:
-            try:
-                batch.append(self.reports.get_nowait())
-            except queue.Empty:
-                break
-        batch.sort(key=lambda r: (r.k, r.robot, r.incarnation))
-        for rep in batch:
+        In (k, robot) order (the join holds one per (k, robot)), not in order of arrival, which
+        depends on timing: the merge order decides the registry's order of new objects and the order
+        in which log-likelihoods are summed (floating-point addition does not associate:
+        tests/test_coord_core.py shows the bits differ), so the same lockstep run could classify a
+        target a tick apart."""
+        for rep in self.reports.drain():  # (in (k, robot) order)
             if self.core.on_report(rep):
                 self._gaps.add(rep.robot)
 
@@ -251,13 +254,15 @@ class CoordinatorNode(Node):
                     self.core.on_robot_lost(rid, peer.incarnation)
                     gone.add(rid)
         with self._lock:
-            self._merge_queued_reports()
+            self._merge_reports()
             gaps, self._gaps = self._gaps, set()
             # an incarnation whose log was never pulled (its first report came before its token: the
             # join above did not see it as new), for whatever its predecessor logged and did not report
             live = self.agents.live()
             joins |= {rid for rid, r in self.core.robots.items()
                       if rid in live and r.incarnation > self._pulled.get(rid, -1)}
+        if joins:
+            self._send_whole = True
         for rid in sorted(joins):  # a new agent, or a new incarnation: rebuild from its log
             self.pull_log(rid, recovery=True)
         for rid in sorted(gaps - joins):  # a lost report: repair from the log
@@ -281,7 +286,8 @@ class CoordinatorNode(Node):
                 inc = self.agents.newest(rid)
                 if inc is not None:
                     self.core.on_robot_joined(rid, inc)
-            self._map_bytes = self.core.known_map().encode()
+            self._map_msg = self.core.known_map()
+            self._map_bytes = self._map_msg.encode()
         self.log.info("recovery: %d measurement(s) from %d agent log(s)", total, len(agents))
 
     def loop(self) -> None:
@@ -308,8 +314,8 @@ class CoordinatorNode(Node):
                 # newest Tick may already be ahead of the plan we owe. The first step is the earliest
                 # report held (all of them from k = 0 on a first start: the world waits for our token).
                 # An agent that was away at tick k (e.g. behind a cut link) got no Observation k: it owes nothing.
-                k = self.barrier.step_after(last_k, newest)
-                _, missing = self.barrier.wait(k, at=lambda k=k: self.ticks.live_at(k))
+                k = self.reports.step_after(last_k, newest)
+                _, missing = self.reports.wait(k, at=lambda k=k: self.ticks.live_at(k))
                 trace.event("reports", k)
                 if missing and not self.stopping:
                     self._ratelog(30, "missing", "tick %d: no report from robot(s) %s within %.1f s; "
@@ -322,13 +328,21 @@ class CoordinatorNode(Node):
                 new_map = self.core.reg.map_version != map_version
                 if new_map:
                     map_version = self.core.reg.map_version
-                    self._map_bytes = self.core.known_map().encode()
+                    self._map_msg = self.core.known_map()
+                    self._map_bytes = self._map_msg.encode()
                 status = self.core.status(k) if now - last_status >= STATUS_PERIOD else None
                 fresh_cov = self.core.coverage.version != cov_version
                 cov_msg = self.core.coverage_message(k) if fresh_cov else None
                 cov_bytes = cov_msg.encode() if cov_msg is not None else None
                 cov_version = self.core.coverage.version
-            self._plan_bytes = plan.encode()
+                if cov_msg is not None:
+                    self._cov_msg = cov_msg
+                # the plan carries what an agent needs with it: the map and the coverage grid it was
+                # made with, when they changed (and all of it in a first plan or after an agent joined)
+                whole, self._send_whole = self._send_whole or last_k < 0, False
+                sent = plan_with(plan, self._map_msg if new_map or whole else None,
+                                 self._cov_msg if self._frontier and (fresh_cov or whole) else None)
+            self._plan_bytes = sent.encode()
             self.pub_plan.put(self._plan_bytes)
             self.plan_out.sent(k, self._plan_bytes)
             trace.event("plan", k)
@@ -362,7 +376,7 @@ class CoordinatorNode(Node):
         core = getattr(self, "core", None)
         if core is None:
             return
-        self.barrier.close()
+        self.reports.close()
         self.plan_out.close()
         self.viz.flush()
         with self._lock:
@@ -377,6 +391,14 @@ class CoordinatorNode(Node):
                       core.k, st.classified, st.goal, len(core.reg.measurements), core.recovered_from,
                       core.repaired, len(core.after_done), err, self.fetcher.sent, self.fetcher.replies,
                       1e3 * self.timer.srtt)
+
+
+def plan_with(plan: Plan, known_map: KnownMap | None, coverage: Coverage | None) -> Plan:
+    """``plan`` carrying the map and the coverage grid it was made with (None: unchanged since the
+    previous plan, which carried them): an agent's whole input from the coordinator in one message."""
+    if known_map is None and coverage is None:
+        return plan
+    return msgspec.structs.replace(plan, known_map=known_map, coverage=coverage)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,17 +1,14 @@
 """The lockstep participant (docs/INTERNALS.md "Lockstep") and the realtime pacer. No Zenoh here.
 
-A node's shell feeds these from its Zenoh handlers and its loop, and hands what they release to its
-pure core (``WorldSim``, ``Coordinator``, ``agents.automaton.step``):
+A node's shell feeds these, and its :class:`runtime.join.Join` (the messages of step k, by (k,
+participant)), from its Zenoh handlers and its loop, and hands what they release to its pure core
+(``WorldSim``, ``Coordinator``, ``agents.automaton.step``):
 
 - :class:`Peers`: who takes part. Liveliness tokens by (id, incarnation): a participant is live while
   a token of the newest incarnation seen for it is; a message from an older incarnation is refused
   (``current``); a newer incarnation is reported as such (its state starts afresh).
-- :class:`Barrier`: the messages of step k, by (k, participant) (Command k at the world, Report k at
-  the coordinator, Plan k−1 at an agent), from every participant live now and live at k (a late
-  joiner, which did not take part in k, owes nothing for it), with gap repair (runtime/gaps.py)
-  asking a sender for a lost message, and the step timeout as the last resort.
 - :class:`Ticks`: the world's Ticks as a follower sees them: the newest, and who was live at each k
-  (``Barrier.step_after`` picks the step to take next, never skipping one in lockstep).
+  (``Join.step_after`` picks the step to take next, never skipping one in lockstep).
 - :class:`Sequencer`: who acts. Items (an agent's observations) are acted on one at a time and in
   order; one whose inputs are all there is acted on by the thread that completed them (a Zenoh
   handler), otherwise by the node's loop.
@@ -27,164 +24,11 @@ import time
 from collections.abc import Callable, Hashable, Iterable
 from typing import Generic, TypeVar
 
-from runtime.gaps import GapRepair
+from runtime.join import Join
 
 T = TypeVar("T")
 P = TypeVar("P", bound=Hashable)
-
-Among = Iterable[P] | Callable[[], Iterable[P] | None] | None
-
-
-class Barrier(Generic[P, T]):
-    """Step k's messages (k, participant) from its participants: those ``live()`` now and, given
-    ``at``, live at k (thread-safe; ``offer`` and ``poke`` from Zenoh handlers, ``wait`` from the
-    stepping thread).
-
-    - The first message for a given (k, participant) is kept; later duplicates are ignored (a duplicated
-      or re-sent message changes nothing).
-    - Messages for future k are kept until their k is waited for.
-    - ``wait(k)`` and ``release(k)`` drop everything older than k, and later offers for k' < k are
-      refused (a straggler after its barrier timed out cannot leak into a later step). ``keep`` bounds how
-      many distinct future k are held (the furthest ones are dropped first when exceeded).
-    - ``live`` and ``at`` (a callable, or who was live at k; None from it: not known) are re-evaluated
-      whenever the barrier is poked (``poke()``, e.g. from a liveliness handler), so a participant that
-      dies during the wait stops being waited for at once.
-    - With ``repair`` (runtime/gaps.py) a lost message is asked of its sender; ``timeout`` is the last
-      resort for a participant that never answers (counted in ``timeouts``).
-    """
-
-    def __init__(self, live: Callable[[], Iterable[P]], timeout: float, stop: threading.Event | None = None,
-                 repair: GapRepair[P] | None = None, keep: int = 64):
-        self.live = live
-        self.timeout = timeout
-        self.stop = stop
-        self.repair = repair
-        self.keep = keep
-        self.timeouts = 0
-        self._by_k: dict[int, dict[P, T]] = {}
-        self._floor = -(2**63)
-        self._cv = threading.Condition()
-        self._closed = False
-        self._gen = 0  # bumped by every offer and poke: a waiter re-evaluates when it changes
-        self.refused_old = 0  # offers for a k older than the floor
-        self.duplicates = 0
-
-    def offer(self, k: int, participant: P, msg: T) -> bool:
-        """Record ``msg`` as participant's message for k. False if k is already gone or it is a duplicate."""
-        with self._cv:
-            if k < self._floor:
-                self.refused_old += 1
-                return False
-            slot = self._by_k.get(k)
-            if slot is None:
-                if len(self._by_k) >= self.keep:
-                    furthest = max(self._by_k)
-                    if k > furthest:
-                        return False
-                    del self._by_k[furthest]
-                slot = self._by_k[k] = {}
-            if participant in slot:
-                self.duplicates += 1
-                return False
-            slot[participant] = msg
-            self._gen += 1
-            self._cv.notify_all()
-            return True
-
-    def poke(self) -> None:
-        """Wake waiters so that they re-evaluate who takes part (liveness changed)."""
-        with self._cv:
-            self._gen += 1
-            self._cv.notify_all()
-
-    def close(self) -> None:
-        """Wake every waiter for good (shutdown): waits return at once with what they have."""
-        with self._cv:
-            self._closed = True
-            self._cv.notify_all()
-
-    def release(self, k: int) -> None:
-        """Forget everything before k and refuse later offers for it."""
-        with self._cv:
-            self._release(k)
-
-    def _release(self, k: int) -> None:
-        if k > self._floor:
-            self._floor = k
-            for old in [j for j in self._by_k if j < k]:
-                del self._by_k[old]
-
-    def earliest(self) -> int | None:
-        """The smallest k that holds any message, or None."""
-        with self._cv:
-            return min(self._by_k) if self._by_k else None
-
-    def peek(self, k: int) -> dict[P, T]:
-        """What arrived for k so far (a copy)."""
-        with self._cv:
-            return dict(self._by_k.get(k, {}))
-
-    def owed(self, at: Among[P] = None) -> set[P]:
-        """Who owes a message: live now, and live at the step if ``at`` says who was."""
-        live = set(self.live())
-        among = at() if callable(at) else at
-        return live if among is None else live & set(among)
-
-    def complete(self, k: int, at: Among[P] = None) -> bool:
-        """Has every participant owed delivered k (nothing is waited for or released)?"""
-        return self.owed(at) <= self.peek(k).keys()
-
-    def wait(self, k: int, at: Among[P] = None) -> tuple[dict[P, T], set[P]]:
-        """Wait until every participant owed (:meth:`owed`) has delivered k, or ``timeout`` passes.
-
-        Returns (got, missing): ``got`` maps each participant of the *current* set that delivered to
-        its message, ``missing`` is who did not. Messages from non-participants are left out of
-        ``got``. Older k are dropped. Returns early when ``stop`` is set or the barrier is closed.
-        With ``repair``, it is polled whenever something changes and when it asks to be: it
-        requests the missing messages from their senders, whose answers are offered here like the
-        published ones.
-        """
-        stop, repair = self.stop, self.repair
-        deadline = time.monotonic() + self.timeout
-        with self._cv:
-            self._release(k)
-        while True:
-            with self._cv:
-                gen = self._gen
-            # evaluated without holding our lock: the callables may take other locks (the bus's
-            # liveliness lock, whose handlers poke this barrier), and holding ours would invert the order
-            want = self.owed(at)
-            with self._cv:
-                slot = self._by_k.get(k, {})
-                missing = want - slot.keys()
-                stopped = self._closed or (stop is not None and stop.is_set())
-                if not missing or stopped or deadline - time.monotonic() <= 0:
-                    if missing and not stopped:
-                        self.timeouts += 1
-                    return {p: slot[p] for p in want if p in slot}, missing
-                have = set(slot)
-                ahead = {p for p in missing if any(p in s for j, s in self._by_k.items() if j > k)} \
-                    if repair is not None else set()
-            # (outside the lock too: a request's answer may come back on another thread at once)
-            nap = repair.poll(k, want, have, ahead) if repair is not None else None
-            wake = deadline if nap is None else min(deadline, time.monotonic() + nap)
-            with self._cv:
-                # sleep until an offer or a poke changes something (or the deadline); with a stop
-                # event, wake now and then to look at it (an Event cannot notify us)
-                while self._gen == gen and not self._closed:
-                    left = wake - time.monotonic()
-                    if left <= 0 or (stop is not None and stop.is_set()):
-                        break
-                    self._cv.wait(left if stop is None else min(left, 0.05))
-
-    def step_after(self, last: int, newest: int) -> int:
-        """The step to take after ``last`` (−1: none yet) when the world is at ``newest`` (> last):
-        the next one, never skipping a step whose messages others wait on; the first is the earliest
-        k held (a restarted follower starts where its participants are)."""
-        if last >= 0:
-            return last + 1
-        first = self.earliest()
-        return first if first is not None and first < newest else newest
+Barrier = Join  # (the agent's shell still names it so)
 
 
 class Pacer:

@@ -156,8 +156,40 @@ class PlanTarget(Record, frozen=True):
     condition: Int | None  # λ_j once observed
 
 
+class KnownMap(Message, frozen=True):
+    """``coord/map``: every obstacle known to the team (prior and detected), latched."""
+
+    version: Int
+    obstacles: Seq[ObstacleInfo]
+
+
+class Coverage(Message, frozen=True):
+    """``coord/coverage``: the cells the team's wide FOV has seen (runtime/coverage.py), latched.
+
+    ``rows[j]`` is row j (y index) run-length coded: lengths alternating unseen, seen, …, starting
+    with unseen, adding up to ``nx``. ``goals``: each robot's current goal (the frontier it chose)."""
+
+    MAX_SIZE: ClassVar[int] = 16 << 20
+
+    version: Int
+    k: Int
+    cell: Float  # m
+    nx: Index
+    ny: Index
+    rows: Annotated[list[Seq[Index]], Meta(max_length=65536)]
+    goals: Map[Int, tuple[Float, Float]]
+
+    def __post_init__(self) -> None:
+        if len(self.rows) != self.ny:
+            raise ValueError(f"{len(self.rows)} rows for ny = {self.ny}")
+        for j, r in enumerate(self.rows):
+            if sum(r) != self.nx:
+                raise ValueError(f"row {j} does not add up to nx = {self.nx}")
+
+
 class Plan(Message, frozen=True):
-    """``coord/plan``: assignments and target beliefs (coordinator → agents, world)."""
+    """``coord/plan``: assignments and target beliefs (coordinator → agents, viewers), with the map and
+    coverage grid it was made with when they changed."""
 
     k: Int
     version: Int
@@ -169,13 +201,12 @@ class Plan(Message, frozen=True):
     classified: Int
     goal: Int
     coverage_version: Int = 0  # the Coverage (coord/coverage) this plan was made with
-
-
-class KnownMap(Message, frozen=True):
-    """``coord/map``: every obstacle known to the team (prior and detected), latched."""
-
-    version: Int
-    obstacles: Seq[ObstacleInfo]
+    # what an agent needs with the plan, in the same message: the KnownMap (version =
+    # obstacles_version) when it changed since the previous plan, and, exploring by frontier, the
+    # Coverage (version = coverage_version) likewise; both in a coordinator's first plan and in
+    # the first after an agent joined
+    known_map: KnownMap | None = None
+    coverage: Coverage | None = None
 
 
 class Done(Message, frozen=True):
@@ -284,30 +315,6 @@ class CoordState(Message, frozen=True):
     recovered_from: Int  # measurements pulled from agent logs at (re)start
     restarts_seen: Int
     curve: Annotated[list[CurveRow], Meta(max_length=1_000_000)]
-
-
-class Coverage(Message, frozen=True):
-    """``coord/coverage``: the cells the team's wide FOV has seen (runtime/coverage.py), latched.
-
-    ``rows[j]`` is row j (y index) run-length coded: lengths alternating unseen, seen, …, starting
-    with unseen, adding up to ``nx``. ``goals``: each robot's current goal (the frontier it chose)."""
-
-    MAX_SIZE: ClassVar[int] = 16 << 20
-
-    version: Int
-    k: Int
-    cell: Float  # m
-    nx: Index
-    ny: Index
-    rows: Annotated[list[Seq[Index]], Meta(max_length=65536)]
-    goals: Map[Int, tuple[Float, Float]]
-
-    def __post_init__(self) -> None:
-        if len(self.rows) != self.ny:
-            raise ValueError(f"{len(self.rows)} rows for ny = {self.ny}")
-        for j, r in enumerate(self.rows):
-            if sum(r) != self.nx:
-                raise ValueError(f"row {j} does not add up to nx = {self.nx}")
 
 
 ALL_MESSAGES: tuple[type[Message], ...] = (

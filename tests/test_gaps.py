@@ -1,5 +1,5 @@
 """runtime/gaps.py: the retry deadline, whom a barrier asks for a lost message and when, the sender's
-outbox; and runtime/lockstep.Barrier with a repair (a fake fetch that answers like a sender)."""
+outbox; and runtime/lockstep.Join with a repair (a fake fetch that answers like a sender)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import threading
 import pytest
 
 from runtime.gaps import GapRepair, Outbox, RoundTrip
-from runtime.lockstep import Barrier
+from runtime.join import Join
 
 
-def wait(b: Barrier, k: int, participants, timeout: float, stop: threading.Event | None = None,
+def wait(b: Join, k: int, participants, timeout: float, stop: threading.Event | None = None,
          repair: GapRepair | None = None) -> tuple[dict, set]:
     """``b.wait(k)`` with these participants (a set, or a callable re-evaluated at each poke)."""
     b.live = participants if callable(participants) else (lambda: participants)
@@ -152,7 +152,7 @@ def test_outbox_answers_from_what_was_sent_holds_what_is_to_come_and_lets_go_the
 def test_gate_with_repair_gets_a_lost_message_from_its_sender_long_before_the_timeout() -> None:
     """Participant 1's message for k = 2 is lost; the fake fetch answers it from an outbox, on another
     thread, as a Zenoh reply would: the wait ends with everything, far inside its 5 s timeout."""
-    gate: Barrier[int, str] = Barrier(lambda: (), 0.0)
+    gate: Join[int, str] = Join(lambda: (), 0.0)
     box: Outbox[int] = Outbox()
     box.sent(2, b"from 1", now=0.0)
 
@@ -174,7 +174,7 @@ def test_gate_with_repair_gets_a_lost_message_from_its_sender_long_before_the_ti
 
 
 def test_gate_with_repair_still_times_out_for_a_participant_that_is_gone() -> None:
-    gate: Barrier[int, str] = Barrier(lambda: (), 0.0)
+    gate: Join[int, str] = Join(lambda: (), 0.0)
     asked: list[tuple[int, int]] = []
     repair: GapRepair[int] = GapRepair(RoundTrip(initial=0.005, lo=0.005, hi=0.02),
                                        lambda p, k: asked.append((p, k)))

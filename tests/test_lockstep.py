@@ -1,4 +1,4 @@
-"""Barrier (lockstep barrier) and Pacer (realtime clock) semantics, without Zenoh."""
+"""Join (lockstep barrier) and Pacer (realtime clock) semantics, without Zenoh."""
 
 from __future__ import annotations
 
@@ -7,10 +7,11 @@ import threading
 import pytest
 
 from runtime.gaps import GapRepair
-from runtime.lockstep import Barrier, Pacer
+from runtime.join import Join
+from runtime.lockstep import Pacer
 
 
-def wait(b: Barrier, k: int, participants, timeout: float, stop: threading.Event | None = None,
+def wait(b: Join, k: int, participants, timeout: float, stop: threading.Event | None = None,
          repair: GapRepair | None = None) -> tuple[dict, set]:
     """``b.wait(k)`` with these participants (a set, or a callable re-evaluated at each poke)."""
     b.live = participants if callable(participants) else (lambda: participants)
@@ -19,7 +20,7 @@ def wait(b: Barrier, k: int, participants, timeout: float, stop: threading.Event
 
 
 def test_gate_all_arrive_before_wait() -> None:
-    g: Barrier[int, str] = Barrier(lambda: (), 0.0)
+    g: Join[int, str] = Join(lambda: (), 0.0)
     for p in (0, 1, 2):
         assert g.offer(5, p, f"cmd{p}")
     got, missing = wait(g, 5, {0, 1, 2}, timeout=1.0)
@@ -28,7 +29,7 @@ def test_gate_all_arrive_before_wait() -> None:
 
 
 def test_gate_timeout_reports_missing_and_keeps_what_came() -> None:
-    g: Barrier[int, str] = Barrier(lambda: (), 0.0)
+    g: Join[int, str] = Join(lambda: (), 0.0)
     g.offer(3, 0, "a")
     got, missing = wait(g, 3, [0, 1], timeout=0.05)
     assert got == {0: "a"}
@@ -36,7 +37,7 @@ def test_gate_timeout_reports_missing_and_keeps_what_came() -> None:
 
 
 def test_gate_wakes_when_last_participant_arrives_from_another_thread() -> None:
-    g: Barrier[int, int] = Barrier(lambda: (), 0.0)
+    g: Join[int, int] = Join(lambda: (), 0.0)
     g.offer(1, "w", 10)
     t = threading.Timer(0.05, g.offer, args=(1, "c", 20))
     t.start()
@@ -48,7 +49,7 @@ def test_gate_wakes_when_last_participant_arrives_from_another_thread() -> None:
 
 
 def test_gate_duplicates_are_idempotent_first_wins() -> None:
-    g: Barrier[int, str] = Barrier(lambda: (), 0.0)
+    g: Join[int, str] = Join(lambda: (), 0.0)
     assert g.offer(2, 0, "first")
     assert not g.offer(2, 0, "second")
     assert g.duplicates == 1
@@ -57,7 +58,7 @@ def test_gate_duplicates_are_idempotent_first_wins() -> None:
 
 
 def test_gate_keeps_future_k_and_drops_old_k() -> None:
-    g: Barrier[int, str] = Barrier(lambda: (), 0.0)
+    g: Join[int, str] = Join(lambda: (), 0.0)
     g.offer(7, 0, "early")  # arrives before the waiter reaches k = 7
     g.offer(4, 0, "k4")
     got4, _ = wait(g, 4, {0}, timeout=0.1)
@@ -72,7 +73,7 @@ def test_gate_keeps_future_k_and_drops_old_k() -> None:
 
 
 def test_gate_ignores_non_participants_in_result() -> None:
-    g: Barrier[int, str] = Barrier(lambda: (), 0.0)
+    g: Join[int, str] = Join(lambda: (), 0.0)
     g.offer(0, 9, "zombie")
     g.offer(0, 1, "ok")
     got, missing = wait(g, 0, {1}, timeout=0.1)
@@ -81,7 +82,7 @@ def test_gate_ignores_non_participants_in_result() -> None:
 
 def test_gate_callable_participants_reevaluated_on_poke() -> None:
     """A participant that dies during the wait stops being waited for as soon as the gate is poked."""
-    g: Barrier[int, str] = Barrier(lambda: (), 0.0)
+    g: Join[int, str] = Join(lambda: (), 0.0)
     live = {0, 1}
     g.offer(0, 0, "a")
 
@@ -99,12 +100,12 @@ def test_gate_callable_participants_reevaluated_on_poke() -> None:
 
 
 def test_gate_stop_event_and_close_end_the_wait() -> None:
-    g: Barrier[int, str] = Barrier(lambda: (), 0.0)
+    g: Join[int, str] = Join(lambda: (), 0.0)
     stop = threading.Event()
     threading.Timer(0.05, stop.set).start()
     got, missing = wait(g, 0, {0}, timeout=30.0, stop=stop)
     assert got == {} and missing == {0}
-    g2: Barrier[int, str] = Barrier(lambda: (), 0.0)
+    g2: Join[int, str] = Join(lambda: (), 0.0)
     t = threading.Timer(0.05, g2.close)
     t.start()
     got, missing = wait(g2, 0, {0}, timeout=30.0)
@@ -113,7 +114,7 @@ def test_gate_stop_event_and_close_end_the_wait() -> None:
 
 
 def test_gate_bounds_future_entries() -> None:
-    g: Barrier[int, int] = Barrier(lambda: (), 0.0, keep=3)
+    g: Join[int, int] = Join(lambda: (), 0.0, keep=3)
     for k in (10, 11, 12):
         assert g.offer(k, 0, k)
     assert not g.offer(13, 0, 13)  # further than everything held: refused
@@ -122,7 +123,7 @@ def test_gate_bounds_future_entries() -> None:
 
 
 def test_gate_many_threads_offer_concurrently() -> None:
-    g: Barrier[int, int] = Barrier(lambda: (), 0.0)
+    g: Join[int, int] = Join(lambda: (), 0.0)
     n = 16
 
     def offer_all(p: int) -> None:
@@ -195,7 +196,7 @@ def test_participants_callable_may_take_a_lock_whose_holder_pokes_the_gate() -> 
     participants callable reads the live set under that same lock. No deadlock either way round."""
     import threading
 
-    gate: Barrier[str, int] = Barrier(lambda: (), 0.0)
+    gate: Join[str, int] = Join(lambda: (), 0.0)
     bus_lock = threading.Lock()
     inside = threading.Event()
     live = {"a", "b"}

@@ -1,5 +1,5 @@
 """The lockstep participant of runtime/lockstep.py without any process or Zenoh: Peers (liveliness and
-incarnations), Barrier (step k's messages, late joiners, gap repair, the step timeout), Ticks and
+incarnations), Join (step k's messages, late joiners, gap repair, the step timeout), Ticks and
 Sequencer (who acts), driven by direct calls and by threads standing in for Zenoh's handlers."""
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ import time
 import pytest
 
 from runtime.gaps import GapRepair, Outbox, RoundTrip
-from runtime.lockstep import Barrier, Peers, Sequencer, Ticks
+from runtime.join import Join
+from runtime.lockstep import Peers, Sequencer, Ticks
 
 
 def test_peers_newest_incarnation_is_the_live_one_and_older_messages_are_refused() -> None:
@@ -35,7 +36,7 @@ def test_barrier_does_not_wait_for_a_late_joiner_and_waits_for_it_from_the_next_
     peers: Peers[int] = Peers()
     for r in (0, 1):
         peers.update(r, 1, True)
-    b: Barrier[int, str] = Barrier(peers.live, timeout=30.0)
+    b: Join[int, str] = Join(peers.live, timeout=30.0)
     observed_at_4 = sorted(peers.live())
     peers.update(2, 1, True)  # robot 2 joins during step 4: it got no Observation 4
     b.offer(4, 0, "c0")
@@ -54,7 +55,7 @@ def test_barrier_timeout_holds_who_is_missing_and_a_death_ends_the_wait_at_once(
     peers: Peers[int] = Peers()
     for r in (0, 1):
         peers.update(r, 1, True)
-    b: Barrier[int, str] = Barrier(peers.live, timeout=0.05)
+    b: Join[int, str] = Join(peers.live, timeout=0.05)
     b.offer(0, 0, "c0")
     got, missing = b.wait(0)
     assert got == {0: "c0"} and missing == {1} and b.timeouts == 1
@@ -79,7 +80,7 @@ def test_barrier_messages_of_a_new_incarnation_only() -> None:
     new one's is taken for the same k (the barrier keeps the first copy it is offered)."""
     peers: Peers[int] = Peers()
     peers.update(0, 1, True)
-    b: Barrier[int, tuple[int, str]] = Barrier(peers.live, timeout=1.0)
+    b: Join[int, tuple[int, str]] = Join(peers.live, timeout=1.0)
     peers.update(0, 2, True)
 
     def on_cmd(k: int, robot: int, inc: int, what: str) -> None:  # as world/node.py's handler
@@ -129,7 +130,7 @@ def test_a_lost_command_is_fetched_from_its_sender_long_before_the_step_timeout(
     for r in range(3):
         peers.update(r, 1, True)
     timer = RoundTrip(initial=0.002, lo=0.002, hi=0.05)
-    b: Barrier[int, bytes] = Barrier(peers.live, timeout=30.0)
+    b: Join[int, bytes] = Join(peers.live, timeout=30.0)
 
     def offer(payload: bytes) -> None:
         b.offer(payload[0], payload[1], payload)
@@ -149,13 +150,13 @@ def test_a_lost_command_is_fetched_from_its_sender_long_before_the_step_timeout(
 
 
 def test_step_after_never_skips_and_a_restarted_follower_starts_at_the_earliest_held() -> None:
-    b: Barrier[int, bool] = Barrier(lambda: {0}, timeout=0.1)
+    b: Join[int, bool] = Join(lambda: {0}, timeout=0.1)
     b.offer(7, 0, True)
     b.offer(8, 0, True)
     assert b.step_after(-1, 9) == 7  # a restarted coordinator: its agents are at Report 7
     assert b.step_after(-1, 5) == 5  # nothing held before the newest tick
     assert b.step_after(7, 9) == 8  # never skip a step
-    empty: Barrier[int, bool] = Barrier(lambda: {0}, timeout=0.1)
+    empty: Join[int, bool] = Join(lambda: {0}, timeout=0.1)
     assert empty.step_after(-1, 3) == 3
 
 

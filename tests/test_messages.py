@@ -231,7 +231,9 @@ def _check_value(v: Any, t: str, doc: dict[str, list[tuple[str, str]]], path: st
         assert type(v) is list and len(v) == len(parts), (path, v, t)
         for i, (x, pt) in enumerate(zip(v, parts, strict=True)):
             _check_value(x, pt, doc, f"{path}[{i}]")
-    elif t in doc:
+    elif t in doc:  # a record, or a message nested in another (a Plan's KnownMap), "_v" and all
+        nested = type(v) is dict and t in {c.__name__ for c in KINDS}
+        assert not nested or v.pop(m.VERSION_KEY, None) == m.SCHEMA_VERSION, (path, t)
         _check_map(v, doc[t], doc, path)
     else:
         raise AssertionError(f"{path}: PROTOCOL.md type {t!r} unknown to this test")

@@ -16,9 +16,10 @@ Realtime (``--realtime X``): tick k at X × wall clock (runtime.lockstep.Pacer),
 drives with the latest command that arrived.
 
 The protocol's parts are runtime/lockstep.py's: the agents' liveliness and incarnations
-(:class:`~runtime.lockstep.Peers`), the barrier for Command k with its gap repair
-(:class:`~runtime.lockstep.Barrier`); this shell hands the commands it releases to ``WorldSim.step``
-and publishes what ``WorldSim.sense`` returns.
+(:class:`~runtime.lockstep.Peers`), and one declared join of the agents' commands
+(:class:`~runtime.join.Join`): exact in lockstep (Command k of every robot owed one, with its gap
+repair), latest in realtime; either way the robot's newest command is what it drives with. This
+shell hands those to ``WorldSim.step`` and publishes what ``WorldSim.sense`` returns.
 
 Either way, a command watchdog (``watchdog`` in world/sim.py) stops a robot whose newest command is
 more than world.command_timeout of sim time old (counted in ``Truth.watchdog_stops``); a robot whose
@@ -43,7 +44,8 @@ import numpy as np
 from runtime import keys, trace
 from runtime.bus import Peer, RateLimitedLog
 from runtime.gaps import GapRepair, RoundTrip
-from runtime.lockstep import Barrier, Pacer, Peers
+from runtime.join import Join
+from runtime.lockstep import Pacer, Peers
 from runtime.messages import Command, Done, Tick, Truth
 from runtime.node import Node, NodeArgs
 from runtime.repair import Fetcher, Sender, serve
@@ -63,10 +65,11 @@ class WorldNode(Node):
         self.n = 0
         self.sim_lock = threading.Lock()
         self.agents: Peers[int] = Peers()
-        # Command k of every robot observed at k and live (its timeout and repair are set in setup)
-        self.cmds: Barrier[int, Command] = Barrier(self.live_robots, 0.0, stop=self.stop_event)
-        self.latest: dict[int, Command] = {}  # the newest command per robot (lockstep: the newest applied)
-        self._state_lock = threading.Lock()  # latest, ignored_commands, events; taken before the Peers' lock
+        # the agents' commands: Command k of every robot observed at k and live (lockstep), or the
+        # newest of each (realtime); its timeout and repair are set in setup
+        self.cmds: Join[int, Command] = Join(self.live_robots, 0.0, stop=self.stop_event,
+                                             policy="exact" if self.args.lockstep else "latest")
+        self._state_lock = threading.Lock()  # cmds' offers, ignored_commands, events; taken before the Peers' lock
         self.ignored_commands = 0
         self.done: Done | None = None
         self.warn = RateLimitedLog(self.log, period=5.0)
@@ -111,7 +114,7 @@ class WorldNode(Node):
                 return
             with self._state_lock:
                 if r >= 0 and self.agents.update(r, peer.incarnation, alive):
-                    self.latest.pop(r, None)  # a new incarnation starts from its own commands
+                    self.cmds.forget(r)  # a new incarnation starts from its own commands
                 self.events.append(("INFO" if alive else "WARN",
                                     f"agent {peer.id} incarnation {peer.incarnation} {'joined' if alive else 'lost'}"))
         self.cmds.poke()
@@ -124,12 +127,9 @@ class WorldNode(Node):
             if not self.agents.current(r, msg.incarnation):
                 self.ignored_commands += 1
                 return
-            if self.args.lockstep:
-                if trace.ENABLED:  # (no string built per command otherwise)
-                    trace.event(f"cmd/{r}", msg.k)
-                self.cmds.offer(msg.k, r, msg)
-            else:
-                self.latest[r] = msg
+            if trace.ENABLED:  # (no string built per command otherwise)
+                trace.event(f"cmd/{r}", msg.k)
+            self.cmds.offer(msg.k, r, msg)
         # the agent logged the measurements of Observation k, and of every observation it skipped
         # (realtime), before commanding; each observation up to k carried those not acknowledged yet
         self.sim.ack(r, msg.k)
@@ -234,7 +234,7 @@ class WorldNode(Node):
         """(Lockstep.) Wait for Command k of the robots observed at k that are still live (one that joins
         mid-tick got no Observation k and starts at k+1; one that dies stops being waited for); the
         missing ones keep their last command. False: stop ticking (stopping, or Done meanwhile)."""
-        got, missing = self.cmds.wait(k, at=live)
+        _, missing = self.cmds.wait(k, at=live)
         trace.event("cmds", k)
         if self.stopping or (self.done is not None and missing):
             return False
@@ -244,16 +244,13 @@ class WorldNode(Node):
                          k, sorted(missing), self.cmds.timeout):
                 self.viz.event(k, self.sim.t, f"tick {k}: no command from {sorted(missing)}: holding "
                                "their last", "WARN")  # record
-        with self._state_lock:
-            self.latest.update(got)  # (realtime: _on_cmd keeps it as commands come)
         return True
 
     def _step(self, k: int, timeout_ticks: int) -> None:
         """Step the physics by dt with each robot's newest command (watchdog: stale ones stop; a robot
         that is gone, or whose incarnation sent nothing yet, stops and stays as an obstacle)."""
         sc = self.scenario
-        with self._state_lock:
-            newest = dict(self.latest)
+        newest = self.cmds.latest()
         cmds, stopped = watchdog(k, {r: (m.k, m.v, m.w) for r, m in newest.items()}, timeout_ticks)
         live_now = set(self.live_robots())
         stopped = [r for r in stopped if r in live_now]  # a robot whose agent is gone stops anyway (below)
