@@ -1,26 +1,23 @@
 """``python -m bench.bench_floor [--json] [--robots 3,16] [--ticks N]``: lockstep with the work taken out.
 
-What a lockstep tick costs before any sensing, physics, planning or fusion: the same processes as
+What a lockstep tick costs before any sensing, physics, planning or fusion: the processes of
 ``hysense run`` (a router process; a world, a coordinator and N agents, each its own process and bus
-client of the router), the same keys, message types, codecs and congestion control, the same order
-of puts and the same barriers, but every process's work replaced by a copy:
-
-- the world senses once, at set-up (``WorldSim.sense`` of the paper scenario with N robots: real
-  scans, neighbours and sightings), and then every tick puts those Observations again with k and t
-  of the tick, puts Tick k, and waits for Command k of every robot (a ``runtime.lockstep.Barrier``);
-- an agent, on Observation k and Plan k−1, puts a Command and then a Report carrying the
-  observation's pose, velocity and measurements; who acts is decided by a ``runtime.lockstep.Sequencer``
-  (the Zenoh thread that brings the second input, as in the agent), Plan k−1 is waited for by a Barrier;
-- the coordinator's loop waits for every Report k (a Barrier fed by its subscription, stepping with
-  ``Barrier.step_after`` over the Ticks it follows) and puts Plan k: every target of the scenario
-  with its polygon and a uniform belief, one assignment per robot, every robot's mode; the agents
-  decode every plan in full (``Plan.decode``), as the agent does;
-- this process subscribes to the Ticks, as the launcher does for its progress line.
+client of the router) are the real shells (``WorldNode``, ``CoordinatorNode``, ``AgentNode``: their
+subscriptions, joins, gap repair, liveliness, puts and queryables, codecs and congestion control),
+each with its pure core swapped for a null one (bench/floor_cores.py): the world senses once, at
+set-up (the paper scenario with N robots: real scans, neighbours, sightings and measurements), and
+hands those Observations out again every tick with its k and t, and never moves; an agent always
+decides the same command; the coordinator fuses nothing and makes the same plan every tick (every
+target with its polygon and a uniform belief, one assignment per robot). This process subscribes to
+the Ticks, as the launcher does for its progress line.
 
 Each robot count is run twice, alternating which goes first: ``ours`` as above, and ``raw``, the same
-processes, puts and barriers with bytes of the same sizes (each starting with k and the sender's id)
-through plain Zenoh subscribers: no encoding, decoding or validation. The difference is our codec's
-and bus layer's share of the floor; the rest is Zenoh's, Python's and the scheduler's.
+pattern of puts and waits (Observations and Tick k; Command k then Report k from each agent on
+Observation k and Plan k−1; Plan k once every Report k is in) with bytes of the same sizes (each
+starting with k and the sender's id) through plain Zenoh subscribers, written out here with the
+joins of runtime/join.py and nothing else: no encoding, decoding or validation, no liveliness, no
+repair outboxes. The difference is our codec's, bus layer's and shells' share of the floor; the rest
+is Zenoh's, Python's and the scheduler's.
 
 Every process runs under SCHED_BATCH, as in a lockstep run (runtime/sched.py).
 
@@ -39,14 +36,14 @@ import json
 import os
 import platform
 import queue
+import shutil
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
 from typing import Any
-
-import msgspec
 
 REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
@@ -54,16 +51,9 @@ if str(REPO) not in sys.path:
 
 from runtime import keys, sched  # noqa: E402
 from runtime.bus import Bus, BusConfig  # noqa: E402
-from runtime.lockstep import Barrier, Sequencer, Ticks  # noqa: E402
-from runtime.messages import (  # noqa: E402
-    Command,
-    Measurement,
-    Observation,
-    Plan,
-    PlanTarget,
-    Report,
-    Tick,
-)
+from runtime.join import Join  # noqa: E402
+from runtime.lockstep import Sequencer, Ticks  # noqa: E402
+from runtime.messages import Command, Measurement, Report, Tick  # noqa: E402
 
 SCENARIO = REPO / "scenarios" / "paper.toml"
 _KEEP: list[Any] = []
@@ -121,36 +111,26 @@ def _raw_subscribe(bus: Bus, key: str, handler: Any) -> None:
     _KEEP.append(bus.session.declare_subscriber(key, on_sample))  # (a dropped subscriber is undeclared)
 
 
-def world(bus: Bus, robots: int, ticks: int, raw: bool) -> None:
-    """Put the set-up's Observations again every tick, then Tick k; wait for every Command k."""
+def world(bus: Bus, robots: int, ticks: int) -> None:
+    """(raw) Put the set-up's Observations' bytes again every tick, then Tick k; wait for every Command k."""
     from world.sim import WorldSim
 
     sim = WorldSim(_scenario(robots))
     obs0 = sim.sense(list(range(robots)))
-    dt = sim.dt
     run = bus.run
     obs_pubs = [bus.publisher(keys.obs(run, r)) for r in range(robots)]
     tick_pub = bus.publisher(keys.tick(run))
     everyone = frozenset(range(robots))
-    cmds: Barrier[int, Any] = Barrier(lambda: everyone, STEP_TIMEOUT)
-    if raw:
-        obs_bytes = [o.encode() for o in obs0]
-        tick_bytes = Tick(k=0, t=0.0, robots_live=list(range(robots))).encode()
-        _raw_subscribe(bus, keys.cmd(run, "*"), lambda k, r, payload: cmds.offer(k, r, payload))
-    else:
-        bus.subscribe(keys.cmd(run, "*"), Command, lambda key, m: cmds.offer(m.k, m.robot, m))
+    cmds: Join[int, Any] = Join(lambda: everyone, STEP_TIMEOUT)
+    obs_bytes = [o.encode() for o in obs0]
+    tick_bytes = Tick(k=0, t=0.0, robots_live=list(range(robots))).encode()
+    _raw_subscribe(bus, keys.cmd(run, "*"), lambda k, r, payload: cmds.offer(k, r, payload))
     print("ready", flush=True)
     sys.stdin.readline()  # "go": every process is ready
     for k in range(ticks + 1):
-        t = k * dt
-        if raw:
-            for r in range(robots):
-                obs_pubs[r].put(_stamp(k, r, obs_bytes[r]))
-            tick_pub.put(_stamp(k, 0, tick_bytes))
-        else:
-            for o in obs0:
-                obs_pubs[o.robot].put(msgspec.structs.replace(o, k=k, t=t).encode())
-            tick_pub.put(Tick(k=k, t=t, robots_live=list(range(robots))).encode())
+        for r in range(robots):
+            obs_pubs[r].put(_stamp(k, r, obs_bytes[r]))
+        tick_pub.put(_stamp(k, 0, tick_bytes))
         if k == ticks:
             break  # (Tick ``ticks`` marks the end of the last measured tick)
         _, missing = cmds.wait(k, at=everyone)
@@ -158,28 +138,27 @@ def world(bus: Bus, robots: int, ticks: int, raw: bool) -> None:
             raise RuntimeError(f"tick {k}: no command from {sorted(missing)} within {STEP_TIMEOUT} s")
 
 
-def agent(bus: Bus, robot: int, raw: bool) -> None:
-    """On Observation k and Plan k−1, put Command k and Report k (on whichever thread brings the
-    second, as the Sequencer decides; the loop, here the main thread, takes what is left)."""
+def agent(bus: Bus, robot: int) -> None:
+    """(raw) On Observation k and Plan k−1, put Command k and Report k (on whichever thread brings the
+    second, as a Sequencer decides; the loop, here the main thread, takes what is left)."""
     run = bus.run
     cmd_pub = bus.publisher(keys.cmd(run, robot))
     report_pub = bus.publisher(keys.report(run, robot))
     coordinator = frozenset({"coordinator"})
-    plans: Barrier[str, Any] = Barrier(lambda: coordinator, STEP_TIMEOUT, stop=_STOP, keep=8)
+    plans: Join[str, Any] = Join(lambda: coordinator, STEP_TIMEOUT, stop=_STOP, keep=8)
     cmd_like = Command(k=0, robot=robot, incarnation=1, v=0.5, w=0.1).encode()
-    report_like = b""
+    # for its size: a Report with two wide measurements, as the agents' first ones carry
+    seen = [Measurement(id=(robot, i), robot=robot, target=i, sensor="wide", z=0, condition=0, k=0, t=0.0)
+            for i in range(2)]
+    report_like = Report(k=0, robot=robot, incarnation=1, pose=(12.5, 17.25, -2.5), vel=(0.6, 0.1),
+                         mode="explore", distance=0.0, new_obstacles=[], new_targets=[],
+                         measurements=seen).encode()
 
     def act(ko: tuple[int, Any]) -> None:
-        k, o = ko
+        k, _ = ko
         plans.release(k - 1)
-        if raw:
-            cmd_pub.put(_stamp(k, robot, cmd_like))
-            report_pub.put(_stamp(k, robot, report_like))
-            return
-        cmd_pub.put(Command(k=o.k, robot=robot, incarnation=1, v=0.5, w=0.1).encode())
-        report_pub.put(Report(k=o.k, robot=robot, incarnation=1, pose=o.pose, vel=o.vel, mode="explore",
-                              distance=0.0, new_obstacles=[], new_targets=[],
-                              measurements=list(o.measurements)).encode())
+        cmd_pub.put(_stamp(k, robot, cmd_like))
+        report_pub.put(_stamp(k, robot, report_like))
 
     inbox: Sequencer[tuple[int, Any]] = Sequencer(lambda ko: ko[0], lambda k: k == 0 or plans.complete(k - 1),
                                                   act, lambda: not _STOP.is_set())
@@ -188,21 +167,11 @@ def agent(bus: Bus, robot: int, raw: bool) -> None:
         plans.offer(k, "coordinator", p)
         inbox.kick()
 
-    if raw:
-        # for its size: a Report with two wide measurements, as the agents' first ones carry
-        seen = [Measurement(id=(robot, i), robot=robot, target=i, sensor="wide", z=0, condition=0, k=0, t=0.0)
-                for i in range(2)]
-        report_like = Report(k=0, robot=robot, incarnation=1, pose=(12.5, 17.25, -2.5), vel=(0.6, 0.1),
-                             mode="explore", distance=0.0, new_obstacles=[], new_targets=[],
-                             measurements=seen).encode()
-        _raw_subscribe(bus, keys.obs(run, robot), lambda k, r, payload: inbox.push((k, payload)))
-        _raw_subscribe(bus, keys.plan(run), lambda k, r, payload: on_plan(k, payload))
-    else:
-        bus.subscribe(keys.obs(run, robot), Observation, lambda key, o: inbox.push((o.k, o)))
-        bus.subscribe(keys.plan(run), Plan, lambda key, p: on_plan(p.k, p))
+    _raw_subscribe(bus, keys.obs(run, robot), lambda k, r, payload: inbox.push((k, payload)))
+    _raw_subscribe(bus, keys.plan(run), lambda k, r, payload: on_plan(k, payload))
     print("ready", flush=True)
 
-    def loop() -> None:  # as AgentNode.loop: what no handler acted on (its plan late)
+    def loop() -> None:  # what no handler acted on (its plan late)
         while not _STOP.is_set():
             taken = inbox.take(0.2)
             if taken is None:
@@ -218,30 +187,18 @@ def agent(bus: Bus, robot: int, raw: bool) -> None:
     _start(loop)
 
 
-def coordinator(bus: Bus, robots: int, raw: bool) -> None:
-    """Once every Report k is in, put Plan k (the scenario's targets, one assignment per robot)."""
-    sc = _scenario(robots)
+def coordinator(bus: Bus, robots: int) -> None:
+    """(raw) Once every Report k is in, put Plan k's bytes (the null coordinator's plan)."""
+    from bench.floor_cores import NullCoordinator
+
     run = bus.run
     plan_pub = bus.publisher(keys.plan(run))
-    n_classes = len(sc.sensor_model.classes)
-    targets = [PlanTarget(id=t.id, polygon=[(float(x), float(y)) for x, y in t.polygon],
-                          z_range=(float(t.z_range[0]), float(t.z_range[1])), belief=[1.0 / n_classes] * n_classes,
-                          value=1.0, entropy=1.0, classified=False, condition=None)
-               for t in sc.targets]
-    ids = [t.id for t in sc.targets]
-    assignments = {r: [ids[r % len(ids)]] for r in range(robots)} if ids else {}
-    modes = {r: "explore" for r in range(robots)}
     everyone = frozenset(range(robots))
-    reports: Barrier[int, bool] = Barrier(lambda: everyone, STEP_TIMEOUT, stop=_STOP)
+    reports: Join[int, bool] = Join(lambda: everyone, STEP_TIMEOUT, stop=_STOP)
     ticks = Ticks()
+    plan_like = NullCoordinator(_scenario(robots)).make_plan(0).encode()
 
-    def plan(k: int) -> Plan:
-        return Plan(k=k, version=1, incarnation=1, assignments=assignments, targets=targets, obstacles_version=0,
-                    robot_modes=modes, classified=0, goal=len(ids))
-
-    plan_like = plan(0).encode()
-
-    def loop() -> None:  # as CoordinatorNode.loop: follow the Ticks, step by step, each after its Reports
+    def loop() -> None:  # follow the Ticks, step by step, each after its Reports
         last = -1
         while not _STOP.is_set():
             newest = ticks.wait_newer(last, 0.1)
@@ -253,15 +210,11 @@ def coordinator(bus: Bus, robots: int, raw: bool) -> None:
                 return
             if missing:
                 print(f"tick {k}: no report from {sorted(missing)} within {STEP_TIMEOUT} s", file=sys.stderr)
-            plan_pub.put(_stamp(k, 0, plan_like) if raw else plan(k).encode())
+            plan_pub.put(_stamp(k, 0, plan_like))
             last = k
 
-    if raw:
-        _raw_subscribe(bus, keys.report(run, "*"), lambda k, r, payload: reports.offer(k, r, True))
-        _raw_subscribe(bus, keys.tick(run), lambda k, who, payload: ticks.offer(k, everyone))
-    else:
-        bus.subscribe(keys.report(run, "*"), Report, lambda key, m: reports.offer(m.k, m.robot, True))
-        bus.subscribe(keys.tick(run), Tick, lambda key, m: ticks.offer(m.k, m.robots_live))
+    _raw_subscribe(bus, keys.report(run, "*"), lambda k, r, payload: reports.offer(k, r, True))
+    _raw_subscribe(bus, keys.tick(run), lambda k, who, payload: ticks.offer(k, everyone))
     _start(loop)
     print("ready", flush=True)
 
@@ -277,11 +230,11 @@ def _role_main(a: argparse.Namespace) -> int:
     bus = Bus(BusConfig(a.run, connect=[a.connect]), a.role, a.id if a.role == "agent" else 0, 1)
     try:
         if a.role == "world":
-            world(bus, a.robots, a.ticks, a.raw)
+            world(bus, a.robots, a.ticks)
         elif a.role == "agent":
-            agent(bus, int(a.id), a.raw)
+            agent(bus, int(a.id))
         else:
-            coordinator(bus, a.robots, a.raw)
+            coordinator(bus, a.robots)
         sys.stdin.read()  # until the parent closes our stdin (or dies)
     finally:
         _STOP.set()
@@ -308,6 +261,7 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
     env = dict(os.environ, PYTHONPATH=str(REPO))
     procs: list[tuple[str, subprocess.Popen]] = []
     bus = None
+    logs = Path(tempfile.mkdtemp(prefix="floor-"))  # the shells' stderr, shown if the run fails
     try:
         router = subprocess.Popen([sys.executable, "-m", "runtime.router", "--listen", ep, "--sched", "batch",
                                    "--log-level", "WARNING"], cwd=REPO, env=env,
@@ -316,22 +270,11 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
         assert router.stdout is not None
         if not router.stdout.readline().startswith(b"ready"):
             raise RuntimeError("the router did not start")
-        base = [sys.executable, "-m", "bench.bench_floor", "--run", run, "--connect", ep, "--robots", str(robots),
-                "--ticks", str(warmup + ticks)] + (["--raw"] if raw else [])
-        roles = [("coordinator", ["--role", "coordinator"])] + \
-            [("agent", ["--role", "agent", "--id", str(r)]) for r in range(robots)] + [("world", ["--role", "world"])]
-        for role, extra in roles:
-            procs.append((role, subprocess.Popen(base + extra, cwd=REPO, env=env, stdin=subprocess.PIPE,
-                                                 stdout=subprocess.PIPE)))
-        for role, p in procs[1:]:
-            assert p.stdout is not None
-            if p.stdout.readline().strip() != b"ready":
-                raise RuntimeError(f"the {role} did not start (exit {p.poll()})")
         seen: queue.SimpleQueue[tuple[int, float]] = queue.SimpleQueue()
         bus = Bus(BusConfig(run, connect=[ep]), "rogue", "floor", 0)
         ros_samples = [0]
         if bridge:
-            procs.insert(1, ("bridge", _start_bridge(run, ep, robots, env, rate)))  # the world stays last
+            procs.append(("bridge", _start_bridge(run, ep, robots, env, rate)))
 
             def count(sample: Any) -> None:
                 ros_samples[0] += 1
@@ -341,26 +284,25 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
             _wait_ros_node(bus)
         if raw:
             _raw_subscribe(bus, keys.tick(run), lambda k, who, payload: seen.put((k, time.perf_counter())))
+            _start_raw(procs, run, ep, robots, warmup + ticks, env)
         else:
             bus.subscribe(keys.tick(run), Tick, lambda key, m: seen.put((m.k, time.perf_counter())))
-        time.sleep(2.0)  # every subscription matched (the world waited for "go" with its publishers declared;
-        # a Plan 0 put before the agents' plan subscription has matched is lost, and tick 1 stalls)
+            # the real shells: the world starts ticking once the coordinator's and every agent's
+            # liveliness tokens are up (each declares its token after its subscriptions)
+            _start_shells(procs, run, ep, robots, (warmup + ticks + 100) * dt, env, logs)
         world_p = procs[-1][1]
-        assert world_p.stdin is not None
-        world_p.stdin.write(b"go\n")
-        world_p.stdin.flush()
         marks: dict[int, tuple[float, dict[int, int]]] = {}
         threads: dict[int, dict[str, int]] = {}  # the bridge's threads' CPU at the two marks
         deadline = time.monotonic() + 60 + 0.2 * (warmup + ticks) * robots
         while len(marks) < 2:
             left = deadline - time.monotonic()
             if left <= 0:
-                raise RuntimeError("the floor run did not finish in time")
+                raise RuntimeError("the floor run did not finish in time" + _tails(logs))
             try:
                 k, at = seen.get(timeout=min(left, 1.0))
             except queue.Empty:
                 if world_p.poll() is not None:
-                    raise RuntimeError(f"the world exited ({world_p.returncode})") from None
+                    raise RuntimeError(f"the world exited ({world_p.returncode})" + _tails(logs)) from None
                 continue
             if k in (warmup, warmup + ticks):
                 marks[k] = (at, {p.pid: _cpu_ticks(p.pid) for _, p in procs})
@@ -392,7 +334,7 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
                 except OSError:
                     pass
         for role, p in procs:
-            if p.poll() is None and (p is procs[0][1] or role == "bridge"):
+            if p.poll() is None and (p is procs[0][1] or role == "bridge" or not raw):
                 p.terminate()
         for _, p in procs:
             try:
@@ -400,6 +342,59 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait(5)
+        shutil.rmtree(logs, ignore_errors=True)
+
+
+def _start_raw(procs: list[tuple[str, subprocess.Popen]], run: str, ep: str, robots: int, ticks: int,
+               env: dict[str, str]) -> None:
+    """(raw) The roles of this module, then "go" to the world once all of them are ready."""
+    base = [sys.executable, "-m", "bench.bench_floor", "--run", run, "--connect", ep, "--robots", str(robots),
+            "--ticks", str(ticks)]
+    roles = [("coordinator", ["--role", "coordinator"])] + \
+        [("agent", ["--role", "agent", "--id", str(r)]) for r in range(robots)] + [("world", ["--role", "world"])]
+    started = []
+    for role, extra in roles:
+        p = subprocess.Popen(base + extra, cwd=REPO, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        procs.append((role, p))
+        started.append((role, p))
+    for role, p in started:
+        assert p.stdout is not None
+        if p.stdout.readline().strip() != b"ready":
+            raise RuntimeError(f"the {role} did not start (exit {p.poll()})")
+    time.sleep(2.0)  # every subscription matched (the world waited for "go" with its publishers declared;
+    # a Plan 0 put before the agents' plan subscription has matched is lost, and tick 1 stalls)
+    world_p = started[-1][1]
+    assert world_p.stdin is not None
+    world_p.stdin.write(b"go\n")
+    world_p.stdin.flush()
+
+
+def _start_shells(procs: list[tuple[str, subprocess.Popen]], run: str, ep: str, robots: int, time_limit: float,
+                  env: dict[str, str], logs: Path) -> None:
+    """The real shells with null cores (bench/floor_cores.py), the world last."""
+    common = ["--run", run, "--scenario", str(SCENARIO), "--seed", "1", "--set", f"robots.count={robots}",
+              "--set", f"world.time_limit={time_limit:.1f}", "--set", f"world.step_timeout={STEP_TIMEOUT}",
+              "--connect", ep, "--no-record", "--sched", "batch", "--log-level", "WARNING", "--incarnation", "1"]
+    roles = [("coordinator", ["coordinator"])] + \
+        [("agent", ["agent", "--id", str(r)]) for r in range(robots)] + [("world", ["world"])]
+    for role, pre in roles:
+        err = open(logs / f"{role}-{len(procs)}.log", "wb")  # noqa: SIM115 - the child holds it
+        try:
+            procs.append((role, subprocess.Popen([sys.executable, "-m", "bench.floor_cores", *pre, *common], cwd=REPO,
+                                                 env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                                 stderr=err)))
+        finally:
+            err.close()
+
+
+def _tails(logs: Path) -> str:
+    """The last lines of the shells' stderr (why a floor run failed)."""
+    out = []
+    for f in sorted(logs.glob("*.log")):
+        lines = f.read_text(errors="replace").strip().splitlines()[-3:]
+        if lines:
+            out.append(f"{f.stem}: " + " | ".join(lines))
+    return ("; " + "; ".join(out)) if out else ""
 
 
 def _start_bridge(run: str, ep: str, robots: int, env: dict[str, str], rate: float | None) -> subprocess.Popen:

@@ -56,6 +56,7 @@ from runtime.lockstep import Peers, Ticks
 from runtime.messages import AgentLog, Coverage, KnownMap, Plan, Report, Tick
 from runtime.node import Node, NodeArgs, parse_node_args, profiled
 from runtime.repair import Fetcher, Sender, serve
+from runtime.scenario import Scenario
 
 STATUS_PERIOD = 0.5  # s of wall time between Status messages
 DONE_REPEATS = 3  # Done is published this many times (and stays available by query) ...
@@ -89,7 +90,7 @@ class CoordinatorNode(Node):
     def setup(self) -> None:
         if self.scenario is None:
             raise RuntimeError("the coordinator needs --scenario")
-        self.core = Coordinator(self.scenario, self.incarnation)
+        self.core = self.make_core(self.scenario)
         self.step_timeout = float(self.scenario.world.step_timeout)
         self._lock = threading.Lock()  # guards self.core between the loop and the state queryable
         self._plan_bytes: bytes | None = None
@@ -129,6 +130,10 @@ class CoordinatorNode(Node):
         # recover before the token is declared: the world does not tick until the coordinator is
         # ready, and a restarted coordinator rejoins with its beliefs rebuilt
         self.recover()
+
+    def make_core(self, sc: Scenario) -> Coordinator:
+        """The pure core this shell wires to the bus (bench/bench_floor.py gives it a null one)."""
+        return Coordinator(sc, self.incarnation)
 
     # ------------------------------------------------------------------ handlers (Zenoh threads)
 

@@ -49,6 +49,7 @@ from runtime.lockstep import Pacer, Peers
 from runtime.messages import Command, Done, Tick, Truth
 from runtime.node import Node, NodeArgs
 from runtime.repair import Fetcher, Sender, serve
+from runtime.scenario import Scenario
 from world.sim import WorldSim, watchdog
 from world.viz import WorldViz
 
@@ -83,7 +84,7 @@ class WorldNode(Node):
             raise ValueError("the world needs --scenario")
         sc = self.scenario
         run = self.run_id
-        self.sim = WorldSim(sc, redeliver=True)  # (a measurement unacknowledged goes out again)
+        self.sim = self.make_sim(sc)
         self.sim.geom.warm_up()  # before we are live: a first compile takes seconds (world/kernels.py)
         self.n = len(sc.starts)
         self.tick_pub = self.bus.publisher(keys.tick(run))
@@ -104,6 +105,10 @@ class WorldNode(Node):
         self.cmds.timeout = sc.world.step_timeout
         self.obs_out = [Sender(keys.obs(run, i), keep=4) for i in range(self.n)]
         self._obs_q = serve(self.bus, keys.obs(run, "*"), self._obs_sender)
+
+    def make_sim(self, sc: Scenario) -> WorldSim:
+        """The pure core this shell wires to the bus (bench/bench_floor.py gives it a null one)."""
+        return WorldSim(sc, redeliver=True)  # (a measurement unacknowledged goes out again)
 
     # ------------------------------------------------------------------ handlers (zenoh threads)
     def on_peer(self, peer: Peer, alive: bool) -> None:
