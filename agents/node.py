@@ -1,16 +1,19 @@
 """The agent process of one robot: the bus wired to :class:`agents.core.AgentCore` (``python -m agents --id I …``).
 
-Loop (lockstep): on ``Observation k`` (and, when a coordinator is live and in step, ``Plan k−1``
-with the map and coverage it names: waited for up to world.step_timeout, else the last plan is
-used) → ``AgentCore.act`` → publish ``Command k`` (first: the world's barrier waits for it), THEN
-``AgentCore.report`` → ``Report k``. In realtime mode each observation is acted on as it comes,
-with the latest plan.
+Loop (lockstep): on ``Observation k`` (and, when a coordinator is live and in step, ``Plan k−1``,
+one declared join (:class:`runtime.join.Join`, exact k) waited on up to world.step_timeout, else the
+last plan is used) → ``AgentCore.act`` → publish ``Command k`` (first: the world's join waits for
+it), THEN ``AgentCore.report`` → ``Report k``. The plan is the agent's whole input from the
+coordinator: it carries the known map and, exploring by frontier, the coverage grid it was made with
+whenever they changed (and all of it in the first plan after this agent's token appeared), so
+nothing else is waited for. In realtime mode each observation is acted on as it comes, with the
+latest plan.
 
 Who acts (docs/INTERNALS.md, "Who acts"; :class:`runtime.lockstep.Sequencer`): in lockstep, an
 observation that finds the agent idle and its plan there is acted on at once on the Zenoh thread that
-decoded it; one that misses only its plan (or that plan's map) is acted on by the Zenoh thread that
-brings it; anything else, and an observation whose plan has not come within 0.2 s, by the loop. One
-tick is acted on at a time, in order.
+decoded it; one that misses only its plan is acted on by the Zenoh thread that brings it; anything
+else (an observation whose plan has not come within 0.2 s, or whose plan names a map that never came
+with one), by the loop. One tick is acted on at a time, in order.
 
 Lost messages (runtime/gaps.py): the last Commands and Reports are served by k; a request for one
 not sent yet is held until it is, and makes the agent ask for what it misses (``_chase``).
@@ -29,17 +32,19 @@ import time
 from collections.abc import Sequence
 
 from agents import frontier
-from agents.core import AgentCore, in_step, newer_plan, plan_ready
+from agents.core import AgentCore, in_step, newer_plan
 from agents.log import MeasurementLog, log_path
 from agents.viz import AgentViz
 from runtime import keys, trace
 from runtime.bus import Peer
 from runtime.gaps import RoundTrip
-from runtime.lockstep import Barrier, Sequencer
+from runtime.join import Join
+from runtime.lockstep import Sequencer
 from runtime.messages import Coverage, Done, Observation, Plan
 from runtime.messages import KnownMap as KnownMapMsg
 from runtime.node import Node, NodeArgs, add_node_args, profiled
 from runtime.repair import Fetcher, Sender, serve
+from runtime.scenario import Scenario
 
 
 class AgentNode(Node):
@@ -52,18 +57,17 @@ class AgentNode(Node):
         self.inbox: Sequencer[Observation] = Sequencer(lambda o: o.k, self._plan_ready, self._act_here,
                                                        lambda: self.args.lockstep and not self.stopping)
         # Plan k−1 of a live coordinator (its timeout is set with the scenario's step timeout)
-        self.plans: Barrier[str, Plan] = Barrier(self._coord_participants, 0.0, stop=self.stop_event, keep=8)
+        self.plans: Join[str, Plan] = Join(self._coord_participants, 0.0, stop=self.stop_event, keep=8)
         self.plan: Plan | None = None
         self._lock = threading.Lock()
-        self._maps: list[KnownMapMsg] = []  # the coordinator's maps since the last tick
-        self._map_version = -1  # of the latest coord/map received
-        self._map_cv = threading.Condition(self._lock)
-        self._coverage: frontier.CoverageView | None = None  # the latest coord/coverage
+        self._maps: list[KnownMapMsg] = []  # the coordinator's maps since the last tick (with its plans)
+        self._map_version = -1  # of the newest map received
+        self._map_behind = False  # a plan names a map we never got (a plan lost for good): ask coord/map
+        self._coverage: frontier.CoverageView | None = None  # the newest coverage grid (with a plan)
         self._done = False
         self._coord_incs: set[int] = set()
         self.core: AgentCore | None = None
-        self.map_late = 0  # observations that came before their plan's map (then waited for)
-        self.map_waits = 0  # plans whose map did not come within the step timeout
+        self.map_asks = 0  # plans that named a map this agent never got (then asked coord/map for)
         self.t_act = 0.0  # s spent in act(), recording included
         self.t_viz = 0.0  # s of it spent logging to Rerun
 
@@ -77,7 +81,7 @@ class AgentNode(Node):
         mlog = MeasurementLog(self.robot, path)
         if mlog.reloaded:
             self.log.info("reloaded %d logged items from %s", mlog.reloaded, path)
-        core = AgentCore(sc, self.robot, self.incarnation, mlog)
+        core = self.make_core(sc, mlog)
         if self._coord_incs and core.logged():
             core.request_resend()  # a coordinator was seen before the log was loaded (on_peer runs before setup)
         self.core = core
@@ -88,8 +92,6 @@ class AgentNode(Node):
         self.plans.timeout = float(sc.world.step_timeout)
         self.bus.subscribe(keys.obs(run, self.robot), Observation, self._on_obs)
         self.bus.subscribe(keys.plan(run), Plan, self._on_plan)
-        self.bus.subscribe(keys.known_map(run), KnownMapMsg, self._on_map)
-        self.bus.subscribe(keys.coverage(run), Coverage, self._on_map)
         self.bus.subscribe(keys.done(run), Done, self._on_done)
         self.bus.serve(keys.log(run, self.robot), core.snapshot)
         # gap repair (docs/PROTOCOL.md §5): our last Commands and Reports by k; see _chase
@@ -97,6 +99,10 @@ class AgentNode(Node):
         self.cmd_out, self.report_out = (Sender(key, on_held=self._chase) for key in (
             keys.cmd(run, self.robot), keys.report(run, self.robot)))
         self._repair_q = [serve(self.bus, s.key, lambda _key, s=s: s) for s in (self.cmd_out, self.report_out)]
+
+    def make_core(self, sc: Scenario, mlog: MeasurementLog) -> AgentCore:
+        """The pure core this shell wires to the bus (bench/bench_floor.py gives it a null one)."""
+        return AgentCore(sc, self.robot, self.incarnation, mlog)
 
     # ------------------------------------------------------------------ handlers (zenoh's threads)
 
@@ -121,7 +127,7 @@ class AgentNode(Node):
         """Is everything Observation k waits for here (Plan k−1 of a live coordinator in step)?"""
         if not self._coordinator_in_step(k) or not self.plans.owed():
             return True
-        return self.plans.complete(k - 1) and self._map_ready()
+        return self.plans.complete(k - 1) and not self._map_behind
 
     def _chase(self, k: int) -> None:
         """(Zenoh's thread.) Asked for our k before we sent it: fetch Observation k from the world, else
@@ -139,49 +145,38 @@ class AgentNode(Node):
         with self._lock:
             if newer_plan(self.plan, msg):
                 self.plan = msg
+            if msg.known_map is not None:
+                self._take_map(msg.known_map)
+            if msg.coverage is not None and (self._coverage is None or msg.coverage.version >= self._coverage.version):
+                self._coverage = frontier.view_of(msg.coverage)
+            if msg is self.plan and msg.obstacles_version > self._map_version:
+                self._map_behind = True
         trace.event("plan", msg.k)
         self.plans.offer(msg.k, "coordinator", msg)
         self.inbox.kick()
 
-    def _on_map(self, key: str, msg: KnownMapMsg | Coverage) -> None:
-        with self._map_cv:
-            if isinstance(msg, Coverage):
-                self._coverage = frontier.view_of(msg)
-            else:
-                self._maps.append(msg)
-                self._map_version = msg.version
-            self._map_cv.notify_all()
-        if key:  # (not for a map the loop queried for: it is acting, or about to)
-            self.inbox.kick()
-
-    def _map_ready(self, locked: bool = False) -> bool:
-        """Has what the current plan was made with come (``agents.core.plan_ready``)?"""
-        if not locked:
-            with self._lock:
-                return self._map_ready(locked=True)
-        by_frontier = self.core is not None and self.core.by_frontier
-        return plan_ready(self.plan, self._map_version, self._coverage, by_frontier)
-
-    def _wait_map(self, k: int, timeout: float) -> None:
-        """Wait for the current plan's map (lockstep); after ``timeout``, ask for the latched map."""
-        with self._map_cv:
-            if self._map_cv.wait_for(lambda: self.stopping or self._map_ready(locked=True), timeout):
-                return
-            want = self.plan.obstacles_version if self.plan is not None else -1
-        self.map_waits += 1
-        self.log.warning("tick %d: no map version %d within %.1f s: asking for it", k, want, timeout)
-        self._query_map(timeout, logging.WARNING)
+    def _take_map(self, msg: KnownMapMsg) -> None:
+        """(Lock held.) A map for the next tick (its obstacles are added then; adding is idempotent)."""
+        self._maps.append(msg)
+        self._map_version = max(self._map_version, msg.version)
+        self._map_behind = False
 
     def _query_map(self, timeout: float, level: int) -> None:
         """Ask ``coord/map`` for the latched map (and ``coord/coverage`` for the latched grid when
-        exploring by frontier) and take what comes (a failure is logged at ``level``)."""
+        exploring by frontier) and take what comes (a failure is logged at ``level``): before the
+        first plan (a restarted agent), and when a plan names a map that never came with one."""
         asks: list[tuple[str, type[KnownMapMsg] | type[Coverage]]] = [(keys.known_map(self.run_id), KnownMapMsg)]
         if self.core is not None and self.core.by_frontier:
             asks.append((keys.coverage(self.run_id), Coverage))
         for key, cls in asks:
             try:
                 for m in self.bus.query(key, cls, timeout=timeout):
-                    self._on_map("", m)
+                    with self._lock:
+                        if isinstance(m, Coverage):
+                            if self._coverage is None or m.version > self._coverage.version:
+                                self._coverage = frontier.view_of(m)
+                        else:
+                            self._take_map(m)
             except Exception as exc:
                 self.log.log(level, "%s query: %s", key, exc)
 
@@ -214,9 +209,11 @@ class AgentNode(Node):
                     if missing:
                         self.log.warning("no plan %d within %.1f s: acting on the last one", obs.k - 1,
                                          self.plans.timeout)
-                    elif not self._map_ready():
-                        self.map_late += 1
-                        self._wait_map(obs.k, self.plans.timeout)
+                if self._map_behind:  # (a plan lost for good: never in a run without faults)
+                    self.map_asks += 1
+                    self.log.warning("tick %d: the plan names map version %d, not received: asking for it",
+                                     obs.k, self.plan.obstacles_version if self.plan is not None else -1)
+                    self._query_map(self.plans.timeout, logging.WARNING)
                 self.act(obs, skipped)
             finally:
                 self.inbox.done()
@@ -268,9 +265,9 @@ class AgentNode(Node):
         core = self.core
         if core is not None and core.ticks:
             self.log.info("%d ticks: %.2f ms per tick (%.0f%% of it Rerun logging), %d tree updates, "
-                          "%d plan waits and %d map waits timed out, %d maps came after the observation",
+                          "%d plan waits timed out, %d maps asked for",
                           core.ticks, 1e3 * self.t_act / core.ticks, 100 * self.t_viz / max(self.t_act, 1e-9),
-                          core.state.tree.updates, self.plans.timeouts, self.map_waits, self.map_late)
+                          core.state.tree.updates, self.plans.timeouts, self.map_asks)
         if core is not None:
             try:
                 core.mlog.sync()
@@ -281,7 +278,7 @@ class AgentNode(Node):
             out.close()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, node: type[AgentNode] = AgentNode) -> int:
     parser = argparse.ArgumentParser(prog="hysense node agent", description="hysense agent: one robot's planner")
     parser.add_argument("--id", dest="node_id", required=True, help="robot id (0 … N−1)")
     add_node_args(parser)
@@ -291,4 +288,4 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         parser.error(str(exc))
         return 2
-    return profiled(AgentNode(args))
+    return profiled(node(args))

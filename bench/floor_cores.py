@@ -21,9 +21,15 @@ from collections.abc import Iterable, Mapping, Sequence
 import msgspec
 import numpy as np
 
+from agents import frontier
+from agents.core import AgentCore
+from agents.log import MeasurementLog
+from agents.node import AgentNode
+from agents.node import main as agent_main
 from coordinator.core import Coordinator
 from coordinator.node import CoordinatorNode
-from runtime.messages import Observation, Plan, PlanTarget, Report
+from runtime.messages import Command, Observation, Plan, PlanTarget, Report
+from runtime.messages import KnownMap as KnownMapMsg
 from runtime.node import NodeArgs, parse_node_args
 from runtime.scenario import Scenario
 from world.node import WorldNode
@@ -82,6 +88,32 @@ class NullCoordinator(Coordinator):
         return None
 
 
+class NullAgent(AgentCore):
+    """An agent that always decides the same command, in EXPLORE: no map, no tree, no log."""
+
+    def act(self, obs: Observation, plan: Plan | None, maps: Iterable[KnownMapMsg] = (),
+            coverage: frontier.CoverageView | None = None, done: bool = False,
+            skipped: Sequence[Observation] = ()) -> Command:
+        self.last_obs = obs
+        return Command(k=obs.k, robot=self.robot, incarnation=self.incarnation, v=0.5, w=0.1)
+
+    def report(self) -> Report:
+        obs = self.last_obs
+        assert obs is not None
+        self.ticks += 1
+        return Report(k=obs.k, robot=self.robot, incarnation=self.incarnation, pose=obs.pose, vel=obs.vel,
+                      mode="explore", distance=0.0, new_obstacles=[], new_targets=[],
+                      measurements=list(obs.measurements))
+
+    def record(self, viz: object) -> None:
+        pass
+
+
+class NullAgentNode(AgentNode):
+    def make_core(self, sc: Scenario, mlog: MeasurementLog) -> AgentCore:
+        return NullAgent(sc, self.robot, self.incarnation, mlog)
+
+
 class NullWorldNode(WorldNode):
     def make_sim(self, sc: Scenario) -> WorldSim:
         return NullWorld(sc)
@@ -100,9 +132,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if role == "coordinator":
         args: NodeArgs = parse_node_args(argv, prog="python -m bench.floor_cores coordinator")
         return NullCoordinatorNode(args).run()
-    if role == "agent":  # (provisional: the real agent)
-        from agents.node import main as agent_main
-        return agent_main(argv)
+    if role == "agent":
+        return agent_main(argv, node=NullAgentNode)
     print(f"python -m bench.floor_cores: role {role!r}: expected world, coordinator or agent", file=sys.stderr)
     return 2
 

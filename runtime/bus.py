@@ -6,7 +6,7 @@ uses BLOCK congestion control for everything it publishes unless a call asks oth
 
 Threads: every handler given to :meth:`Bus.subscribe`, :meth:`Bus.watch_alive` and :meth:`Bus.serve`
 runs on one of Zenoh's callback threads, holding the GIL. Handlers must be quick: copy what you need
-into a ``queue.Queue`` (or a :class:`runtime.lockstep.Barrier`) and return; a slow handler delays every
+into a ``queue.Queue`` (or a :class:`runtime.join.Join`) and return; a slow handler delays every
 other message of the session. A handler that raises is logged (rate-limited) and does not stop the bus.
 
 A payload that fails validation (``MessageError``) is counted in ``bus.rejected[key]``, logged at most

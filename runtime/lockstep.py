@@ -24,11 +24,8 @@ import time
 from collections.abc import Callable, Hashable, Iterable
 from typing import Generic, TypeVar
 
-from runtime.join import Join
-
 T = TypeVar("T")
 P = TypeVar("P", bound=Hashable)
-Barrier = Join  # (the agent's shell still names it so)
 
 
 class Pacer:

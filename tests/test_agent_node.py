@@ -136,21 +136,28 @@ def test_realtime_agent_acts_on_the_newest_observation_and_loses_nothing() -> No
             world.close()
 
 
-def test_lockstep_agent_acts_only_with_the_map_its_plan_was_made_with() -> None:
-    """Plan k−1 says obstacles_version v: the agent does not act on Observation k before the map of
-    version v is in (it comes on another key and may be late), and after the step timeout it asks the
-    latched map for it."""
+def test_lockstep_agent_takes_the_map_with_its_plan_and_asks_only_for_one_that_never_came() -> None:
+    """Plan k−1 carries the map it was made with (obstacles_version v, known_map of version v): the
+    agent acts on Observation k with nothing else to wait for (the step timeout is long: waiting for
+    a map on another key would hold it that long). A plan that names a version it never carried
+    (one lost for good) makes the agent ask the latched ``coord/map``, and then act."""
     from runtime.messages import KnownMap, ObstacleInfo, Plan
 
     run = run_id("agentmap")
-    step_timeout = 2.0
+    step_timeout = 60.0
     with router() as ep, Children() as kids, tempfile.TemporaryDirectory() as out_dir:
         world = Bus(BusConfig(run, connect=[ep]), role="world", node_id="0", incarnation=1)
         coord = Bus(BusConfig(run, connect=[ep]), role="coordinator", node_id="0", incarnation=1)
         latched = [KnownMap(version=0, obstacles=[])]
+        asked: list[int] = []
+
+        def serve_map() -> KnownMap:
+            asked.append(latched[-1].version)
+            return latched[-1]
+
         try:
             world.watch_alive(lambda peer, alive: None)
-            coord.serve(keys.known_map(run), lambda: latched[-1])
+            coord.serve(keys.known_map(run), serve_map)
             coord.declare_alive()
             rec = Recorder()
             world.subscribe(keys.cmd(run, 0), Command, rec.on_cmd)
@@ -158,28 +165,27 @@ def test_lockstep_agent_acts_only_with_the_map_its_plan_was_made_with() -> None:
             assert wait_until(lambda: world.newest("agent", 0) is not None, 30.0), kids.stderr(agent)
             time.sleep(0.5)  # the agent sees the coordinator's token
 
-            def plan(k: int, version: int) -> Plan:
+            def plan(k: int, version: int, known: KnownMap | None = None) -> Plan:
                 return Plan(k=k, version=k + 1, incarnation=1, assignments={}, targets=[], obstacles_version=version,
-                            robot_modes={}, classified=0, goal=6)
+                            robot_modes={}, classified=0, goal=6, known_map=known)
 
             box = ObstacleInfo(id=40, polygon=[(20.0, 20.0), (21.0, 20.0), (21.0, 21.0), (20.0, 21.0)])
             world.put(keys.obs(run, 0), _obs(0, 0))
             assert wait_until(lambda: 0 in rec.commands, 10.0), kids.stderr(agent)
-            # plan 0 was made with map version 3, which has not come yet: Observation 1 waits for it
-            coord.put(keys.plan(run), plan(0, 3))
+            # plan 0 was made with map version 3 and carries it: Observation 1 is acted on
+            coord.put(keys.plan(run), plan(0, 3, KnownMap(version=3, obstacles=[box])))
             time.sleep(0.2)
+            before = len(asked)
             world.put(keys.obs(run, 0), _obs(1, 2))
-            assert not wait_until(lambda: 1 in rec.commands, 1.0), "acted without the plan's map"
-            coord.put(keys.known_map(run), KnownMap(version=3, obstacles=[box]))
-            assert wait_until(lambda: 1 in rec.commands, 1.0), kids.stderr(agent)
-            # plan 1's map (version 4) is never sent: after the step timeout the agent asks for it
+            assert wait_until(lambda: 1 in rec.commands, 20.0), kids.stderr(agent)
+            assert len(asked) == before, "asked coord/map for a map its plan carried"
+            # plan 1 names version 4 and does not carry it: the agent asks the latched map, then acts
             latched.append(KnownMap(version=4, obstacles=[box]))
             coord.put(keys.plan(run), plan(1, 4))
             time.sleep(0.2)
-            t0 = time.monotonic()
             world.put(keys.obs(run, 0), _obs(2, 4))
-            assert wait_until(lambda: 2 in rec.commands, step_timeout + 5.0), kids.stderr(agent)
-            assert time.monotonic() - t0 >= step_timeout - 0.3
+            assert wait_until(lambda: 2 in rec.commands, 20.0), kids.stderr(agent)
+            assert asked[before:] == [4], kids.stderr(agent)
         finally:
             coord.close()
             world.close()
