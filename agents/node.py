@@ -44,7 +44,6 @@ from runtime.messages import Coverage, Done, Observation, Plan
 from runtime.messages import KnownMap as KnownMapMsg
 from runtime.node import Node, NodeArgs, add_node_args, profiled
 from runtime.repair import Fetcher, Sender, serve
-from runtime.scenario import Scenario
 
 
 class AgentNode(Node):
@@ -81,7 +80,7 @@ class AgentNode(Node):
         mlog = MeasurementLog(self.robot, path)
         if mlog.reloaded:
             self.log.info("reloaded %d logged items from %s", mlog.reloaded, path)
-        core = self.make_core(sc, mlog)
+        core = AgentCore(sc, self.robot, self.incarnation, mlog)
         if self._coord_incs and core.logged():
             core.request_resend()  # a coordinator was seen before the log was loaded (on_peer runs before setup)
         self.core = core
@@ -99,10 +98,6 @@ class AgentNode(Node):
         self.cmd_out, self.report_out = (Sender(key, on_held=self._chase) for key in (
             keys.cmd(run, self.robot), keys.report(run, self.robot)))
         self._repair_q = [serve(self.bus, s.key, lambda _key, s=s: s) for s in (self.cmd_out, self.report_out)]
-
-    def make_core(self, sc: Scenario, mlog: MeasurementLog) -> AgentCore:
-        """The pure core this shell wires to the bus (bench/bench_floor.py gives it a null one)."""
-        return AgentCore(sc, self.robot, self.incarnation, mlog)
 
     # ------------------------------------------------------------------ handlers (zenoh's threads)
 
@@ -278,7 +273,7 @@ class AgentNode(Node):
             out.close()
 
 
-def main(argv: Sequence[str] | None = None, node: type[AgentNode] = AgentNode) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hysense node agent", description="hysense agent: one robot's planner")
     parser.add_argument("--id", dest="node_id", required=True, help="robot id (0 … N−1)")
     add_node_args(parser)
@@ -288,4 +283,4 @@ def main(argv: Sequence[str] | None = None, node: type[AgentNode] = AgentNode) -
     except ValueError as exc:
         parser.error(str(exc))
         return 2
-    return profiled(node(args))
+    return profiled(AgentNode(args))

@@ -56,6 +56,7 @@ from runtime.lockstep import Sequencer, Ticks  # noqa: E402
 from runtime.messages import Command, Measurement, Report, Tick  # noqa: E402
 
 SCENARIO = REPO / "scenarios" / "paper.toml"
+CORES = REPO / "bench" / "floor_cores.py"  # (run by its path: with --shells, the shells' tree comes first)
 _KEEP: list[Any] = []
 _STOP = threading.Event()  # a role's loops end (set before its bus closes)
 _LOOPS: list[threading.Thread] = []
@@ -247,12 +248,13 @@ def _role_main(a: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------------------------- runner
 
 def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, bridge: bool = False,
-            consumer: bool = True, rate: float | None = None) -> dict[str, Any]:
+            consumer: bool = True, rate: float | None = None, shells: Path | None = None) -> dict[str, Any]:
     """One floor run with ``robots`` agents: RTF and CPU per tick per role over ``ticks`` ticks.
     ``raw``: the same run with bytes of the same sizes and plain Zenoh subscribers (no codec).
     ``bridge``: also the ROS 2 bridge (bridge/node.py), and this process subscribed to all its topics
     (a ROS consumer, as rviz2 would be; the samples it got are under ``ros_samples``) unless not
-    ``consumer``; ``rate``: the bridge's ``--rate`` (None: its default)."""
+    ``consumer``; ``rate``: the bridge's ``--rate`` (None: its default); ``shells``: the world's,
+    coordinator's and agents' shells from another checkout (a baseline)."""
     tag = "raw" if raw else "bridge" if bridge else "ours"
     run = f"floor-{os.getpid()}-{robots}-{tag}-{int(time.time() * 1e3) % 100000}"
     from launch.run import free_port  # (the runner's only: the roles need none of the launcher)
@@ -289,7 +291,7 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
             bus.subscribe(keys.tick(run), Tick, lambda key, m: seen.put((m.k, time.perf_counter())))
             # the real shells: the world starts ticking once the coordinator's and every agent's
             # liveliness tokens are up (each declares its token after its subscriptions)
-            _start_shells(procs, run, ep, robots, (warmup + ticks + 100) * dt, env, logs)
+            _start_shells(procs, run, ep, robots, (warmup + ticks + 100) * dt, env, logs, shells)
         world_p = procs[-1][1]
         marks: dict[int, tuple[float, dict[int, int]]] = {}
         threads: dict[int, dict[str, int]] = {}  # the bridge's threads' CPU at the two marks
@@ -370,8 +372,11 @@ def _start_raw(procs: list[tuple[str, subprocess.Popen]], run: str, ep: str, rob
 
 
 def _start_shells(procs: list[tuple[str, subprocess.Popen]], run: str, ep: str, robots: int, time_limit: float,
-                  env: dict[str, str], logs: Path) -> None:
-    """The real shells with null cores (bench/floor_cores.py), the world last."""
+                  env: dict[str, str], logs: Path, shells: Path | None = None) -> None:
+    """The real shells with null cores (bench/floor_cores.py), the world last; ``shells``: those of
+    another checkout (its code first on the path)."""
+    tree = shells if shells is not None else REPO
+    env = dict(env, PYTHONPATH=str(tree))
     common = ["--run", run, "--scenario", str(SCENARIO), "--seed", "1", "--set", f"robots.count={robots}",
               "--set", f"world.time_limit={time_limit:.1f}", "--set", f"world.step_timeout={STEP_TIMEOUT}",
               "--connect", ep, "--no-record", "--sched", "batch", "--log-level", "WARNING", "--incarnation", "1"]
@@ -380,7 +385,7 @@ def _start_shells(procs: list[tuple[str, subprocess.Popen]], run: str, ep: str, 
     for role, pre in roles:
         err = open(logs / f"{role}-{len(procs)}.log", "wb")  # noqa: SIM115 - the child holds it
         try:
-            procs.append((role, subprocess.Popen([sys.executable, "-m", "bench.floor_cores", *pre, *common], cwd=REPO,
+            procs.append((role, subprocess.Popen([sys.executable, str(CORES), *pre, *common], cwd=tree,
                                                  env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                                  stderr=err)))
         finally:
@@ -422,6 +427,8 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--robots", default="3,16", help="robot counts, comma-separated")
     ap.add_argument("--ticks", type=int, default=300, help="measured ticks per run")
     ap.add_argument("--warmup", type=int, default=30, help="ticks before the measured ones")
+    ap.add_argument("--shells", type=Path, default=None, metavar="DIR",
+                    help="the shells (world, coordinator, agents) of another checkout, e.g. a baseline worktree")
     ap.add_argument("--bridge", action="store_true",
                     help="measure with and without the ROS 2 bridge (instead of ours and raw), alternating")
     ap.add_argument("--no-consumer", action="store_true",
@@ -436,6 +443,8 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
         ap.error(f"--robots {a.robots!r}: expected robot counts such as 3,16")
     if not counts or any(n < 1 for n in counts) or a.ticks < 1 or a.warmup < 1:
         ap.error("--robots, --ticks and --warmup must be positive")
+    if a.shells is not None and not (a.shells / "world" / "node.py").is_file():
+        ap.error(f"--shells {a.shells}: not a hysense checkout (no world/node.py)")
     if a.ros2_rate is not None and not 0 <= a.ros2_rate <= 1000:
         ap.error(f"--ros2-rate {a.ros2_rate}: expected 0 (every tick) to 1000 Hz")
     dt = _scenario(1).world.dt
@@ -446,7 +455,7 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
         for mode in (("ours", other) if i % 2 == 0 else (other, "ours")):
             (raw if mode == other else res)[str(n)] = measure(n, a.ticks, a.warmup, dt, raw=mode == "raw",
                                                               bridge=mode == "bridge", consumer=not a.no_consumer,
-                                                              rate=a.ros2_rate)
+                                                              rate=a.ros2_rate, shells=a.shells)
     if a.bridge:
         out = {"rtf": {n: r["rtf"] for n, r in res.items()}, "bridge_rtf": {n: r["rtf"] for n, r in raw.items()},
                "tick_ms": {n: r["tick_ms"] for n, r in res.items()},
@@ -460,6 +469,7 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
         return out
     out = {"rtf": {n: r["rtf"] for n, r in res.items()}, "raw_rtf": {n: r["rtf"] for n, r in raw.items()},
            "runs": res, "raw_runs": raw, "ticks": a.ticks, "warmup": a.warmup,
+           "shells": str(a.shells) if a.shells is not None else None,
            "date": time.strftime("%Y-%m-%d %H:%M"),
            "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "load1": os.getloadavg()[0]}}
     if json_out:

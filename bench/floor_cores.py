@@ -10,7 +10,12 @@ pure core swapped for one that does no domain work:
   tick; a step only advances k (no physics);
 - :class:`NullCoordinator`: a report changes nothing but the robot's mode; every plan is the same:
   each target of the scenario with its polygon and a uniform belief, one assignment per robot;
-- :class:`NullAgent`: every decision is the same command, (0.5, 0.1), in EXPLORE, with no tree.
+- the agent's automaton (:func:`null_step`): every decision is the same command, (0.5, 0.1), in
+  EXPLORE, with no tree; the agent's core around it (its known map, its log, its report) is real.
+
+The world and the coordinator get theirs through the shells' ``make_sim`` and ``make_core``; run
+from a checkout whose shells have no such hook (``bench_floor --shells DIR``), by the name the
+shell's module constructs its core with.
 """
 
 from __future__ import annotations
@@ -21,15 +26,10 @@ from collections.abc import Iterable, Mapping, Sequence
 import msgspec
 import numpy as np
 
-from agents import frontier
-from agents.core import AgentCore
-from agents.log import MeasurementLog
-from agents.node import AgentNode
-from agents.node import main as agent_main
+from agents import automaton
 from coordinator.core import Coordinator
 from coordinator.node import CoordinatorNode
-from runtime.messages import Command, Observation, Plan, PlanTarget, Report
-from runtime.messages import KnownMap as KnownMapMsg
+from runtime.messages import Observation, Plan, PlanTarget, Report
 from runtime.node import NodeArgs, parse_node_args
 from runtime.scenario import Scenario
 from world.node import WorldNode
@@ -39,7 +39,7 @@ from world.sim import WorldSim
 class NullWorld(WorldSim):
     """A world that senses once and never moves: the shell's traffic without its work."""
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, redeliver: bool = False):
         super().__init__(scenario, redeliver=False)
         self._obs = {o.robot: o for o in super().sense(range(len(scenario.starts)))}
         self._poses = super().poses()
@@ -88,30 +88,11 @@ class NullCoordinator(Coordinator):
         return None
 
 
-class NullAgent(AgentCore):
-    """An agent that always decides the same command, in EXPLORE: no map, no tree, no log."""
-
-    def act(self, obs: Observation, plan: Plan | None, maps: Iterable[KnownMapMsg] = (),
-            coverage: frontier.CoverageView | None = None, done: bool = False,
-            skipped: Sequence[Observation] = ()) -> Command:
-        self.last_obs = obs
-        return Command(k=obs.k, robot=self.robot, incarnation=self.incarnation, v=0.5, w=0.1)
-
-    def report(self) -> Report:
-        obs = self.last_obs
-        assert obs is not None
-        self.ticks += 1
-        return Report(k=obs.k, robot=self.robot, incarnation=self.incarnation, pose=obs.pose, vel=obs.vel,
-                      mode="explore", distance=0.0, new_obstacles=[], new_targets=[],
-                      measurements=list(obs.measurements))
-
-    def record(self, viz: object) -> None:
-        pass
-
-
-class NullAgentNode(AgentNode):
-    def make_core(self, sc: Scenario, mlog: MeasurementLog) -> AgentCore:
-        return NullAgent(sc, self.robot, self.incarnation, mlog)
+def null_step(state: automaton.AgentState, inputs: automaton.Inputs,
+              ctx: automaton.Context) -> tuple[automaton.AgentState, automaton.Decision]:
+    """The automaton's step replaced: the same command every tick, in EXPLORE, no tree."""
+    return state, automaton.Decision(v=0.5, w=0.1, mode="explore", goal=None, avoiding=False, rotating=False,
+                                     tree_updated=False, events=())
 
 
 class NullWorldNode(WorldNode):
@@ -128,12 +109,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     role = argv.pop(0) if argv else ""
     if role == "world":
+        import world.node as wn
+
+        if not hasattr(wn.WorldNode, "make_sim"):  # (a checkout whose shell has no hook: its module's name)
+            wn.WorldSim = NullWorld  # type: ignore[misc]
+            return wn.WorldNode.main(argv)
         return NullWorldNode.main(argv)
     if role == "coordinator":
+        import coordinator.node as cn
+
         args: NodeArgs = parse_node_args(argv, prog="python -m bench.floor_cores coordinator")
+        if not hasattr(cn.CoordinatorNode, "make_core"):
+            cn.Coordinator = NullCoordinator  # type: ignore[misc]
+            return cn.CoordinatorNode(args).run()
         return NullCoordinatorNode(args).run()
     if role == "agent":
-        return agent_main(argv, node=NullAgentNode)
+        automaton.step = null_step  # (the agent's core calls automaton.step: its decision is all it skips)
+        from agents.node import main as agent_main
+
+        return agent_main(argv)
     print(f"python -m bench.floor_cores: role {role!r}: expected world, coordinator or agent", file=sys.stderr)
     return 2
 
