@@ -131,12 +131,19 @@ def test_lockstep_recovery_gap_repair_loss_done_and_restart(ep: str) -> None:
             assert t7.belief[1] > 0.5 and t7.condition == 0  # agent 1's report k=0 is in plan 0
             t0 = next(t for t in p0.targets if t.id == 0)
             assert t0.belief[0] > 0.8  # recovered from agent 0's log
+            # a coordinator's first plan carries the map it was made with; later ones only a changed map
+            assert p0.known_map is not None and p0.known_map.version == p0.obstacles_version
+            assert p0.coverage is None  # (no frontier exploration: no grid rides on the plans)
+            prev = p0
             # ticks 1-2; agent 1's report 2 is lost on the way (it is in its log): repaired by query
             for k in (1, 2, 3):
                 lst.tick(k)
                 a0.report(k)
                 a1.report(k, (meas(1, 1 + k, 7, 1),), publish=k != 2)
-                lst.plan(k, timeout=STEP_TIMEOUT + 10)
+                pk = lst.plan(k, timeout=STEP_TIMEOUT + 10)
+                assert (pk.known_map is None) == (pk.obstacles_version == prev.obstacles_version), k
+                assert pk.known_map is None or pk.known_map.version == pk.obstacles_version
+                prev = pk
             assert wait_until(lambda: (1, 3) in state(lst).fused, timeout=5.0)
             # classify target 0 (a third accurate z=0) and target 7: goal 2 → Done
             lst.tick(4)
@@ -179,7 +186,9 @@ def test_lockstep_recovery_gap_repair_loss_done_and_restart(ep: str) -> None:
             assert after.recovered_from == len(a0.log) and after.refusion_error < 1e-12
             lst.tick(6, live=(0,))
             a0.report(6)
-            assert lst.plan(6).incarnation == 6
+            p6 = lst.plan(6)
+            assert p6.incarnation == 6
+            assert p6.known_map is not None and p6.known_map.version == p6.obstacles_version  # its first plan
         finally:
             for b in (a0.bus, a1.bus, lst.bus):
                 b.close()
