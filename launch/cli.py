@@ -184,6 +184,10 @@ def scenario_from_args(a: argparse.Namespace):  # -> Scenario
             raise UsageError(f"--robots: expected a positive number, got {a.robots}")
         overrides.append(f"robots.count={a.robots}")
     if a.policy:
+        try:
+            policies.get(a.policy)  # refused here naming --policy (a plug-in is imported: a broken one is named)
+        except policies.PolicyError as exc:
+            raise UsageError(f"--policy {a.policy}: {exc}") from None
         overrides.append(f'mission.policy="{a.policy}"')
     if getattr(a, "assignment", None):
         overrides.append(f'coordinator.assignment="{a.assignment}"')
