@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,6 +38,9 @@ from agents.tree import Expansion, LocalTree, expand
 from agents.value import ctarget_overlap, exploit_key, exploit_rho_t, explore_value, sat_axes
 from runtime import coverage as cov
 from runtime.fov import reduced_fov
+
+if TYPE_CHECKING:
+    from runtime.scenario import AccurateCfg, PlannerCfg
 
 EXPLORE, EXPLOIT, IDLE = "explore", "exploit", "idle"
 
@@ -69,8 +73,8 @@ class Inputs:
 class Context:
     """What ``step`` reads besides state and inputs (the robot's own map, stream and caches)."""
 
-    planner: object  # PlannerCfg
-    accurate: object  # AccurateCfg
+    planner: PlannerCfg
+    accurate: AccurateCfg
     gains: Gains
     limits: Limits
     dt: float
@@ -92,7 +96,7 @@ class Context:
     def _reduced(self, z_range: tuple[float, float]) -> tuple[np.ndarray | None, float, np.ndarray | None]:
         key = (float(z_range[0]), float(z_range[1]))
         if key not in self._fovs:
-            rf = reduced_fov(self.accurate, key, self.fov_vertices)  # type: ignore[arg-type]
+            rf = reduced_fov(self.accurate, key, self.fov_vertices)
             if rf.empty:
                 self._fovs[key] = (None, math.inf, None)
             else:
@@ -189,12 +193,11 @@ def _value_fn(state: AgentState, inputs: Inputs, ctx: Context):  # noqa: ANN202 
         def exploit(end: np.ndarray, xy: np.ndarray) -> np.ndarray:
             rho_i = np.hypot(xy[:, 0] - pose[0], xy[:, 1] - pose[1])
             rho_t = exploit_rho_t(targets, end)
-            return exploit_key(rho_i, rho_t, values, k1=pl.k1, k2=pl.k2,  # type: ignore[attr-defined]
-                               e=pl.e_r, f=pl.f_r)  # type: ignore[attr-defined]
+            return exploit_key(rho_i, rho_t, values, k1=pl.k1, k2=pl.k2, e=pl.e_r, f=pl.f_r)
 
         return exploit
 
-    if getattr(ctx.planner, "explore", "paper") == "frontier" and inputs.coverage is not None:
+    if ctx.planner.explore == "frontier" and inputs.coverage is not None:
         frontier = _frontier_fn(inputs, ctx)
         if frontier is not None:
             return frontier
@@ -216,7 +219,7 @@ def _frontier_fn(inputs: Inputs, ctx: Context):  # noqa: ANN202 - closure
     pose = inputs.pose
     km = ctx.km
     obstacles = cov.Occluders.of(list(km.polygons.values()))
-    eps = float(ctx.planner.epsilon)  # type: ignore[attr-defined]
+    eps = float(ctx.planner.epsilon)
 
     def frontier(end: np.ndarray, xy: np.ndarray) -> np.ndarray:
         g = fr.gains(view, open_, pose, end, radius, fov, obstacles)
@@ -235,7 +238,7 @@ def _advance_waypoint(state: AgentState, inputs: Inputs, ctx: Context) -> None:
     wps = ctx.waypoints
     if ctx.policy != "lawnmower" or wps is None or len(wps) == 0:
         return
-    reach = max(2.0 * ctx.planner.epsilon, 1.5)  # type: ignore[attr-defined]
+    reach = max(2.0 * ctx.planner.epsilon, 1.5)
     for _ in range(len(wps)):
         wp = wps[waypoint_index(len(wps), state.waypoint)]
         near = math.hypot(wp[0] - inputs.pose[0], wp[1] - inputs.pose[1]) <= reach
@@ -302,24 +305,21 @@ def step(state: AgentState, inputs: Inputs, ctx: Context) -> tuple[AgentState, D
     _advance_waypoint(s, inputs, ctx)
     # ---- potential field among neighbours, (7)/(11)
     exploiting = s.mode == EXPLOIT
-    near = neighbours_in_range(xy, inputs.neighbours, ctx.radius, pl.rho0, exploiting,  # type: ignore[attr-defined]
-                               getattr(pl, "rho_safe", 0.0))
+    near = neighbours_in_range(xy, inputs.neighbours, ctx.radius, pl.rho0, exploiting, pl.rho_safe)
     if near:
         if not s.avoiding:
             events.append("avoid")
         s.avoiding = True
-        obstacles = ctx.km.polygons_near(xy, ctx.radius, pl.rho0)  # type: ignore[attr-defined]
+        obstacles = ctx.km.polygons_near(xy, ctx.radius, pl.rho0)
         goal = s.tree.goal
-        force = field_force(xy, near, obstacles, ctx.radius, pl.eta1, pl.rho0,  # type: ignore[attr-defined]
-                            kappa=pl.kappa, goal=goal)  # type: ignore[attr-defined]
-        v, w = field_controls(pose[2], inputs.vel[0], force, ctx.dt, ctx.limits.w_max, ctx.limits.v_max,
-                              pl.k)  # type: ignore[attr-defined]
+        force = field_force(xy, near, obstacles, ctx.radius, pl.eta1, pl.rho0, kappa=pl.kappa, goal=goal)
+        v, w = field_controls(pose[2], inputs.vel[0], force, ctx.dt, ctx.limits.w_max, ctx.limits.v_max, pl.k)
         return s, Decision(v, w, s.mode, goal, True, False, False, tuple(events))
     if s.avoiding:
         s.avoiding = False
         s.tree = LocalTree()  # regrow from where the field left the robot
     # ---- measuring: hold still while an assigned target is in the accurate FOV (PlannerCfg.dwell)
-    if exploiting and getattr(pl, "dwell", False) and _in_view(inputs, ctx):
+    if exploiting and pl.dwell and _in_view(inputs, ctx):
         if not s.measuring:
             events.append("measuring")
         s.measuring = True
@@ -328,12 +328,12 @@ def step(state: AgentState, inputs: Inputs, ctx: Context) -> tuple[AgentState, D
     s.measuring = False
     # ---- the local tree
     updated = False
-    stale = s.tree.goal is not None and inputs.t - s.tree.committed_at > pl.replan_period  # type: ignore[attr-defined]
-    if s.tree.due(xy, pl.epsilon) or stale:  # type: ignore[attr-defined]
+    stale = s.tree.goal is not None and inputs.t - s.tree.committed_at > pl.replan_period
+    if s.tree.due(xy, pl.epsilon) or stale:
         exp = expand(pose, inputs.vel, inputs.scan_angles, inputs.scan_ranges, ctx.km,
                      _value_fn(s, inputs, ctx), ctx.rng, cfg=pl, gains=ctx.gains, lim=ctx.limits)
         s.last_expansion = exp
-        keep_old = exp.best is None and stale and not s.tree.due(xy, pl.epsilon)  # type: ignore[attr-defined]
+        keep_old = exp.best is None and stale and not s.tree.due(xy, pl.epsilon)
         if not keep_old:
             tree = dataclasses.replace(s.tree, nodes=list(s.tree.nodes))
             tree.commit(pose, exp, inputs.t)
@@ -347,7 +347,7 @@ def step(state: AgentState, inputs: Inputs, ctx: Context) -> tuple[AgentState, D
         s.rotating = True
         return s, Decision(0.0, sign * 0.5 * ctx.limits.w_max, s.mode, None, False, True, updated, tuple(events))
     s.rotating = False
-    v, w = tracking_controls(np.float64(pose[0]), np.float64(pose[1]), np.float64(pose[2]),
-                             np.float64(inputs.vel[0]), np.float64(inputs.vel[1]),
-                             np.float64(goal[0]), np.float64(goal[1]), ctx.gains, ctx.limits)
-    return s, Decision(float(v), float(w), s.mode, goal, False, False, updated, tuple(events))
+    v_c, w_c = tracking_controls(np.float64(pose[0]), np.float64(pose[1]), np.float64(pose[2]),
+                                 np.float64(inputs.vel[0]), np.float64(inputs.vel[1]),
+                                 np.float64(goal[0]), np.float64(goal[1]), ctx.gains, ctx.limits)
+    return s, Decision(float(v_c), float(w_c), s.mode, goal, False, False, updated, tuple(events))

@@ -18,8 +18,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from runtime.scenario import PlannerCfg, RobotsCfg
+
+Values = np.ndarray | float  # an array, or one value: the control law broadcasts over any shapes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,7 +41,7 @@ class Gains:
     g: float = 1.0
 
     @classmethod
-    def from_cfg(cls, cfg: object) -> Gains:
+    def from_cfg(cls, cfg: PlannerCfg) -> Gains:
         return cls(**{f.name: float(getattr(cfg, f.name)) for f in dataclasses.fields(cls)})
 
 
@@ -50,9 +56,9 @@ class Limits:
     tau: float = 0.0  # s, first-order lag of the velocity tracking (0 = ideal)
 
     @classmethod
-    def from_robots(cls, robots: object) -> Limits:
-        return cls(float(robots.v_max), float(robots.w_max), float(robots.a_max),  # type: ignore[attr-defined]
-                   float(robots.alpha_max), float(robots.tau_v))  # type: ignore[attr-defined]
+    def from_robots(cls, robots: RobotsCfg) -> Limits:
+        return cls(float(robots.v_max), float(robots.w_max), float(robots.a_max), float(robots.alpha_max),
+                   float(robots.tau_v))
 
 
 def wrap(a: np.ndarray | float) -> np.ndarray:
@@ -60,15 +66,14 @@ def wrap(a: np.ndarray | float) -> np.ndarray:
     return (np.asarray(a, dtype=float) + math.pi) % (2 * math.pi) - math.pi
 
 
-def heading_error(x: np.ndarray, y: np.ndarray, th: np.ndarray, gx: np.ndarray, gy: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def heading_error(x: Values, y: Values, th: Values, gx: Values, gy: Values) -> tuple[np.ndarray, np.ndarray]:
     """(20): γ, the signed shortest rotation from θ to the bearing of the goal, and ρ, the distance."""
     dx = np.asarray(gx) - x
     dy = np.asarray(gy) - y
     return wrap(np.arctan2(dy, dx) - th), np.hypot(dx, dy)
 
 
-def controls_from_error(gamma: np.ndarray, rho: np.ndarray, v: np.ndarray, w: np.ndarray, gains: Gains,
+def controls_from_error(gamma: np.ndarray, rho: np.ndarray, v: Values, w: Values, gains: Gains,
                         lim: Limits) -> tuple[np.ndarray, np.ndarray]:
     """(21)–(22) and the centrifugal limit from the heading error γ (20) and the distance ρ."""
     w_c = np.minimum(np.maximum(gains.a_w * gamma, -lim.w_max), lim.w_max)  # (21)
@@ -83,9 +88,8 @@ def controls_from_error(gamma: np.ndarray, rho: np.ndarray, v: np.ndarray, w: np
     return v_c, w_c
 
 
-def tracking_controls(x: np.ndarray, y: np.ndarray, th: np.ndarray, v: np.ndarray, w: np.ndarray,
-                      gx: np.ndarray, gy: np.ndarray, gains: Gains, lim: Limits
-                      ) -> tuple[np.ndarray, np.ndarray]:
+def tracking_controls(x: Values, y: Values, th: Values, v: Values, w: Values, gx: Values, gy: Values,
+                      gains: Gains, lim: Limits) -> tuple[np.ndarray, np.ndarray]:
     """(20)–(22) with the centrifugal limit: commands (v_c, w_c) toward goal (gx, gy) from pose
     (x, y, θ) moving at (v, w). Vectorised over any broadcastable shapes."""
     gamma, rho = heading_error(x, y, th, gx, gy)

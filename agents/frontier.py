@@ -22,10 +22,14 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from runtime import coverage as cov
+
+if TYPE_CHECKING:
+    from runtime.messages import Coverage
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,8 +94,8 @@ def nearest_open(view: CoverageView, open_: np.ndarray, xy: Sequence[float]) -> 
     return int(i), int(j)
 
 
-def view_of(msg: object) -> CoverageView:
-    """The CoverageView of a ``runtime.messages.Coverage`` message."""
-    spec = cov.GridSpec((msg.nx * msg.cell, msg.ny * msg.cell), msg.cell)  # type: ignore[attr-defined]
-    seen = cov.decode_rows(msg.rows, msg.nx, msg.ny)  # type: ignore[attr-defined]
-    return CoverageView(spec, seen, dict(msg.goals), int(msg.version))  # type: ignore[attr-defined]
+def view_of(msg: Coverage) -> CoverageView:
+    """The CoverageView of a Coverage message."""
+    spec = cov.GridSpec((msg.nx * msg.cell, msg.ny * msg.cell), msg.cell)
+    seen = cov.decode_rows(msg.rows, msg.nx, msg.ny)
+    return CoverageView(spec, seen, dict(msg.goals), int(msg.version))

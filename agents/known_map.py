@@ -97,7 +97,7 @@ class KnownMap:
         p = geo.as_poly(polygon)
         self.polygons[key] = p
         self._bbox[key] = (float(p[:, 0].min()), float(p[:, 1].min()), float(p[:, 0].max()), float(p[:, 1].max()))
-        shape = pymunk.Poly(self.space.static_body, [tuple(map(float, q)) for q in p], radius=self.margin)
+        shape = pymunk.Poly(self.space.static_body, [(float(q[0]), float(q[1])) for q in p], radius=self.margin)
         shape.filter = _FILTER
         self.space.add(shape)
         self._shapes[key] = shape
@@ -158,7 +158,7 @@ class KnownMap:
         outside = (pts[..., 0] < 0) | (pts[..., 1] < 0) | (pts[..., 0] > w) | (pts[..., 1] > h)
         return np.where(outside, -self.inflation, d)
 
-    def clearance(self, pt: Sequence[float]) -> float:
+    def clearance(self, pt: geo.Point) -> float:
         """Exact clearance of one point: distance to the nearest obstacle or boundary less r + margin."""
         x, y = float(pt[0]), float(pt[1])
         w, h = self.size

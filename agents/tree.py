@@ -14,12 +14,16 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from agents.control import Gains, Limits, Rollout, forward_simulate, stopping_distance
 from agents.known_map import KnownMap
 from agents.sampler import Milestones, sample_milestones
+
+if TYPE_CHECKING:
+    from runtime.scenario import PlannerCfg
 
 ValueFn = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (end poses (N, 3), milestones (N, 2)) -> (N,)
 
@@ -106,16 +110,16 @@ class LocalTree:
 
 def expand(pose: tuple[float, float, float], vel: tuple[float, float], scan_angles: np.ndarray,
            scan_ranges: np.ndarray, km: KnownMap, value_fn: ValueFn, rng: np.random.Generator, *,
-           cfg: object, gains: Gains, lim: Limits, n: int | None = None) -> Expansion:
-    """One tree update from ``pose`` (see the module doc). ``cfg`` is a PlannerCfg."""
+           cfg: PlannerCfg, gains: Gains, lim: Limits, n: int | None = None) -> Expansion:
+    """One tree update from ``pose`` (see the module doc)."""
     c = cfg
-    n = int(c.samples if n is None else n)  # type: ignore[attr-defined]
+    n = int(c.samples if n is None else n)
     ms = sample_milestones(pose, vel[0], scan_angles, scan_ranges, n, rng, v_max=lim.v_max,
-                           a=c.a, b=c.b, c=c.c, d=c.d, l0=c.l0)  # type: ignore[attr-defined]
+                           a=c.a, b=c.b, c=c.c, d=c.d, l0=c.l0)
     if len(ms) == 0:
         return Expansion(ms, None, np.zeros(0, dtype=bool), np.zeros(0), None)
-    keep = ms.length >= c.min_step  # type: ignore[attr-defined]
-    roll = forward_simulate(pose, vel, ms.xy, gains, lim, c.horizon, c.sim_dt, c.epsilon)  # type: ignore[attr-defined]
+    keep = ms.length >= c.min_step
+    roll = forward_simulate(pose, vel, ms.xy, gains, lim, c.horizon, c.sim_dt, c.epsilon)
     feasible = roll.reached & keep
     if feasible.any():
         idx = np.flatnonzero(feasible)

@@ -98,7 +98,8 @@ def _measure(topology: str, router_ep: str, n: int) -> dict[str, Any]:
         msg = Command(k=123456, robot=7, incarnation=1_734_000_000_000_000, v=0.734, w=-0.25)
         raw_payload = msg.encode()  # the same bytes as ours sends
         deadline = time.monotonic() + 20
-        while not (ping._pub.matching_status.matching and raw_ping.matching_status.matching):
+        # (zenoh's stub says matching_status is a bool; it is a MatchingStatus, whose .matching is the bool)
+        while not (ping._pub.matching_status.matching and raw_ping.matching_status.matching):  # type: ignore[attr-defined]
             if time.monotonic() > deadline:
                 raise RuntimeError("echo child's subscribers never matched")
             time.sleep(0.01)

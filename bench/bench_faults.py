@@ -104,9 +104,9 @@ def run(json_out: bool = False, argv: list[str] | None = None) -> dict:
     out: dict = {"date": time.strftime("%Y-%m-%d"), "load1": os.getloadavg()[0], "cpus": os.cpu_count()}
     with tempfile.TemporaryDirectory(prefix="hs-faults-") as tmp:
         for kind in ("kill", "stop"):
-            o = [ours(kind, s, Path(tmp)) for s in range(1, a.repeats + 1)]
+            runs = [ours(kind, s, Path(tmp)) for s in range(1, a.repeats + 1)]
             b = [baseline(kind) for _ in range(a.repeats)]
-            o = [x for x in o if x is not None]
+            o = [x for x in runs if x is not None]
             out[kind] = {"ours_s": o, "ours_median_s": statistics.median(o) if o else None,
                          "raw_zenoh_s": b, "raw_zenoh_median_s": statistics.median(b)}
     out["targets"] = {"kill_s": 0.1, "stop_s": 2.0}

@@ -59,7 +59,8 @@ RATE = 20.0  # Hz of wall time: a viewer (rviz2) moves smoothly at 20 frames a s
 POLL = 0.005  # s between polls with --rate 0 (every tick)
 GRID_PERIOD = 1.0  # s of wall time at least between two /map (or /hysense/coverage) publications
 MARKER_REPEAT = 5.0  # s of wall time between repetitions of the markers, for volatile subscribers
-DECODERS = {"obs": decoder_of(Observation), "report": decoder_of(Report), "plan": decoder_of(Plan),
+DECODE_OBS = decoder_of(Observation)
+DECODERS = {"obs": DECODE_OBS, "report": decoder_of(Report), "plan": decoder_of(Plan),
             "map": decoder_of(KnownMap), "coverage": decoder_of(Coverage), "done": decoder_of(DoneMsg)}
 LATCHED = (cv.MAP, cv.COVERAGE, cv.OBSTACLES, cv.TARGETS)
 
@@ -94,6 +95,7 @@ class Bridge(Node):
         super().__init__(args, extra)
         if extra.agent is not None:
             self.role = "agent"
+        self.node_name = str(extra.node_name)
         self.domain = int(extra.ros_domain)
         self.depth = int(extra.queue)
         self.rate = float(extra.rate)
@@ -144,7 +146,7 @@ class Bridge(Node):
         self.size = tuple(sc.world.size) if sc is not None else (0.0, 0.0)
         self.robots = int(sc.robots.count) if sc is not None else 1
         warm_up()
-        self.ros = RosNode(self.bus.session, self.domain, self.extra.node_name)
+        self.ros = RosNode(self.bus.session, self.domain, self.node_name)
         q = qos(self.depth)
         for t in (cv.CLOCK, cv.TF, cv.EVENTS):
             self.ros.publisher(t, cv.TOPICS[t], q)
@@ -173,15 +175,21 @@ class Bridge(Node):
             self.agent = RosAgent(self.bus, run, self.agent_robot, self.incarnation, sc)
             self.ros.subscribe(cv.topic(cv.CMD_VEL, self.agent_robot), cv.INBOUND[cv.CMD_VEL], q, self.agent.on_twist)
             self.agent.start()
-        self.log.info("ROS 2 node %s in domain %d (zid %s), %s, following %s", self.extra.node_name, self.domain,
+        self.log.info("ROS 2 node %s in domain %d (zid %s), %s, following %s", self.node_name, self.domain,
                       self.ros.zid, f"at most {self.rate:g} Hz" if self.rate > 0 else "every tick",
                       wire.RMW_ZENOH_DESIGN)
+
+    @property
+    def _ros(self) -> RosNode:
+        """The ROS node: made in setup(), before anything publishes."""
+        assert self.ros is not None
+        return self.ros
 
     def _pub(self, template: str, robot: int) -> Any:
         """Robot ``robot``'s publisher of ``template``, declared when it first has data."""
         name = cv.topic(template, robot)
-        pub = self.ros.publishers.get(name)  # type: ignore[union-attr]
-        return pub if pub is not None else self.ros.publisher(name, cv.TOPICS[template], qos(self.depth))  # type: ignore[union-attr]
+        pub = self._ros.publishers.get(name)
+        return pub if pub is not None else self._ros.publisher(name, cv.TOPICS[template], qos(self.depth))
 
     def on_peer(self, peer: Peer, alive: bool) -> None:
         if peer.role in ("world", "coordinator", "agent") and not (peer.role == "agent" and self.agent is not None
@@ -238,7 +246,7 @@ class Bridge(Node):
         decoded = []
         for key, p in obs:
             try:
-                decoded.append(DECODERS["obs"](p, key))
+                decoded.append(DECODE_OBS(p, key))
             except MessageError as exc:
                 self.log.debug("skipped %s: %s", key, exc)
         if decoded:
@@ -286,17 +294,20 @@ class Bridge(Node):
                 self.published += 1
 
     def _put(self, topic: str, msg: Any) -> None:
-        self.ros.publishers[topic].put(msg)  # type: ignore[union-attr]
+        self._ros.publishers[topic].put(msg)
         self.published += 1
 
     def _put_cdr(self, topic: str, payload: bytes) -> None:
-        self.ros.publishers[topic].put_cdr(payload)  # type: ignore[union-attr]
+        self._ros.publishers[topic].put_cdr(payload)
         self.published += 1
 
     def _event(self, level: int, name: str, text: str) -> None:
         """One event, once: ``/hysense/events`` and ``/rosout``."""
-        self._guard("event", lambda: (self._put(cv.EVENTS, cv.event(text)),
-                                      self._put(cv.ROSOUT, cv.log(self._t, level, name, text))))
+        def put() -> None:
+            self._put(cv.EVENTS, cv.event(text))
+            self._put(cv.ROSOUT, cv.log(self._t, level, name, text))
+
+        self._guard("event", put)
 
     def _handle(self, kind: str, msg: Any) -> None:
         if kind == "report":
@@ -333,7 +344,7 @@ class Bridge(Node):
 
     def _grids(self) -> None:
         """/map (when the scenario's workspace is known) and /hysense/coverage (once the coordinator sent it)."""
-        if self._map_due and cv.MAP in self.ros.publishers:  # type: ignore[union-attr]
+        if self._map_due and cv.MAP in self._ros.publishers:
             self._map_due = False
             occ = grid.occupancy([p for _, p in self._obstacles], self.size, grid.RESOLUTION, self.all_known,
                                  self._seen, self._seen_cell)

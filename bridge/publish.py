@@ -47,7 +47,7 @@ class RosPublisher:
             self._pub: Any = zenoh.ext.declare_advanced_publisher(
                 session, key, congestion_control=zenoh.CongestionControl.DROP,
                 cache=zenoh.ext.CacheConfig(q.depth), publisher_detection=True,
-                sample_miss_detection=(zenoh.ext.MissDetectionConfig(sporadic_heartbeat=HEARTBEAT)
+                sample_miss_detection=(zenoh.ext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=HEARTBEAT)
                                        if q.reliability == wire.RELIABLE else None))
         else:
             self._pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)

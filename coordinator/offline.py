@@ -76,8 +76,8 @@ def simulate(scenario: Scenario, dt: float = 0.5, standoff: float = 2.0, accurat
     sc = dataclasses.replace(scenario, world=dataclasses.replace(scenario.world, dt=dt))
     model = SensorModel.from_cfg(sc.sensor_model)
     rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(0x0FF, seed_offset)))
-    truth = {t.id: int(t.true_class) for t in sc.targets}  # type: ignore[arg-type]
-    cond = {t.id: int(t.condition) for t in sc.targets}  # type: ignore[arg-type]  # the scenario's λ (runtime/prior.py)
+    truth = sc.true_classes()
+    cond = sc.true_conditions()  # the scenario's λ (runtime/prior.py)
     polys = {t.id: geo.as_poly(t.polygon) for t in sc.targets}
     infos = {t.id: TargetInfo(t.id, list(t.polygon), t.z_range) for t in sc.targets}
     coord = Coordinator(sc, incarnation=1)
@@ -106,11 +106,11 @@ def simulate(scenario: Scenario, dt: float = 0.5, standoff: float = 2.0, accurat
             goal_pt = None
             mine = [j for j in plan.assignments.get(r, []) if j in polys]
             if mine:
-                d = [float(geo.point_polygon_distance(polys[j], pos[r][None])[0]) for j in mine]
-                j = mine[int(np.argmin(d))]
-                if min(d) > standoff:
+                dists = [float(geo.point_polygon_distance(polys[j], pos[r][None])[0]) for j in mine]
+                j = mine[int(np.argmin(dists))]
+                if min(dists) > standoff:
                     near = geo.nearest_point_on_polygon(polys[j], pos[r])
-                    goal_pt = near + (pos[r] - near) * (standoff / max(min(d), 1e-9))
+                    goal_pt = near + (pos[r] - near) * (standoff / max(min(dists), 1e-9))
                 else:
                     c = cents[j] - pos[r]
                     heading[r] = math.atan2(c[1], c[0])
@@ -141,7 +141,7 @@ def simulate(scenario: Scenario, dt: float = 0.5, standoff: float = 2.0, accurat
                     last[(r, j, sensor)] = t
                     p = model.table(sensor)[cond[j], truth[j]]
                     z = int(rng.choice(len(p), p=p))
-                    ms.append(Measurement(id=(r, seq[r]), robot=r, target=j, sensor=sensor,  # type: ignore[arg-type]
+                    ms.append(Measurement(id=(r, seq[r]), robot=r, target=j, sensor=sensor,
                                           z=z, condition=cond[j], k=k, t=t))
                     seq[r] += 1
                     if sensor == "wide" and j not in known:

@@ -152,7 +152,7 @@ class TauValues:
         for j, tid in enumerate(targets):
             if tid in held or self.plan_value(tid) <= V_FLOOR:
                 continue
-            i = min(range(len(robots)), key=lambda i, j=j: (d[i, j], robots[i]))
+            i = min((float(d[r, j]), robots[r], r) for r in range(len(robots)))[2]
             extra[robots[i]].append((float(d[i, j]), int(tid)))
         return {r: list(out.get(r, [])) + [t for _, t in sorted(extra[r])] for r in robots}
 

@@ -65,6 +65,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from coordinator.info import _multisets, entropy
+from runtime.prior import Probs
 
 _LOG_FLOOR = 1e-300
 
@@ -97,8 +98,8 @@ class VisitModel:
         return max(d - self.reach, 0.0) + max(n - 1, 0) * self.acc_step
 
 
-def condition_posterior(prior: Sequence[float], wide: np.ndarray, survey: Sequence[int],
-                        cond_prior: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+def condition_posterior(prior: Probs, wide: np.ndarray, survey: Sequence[int],
+                        cond_prior: Probs) -> tuple[np.ndarray, np.ndarray]:
     """(V4): p(λ | s) (L,) and b_λ(x) = p(x | λ, s) (L, K) from a target's prior p_j(x), its survey's
     wide readings and p(λ)."""
     w = np.asarray(wide, dtype=float)
@@ -114,7 +115,7 @@ def condition_posterior(prior: Sequence[float], wide: np.ndarray, survey: Sequen
     return p_lam / p_lam.sum(), b_lam
 
 
-def known_condition(belief: Sequence[float], condition: int, n_conditions: int) -> tuple[np.ndarray, np.ndarray]:
+def known_condition(belief: Probs, condition: int, n_conditions: int) -> tuple[np.ndarray, np.ndarray]:
     """(V4) with λ known: a point mass on ``condition`` and b_λ = b for every λ (only that row is weighted)."""
     b = np.asarray(belief, dtype=float)
     p = np.zeros(n_conditions)

@@ -14,7 +14,7 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from runtime import sched
 from runtime.scenario import ScenarioError, load_scenario
@@ -75,7 +75,7 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one clear line, exit status 2
+    def error(self, message: str) -> NoReturn:  # one clear line, exit status 2
         sys.stderr.write(f"hysense: {message}\n")
         raise SystemExit(2)
 

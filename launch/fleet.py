@@ -390,8 +390,8 @@ class HostMission(Mission):
             super()._open_bus()
 
 
-def host_mission(f: Fleet, host: Host, creds: Path | None) -> Callable[[RunOptions], Mission]:
-    def make(opts: RunOptions) -> Mission:
+def host_mission(f: Fleet, host: Host, creds: Path | None) -> Callable[[RunOptions], HostMission]:
+    def make(opts: RunOptions) -> HostMission:
         m = HostMission(opts)
         m.fleet, m.host, m.creds = f, host, creds
         return m
@@ -399,7 +399,7 @@ def host_mission(f: Fleet, host: Host, creds: Path | None) -> Callable[[RunOptio
     return make
 
 
-def run_share(make: Callable[[RunOptions], Mission], opts: RunOptions, timeout: float) -> tuple[int, list[dict]]:
+def run_share(make: Callable[[RunOptions], HostMission], opts: RunOptions, timeout: float) -> tuple[int, list[dict]]:
     """A host without the world: start its router and processes, wait until the processes have
     exited (the launcher's shutdown, or the launcher token gone), then stop the router."""
     m = make(opts)

@@ -44,6 +44,7 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
     coord = got.get("coord")
     beliefs = {int(k): list(v) for k, v in (coord.beliefs.items() if coord else [])}
     tclasses = dict(truth.classes) if truth else {}
+    wrong: int | None
     confirmed, wrong, classified = correct_and_wrong(beliefs, tclasses, s.coordinator.tau)
     start = starting_beliefs(s)
     final = {**start, **beliefs}  # a target the coordinator never heard of is where it started
@@ -206,8 +207,12 @@ def score_record(m: Mission, got: dict[str, Any]) -> Any:
         return None
     s = m.s
     rows = score_curve(coord.curve, starting_beliefs(s), dict(truth.classes), s.coordinator.tau)
-    return ScoreCurve([ScorePoint(k, k * s.world.dt, d, c, w, score(c, w, s.mission.wrong_cost), h)
-                       for k, d, c, w, h in rows])
+    points = []
+    for row in rows:  # [tick, distance, confirmed, wrong, entropy]
+        k, confirmed, wrong = int(row[0]), int(row[2]), int(row[3])
+        points.append(ScorePoint(k, k * s.world.dt, row[1], confirmed, wrong,
+                                 score(confirmed, wrong, s.mission.wrong_cost), row[4]))
+    return ScoreCurve(points)
 
 
 def budget_text(s: Any) -> str:

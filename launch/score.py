@@ -20,6 +20,7 @@ __all__ = ["CURVE_COLUMNS", "correct_and_wrong", "entropy_bits", "eta", "lost_id
            "score_curve", "starting_beliefs", "unreported_measurements", "w_count"]
 
 if TYPE_CHECKING:
+    from runtime.messages import Coverage
     from runtime.scenario import Scenario
 
 
@@ -97,7 +98,7 @@ def starting_beliefs(scenario: Scenario) -> dict[int, list[float]]:
             out[t.id] = [float(p) for p in sm.prior]
             continue
         k = pk.PriorKnowledge.of(t)
-        b = pk.starting_belief(k.prior or sm.prior, sm.wide, k.survey, k.condition, sm.condition_prior)  # type: ignore[arg-type]
+        b = pk.starting_belief(k.prior or sm.prior, sm.wide, k.survey, k.condition, sm.condition_prior)
         out[t.id] = [float(p) for p in b]
     return out
 
@@ -116,7 +117,7 @@ def lost_ids(held: Iterable[tuple[int, int]] | Mapping[tuple[int, int], int],
     and an agent then logs measurements of a tick after the mission, which no one is owed."""
     if until is not None and isinstance(held, Mapping):
         held = [i for i, k in held.items() if k <= until]
-    return set(map(tuple, held)) - set(map(tuple, fused))
+    return {(a, b) for a, b in held} - {(a, b) for a, b in fused}
 
 
 def lost_measurements(held: Iterable[tuple[int, int]] | Mapping[tuple[int, int], int],
@@ -131,19 +132,19 @@ def unreported_measurements(taken: int, fused: Iterable[tuple[int, int]], held: 
     coordinator has not fused: in flight when a process was killed, or in a report that never came.
     A fused measurement an agent logged as taken after ``until`` is not one of them (the world may
     step past Done before Done reaches it); one whose tick is unknown counts as taken in time."""
-    in_time = sum(1 for i in set(map(tuple, fused)) if held.get(i, until) <= until)
+    in_time = sum(1 for i in {(a, b) for a, b in fused} if held.get(i, until) <= until)
     return taken - in_time
 
 
-def coverage_share(msg: object | None, scenario: Scenario) -> float | None:
+def coverage_share(msg: Coverage | None, scenario: Scenario) -> float | None:
     """The share of the coverage cells outside every obstacle of the scenario (known or not) that the
     team's wide FOV saw, from the coordinator's last ``Coverage`` (None without one)."""
     if msg is None:
         return None
     from runtime import coverage as cov
 
-    seen = cov.decode_rows(msg.rows, msg.nx, msg.ny)  # type: ignore[attr-defined]
-    spec = cov.GridSpec((msg.nx * msg.cell, msg.ny * msg.cell), msg.cell)  # type: ignore[attr-defined]
+    seen = cov.decode_rows(msg.rows, msg.nx, msg.ny)
+    spec = cov.GridSpec((msg.nx * msg.cell, msg.ny * msg.cell), msg.cell)
     free = cov.free_cells(spec, [o.polygon for o in scenario.obstacles])
     n = int(free.sum())
     return round(float((seen & free).sum() / n), 4) if n else None

@@ -124,12 +124,12 @@ def plot_eta(rows: Sequence[RunRow], summary: dict[str, Any], path: Path, title:
                 per = [mine[sd] / base_eta[sd] for sd in sorted(set(mine) & set(base_eta)) if base_eta[sd] > 0]
                 ax2.scatter(k + np.linspace(-0.12, 0.12, max(1, len(per)))[: len(per)], per, s=22,
                             color="0.55" if odd else "C0", alpha=0.6, zorder=3, label="one seed" if k == 0 else None)
-                r = (comp.get("ratios") or {}).get(c)
+                ratio = (comp.get("ratios") or {}).get(c)
                 rci = (comp.get("ratio_ci") or {}).get(c) or [None, None]
-                if r is not None and rci[0] is not None:
-                    ax2.errorbar([k + 0.28], [r], yerr=[[max(0.0, r - rci[0])], [max(0.0, rci[1] - r)]],  # a point
-                                 fmt="s", color="0.45" if odd else "k", ms=7, capsize=5, lw=1.6, zorder=4,  # may lie
-                                 label="ratio of means, 95% CI" if k == 0 else None)  # outside
+                if ratio is not None and rci[0] is not None:
+                    ax2.errorbar([k + 0.28], [ratio], yerr=[[max(0.0, ratio - rci[0])], [max(0.0, rci[1] - ratio)]],
+                                 fmt="s", color="0.45" if odd else "k", ms=7, capsize=5, lw=1.6, zorder=4,  # the point
+                                 label="ratio of means, 95% CI" if k == 0 else None)  # may lie outside its bar
                 if paper.get(c) is not None and paper.get(base):
                     first = next(n for n in others if paper.get(n) is not None)
                     ax2.scatter([k + 0.4], [paper[c] / paper[base]], marker="D", color="C3", s=48, zorder=5,

@@ -42,13 +42,13 @@ def map_contents(robots: int) -> list[str]:
     return rules
 
 
-def map_overrides(rrb: Any, robots: int) -> dict[str, Any]:
+def map_overrides(rrb: Any, robots: int) -> dict[Any, Any]:  # entity path → behaviour or archetype
     """The map's overrides: ``/truth`` hidden (the whole subtree; one click shows it), and the
     milestones' labels (their R values) off, since a dozen overlapping numbers per robot bury the map
     (hovering a milestone still shows its R)."""
     import rerun as rr
 
-    out: dict[str, Any] = {"/truth": rrb.EntityBehavior(visible=False)}
+    out: dict[Any, Any] = {"/truth": rrb.EntityBehavior(visible=False)}
     for i in range(robots):
         out[f"/robots/{i}/milestones"] = rr.Points2D.from_fields(show_labels=False)
     return out
@@ -102,8 +102,7 @@ def make_blueprint(scenario: Scenario, tab: str = "series", at_end: bool = False
     names = ["series", "progress"] + (["beliefs"] if scenario.targets else []) + ["legend"]
     right = rrb.Tabs(*tabs, active_tab=names.index(tab) if tab in names else 0)
     return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[3, 2]),
-                         rrb.TimePanel(timeline=TICK, state="collapsed",
-                                       **({"play_state": "following"} if at_end else {})),
+                         rrb.TimePanel(timeline=TICK, state="collapsed", play_state="following" if at_end else None),
                          rrb.SelectionPanel(state="collapsed"), rrb.BlueprintPanel(state="collapsed"),
                          collapse_panels=False)
 

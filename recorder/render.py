@@ -160,7 +160,7 @@ def header(rec: rr.RecordingStream, scene: Scene, recs: list[Header]) -> None:
 def world_scene(rec: rr.RecordingStream, scene: Scene, recs: list[WorldScene]) -> None:
     for s in recs:
         w, h = s.size
-        rec.log("world/map", rr.LineStrips2D([[[0, 0], [w, 0], [w, h], [0, h], [0, 0]]],
+        rec.log("world/map", rr.LineStrips2D([[(0.0, 0.0), (w, 0.0), (w, h), (0.0, h), (0.0, 0.0)]],
                                              colors=[MAP_BORDER], radii=[0.08]), static=True)
         if s.obstacles:
             rec.log("world/obstacles", rr.LineStrips2D(
@@ -370,7 +370,7 @@ def _name_series(rec: rr.RecordingStream, scene: Scene, path: str, name: str,
                  colour: tuple[int, int, int] | None = None) -> None:
     if path in scene.named:
         return
-    rec.log(path, rr.SeriesLines(names=[name], **({"colors": [colour]} if colour else {})), static=True)
+    rec.log(path, rr.SeriesLines(names=[name], colors=[colour] if colour else None), static=True)
     scene.named.add(path)
 
 

@@ -278,6 +278,7 @@ def draw_paths(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.artist import Artist
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch, Polygon
 
@@ -286,7 +287,7 @@ def draw_paths(
     ax.set_xlim(0, w)
     ax.set_ylim(0, h)
     ax.set_aspect("equal")
-    ax.add_patch(Polygon([[0, 0], [w, 0], [w, h], [0, h]], closed=True, fill=False, lw=1.2, ec="k"))
+    ax.add_patch(Polygon([(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)], closed=True, fill=False, lw=1.2, ec="k"))
     for o in scenario.obstacles:
         ax.add_patch(Polygon(o.polygon, closed=True, fc="k", ec="k", zorder=2))
     covered = coverage_cells(result)
@@ -351,7 +352,7 @@ def draw_paths(
         ax.plot(*tr.pose[0, :2], marker="o", ms=5, color=col, mec="k", mew=0.5, zorder=7)
         ax.plot(*tr.pose[-1, :2], marker="s", ms=6, color="#b8860b", mec="k", mew=0.6, zorder=7)
 
-    handles = [
+    handles: list[Artist] = [
         Line2D([], [], color=ROBOT_COLOURS[i % len(ROBOT_COLOURS)], lw=1.2, label=f"robot {i}")
         for i in sorted(tracks)
     ]

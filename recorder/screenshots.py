@@ -85,7 +85,7 @@ def _shrink(png: Path, width: int) -> None:
 
     with Image.open(png) as im:
         if im.width > width:
-            im.resize((width, round(im.height * width / im.width)), Image.LANCZOS).save(png, optimize=True)
+            im.resize((width, round(im.height * width / im.width)), Image.Resampling.LANCZOS).save(png, optimize=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,8 +1,9 @@
 """Typed configuration from TOML or JSON tables: the checks every scenario section goes through.
 
 A section is a frozen dataclass; :func:`build_section` checks a table against its field annotations
-(floats finite, ints not bools, Literals by value, tuples by length, unknown keys refused) and names
-the file and the dotted field of the first problem in a :class:`ScenarioError`. ``--set KEY=VALUE``
+(floats finite, ints not bools, Literals by value, tuples by length, lists of any length kept as
+tuples: ``list[X]`` or ``tuple[X, ...]``, unknown keys refused) and names the file and the dotted
+field of the first problem in a :class:`ScenarioError`. ``--set KEY=VALUE``
 overrides are parsed as TOML values (:func:`parse_override`) and applied to the raw tables before
 the checks (:func:`apply_override`), so an override is checked like the file.
 """
@@ -42,6 +43,8 @@ def describe(tp: Any) -> str:
         return "one of " + ", ".join(repr(a) for a in args)
     if origin in (typing.Union, types.UnionType):
         return " or ".join(describe(a) for a in args if a is not type(None))
+    if origin is tuple and args[1:] == (Ellipsis,):
+        return f"a list of {describe(args[0])}s".replace("as ", "")
     if origin is tuple:
         return f"a list of {len(args)} numbers"
     if origin is list:
@@ -87,6 +90,8 @@ def coerce(tp: Any, x: Any, src: str, path: str) -> Any:
             except ScenarioError:
                 continue
         raise bad
+    if origin is tuple and args[1:] == (Ellipsis,):  # tuple[X, ...]: a list of any length, as list[X]
+        origin, args = list, args[:1]
     if origin is tuple:
         if not isinstance(x, (list, tuple)) or len(x) != len(args):
             raise bad

@@ -108,9 +108,12 @@ class Message(Record, frozen=True, tag_field=VERSION_KEY, tag=SCHEMA_VERSION):
         return msg
 
 
-def decoder_of(cls: type[_T]) -> typing.Callable[[bytes, str], _T]:
+_M = TypeVar("_M", bound=Message)
+
+
+def decoder_of(cls: type[_M]) -> typing.Callable[[bytes, str], _M]:
     """``cls.decode`` (what a subscriber decodes with)."""
-    return cls.decode  # type: ignore[attr-defined,no-any-return]
+    return cls.decode
 
 
 def _enc_hook(x: Any) -> Any:

@@ -150,7 +150,7 @@ def seen_cells(spec: GridSpec, pose: Sequence[float], radius: float, fov: float,
     return out
 
 
-def free_cells(spec: GridSpec, obstacles: Sequence[np.ndarray]) -> np.ndarray:
+def free_cells(spec: GridSpec, obstacles: Sequence[geo.Points]) -> np.ndarray:
     """(nx, ny) bool: the cells whose centre lies inside no obstacle (the ones that can be seen)."""
     c = spec.centres().reshape(-1, 2)
     inside = np.zeros(len(c), dtype=bool)

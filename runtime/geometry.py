@@ -11,6 +11,8 @@ from collections.abc import Sequence
 import numpy as np
 
 Poly = np.ndarray
+Point = Sequence[float] | np.ndarray  # an (x, y) pair, as a list or tuple or array
+Points = Sequence[Sequence[float]] | np.ndarray  # vertices or points, (n, 2)
 
 
 def nxt(a: np.ndarray, axis: int = 0) -> np.ndarray:
@@ -24,7 +26,7 @@ def nxt(a: np.ndarray, axis: int = 0) -> np.ndarray:
     return np.concatenate((a[(*head, slice(1, None))], a[(*head, slice(0, 1))]), axis=axis)
 
 
-def as_poly(points: Sequence[Sequence[float]]) -> Poly:
+def as_poly(points: Points) -> Poly:
     """Array of shape (n, 2), made counter-clockwise."""
     p = np.asarray(points, dtype=float).reshape(-1, 2)
     if signed_area(p) < 0:
@@ -48,7 +50,7 @@ def centroid(p: Poly) -> np.ndarray:
     return np.array([cx, cy])
 
 
-def polygon_problem(points: Sequence[Sequence[float]], min_area: float = 1e-6) -> str | None:
+def polygon_problem(points: Points, min_area: float = 1e-6) -> str | None:
     """Why ``points`` is not a usable convex polygon, or None if it is."""
     try:
         p = np.asarray(points, dtype=float)
@@ -96,7 +98,7 @@ def convex_overlap(a: Poly, b: Poly, margin: float = 0.0) -> bool:
     return True
 
 
-def point_in_convex(p: Poly, pt: Sequence[float]) -> bool:
+def point_in_convex(p: Poly, pt: Point) -> bool:
     e = nxt(p) - p
     d = np.asarray(pt, dtype=float) - p
     return bool(np.all(e[:, 0] * d[:, 1] - e[:, 1] * d[:, 0] >= -1e-12))
@@ -118,7 +120,7 @@ def point_polygon_distance(p: Poly, pts: np.ndarray) -> np.ndarray:
     return np.where(inside, 0.0, d)
 
 
-def nearest_point_on_polygon(p: Poly, pt: Sequence[float]) -> np.ndarray:
+def nearest_point_on_polygon(p: Poly, pt: Point) -> np.ndarray:
     """The point of convex polygon p's boundary (or pt itself if inside) nearest to pt."""
     q = np.asarray(pt, dtype=float)
     if point_in_convex(p, q):
@@ -138,15 +140,14 @@ def polygon_distance(a: Poly, b: Poly) -> float:
     return float(min(point_polygon_distance(a, b).min(), point_polygon_distance(b, a).min()))
 
 
-def segment_intersects_convex(p: Poly, a: Sequence[float], b: Sequence[float]) -> bool:
+def segment_intersects_convex(p: Poly, a: Point, b: Point) -> bool:
     """True if segment ab meets convex polygon p (Cyrus–Beck clipping)."""
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    d = b - a
+    pa = np.asarray(a, dtype=float)
+    d = np.asarray(b, dtype=float) - pa
     t0, t1 = 0.0, 1.0
     e = nxt(p) - p
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)  # outward normals for a CCW polygon
-    num = np.einsum("nk,nk->n", n, p - a)
+    num = np.einsum("nk,nk->n", n, p - pa)
     den = n @ d
     for nu, de in zip(num, den, strict=True):
         if abs(de) < 1e-15:

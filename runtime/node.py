@@ -173,7 +173,7 @@ def fault_seed(scenario: Scenario | None, role: str, node_id: str) -> int:
 class Node:
     """Base of a process shell: see the module docstring for the lifecycle."""
 
-    role: ClassVar[str] = "node"
+    role: str = "node"  # the class's; a shell may take another for itself (the bridge as robot I's agent)
     needs_truth: ClassVar[bool] = False  # True: self.scenario is the full scenario (world only)
 
     def __init__(self, args: NodeArgs, extra: argparse.Namespace | None = None):

@@ -28,6 +28,8 @@ import numpy as np
 COND_KEY = 2  # spawn-key branch of the per-target condition draws
 SURVEY_KEY = 3  # spawn-key branch of the per-target survey draws
 LOG_FLOOR = 1e-12  # smallest probability taken into a log (as coordinator.fusion)
+Probs = Sequence[float] | np.ndarray  # a distribution over classes or conditions, as a list, tuple or array
+Table = Sequence[Sequence[Sequence[float]]] | np.ndarray  # a sensor's p(z | x, λ), (L, K, M), nested or an array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,12 +57,12 @@ def draw(cum: np.ndarray, rng: np.random.Generator) -> int:
     return min(int(np.searchsorted(cum, rng.random(), side="right")), len(cum) - 1)
 
 
-def draw_condition(cond_prior: Sequence[float], seed: int, target: int) -> int:
+def draw_condition(cond_prior: Probs, seed: int, target: int) -> int:
     """λ_j ~ p(λ), from the target's own stream."""
     return draw(np.cumsum(np.asarray(cond_prior, dtype=float)), stream(seed, COND_KEY, target))
 
 
-def draw_survey(wide: np.ndarray, true_class: int, condition: int, passes: tuple[int, int], seed: int,
+def draw_survey(wide: Table, true_class: int, condition: int, passes: tuple[int, int], seed: int,
                 target: int) -> tuple[int, ...]:
     """The survey's readings of one target: n ~ U{LO, …, HI}, then n draws of z ~ p(z | x, λ, wide).
 
@@ -72,8 +74,8 @@ def draw_survey(wide: np.ndarray, true_class: int, condition: int, passes: tuple
     return tuple(draw(cum, rng) for _ in range(n))
 
 
-def survey_log_likelihood(wide: np.ndarray, survey: Sequence[int], condition: int | None,
-                          cond_prior: Sequence[float]) -> np.ndarray:
+def survey_log_likelihood(wide: Table, survey: Sequence[int], condition: int | None,
+                          cond_prior: Probs) -> np.ndarray:
     """(K,) log p(z_1 … z_n | x) of the survey's readings: under λ when it is known, else the
     λ-mixture Σ_λ p(λ) Π_i p(z_i | x, λ) (module docstring). Zeros for an empty survey."""
     w = np.asarray(wide, dtype=float)
@@ -90,22 +92,22 @@ def survey_log_likelihood(wide: np.ndarray, survey: Sequence[int], condition: in
     return top + np.log(np.exp(a - top).sum(axis=0))
 
 
-def starting_log_belief(prior: Sequence[float], wide: np.ndarray, survey: Sequence[int], condition: int | None,
-                        cond_prior: Sequence[float]) -> np.ndarray:
+def starting_log_belief(prior: Probs, wide: Table, survey: Sequence[int], condition: int | None,
+                        cond_prior: Probs) -> np.ndarray:
     """(K,) log p_j(x) + log p(survey | x): the unnormalised log of the starting belief b_0 (module docstring)."""
     return np.log(np.maximum(np.asarray(prior, dtype=float), LOG_FLOOR)) + \
         survey_log_likelihood(wide, survey, condition, cond_prior)
 
 
-def starting_belief(prior: Sequence[float], wide: np.ndarray, survey: Sequence[int], condition: int | None,
-                    cond_prior: Sequence[float]) -> np.ndarray:
+def starting_belief(prior: Probs, wide: Table, survey: Sequence[int], condition: int | None,
+                    cond_prior: Probs) -> np.ndarray:
     """(K,) b_0(x), normalised."""
     a = starting_log_belief(prior, wide, survey, condition, cond_prior)
     e = np.exp(a - a.max())
     return e / e.sum()
 
 
-def map_class(belief: Sequence[float]) -> int | None:
+def map_class(belief: Probs) -> int | None:
     """The MAP class of a belief when it is unique, else None (a tie, e.g. a uniform belief)."""
     b = np.asarray(belief, dtype=float)
     if not len(b):
@@ -115,7 +117,7 @@ def map_class(belief: Sequence[float]) -> int | None:
     return int(winners[0]) if len(winners) == 1 else None
 
 
-def w_count(beliefs: Mapping[int, Sequence[float]], truth: Mapping[int, int], tau: float | None) -> int:
+def w_count(beliefs: Mapping[int, Probs], truth: Mapping[int, int], tau: float | None) -> int:
     """W of (30): targets whose MAP class is unique and is the true class; with ``tau`` (the stopping
     rule "classified") also with max_x b(x) ≥ τ. The same count over the starting beliefs is W0."""
     n = 0

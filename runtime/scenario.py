@@ -59,7 +59,7 @@ class RobotsCfg:
     a_max: float = 1.0  # m/s², linear acceleration limit of the low-level controller
     alpha_max: float = 4.0  # rad/s², angular acceleration limit
     tau_v: float = 0.2  # s, time constant of the first-order velocity tracking
-    starts: str | list[tuple[float, float, float]] = "random"  # "random" or [[x, y, θ], …]
+    starts: str | tuple[tuple[float, float, float], ...] = "random"  # "random" or [[x, y, θ], …]
     start_clearance: float = 1.5  # m from obstacles, targets and other robots for random starts
 
 
@@ -95,15 +95,15 @@ class AccurateCfg:
 class SensorModelCfg:
     """(1): X → Z ← λ. ``wide[λ][x][z]`` and ``accurate[λ][x][z]`` are p(z | x, λ)."""
 
-    classes: list[str] = ("clutter", "mine_a", "mine_b")  # type: ignore[assignment]
-    prior: list[float] = (1 / 3, 1 / 3, 1 / 3)  # type: ignore[assignment]
-    conditions: list[str] = ("good", "poor")  # type: ignore[assignment]
-    condition_prior: list[float] = (0.7, 0.3)  # type: ignore[assignment]
-    wide: list[list[list[float]]] = (  # type: ignore[assignment]
+    classes: tuple[str, ...] = ("clutter", "mine_a", "mine_b")
+    prior: tuple[float, ...] = (1 / 3, 1 / 3, 1 / 3)
+    conditions: tuple[str, ...] = ("good", "poor")
+    condition_prior: tuple[float, ...] = (0.7, 0.3)
+    wide: tuple[tuple[tuple[float, ...], ...], ...] = (
         ((0.50, 0.25, 0.25), (0.25, 0.50, 0.25), (0.25, 0.25, 0.50)),
         ((0.45, 0.275, 0.275), (0.275, 0.45, 0.275), (0.275, 0.275, 0.45)),
     )
-    accurate: list[list[list[float]]] = (  # type: ignore[assignment]
+    accurate: tuple[tuple[tuple[float, ...], ...], ...] = (
         ((0.92, 0.04, 0.04), (0.03, 0.90, 0.07), (0.03, 0.07, 0.90)),
         ((0.80, 0.10, 0.10), (0.06, 0.75, 0.19), (0.06, 0.19, 0.75)),
     )
@@ -202,8 +202,8 @@ class PriorCfg:
     """Table I's columns (which targets and obstacles are known a priori) and prior knowledge of the
     targets known: a cursory survey's wide readings, and whether their conditions λ are known."""
 
-    targets: str | list[int] = "all"  # "all", "none" or a list of target ids
-    obstacles: str | list[int] = "all"
+    targets: str | tuple[int, ...] = "all"  # "all", "none" or a list of target ids
+    obstacles: str | tuple[int, ...] = "all"
     survey_passes: tuple[int, int] | None = None  # [LO, HI]: each target gets a seeded number of survey readings
     conditions: Literal["known", "hidden"] = "hidden"  # λ of every target known a priori, or observed when measured
 
@@ -272,6 +272,14 @@ class Scenario:
     def known_obstacle_ids(self) -> list[int]:
         return _ids(self.prior.obstacles, [o.id for o in self.obstacles])
 
+    def true_classes(self) -> dict[int, int]:
+        """Every target's true class (loading draws the ones the file leaves unset; the public view has none)."""
+        return {t.id: _resolved(t.true_class, "true class", t.id) for t in self.targets}
+
+    def true_conditions(self) -> dict[int, int]:
+        """Every target's λ (loading draws the ones the file leaves unset; the public view has only the known)."""
+        return {t.id: _resolved(t.condition, "condition", t.id) for t in self.targets}
+
     def public(self) -> Scenario:
         """The view for agents and the coordinator: no truth."""
         known_t = set(self.known_target_ids())
@@ -281,7 +289,7 @@ class Scenario:
         obstacles = tuple(o for o in self.obstacles if o.id in known_o)
         # prior.targets stays "all" only when every target is known a priori (a budget mission may then end
         # once all are classified); otherwise it lists the known ones, which are the public targets
-        known = "all" if self.prior.targets == "all" else sorted(known_t)
+        known = "all" if self.prior.targets == "all" else tuple(sorted(known_t))
         return dataclasses.replace(self, targets=targets, obstacles=obstacles, public_view=True,
                                    prior=PriorCfg(targets=known, obstacles="all", conditions=self.prior.conditions))
 
@@ -307,12 +315,16 @@ class Scenario:
         Path(path).write_text(json.dumps(self.to_dict(), indent=1))
 
 
-def _ids(spec: str | list[int], all_ids: list[int]) -> list[int]:
-    if spec == "all":
-        return list(all_ids)
-    if spec == "none":
-        return []
-    return [i for i in all_ids if i in set(spec)]  # type: ignore[arg-type]
+def _resolved(value: int | None, what: str, target: int) -> int:
+    if value is None:
+        raise ValueError(f"target {target} has no {what}: the public view of the scenario has none")
+    return int(value)
+
+
+def _ids(spec: str | tuple[int, ...], all_ids: list[int]) -> list[int]:
+    if isinstance(spec, str):
+        return list(all_ids) if spec == "all" else []  # "all" or "none" (the checks refuse any other word)
+    return [i for i in all_ids if i in set(spec)]
 
 
 def _to_plain(x: Any) -> Any:

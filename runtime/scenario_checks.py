@@ -207,7 +207,7 @@ def resolve_starts(robots: RobotsCfg, obstacles: tuple[Obstacle, ...], targets: 
         if not _free(pt, robots.radius, obstacles, targets, placed, world):
             raise ScenarioError(src, f"robots.starts[{i}]", f"robot {i} starts in collision at ({s[0]}, {s[1]})")
         placed.append(pt)
-    return tuple(tuple(map(float, s)) for s in starts[: robots.count])  # type: ignore[misc]
+    return tuple((float(s[0]), float(s[1]), float(s[2])) for s in starts[: robots.count])
 
 
 def name_or_index(x: Any, names: Any, src: str, field: str, what: str) -> int | None:
@@ -265,6 +265,7 @@ def resolve_prior_knowledge(targets: tuple[Target, ...], prior: PriorCfg, sm: Se
         known = t.condition_known or prior.conditions == "known"
         survey = t.survey
         if survey is None and prior.survey_passes is not None:
-            survey = pk.draw_survey(wide, int(t.true_class), cond, prior.survey_passes, seed, t.id)  # type: ignore[arg-type]
+            assert t.true_class is not None  # the full scenario's classes are drawn before its prior knowledge
+            survey = pk.draw_survey(wide, int(t.true_class), cond, prior.survey_passes, seed, t.id)
         out.append(dataclasses.replace(t, condition=cond, condition_known=known, survey=survey))
     return tuple(out)

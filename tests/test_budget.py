@@ -88,7 +88,7 @@ def test_with_targets_still_to_find_only_the_budget_ends_the_mission() -> None:
     from runtime.messages import TargetInfo
 
     sc = load_scenario(SCEN / "paper.toml", seed=0, overrides=['prior.targets="none"']).public()
-    assert sc.targets == () and sc.prior.targets == []
+    assert sc.targets == () and sc.prior.targets == ()
     sc = dataclasses.replace(sc, mission=dataclasses.replace(sc.mission, stop="budget", budget=20.0))
     c = Coordinator(sc, incarnation=1)
     c.on_robot_joined(0, 1)

@@ -305,8 +305,8 @@ def sense(poses: np.ndarray, robots: np.ndarray, angles: np.ndarray, wide_range:
                         det[p] = True
                         break
         # ---- accurate FOV: sample points in the reduced FOV (exact), its vertices in the footprint
-        c = math.cos(th)
-        s_ = math.sin(th)
+        ct = math.cos(th)
+        st = math.sin(th)
         for p in range(p0, p1):
             j = pj[p]
             prad = radius[j]
@@ -316,8 +316,8 @@ def sense(poses: np.ndarray, robots: np.ndarray, angles: np.ndarray, wide_range:
             nv = rf_nv[b]
             if nv == 0:
                 continue
-            cx = ox + c * rf_cx[b]
-            cy = oy + s_ * rf_cx[b]
+            cx = ox + ct * rf_cx[b]
+            cy = oy + st * rf_cx[b]
             if not np.hypot(centroid[j, 0] - cx, centroid[j, 1] - cy) <= rf_radius[b] + prad:
                 continue
             no = n_occ[p - p0]
@@ -328,8 +328,8 @@ def sense(poses: np.ndarray, robots: np.ndarray, angles: np.ndarray, wide_range:
             for s in range(s0, s0 + n_samp[j]):
                 vx = samp[s, 0] - ox
                 vy = samp[s, 1] - oy
-                lx = c * vx + s_ * vy
-                ly = -s_ * vx + c * vy
+                lx = ct * vx + st * vy
+                ly = -st * vx + ct * vy
                 if cone_cos_max(lx, ly, z0, z1, apex_forward, apex_height, acc_range, ce, se) >= cos_half:
                     if no == 0 or not _sight_blocked(ox, oy, samp[s, 0], samp[s, 1], occ[p - p0], no, pj,
                                                       edge_start, n_edges, edge_a, edge_d):
@@ -341,8 +341,8 @@ def sense(poses: np.ndarray, robots: np.ndarray, angles: np.ndarray, wide_range:
                 for v in range(nv):
                     lx = rf_poly[b, v, 0]
                     ly = rf_poly[b, v, 1]
-                    fx = ox + c * lx - s_ * ly
-                    fy = oy + s_ * lx + c * ly
+                    fx = ox + ct * lx - st * ly
+                    fy = oy + st * lx + ct * ly
                     ddx = fx - centroid[j, 0]
                     ddy = fy - centroid[j, 1]
                     if not ddx * ddx + ddy * ddy <= r2 + 1e-12:

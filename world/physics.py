@@ -181,6 +181,7 @@ class Physics:
         if rb is not None:
             self.robot_counts[rb, pair] += 1
         p = arbiter.contact_point_set.points
+        assert a.body is not None  # a robot's shape is attached to the robot's body
         where = tuple(p[0].point_a) if p else tuple(a.body.position)
         if len(self.contacts) < 1000:  # bounded when nobody takes them (offline use)
             self.contacts.append((ra, PAIR_TYPES[pair], rb, (float(where[0]), float(where[1]))))

@@ -182,11 +182,11 @@ class Geometry:
         self.s_reach = max(reach) if reach else 0.0  # farthest a reduced FOV reaches from the centre
         self.search = max(self.wide.range, self.s_reach)
         # the reduced FOVs as flat arrays for kernels.sense: culling disc, polygon (padded), band
-        nv = max([len(rf.polygon_local) for rf in self.rfs if not rf.empty], default=1)
+        n_vert = max([len(rf.polygon_local) for rf in self.rfs if not rf.empty], default=1)
         nb = max(len(self.rfs), 1)
         self.rf_cx = np.zeros(nb)
         self.rf_radius = np.zeros(nb)
-        self.rf_poly = np.zeros((nb, nv, 2))
+        self.rf_poly = np.zeros((nb, n_vert, 2))
         self.rf_nv = np.zeros(nb, dtype=np.int64)
         self.rf_z = np.zeros((nb, 2))
         for b, rf in enumerate(self.rfs):

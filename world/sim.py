@@ -69,7 +69,7 @@ class WorldSim:
         self.geom = Geometry(scenario)
         self.model = MeasurementModel(
             SensorModel.from_cfg(scenario.sensor_model), scenario.seed,
-            {t.id: int(t.true_class) for t in scenario.targets},  # type: ignore[arg-type]
+            scenario.true_classes(),
             {"wide": scenario.wide.interval, "accurate": scenario.accurate.interval},
             {t.id: int(t.condition) for t in scenario.targets if t.condition is not None},
             scenario.accurate.min_baseline, scenario.wide.min_baseline)
@@ -79,9 +79,10 @@ class WorldSim:
         self._hash = hashlib.sha256()
         self._hash_poses()
         n_o = len(scenario.obstacles)
-        self.infos: list[ObstacleInfo | TargetInfo] = \
-            [ObstacleInfo(o.id, [tuple(p) for p in o.polygon]) for o in scenario.obstacles] + \
-            [TargetInfo(t.id, [tuple(p) for p in t.polygon], tuple(t.z_range)) for t in scenario.targets]
+        self.infos: list[ObstacleInfo | TargetInfo] = [
+            *(ObstacleInfo(o.id, [(p[0], p[1]) for p in o.polygon]) for o in scenario.obstacles),
+            *(TargetInfo(t.id, [(p[0], p[1]) for p in t.polygon], (t.z_range[0], t.z_range[1]))
+              for t in scenario.targets)]
         self._is_target = [False] * n_o + [True] * len(scenario.targets)
         self._angles32 = self.geom.angles.astype(np.float32)
         self.last: SenseResult | None = None
@@ -160,9 +161,9 @@ class WorldSim:
                 ms = self._with_unacked(r, ms)
             seen_t = sorted(set(d_t).union(m_s)) if m_s else d_t
             out.append(Observation(
-                k=k, t=t, robot=r, pose=plist[r], vel=vel[r],  # type: ignore[arg-type]
+                k=k, t=t, robot=r, pose=plist[r], vel=vel[r],
                 scan_angles=angles, scan_ranges=ranges[row],
-                seen_obstacles=seen_o, seen_targets=[infos[j] for j in seen_t],  # type: ignore[misc]
+                seen_obstacles=seen_o, seen_targets=[infos[j] for j in seen_t],
                 measurements=ms, neighbors=[Neighbor(j, plist[j]) for j in nbs[nb_cut[row]:nb_cut[row + 1]]]))
         self.last_measurements = allm
         snap = self.snapshot()
@@ -218,7 +219,7 @@ class WorldSim:
                   for i in range(self.n)]
         return Truth(
             k=snap.k, t=snap.t,
-            classes={t.id: int(t.true_class) for t in self.scenario.targets},  # type: ignore[arg-type]
+            classes=self.scenario.true_classes(),
             conditions=dict(self.model.conditions), robots=robots,
             collisions=dict(zip(PAIR_TYPES, snap.pair_counts.tolist(), strict=True)),
             trajectory_hash=snap.trajectory_hash,
