@@ -70,6 +70,12 @@ def echo(run: str, connect: str, mode: str) -> int:
     return 0
 
 
+def _matched(pub: Any) -> bool:
+    """Whether the zenoh Publisher ``pub`` has a matching subscriber (zenoh's stub types ``matching_status``
+    as a bool; it is a MatchingStatus, whose ``matching`` is that bool)."""
+    return bool(pub.matching_status.matching)
+
+
 def _pcts(x: list[float]) -> dict[str, float]:
     a = np.asarray(x) * 1e6
     return {"p50_us": float(np.percentile(a, 50)), "p99_us": float(np.percentile(a, 99)),
@@ -98,8 +104,7 @@ def _measure(topology: str, router_ep: str, n: int) -> dict[str, Any]:
         msg = Command(k=123456, robot=7, incarnation=1_734_000_000_000_000, v=0.734, w=-0.25)
         raw_payload = msg.encode()  # the same bytes as ours sends
         deadline = time.monotonic() + 20
-        # (zenoh's stub says matching_status is a bool; it is a MatchingStatus, whose .matching is the bool)
-        while not (ping._pub.matching_status.matching and raw_ping.matching_status.matching):  # type: ignore[attr-defined]
+        while not (_matched(ping._pub) and _matched(raw_ping)):
             if time.monotonic() > deadline:
                 raise RuntimeError("echo child's subscribers never matched")
             time.sleep(0.01)

@@ -321,8 +321,8 @@ class Coordinator:
             new: asg.Assignment = {r: [] for r in robots}
         else:
             pos = np.array([self.position(r) for r in robots], dtype=float).reshape(-1, 2)
-            polys = [self.reg.targets[j].polygon for j in cands]
-            dist = asg.distance_matrix(pos, polys)  # type: ignore[arg-type]
+            polys = [self.reg.targets[j].shape for j in cands]
+            dist = asg.distance_matrix(pos, polys)
             if self.policy in ("random-assignment", "greedy-nearest"):
                 # the baselines without information chase what the stopping rule counts: with "measured",
                 # the targets nobody has measured yet (while there are any), not a target already counted
@@ -416,7 +416,7 @@ class Coordinator:
                 targets.append(hit[3])  # nothing about it changed: the same (immutable) entry
                 continue
             pt = PlanTarget(
-                id=j, polygon=[(float(x), float(y)) for x, y in rec.polygon],  # type: ignore[union-attr]
+                id=j, polygon=[(float(x), float(y)) for x, y in rec.shape],
                 z_range=rec.z_range or (0.0, 0.0), belief=[float(p) for p in v.belief],
                 value=self._tau.plan_value(j) if self.policy == "info-tau" else v.value,
                 entropy=v.entropy, classified=v.status == TargetStatus.CLASSIFIED, condition=v.condition)
@@ -476,7 +476,7 @@ class Coordinator:
         if reason is not None:
             end = max(k, self.k, self.newest_measurement)
             t = end * self.dt
-            self._done = Done(k=end, t=t, reason=reason, classified=n, measured=n_measured)  # type: ignore[arg-type]
+            self._done = Done(k=end, t=t, reason=reason, classified=n, measured=n_measured)
             count = n_measured if mission.stop == "measured" else n
             goal = p.targets if mission.stop == "budget" else self.cfg.goal
             self._event(k, f"done: {reason} at t = {t:.1f} s, team distance {p.distance:.1f} m, {count}/{goal} "

@@ -19,6 +19,7 @@ frontier it chose, which the other robots' frontier values discount (``agents.fr
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Literal
 
 import numpy as np
 
@@ -48,7 +49,7 @@ class CoverageMap:
         self._goals_changed = False
 
     def observe(self, robot: int, k: int, pose: Sequence[float],
-                goal: Sequence[float] | None | bool = False) -> None:
+                goal: Sequence[float] | None | Literal[False] = False) -> None:
         """Queue robot's pose of tick k (drawn at the next ``flush``; a (robot, k) seen before, or the
         same pose as the robot's previous one, is skipped). ``goal``: its current goal, None for none,
         False to leave the goal as it is."""
@@ -61,7 +62,7 @@ class CoverageMap:
                 self._last[int(robot)] = p
                 self._pending.append((key[1], p))
         if goal is not False:
-            g = None if goal is None else (float(goal[0]), float(goal[1]))  # type: ignore[index]
+            g = None if goal is None else (float(goal[0]), float(goal[1]))
             if self.goals.get(int(robot)) != g:
                 if g is None:
                     self.goals.pop(int(robot), None)

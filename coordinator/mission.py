@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Iterable, Mapping
+from typing import Literal
 
 import numpy as np
 
@@ -27,6 +28,7 @@ from runtime.messages import CurveChange, CurveRow
 from runtime.scenario import MissionCfg
 
 TIME_EPS = 1e-9  # s: t = k·dt counts as reaching a limit within float rounding
+StopReason = Literal["goal", "budget", "time_limit"]  # why stop_reason ends a mission (Done's reason)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,7 +43,7 @@ class Progress:
     all_known: bool  # every target was known a priori
 
 
-def stop_reason(mission: MissionCfg, goal: int, time_limit: float, p: Progress) -> str | None:
+def stop_reason(mission: MissionCfg, goal: int, time_limit: float, p: Progress) -> StopReason | None:
     """Why the mission ends now (module doc), or None. Returns ``"goal"``, ``"budget"`` or ``"time_limit"``."""
     if mission.stop == "budget":
         if p.all_known and p.targets and p.classified >= p.targets:

@@ -27,14 +27,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import typing
+from typing import Any
 
 import numpy as np
 
 from coordinator.core import Coordinator
 from runtime import geometry as geo
+from runtime.cfgparse import ScenarioError, coerce
 from runtime.messages import Measurement, Report, TargetInfo
 from runtime.prior import w_count
-from runtime.scenario import Scenario
+from runtime.scenario import CoordinatorCfg, MissionCfg, Scenario
 from runtime.sensor_model import SensorModel
 
 
@@ -60,12 +63,21 @@ class OfflineResult:
 
 def configure(scenario: Scenario, policy: str | None = None, assignment: str | None = None,
               **coordinator: float | int) -> Scenario:
-    """The scenario with mission.policy, coordinator.assignment and other coordinator keys replaced."""
-    coord = dataclasses.replace(scenario.coordinator, **coordinator)  # type: ignore[arg-type]
-    if assignment is not None:
-        coord = dataclasses.replace(coord, assignment=assignment)  # type: ignore[arg-type]
-    mission = scenario.mission if policy is None else dataclasses.replace(scenario.mission, policy=policy)  # type: ignore[arg-type]
+    """The scenario with mission.policy, coordinator.assignment and other coordinator keys replaced,
+    each value checked as a scenario file's would be (a ScenarioError names a bad one)."""
+    keys: dict[str, object] = {**coordinator, **({} if assignment is None else {"assignment": assignment})}
+    coord = dataclasses.replace(scenario.coordinator, **{k: _checked(CoordinatorCfg, k, v) for k, v in keys.items()})
+    mission = scenario.mission if policy is None else \
+        dataclasses.replace(scenario.mission, policy=_checked(MissionCfg, "policy", policy))
     return dataclasses.replace(scenario, coordinator=coord, mission=mission)
+
+
+def _checked(cls: type, key: str, value: object) -> Any:
+    section = {CoordinatorCfg: "coordinator", MissionCfg: "mission"}[cls]
+    hints = typing.get_type_hints(cls)
+    if key not in hints:
+        raise ScenarioError("configure", f"{section}.{key}", "no such key")
+    return coerce(hints[key], value, "configure", f"{section}.{key}")
 
 
 def simulate(scenario: Scenario, dt: float = 0.5, standoff: float = 2.0, accurate_reach: float = 4.0,

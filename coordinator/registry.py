@@ -59,6 +59,13 @@ class TargetRecord:
     def has_geometry(self) -> bool:
         return self.polygon is not None
 
+    @property
+    def shape(self) -> np.ndarray:
+        """The polygon of a target with geometry (every one of ``candidates``, ``with_geometry``)."""
+        if self.polygon is None:
+            raise ValueError(f"target {self.id} has no geometry yet")
+        return self.polygon
+
 
 def status_of(rec: TargetRecord, tau: float) -> TargetStatus:
     """The target's state in undetected → detected → measured → classified."""

@@ -24,12 +24,12 @@ import numpy as np
 from coordinator.core import Coordinator, Event
 from runtime import geometry as geo
 from runtime.messages import Coverage, Message, Plan
-from runtime.records import AssignLine, Assignments, BeliefRow, Progress
+from runtime.records import AssignLine, Assignments, BeliefRow, Level, Progress
 from runtime.records import Event as EventRecord
 
 log = logging.getLogger("hysense.coordinator.viz")
 
-_LEVELS = {"info": "INFO", "warn": "WARN", "debug": "DEBUG"}
+_LEVELS: dict[str, Level] = {"info": "INFO", "warn": "WARN", "debug": "DEBUG"}
 
 
 class CoordViz:
@@ -54,7 +54,7 @@ class CoordViz:
         t = k * self.core.dt
         out = self._out
         for e in events:
-            out.append(EventRecord.of(k, t, e.text, _LEVELS.get(e.level, "INFO")))  # type: ignore[arg-type]
+            out.append(EventRecord.of(k, t, e.text, _LEVELS.get(e.level, "INFO")))
         last = self._last_belief
         seen = self._last_entry
         for pt in plan.targets:

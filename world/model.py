@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from runtime.messages import Measurement
+from runtime.messages import Measurement, Sensor
 from runtime.prior import draw, draw_condition, stream
 from runtime.sensor_model import SENSORS, SensorModel
 
@@ -77,7 +77,7 @@ class MeasurementModel:
                 return False
         return True
 
-    def measure(self, robot: int, target: int, sensor: str, k: int, t: float,
+    def measure(self, robot: int, target: int, sensor: Sensor, k: int, t: float,
                 xy: tuple[float, float] | None = None) -> Measurement | None:
         """A measurement z ~ p(z | x_target, λ_target, sensor), or None when not due (:meth:`due`)."""
         if not self.due(robot, target, sensor, t, xy):
@@ -90,5 +90,5 @@ class MeasurementModel:
         seq = self.seq.get(robot, 0)
         self.seq[robot] = seq + 1
         self.counts[sensor] += 1
-        return Measurement(id=(robot, seq), robot=robot, target=target, sensor=sensor,  # type: ignore[arg-type]
+        return Measurement(id=(robot, seq), robot=robot, target=target, sensor=sensor,
                            z=z, condition=lam, k=k, t=t)
