@@ -21,18 +21,19 @@ from typing import Any
 from runtime import keys
 from runtime.bus import Bus
 from runtime.messages import AgentLog, Command, Observation, Report
+from runtime.scenario import RobotsCfg, Scenario, WorldCfg
 
 
 class RosAgent:
-    def __init__(self, bus: Bus, run: str, robot: int, incarnation: int, scenario: Any):
+    def __init__(self, bus: Bus, run: str, robot: int, incarnation: int, scenario: Scenario | None):
         self.bus = bus
         self.run = run
         self.robot = int(robot)
         self.incarnation = int(incarnation)
-        rob = getattr(scenario, "robots", None)
-        self.v_max = float(getattr(rob, "v_max", 1.0))
-        self.w_max = float(getattr(rob, "w_max", 1.5))
-        self.hold = float(getattr(getattr(scenario, "world", None), "command_timeout", 0.3))
+        robots = scenario.robots if scenario is not None else RobotsCfg()  # (without one: the defaults)
+        self.v_max = float(robots.v_max)
+        self.w_max = float(robots.w_max)
+        self.hold = float((scenario.world if scenario is not None else WorldCfg()).command_timeout)
         self._lock = threading.Lock()
         self._twist: tuple[float, float, float] | None = None  # (v, w, wall time it came)
         self._last_k = -1

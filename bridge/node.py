@@ -51,7 +51,7 @@ from runtime.bus import Peer
 from runtime.coverage import decode_rows
 from runtime.messages import Coverage, KnownMap, MessageError, Observation, Plan, Report, decoder_of
 from runtime.messages import Done as DoneMsg
-from runtime.node import Node, add_node_args, profiled
+from runtime.node import Node, NodeArgs, add_node_args, profiled
 from runtime.scenario import load_scenario
 
 QUEUE = 512
@@ -88,7 +88,7 @@ def warm_up() -> None:
 class Bridge(Node):
     role = "bridge"
 
-    def __init__(self, args: Any, extra: argparse.Namespace):
+    def __init__(self, args: NodeArgs, extra: argparse.Namespace):
         self.agent_robot: int | None = extra.agent
         if extra.agent is not None:  # the bus and the token are robot I's agent's
             args = dataclasses.replace(args, node_id=str(extra.agent))
@@ -402,8 +402,6 @@ class Bridge(Node):
             p.error("--queue: expected at least 1")
         if not (ns.rate >= 0 and ns.rate <= 1000):
             p.error(f"--rate {ns.rate}: expected 0 (every tick) to 1000 Hz")
-        from runtime.node import NodeArgs
-
         try:
             args = NodeArgs.from_namespace(ns)
         except ValueError as exc:

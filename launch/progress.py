@@ -3,10 +3,14 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from runtime.messages import Status
+    from runtime.scenario import Scenario
 
 
-def share(s: Any, sim_t: float) -> str:
+def share(s: Scenario, sim_t: float) -> str:
     """How far the mission is through its time limit, or through its time budget: "( 40 % of 900 s)"."""
     limit = s.world.time_limit
     if s.mission.stop == "budget" and s.mission.budget_time is not None:
@@ -14,7 +18,7 @@ def share(s: Any, sim_t: float) -> str:
     return f"({100.0 * min(sim_t, limit) / limit:3.0f} % of {limit:g} s)" if limit > 0 else ""
 
 
-def _distance(s: Any, d: float) -> str:
+def _distance(s: Scenario, d: float) -> str:
     """Team distance, and of the distance budget where the mission has one."""
     text = f"{d:.1f} m"
     if s.mission.stop == "budget" and s.mission.budget is not None:
@@ -22,7 +26,7 @@ def _distance(s: Any, d: float) -> str:
     return text
 
 
-def running_line(s: Any, st: Any, sim_t: float, wall: float) -> str:
+def running_line(s: Scenario, st: Status | None, sim_t: float, wall: float) -> str:
     """While the mission runs, from the coordinator's last Status (None before the first one). The
     coordinator does not know the truth, so η here assumes every classification is right."""
     goal = st.goal if st else s.coordinator.goal
@@ -39,7 +43,7 @@ def running_line(s: Any, st: Any, sim_t: float, wall: float) -> str:
             f"distance {_distance(s, distance)} | wall {wall:5.1f} s")
 
 
-def final_line(s: Any, result: dict[str, Any]) -> str:
+def final_line(s: Scenario, result: dict[str, Any]) -> str:
     """The last refresh, from the scored result: the counts, D, η and (on a budget mission) the score
     that result.json holds."""
     goal = s.coordinator.goal

@@ -21,6 +21,7 @@ from runtime.agentlog import LOG_GLOB
 
 if TYPE_CHECKING:
     from launch.run import Mission
+    from runtime.scenario import Scenario
 
 log = logging.getLogger("hysense.run")
 
@@ -215,7 +216,7 @@ def score_record(m: Mission, got: dict[str, Any]) -> Any:
     return ScoreCurve(points)
 
 
-def budget_text(s: Any) -> str:
+def budget_text(s: Scenario) -> str:
     """The mission's budget in words: "150 m of team distance", "60 s", or both."""
     parts = []
     if s.mission.budget is not None:

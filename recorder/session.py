@@ -18,13 +18,16 @@ import subprocess
 import threading
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import rerun as rr
 
 from recorder.render import RENDER, Scene, orient
 from runtime.messages import Message
 from runtime.recording import APP_ID, SUFFIX, RecordReader
+
+if TYPE_CHECKING:
+    from runtime.scenario import Scenario
 
 log = logging.getLogger("hysense.recorder")
 
@@ -135,7 +138,7 @@ class Renderer:
 # ---------------------------------------------------------------------------- whole runs
 
 
-def load_scenario_for(out: Path, scenario: Path | None) -> Any:
+def load_scenario_for(out: Path, scenario: Path | None) -> Scenario | None:
     """The run's scenario (``scenario``, else ``out/scenario.json``), or None."""
     from runtime.scenario import load_scenario
 
@@ -149,7 +152,7 @@ def load_scenario_for(out: Path, scenario: Path | None) -> Any:
         return None
 
 
-def scene_of(sc: Any) -> Scene:
+def scene_of(sc: Scenario | None) -> Scene:
     if sc is None:
         return Scene()
     return Scene(classes=tuple(sc.sensor_model.classes), belief_targets=[t.id for t in sc.targets])
