@@ -34,7 +34,7 @@ from agents.geodesic import DetourCache
 from agents.known_map import KnownMap
 from agents.potential import Neighbour, field_controls, field_force, neighbours_in_range
 from agents.sampler import rotate_direction
-from agents.tree import Expansion, LocalTree, expand
+from agents.tree import Expansion, LocalTree, ValueFn, expand
 from agents.value import ctarget_overlap, exploit_key, exploit_rho_t, explore_value, sat_axes
 from runtime import coverage as cov
 from runtime.fov import reduced_fov
@@ -170,7 +170,7 @@ def waypoint_index(n: int, i: int) -> int:
     return p if p < n else 2 * n - 2 - p
 
 
-def _value_fn(state: AgentState, inputs: Inputs, ctx: Context):  # noqa: ANN202 - closure
+def _value_fn(state: AgentState, inputs: Inputs, ctx: Context) -> ValueFn:
     pose = inputs.pose
     km = ctx.km
     if ctx.policy == "lawnmower" and ctx.waypoints is not None and len(ctx.waypoints):
@@ -208,7 +208,7 @@ def _value_fn(state: AgentState, inputs: Inputs, ctx: Context):  # noqa: ANN202 
     return explore
 
 
-def _frontier_fn(inputs: Inputs, ctx: Context):  # noqa: ANN202 - closure
+def _frontier_fn(inputs: Inputs, ctx: Context) -> ValueFn | None:
     """The frontier value of agents.frontier, or None when no open cell is left ((16) then)."""
     view = inputs.coverage
     assert view is not None

@@ -20,6 +20,7 @@ import dataclasses
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +78,7 @@ def eta_part(seeds: list[int], betas: list[float], priors: list[str]) -> None:
         print(row("greedy-nearest", greedy, rand, None), flush=True)
 
 
-def median_time(fn, repeats: int = 7, number: int = 1) -> float:  # noqa: ANN001
+def median_time(fn: Callable[[], object], repeats: int = 7, number: int = 1) -> float:
     out = []
     for _ in range(repeats):
         t0 = time.perf_counter()

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from runtime import sched
-from runtime.scenario import ScenarioError, load_scenario
+from runtime.scenario import Scenario, ScenarioError, load_scenario
 
 POLICIES = ("info", "info-flat", "info-gain", "info-voi", "info-tau", "explore-only", "random-assignment",
             "lawnmower", "greedy-nearest")
@@ -182,7 +182,7 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
-def scenario_from_args(a: argparse.Namespace):  # -> Scenario
+def scenario_from_args(a: argparse.Namespace) -> Scenario:
     overrides = list(a.set)
     _apply_condition(a)
     if a.robots is not None:
@@ -354,7 +354,7 @@ def print_outcome(result: dict, out: Path, code: int) -> None:
               file=sys.stderr)
 
 
-def _ros2_args(a: argparse.Namespace, scen) -> int | None:
+def _ros2_args(a: argparse.Namespace, scen: Scenario) -> int | None:
     """Check --ros2, --ros-domain and --agent; the robot driven from ROS 2, if any."""
     if not 0 <= a.ros_domain <= 232:
         raise UsageError(f"--ros-domain {a.ros_domain}: expected 0..232")

@@ -23,6 +23,7 @@ import signal
 import sys
 import threading
 import time
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -38,7 +39,7 @@ def expand(pattern: str, robots: int) -> list[str]:
     return [k for k in keys.put_keys(robots) if ke.intersects(zenoh.KeyExpr(k))]
 
 
-def _rand_value(rng: np.random.Generator, depth: int = 0):
+def _rand_value(rng: np.random.Generator, depth: int = 0) -> Any:
     r = rng.integers(0, 9)
     if r == 0:
         return int(rng.integers(-(2**63), 2**63 - 1))

@@ -30,6 +30,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TextIO
 from urllib.parse import quote
 
 from recorder.command import Parser, UsageError, run
@@ -161,7 +162,7 @@ def resolve_rrd(target: Path) -> Path:
     return rrd
 
 
-def announce(what: str, bind: str, web_port: int, grpc_port: int, renderer: str, out=sys.stdout) -> None:
+def announce(what: str, bind: str, web_port: int, grpc_port: int, renderer: str, out: TextIO = sys.stdout) -> None:
     print(f"serving {what} with Rerun's web viewer (bound to {bind})", file=out)
     print(f"  open:   {web_url(bind, web_port, grpc_port, renderer)}", file=out)
     print(f"  remote: {ssh_recipe(web_port, grpc_port)}   (then open the URL above on your machine)",

@@ -176,7 +176,7 @@ def sense(poses: np.ndarray, robots: np.ndarray, angles: np.ndarray, wide_range:
           samp_start: np.ndarray, n_samp: np.ndarray, samp: np.ndarray,
           rf_cx: np.ndarray, rf_radius: np.ndarray, rf_poly: np.ndarray, rf_nv: np.ndarray, rf_z: np.ndarray,
           s_reach: float, apex_forward: float, apex_height: float, acc_range: float, ce: float, se: float,
-          cos_half: float):
+          cos_half: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The sensing pass of ``Geometry.sense`` (world/sensors.py) for the robots ``robots``.
 
     ``nb_pair_*``: CSR per robot of the other robots within R_G + radius (sorted); ``pair_*``: CSR

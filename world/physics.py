@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import pymunk
@@ -154,7 +154,7 @@ class Physics:
         shape.filter = pymunk.ShapeFilter(categories=category)
         self.space.add(shape)
 
-    def _velocity_func(self, i: int):  # noqa: ANN202 - pymunk callback
+    def _velocity_func(self, i: int) -> Callable[[pymunk.Body, object, float, float], None]:  # pymunk's callback
         vx, vy, ww = self._vx, self._vy, self._w
         # what the body.velocity and body.angular_velocity setters call, without pymunk's __setattr__
         # mixin and the property (called for every robot at every physics step)
