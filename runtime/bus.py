@@ -183,9 +183,10 @@ class Bus:
 
     # ------------------------------------------------------------------ subscribing
 
-    def subscribe(self, key: str, msg_type: type[M], handler: Callable[[str, M], None],
+    def subscribe(self, key: str, msg_type: type[M], handler: Callable[[str, M], object],
                   decode: Callable[[bytes, str], M] | None = None) -> Any:
-        """Deliver every valid ``msg_type`` on ``key`` (a key expression) as ``handler(key, msg)``.
+        """Deliver every valid ``msg_type`` on ``key`` (a key expression) as ``handler(key, msg)`` (what it
+        returns is dropped).
 
         Runs on Zenoh's thread, which receives for the whole session meanwhile: keep the handler quick
         (the longest one is an agent acting on an observation, a few ms; docs/INTERNALS.md, "Who acts").
