@@ -52,7 +52,7 @@ from runtime.coverage import decode_rows
 from runtime.messages import Coverage, KnownMap, MessageError, Observation, Plan, Report, decoder_of
 from runtime.messages import Done as DoneMsg
 from runtime.node import Node, NodeArgs, add_node_args, profiled
-from runtime.scenario import load_scenario
+from runtime.scenario import Scenario, load_scenario
 
 QUEUE = 512
 RATE = 20.0  # Hz of wall time: a viewer (rviz2) moves smoothly at 20 frames a second
@@ -125,7 +125,7 @@ class Bridge(Node):
         self._pending: dict[int, list[Observation]] = collections.defaultdict(list)  # (--rate 0) by tick
         self.all_known = True
 
-    def load_scenario(self) -> Any:
+    def load_scenario(self) -> Scenario | None:
         """The public view, as the coordinator's; and whether every obstacle is known a priori (Table I's
         column, a condition of the run, not truth): /map's free space is then known everywhere."""
         if self.args.scenario is None:

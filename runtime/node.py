@@ -186,7 +186,7 @@ class Node:
         self.log = logging.getLogger(f"hysense.{self.role}")
         self.stop_event = threading.Event()
         self.stop_reason = ""
-        self.scenario: Any = None
+        self.scenario: Scenario | None = None  # loaded in run() (None: the node was given none)
         self.bus: Bus = None  # type: ignore[assignment]  # set in run()
         self.rec: Any = None
         self._launcher_seen = False
@@ -224,7 +224,7 @@ class Node:
         """Sleep up to ``seconds``; True if the node is stopping."""
         return self.stop_event.wait(seconds)
 
-    def load_scenario(self) -> Any:
+    def load_scenario(self) -> Scenario | None:
         if self.args.scenario is None:
             return None
         sc = load_scenario(self.args.scenario, self.args.seed, list(self.args.overrides))
@@ -284,7 +284,7 @@ class Node:
             return None
         wait = 60.0
         if self.scenario is not None:
-            wait = float(getattr(getattr(self.scenario, "world", None), "startup_timeout", wait))
+            wait = float(self.scenario.world.startup_timeout)
         return time.monotonic() + wait
 
     def _watch_launcher(self, deadline: float) -> None:
@@ -305,8 +305,7 @@ class Node:
             self.log.error("bad scenario: %s", exc)
             return EXIT_USAGE
         try:
-            robots = getattr(getattr(self.scenario, "robots", None), "count", None)
-            parse_faults(self.args.faults, robots if isinstance(robots, int) else None)
+            parse_faults(self.args.faults, self.scenario.robots.count if self.scenario is not None else None)
         except FaultSpecError as exc:
             self.log.error("%s", exc)
             return EXIT_USAGE
