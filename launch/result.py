@@ -14,19 +14,55 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from launch.supervisor import pid_alive
 from runtime.agentlog import LOG_GLOB
 
 if TYPE_CHECKING:
-    from launch.run import Mission
+    from launch.run import RunOptions
     from runtime.scenario import Scenario
 
 log = logging.getLogger("hysense.run")
 
 
-def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None) -> dict[str, Any]:
+class Launcher(Protocol):
+    """What :func:`build_result` and :func:`score_record` read of a run's launcher (``launch.run.Mission``,
+    or whatever else drives a run and keeps the same account of it)."""
+
+    @property
+    def o(self) -> RunOptions: ...
+    @property
+    def s(self) -> Scenario: ...
+    @property
+    def out(self) -> Path: ...
+    @property
+    def t_wall0(self) -> float: ...  # time.monotonic() at the start
+    @property
+    def first_tick_wall(self) -> float | None: ...
+    @property
+    def done_wall(self) -> float | None: ...
+    @property
+    def done(self) -> Any: ...  # the coordinator's Done, None before it
+    @property
+    def sim_t(self) -> float: ...
+    @property
+    def tick_k(self) -> int: ...
+    @property
+    def stop_reason(self) -> str | None: ...
+    @property
+    def fail_reason(self) -> str | None: ...
+    @property
+    def events(self) -> list[dict]: ...
+    @property
+    def recorder_summary(self) -> dict[str, Any] | None: ...
+    @property
+    def fault_plan(self) -> Any: ...  # a launch.faults plan (its report()), None without faults
+    @property
+    def sup(self) -> Any: ...  # its ``children``: the processes' records
+
+
+def build_result(m: Launcher, got: dict[str, Any], wall: float, rrd: Path | None) -> dict[str, Any]:
     from launch.score import (
         CURVE_COLUMNS,
         correct_and_wrong,
@@ -197,7 +233,7 @@ def build_result(m: Mission, got: dict[str, Any], wall: float, rrd: Path | None)
     return result
 
 
-def score_record(m: Mission, got: dict[str, Any]) -> Any:
+def score_record(m: Launcher, got: dict[str, Any]) -> Any:
     """The mission's score curve as a ``ScoreCurve`` record for the recording's Progress view (None
     without the truth or the coordinator's state): the rows :func:`build_result` puts in ``curve``."""
     from launch.score import score, score_curve, starting_beliefs
