@@ -110,7 +110,7 @@ class Mission:
         opts = RunOptions(scenario=sc, out=self.out, run_id=new_run_id(sc.name, sc.seed), record=False,
                           progress=False)
         m = launcher_for(opts, self.engine, self.t_wall0)
-        return build_result(m, collect(self.engine), time.monotonic() - self.t_wall0, None)  # type: ignore[arg-type]
+        return build_result(m, collect(self.engine), time.monotonic() - self.t_wall0, None)
 
     def close(self) -> None:
         """Close the agents' logs (the mission can be read, not stepped, afterwards)."""

@@ -163,7 +163,7 @@ def run_local(opts: RunOptions) -> tuple[int, dict[str, Any]]:
         if not rrd.exists():
             rrd = None
             log.warning("no recording: the recorder wrote no run.rrd (see %s)", opts.out / "logs" / "recorder.log")
-    result = build_result(m, got, time.monotonic() - m.t_wall0, rrd)  # type: ignore[arg-type]
+    result = build_result(m, got, time.monotonic() - m.t_wall0, rrd)
     write_result(opts.out / "result.json", result)
     if opts.progress:
         from launch.progress import final_line
@@ -179,7 +179,7 @@ def _record_score(viz: Recorders, m: _Launcher, got: dict[str, Any], opts: RunOp
 
     rec = open_recording(opts.run_id, "launch", "0", 1, opts.out)
     viz.streams.append(rec)
-    curve = score_record(m, got)  # type: ignore[arg-type]
+    curve = score_record(m, got)
     if curve is not None:
         rec.write(curve)
 
