@@ -16,31 +16,18 @@ import sys
 from pathlib import Path
 from typing import Any, NoReturn
 
-from runtime import sched
+from runtime import policies, sched
 from runtime.scenario import Scenario, ScenarioError, load_scenario
 
-POLICIES = ("info", "info-flat", "info-gain", "info-voi", "info-tau", "explore-only", "random-assignment",
-            "lawnmower", "greedy-nearest")
 # what each sweep condition (launch/conditions.py) is for: the README's table of conditions is made from
 # these and CONDITIONS (condition_table), and a test checks that it is
-CONDITION_NOTES = {
+CONDITION_NOTES = {  # a condition named after a policy is what the policy is (runtime/policies.py's summary)
     "info-known": "the paper's method, every target known from the start (Table I, row 1)",
     "info-unknown": "the paper's method, no target known: they are found by exploring (Table I, row 2)",
-    "info-flat": "the paper's row 3: the same method with the information value V ≡ 1 wherever V enters",
-    "explore-only": "the other reading of the paper's \"random search\": no assignment, every robot explores by (16)",
-    "random-assignment": "a random target anywhere on the map; discards distance as well as information "
-                         "(not the paper's row 3)",
-    "lawnmower": "coverage without targets: each robot drives the lanes of its own vertical strip of the map "
-                 "(boustrophedon), lanes one accurate FOV apart",
-    "greedy-nearest": "the nearest target the stopping rule still needs",
     "greedy-capped": "greedy-nearest that passes over a target once it has had K accurate readings (K chosen on "
                      "development seeds): the distance race without the sink of re-reading hopeless targets",
     "info-hungarian": "the paper's method, targets assigned by the Hungarian algorithm (marginal information "
                       "minus a distance cost) instead of each to its nearest robot",
-    "info-gain": "ours: expected information per metre, one target per robot, with the value of further readings",
-    "info-voi": "ours: the expected rise in correctly classified targets of a reading, less its distance",
-    "info-tau": "ours: the expected rise of the score (confirmed at τ less wrong) of 1–3 more readings, with the "
-                "wide readings their route brings, per metre of that route",
     "info-unknown-frontier": "info-unknown, exploring by the team's coverage grid (frontiers) instead of (16)",
     "info-blind": "info-unknown-frontier with no obstacle known either",
     "info-blind-paper": "info-blind exploring by (16)",
@@ -89,7 +76,9 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
                         "--explore as hysense sweep does (the README's table); one of " + ", ".join(CONDITIONS))
     p.add_argument("--robots", type=int, help="number of robots (robots.count)")
     p.add_argument("--seed", type=int, help="seed: map (if generated), starts, true classes, noise")
-    p.add_argument("--policy", choices=POLICIES, help="mission.policy (default: the scenario's)")
+    p.add_argument("--policy", metavar="NAME",
+                   help="mission.policy (default: the scenario's): " + ", ".join(x.name for x in policies.BUILTIN)
+                        + ", or a plug-in's (`hysense policies` lists those installed)")
     p.add_argument("--assignment", choices=("paper", "hungarian"), help="coordinator.assignment")
     p.add_argument("--known-targets", choices=("all", "none"), help="prior.targets")
     p.add_argument("--known-obstacles", choices=("all", "none"), help="prior.obstacles")
@@ -155,6 +144,11 @@ def build_parser() -> argparse.ArgumentParser:
                                    "(also in docs/INTERNALS.md).")
     n.add_argument("role", choices=sorted(ROLES))
     n.add_argument("args", nargs=argparse.REMAINDER, help="node arguments (--run, --scenario, --connect, …)")
+
+    pol = sub.add_parser("policies", help="list the policies: built-in and plug-ins (entry points of group "
+                                           f"{policies.GROUP})")
+    pol.add_argument("--check", action="store_true", help="import every plug-in (a broken one: exit 2)")
+    pol.set_defaults(func=_cmd_policies)
 
     b = sub.add_parser("bench", help="benchmarks (results go in BENCHMARKS.md)")
     b.add_argument("which", choices=sorted(BENCHES))
@@ -238,7 +232,8 @@ def condition_table() -> str:
         o = dict(zip(args[::2], args[1::2], strict=True))
         sets = ", ".join(f"`{v}`" for f, v in zip(args[::2], args[1::2], strict=True) if f == "--set") or "–"
         lines.append(f"| `{name}` | `{o['--policy']}` | {o['--known-targets']} | {o['--known-obstacles']} | "
-                     f"{o['--assignment']} | {o['--explore']} | {sets} | {CONDITION_NOTES[name]} |")
+                     f"{o['--assignment']} | {o['--explore']} | {sets} | "
+                     f"{CONDITION_NOTES.get(name) or policies.get(o['--policy']).summary} |")
     return "\n".join(lines) + "\n"
 
 
@@ -454,6 +449,18 @@ def _cmd_bench(a: argparse.Namespace) -> int:
 
 
 
+def _cmd_policies(a: argparse.Namespace) -> int:
+    """One line per policy: name, ordering, parameters and where it comes from (plug-ins imported with --check)."""
+    for name in policies.names():
+        if name in {p.name for p in policies.BUILTIN} or a.check:
+            p = policies.get(name)
+            params = ", ".join(f"{k}={v!r}" for k, v in p.params.items()) or "-"
+            print(f"{name}\tordering {p.ordering}\tparams {params}\t{p.source}")
+        else:
+            print(f"{name}\t(plug-in, not imported: --check imports it)")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     mcap = _mcap_to_inspect(args[1:]) if args[:1] == ["inspect"] else None
@@ -475,7 +482,7 @@ def main(argv: list[str] | None = None) -> int:
         if a.command == "bench":
             return _cmd_bench(a)
         return int(a.func(a))
-    except (ScenarioError, UsageError) as exc:
+    except (ScenarioError, UsageError, policies.PolicyError) as exc:
         print(f"hysense: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
