@@ -25,6 +25,7 @@ import logging
 import math
 import threading
 from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -36,9 +37,14 @@ from agents.log import MeasurementLog, Resend
 from agents.potential import Neighbour
 from runtime import geometry as geo
 from runtime.fov import reduced_fov
-from runtime.messages import AgentLog, Command, Observation, Plan, Report
+from runtime.messages import AgentLog, Command, Mode, Observation, Plan, Report
 from runtime.messages import KnownMap as KnownMapMsg
 from runtime.scenario import Scenario
+
+if TYPE_CHECKING:
+    from agents.viz import AgentViz
+
+_MODES: dict[str, Mode] = {"explore": "explore", "exploit": "exploit", "idle": "idle"}  # a Report's modes
 
 RESEND_CHUNK = 1000  # measurements re-reported per Report after a coordinator (re)start
 
@@ -107,8 +113,8 @@ class AgentCore:
         self.reported_targets: set[int] = set(self.mlog.targets)
         for o in self.mlog.obstacles.values():  # a reloaded log: what this robot found before
             self.km.add_obstacle(o.id, o.polygon)
-        for t in self.mlog.targets.values():
-            self.km.add_target(t.id, t.polygon, t.z_range)
+        for ti in self.mlog.targets.values():
+            self.km.add_target(ti.id, ti.polygon, ti.z_range)
         self.ctx.detours.prepare(self.km)  # the path-distance grid of the map known so far, before tick 0
         self.distance = 0.0
         self._last_xy: tuple[float, float] | None = None
@@ -145,7 +151,8 @@ class AgentCore:
         The observation's measurements are in the log when this returns."""
         changed = self._update_map(maps, plan, (*skipped, obs))
         inputs = am.Inputs(
-            t=obs.t, pose=tuple(map(float, obs.pose)), vel=tuple(map(float, obs.vel)),  # type: ignore[arg-type]
+            t=obs.t, pose=(float(obs.pose[0]), float(obs.pose[1]), float(obs.pose[2])),
+            vel=(float(obs.vel[0]), float(obs.vel[1])),
             scan_angles=np.asarray(obs.scan_angles, dtype=float),
             scan_ranges=np.asarray(obs.scan_ranges, dtype=float),
             neighbours=self._neighbours(obs, plan), assigned=self._assigned(plan), done=done,
@@ -182,21 +189,22 @@ class AgentCore:
             measurements = measurements + [m for m in extra_m if m.id not in seen]
             new_o = new_o + [o for o in extra_o if o.id not in {x.id for x in new_o}]
             new_t = new_t + [t for t in extra_t if t.id not in {x.id for x in new_t}]
-        mode = dec.mode if dec.mode in ("explore", "exploit", "idle") else "explore"
+        mode = _MODES.get(dec.mode, "explore")
         report = Report(k=obs.k, robot=self.robot, incarnation=self.incarnation, pose=obs.pose,
-                        vel=obs.vel, mode=mode, distance=self.distance, new_obstacles=new_o,  # type: ignore[arg-type]
+                        vel=obs.vel, mode=mode, distance=self.distance, new_obstacles=new_o,
                         new_targets=new_t, measurements=measurements, goal=dec.goal)
         with self.lock:
-            self.mlog.add(*fresh, self.incarnation, pose=(obs.k, *map(float, obs.pose)))
+            self.mlog.add(*fresh, self.incarnation,
+                          pose=(obs.k, float(obs.pose[0]), float(obs.pose[1]), float(obs.pose[2])))
         self.ticks += 1
         return report
 
-    def record(self, viz: object) -> None:
-        """Log the last tick to ``viz`` (an ``agents.viz.AgentViz``), after its command and report are out."""
+    def record(self, viz: AgentViz) -> None:
+        """Log the last tick to ``viz``, after its command and report are out."""
         obs, dec = self.last_obs, self.last_decision
         if obs is None or dec is None:
             return
-        viz.tick(obs.pose, dec, self.state.tree,  # type: ignore[attr-defined]
+        viz.tick(obs.pose, dec, self.state.tree,
                  self.state.last_expansion if dec.tree_updated else None, k=obs.k, t=obs.t)
 
     # ------------------------------------------------------------------ inputs

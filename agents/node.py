@@ -97,7 +97,9 @@ class AgentNode(Node):
         self.fetcher = Fetcher(self.bus, RoundTrip(), timeout=float(sc.world.step_timeout))
         self.cmd_out, self.report_out = (Sender(key, on_held=self._chase) for key in (
             keys.cmd(run, self.robot), keys.report(run, self.robot)))
-        self._repair_q = [serve(self.bus, s.key, lambda _key, s=s: s) for s in (self.cmd_out, self.report_out)]
+        cmd_out, report_out = self.cmd_out, self.report_out
+        self._repair_q = [serve(self.bus, cmd_out.key, lambda _key: cmd_out),
+                          serve(self.bus, report_out.key, lambda _key: report_out)]
 
     # ------------------------------------------------------------------ handlers (zenoh's threads)
 

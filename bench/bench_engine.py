@@ -163,7 +163,7 @@ def run(json_out: bool = False, argv: list[str] | None = None) -> dict[str, Any]
                 for e in ENGINES:
                     walls[e][str(j)] = sweep(e, a.seeds, j, tmp / f"s-{e}-j{j}")
                     shutil.rmtree(tmp / f"s-{e}-j{j}", ignore_errors=True)
-            best = {e: min(walls[e], key=lambda j, e=e: walls[e][j]) for e in ENGINES}
+            best = {e: min(walls[e], key=walls[e].__getitem__) for e in ENGINES}
             out["sweep"] = {"seeds": a.seeds, "walls": walls, "best_jobs": best,
                             "ratio": round(walls["local"][best["local"]] / walls["distributed"][best["distributed"]],
                                            3)}

@@ -475,11 +475,11 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
     if json_out:
         print(json.dumps(out, indent=1))
     else:
-        for n in res:
-            for name, r in (("ours", res[n]), ("raw", raw[n])):
+        for count in res:
+            for name, r in (("ours", res[count]), ("raw", raw[count])):
                 per = ", ".join(f"{role} {ms:.2f}" for role, ms in r["cpu_ms_per_tick"].items())
-                print(f"{n:>3} robots, {name:<4}: RTF {r['rtf']:.1f} ({r['tick_ms']:.2f} ms a tick); CPU ms per tick: "
-                      f"{per}; total {r['cpu_ms_per_tick_total']:.2f}")
+                print(f"{count:>3} robots, {name:<4}: RTF {r['rtf']:.1f} ({r['tick_ms']:.2f} ms a tick); "
+                      f"CPU ms per tick: {per}; total {r['cpu_ms_per_tick_total']:.2f}")
     return out
 
 

@@ -112,7 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         import world.node as wn
 
         if not hasattr(wn.WorldNode, "make_sim"):  # (a checkout whose shell has no hook: its module's name)
-            wn.WorldSim = NullWorld  # type: ignore[misc]
+            wn.WorldSim = NullWorld  # type: ignore[misc]  # an older shell has no hook: replace its class
             return wn.WorldNode.main(argv)
         return NullWorldNode.main(argv)
     if role == "coordinator":
@@ -120,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         args: NodeArgs = parse_node_args(argv, prog="python -m bench.floor_cores coordinator")
         if not hasattr(cn.CoordinatorNode, "make_core"):
-            cn.Coordinator = NullCoordinator  # type: ignore[misc]
+            cn.Coordinator = NullCoordinator  # type: ignore[misc]  # an older shell has no hook: replace its class
             return cn.CoordinatorNode(args).run()
         return NullCoordinatorNode(args).run()
     if role == "agent":

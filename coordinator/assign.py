@@ -173,7 +173,7 @@ def assign_hungarian(robots: Sequence[int], targets: Sequence[int], dist: np.nda
         for a, b in _lsa(u2):
             held[free[a]].append(cols[b][0])
     for i, r in enumerate(robots):
-        out[r] = sorted((int(targets[j]) for j in held[i]), key=lambda t, i=i: (d[i, list(targets).index(t)], t))
+        out[r] = [t for _, t in sorted((float(d[i, j]), int(targets[j])) for j in held[i])]
     return out
 
 

@@ -37,6 +37,7 @@ the reports already queued before it answers.
 from __future__ import annotations
 
 import argparse
+import functools
 import queue
 import threading
 import time
@@ -283,6 +284,7 @@ class CoordinatorNode(Node):
         total = 0
         for rid in agents:
             total += self.pull_log(rid, recovery=True)
+        assert self.scenario is not None  # setup() refuses to start without one
         for rid in range(self.scenario.robots.count):  # the dead ones: what they persisted, if it is here
             if rid not in agents:
                 total += self.read_dead_log(rid)
@@ -320,7 +322,7 @@ class CoordinatorNode(Node):
                 # report held (all of them from k = 0 on a first start: the world waits for our token).
                 # An agent that was away at tick k (e.g. behind a cut link) got no Observation k: it owes nothing.
                 k = self.reports.step_after(last_k, newest)
-                _, missing = self.reports.wait(k, at=lambda k=k: self.ticks.live_at(k))
+                _, missing = self.reports.wait(k, at=functools.partial(self.ticks.live_at, k))
                 trace.event("reports", k)
                 if missing and not self.stopping:
                     self._ratelog(30, "missing", "tick %d: no report from robot(s) %s within %.1f s; "
@@ -353,7 +355,7 @@ class CoordinatorNode(Node):
             trace.event("plan", k)
             if new_map:
                 self.pub_map.put(self._map_bytes)
-            if cov_bytes is not None:
+            if cov_bytes is not None and cov_msg is not None:
                 self._cov_bytes = cov_bytes
                 self.pub_cov.put(cov_bytes)
                 self.viz.coverage(cov_msg)  # record

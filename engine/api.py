@@ -93,7 +93,7 @@ class Mission:
         from launch.score import correct_and_wrong, score
 
         sc = self.scenario
-        truth = {t.id: int(t.true_class) for t in sc.targets}  # type: ignore[arg-type]
+        truth = sc.true_classes()
         confirmed, wrong, classified = correct_and_wrong(self.beliefs(), truth, sc.coordinator.tau)
         return {"classified": classified, "confirmed": confirmed, "wrong": wrong,
                 "score": score(confirmed, wrong, sc.mission.wrong_cost),

@@ -110,7 +110,7 @@ def run_local(opts: RunOptions) -> tuple[int, dict[str, Any]]:
     m = _Launcher(opts)
     prepare_dir(opts.out, opts.scenario)
     stop = threading.Event()
-    prev: dict[int, Any] = {}
+    prev: dict[signal.Signals, Any] = {}
 
     def on_signal(signum: int, frame: Any) -> None:
         m.stop_reason = f"interrupted by {signal.Signals(signum).name}"

@@ -10,6 +10,7 @@ launcher, a crash of any child).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import secrets
@@ -213,12 +214,16 @@ class Mission:
         assert self.secure_dir is not None
         return self.secure_dir / "router-0.json5"
 
+    def _argv(self, role: str, node_id: str, module: str, pre: list[str], incarnation: int) -> list[str]:
+        """The command line of ``role``/``node_id``'s incarnation ``incarnation``."""
+        return python_module_argv(module, *pre, *self._common(role, node_id, incarnation))
+
     def _start_nodes(self) -> None:
         nodes = [("world", "0", "world", []), ("coordinator", "0", "coordinator", []),
                  *[("agent", str(i), "agents", ["--id", str(i)]) for i in range(self.s.robots.count)
                    if i != self.o.ros2_agent]]  # a robot driven from ROS 2 has the bridge as its agent
-        children = [self.sup.add(role, nid, lambda inc, role=role, nid=nid, mod=mod, pre=pre: python_module_argv(
-                        mod, *pre, *self._common(role, nid, inc)), self._restart_policy(role))
+        children = [self.sup.add(role, nid, functools.partial(self._argv, role, nid, mod, pre),
+                                 self._restart_policy(role))
                     for role, nid, mod, pre in nodes if self._here(role, nid)]
         for ch in children:
             self.sup.start(ch)
@@ -456,7 +461,7 @@ def run_mission(opts: RunOptions, mission: Callable[[RunOptions], Mission] | Non
     """Run one mission to its end (``mission``: a Mission subclass, e.g. one host's share of a fleet).
     Returns (exit status, result)."""
     m = (mission or Mission)(opts)
-    prev: dict[int, Any] = {}
+    prev: dict[signal.Signals, Any] = {}
 
     def on_signal(signum: int, frame: Any) -> None:
         m.stop_reason = f"interrupted by {signal.Signals(signum).name}"

@@ -24,6 +24,7 @@ and the coverage grid it was made with, so one message is the whole input.
 
 from __future__ import annotations
 
+import enum
 import threading
 import time
 from collections.abc import Callable, Hashable, Iterable
@@ -36,7 +37,13 @@ P = TypeVar("P", bound=Hashable)
 
 Among = Iterable[P] | Callable[[], Iterable[P] | None] | None
 Policy = Literal["exact", "latest"]
-_TAKEN = object()  # a drained message's place: it came (a wait counts it), its payload is gone
+
+
+class _Taken(enum.Enum):
+    TAKEN = "taken"
+
+
+_TAKEN = _Taken.TAKEN  # a drained message's place: it came (a wait counts it), its payload is gone
 
 
 class Join(Generic[P, T]):
@@ -74,7 +81,7 @@ class Join(Generic[P, T]):
         self.held = held
         self.supersedes = supersedes
         self.timeouts = 0
-        self._by_k: dict[int, dict[P, object]] = {}
+        self._by_k: dict[int, dict[P, T | _Taken]] = {}
         self._undrained: dict[tuple[int, P], T] = {}  # what drain() has not handed out yet
         self._latest: dict[P, tuple[int, T]] = {}  # each participant's newest message (by k)
         self._floor = -(2**63)
@@ -107,7 +114,7 @@ class Join(Generic[P, T]):
                 old = slot[participant]
                 if old is _TAKEN:
                     old = self._undrained.get((k, participant), _TAKEN)
-                if old is _TAKEN or self.supersedes is None or not self.supersedes(old, msg):  # type: ignore[arg-type]
+                if old is _TAKEN or self.supersedes is None or not self.supersedes(old, msg):
                     self.duplicates += 1
                     return False
             slot[participant] = msg if not self.held else _TAKEN
@@ -173,10 +180,10 @@ class Join(Generic[P, T]):
         with self._cv:
             return min(self._by_k) if self._by_k else None
 
-    def peek(self, k: int) -> dict[P, T]:
+    def peek(self, k: int) -> dict[P, T | None]:
         """Who delivered k so far, and what (a drained message reads as None: it came and was taken)."""
         with self._cv:
-            return {p: (None if m is _TAKEN else m) for p, m in self._by_k.get(k, {}).items()}  # type: ignore[misc]
+            return {p: (None if m is _TAKEN else m) for p, m in self._by_k.get(k, {}).items()}
 
     def owed(self, at: Among[P] = None) -> set[P]:
         """Who owes a message: live now, and live at the step if ``at`` says who was."""
@@ -188,7 +195,7 @@ class Join(Generic[P, T]):
         """Has every participant owed delivered k (nothing is waited for or released)?"""
         return self.owed(at) <= self.peek(k).keys()
 
-    def wait(self, k: int, at: Among[P] = None) -> tuple[dict[P, T], set[P]]:
+    def wait(self, k: int, at: Among[P] = None) -> tuple[dict[P, T | None], set[P]]:
         """(``exact``.) Wait until every participant owed (:meth:`owed`) has delivered k, or ``timeout``
         passes.
 
@@ -217,7 +224,7 @@ class Join(Generic[P, T]):
                     if missing and not stopped:
                         self.timeouts += 1
                     got = {p: slot[p] for p in want if p in slot}
-                    return {p: (None if m is _TAKEN else m) for p, m in got.items()}, missing  # type: ignore[misc]
+                    return {p: (None if m is _TAKEN else m) for p, m in got.items()}, missing
                 have = set(slot)
                 ahead = {p for p in missing if any(p in s for j, s in self._by_k.items() if j > k)} \
                     if repair is not None else set()

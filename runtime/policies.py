@@ -65,9 +65,9 @@ class Policy:
         for what, v in (("rule", self.rule), ("plan_value", self.plan_value)):
             if v is not None and not callable(v) and not (isinstance(v, str) and ":" in v):
                 return f"{what} is neither a callable nor a 'module:attribute' reference"
-        for k, v in dict(self.params).items():
-            if not isinstance(k, str) or not isinstance(v, (bool, int, float, str)):
-                return f"parameter {k!r}: expected a name with a bool, int, float or str default, got {v!r}"
+        for key, default in dict(self.params).items():
+            if not isinstance(key, str) or not isinstance(default, (bool, int, float, str)):
+                return f"parameter {key!r}: expected a name with a bool, int, float or str default, got {default!r}"
         return None
 
 

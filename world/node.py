@@ -48,6 +48,7 @@ from runtime.join import Join
 from runtime.lockstep import Pacer, Peers
 from runtime.messages import Command, Done, Tick, Truth
 from runtime.node import Node, NodeArgs
+from runtime.records import Level
 from runtime.repair import Fetcher, Sender, serve
 from runtime.scenario import Scenario
 from world.sim import WorldSim, watchdog
@@ -77,7 +78,7 @@ class WorldNode(Node):
         self.held_ticks = 0
         self.watchdog_stops = 0
         self.viz_time = 0.0  # s of wall time spent logging to Rerun while ticking
-        self.events: list[tuple[str, str]] = []  # (level, text) from handlers, logged by the loop
+        self.events: list[tuple[Level, str]] = []  # (level, text) from handlers, logged by the loop
 
     def setup(self) -> None:
         if self.scenario is None:
@@ -176,8 +177,12 @@ class WorldNode(Node):
         seen: set[Peer] = set()
         while not self.stopping:
             seen |= set(self.bus.live())
-            if self.bus.wait_live(lambda peers, known=frozenset(seen): self._everyone_here(peers)
-                                  or not known.issuperset(peers), quiet, stop=self.stop_event):
+            known = frozenset(seen)
+
+            def settled(peers: list[Peer], known: frozenset[Peer] = known) -> bool:
+                return self._everyone_here(peers) or not known.issuperset(peers)
+
+            if self.bus.wait_live(settled, quiet, stop=self.stop_event):
                 if self._everyone_here(self.bus.live()):
                     return True
                 continue  # a newcomer: the quiet period starts again
@@ -187,6 +192,7 @@ class WorldNode(Node):
     # ------------------------------------------------------------------ the clock
     def loop(self) -> None:
         sc = self.scenario
+        assert sc is not None  # setup() refuses to start without one
         t0 = time.monotonic()
         if not self._wait_everyone(sc.world.startup_timeout):
             if self.stopping:
@@ -255,6 +261,7 @@ class WorldNode(Node):
         """Step the physics by dt with each robot's newest command (watchdog: stale ones stop; a robot
         that is gone, or whose incarnation sent nothing yet, stops and stays as an obstacle)."""
         sc = self.scenario
+        assert sc is not None  # setup() refuses to start without one
         newest = self.cmds.latest()
         cmds, stopped = watchdog(k, {r: (m.k, m.v, m.w) for r, m in newest.items()}, timeout_ticks)
         live_now = set(self.live_robots())
