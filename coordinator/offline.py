@@ -27,14 +27,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import typing
+from typing import Any
 
 import numpy as np
 
 from coordinator.core import Coordinator
 from runtime import geometry as geo
+from runtime.cfgparse import ScenarioError, coerce
 from runtime.messages import Measurement, Report, TargetInfo
 from runtime.prior import w_count
-from runtime.scenario import Scenario
+from runtime.scenario import CoordinatorCfg, MissionCfg, Scenario
 from runtime.sensor_model import SensorModel
 
 
@@ -60,12 +63,21 @@ class OfflineResult:
 
 def configure(scenario: Scenario, policy: str | None = None, assignment: str | None = None,
               **coordinator: float | int) -> Scenario:
-    """The scenario with mission.policy, coordinator.assignment and other coordinator keys replaced."""
-    coord = dataclasses.replace(scenario.coordinator, **coordinator)  # type: ignore[arg-type]
-    if assignment is not None:
-        coord = dataclasses.replace(coord, assignment=assignment)  # type: ignore[arg-type]
-    mission = scenario.mission if policy is None else dataclasses.replace(scenario.mission, policy=policy)  # type: ignore[arg-type]
+    """The scenario with mission.policy, coordinator.assignment and other coordinator keys replaced,
+    each value checked as a scenario file's would be (a ScenarioError names a bad one)."""
+    keys: dict[str, object] = {**coordinator, **({} if assignment is None else {"assignment": assignment})}
+    coord = dataclasses.replace(scenario.coordinator, **{k: _checked(CoordinatorCfg, k, v) for k, v in keys.items()})
+    mission = scenario.mission if policy is None else \
+        dataclasses.replace(scenario.mission, policy=_checked(MissionCfg, "policy", policy))
     return dataclasses.replace(scenario, coordinator=coord, mission=mission)
+
+
+def _checked(cls: type, key: str, value: object) -> Any:
+    section = {CoordinatorCfg: "coordinator", MissionCfg: "mission"}[cls]
+    hints = typing.get_type_hints(cls)
+    if key not in hints:
+        raise ScenarioError("configure", f"{section}.{key}", "no such key")
+    return coerce(hints[key], value, "configure", f"{section}.{key}")
 
 
 def simulate(scenario: Scenario, dt: float = 0.5, standoff: float = 2.0, accurate_reach: float = 4.0,
@@ -76,8 +88,8 @@ def simulate(scenario: Scenario, dt: float = 0.5, standoff: float = 2.0, accurat
     sc = dataclasses.replace(scenario, world=dataclasses.replace(scenario.world, dt=dt))
     model = SensorModel.from_cfg(sc.sensor_model)
     rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(0x0FF, seed_offset)))
-    truth = {t.id: int(t.true_class) for t in sc.targets}  # type: ignore[arg-type]
-    cond = {t.id: int(t.condition) for t in sc.targets}  # type: ignore[arg-type]  # the scenario's λ (runtime/prior.py)
+    truth = sc.true_classes()
+    cond = sc.true_conditions()  # the scenario's λ (runtime/prior.py)
     polys = {t.id: geo.as_poly(t.polygon) for t in sc.targets}
     infos = {t.id: TargetInfo(t.id, list(t.polygon), t.z_range) for t in sc.targets}
     coord = Coordinator(sc, incarnation=1)
@@ -106,11 +118,11 @@ def simulate(scenario: Scenario, dt: float = 0.5, standoff: float = 2.0, accurat
             goal_pt = None
             mine = [j for j in plan.assignments.get(r, []) if j in polys]
             if mine:
-                d = [float(geo.point_polygon_distance(polys[j], pos[r][None])[0]) for j in mine]
-                j = mine[int(np.argmin(d))]
-                if min(d) > standoff:
+                dists = [float(geo.point_polygon_distance(polys[j], pos[r][None])[0]) for j in mine]
+                j = mine[int(np.argmin(dists))]
+                if min(dists) > standoff:
                     near = geo.nearest_point_on_polygon(polys[j], pos[r])
-                    goal_pt = near + (pos[r] - near) * (standoff / max(min(d), 1e-9))
+                    goal_pt = near + (pos[r] - near) * (standoff / max(min(dists), 1e-9))
                 else:
                     c = cents[j] - pos[r]
                     heading[r] = math.atan2(c[1], c[0])
@@ -141,7 +153,7 @@ def simulate(scenario: Scenario, dt: float = 0.5, standoff: float = 2.0, accurat
                     last[(r, j, sensor)] = t
                     p = model.table(sensor)[cond[j], truth[j]]
                     z = int(rng.choice(len(p), p=p))
-                    ms.append(Measurement(id=(r, seq[r]), robot=r, target=j, sensor=sensor,  # type: ignore[arg-type]
+                    ms.append(Measurement(id=(r, seq[r]), robot=r, target=j, sensor=sensor,
                                           z=z, condition=cond[j], k=k, t=t))
                     seq[r] += 1
                     if sensor == "wide" and j not in known:

@@ -93,7 +93,7 @@ class Mission:
         from launch.score import correct_and_wrong, score
 
         sc = self.scenario
-        truth = {t.id: int(t.true_class) for t in sc.targets}  # type: ignore[arg-type]
+        truth = sc.true_classes()
         confirmed, wrong, classified = correct_and_wrong(self.beliefs(), truth, sc.coordinator.tau)
         return {"classified": classified, "confirmed": confirmed, "wrong": wrong,
                 "score": score(confirmed, wrong, sc.mission.wrong_cost),
@@ -110,7 +110,7 @@ class Mission:
         opts = RunOptions(scenario=sc, out=self.out, run_id=new_run_id(sc.name, sc.seed), record=False,
                           progress=False)
         m = launcher_for(opts, self.engine, self.t_wall0)
-        return build_result(m, collect(self.engine), time.monotonic() - self.t_wall0, None)  # type: ignore[arg-type]
+        return build_result(m, collect(self.engine), time.monotonic() - self.t_wall0, None)
 
     def close(self) -> None:
         """Close the agents' logs (the mission can be read, not stepped, afterwards)."""

@@ -14,10 +14,10 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from runtime import policies, sched
-from runtime.scenario import ScenarioError, load_scenario
+from runtime.scenario import Scenario, ScenarioError, load_scenario
 
 # what each sweep condition (launch/conditions.py) is for: the README's table of conditions is made from
 # these and CONDITIONS (condition_table), and a test checks that it is
@@ -62,7 +62,7 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one clear line, exit status 2
+    def error(self, message: str) -> NoReturn:  # one clear line, exit status 2
         sys.stderr.write(f"hysense: {message}\n")
         raise SystemExit(2)
 
@@ -180,7 +180,7 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
-def scenario_from_args(a: argparse.Namespace):  # -> Scenario
+def scenario_from_args(a: argparse.Namespace) -> Scenario:
     overrides = list(a.set)
     _apply_condition(a)
     if a.robots is not None:
@@ -380,7 +380,7 @@ def print_outcome(result: dict, out: Path, code: int) -> None:
               file=sys.stderr)
 
 
-def _ros2_args(a: argparse.Namespace, scen) -> int | None:
+def _ros2_args(a: argparse.Namespace, scen: Scenario) -> int | None:
     """Check --ros2, --ros-domain and --agent; the robot driven from ROS 2, if any."""
     if not 0 <= a.ros_domain <= 232:
         raise UsageError(f"--ros-domain {a.ros_domain}: expected 0..232")
