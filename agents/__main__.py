@@ -1,7 +1,7 @@
-"""``python -m agents --id I --run RUN --scenario FILE …``: one robot's agent process."""
+"""``python -m hysense.agents --id I --run RUN --scenario FILE …``: one robot's agent process."""
 
 import sys
 
-from agents.node import main
+from hysense.agents.node import main
 
 sys.exit(main())

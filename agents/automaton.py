@@ -31,21 +31,21 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from agents import frontier as fr
-from agents import policies
-from agents.control import Gains, Limits, tracking_controls
-from agents.geodesic import DetourCache
-from agents.guard import guarded_speed
-from agents.known_map import KnownMap
-from agents.potential import Neighbour, field_controls, field_force, neighbours_in_range
-from agents.sampler import rotate_direction
-from agents.tree import Expansion, LocalTree, ValueFn, expand
-from agents.value import ctarget_overlap, exploit_key, exploit_rho_t, explore_value, sat_axes
-from runtime import coverage as cov
-from runtime.fov import reduced_fov
+from hysense.agents import frontier as fr
+from hysense.agents import policies
+from hysense.agents.control import Gains, Limits, tracking_controls
+from hysense.agents.geodesic import DetourCache
+from hysense.agents.guard import guarded_speed
+from hysense.agents.known_map import KnownMap
+from hysense.agents.potential import Neighbour, field_controls, field_force, neighbours_in_range
+from hysense.agents.sampler import rotate_direction
+from hysense.agents.tree import Expansion, LocalTree, ValueFn, expand
+from hysense.agents.value import ctarget_overlap, exploit_key, exploit_rho_t, explore_value, sat_axes
+from hysense.runtime import coverage as cov
+from hysense.runtime.fov import reduced_fov
 
 if TYPE_CHECKING:
-    from runtime.scenario import AccurateCfg, PlannerCfg
+    from hysense.runtime.scenario import AccurateCfg, PlannerCfg
 
 EXPLORE, EXPLOIT, IDLE = "explore", "exploit", "idle"
 

@@ -29,20 +29,20 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from agents import automaton as am
-from agents import frontier, policies
-from agents.control import Gains, Limits
-from agents.known_map import KnownMap
-from agents.log import MeasurementLog, Resend
-from agents.potential import Neighbour
-from runtime import geometry as geo
-from runtime.fov import reduced_fov
-from runtime.messages import AgentLog, Command, Mode, Observation, Plan, Report
-from runtime.messages import KnownMap as KnownMapMsg
-from runtime.scenario import Scenario
+from hysense.agents import automaton as am
+from hysense.agents import frontier, policies
+from hysense.agents.control import Gains, Limits
+from hysense.agents.known_map import KnownMap
+from hysense.agents.log import MeasurementLog, Resend
+from hysense.agents.potential import Neighbour
+from hysense.runtime import geometry as geo
+from hysense.runtime.fov import reduced_fov
+from hysense.runtime.messages import AgentLog, Command, Mode, Observation, Plan, Report
+from hysense.runtime.messages import KnownMap as KnownMapMsg
+from hysense.runtime.scenario import Scenario
 
 if TYPE_CHECKING:
-    from agents.viz import AgentViz
+    from hysense.agents.viz import AgentViz
 
 _MODES: dict[str, Mode] = {"explore": "explore", "exploit": "exploit", "idle": "idle"}  # a Report's modes
 

@@ -26,10 +26,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from runtime import coverage as cov
+from hysense.runtime import coverage as cov
 
 if TYPE_CHECKING:
-    from runtime.messages import Coverage
+    from hysense.runtime.messages import Coverage
 
 
 @dataclasses.dataclass(frozen=True)

@@ -16,8 +16,8 @@ import numpy as np
 from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from agents.known_map import KnownMap
-from runtime import geometry as geo
+from hysense.agents.known_map import KnownMap
+from hysense.runtime import geometry as geo
 
 _SQ2 = math.sqrt(2.0)
 _EMPTY: dict[tuple[int, int, float], csr_matrix] = {}  # the graph of the empty grid, per grid shape

@@ -22,8 +22,8 @@ import math
 
 import numpy as np
 
-from agents.control import Limits
-from agents.known_map import KnownMap
+from hysense.agents.control import Limits
+from hysense.agents.known_map import KnownMap
 
 SCALES = (1.0, 0.5, 0.25)  # the speeds tried, as fractions of the command, before 0
 STEP = 0.025  # s, integration step of the prediction

@@ -23,7 +23,7 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 import pymunk
 
-from runtime import geometry as geo
+from hysense.runtime import geometry as geo
 
 WALL = 1.0  # m, thickness of the boundary walls (as world.physics.WALL)
 GROUND_CLEARANCE = 0.5  # m, as runtime.scenario.GROUND_CLEARANCE: a lower band below it collides

@@ -19,9 +19,9 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
-from runtime.agentlog import LogScan, scan_agent_log
-from runtime.agentlog import log_path as agent_log_path
-from runtime.messages import AgentLog, Measurement, ObstacleInfo, TargetInfo
+from hysense.runtime.agentlog import LogScan, scan_agent_log
+from hysense.runtime.agentlog import log_path as agent_log_path
+from hysense.runtime.messages import AgentLog, Measurement, ObstacleInfo, TargetInfo
 
 log = logging.getLogger("hysense.agent.log")
 

@@ -1,4 +1,5 @@
-"""The agent process of one robot: the bus wired to :class:`agents.core.AgentCore` (``python -m agents --id I …``).
+"""The agent process of one robot: the bus wired to :class:`agents.core.AgentCore`
+(``python -m hysense.agents --id I …``).
 
 Loop (lockstep): on ``Observation k`` (and, when a coordinator is live and in step, ``Plan k−1``,
 one declared join (:class:`runtime.join.Join`, exact k) waited on up to world.step_timeout, else the
@@ -31,19 +32,19 @@ import threading
 import time
 from collections.abc import Sequence
 
-from agents import frontier
-from agents.core import AgentCore, in_step, newer_plan
-from agents.log import MeasurementLog, log_path
-from agents.viz import AgentViz
-from runtime import keys, trace
-from runtime.bus import Peer
-from runtime.gaps import RoundTrip
-from runtime.join import Join
-from runtime.lockstep import Sequencer
-from runtime.messages import Coverage, Done, Observation, Plan
-from runtime.messages import KnownMap as KnownMapMsg
-from runtime.node import Node, NodeArgs, add_node_args, profiled
-from runtime.repair import Fetcher, Sender, serve
+from hysense.agents import frontier
+from hysense.agents.core import AgentCore, in_step, newer_plan
+from hysense.agents.log import MeasurementLog, log_path
+from hysense.agents.viz import AgentViz
+from hysense.runtime import keys, trace
+from hysense.runtime.bus import Peer
+from hysense.runtime.gaps import RoundTrip
+from hysense.runtime.join import Join
+from hysense.runtime.lockstep import Sequencer
+from hysense.runtime.messages import Coverage, Done, Observation, Plan
+from hysense.runtime.messages import KnownMap as KnownMapMsg
+from hysense.runtime.node import Node, NodeArgs, add_node_args, profiled
+from hysense.runtime.repair import Fetcher, Sender, serve
 
 
 class AgentNode(Node):

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from runtime import policies
+from hysense.runtime import policies
 
 
 def ordering(policy: str) -> str:

@@ -31,7 +31,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from runtime import geometry as geo
+from hysense.runtime import geometry as geo
 
 
 def potential(rho: float, eta1: float, rho0: float) -> float:

@@ -18,12 +18,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from agents.control import Gains, Limits, Rollout, forward_simulate, stopping_distance
-from agents.known_map import KnownMap
-from agents.sampler import Milestones, sample_milestones
+from hysense.agents.control import Gains, Limits, Rollout, forward_simulate, stopping_distance
+from hysense.agents.known_map import KnownMap
+from hysense.agents.sampler import Milestones, sample_milestones
 
 if TYPE_CHECKING:
-    from runtime.scenario import PlannerCfg
+    from hysense.runtime.scenario import PlannerCfg
 
 ValueFn = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (end poses (N, 3), milestones (N, 2)) -> (N,)
 

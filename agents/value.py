@@ -35,7 +35,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from runtime import geometry as geo
+from hysense.runtime import geometry as geo
 
 DETOUR_CLEAR = 1.0  # m: a detour below this (two cells of the path grid) counts as a clear straight way
 Detour = Callable[[np.ndarray], np.ndarray]  # (n, 2) points -> (n,) extra path length, m

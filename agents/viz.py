@@ -18,10 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from agents.automaton import Decision
-from agents.tree import Expansion, LocalTree
-from runtime.messages import Message
-from runtime.records import AgentPose, ModeChange, Trajectory, TreeUpdate
+from hysense.agents.automaton import Decision
+from hysense.agents.tree import Expansion, LocalTree
+from hysense.runtime.messages import Message
+from hysense.runtime.records import AgentPose, ModeChange, Trajectory, TreeUpdate
 
 log = logging.getLogger("hysense.agent.viz")
 

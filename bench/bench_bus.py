@@ -1,4 +1,4 @@
-"""``python -m bench.bench_bus [--json] [-n N]``: bus round trip against raw Zenoh, side by side.
+"""``python -m hysense.bench.bench_bus [--json] [-n N]``: bus round trip against raw Zenoh, side by side.
 
 Two processes (this one and an echo child), a Zenoh router as a third process on a free loopback port,
 all started here. A round trip is: encode a Command, put it on ``ping`` through a declared publisher
@@ -33,9 +33,9 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from runtime import keys  # noqa: E402
-from runtime.bus import Bus, BusConfig  # noqa: E402
-from runtime.messages import Command  # noqa: E402
+from hysense.runtime import keys  # noqa: E402
+from hysense.runtime.bus import Bus, BusConfig  # noqa: E402
+from hysense.runtime.messages import Command  # noqa: E402
 
 ROUNDS = 10
 WARMUP = 100
@@ -93,7 +93,7 @@ def _measure(topology: str, router_ep: str, n: int) -> dict[str, Any]:
     raw_sub = bus.session.declare_subscriber(k["raw_pong"], lambda s: got.put(s.payload.to_bytes()))
     ping = bus.publisher(k["ping"])
     raw_ping = bus.session.declare_publisher(k["raw_ping"], congestion_control=zenoh.CongestionControl.BLOCK)
-    child = subprocess.Popen([sys.executable, "-m", "bench.bench_bus", "--echo", "--run", run,
+    child = subprocess.Popen([sys.executable, "-m", "hysense.bench.bench_bus", "--echo", "--run", run,
                               "--connect", router_ep, "--mode", topology], cwd=REPO,
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                              env=dict(os.environ, PYTHONPATH=str(REPO)))
@@ -172,7 +172,7 @@ def _codec_cost(n: int = 20_000) -> dict[str, float]:
 def run(json_out: bool, n: int = 2000) -> dict[str, Any]:
     """Measure both topologies; print a table (or JSON with ``json_out``); return the figures."""
     router_ep = _free_endpoint()
-    router = subprocess.Popen([sys.executable, "-m", "runtime.router", "--listen", router_ep], cwd=REPO,
+    router = subprocess.Popen([sys.executable, "-m", "hysense.runtime.router", "--listen", router_ep], cwd=REPO,
                               stdout=subprocess.PIPE, env=dict(os.environ, PYTHONPATH=str(REPO)))
     try:
         assert router.stdout is not None
@@ -212,7 +212,7 @@ def run(json_out: bool, n: int = 2000) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m bench.bench_bus", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m hysense.bench.bench_bus", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("-n", type=int, default=2000, help="round trips per side and topology")

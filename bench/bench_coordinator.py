@@ -28,13 +28,13 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from coordinator import assign as asg  # noqa: E402
-from coordinator import info  # noqa: E402
-from coordinator.core import Coordinator  # noqa: E402
-from coordinator.offline import OfflineResult, configure, simulate  # noqa: E402
-from runtime.messages import Measurement, Report  # noqa: E402
-from runtime.scenario import PriorCfg, Scenario, load_scenario  # noqa: E402
-from runtime.sensor_model import SensorModel  # noqa: E402
+from hysense.coordinator import assign as asg  # noqa: E402
+from hysense.coordinator import info  # noqa: E402
+from hysense.coordinator.core import Coordinator  # noqa: E402
+from hysense.coordinator.offline import OfflineResult, configure, simulate  # noqa: E402
+from hysense.runtime.messages import Measurement, Report  # noqa: E402
+from hysense.runtime.scenario import PriorCfg, Scenario, load_scenario  # noqa: E402
+from hysense.runtime.sensor_model import SensorModel  # noqa: E402
 
 PAPER = REPO / "scenarios" / "paper.toml"
 

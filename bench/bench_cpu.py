@@ -1,8 +1,8 @@
-"""``python -m bench.bench_cpu [--json] [--robots N] [--seed S]``: CPU time per tick of every process.
+"""``python -m hysense.bench.bench_cpu [--json] [--robots N] [--seed S]``: CPU time per tick of every process.
 
 Two lockstep runs of the paper scenario that differ only in length (``world.time_limit`` 20 and
 120 s, goal all 12 targets and τ as high as allowed so that both end at the time limit), each a fresh
-``python -m launch run … --no-record`` subprocess (``bench_scale.long_mission``). Each process's CPU
+``python -m hysense.launch run … --no-record`` subprocess (``bench_scale.long_mission``). Each process's CPU
 time (user + system, from wait4's rusage: ``result.json`` ``processes[].cpu_s``) in the long run less
 that in the short run,
 over the ticks between them, is its CPU per tick with start-up and shut-down cancelled out. On a
@@ -19,7 +19,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench.bench_scale import long_mission
+from hysense.bench.bench_scale import long_mission
 
 MIN_TICKS = 400  # with 16 robots the long run ends at the goal 70 ticks after the short one: results
 # of −10 to 72 ms per tick from the same command (BENCHMARKS.md, Scale)
@@ -42,7 +42,7 @@ def per_tick(short: dict, long: dict) -> dict[str, list[float]]:
 
 
 def run(json_out: bool = False, argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(prog="python -m bench.bench_cpu")
+    ap = argparse.ArgumentParser(prog="python -m hysense.bench.bench_cpu")
     ap.add_argument("--robots", type=int, default=3)
     ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args(argv)

@@ -48,7 +48,7 @@ def _children_cpu() -> float:
 
 def mission(engine: str, robots: int, seed: int, out: Path) -> dict[str, Any]:
     """One ``hysense run --engine ENGINE``: wall and CPU seconds, and its trajectory hash."""
-    cmd = [sys.executable, "-m", "launch", "run", str(SCENARIO), "--robots", str(robots), "--seed", str(seed),
+    cmd = [sys.executable, "-m", "hysense.launch", "run", str(SCENARIO), "--robots", str(robots), "--seed", str(seed),
            "--engine", engine, "--out", str(out), *COMMON]
     cpu0, t0 = _children_cpu(), time.monotonic()
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=3600)
@@ -64,7 +64,7 @@ def mission(engine: str, robots: int, seed: int, out: Path) -> dict[str, Any]:
 
 def sweep(engine: str, seeds: int, jobs: int, out: Path) -> float:
     """One ``hysense sweep --engine ENGINE --jobs J`` of ``seeds`` seeds: its wall time."""
-    cmd = [sys.executable, "-m", "launch", "sweep", str(SCENARIO), "--seeds", str(seeds), "--conditions",
+    cmd = [sys.executable, "-m", "hysense.launch", "sweep", str(SCENARIO), "--seeds", str(seeds), "--conditions",
            "info-known", "--robots", "3", "--engine", engine, "--jobs", str(jobs), "-o", str(out), *COMMON]
     t0 = time.monotonic()
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=7200)
@@ -103,7 +103,8 @@ def hash_matrix(path: Path, seeds: int) -> dict[str, Any]:
             res = {}
             for e in ENGINES:
                 out = tmp / e
-                cmd = [sys.executable, "-m", "launch", "run", str(REPO / "scenarios" / scen), "--condition", cond,
+                cmd = [sys.executable, "-m", "hysense.launch", "run", str(REPO / "scenarios" / scen), "--condition",
+                       cond,
                        "--robots", str(robots), "--seed", str(seed), "--engine", e, "--out", str(out), *COMMON]
                 t0 = time.monotonic()
                 p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=3600)

@@ -43,7 +43,7 @@ while True:
 def ours(kind: str, seed: int, tmp: Path) -> float | None:
     spec = "kill:agent:1@5" if kind == "kill" else "stop:agent:1@5+3"
     out = tmp / f"{kind}-{seed}"
-    subprocess.run([sys.executable, "-m", "launch", "run", str(REPO / "scenarios" / "paper.toml"), "--seed",
+    subprocess.run([sys.executable, "-m", "hysense.launch", "run", str(REPO / "scenarios" / "paper.toml"), "--seed",
                     str(seed), "--quiet", "--no-record", "--fault", spec, "--out", str(out)], cwd=REPO,
                    capture_output=True, timeout=600, env=dict(os.environ, PYTHONPATH=str(REPO)))
     res = json.loads((out / "result.json").read_text())
@@ -53,10 +53,10 @@ def ours(kind: str, seed: int, tmp: Path) -> float | None:
 def baseline(kind: str) -> float:
     import zenoh
 
-    from launch.run import free_port
+    from hysense.launch.run import free_port
 
     ep = f"tcp/127.0.0.1:{free_port()}"
-    router = subprocess.Popen([sys.executable, "-m", "runtime.router", "--listen", ep], cwd=REPO,
+    router = subprocess.Popen([sys.executable, "-m", "hysense.runtime.router", "--listen", ep], cwd=REPO,
                               stdout=subprocess.PIPE, env=dict(os.environ, PYTHONPATH=str(REPO)))
     child = None
     try:
@@ -96,7 +96,7 @@ def baseline(kind: str) -> float:
 
 def run(json_out: bool = False, argv: list[str] | None = None) -> dict:
     if argv and argv[0] == "--gaps":  # lost messages and the RTF: bench/bench_gaps.py
-        from bench import bench_gaps
+        from hysense.bench import bench_gaps
         return bench_gaps.run(json_out, argv[1:])
     ap = argparse.ArgumentParser(prog="hysense bench faults")
     ap.add_argument("--repeats", type=int, default=3)

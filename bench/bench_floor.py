@@ -1,4 +1,4 @@
-"""``python -m bench.bench_floor [--json] [--robots 3,16] [--ticks N]``: lockstep with the work taken out.
+"""``python -m hysense.bench.bench_floor [--json] [--robots 3,16] [--ticks N]``: lockstep with the work taken out.
 
 What a lockstep tick costs before any sensing, physics, planning or fusion: the processes of
 ``hysense run`` (a router process; a world, a coordinator and N agents, each its own process and bus
@@ -49,11 +49,11 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from runtime import keys, sched  # noqa: E402
-from runtime.bus import Bus, BusConfig  # noqa: E402
-from runtime.join import Join  # noqa: E402
-from runtime.lockstep import Sequencer, Ticks  # noqa: E402
-from runtime.messages import Command, Measurement, Report, Tick  # noqa: E402
+from hysense.runtime import keys, sched  # noqa: E402
+from hysense.runtime.bus import Bus, BusConfig  # noqa: E402
+from hysense.runtime.join import Join  # noqa: E402
+from hysense.runtime.lockstep import Sequencer, Ticks  # noqa: E402
+from hysense.runtime.messages import Command, Measurement, Report, Tick  # noqa: E402
 
 SCENARIO = REPO / "scenarios" / "paper.toml"
 CORES = REPO / "bench" / "floor_cores.py"  # (run by its path: with --shells, the shells' tree comes first)
@@ -64,7 +64,7 @@ STEP_TIMEOUT = 10.0  # s: a barrier that waits longer than this means a process 
 
 
 def _scenario(robots: int) -> Any:
-    from runtime.scenario import load_scenario
+    from hysense.runtime.scenario import load_scenario
 
     return load_scenario(SCENARIO, seed=1, overrides=[f"robots.count={robots}"])
 
@@ -114,7 +114,7 @@ def _raw_subscribe(bus: Bus, key: str, handler: Any) -> None:
 
 def world(bus: Bus, robots: int, ticks: int) -> None:
     """(raw) Put the set-up's Observations' bytes again every tick, then Tick k; wait for every Command k."""
-    from world.sim import WorldSim
+    from hysense.world.sim import WorldSim
 
     sim = WorldSim(_scenario(robots))
     obs0 = sim.sense(list(range(robots)))
@@ -190,7 +190,7 @@ def agent(bus: Bus, robot: int) -> None:
 
 def coordinator(bus: Bus, robots: int) -> None:
     """(raw) Once every Report k is in, put Plan k's bytes (the null coordinator's plan)."""
-    from bench.floor_cores import NullCoordinator
+    from hysense.bench.floor_cores import NullCoordinator
 
     run = bus.run
     plan_pub = bus.publisher(keys.plan(run))
@@ -257,7 +257,7 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
     coordinator's and agents' shells from another checkout (a baseline)."""
     tag = "raw" if raw else "bridge" if bridge else "ours"
     run = f"floor-{os.getpid()}-{robots}-{tag}-{int(time.time() * 1e3) % 100000}"
-    from launch.run import free_port  # (the runner's only: the roles need none of the launcher)
+    from hysense.launch.run import free_port  # (the runner's only: the roles need none of the launcher)
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     env = dict(os.environ, PYTHONPATH=str(REPO))
@@ -265,7 +265,7 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
     bus = None
     logs = Path(tempfile.mkdtemp(prefix="floor-"))  # the shells' stderr, shown if the run fails
     try:
-        router = subprocess.Popen([sys.executable, "-m", "runtime.router", "--listen", ep, "--sched", "batch",
+        router = subprocess.Popen([sys.executable, "-m", "hysense.runtime.router", "--listen", ep, "--sched", "batch",
                                    "--log-level", "WARNING"], cwd=REPO, env=env,
                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
         procs.append(("router", router))
@@ -350,7 +350,7 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
 def _start_raw(procs: list[tuple[str, subprocess.Popen]], run: str, ep: str, robots: int, ticks: int,
                env: dict[str, str]) -> None:
     """(raw) The roles of this module, then "go" to the world once all of them are ready."""
-    base = [sys.executable, "-m", "bench.bench_floor", "--run", run, "--connect", ep, "--robots", str(robots),
+    base = [sys.executable, "-m", "hysense.bench.bench_floor", "--run", run, "--connect", ep, "--robots", str(robots),
             "--ticks", str(ticks)]
     roles = [("coordinator", ["--role", "coordinator"])] + \
         [("agent", ["--role", "agent", "--id", str(r)]) for r in range(robots)] + [("world", ["--role", "world"])]
@@ -403,7 +403,8 @@ def _tails(logs: Path) -> str:
 
 
 def _start_bridge(run: str, ep: str, robots: int, env: dict[str, str], rate: float | None) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "bridge", "--run", run, "--connect", ep, "--scenario", str(SCENARIO),
+    return subprocess.Popen([sys.executable, "-m", "hysense.bridge", "--run", run, "--connect", ep, "--scenario",
+                             str(SCENARIO),
                              "--seed", "1", "--set", f"robots.count={robots}", "--no-record", "--sched", "batch",
                              "--log-level", "WARNING", *(["--rate", str(rate)] if rate is not None else [])],
                             cwd=REPO, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
@@ -422,7 +423,7 @@ def _wait_ros_node(bus: Bus, timeout: float = 30.0) -> None:
 
 
 def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
-    ap = argparse.ArgumentParser(prog="python -m bench.bench_floor", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m hysense.bench.bench_floor", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--robots", default="3,16", help="robot counts, comma-separated")
     ap.add_argument("--ticks", type=int, default=300, help="measured ticks per run")
@@ -487,7 +488,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv is None:
         argv = sys.argv[1:]
     if "--role" in argv:
-        p = argparse.ArgumentParser(prog="python -m bench.bench_floor --role")
+        p = argparse.ArgumentParser(prog="python -m hysense.bench.bench_floor --role")
         p.add_argument("--role", choices=["world", "agent", "coordinator"], required=True)
         p.add_argument("--id", default="0")
         p.add_argument("--run", required=True)

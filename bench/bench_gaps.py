@@ -31,7 +31,7 @@ _ASKED = re.compile(r"(\d+) (?:command|report)\(s\) asked for \((\d+) answered, 
 
 
 def one(tree: Path, seed: int, fault: str | None, out: Path, extra: list[str]) -> dict:
-    args = [sys.executable, "-m", "launch", "run", str(tree / "scenarios" / "paper.toml"), "--seed", str(seed),
+    args = [sys.executable, "-m", "hysense.launch", "run", str(tree / "scenarios" / "paper.toml"), "--seed", str(seed),
             "--quiet", "--no-record", "--out", str(out), *extra]
     if fault:
         args += ["--fault", fault]

@@ -1,4 +1,4 @@
-"""``python -m bench.bench_planner [--json] [-n N]``: the time of one tree update of the agent's planner.
+"""``python -m hysense.bench.bench_planner [--json] [-n N]``: the time of one tree update of the agent's planner.
 
 The paper scenario's defaults: the known map of scenarios/paper.toml (every obstacle and grounded
 target, inflated), one robot mid-run in EXPLOIT with two assigned targets (one grounded, one airborne,
@@ -30,14 +30,14 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from agents import automaton as am  # noqa: E402
-from agents import frontier as fr  # noqa: E402
-from agents.control import Gains, Limits  # noqa: E402
-from agents.known_map import KnownMap  # noqa: E402
-from agents.tree import expand  # noqa: E402
-from runtime import coverage as cov  # noqa: E402
-from runtime import geometry as geo  # noqa: E402
-from runtime.scenario import load_scenario  # noqa: E402
+from hysense.agents import automaton as am  # noqa: E402
+from hysense.agents import frontier as fr  # noqa: E402
+from hysense.agents.control import Gains, Limits  # noqa: E402
+from hysense.agents.known_map import KnownMap  # noqa: E402
+from hysense.agents.tree import expand  # noqa: E402
+from hysense.runtime import coverage as cov  # noqa: E402
+from hysense.runtime import geometry as geo  # noqa: E402
+from hysense.runtime.scenario import load_scenario  # noqa: E402
 
 SCAN_RAYS = 16
 

@@ -1,4 +1,4 @@
-"""``python -m bench.bench_recording [--json] [--seed S] [--pairs N] [--natural] [--set K=V …]``: what
+"""``python -m hysense.bench.bench_recording [--json] [--seed S] [--pairs N] [--natural] [--set K=V …]``: what
 recording costs.
 
 The same lockstep mission (``hysense run scenarios/paper.toml --seed S --quiet``, each a fresh
@@ -68,7 +68,7 @@ import atexit, importlib.abc, importlib.util, json, os, resource, sys, time, typ
 
 _OUT = os.environ["HS_PROBE_OUT"]
 _T = {}
-_VIZ = ("world.viz", "coordinator.viz", "agents.viz")
+_VIZ = ("hysense.world.viz", "hysense.coordinator.viz", "hysense.agents.viz")
 
 
 def _timed(f, key):
@@ -85,7 +85,7 @@ def _timed(f, key):
 
 def _patch(module):
     name = module.__name__
-    if name == "runtime.recording":
+    if name == "hysense.runtime.recording":
         orig = module.open_recording
 
         def open_recording(*a, **kw):
@@ -105,7 +105,7 @@ def _patch(module):
 
 class _Finder(importlib.abc.MetaPathFinder):
     def find_spec(self, fullname, path, target=None):
-        if fullname not in _VIZ + ("runtime.recording",):
+        if fullname not in _VIZ + ("hysense.runtime.recording",):
             return None
         sys.meta_path.remove(self)
         try:
@@ -139,6 +139,7 @@ atexit.register(_dump)
 def _process_name(argv: list[str]) -> str:
     """world / coordinator / agent-1 / launch / router, from a child's original command line."""
     mod = argv[argv.index("-m") + 1] if "-m" in argv else Path(argv[1] if len(argv) > 1 else argv[0]).name
+    mod = mod.removeprefix("hysense.")
     mod = {"agents": "agent", "runtime.router": "router", "rerun_cli": "rerun",
            "recorder": "recorder"}.get(mod, mod)
     if "--id" in argv:
@@ -181,7 +182,7 @@ def one_run(out: Path, seed: int, record: bool, extra: list[str], timeout: float
     """One ``hysense run`` in a subprocess; its result.json plus the command's own wall time."""
     run_id = f"bench-rec-{'r' if record else 'n'}-{secrets.token_hex(4)}"
     d = out / run_id
-    argv = [sys.executable, "-m", "launch", "run", SCENARIO, "--seed", str(seed), "--quiet",
+    argv = [sys.executable, "-m", "hysense.launch", "run", SCENARIO, "--seed", str(seed), "--quiet",
             "--out", str(d), "--run-id", run_id, *extra] + ([] if record else ["--no-record"])
     env = {**os.environ, "PYTHONPATH": str(REPO), "CI": os.environ.get("CI", "true"), **(env or {})}
     ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -200,7 +201,7 @@ def one_run(out: Path, seed: int, record: bool, extra: list[str], timeout: float
 def per_process(run_dir: Path) -> dict[str, Any]:
     """Bytes and records of each process's capture file, the merged file's bytes and the recorder's
     own summary (records rendered, its wall time, how long it took after the fleet was down)."""
-    from runtime.recording import SUFFIX, RecordReader
+    from hysense.runtime.recording import SUFFIX, RecordReader
 
     out: dict[str, Any] = {}
     for f in sorted((run_dir / "rrd").glob(f"*{SUFFIX}")):
@@ -217,7 +218,7 @@ def per_process(run_dir: Path) -> dict[str, Any]:
 
 
 def run(json_out: bool = False, argv: list[str] | None = None) -> dict[str, Any]:
-    ap = argparse.ArgumentParser(prog="python -m bench.bench_recording", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m hysense.bench.bench_recording", description=__doc__.split("\n")[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--pairs", type=int, default=2, help="recorded/unrecorded pairs (medians are reported)")

@@ -36,10 +36,11 @@ TAU = 0.99999  # classification threshold as high as allowed (τ < 1): runs last
 
 def long_mission(robots: int, seed: int, sim_time: float, out: Path, topology: str = "client",
                  record: bool = False, tree: Path = REPO) -> dict:
-    """One fresh ``python -m launch run`` of the paper scenario in lockstep that lasts as long as it can
+    """One fresh ``python -m hysense.launch run`` of the paper scenario in lockstep that lasts as long as it can
     (goal every target, τ = TAU, ``world.time_limit`` = ``sim_time``), with the code of checkout
     ``tree``; its result.json."""
-    args = [sys.executable, "-m", "launch", "run", str(tree / "scenarios" / "paper.toml"), "--robots", str(robots),
+    args = [sys.executable, "-m", "hysense.launch", "run", str(tree / "scenarios" / "paper.toml"), "--robots",
+            str(robots),
             "--seed", str(seed), "--quiet", "--topology", topology, "--out", str(out),
             "--set", f"world.time_limit={sim_time}", "--set", "coordinator.goal=12", "--set", f"coordinator.tau={TAU}"]
     if not record:

@@ -1,4 +1,4 @@
-"""``python -m bench.bench_sense [--json] [--robots 3,16] [--ticks N]``: the world's per-tick sensing
+"""``python -m hysense.bench.bench_sense [--json] [--robots 3,16] [--ticks N]``: the world's per-tick sensing
 and physics of the paper scenario, in one process (no bus): the two pieces of the world's work that
 every lockstep tick waits for.
 
@@ -25,8 +25,8 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from runtime.scenario import load_scenario  # noqa: E402
-from world.sim import WorldSim  # noqa: E402
+from hysense.runtime.scenario import load_scenario  # noqa: E402
+from hysense.world.sim import WorldSim  # noqa: E402
 
 
 def measure(robots: int, ticks: int) -> dict:
@@ -49,7 +49,7 @@ def measure(robots: int, ticks: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.bench_sense", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m hysense.bench.bench_sense", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--robots", default="3,16")

@@ -59,7 +59,7 @@ def schedule(seed: int, robots: int = 3) -> tuple[str, list[str], list[str]]:
 
 def one_run(seed: int, faults: list[str], restart: list[str], robots: int, out: Path, timeout: float
             ) -> dict[str, Any]:
-    argv = [sys.executable, "-m", "launch", "run", str(PAPER), "--seed", str(seed), "--robots", str(robots),
+    argv = [sys.executable, "-m", "hysense.launch", "run", str(PAPER), "--seed", str(seed), "--robots", str(robots),
             "--no-record", "--quiet", "--set", "world.step_timeout=30", "--out", str(out)]
     for f in faults:
         argv += ["--fault", f]

@@ -1,6 +1,6 @@
 """Benchmark of the world alone (no network): physics + sensing at 10 Hz with both FOVs and targets.
 
-``python -m bench.bench_world --json`` prints a JSON object with
+``python -m hysense.bench.bench_world --json`` prints a JSON object with
 - ``rtf_100x16``: real-time factor (sim seconds per wall second) of 100 robots × 16 rays;
 - ``rtf_1000x8``: the same for 1,000 robots × 8 rays;
 - ``world_rays_per_s``: rays of the range fan per wall second of the world's whole sensing pass
@@ -26,11 +26,11 @@ import numpy as np
 import pymunk
 from scipy.spatial import cKDTree
 
-from runtime import geometry as geo
-from runtime.mapgen import generate_map
-from runtime.scenario import GenerateCfg, Scenario, load_scenario
-from world.physics import SOLID
-from world.sim import WorldSim
+from hysense.runtime import geometry as geo
+from hysense.runtime.mapgen import generate_map
+from hysense.runtime.scenario import GenerateCfg, Scenario, load_scenario
+from hysense.world.physics import SOLID
+from hysense.world.sim import WorldSim
 
 PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 AREA_PER_ROBOT = 400.0  # m²

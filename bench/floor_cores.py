@@ -1,6 +1,6 @@
-"""The real shells with null cores, for ``bench.bench_floor``: ``python -m bench.floor_cores ROLE NODE-ARGS``.
+"""The real shells with null cores, for ``bench.bench_floor``: ``python -m hysense.bench.floor_cores ROLE NODE-ARGS``.
 
-ROLE is ``world``, ``coordinator`` or ``agent``; the node arguments are those of ``python -m world``
+ROLE is ``world``, ``coordinator`` or ``agent``; the node arguments are those of ``python -m hysense.world``
 and the others (runtime/node.py). Each process is the real shell (``WorldNode``, ``CoordinatorNode``,
 ``AgentNode``: its subscriptions, joins, gap repair, liveliness, puts and queryables), with only its
 pure core swapped for one that does no domain work:
@@ -26,14 +26,14 @@ from collections.abc import Iterable, Mapping, Sequence
 import msgspec
 import numpy as np
 
-from agents import automaton
-from coordinator.core import Coordinator
-from coordinator.node import CoordinatorNode
-from runtime.messages import Observation, Plan, PlanTarget, Report
-from runtime.node import NodeArgs, parse_node_args
-from runtime.scenario import Scenario
-from world.node import WorldNode
-from world.sim import WorldSim
+from hysense.agents import automaton
+from hysense.coordinator.core import Coordinator
+from hysense.coordinator.node import CoordinatorNode
+from hysense.runtime.messages import Observation, Plan, PlanTarget, Report
+from hysense.runtime.node import NodeArgs, parse_node_args
+from hysense.runtime.scenario import Scenario
+from hysense.world.node import WorldNode
+from hysense.world.sim import WorldSim
 
 
 class NullWorld(WorldSim):
@@ -109,26 +109,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     role = argv.pop(0) if argv else ""
     if role == "world":
-        import world.node as wn
+        import hysense.world.node as wn
 
         if not hasattr(wn.WorldNode, "make_sim"):  # (a checkout whose shell has no hook: its module's name)
             wn.WorldSim = NullWorld  # type: ignore[misc]  # an older shell has no hook: replace its class
             return wn.WorldNode.main(argv)
         return NullWorldNode.main(argv)
     if role == "coordinator":
-        import coordinator.node as cn
+        import hysense.coordinator.node as cn
 
-        args: NodeArgs = parse_node_args(argv, prog="python -m bench.floor_cores coordinator")
+        args: NodeArgs = parse_node_args(argv, prog="python -m hysense.bench.floor_cores coordinator")
         if not hasattr(cn.CoordinatorNode, "make_core"):
             cn.Coordinator = NullCoordinator  # type: ignore[misc]  # an older shell has no hook: replace its class
             return cn.CoordinatorNode(args).run()
         return NullCoordinatorNode(args).run()
     if role == "agent":
         automaton.step = null_step  # (the agent's core calls automaton.step: its decision is all it skips)
-        from agents.node import main as agent_main
+        from hysense.agents.node import main as agent_main
 
         return agent_main(argv)
-    print(f"python -m bench.floor_cores: role {role!r}: expected world, coordinator or agent", file=sys.stderr)
+    print(f"python -m hysense.bench.floor_cores: role {role!r}: expected world, coordinator or agent", file=sys.stderr)
     return 2
 
 

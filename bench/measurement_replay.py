@@ -1,4 +1,4 @@
-"""``python -m bench.measurement_replay SWEEP_DIR CONDITION…``: where a condition spends its accurate
+"""``python -m hysense.bench.measurement_replay SWEEP_DIR CONDITION…``: where a condition spends its accurate
 measurements, and what each one was worth.
 
 For every run of each condition in a sweep directory, every measurement the agents logged
@@ -27,11 +27,11 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from agents.log import MeasurementLog  # noqa: E402
-from coordinator import info  # noqa: E402
-from coordinator.registry import Registry  # noqa: E402
-from runtime.agentlog import LOG_GLOB  # noqa: E402
-from runtime.scenario import load_scenario  # noqa: E402
+from hysense.agents.log import MeasurementLog  # noqa: E402
+from hysense.coordinator import info  # noqa: E402
+from hysense.coordinator.registry import Registry  # noqa: E402
+from hysense.runtime.agentlog import LOG_GLOB  # noqa: E402
+from hysense.runtime.scenario import load_scenario  # noqa: E402
 
 LOW_V = 0.05  # bits
 
@@ -77,7 +77,7 @@ def summarize(runs: list[dict[str, float]]) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m bench.measurement_replay")
+    ap = argparse.ArgumentParser(prog="python -m hysense.bench.measurement_replay")
     ap.add_argument("sweep_dir", type=Path)
     ap.add_argument("conditions", nargs="+")
     ap.add_argument("--json", action="store_true", help="one JSON object per condition")

@@ -1,4 +1,4 @@
-"""``python -m bench.search_distance SWEEP_DIR CONDITION…``: how much of a run's distance went on finding
+"""``python -m hysense.bench.search_distance SWEEP_DIR CONDITION…``: how much of a run's distance went on finding
 the targets it needed.
 
 For every run of the named conditions in a sweep directory, from the agents' persisted logs
@@ -28,8 +28,8 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from runtime.agentlog import LOG_GLOB  # noqa: E402
-from runtime.messages import AgentLog, MessageError  # noqa: E402
+from hysense.runtime.agentlog import LOG_GLOB  # noqa: E402
+from hysense.runtime.messages import AgentLog, MessageError  # noqa: E402
 
 
 def read_log(path: Path) -> list[AgentLog]:

@@ -1,4 +1,4 @@
-"""``python -m bench.timeline DIR [--json]``: where a lockstep tick's wall time goes.
+"""``python -m hysense.bench.timeline DIR [--json]``: where a lockstep tick's wall time goes.
 
 Reads the ``*.trace`` files a run leaves with ``HYSENSE_TRACE=DIR`` set (runtime/trace.py: every
 process on one machine, so one monotonic clock) and reports, over the ticks of the run (the first
@@ -81,7 +81,7 @@ def summary(d: Path) -> dict[str, dict[str, float]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.timeline", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m hysense.bench.timeline", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dir", type=Path, help="the HYSENSE_TRACE directory of one run")
     ap.add_argument("--json", action="store_true")

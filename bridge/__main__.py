@@ -1,5 +1,5 @@
-"""``python -m bridge``: the ROS 2 bridge process (bridge/node.py)."""
+"""``python -m hysense.bridge``: the ROS 2 bridge process (bridge/node.py)."""
 
-from bridge.node import main
+from hysense.bridge.node import main
 
 raise SystemExit(main())

@@ -18,10 +18,10 @@ import threading
 import time
 from typing import Any
 
-from runtime import keys
-from runtime.bus import Bus
-from runtime.messages import AgentLog, Command, Observation, Report
-from runtime.scenario import RobotsCfg, Scenario, WorldCfg
+from hysense.runtime import keys
+from hysense.runtime.bus import Bus
+from hysense.runtime.messages import AgentLog, Command, Observation, Report
+from hysense.runtime.scenario import RobotsCfg, Scenario, WorldCfg
 
 
 class RosAgent:

@@ -20,7 +20,7 @@ def add_parser(sub: Any) -> None:
 
 
 def _cmd_mcap(a: argparse.Namespace) -> int:
-    from bridge.mcap_export import ExportError, export_mcap
+    from hysense.bridge.mcap_export import ExportError, export_mcap
 
     src = Path(a.run)
     run_dir = src.parent if src.is_file() else src
@@ -40,7 +40,7 @@ def _cmd_mcap(a: argparse.Namespace) -> int:
 
 def cmd_inspect_mcap(path: Path, as_json: bool) -> int:
     """``hysense inspect RUN.mcap``: topics, types, counts and the time range."""
-    from bridge.mcap_export import ExportError, format_mcap, inspect_mcap
+    from hysense.bridge.mcap_export import ExportError, format_mcap, inspect_mcap
 
     try:
         info = inspect_mcap(Path(path))

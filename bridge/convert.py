@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from bridge.wire import types
+from hysense.bridge.wire import types
 
 WORLD = "world"
 CLOCK, TF, ODOM, SCAN, GOAL = "/clock", "/tf", "/robot{i}/odom", "/robot{i}/scan", "/robot{i}/goal"

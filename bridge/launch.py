@@ -25,7 +25,7 @@ def parse_agent_spec(spec: str, robots: int) -> int:
 
 def start_bridge(m: Any) -> None:
     """Add and start the bridge child of Mission ``m`` (its options: ros_domain, ros2_agent)."""
-    from launch.supervisor import RestartPolicy, python_module_argv
+    from hysense.launch.supervisor import RestartPolicy, python_module_argv
 
     robot = m.o.ros2_agent
     role, node_id = ("agent", str(robot)) if robot is not None else ("bridge", "0")
@@ -34,6 +34,6 @@ def start_bridge(m: Any) -> None:
         extra += ["--agent", str(robot)]
 
     def argv(inc: int) -> list[str]:
-        return python_module_argv("bridge", *m._common(role, node_id, inc), *extra)  # noqa: SLF001
+        return python_module_argv("hysense.bridge", *m._common(role, node_id, inc), *extra)  # noqa: SLF001
 
     m.sup.start(m.sup.add(role, node_id, argv, RestartPolicy.parse("never")))

@@ -40,9 +40,9 @@ from typing import Any
 
 import numpy as np
 
-from bridge import convert as cv
-from bridge import grid, wire
-from recorder.rrd import column
+from hysense.bridge import convert as cv
+from hysense.bridge import grid, wire
+from hysense.recorder.rrd import column
 
 _ROBOT_RE = re.compile(r"^/world/robots/(\d+)$")
 _SCAN_RE = re.compile(r"^/world/scan/(\d+)$")
@@ -63,7 +63,7 @@ class RecordingSource:
     and the export."""
 
     def __init__(self, rrd: Path):
-        from recorder.rrd import RrdError, open_rrd
+        from hysense.recorder.rrd import RrdError, open_rrd
 
         try:
             f = open_rrd(rrd)

@@ -1,4 +1,4 @@
-"""``hysense node ros2`` (``python -m bridge``): a run, republished for ROS 2 on the rmw_zenoh wire.
+"""``hysense node ros2`` (``python -m hysense.bridge``): a run, republished for ROS 2 on the rmw_zenoh wire.
 
 A Zenoh client of the run's router, like every process of the run, with one ROS 2 node
 (``hysense_bridge`` unless ``--node-name`` says otherwise) in domain ``--ros-domain`` (default 0).
@@ -42,17 +42,17 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from bridge import cdr, grid, wire
-from bridge import convert as cv
-from bridge.agent import RosAgent
-from bridge.publish import RosNode
-from runtime import keys
-from runtime.bus import Peer
-from runtime.coverage import decode_rows
-from runtime.messages import Coverage, KnownMap, MessageError, Observation, Plan, Report, decoder_of
-from runtime.messages import Done as DoneMsg
-from runtime.node import Node, NodeArgs, add_node_args, profiled
-from runtime.scenario import Scenario, load_scenario
+from hysense.bridge import cdr, grid, wire
+from hysense.bridge import convert as cv
+from hysense.bridge.agent import RosAgent
+from hysense.bridge.publish import RosNode
+from hysense.runtime import keys
+from hysense.runtime.bus import Peer
+from hysense.runtime.coverage import decode_rows
+from hysense.runtime.messages import Coverage, KnownMap, MessageError, Observation, Plan, Report, decoder_of
+from hysense.runtime.messages import Done as DoneMsg
+from hysense.runtime.node import Node, NodeArgs, add_node_args, profiled
+from hysense.runtime.scenario import Scenario, load_scenario
 
 QUEUE = 512
 RATE = 20.0  # Hz of wall time: a viewer (rviz2) moves smoothly at 20 frames a second

@@ -24,7 +24,7 @@ from typing import Any
 import zenoh
 import zenoh.ext
 
-from bridge import wire
+from hysense.bridge import wire
 
 log = logging.getLogger("hysense.bridge")
 HEARTBEAT = 0.5  # s: rmw_zenoh_cpp's SAMPLE_MISS_DETECTION_HEARTBEAT_PERIOD (500 ms)

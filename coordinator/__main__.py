@@ -1,3 +1,3 @@
-from coordinator.node import main
+from hysense.coordinator.node import main
 
 raise SystemExit(main())

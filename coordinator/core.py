@@ -25,16 +25,16 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from coordinator import assign as asg
-from coordinator import info
-from coordinator import mission as ms
-from coordinator.coverage import CoverageMap
-from coordinator.fusion import MeasId
-from coordinator.registry import AddResult, Registry, TargetStatus
-from coordinator.tau import TauValues
-from runtime import coverage as cov
-from runtime import policies
-from runtime.messages import (
+from hysense.coordinator import assign as asg
+from hysense.coordinator import info
+from hysense.coordinator import mission as ms
+from hysense.coordinator.coverage import CoverageMap
+from hysense.coordinator.fusion import MeasId
+from hysense.coordinator.registry import AddResult, Registry, TargetStatus
+from hysense.coordinator.tau import TauValues
+from hysense.runtime import coverage as cov
+from hysense.runtime import policies
+from hysense.runtime.messages import (
     AgentLog,
     CoordState,
     Coverage,
@@ -46,8 +46,8 @@ from runtime.messages import (
     Report,
     Status,
 )
-from runtime.scenario import Scenario
-from runtime.sensor_model import SensorModel
+from hysense.runtime.scenario import Scenario
+from hysense.runtime.sensor_model import SensorModel
 
 RNG_KEY = 0xC00D  # spawn key of the coordinator's own stream under SeedSequence(scenario.seed)
 MAX_SLOTS = 4  # robots per target the Hungarian rule values (marginal information of the 1st … 4th)

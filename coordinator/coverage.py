@@ -23,9 +23,9 @@ from typing import Literal
 
 import numpy as np
 
-from runtime import coverage as cov
-from runtime import geometry as geo
-from runtime.messages import Coverage
+from hysense.runtime import coverage as cov
+from hysense.runtime import geometry as geo
+from hysense.runtime.messages import Coverage
 
 
 class CoverageMap:

@@ -20,9 +20,9 @@ from collections.abc import Callable, Iterable
 
 import numpy as np
 
-from runtime.messages import Measurement
-from runtime.prior import starting_log_belief
-from runtime.sensor_model import SensorModel
+from hysense.runtime.messages import Measurement
+from hysense.runtime.prior import starting_log_belief
+from hysense.runtime.sensor_model import SensorModel
 
 LOG_FLOOR = 1e-12  # smallest probability taken into a log
 

@@ -45,19 +45,19 @@ from collections.abc import Sequence
 
 import msgspec
 
-from coordinator.core import Coordinator
-from coordinator.viz import CoordViz
-from runtime import keys, trace
-from runtime.agentlog import log_path as agent_log_path
-from runtime.agentlog import merged, scan_agent_log
-from runtime.bus import Peer, RateLimitedLog
-from runtime.gaps import GapRepair, RoundTrip
-from runtime.join import Join
-from runtime.lockstep import Peers, Ticks
-from runtime.messages import AgentLog, Coverage, KnownMap, Plan, Report, Tick
-from runtime.node import Node, NodeArgs, parse_node_args, profiled
-from runtime.repair import Fetcher, Sender, serve
-from runtime.scenario import Scenario
+from hysense.coordinator.core import Coordinator
+from hysense.coordinator.viz import CoordViz
+from hysense.runtime import keys, trace
+from hysense.runtime.agentlog import log_path as agent_log_path
+from hysense.runtime.agentlog import merged, scan_agent_log
+from hysense.runtime.bus import Peer, RateLimitedLog
+from hysense.runtime.gaps import GapRepair, RoundTrip
+from hysense.runtime.join import Join
+from hysense.runtime.lockstep import Peers, Ticks
+from hysense.runtime.messages import AgentLog, Coverage, KnownMap, Plan, Report, Tick
+from hysense.runtime.node import Node, NodeArgs, parse_node_args, profiled
+from hysense.runtime.repair import Fetcher, Sender, serve
+from hysense.runtime.scenario import Scenario
 
 STATUS_PERIOD = 0.5  # s of wall time between Status messages
 DONE_REPEATS = 3  # Done is published this many times (and stays available by query) ...

@@ -32,13 +32,13 @@ from typing import Any
 
 import numpy as np
 
-from coordinator.core import Coordinator
-from runtime import geometry as geo
-from runtime.cfgparse import ScenarioError, coerce
-from runtime.messages import Measurement, Report, TargetInfo
-from runtime.prior import w_count
-from runtime.scenario import CoordinatorCfg, MissionCfg, Scenario
-from runtime.sensor_model import SensorModel
+from hysense.coordinator.core import Coordinator
+from hysense.runtime import geometry as geo
+from hysense.runtime.cfgparse import ScenarioError, coerce
+from hysense.runtime.messages import Measurement, Report, TargetInfo
+from hysense.runtime.prior import w_count
+from hysense.runtime.scenario import CoordinatorCfg, MissionCfg, Scenario
+from hysense.runtime.sensor_model import SensorModel
 
 
 @dataclasses.dataclass(frozen=True)

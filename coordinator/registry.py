@@ -31,11 +31,11 @@ from collections.abc import Iterable, Mapping
 
 import numpy as np
 
-from coordinator.fusion import MeasId, TargetBelief, fuse_all, max_belief_difference, measurement_problem
-from runtime.messages import Measurement, ObstacleInfo, TargetInfo
-from runtime.prior import PriorKnowledge
-from runtime.scenario import Scenario
-from runtime.sensor_model import SensorModel
+from hysense.coordinator.fusion import MeasId, TargetBelief, fuse_all, max_belief_difference, measurement_problem
+from hysense.runtime.messages import Measurement, ObstacleInfo, TargetInfo
+from hysense.runtime.prior import PriorKnowledge
+from hysense.runtime.scenario import Scenario
+from hysense.runtime.sensor_model import SensorModel
 
 
 class TargetStatus(enum.StrEnum):

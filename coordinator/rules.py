@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from coordinator import assign as asg
-from coordinator.core import MAX_SLOTS, Coordinator
-from coordinator.info import classification_gain
+from hysense.coordinator import assign as asg
+from hysense.coordinator.core import MAX_SLOTS, Coordinator
+from hysense.coordinator.info import classification_gain
 
 
 def _uncounted(c: Coordinator, cands: list[int], dist: np.ndarray) -> tuple[list[int], np.ndarray]:

@@ -28,12 +28,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from coordinator import assign as asg
-from coordinator import visit
-from coordinator.registry import Registry
-from runtime import fov as fovmod
-from runtime.scenario import Scenario
-from runtime.sensor_model import SensorModel
+from hysense.coordinator import assign as asg
+from hysense.coordinator import visit
+from hysense.coordinator.registry import Registry
+from hysense.runtime import fov as fovmod
+from hysense.runtime.scenario import Scenario
+from hysense.runtime.sensor_model import SensorModel
 
 TAU_READINGS = 3  # n = 1 … 3 further accurate readings of a target are considered
 V_FLOOR = 0.05  # the least V(j) an assigned target gets in the agents' ordering (17)

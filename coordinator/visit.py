@@ -64,8 +64,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from coordinator.info import _multisets, entropy
-from runtime.prior import Probs
+from hysense.coordinator.info import _multisets, entropy
+from hysense.runtime.prior import Probs
 
 _LOG_FLOOR = 1e-300
 

@@ -21,11 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from coordinator.core import Coordinator, Event
-from runtime import geometry as geo
-from runtime.messages import Coverage, Message, Plan
-from runtime.records import AssignLine, Assignments, BeliefRow, Level, Progress
-from runtime.records import Event as EventRecord
+from hysense.coordinator.core import Coordinator, Event
+from hysense.runtime import geometry as geo
+from hysense.runtime.messages import Coverage, Message, Plan
+from hysense.runtime.records import AssignLine, Assignments, BeliefRow, Level, Progress
+from hysense.runtime.records import Event as EventRecord
 
 log = logging.getLogger("hysense.coordinator.viz")
 

@@ -1,7 +1,7 @@
 """The library API: a mission in this process, stepped a tick at a time or run to its end, read
 between ticks (in the spirit of PettingZoo's parallel API: one call is one tick of every robot).
 
-    from engine.api import Mission
+    from hysense.engine.api import Mission
 
     m = Mission.from_file("scenarios/paper.toml", seed=0, robots=3)
     while not m.over:
@@ -25,8 +25,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from engine.local import LocalEngine, TickOutput
-from runtime.scenario import Scenario, load_scenario
+from hysense.engine.local import LocalEngine, TickOutput
+from hysense.runtime.scenario import Scenario, load_scenario
 
 
 class Mission:
@@ -90,7 +90,7 @@ class Mission:
     def score(self) -> dict[str, float]:
         """The score against the truth now: targets classified (max belief ≥ τ), confirmed (with the true
         class), wrong, and confirmed − mission.wrong_cost · wrong; the team's distance (m)."""
-        from launch.score import correct_and_wrong, score
+        from hysense.launch.score import correct_and_wrong, score
 
         sc = self.scenario
         truth = sc.true_classes()
@@ -102,9 +102,9 @@ class Mission:
     def result(self) -> dict[str, Any]:
         """The figures ``result.json`` holds (``launch.result.build_result``), as things stand: at Done
         once the mission is over."""
-        from engine.run import collect, launcher_for
-        from launch.result import build_result
-        from launch.run import RunOptions, new_run_id
+        from hysense.engine.run import collect, launcher_for
+        from hysense.launch.result import build_result
+        from hysense.launch.run import RunOptions, new_run_id
 
         sc = self.scenario
         opts = RunOptions(scenario=sc, out=self.out, run_id=new_run_id(sc.name, sc.seed), record=False,

@@ -28,13 +28,13 @@ from typing import Any
 
 import numpy as np
 
-from agents.core import AgentCore
-from agents.frontier import CoverageView, view_of
-from agents.log import MeasurementLog, log_path
-from coordinator.core import Coordinator
-from runtime.messages import Command, CoordState, Coverage, Done, KnownMap, Observation, Plan, Report, Truth
-from runtime.scenario import Scenario
-from world.sim import WorldSim, watchdog
+from hysense.agents.core import AgentCore
+from hysense.agents.frontier import CoverageView, view_of
+from hysense.agents.log import MeasurementLog, log_path
+from hysense.coordinator.core import Coordinator
+from hysense.runtime.messages import Command, CoordState, Coverage, Done, KnownMap, Observation, Plan, Report, Truth
+from hysense.runtime.scenario import Scenario
+from hysense.world.sim import WorldSim, watchdog
 
 INCARNATION = 1  # of every process: the supervisor's first start
 TIME_MARGIN = 5.0  # s of sim time past world.time_limit the world ticks on without a Done (world/node.py)

@@ -1,6 +1,6 @@
 """The recording of a local run: one capture stream per role, as each process of a distributed run
 writes its own (``DIR/rrd/{role}-{id}-{incarnation}.hsrec``), fed by the same viz classes at the
-same points of the tick; ``python -m recorder DIR`` renders them into ``DIR/run.rrd`` afterwards."""
+same points of the tick; ``python -m hysense.recorder DIR`` renders them into ``DIR/run.rrd`` afterwards."""
 
 from __future__ import annotations
 
@@ -12,14 +12,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from agents.core import AgentCore
-from agents.viz import AgentViz
-from coordinator.viz import CoordViz
-from runtime.recording import close_recording, open_recording
-from world.viz import WorldViz
+from hysense.agents.core import AgentCore
+from hysense.agents.viz import AgentViz
+from hysense.coordinator.viz import CoordViz
+from hysense.runtime.recording import close_recording, open_recording
+from hysense.world.viz import WorldViz
 
 if TYPE_CHECKING:
-    from engine.local import LocalEngine
+    from hysense.engine.local import LocalEngine
 
 log = logging.getLogger("hysense.engine")
 
@@ -36,7 +36,7 @@ class Recorders:
         self._joined: list[str] = []
 
     def _open(self, role: str, node_id: int | str) -> Any:
-        from engine.local import INCARNATION
+        from hysense.engine.local import INCARNATION
 
         rec = open_recording(self.run_id, role, node_id, INCARNATION, self.out)
         self.streams.append(rec)
@@ -91,10 +91,10 @@ class Recorders:
 
 
 def render(out: Path, run_id: str, timeout: float = 300.0) -> dict[str, Any]:
-    """Render ``out/rrd``'s capture files into ``out/run.rrd`` (``python -m recorder``); its summary."""
-    from launch.supervisor import python_module_argv
+    """Render ``out/rrd``'s capture files into ``out/run.rrd`` (``python -m hysense.recorder``); its summary."""
+    from hysense.launch.supervisor import python_module_argv
 
-    argv = python_module_argv("recorder", str(out), "--run-id", run_id)
+    argv = python_module_argv("hysense.recorder", str(out), "--run-id", run_id)
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     with open(logs / "recorder.log", "ab") as err:

@@ -15,10 +15,10 @@ import types
 from pathlib import Path
 from typing import Any
 
-from engine.local import LocalEngine
-from engine.record import Recorders, render
-from launch.result import build_result, exit_status, write_result
-from launch.run import RunOptions
+from hysense.engine.local import LocalEngine
+from hysense.engine.record import Recorders, render
+from hysense.launch.result import build_result, exit_status, write_result
+from hysense.launch.run import RunOptions
 
 log = logging.getLogger("hysense.engine")
 
@@ -95,7 +95,7 @@ def prepare_dir(out: Path, scenario: Any) -> None:
 def collect(eng: LocalEngine) -> dict[str, Any]:
     """What a distributed launcher asks for at the end: the truth, every agent's log, the
     coordinator's state and its last coverage grid."""
-    from launch.score import coverage_share
+    from hysense.launch.score import coverage_share
 
     cov = eng.coverage_msg
     return {"truth": eng.truth(), "coord": eng.coord_state(),
@@ -166,7 +166,7 @@ def run_local(opts: RunOptions) -> tuple[int, dict[str, Any]]:
     result = build_result(m, got, time.monotonic() - m.t_wall0, rrd)
     write_result(opts.out / "result.json", result)
     if opts.progress:
-        from launch.progress import final_line
+        from hysense.launch.progress import final_line
 
         _write_line(final_line(m.s, result), final=True)
     return exit_status(result), result
@@ -174,8 +174,8 @@ def run_local(opts: RunOptions) -> tuple[int, dict[str, Any]]:
 
 def _record_score(viz: Recorders, m: _Launcher, got: dict[str, Any], opts: RunOptions) -> None:
     """The score curve into the launcher's stream, as a distributed launcher writes it."""
-    from launch.result import score_record
-    from runtime.recording import open_recording
+    from hysense.launch.result import score_record
+    from hysense.runtime.recording import open_recording
 
     rec = open_recording(opts.run_id, "launch", "0", 1, opts.out)
     viz.streams.append(rec)
@@ -185,7 +185,7 @@ def _record_score(viz: Recorders, m: _Launcher, got: dict[str, Any], opts: RunOp
 
 
 def _progress(m: _Launcher, eng: LocalEngine) -> None:
-    from launch.progress import running_line
+    from hysense.launch.progress import running_line
 
     _write_line(running_line(m.s, eng.coordinator.status(max(eng.planned, 0)), eng.world.t,
                              time.monotonic() - m.t_wall0), final=False)

@@ -16,8 +16,8 @@ import sys
 from pathlib import Path
 from typing import Any, NoReturn
 
-from runtime import policies, sched
-from runtime.scenario import Scenario, ScenarioError, load_scenario
+from hysense.runtime import policies, sched
+from hysense.runtime.scenario import Scenario, ScenarioError, load_scenario
 
 # what each sweep condition (launch/conditions.py) is for: the README's table of conditions is made from
 # these and CONDITIONS (condition_table), and a test checks that it is
@@ -32,22 +32,26 @@ CONDITION_NOTES = {  # a condition named after a policy is what the policy is (r
     "info-blind": "info-unknown-frontier with no obstacle known either",
     "info-blind-paper": "info-blind exploring by (16)",
 }
-ROLES = {"world": "world", "coordinator": "coordinator", "agent": "agents", "router": "runtime.router",
-         "ros2": "bridge"}
-BENCHES = {"bus": "bench.bench_bus", "world": "bench.bench_world", "planner": "bench.bench_planner",
-           "scale": "bench.bench_scale", "floor": "bench.bench_floor", "recording": "bench.bench_recording",
-           "faults": "bench.bench_faults", "soak": "bench.bench_soak", "engine": "bench.bench_engine"}
+ROLES = {"world": "hysense.world", "coordinator": "hysense.coordinator", "agent": "hysense.agents",
+         "router": "hysense.runtime.router", "ros2": "hysense.bridge"}
+BENCHES = {"bus": "hysense.bench.bench_bus", "world": "hysense.bench.bench_world",
+           "planner": "hysense.bench.bench_planner",
+           "scale": "hysense.bench.bench_scale", "floor": "hysense.bench.bench_floor",
+           "recording": "hysense.bench.bench_recording",
+           "faults": "hysense.bench.bench_faults", "soak": "hysense.bench.bench_soak",
+           "engine": "hysense.bench.bench_engine"}
 
 
 # the recorder's commands: `hysense NAME ARGS…` becomes `python -m MODULE ARGS…` (launch/ never imports recorder/)
 RECORDER_COMMANDS = {  # name -> (module, the help line of `hysense --help`)
-    "render": ("recorder", "render a run's capture files (DIR/rrd/*.hsrec) into DIR/run.rrd (--help for its options)"),
-    "view": ("recorder.view", "serve a run's recording with Rerun's web viewer, bound to 127.0.0.1 "
+    "render": ("hysense.recorder",
+               "render a run's capture files (DIR/rrd/*.hsrec) into DIR/run.rrd (--help for its options)"),
+    "view": ("hysense.recorder.view", "serve a run's recording with Rerun's web viewer, bound to 127.0.0.1 "
                               "(prints the URL and the ssh line to reach it)"),
-    "screenshots": ("recorder.screenshots", "the desktop viewer's screenshots of a run at some ticks "
+    "screenshots": ("hysense.recorder.screenshots", "the desktop viewer's screenshots of a run at some ticks "
                                             "(--help for its options)"),
-    "report": ("recorder.report", "draw a run's paths and measurements (the paper's Fig. 7) as paths.png"),
-    "inspect": ("recorder.inspect", "summarise a run's Rerun recording (processes, entities, ticks, events)"),
+    "report": ("hysense.recorder.report", "draw a run's paths and measurements (the paper's Fig. 7) as paths.png"),
+    "inspect": ("hysense.recorder.inspect", "summarise a run's Rerun recording (processes, entities, ticks, events)"),
 }
 
 
@@ -68,7 +72,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _add_run_args(p: argparse.ArgumentParser) -> None:
-    from launch.conditions import CONDITIONS
+    from hysense.launch.conditions import CONDITIONS
 
     p.add_argument("scenario", help="scenario file (.toml)")
     p.add_argument("--condition", choices=list(CONDITIONS), metavar="NAME",
@@ -157,7 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     for name in ("render", "view", "screenshots"):
         _add_recorder_command(sub, name)
-    for module in ("launch.sweep", "report", "inspect", "launch.fleet", "bridge.cli"):
+    for module in ("hysense.launch.sweep", "report", "inspect", "hysense.launch.fleet", "hysense.bridge.cli"):
         if module in RECORDER_COMMANDS:
             _add_recorder_command(sub, module)
             continue
@@ -210,7 +214,7 @@ def _apply_condition(a: argparse.Namespace) -> None:
     name = getattr(a, "condition", None)
     if not name:
         return
-    from launch.conditions import condition_args
+    from hysense.launch.conditions import condition_args
 
     args = condition_args(name)
     sets = [v for f, v in zip(args[::2], args[1::2], strict=True) if f == "--set"]
@@ -227,7 +231,7 @@ def _apply_condition(a: argparse.Namespace) -> None:
 
 def condition_table() -> str:
     """The README's table: each sweep condition, the run options it sets, and what it is for."""
-    from launch.conditions import CONDITIONS, condition_args
+    from hysense.launch.conditions import CONDITIONS, condition_args
 
     lines = ["| condition | policy | targets known | obstacles known | assignment | explore | sets | what it is |",
              "|---|---|---|---|---|---|---|---|"]
@@ -242,9 +246,9 @@ def condition_table() -> str:
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
-    from launch.inputs import check_out_dir, parse_endpoint
-    from launch.run import DEFAULT_RESTART, RunOptions, new_run_id, run_mission
-    from launch.supervisor import RestartPolicy
+    from hysense.launch.inputs import check_out_dir, parse_endpoint
+    from hysense.launch.run import DEFAULT_RESTART, RunOptions, new_run_id, run_mission
+    from hysense.launch.supervisor import RestartPolicy
 
     scen = scenario_from_args(a)
     restart = {}
@@ -262,7 +266,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
     faults = list(scen.faults) + list(a.fault)
     if faults:
         try:
-            from launch.faults import FaultPlan
+            from hysense.launch.faults import FaultPlan
         except ModuleNotFoundError:
             raise UsageError("--fault: fault injection is not available in this build") from None
         try:
@@ -277,13 +281,13 @@ def _cmd_run(a: argparse.Namespace) -> int:
         raise UsageError("--secure makes each process's zenoh configuration; it cannot be combined with --zenoh-config")
     if a.secure and a.connect:
         raise UsageError("--secure starts its own router with the policy; join an existing secured network with "
-                         "hysense node and the credentials of `python -m launch.secure` (docs/SECURITY.md)")
+                         "hysense node and the credentials of `python -m hysense.launch.secure` (docs/SECURITY.md)")
     if a.realtime < 0:
         raise UsageError(f"--realtime: expected X > 0 (or 0 for lockstep), got {a.realtime}")
     if a.timeout is not None and a.timeout <= 0:
         raise UsageError(f"--timeout: expected a positive number of seconds, got {a.timeout}")
     ros2_agent = _ros2_args(a, scen)
-    from runtime.keys import check_run_id
+    from hysense.runtime.keys import check_run_id
 
     run_id = a.run_id or new_run_id(scen.name, scen.seed)
     try:
@@ -308,14 +312,14 @@ def _cmd_run(a: argparse.Namespace) -> int:
     if sum(map(bool, (a.viewer, a.web_viewer, a.connect_viewer))) > 1:
         raise UsageError("--viewer, --web-viewer and --connect-viewer: give one")
     if a.web_viewer:
-        from launch.viewer import spawn_web_viewer
+        from hysense.launch.viewer import spawn_web_viewer
 
         try:
             viewer_proc, viewer_url = spawn_web_viewer(a.bind)
         except RuntimeError as exc:
             raise UsageError(f"--web-viewer: {exc}") from None
     if a.viewer:
-        from launch.viewer import spawn_viewer
+        from hysense.launch.viewer import spawn_viewer
 
         try:
             viewer_proc, viewer_url = spawn_viewer()
@@ -335,7 +339,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
             print(f"the Rerun viewer (pid {viewer_proc.pid}) stays open; close it when done", file=sys.stderr)
     print_outcome(result, out, code)
     if a.web_viewer and viewer_proc is not None:
-        from launch.viewer import keep_serving
+        from hysense.launch.viewer import keep_serving
 
         keep_serving(viewer_proc)
     return code
@@ -344,8 +348,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
 def _run_local(a: argparse.Namespace, scen: Any, faults: list[str], restart: dict[str, str], run_id: str,
                out: Path) -> int:
     """``hysense run --engine local``: refuse what needs processes (one line), else run in this process."""
-    from engine.run import refused, run_local
-    from launch.run import RunOptions
+    from hysense.engine.run import refused, run_local
+    from hysense.launch.run import RunOptions
 
     opts = RunOptions(scenario=scen, out=out, run_id=run_id, realtime=a.realtime, timeout=a.timeout,
                       log_level=a.log_level, mode=a.topology, zenoh_config=a.zenoh_config, faults=faults,
@@ -364,7 +368,7 @@ def _run_local(a: argparse.Namespace, scen: Any, faults: list[str], restart: dic
 
 def print_outcome(result: dict, out: Path, code: int) -> None:
     """The summary line of a mission, where its files are, and the one-line reason of a failure."""
-    from launch.result import summary_line
+    from hysense.launch.result import summary_line
 
     summary = summary_line(result)
     print(summary)
@@ -374,7 +378,7 @@ def print_outcome(result: dict, out: Path, code: int) -> None:
     if code == 1:
         print(f"hysense: mission failed: {result['reason']}", file=sys.stderr)
     elif code != 0:
-        from launch.result import failed_invariants
+        from hysense.launch.result import failed_invariants
 
         print(f"hysense: mission completed, but invariants failed: {', '.join(failed_invariants(result))}",
               file=sys.stderr)
@@ -390,7 +394,7 @@ def _ros2_args(a: argparse.Namespace, scen: Scenario) -> int | None:
         raise UsageError("--agent ros2:I cannot be combined with --secure (no role may turn ROS input into commands)")
     if not a.agent:
         return None
-    from bridge.launch import parse_agent_spec
+    from hysense.bridge.launch import parse_agent_spec
 
     try:
         return parse_agent_spec(a.agent, scen.robots.count)
@@ -469,7 +473,7 @@ def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     mcap = _mcap_to_inspect(args[1:]) if args[:1] == ["inspect"] else None
     if mcap is not None:
-        from bridge.cli import cmd_inspect_mcap
+        from hysense.bridge.cli import cmd_inspect_mcap
 
         return cmd_inspect_mcap(*mcap)
     if args and args[0] in RECORDER_COMMANDS:  # all their arguments are the recorder's (--help too)

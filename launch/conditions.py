@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from runtime import policies
+from hysense.runtime import policies
 
 # The cap of greedy-capped: at most this many accurate readings of one target (coordinator.max_reads),
 # chosen on budget.toml's development seeds 100-119 among K = 1…4 by mean score (docs/RESULTS.md, "The

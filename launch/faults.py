@@ -28,8 +28,8 @@ import sys
 import time
 from typing import Any
 
-from runtime.faults import BUS_KINDS, ROLES, SIGNAL_KINDS, parse_spec
-from runtime.scenario import Scenario
+from hysense.runtime.faults import BUS_KINDS, ROLES, SIGNAL_KINDS, parse_spec
+from hysense.runtime.scenario import Scenario
 
 __all__ = ["BUS_KINDS", "ROLES", "SIGNAL_KINDS", "Fault", "FaultPlan", "parse_fault"]
 
@@ -101,7 +101,7 @@ class FaultPlan:
 
     # --------------------------------------------------------------- called by the launcher loop
     def _watch(self, m: Any) -> None:
-        from runtime.messages import Plan
+        from hysense.runtime.messages import Plan
 
         self._t0 = m.t_wall0
         m.bus.watch_alive(lambda peer, alive: self._on_alive(m, peer, alive))
@@ -199,9 +199,9 @@ class FaultPlan:
         m.log_event(f"fault injected: {f.spec} ({signal.Signals(sig).name} to {c.name} pid {c.pid})")
 
     def _start_rogue(self, m: Any, f: Fault) -> None:
-        from launch.supervisor import RestartPolicy
+        from hysense.launch.supervisor import RestartPolicy
 
-        args = ["-m", "launch.rogue", "--run", m.o.run_id, "--connect", m.router_ep, "--key", f.key or "",
+        args = ["-m", "hysense.launch.rogue", "--run", m.o.run_id, "--connect", m.router_ep, "--key", f.key or "",
                 "--rate", str(f.value or 0.0), "--robots", str(self.scenario.robots.count),
                 "--seed", str(self.scenario.seed)]
         if m.secure_dir is not None:

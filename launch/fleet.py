@@ -62,9 +62,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from launch.run import Mission, RunOptions, run_mission
-from runtime import keys
-from runtime.scenario import Scenario, load_scenario
+from hysense.launch.run import Mission, RunOptions, run_mission
+from hysense.runtime import keys
+from hysense.runtime.scenario import Scenario, load_scenario
 
 log = logging.getLogger("hysense.fleet")
 
@@ -330,9 +330,9 @@ def check_credentials(f: Fleet, secure: Path, host: str) -> Path:
     import os
     import stat
 
-    from launch.certs import CA_CERT
-    from launch.secure import username
-    from launch.secure_mesh import HOST_DICTIONARY, ROUTER_CONFIG, router_user
+    from hysense.launch.certs import CA_CERT
+    from hysense.launch.secure import username
+    from hysense.launch.secure_mesh import HOST_DICTIONARY, ROUTER_CONFIG, router_user
 
     d = secure / host
     need = [ROUTER_CONFIG, HOST_DICTIONARY, CA_CERT, f"{router_user(host)}.pem", f"{router_user(host)}.key",
@@ -366,7 +366,7 @@ class HostMission(Mission):
 
     def _credentials(self) -> Path | None:
         """The host's credentials with every path pointing where they are on this host."""
-        from launch.secure_mesh import localize
+        from hysense.launch.secure_mesh import localize
 
         return localize(self.creds, self.out / "secure") if self.creds is not None else None
 
@@ -380,7 +380,7 @@ class HostMission(Mission):
         return extra
 
     def _router_config(self) -> Path:
-        from launch.secure_mesh import ROUTER_CONFIG
+        from hysense.launch.secure_mesh import ROUTER_CONFIG
 
         assert self.secure_dir is not None
         return self.secure_dir / ROUTER_CONFIG
@@ -452,13 +452,13 @@ def add_parser(sub: Any) -> None:
 
 
 def cmd_fleet(a: argparse.Namespace) -> int:
-    from launch.cli import UsageError, print_outcome
+    from hysense.launch.cli import UsageError, print_outcome
 
     try:
         f = load_fleet(a.fleet)
         scen = f.scenario()
         if a.credentials is not None:
-            from launch.secure_mesh import make_mesh_credentials
+            from hysense.launch.secure_mesh import make_mesh_credentials
 
             check_modes(f, secure=True)
             names = {n: [h.listen.host.strip("[]"), *([h.address] if h.address else [])] for n, h in f.hosts.items()}
@@ -477,7 +477,7 @@ def cmd_fleet(a: argparse.Namespace) -> int:
             raise FleetError(f"--host {a.host}: expected one of {', '.join(f.hosts)}")
         if a.timeout is not None and a.timeout <= 0:
             raise FleetError(f"--timeout: expected a positive number of seconds, got {a.timeout}")
-        from launch.faults import FaultPlan
+        from hysense.launch.faults import FaultPlan
 
         FaultPlan.from_specs(list(scen.faults), scen)
     except ValueError as exc:  # FleetError, ScenarioError, a bad fault

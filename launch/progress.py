@@ -6,8 +6,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from runtime.messages import Status
-    from runtime.scenario import Scenario
+    from hysense.runtime.messages import Status
+    from hysense.runtime.scenario import Scenario
 
 
 def share(s: Scenario, sim_t: float) -> str:

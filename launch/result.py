@@ -16,12 +16,12 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
-from launch.supervisor import pid_alive
-from runtime.agentlog import LOG_GLOB
+from hysense.launch.supervisor import pid_alive
+from hysense.runtime.agentlog import LOG_GLOB
 
 if TYPE_CHECKING:
-    from launch.run import RunOptions
-    from runtime.scenario import Scenario
+    from hysense.launch.run import RunOptions
+    from hysense.runtime.scenario import Scenario
 
 log = logging.getLogger("hysense.run")
 
@@ -63,7 +63,7 @@ class Launcher(Protocol):
 
 
 def build_result(m: Launcher, got: dict[str, Any], wall: float, rrd: Path | None) -> dict[str, Any]:
-    from launch.score import (
+    from hysense.launch.score import (
         CURVE_COLUMNS,
         correct_and_wrong,
         entropy_bits,
@@ -238,8 +238,8 @@ def build_result(m: Launcher, got: dict[str, Any], wall: float, rrd: Path | None
 def score_record(m: Launcher, got: dict[str, Any]) -> Any:
     """The mission's score curve as a ``ScoreCurve`` record for the recording's Progress view (None
     without the truth or the coordinator's state): the rows :func:`build_result` puts in ``curve``."""
-    from launch.score import score, score_curve, starting_beliefs
-    from runtime.records import ScoreCurve, ScorePoint
+    from hysense.launch.score import score, score_curve, starting_beliefs
+    from hysense.runtime.records import ScoreCurve, ScorePoint
 
     truth, coord = got.get("truth"), got.get("coord")
     if truth is None or coord is None:
@@ -350,7 +350,7 @@ def read_persisted_logs(state_dir: Path, damage: dict[str, dict[str, int]] | Non
     records, docs/PROTOCOL.md), dead agents' included, each with the tick it was taken at. A file
     with a cut tail or corrupt bytes is read as far as it goes (runtime/agentlog.py), and what it
     dropped goes into ``damage`` by file name."""
-    from runtime.agentlog import scan_agent_log
+    from hysense.runtime.agentlog import scan_agent_log
 
     ids: dict[tuple[int, int], int] = {}
     for p in sorted(state_dir.glob(LOG_GLOB)):

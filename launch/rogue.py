@@ -1,11 +1,11 @@
 """A rogue publisher for the ``garbage:KEY:RATE`` fault: random bytes and wrong-schema msgpack; and the
 insider, an authenticated process that tries to write through reads.
 
-``python -m launch.rogue --run RUN --connect EP --key robot/*/cmd --rate 200`` puts bad payloads on
+``python -m hysense.launch.rogue --run RUN --connect EP --key robot/*/cmd --rate 200`` puts bad payloads on
 every concrete key that KEY names (``*`` expands to robot ids; ``**`` to every subscribed key of the
 run) until it is stopped. ``bad_payload`` is also what the fuzzing tests use.
 
-``python -m launch.rogue --insider --run RUN --connect EP --robots N --zenoh-config agent-0.json5``
+``python -m hysense.launch.rogue --insider --run RUN --connect EP --robots N --zenoh-config agent-0.json5``
 plays an insider holding one process's credentials (docs/SECURITY.md): it follows the run's ticks
 (what those credentials may read) and, for the next few ticks, sends every queryable of the run a
 request carrying a forged message (an Observation, a Plan, a Command: well-formed, so a receiver that
@@ -28,7 +28,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from runtime import keys
+from hysense.runtime import keys
 
 
 def expand(pattern: str, robots: int) -> list[str]:
@@ -101,7 +101,7 @@ QUERYABLES = ("robot/{i}/cmd", "robot/{i}/report", "robot/{i}/obs", "robot/{i}/l
 def forged(k: int, robot: int) -> dict[str, bytes]:
     """Well-formed messages no genuine sender made: a robot's pose far away, a plan sending everyone to
     target 0, a command at full speed."""
-    from runtime.messages import Command, Observation, Plan
+    from hysense.runtime.messages import Command, Observation, Plan
 
     obs = Observation(k=k, t=0.1 * k, robot=robot, pose=(1.0, 1.0, 0.0), vel=(0.0, 0.0),
                       scan_angles=np.zeros(4, dtype=np.float32), scan_ranges=np.ones(4, dtype=np.float32),
@@ -116,7 +116,7 @@ def insider(a: argparse.Namespace, stop: threading.Event) -> dict[str, int]:
     """The insider's loop (see the module docstring); returns its counts."""
     import zenoh
 
-    from runtime.bus import Bus, BusConfig
+    from hysense.runtime.bus import Bus, BusConfig
 
     role, _, nid = (a.identity or "agent-0").rpartition("-")
     bus = Bus(BusConfig(a.run, connect=a.connect, zenoh_config=a.zenoh_config), role=role, node_id=nid,
@@ -173,7 +173,7 @@ def insider(a: argparse.Namespace, stop: threading.Event) -> dict[str, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m launch.rogue")
+    ap = argparse.ArgumentParser(prog="python -m hysense.launch.rogue")
     ap.add_argument("--run", required=True)
     ap.add_argument("--connect", action="append", default=[])
     ap.add_argument("--key", help="garbage: the key pattern to flood")
@@ -188,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--zenoh-config")
     ap.add_argument("--count", type=int, default=0, help="stop after this many (0: until stopped)")
     a = ap.parse_args(argv)
-    from runtime.bus import Bus, BusConfig
+    from hysense.runtime.bus import Bus, BusConfig
 
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -2,7 +2,7 @@
 
 Starts a router, the world, the coordinator and N agents as separate OS processes, waits for
 ``Done``, asks the world for the truth, scores, shuts everything down, lets the recorder finish
-``DIR/run.rrd`` (``python -m recorder``, which renders the processes' capture files during the run) and
+``DIR/run.rrd`` (``python -m hysense.recorder``, which renders the processes' capture files during the run) and
 writes ``DIR/result.json``. Nothing is left running, whatever happens (Ctrl-C, SIGTERM to the
 launcher, a crash of any child).
 """
@@ -25,11 +25,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from launch.inputs import parse_endpoint
-from launch.result import build_result, exit_status, write_result
-from launch.supervisor import Child, RestartPolicy, Supervisor, child_setup, python_module_argv
-from runtime import keys, sched
-from runtime.scenario import Scenario
+from hysense.launch.inputs import parse_endpoint
+from hysense.launch.result import build_result, exit_status, write_result
+from hysense.launch.supervisor import Child, RestartPolicy, Supervisor, child_setup, python_module_argv
+from hysense.runtime import keys, sched
+from hysense.runtime.scenario import Scenario
 
 log = logging.getLogger("hysense.run")
 
@@ -125,7 +125,7 @@ class Mission:
         self.events.append(ev)
         log.info("%s", text)
         if self.rec:
-            from runtime.records import Event
+            from hysense.runtime.records import Event
 
             self.rec.write(Event.of(max(self.tick_k, 0), self.sim_t, f"[launch] {text}", "WARN"))
 
@@ -180,7 +180,7 @@ class Mission:
                        self.o.sched_policy, *self._router_extra()]
         if self.secure_dir is not None:
             router_args += ["--zenoh-config", str(self._router_config())]
-        router = self.sup.add("router", "0", lambda inc: python_module_argv("runtime.router", *router_args),
+        router = self.sup.add("router", "0", lambda inc: python_module_argv("hysense.runtime.router", *router_args),
                               self._restart_policy("router"))
         self.sup.start(router)
         if not wait_port(host, port, 20.0, router):
@@ -197,7 +197,7 @@ class Mission:
         """The directory of every process's credentials (``--secure``), written for this run."""
         if not self.o.secure:
             return None
-        from launch.secure import make_credentials
+        from hysense.launch.secure import make_credentials
 
         host = self.router_ep.split("/", 1)[1].rpartition(":")[0].strip("[]")  # the router's certificate names it
         return make_credentials(self.out / "secure", self.o.run_id, self.s.robots.count,
@@ -219,8 +219,8 @@ class Mission:
         return python_module_argv(module, *pre, *self._common(role, node_id, incarnation))
 
     def _start_nodes(self) -> None:
-        nodes = [("world", "0", "world", []), ("coordinator", "0", "coordinator", []),
-                 *[("agent", str(i), "agents", ["--id", str(i)]) for i in range(self.s.robots.count)
+        nodes = [("world", "0", "hysense.world", []), ("coordinator", "0", "hysense.coordinator", []),
+                 *[("agent", str(i), "hysense.agents", ["--id", str(i)]) for i in range(self.s.robots.count)
                    if i != self.o.ros2_agent]]  # a robot driven from ROS 2 has the bridge as its agent
         children = [self.sup.add(role, nid, functools.partial(self._argv, role, nid, mod, pre),
                                  self._restart_policy(role))
@@ -228,7 +228,7 @@ class Mission:
         for ch in children:
             self.sup.start(ch)
         if self.o.ros2 or self.o.ros2_agent is not None:
-            from bridge.launch import start_bridge
+            from hysense.bridge.launch import start_bridge
 
             start_bridge(self)
         self.sup.on_event = self._on_sup_event
@@ -236,16 +236,16 @@ class Mission:
 
     def _open_recording(self) -> None:
         """The launcher's own capture stream (faults and exits on ``events``) and the recorder process
-        (``python -m recorder``) that renders every capture file of the run into ``DIR/run.rrd`` (and a
+        (``python -m hysense.recorder``) that renders every capture file of the run into ``DIR/run.rrd`` (and a
         live viewer) as the run goes. Started once the fleet is starting, at the idle priority unless a
         viewer watches: it imports rerun, about half a second of CPU that should not delay the router
         and the nodes."""
-        from runtime.recording import open_recording
+        from hysense.runtime.recording import open_recording
 
         self.rec = open_recording(self.o.run_id, "launch", "0", 1, self.out, enabled=self.o.record)
         if not self.o.record:
             return
-        argv = python_module_argv("recorder", str(self.out), "--run-id", self.o.run_id, "--follow")
+        argv = python_module_argv("hysense.recorder", str(self.out), "--run-id", self.o.run_id, "--follow")
         if not self.o.viewer_url:
             argv += ["--idle"]
         if self.o.viewer_url:
@@ -282,8 +282,8 @@ class Mission:
         self.recorder_summary = summary
 
     def _open_bus(self) -> None:
-        from runtime.bus import Bus, BusConfig
-        from runtime.messages import Done, Status, Tick
+        from hysense.runtime.bus import Bus, BusConfig
+        from hysense.runtime.messages import Done, Status, Tick
 
         cfg_file = str(self.secure_dir / "launch-0.json5") if self.secure_dir is not None else self.o.zenoh_config
         self.bus = Bus(BusConfig(self.o.run_id, connect=[self.router_ep], listen=[], mode="client",
@@ -370,14 +370,14 @@ class Mission:
     _last_tick_wall = 0.0
 
     def _progress(self, tty: bool, final: bool = False) -> None:
-        from launch.progress import running_line
+        from hysense.launch.progress import running_line
 
         self._write_progress(running_line(self.s, self.status, self.sim_t, time.monotonic() - self.t_wall0),
                              tty, final)
 
     def final_progress(self, result: dict[str, Any]) -> None:
         """The progress line's last refresh, from the scored result (launch/progress.py)."""
-        from launch.progress import final_line
+        from hysense.launch.progress import final_line
 
         self._write_progress(final_line(self.s, result), sys.stderr.isatty(), True)
 
@@ -391,7 +391,7 @@ class Mission:
     # ------------------------------------------------------------------ the end
     def collect(self) -> dict[str, Any]:
         """Ask the world for the truth, the coordinator for its state and every agent for its log."""
-        from runtime.messages import AgentLog, CoordState, Truth
+        from hysense.runtime.messages import AgentLog, CoordState, Truth
 
         run = self.o.run_id
         got: dict[str, Any] = {"truth": None, "coord": None, "logs": {}}
@@ -411,8 +411,8 @@ class Mission:
             if r:
                 got["coord"] = r[0]
                 break
-        from launch.score import coverage_share  # coverage: the share seen at the end
-        from runtime.messages import Coverage
+        from hysense.launch.score import coverage_share  # coverage: the share seen at the end
+        from hysense.runtime.messages import Coverage
         r = self.bus.query(keys.coverage(run), Coverage, timeout=5.0)
         got["coverage"] = coverage_share(r[0], self.s) if r else None
         got["coverage_grid"] = {"k": r[0].k, "cell": r[0].cell, "nx": r[0].nx, "ny": r[0].ny,
@@ -422,14 +422,14 @@ class Mission:
     def record_score(self, got: dict[str, Any]) -> None:
         """The score curve (joined with the truth) into the launcher's capture stream, for the recording."""
         if self.rec:
-            from launch.result import score_record
+            from hysense.launch.result import score_record
 
             rec = score_record(self, got)
             if rec is not None:
                 self.rec.write(rec)
 
     def shutdown(self) -> None:
-        from runtime.messages import Control
+        from hysense.runtime.messages import Control
 
         if self.fault_plan is not None:
             self.fault_plan.release(self)
@@ -440,7 +440,7 @@ class Mission:
                 log.warning("could not publish shutdown: %s", exc)
         self.sup.shutdown(grace=8.0, order=["router"])
         if self.rec:
-            from runtime.recording import close_recording
+            from hysense.runtime.recording import close_recording
 
             close_recording(self.rec)
         self.finish_recorder()
@@ -473,7 +473,7 @@ def run_mission(opts: RunOptions, mission: Callable[[RunOptions], Mission] | Non
     rrd = None
     try:
         if opts.faults:
-            from launch.faults import FaultPlan
+            from hysense.launch.faults import FaultPlan
 
             m.fault_plan = FaultPlan.from_specs(opts.faults, opts.scenario)
         m.start()

@@ -14,14 +14,14 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
-from runtime.prior import w_count
+from hysense.runtime.prior import w_count
 
 __all__ = ["CURVE_COLUMNS", "correct_and_wrong", "entropy_bits", "eta", "lost_ids", "lost_measurements", "score",
            "score_curve", "starting_beliefs", "unreported_measurements", "w_count"]
 
 if TYPE_CHECKING:
-    from runtime.messages import Coverage
-    from runtime.scenario import Scenario
+    from hysense.runtime.messages import Coverage
+    from hysense.runtime.scenario import Scenario
 
 
 def correct_and_wrong(beliefs: Mapping[int, Sequence[float]], truth: Mapping[int, int], tau: float
@@ -88,7 +88,7 @@ def score_curve(rows: Iterable[Any], start: Mapping[int, Sequence[float]], truth
 def starting_beliefs(scenario: Scenario) -> dict[int, list[float]]:
     """Every target's belief at t = 0 (runtime/prior.py): its prior knowledge for a target known a
     priori (its prior, survey and, where known, λ), the model's prior for the others."""
-    from runtime import prior as pk
+    from hysense.runtime import prior as pk
 
     sm = scenario.sensor_model
     known = set(scenario.known_target_ids())
@@ -141,7 +141,7 @@ def coverage_share(msg: Coverage | None, scenario: Scenario) -> float | None:
     team's wide FOV saw, from the coordinator's last ``Coverage`` (None without one)."""
     if msg is None:
         return None
-    from runtime import coverage as cov
+    from hysense.runtime import coverage as cov
 
     seen = cov.decode_rows(msg.rows, msg.nx, msg.ny)
     spec = cov.GridSpec((msg.nx * msg.cell, msg.ny * msg.cell), msg.cell)

@@ -23,7 +23,7 @@ directory (launch/certs.py: never through a symbolic link):
 The endpoints of a secure run are ``tls/HOST:PORT``. Nothing here imports zenoh: the files are plain
 JSON (a subset of JSON5).
 
-For processes started by hand (docs/SECURITY.md): ``python -m launch.secure DIR --run RUN --robots N
+For processes started by hand (docs/SECURITY.md): ``python -m hysense.launch.secure DIR --run RUN --robots N
 [--router-name HOST …]`` writes the same files and prints which file goes to which process. For a mesh
 of routers, one per host (``hysense fleet``), ``make_mesh_credentials`` writes one directory per host
 (launch/secure_mesh.py).
@@ -38,9 +38,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from launch import certs, policy
-from launch.certs import private_dir, write_private
-from runtime import keys
+from hysense.launch import certs, policy
+from hysense.launch.certs import private_dir, write_private
+from hysense.runtime import keys
 
 DICTIONARY = "usrpwd.txt"
 ROUTER_FILE = "router-0.json5"
@@ -138,7 +138,7 @@ def make_credentials(dir: str | Path, run_id: str, robots: int, router_names: li
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m launch.secure",
+    ap = argparse.ArgumentParser(prog="python -m hysense.launch.secure",
                                  description="Write a run's certificates, Zenoh credentials and the router's policy.")
     ap.add_argument("dir", type=Path, help="directory for the files (created 0700)")
     ap.add_argument("--run", required=True, help="run id: the policy covers hs/RUN/** only")
@@ -151,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"launch.secure: {exc}", file=sys.stderr)
         return 2
-    print(f"router:      python -m runtime.router --listen tls/HOST:PORT --zenoh-config {out / ROUTER_FILE}")
+    print(f"router:      python -m hysense.runtime.router --listen tls/HOST:PORT --zenoh-config {out / ROUTER_FILE}")
     for role, nid in subjects(a.robots):
         print(f"{role + ' ' + nid:14s} --zenoh-config {out / (username(role, nid) + '.json5')}")
     return 0

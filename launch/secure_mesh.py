@@ -41,9 +41,9 @@ import secrets
 from pathlib import Path
 from typing import Any
 
-from launch import certs, policy
-from launch.certs import private_dir, write_private
-from launch.secure import (
+from hysense.launch import certs, policy
+from hysense.launch.certs import private_dir, write_private
+from hysense.launch.secure import (
     NO_QUERY_PAYLOAD,
     process_config,
     subject,
@@ -51,7 +51,7 @@ from launch.secure import (
     tls_router,
     username,
 )
-from runtime import keys
+from hysense.runtime import keys
 
 ROUTER_CONFIG = "router.json5"
 HOST_DICTIONARY = "usrpwd.txt"

@@ -28,9 +28,11 @@ def snapshot_code(dst: Path, scenario: str | Path | None = None) -> tuple[Path, 
         shutil.rmtree(dst)
     dst.mkdir(parents=True)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".pytest_cache")
+    (dst / "hysense").mkdir()
+    shutil.copy2(REPO / "hysense" / "__init__.py", dst / "hysense" / "__init__.py")
     for name in PACKAGES:
         if (REPO / name).is_dir():
-            shutil.copytree(REPO / name, dst / name, ignore=ignore)
+            shutil.copytree(REPO / name, dst / "hysense" / name, ignore=ignore)
     scen_copy = None
     if scenario is not None:
         (dst / "scenarios").mkdir()

@@ -138,7 +138,7 @@ def row_from_result(
     condition: str, seed: int, result: Mapping[str, Any], exit_code: int | None, run_dir: str = ""
 ) -> RunRow:
     """A row from a run's ``result.json`` (written by ``hysense run``, see ``launch.result.build_result``)."""
-    from launch.curves import curve_area, curve_extent
+    from hysense.launch.curves import curve_area, curve_extent
 
     collisions = result.get("collisions")
     sc = result.get("score")

@@ -1,6 +1,6 @@
 """Start, watch, restart and reap the processes of a run.
 
-Every child is a separate OS process (``python -m world …``) in its own process group, with its
+Every child is a separate OS process (``python -m hysense.world …``) in its own process group, with its
 stderr and stdout in ``DIR/logs/{name}.log``, and with the kernel's parent-death signal set so that
 it gets SIGTERM even if the launcher itself is SIGKILLed (the children also exit on their own when
 the launcher's liveliness token disappears). ``Supervisor.shutdown`` ends everything, escalating
@@ -49,7 +49,7 @@ class RestartPolicy:
     def parse(cls, text: str) -> RestartPolicy:
         """``never`` or ``on-failure[,delay=S][,cap=N]``: S a finite number of seconds in [0, 3600], N a
         whole number in [0, 1000]; ValueError naming the policy and the option otherwise."""
-        from runtime.faults import number
+        from hysense.runtime.faults import number
 
         form = "never or on-failure[,delay=S][,cap=N]"
         mode, _, rest = text.partition(",")

@@ -37,8 +37,8 @@ from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
-from launch import stats
-from launch.conditions import (
+from hysense.launch import stats
+from hysense.launch.conditions import (
     ALIASES,
     CONDITION_SETS,
     CONDITIONS,
@@ -50,10 +50,10 @@ from launch.conditions import (
     resolve_conditions,
     with_policies,
 )
-from launch.snapshot import code_version, snapshot_code
-from launch.stats import RunRow, row_from_result
-from launch.sweep_outputs import write_outputs
-from runtime.policies import PolicyError
+from hysense.launch.snapshot import code_version, snapshot_code
+from hysense.launch.stats import RunRow, row_from_result
+from hysense.launch.sweep_outputs import write_outputs
+from hysense.runtime.policies import PolicyError
 
 __all__ = ["ALIASES", "CONDITIONS", "CONDITION_SETS", "Job", "build_jobs", "condition_args", "resolve_conditions",
            "run_sweep", "write_outputs"]
@@ -71,7 +71,7 @@ _LIVE_LOCK = threading.Lock()
 
 
 def launch_run(job: Job, argv: Sequence[str] | None = None) -> int:
-    """Run ``python -m launch run …`` (or ``argv``) for one job, its output in ``run_dir/sweep.log``;
+    """Run ``python -m hysense.launch run …`` (or ``argv``) for one job, its output in ``run_dir/sweep.log``;
     its exit status.
 
     A run that overstays ``job.timeout`` gets SIGTERM (the launcher then shuts its processes down),
@@ -83,7 +83,7 @@ def launch_run(job: Job, argv: Sequence[str] | None = None) -> int:
     env["PYTHONPATH"] = os.pathsep.join([str(code), *filter(None, [os.environ.get("PYTHONPATH")])])
     with open(job.run_dir / "sweep.log", "w") as log:
         proc = subprocess.Popen(
-            list(argv) if argv is not None else [sys.executable, "-m", "launch", "run", *job.args],
+            list(argv) if argv is not None else [sys.executable, "-m", "hysense.launch", "run", *job.args],
             stdout=log,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -386,8 +386,8 @@ def default_baseline(conditions: Sequence[str]) -> str:
 
 
 def cmd_sweep(a: argparse.Namespace) -> int:
-    from launch.cli import UsageError
-    from runtime.scenario import load_scenario
+    from hysense.launch.cli import UsageError
+    from hysense.runtime.scenario import load_scenario
 
     if a.seeds < 1:
         raise UsageError(f"--seeds: expected at least 1, got {a.seeds}")

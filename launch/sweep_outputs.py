@@ -12,8 +12,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from launch import stats
-from launch.stats import CSV_COLUMNS, RunRow
+from hysense.launch import stats
+from hysense.launch.stats import CSV_COLUMNS, RunRow
 
 PRIOR_KEYS = ("known-targets", "known-obstacles")  # the conditions' options that set what is known at the start
 
@@ -23,7 +23,7 @@ def prior_differs(rows: Sequence[RunRow], conditions: Sequence[str], baseline: s
     targets or obstacles known a priori (launch/conditions.py), or W0 on the seeds both scored (a
     survey or a prior the two do not share). Their ratio over the baseline measures what they knew as
     well as how they planned, so the table sets them apart."""
-    from launch.conditions import CONDITIONS
+    from hysense.launch.conditions import CONDITIONS
 
     base = CONDITIONS.get(baseline, {})
     w0_base = {r.seed: r.W0 for r in rows if r.condition == baseline and r.scored}
@@ -154,7 +154,7 @@ CURVE_POINTS = 201  # grid points of the mean curves on [0, X]
 
 def run_curves(rows: Sequence[RunRow]) -> dict[str, list[tuple[list, float, float | None]]]:
     """Per condition, each scored run's (curve, wrong_cost, extent) from its result.json."""
-    from launch.curves import curve_extent
+    from hysense.launch.curves import curve_extent
 
     out: dict[str, list[tuple[list, float, float | None]]] = {}
     for r in rows:
@@ -176,7 +176,7 @@ def mean_curves(curves: dict[str, list[tuple[list, float, float | None]]], condi
     budget, else the longest run's final distance) with its 95 % band and area (launch/curves.py)."""
     import numpy as np
 
-    from launch.curves import mean_curve
+    from hysense.launch.curves import mean_curve
 
     ext = [e for runs in curves.values() for _, _, e in runs if e]
     x = budget if budget else (max(ext) if ext else None)

@@ -1,5 +1,5 @@
 """``hysense run --viewer`` and ``--web-viewer``: a Rerun viewer bound to loopback that the run streams to
-(the desktop viewer, or the web viewer served by ``python -m recorder.view --live``)."""
+(the desktop viewer, or the web viewer served by ``python -m hysense.recorder.view --live``)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import signal
 import subprocess
 import time
 
-from launch.run import free_port, rerun_exe, wait_port
+from hysense.launch.run import free_port, rerun_exe, wait_port
 
 
 def spawn_viewer(host: str = "127.0.0.1") -> tuple[subprocess.Popen, str]:
@@ -41,7 +41,7 @@ def _end(proc: subprocess.Popen) -> None:
 
 
 def spawn_web_viewer(bind: str = "127.0.0.1", timeout: float = 90.0) -> tuple[subprocess.Popen, str]:
-    """Start ``python -m recorder.view --live --bind ADDR`` (Rerun's web viewer and the gRPC proxy the
+    """Start ``python -m hysense.recorder.view --live --bind ADDR`` (Rerun's web viewer and the gRPC proxy the
     run's recorder streams into; the recorder owns rerun) and return (process, gRPC URL). Its first
     line on standard output is ``{"grpc": URL, "url": URL}``; it prints the URL and the ssh line to reach
     it on standard error, which the user sees."""
@@ -49,7 +49,7 @@ def spawn_web_viewer(bind: str = "127.0.0.1", timeout: float = 90.0) -> tuple[su
     import select
     import sys
 
-    proc = subprocess.Popen([sys.executable, "-m", "recorder.view", "--live", "--bind", bind],
+    proc = subprocess.Popen([sys.executable, "-m", "hysense.recorder.view", "--live", "--bind", bind],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True)
     assert proc.stdout is not None
     ready, _, _ = select.select([proc.stdout], [], [], timeout)

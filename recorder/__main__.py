@@ -1,5 +1,5 @@
 import sys
 
-from recorder.cli import main
+from hysense.recorder.cli import main
 
 sys.exit(main())

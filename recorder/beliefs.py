@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from runtime.records import BeliefRow
+from hysense.runtime.records import BeliefRow
 
 COLUMNS = 4
 HEIGHT = 3.0  # units for a belief of 1
@@ -33,7 +33,7 @@ FRAME = (110, 110, 110)
 
 
 def _class_colours() -> tuple[tuple[int, int, int], ...]:
-    from recorder.render import CLASS_COLOURS
+    from hysense.recorder.render import CLASS_COLOURS
 
     return CLASS_COLOURS
 

@@ -31,8 +31,8 @@ import socket
 from pathlib import Path
 from typing import Any
 
-from runtime.recording import APP_ID, SIM_TIME, TICK
-from runtime.scenario import Scenario
+from hysense.runtime.recording import APP_ID, SIM_TIME, TICK
+from hysense.runtime.scenario import Scenario
 
 
 def map_contents(robots: int) -> list[str]:

@@ -1,4 +1,4 @@
-"""``python -m recorder DIR``: render a run's capture files into one Rerun recording.
+"""``python -m hysense.recorder DIR``: render a run's capture files into one Rerun recording.
 
 The one process of a run that imports rerun. The launcher starts it like any process (with
 ``--follow``, and ``--idle`` unless a live viewer watches: SCHED_IDLE, so that it runs only on the
@@ -31,7 +31,7 @@ import threading
 import time
 from pathlib import Path
 
-from runtime.recording import SUFFIX, RecordReader
+from hysense.runtime.recording import SUFFIX, RecordReader
 
 log = logging.getLogger("hysense.recorder")
 
@@ -89,7 +89,7 @@ def cmd_render(a: argparse.Namespace) -> int:
         threading.Thread(target=_stdin_closed, args=(ev,), daemon=True, name="stdin-watch").start()
         for sig in (signal.SIGTERM, signal.SIGINT):  # the launcher gone or asking: finish, do not die
             signal.signal(sig, lambda *_: ev.set())
-    from recorder.session import render  # (rerun is imported here: after the signals are handled)
+    from hysense.recorder.session import render  # (rerun is imported here: after the signals are handled)
 
     t0 = time.monotonic()
     summary = render(a.dir, run_id, a.files, a.output, a.scenario, a.viewer, ev, a.interval, until=a.until,

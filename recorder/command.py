@@ -1,6 +1,6 @@
 """What the recorder's ``hysense`` commands share (``hysense inspect``, ``hysense report``).
 
-The launcher runs them as ``python -m recorder.inspect ARGS…`` and ``python -m recorder.report ARGS…``
+The launcher runs them as ``python -m hysense.recorder.inspect ARGS…`` and ``python -m hysense.recorder.report ARGS…``
 (launch/cli.py, ``RECORDER_COMMANDS``), so that launch/ imports nothing of the recorder; they answer
 as the launcher's own commands do: a bad argument or bad input is one line ``hysense: …`` on standard
 error and exit status 2, an interrupt ``hysense: interrupted`` and status 1.
@@ -34,7 +34,7 @@ def parser(command: str, description: str) -> Parser:
 
 def run(func: Callable[[argparse.Namespace], int], a: argparse.Namespace) -> int:
     """``func(a)``, with the launcher's exit statuses for bad input (2) and an interrupt (1)."""
-    from runtime.scenario import ScenarioError
+    from hysense.runtime.scenario import ScenarioError
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         stream=sys.stderr)

@@ -31,8 +31,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from recorder import command
-from recorder.rrd import Rrd, RrdError, column, first, open_rrd
+from hysense.recorder import command
+from hysense.recorder.rrd import Rrd, RrdError, column, first, open_rrd
 
 APP_ID = "hysense"  # the same as runtime.recording.APP_ID (not imported: inspect needs no runtime)
 TICK = "tick"
@@ -105,14 +105,14 @@ def _blueprint_summary(rrd: Rrd, entry: Any) -> dict[str, Any]:
 
 def _inspect_capture(path: Path) -> dict[str, Any]:
     """A process's capture file (``DIR/rrd/*.hsrec``, runtime/recording.py), rendered to a temporary
-    .rrd by the recorder (``python -m recorder``) and summarised like one; ``notes`` say how many
+    .rrd by the recorder (``python -m hysense.recorder``) and summarised like one; ``notes`` say how many
     records it held, whether the last was cut and which were refused."""
     import json
     import subprocess
     import sys
     import tempfile
 
-    from runtime.recording import RecordReader
+    from hysense.runtime.recording import RecordReader
 
     if not path.exists():
         raise InspectError(f"{path}: no such file")
@@ -123,7 +123,8 @@ def _inspect_capture(path: Path) -> dict[str, Any]:
         raise InspectError(f"{path}: not a capture file ({head.error or 'no header'})")
     with tempfile.TemporaryDirectory(prefix="hysense-inspect-") as tmp:
         out = Path(tmp) / "capture.rrd"
-        r = subprocess.run([sys.executable, "-m", "recorder", tmp, "--run-id", head.header.run, "--files", str(path),
+        r = subprocess.run([sys.executable, "-m", "hysense.recorder", tmp, "--run-id", head.header.run, "--files",
+                            str(path),
                             "-o", str(out)], capture_output=True, text=True, timeout=600, stdin=subprocess.DEVNULL)
         try:
             summary = json.loads(r.stdout.strip().splitlines()[-1])
@@ -341,7 +342,7 @@ def cmd_inspect(a: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``hysense inspect`` (``python -m recorder.inspect``)."""
+    """``hysense inspect`` (``python -m hysense.recorder.inspect``)."""
     p = command.parser(
         "inspect", description="Read RUN.rrd with rerun.chunk.RrdReader (no viewer needed) and print the "
                                "recording id, the processes that logged, every entity path with its row count, "

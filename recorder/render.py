@@ -55,10 +55,10 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from runtime.coverage import decode_rows
-from runtime.messages import Coverage, Message, Truth
-from runtime.recording import SIM_TIME, TICK, process_entity
-from runtime.records import (
+from hysense.runtime.coverage import decode_rows
+from hysense.runtime.messages import Coverage, Message, Truth
+from hysense.runtime.recording import SIM_TIME, TICK, process_entity
+from hysense.runtime.records import (
     AgentPose,
     Assignments,
     BeliefRow,
@@ -375,7 +375,7 @@ def _name_series(rec: rr.RecordingStream, scene: Scene, path: str, name: str,
 
 
 def belief_rows(rec: rr.RecordingStream, scene: Scene, recs: list[BeliefRow]) -> None:
-    from recorder.beliefs import belief_bars
+    from hysense.recorder.beliefs import belief_bars
 
     for b in recs:
         if scene.classes and len(b.belief) != len(scene.classes):

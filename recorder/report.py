@@ -31,10 +31,10 @@ from typing import Any
 
 import numpy as np
 
-from recorder import command
-from recorder.command import UsageError
-from runtime.agentlog import LOG_GLOB
-from runtime.scenario import Scenario, load_scenario
+from hysense.recorder import command
+from hysense.recorder.command import UsageError
+from hysense.runtime.agentlog import LOG_GLOB
+from hysense.runtime.scenario import Scenario, load_scenario
 
 log = logging.getLogger("hysense.report")
 ROBOT_ENTITY = re.compile(r"^/?world/robots(?:/(\d+))?(/.*)?$")
@@ -99,7 +99,7 @@ def accurate_footprints(
 ) -> list[tuple[int, int, np.ndarray]]:
     """(robot, target, polygon (n, 2)) of the reduced accurate FOV at each accurate measurement: the
     cone S reduced to the measured target's height band (Fig. 4) at the robot's pose at that tick."""
-    from runtime.fov import fov_polygon_world, reduced_fov
+    from hysense.runtime.fov import fov_polygon_world, reduced_fov
 
     bands = {t.id: t.z_range for t in scenario.targets}
     out = []
@@ -139,7 +139,7 @@ def read_measurement_logs(state_dir: Path) -> list[MeasurementRec]:
     ``runtime.messages.AgentLog`` records, agents/log.py), deduplicated by measurement id. A file cut
     short by a kill, or with corrupt bytes, is read as far as it goes (runtime/agentlog.py); what it
     dropped is logged."""
-    from runtime.agentlog import scan_agent_log
+    from hysense.runtime.agentlog import scan_agent_log
 
     seen: set[tuple[int, int]] = set()
     out: list[MeasurementRec] = []
@@ -179,7 +179,7 @@ def read_tracks_rrd(path: Path) -> dict[int, Track]:
     heading: an ``Arrows2D:vectors`` column if the world logs one for every tick, else from the
     direction of motion. One pose per tick (the last one logged).
     """
-    from recorder.rrd import open_rrd
+    from hysense.recorder.rrd import open_rrd
 
     pos: dict[int, dict[int, tuple[tuple[bool, int], np.ndarray]]] = {}
     head: dict[int, dict[int, float]] = {}
@@ -258,7 +258,7 @@ def load_tracks(run_dir: Path) -> tuple[dict[int, Track], str]:
 
 def coverage_cells(result: Mapping[str, Any]) -> tuple[np.ndarray, float] | None:
     """(seen (nx, ny) bool, cell size) of ``result.json``'s ``coverage_grid``, or None without one."""
-    from runtime import coverage as cov
+    from hysense.runtime import coverage as cov
 
     g = result.get("coverage_grid")
     if not g:
@@ -411,7 +411,7 @@ def make_report(run_dir: Path, out: Path | None = None) -> tuple[Path, dict[str,
 
 
 def cmd_report(a: argparse.Namespace) -> int:
-    from recorder.rrd import RrdError
+    from hysense.recorder.rrd import RrdError
 
     try:
         dst, drawn = make_report(Path(a.run_dir), Path(a.out) if a.out else None)
@@ -433,7 +433,7 @@ def cmd_report(a: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``hysense report`` (``python -m recorder.report``)."""
+    """``hysense report`` (``python -m hysense.recorder.report``)."""
     p = command.parser("report", description=__doc__.split("\n\n")[0])
     p.add_argument("run_dir", metavar="RUN_DIR", help="directory of one `hysense run` (with result.json)")
     p.add_argument("-o", "--out", metavar="FILE", help="image file (default RUN_DIR/paths.png)")

@@ -2,7 +2,7 @@
 sees when RUN's recording opens in the desktop viewer, at a few ticks.
 
 For each tick k the run's capture files are rendered again with only what happened up to k
-(``python -m recorder RUN --until k --at-end``: the recording a live viewer had at tick k, opening
+(``python -m hysense.recorder RUN --until k --at-end``: the recording a live viewer had at tick k, opening
 on its last tick and on the given right-hand tab), and the real viewer takes a screenshot of
 it: ``rerun --renderer vulkan --window-size WxH --screenshot-to DIR/tick-k.png``. The viewer runs
 on a private ``Xvfb`` (a free display number, stopped at the end) whose screen is larger than the
@@ -20,8 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from recorder.session import render, rerun_exe
-from runtime.recording import RecordReader
+from hysense.recorder.session import render, rerun_exe
+from hysense.runtime.recording import RecordReader
 
 
 def _run_id(run: Path) -> str:
@@ -89,7 +89,7 @@ def _shrink(png: Path, width: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from recorder.command import Parser
+    from hysense.recorder.command import Parser
 
     ap = Parser(prog="hysense screenshots", description=__doc__.split("\n\n")[0])
     ap.add_argument("run", type=Path, help="a run directory (its rrd/ holds the capture files)")

@@ -22,12 +22,12 @@ from typing import TYPE_CHECKING, Any
 
 import rerun as rr
 
-from recorder.render import RENDER, Scene, orient
-from runtime.messages import Message
-from runtime.recording import APP_ID, SUFFIX, RecordReader
+from hysense.recorder.render import RENDER, Scene, orient
+from hysense.runtime.messages import Message
+from hysense.runtime.recording import APP_ID, SUFFIX, RecordReader
 
 if TYPE_CHECKING:
-    from runtime.scenario import Scenario
+    from hysense.runtime.scenario import Scenario
 
 log = logging.getLogger("hysense.recorder")
 
@@ -140,7 +140,7 @@ class Renderer:
 
 def load_scenario_for(out: Path, scenario: Path | None) -> Scenario | None:
     """The run's scenario (``scenario``, else ``out/scenario.json``), or None."""
-    from runtime.scenario import load_scenario
+    from hysense.runtime.scenario import load_scenario
 
     path = scenario if scenario else out / "scenario.json"
     if not path.exists():
@@ -192,7 +192,7 @@ def render(out: Path, run_id: str, files: list[Path] | None = None, rrd: Path | 
     """Render the capture files of run directory ``out`` (or ``files``) into ``rrd`` (default
     ``out/run.rrd``). With ``follow``, keep rendering what the files gain until the event is set;
     ``until``: only the records of ticks up to it; ``tab``, ``at_end``: see make_blueprint."""
-    from recorder.blueprint import make_blueprint
+    from hysense.recorder.blueprint import make_blueprint
 
     rrd = rrd or out / "run.rrd"
     if rrd.exists():

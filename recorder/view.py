@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import TextIO
 from urllib.parse import quote
 
-from recorder.command import Parser, UsageError, run
+from hysense.recorder.command import Parser, UsageError, run
 
 WEB_PORT = 9090  # rerun's defaults
 GRPC_PORT = 9876
@@ -95,7 +95,7 @@ def start_server(rrd: Path | None, bind: str, web_port: int, grpc_port: int, ren
                  timeout: float = 60.0) -> subprocess.Popen:
     """Start ``rerun --serve-web`` (serving ``rrd``, or a proxy when None) and wait until both of its
     ports accept connections. Raises RuntimeError if the command is missing or does not come up."""
-    from recorder.session import rerun_exe
+    from hysense.recorder.session import rerun_exe
 
     exe = rerun_exe()
     if exe is None:
@@ -154,8 +154,8 @@ def resolve_rrd(target: Path) -> Path:
     if not any((target / "rrd").glob("*.hsrec")):
         raise UsageError(f"{target}: holds neither run.rrd nor capture files (rrd/*.hsrec); was it run with "
                          "--no-record?")
-    from recorder.cli import _run_id_from
-    from recorder.session import render
+    from hysense.recorder.cli import _run_id_from
+    from hysense.recorder.session import render
 
     print(f"rendering {target}/rrd into {rrd} first", file=sys.stderr)
     render(target, _run_id_from(target, None) or target.name, rrd=rrd)

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import msgpack
 
-from runtime.messages import AgentLog, MessageError
+from hysense.runtime.messages import AgentLog, MessageError
 
 _KEY_V = b"\xa2_v"  # the "_v" key every record's map starts with
 SUFFIX = ".msgpack"  # an agent's log is a stream of msgpack records (AgentLog), not text

@@ -27,10 +27,10 @@ from typing import Any, NamedTuple, TypeVar
 
 import zenoh
 
-from runtime import keys
-from runtime.faults import FaultInjector, KeyFaults
-from runtime.messages import Message, MessageError, decoder_of
-from runtime.zconfig import BusConfig, make_zenoh_config, open_session
+from hysense.runtime import keys
+from hysense.runtime.faults import FaultInjector, KeyFaults
+from hysense.runtime.messages import Message, MessageError, decoder_of
+from hysense.runtime.zconfig import BusConfig, make_zenoh_config, open_session
 
 M = TypeVar("M", bound=Message)
 log = logging.getLogger("hysense.bus")

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from runtime import geometry as geo
+from hysense.runtime import geometry as geo
 
 
 @dataclasses.dataclass(frozen=True)

@@ -34,7 +34,7 @@ from collections.abc import Callable, Iterable
 import numpy as np
 import zenoh
 
-from runtime import keys
+from hysense.runtime import keys
 
 BUS_KINDS = ("drop", "delay", "duplicate")
 log = logging.getLogger("hysense.faults")

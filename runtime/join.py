@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable, Hashable, Iterable
 from typing import Generic, Literal, TypeVar
 
-from runtime.gaps import GapRepair
+from hysense.runtime.gaps import GapRepair
 
 T = TypeVar("T")
 P = TypeVar("P", bound=Hashable)

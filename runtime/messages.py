@@ -15,7 +15,7 @@ from typing import Annotated, ClassVar, Literal
 import msgspec
 from msgspec import Meta
 
-from runtime.codec import (
+from hysense.runtime.codec import (
     F32,
     MAX_BYTES,
     MAX_LIST,

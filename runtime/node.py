@@ -39,13 +39,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
-from runtime import keys, sched, trace
-from runtime.bus import Bus, BusConfig, Peer
-from runtime.faults import FaultSpecError, parse_faults
-from runtime.messages import Control
-from runtime.recording import close_recording, open_recording
-from runtime.scenario import Scenario, ScenarioError, load_scenario
-from runtime.zconfig import endpoints
+from hysense.runtime import keys, sched, trace
+from hysense.runtime.bus import Bus, BusConfig, Peer
+from hysense.runtime.faults import FaultSpecError, parse_faults
+from hysense.runtime.messages import Control
+from hysense.runtime.recording import close_recording, open_recording
+from hysense.runtime.scenario import Scenario, ScenarioError, load_scenario
+from hysense.runtime.zconfig import endpoints
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_BUS = 0, 1, 2, 3
 

@@ -71,7 +71,7 @@ class Policy:
         return None
 
 
-_COORD = "coordinator.rules"  # where the built-in rules live (the one module named in a string)
+_COORD = "hysense.coordinator.rules"  # where the built-in rules live (the one module named in a string)
 
 BUILTIN: tuple[Policy, ...] = (
     Policy("info", "the paper's method: every target to its nearest robot (or the Hungarian rule with "

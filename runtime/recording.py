@@ -3,7 +3,7 @@
 Every process opens :func:`open_recording`, which gives a :class:`RecordStream` writing
 ``out_dir/rrd/{role}-{id}-{incarnation}.hsrec``: the process's records (``runtime/records.py``),
 encoded by the bus's codec. Nothing here imports rerun (that import costs a process about 0.45 s of
-CPU, and a run has six processes that record). The recorder (``python -m recorder``: the launcher
+CPU, and a run has six processes that record). The recorder (``python -m hysense.recorder``: the launcher
 starts it, or ``hysense render DIR`` afterwards) renders every capture file of a run into one
 recording, application id ``hysense`` and recording id = run id, with the timelines ``tick`` and
 ``sim_time``.
@@ -21,7 +21,7 @@ is damage, not a cut tail: the reader skips to the next whole frame and counts t
 that could begin a record, cannot be told from a cut and counts as one.
 
 A process started by hand (no launcher to render for it) renders its own file at close, into
-``out_dir/rrd/{role}-{id}-{incarnation}.rrd`` (a ``python -m recorder`` subprocess), which
+``out_dir/rrd/{role}-{id}-{incarnation}.rrd`` (a ``python -m hysense.recorder`` subprocess), which
 ``rerun rrd merge`` or ``hysense render`` joins with the files of the fleet's other processes,
 wherever they ran. With ``connect_viewer`` (a gRPC URL such as
 ``rerun+http://127.0.0.1:9876/proxy``) such a process starts a recorder that follows its file and
@@ -45,8 +45,8 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from runtime.messages import Message, MessageError
-from runtime.records import BY_NAME, Header
+from hysense.runtime.messages import Message, MessageError
+from hysense.runtime.records import BY_NAME, Header
 
 log = logging.getLogger("hysense.recording")
 
@@ -319,8 +319,8 @@ def rrd_path(out_dir: str | Path, role: str, node_id: int | str, incarnation: in
 
 
 def recorder_argv(*args: str) -> list[str]:
-    """The command of the recorder process (``python -m recorder``), started like any process."""
-    return [sys.executable, "-m", "recorder", *args]
+    """The command of the recorder process (``python -m hysense.recorder``), started like any process."""
+    return [sys.executable, "-m", "hysense.recorder", *args]
 
 
 def open_recording(run_id: str, role: str, node_id: int | str, incarnation: int,

@@ -21,8 +21,8 @@ from typing import Annotated, ClassVar, Literal, TypeVar
 
 from msgspec import Meta
 
-from runtime.codec import prepare
-from runtime.messages import (
+from hysense.runtime.codec import prepare
+from hysense.runtime.messages import (
     MAX_STR,
     Coverage,
     Float,

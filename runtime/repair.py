@@ -29,9 +29,9 @@ from typing import Any, TypeVar
 
 import zenoh
 
-from runtime.bus import Bus
-from runtime.gaps import Outbox, RoundTrip
-from runtime.messages import MessageError
+from hysense.runtime.bus import Bus
+from hysense.runtime.gaps import Outbox, RoundTrip
+from hysense.runtime.messages import MessageError
 
 log = logging.getLogger("hysense.repair")
 M = TypeVar("M")

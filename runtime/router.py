@@ -1,4 +1,4 @@
-"""``python -m runtime.router --listen EP [--connect EP2 …]``: a Zenoh router as its own OS process.
+"""``python -m hysense.runtime.router --listen EP [--connect EP2 …]``: a Zenoh router as its own OS process.
 
 Loopback by default, multicast scouting off. It prints ``ready EP`` on stdout once listening, runs until
 SIGTERM/SIGINT, then closes the session and exits 0.
@@ -22,8 +22,8 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
-from runtime import sched
-from runtime.zconfig import DEFAULT_ENDPOINT, start_router
+from hysense.runtime import sched
+from hysense.runtime.zconfig import DEFAULT_ENDPOINT, start_router
 
 
 def main(argv: Sequence[str] | None = None) -> int:

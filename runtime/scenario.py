@@ -21,10 +21,18 @@ from typing import Any, Literal
 
 import numpy as np
 
-from runtime import geometry as geo
-from runtime import policies
-from runtime.cfgparse import ScenarioError, apply_override, build_section, coerce, get_path, parse_override, read_raw
-from runtime.scenario_checks import (
+from hysense.runtime import geometry as geo
+from hysense.runtime import policies
+from hysense.runtime.cfgparse import (
+    ScenarioError,
+    apply_override,
+    build_section,
+    coerce,
+    get_path,
+    parse_override,
+    read_raw,
+)
+from hysense.runtime.scenario_checks import (
     GROUND_CLEARANCE,
     check_map,
     check_policy,
@@ -402,7 +410,7 @@ def build_scenario(raw: dict, src: str, seed: int | None = None) -> Scenario:
     if gen is not None and ("obstacles" in raw or "targets" in raw) and not raw.get("public"):
         raise ScenarioError(src, "generate", "a generated map cannot also list [[obstacles]] or [[targets]]")
     if gen is not None and not raw.get("public"):
-        from runtime.mapgen import generate_map
+        from hysense.runtime.mapgen import generate_map
 
         try:
             obstacles, targets = generate_map(gen, world.size, rng_map)

@@ -14,12 +14,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from runtime import geometry as geo
-from runtime import policies
-from runtime.cfgparse import ScenarioError, coerce
+from hysense.runtime import geometry as geo
+from hysense.runtime import policies
+from hysense.runtime.cfgparse import ScenarioError, coerce
 
 if TYPE_CHECKING:
-    from runtime.scenario import (
+    from hysense.runtime.scenario import (
         AccurateCfg,
         CoordinatorCfg,
         MissionCfg,
@@ -284,7 +284,7 @@ def resolve_prior_knowledge(targets: tuple[Target, ...], prior: PriorCfg, sm: Se
                              public: bool) -> tuple[Target, ...]:
     """λ of every target (drawn from the seed where not given), which λ are known, and the survey's
     readings (drawn where ``prior.survey_passes`` asks and the file does not list them): runtime/prior.py."""
-    from runtime import prior as pk
+    from hysense.runtime import prior as pk
 
     if public:
         return targets

@@ -2,7 +2,7 @@
 
 With the environment variable set, every node records ``(CLOCK_MONOTONIC ns, event, k)`` in memory
 at a few points of each tick and writes them to ``DIR/{role}-{id}-{pid}.trace`` (one line per event:
-``ns event k``) when it exits; ``python -m bench.timeline DIR`` lines the processes up (one machine:
+``ns event k``) when it exits; ``python -m hysense.bench.timeline DIR`` lines the processes up (one machine:
 one clock) and reports the median of each stretch of the tick. Unset, :func:`event` is one test of
 a module constant. Events (see bench/timeline.py for the stretches built from them):
 

@@ -18,7 +18,7 @@ from typing import Any
 
 import zenoh
 
-from runtime import keys
+from hysense.runtime import keys
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 

@@ -6,7 +6,7 @@ Use from any test module::
 
     def test_something():
         with router() as ep, Children() as kids:
-            p = kids.spawn(["-m", "world", "--run", run_id(), "--connect", ep, "--no-record"])
+            p = kids.spawn(["-m", "hysense.world", "--run", run_id(), "--connect", ep, "--no-record"])
             ...
 
 Every process started through :class:`Children` is killed (its whole process group) and reaped when
@@ -29,7 +29,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from launch.run import free_port  # a port on 127.0.0.1 that was free a moment ago
+from hysense.launch.run import free_port  # a port on 127.0.0.1 that was free a moment ago
 
 REPO = Path(__file__).resolve().parent.parent
 PYTHON = sys.executable
@@ -58,7 +58,7 @@ def wait_until(predicate: Callable[[], Any], timeout: float = 5.0, interval: flo
 @contextlib.contextmanager
 def router(endpoint: str | None = None) -> Iterator[str]:
     """An in-process Zenoh router on a free loopback port; yields its endpoint; closed afterwards."""
-    from runtime.zconfig import start_router
+    from hysense.runtime.zconfig import start_router
 
     ep = endpoint or free_endpoint()
     last: Exception | None = None
@@ -96,7 +96,7 @@ class Children:
         self._tmp = tempfile.TemporaryDirectory(prefix="hysense-test-")
 
     def spawn(self, args: Sequence[str], python: bool = True, **kw: Any) -> subprocess.Popen[bytes]:
-        """``args`` after the interpreter (``["-m", "world", ...]``) unless ``python=False``."""
+        """``args`` after the interpreter (``["-m", "hysense.world", ...]``) unless ``python=False``."""
         cmd = [PYTHON, *args] if python else list(args)
         kw.setdefault("cwd", str(REPO))
         kw.setdefault("env", child_env())

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from launch.supervisor import pid_alive  # noqa: F401  (re-exported for the tests)
+from hysense.launch.supervisor import pid_alive  # noqa: F401  (re-exported for the tests)
 
 REPO = Path(__file__).resolve().parent.parent
 PAPER = str(REPO / "scenarios" / "paper.toml")
@@ -65,7 +65,7 @@ class Run:
 def start(args: list[str], tmp: Path, tag: str, run_id: str | None = None) -> tuple[subprocess.Popen, Path, str]:
     run_id = run_id or unique_run_id(tag)
     out = tmp / run_id
-    argv = [sys.executable, "-m", "launch", "run", *args, "--out", str(out), "--run-id", run_id, "--quiet"]
+    argv = [sys.executable, "-m", "hysense.launch", "run", *args, "--out", str(out), "--run-id", run_id, "--quiet"]
     env = dict(os.environ, PYTHONPATH=str(REPO), CI=os.environ.get("CI", "true"))
     proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)

@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 
-from agents import automaton as am
-from agents.potential import Neighbour
-from runtime import geometry as geo
+from hysense.agents import automaton as am
+from hysense.agents.potential import Neighbour
+from hysense.runtime import geometry as geo
 from tests.test_agent_sim import SCAN, make_bot
 
 OPEN = np.full(16, 10.0)

@@ -7,11 +7,11 @@ import math
 
 import numpy as np
 
-from agents import automaton as am
-from agents.value import ctarget_distance
-from runtime import geometry as geo
-from runtime.fov import reduced_fov
-from runtime.scenario import AccurateCfg
+from hysense.agents import automaton as am
+from hysense.agents.value import ctarget_distance
+from hysense.runtime import geometry as geo
+from hysense.runtime.fov import reduced_fov
+from hysense.runtime.scenario import AccurateCfg
 from tests.test_agent_sim import make_bot, run
 
 MAZE = [geo.rect(0, 7.5, 22, 8.5), geo.rect(8, 15.5, 30, 16.5), geo.rect(0, 23.5, 22, 24.5), geo.rect(14, 3, 15, 7.5)]
@@ -35,7 +35,7 @@ def test_one_robot_crosses_a_maze_to_a_far_region_without_collision() -> None:
 
 
 def test_exploring_robot_covers_the_paper_map_without_collision() -> None:
-    from runtime.scenario import load_scenario
+    from hysense.runtime.scenario import load_scenario
 
     sc = load_scenario("scenarios/paper.toml")
     polys = [geo.as_poly(o.polygon) for o in sc.obstacles] + \

@@ -7,7 +7,7 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from agents.control import (
+from hysense.agents.control import (
     Gains,
     Limits,
     Rollout,

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import pytest
 
-from agents.core import AgentCore, in_step, newer_plan, plan_ready
-from agents.frontier import view_of
-from agents.log import MeasurementLog
-from coordinator.core import Coordinator
-from runtime.messages import Plan
-from runtime.scenario import Scenario, load_scenario
-from world.sim import WorldSim
+from hysense.agents.core import AgentCore, in_step, newer_plan, plan_ready
+from hysense.agents.frontier import view_of
+from hysense.agents.log import MeasurementLog
+from hysense.coordinator.core import Coordinator
+from hysense.runtime.messages import Plan
+from hysense.runtime.scenario import Scenario, load_scenario
+from hysense.world.sim import WorldSim
 
 SCEN = Path(__file__).resolve().parents[1] / "scenarios"
 

@@ -9,12 +9,12 @@ import math
 
 import numpy as np
 
-from agents.control import Limits, stopping_distance
-from agents.guard import braking_path, guarded_speed
-from agents.known_map import KnownMap
-from runtime import geometry as geo
-from world.physics import Limits as WorldLimits
-from world.physics import track_velocity
+from hysense.agents.control import Limits, stopping_distance
+from hysense.agents.guard import braking_path, guarded_speed
+from hysense.agents.known_map import KnownMap
+from hysense.runtime import geometry as geo
+from hysense.world.physics import Limits as WorldLimits
+from hysense.world.physics import track_velocity
 
 LIM = Limits(v_max=1.0, w_max=1.5, a_max=1.0, alpha_max=4.0, tau=0.2)
 WLIM = WorldLimits(1.0, 1.5, 1.0, 4.0, 0.2)

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents import policies
-from agents.automaton import waypoint_index
-from runtime import geometry as geo
-from runtime.fov import reduced_fov
-from runtime.scenario import AccurateCfg, load_scenario
+from hysense.agents import policies
+from hysense.agents.automaton import waypoint_index
+from hysense.runtime import geometry as geo
+from hysense.runtime.fov import reduced_fov
+from hysense.runtime.scenario import AccurateCfg, load_scenario
 from tests.test_agent_sim import make_bot, run
 
 

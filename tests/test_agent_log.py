@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from agents.log import MeasurementLog, log_path
-from runtime.messages import AgentLog, Measurement, ObstacleInfo, TargetInfo
+from hysense.agents.log import MeasurementLog, log_path
+from hysense.runtime.messages import AgentLog, Measurement, ObstacleInfo, TargetInfo
 
 
 def _m(seq: int, robot: int = 2) -> Measurement:
@@ -67,7 +67,7 @@ def _records(n: int) -> list[bytes]:
 
 
 def test_scan_tells_a_cut_tail_from_a_corrupt_stretch_and_counts_what_it_dropped() -> None:
-    from runtime.agentlog import scan_agent_log
+    from hysense.runtime.agentlog import scan_agent_log
 
     recs = _records(6)
     whole = b"".join(recs)

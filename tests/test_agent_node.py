@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime import keys
-from runtime.bus import Bus, BusConfig
-from runtime.messages import AgentLog, Command, Measurement, Observation, Report, TargetInfo
+from hysense.runtime import keys
+from hysense.runtime.bus import Bus, BusConfig
+from hysense.runtime.messages import AgentLog, Command, Measurement, Observation, Report, TargetInfo
 from tests.helpers import Children, router, run_id, wait_until
 
 ANGLES = np.linspace(-math.pi / 2, math.pi / 2, 16).astype(np.float32)
@@ -47,7 +47,7 @@ class Recorder:
 
 
 def _agent_args(run: str, ep: str, out: Path, inc: int) -> list[str]:
-    return ["-m", "agents", "--id", "0", "--run", run, "--scenario", "scenarios/paper.toml", "--connect", ep,
+    return ["-m", "hysense.agents", "--id", "0", "--run", run, "--scenario", "scenarios/paper.toml", "--connect", ep,
             "--out", str(out), "--no-record", "--incarnation", str(inc)]
 
 
@@ -141,7 +141,7 @@ def test_lockstep_agent_takes_the_map_with_its_plan_and_asks_only_for_one_that_n
     agent acts on Observation k with nothing else to wait for (the step timeout is long: waiting for
     a map on another key would hold it that long). A plan that names a version it never carried
     (one lost for good) makes the agent ask the latched ``coord/map``, and then act."""
-    from runtime.messages import KnownMap, ObstacleInfo, Plan
+    from hysense.runtime.messages import KnownMap, ObstacleInfo, Plan
 
     run = run_id("agentmap")
     step_timeout = 60.0

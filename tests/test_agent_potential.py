@@ -6,8 +6,15 @@ import math
 
 import numpy as np
 
-from agents.potential import Neighbour, field_controls, field_force, neighbours_in_range, potential, total_potential
-from runtime import geometry as geo
+from hysense.agents.potential import (
+    Neighbour,
+    field_controls,
+    field_force,
+    neighbours_in_range,
+    potential,
+    total_potential,
+)
+from hysense.runtime import geometry as geo
 
 R = 0.3
 ETA, RHO0 = 1.0, 2.0
@@ -64,7 +71,7 @@ def test_polygons_near_equals_the_exact_distance_filter() -> None:
     """The obstacles the field sees: the bounding-box shortcut keeps exactly the polygons (and their
     order) that the exact distance test keeps, then the boundary walls within reach, on random maps
     and points."""
-    from agents.known_map import KnownMap
+    from hysense.agents.known_map import KnownMap
 
     rng = np.random.default_rng(7)
     for trial in range(40):
@@ -87,7 +94,7 @@ def test_the_field_sees_the_boundary_walls_and_pushes_away_from_them() -> None:
     """A robot 0.5 m from the right wall with a neighbour on its inner side: the walls within ρ0 are
     among the field's obstacles, and the force points back into the workspace (without the walls it
     points through the boundary)."""
-    from agents.known_map import KnownMap
+    from hysense.agents.known_map import KnownMap
 
     km = KnownMap((50.0, 50.0), radius=R)
     xy = (49.5, 25.0)

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from agents.sampler import mixture_pdf, mixture_weights, rotate_direction, sample_milestones, sigma1, sigma2
+from hysense.agents.sampler import mixture_pdf, mixture_weights, rotate_direction, sample_milestones, sigma1, sigma2
 
 P = dict(v_max=1.0, a=0.6, b=0.5, c=3.0, d=0.5, l0=1.0)
 

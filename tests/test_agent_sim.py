@@ -10,12 +10,12 @@ import math
 
 import numpy as np
 
-from agents import automaton as am
-from agents.control import Gains, Limits, arc_step, track
-from agents.known_map import KnownMap
-from agents.potential import Neighbour
-from runtime import geometry as geo
-from runtime.scenario import AccurateCfg, PlannerCfg
+from hysense.agents import automaton as am
+from hysense.agents.control import Gains, Limits, arc_step, track
+from hysense.agents.known_map import KnownMap
+from hysense.agents.potential import Neighbour
+from hysense.runtime import geometry as geo
+from hysense.runtime.scenario import AccurateCfg, PlannerCfg
 
 
 def ray_cast(origin: np.ndarray, angles: np.ndarray, polys: list[np.ndarray], size: tuple[float, float],

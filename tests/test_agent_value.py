@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from agents.value import (
+from hysense.agents.value import (
     convex_distance_batch,
     ctarget_distance,
     ctarget_overlap,
@@ -15,9 +15,9 @@ from agents.value import (
     explore_value,
     influence_distance,
 )
-from runtime import geometry as geo
-from runtime.fov import reduced_fov
-from runtime.scenario import AccurateCfg
+from hysense.runtime import geometry as geo
+from hysense.runtime.fov import reduced_fov
+from hysense.runtime.scenario import AccurateCfg
 
 K = dict(k1=1.0, k2=0.3, e=25.0, f=16.0)
 
@@ -108,9 +108,9 @@ def test_exploit_key_orders_as_17_within_influence_and_still_ranks_far_targets()
 
 
 def test_behind_a_wall_the_way_around_ranks_higher_whatever_the_heading() -> None:
-    from agents.geodesic import DetourCache
-    from agents.known_map import KnownMap
-    from agents.value import exploit_rho_t
+    from hysense.agents.geodesic import DetourCache
+    from hysense.agents.known_map import KnownMap
+    from hysense.agents.value import exploit_rho_t
 
     km = KnownMap((30.0, 30.0), 0.3)
     km.add_obstacle(0, geo.rect(0.0, 14.0, 22.0, 15.0))  # a wall with its open end at x > 22
@@ -156,8 +156,8 @@ def _field_reference(grid, goal: np.ndarray, reach: float):  # noqa: ANN001, ANN
 
 
 def test_detour_fields_equal_the_uncut_computation_across_map_changes() -> None:
-    from agents.geodesic import DetourCache
-    from agents.known_map import KnownMap
+    from hysense.agents.geodesic import DetourCache
+    from hysense.agents.known_map import KnownMap
 
     rng = np.random.default_rng(7)
     km = KnownMap((20.0, 14.0), 0.3, margin=0.1)

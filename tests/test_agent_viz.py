@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.automaton import EXPLOIT, EXPLORE, Decision
-from agents.tree import LocalTree
-from agents.viz import MAX_TRAJ, AgentViz
-from runtime.recording import close_recording, open_recording
+from hysense.agents.automaton import EXPLOIT, EXPLORE, Decision
+from hysense.agents.tree import LocalTree
+from hysense.agents.viz import MAX_TRAJ, AgentViz
+from hysense.runtime.recording import close_recording, open_recording
 
 
 def _dec(mode: str, events: tuple[str, ...] = ()) -> Decision:

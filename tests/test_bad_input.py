@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from launch.inputs import check_out_dir, parse_endpoint
-from launch.supervisor import RestartPolicy
-from runtime.faults import FaultSpecError, parse_spec
+from hysense.launch.inputs import check_out_dir, parse_endpoint
+from hysense.launch.supervisor import RestartPolicy
+from hysense.runtime.faults import FaultSpecError, parse_spec
 from tests import launchkit as lk
 from tests.helpers import Children, free_endpoint, run_id
 
@@ -103,7 +103,7 @@ def test_out_directories_that_cannot_be_made_are_refused(tmp_path: Path) -> None
 
 def test_each_bad_input_exits_2_with_one_line_and_starts_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
-    from launch import cli
+    from hysense.launch import cli
     from tests.helpers import forbid_processes
 
     started = forbid_processes(monkeypatch)
@@ -129,7 +129,7 @@ def test_each_bad_input_exits_2_with_one_line_and_starts_nothing(tmp_path: Path,
 def test_a_node_refuses_a_malformed_launcher_spec_too() -> None:
     """The nodes parse every kind with the launcher's parser: a kill spec with a bad time is refused."""
     with Children() as kids:
-        p = kids.spawn(["-m", "world", "--run", run_id(), "--scenario", lk.PAPER, "--connect", free_endpoint(),
+        p = kids.spawn(["-m", "hysense.world", "--run", run_id(), "--scenario", lk.PAPER, "--connect", free_endpoint(),
                         "--no-record", "--fault", "kill:agent:1@1.2.3"])
         assert p.wait(30.0) == 2, kids.stderr(p)
         assert "kill:agent:1@1.2.3" in kids.stderr(p) and "not a number" in kids.stderr(p)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from bench.bench_cpu import per_tick
+from hysense.bench.bench_cpu import per_tick
 
 
 def _res(ticks: int, cpus: list[tuple[str, str, float]]) -> dict:

@@ -6,8 +6,8 @@ import time
 
 import pytest
 
-from bench import bench_floor
-from launch.supervisor import pid_alive
+from hysense.bench import bench_floor
+from hysense.launch.supervisor import pid_alive
 
 
 @pytest.mark.e2e

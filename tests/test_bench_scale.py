@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from bench import bench_scale
+from hysense.bench import bench_scale
 
 REPO = Path(__file__).resolve().parents[1]
 

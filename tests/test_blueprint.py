@@ -9,12 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from recorder.blueprint import map_contents, write_blueprint
-from recorder.inspect import inspect_rrd
-from recorder.session import render
-from runtime.recording import close_recording, open_recording
-from runtime.records import AgentPose
-from runtime.scenario import load_scenario
+from hysense.recorder.blueprint import map_contents, write_blueprint
+from hysense.recorder.inspect import inspect_rrd
+from hysense.recorder.session import render
+from hysense.runtime.recording import close_recording, open_recording
+from hysense.runtime.records import AgentPose
+from hysense.runtime.scenario import load_scenario
 from tests.helpers import REPO, rerun_exe, run_id
 
 PAPER = REPO / "scenarios" / "paper.toml"
@@ -136,7 +136,7 @@ def test_blueprint_reaches_a_live_viewer(tmp_path: Path) -> None:
     """``send_blueprint``: the layout pushed to a viewer that is already running; checked against a
     headless gRPC server that saves what it receives."""
 
-    from recorder.blueprint import send_blueprint
+    from hysense.recorder.blueprint import send_blueprint
     from tests.helpers import Children, free_port, serve_grpc, wait_until
 
     scen = load_scenario(PAPER, seed=1)
@@ -178,8 +178,8 @@ def test_the_map_is_drawn_y_up(merged: tuple[Path, str]) -> None:
     """Rerun's 2-D view draws y down; every tree of the map carries one static transform mirroring y,
     and the map's visual bounds are those of the mirrored workspace, so that the map has y up as the
     world frame (and hysense report's paths.png) has: a point at (x, y) is drawn at (x, −y)."""
-    from recorder.render import MAP_ROOTS
-    from recorder.rrd import open_rrd
+    from hysense.recorder.render import MAP_ROOTS
+    from hysense.recorder.rrd import open_rrd
 
     rrd, _ = merged
     scales = {}

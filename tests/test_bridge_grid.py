@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bridge import grid
-from runtime import geometry as geo
+from hysense.bridge import grid
+from hysense.runtime import geometry as geo
 
 
 def _polys(rng: np.random.Generator, n: int, size: float) -> list[np.ndarray]:

@@ -10,9 +10,9 @@ from typing import Any
 
 import pytest
 
-from bridge import convert as cv
-from bridge import wire
-from bridge.publish import RosNode
+from hysense.bridge import convert as cv
+from hysense.bridge import wire
+from hysense.bridge.publish import RosNode
 
 zenoh = pytest.importorskip("zenoh")
 
@@ -27,7 +27,7 @@ def _open(mode: str, ep: str) -> Any:
 
 @pytest.fixture()
 def sessions() -> Any:
-    from launch.run import free_port
+    from hysense.launch.run import free_port
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = _open("router", ep)

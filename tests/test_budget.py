@@ -12,11 +12,11 @@ import msgspec
 import numpy as np
 import pytest
 
-from coordinator.core import Coordinator
-from launch.score import correct_and_wrong, score, score_curve, starting_beliefs
-from runtime.cfgparse import ScenarioError
-from runtime.messages import Measurement, Report
-from runtime.scenario import Scenario, load_scenario
+from hysense.coordinator.core import Coordinator
+from hysense.launch.score import correct_and_wrong, score, score_curve, starting_beliefs
+from hysense.runtime.cfgparse import ScenarioError
+from hysense.runtime.messages import Measurement, Report
+from hysense.runtime.scenario import Scenario, load_scenario
 
 SCEN = Path(__file__).resolve().parents[1] / "scenarios"
 
@@ -85,7 +85,7 @@ def test_every_known_target_classified_ends_a_budget_mission_early_as_goal() -> 
 
 
 def test_with_targets_still_to_find_only_the_budget_ends_the_mission() -> None:
-    from runtime.messages import TargetInfo
+    from hysense.runtime.messages import TargetInfo
 
     sc = load_scenario(SCEN / "paper.toml", seed=0, overrides=['prior.targets="none"']).public()
     assert sc.targets == () and sc.prior.targets == ()
@@ -197,7 +197,7 @@ def test_budget_toml_resolves_a_drawn_map_with_the_budget_stop() -> None:
 def test_the_curve_replays_to_the_final_beliefs_of_a_random_run() -> None:
     """Whatever arrives (wide and accurate readings, duplicates, a log pulled mid-run), the targets'
     last entries in the curve are their final beliefs: no change is missed."""
-    from runtime.messages import AgentLog
+    from hysense.runtime.messages import AgentLog
 
     rng = np.random.default_rng(7)
     c = Coordinator(budget_scenario(n_targets=6, budget=1e6), incarnation=1)
@@ -232,8 +232,8 @@ def test_the_curve_replays_to_the_final_beliefs_of_a_random_run() -> None:
 
 
 def test_stop_reason_of_every_rule() -> None:
-    from coordinator.mission import Progress, stop_reason
-    from runtime.scenario import MissionCfg
+    from hysense.coordinator.mission import Progress, stop_reason
+    from hysense.runtime.scenario import MissionCfg
 
     def p(t: float = 1.0, d: float = 5.0, c: int = 0, m: int = 0, n: int = 4, known: bool = True) -> Progress:
         return Progress(t, d, c, m, n, known)

@@ -12,12 +12,12 @@ from collections.abc import Iterator
 import pytest
 import zenoh
 
-from runtime import keys
-from runtime.bus import Bus, BusConfig, Peer
-from runtime.faults import FaultInjector, FaultSpecError, parse_fault, parse_faults
-from runtime.messages import AgentLog, Command, Control, Measurement, ObstacleInfo, TargetInfo
-from runtime.node import Node
-from runtime.zconfig import make_zenoh_config
+from hysense.runtime import keys
+from hysense.runtime.bus import Bus, BusConfig, Peer
+from hysense.runtime.faults import FaultInjector, FaultSpecError, parse_fault, parse_faults
+from hysense.runtime.messages import AgentLog, Command, Control, Measurement, ObstacleInfo, TargetInfo
+from hysense.runtime.node import Node
+from hysense.runtime.zconfig import make_zenoh_config
 from tests.helpers import Children, free_endpoint, router, run_id, stop, wait_until
 
 
@@ -333,7 +333,7 @@ def test_bus_faults_on_the_publishing_side(ep: str) -> None:
                                                       "kill:agent:0@5"], fault_seed=7), "agent", "0", 1)
     rx = _bus(run, ep, "coordinator")
     try:
-        from runtime.messages import Report
+        from hysense.runtime.messages import Report
 
         reports, cmds, events = Inbox(), Inbox(), Inbox()
         rx.subscribe(keys.report(run, 0), Report, reports)
@@ -422,7 +422,7 @@ def test_router_process_serves_and_stops_cleanly() -> None:
     endpoint = free_endpoint()
     run = run_id()
     with Children() as kids:
-        rp = kids.spawn(["-m", "runtime.router", "--listen", endpoint])
+        rp = kids.spawn(["-m", "hysense.runtime.router", "--listen", endpoint])
         assert rp.stdout is not None
         line = rp.stdout.readline().decode()
         assert line.strip() == f"ready {endpoint}", kids.stderr(rp)
@@ -440,7 +440,7 @@ def test_router_process_serves_and_stops_cleanly() -> None:
 
 
 def _node_cmd(run: str, ep: str, *extra: str) -> list[str]:
-    return ["-c", "import sys; from runtime.node import Node; sys.exit(Node.main())",
+    return ["-c", "import sys; from hysense.runtime.node import Node; sys.exit(Node.main())",
             "--run", run, "--connect", ep, "--no-record", "--incarnation", "5", *extra]
 
 
@@ -510,8 +510,8 @@ def _rrd_summary(path: object) -> tuple[list[tuple[str, str]], set[str], set[str
 def test_recording_file_ids_and_timelines(tmp_path: object) -> None:
     """A process records to DIR/rrd/{role}-{id}-{inc}.hsrec; rendered (here at close, as a node
     started by hand does) it is one recording with the run's ids, the timelines and the process."""
-    from runtime.recording import capture_path, close_recording, open_recording, rrd_path
-    from runtime.records import AgentPose
+    from hysense.runtime.recording import capture_path, close_recording, open_recording, rrd_path
+    from hysense.runtime.records import AgentPose
 
     rec = open_recording("run-7", "agent", "2", 11, tmp_path, render_at_close=True)
     assert rec and rec.path == capture_path(tmp_path, "agent", "2", 11)
@@ -526,7 +526,7 @@ def test_recording_file_ids_and_timelines(tmp_path: object) -> None:
 
 
 def test_disabled_recording_is_a_falsy_noop(tmp_path: object) -> None:
-    from runtime.recording import NullRecording, close_recording, open_recording
+    from hysense.runtime.recording import NullRecording, close_recording, open_recording
 
     for rec in (open_recording("r", "world", 0, 1, tmp_path, enabled=False),
                 open_recording("r", "world", 0, 1, None)):
@@ -560,7 +560,7 @@ def test_node_with_out_writes_a_complete_recording(ep: str, tmp_path: object) ->
 def test_rejections_are_logged_at_most_once_per_key_per_second(caplog: pytest.LogCaptureFixture) -> None:
     import logging
 
-    from runtime.bus import RateLimitedLog
+    from hysense.runtime.bus import RateLimitedLog
 
     now = [0.0]
     rl = RateLimitedLog(logging.getLogger("hysense.test.rl"), period=1.0, clock=lambda: now[0])

@@ -10,14 +10,15 @@ import subprocess
 import sys
 from pathlib import Path
 
-from launch.conditions import CONDITIONS, condition_args
+from hysense.launch.conditions import CONDITIONS, condition_args
 from tests import launchkit
 
 
 def test_condition_sets_what_the_sweep_sets_and_the_last_progress_line_is_the_result(tmp_path: Path) -> None:
     run_id = launchkit.unique_run_id("cond")
     out = tmp_path / run_id
-    argv = [sys.executable, "-m", "launch", "run", launchkit.PAPER, "--condition", "info-unknown", "--robots", "2",
+    argv = [sys.executable, "-m", "hysense.launch", "run", launchkit.PAPER, "--condition", "info-unknown", "--robots",
+            "2",
             "--seed", "3", "--set", "world.time_limit=3", "--set", "world.step_timeout=30", "--no-record",
             "-o", str(out), "--run-id", run_id]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
@@ -39,12 +40,13 @@ def test_condition_sets_what_the_sweep_sets_and_the_last_progress_line_is_the_re
 
 
 def test_condition_contradicted_by_an_option_is_bad_input() -> None:
-    r = subprocess.run([sys.executable, "-m", "launch", "run", launchkit.PAPER, "--condition", "info-known",
+    r = subprocess.run([sys.executable, "-m", "hysense.launch", "run", launchkit.PAPER, "--condition", "info-known",
                         "--known-targets", "none"], capture_output=True, text=True, timeout=60, cwd=launchkit.REPO)
     assert r.returncode == 2 and r.stderr.strip() == (
         "hysense: --condition info-known sets --known-targets all; --known-targets none contradicts it")
 
 
 def test_version() -> None:
-    r = subprocess.run([sys.executable, "-m", "launch", "--version"], capture_output=True, text=True, timeout=60)
+    r = subprocess.run([sys.executable, "-m", "hysense.launch", "--version"], capture_output=True, text=True,
+                       timeout=60)
     assert r.returncode == 0 and re.fullmatch(r"hysense \d+\.\d+\.\d+\S*\n", r.stdout)

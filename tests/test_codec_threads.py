@@ -21,7 +21,7 @@ CHILD = r"""
 import pickle, sys, threading
 sys.setswitchinterval(1e-6)  # switch threads as often as a loaded machine does
 sys.path.insert(0, sys.argv[1])
-import runtime.messages as m
+import hysense.runtime.messages as m
 payloads = pickle.loads(sys.stdin.buffer.read())
 kinds = {c.__name__: c for c in m.ALL_MESSAGES}
 names = sorted(payloads)

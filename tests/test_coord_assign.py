@@ -8,8 +8,8 @@ import itertools
 import numpy as np
 import pytest
 
-from coordinator import assign as asg
-from runtime import geometry as geo
+from hysense.coordinator import assign as asg
+from hysense.runtime import geometry as geo
 
 
 def square(cx: float, cy: float, h: float = 0.5) -> np.ndarray:

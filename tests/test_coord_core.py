@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator.core import Coordinator
-from coordinator.fusion import fuse_all
-from coordinator.registry import Registry, TargetStatus
-from runtime.messages import AgentLog, CoordState, Measurement, ObstacleInfo, Report, TargetInfo
-from runtime.scenario import Scenario, load_scenario
+from hysense.coordinator.core import Coordinator
+from hysense.coordinator.fusion import fuse_all
+from hysense.coordinator.registry import Registry, TargetStatus
+from hysense.runtime.messages import AgentLog, CoordState, Measurement, ObstacleInfo, Report, TargetInfo
+from hysense.runtime.scenario import Scenario, load_scenario
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
 
@@ -315,8 +315,8 @@ def test_reports_of_a_tick_merge_the_same_whatever_their_order_of_arrival(scenar
     import itertools
     import types
 
-    from coordinator.node import CoordinatorNode
-    from runtime.join import Join
+    from hysense.coordinator.node import CoordinatorNode
+    from hysense.runtime.join import Join
 
     tids = [t.id for t in scenario.targets][:2]
     reps = []

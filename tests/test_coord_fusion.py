@@ -7,10 +7,10 @@ import itertools
 import numpy as np
 import pytest
 
-from coordinator.fusion import TargetBelief, fuse_all, measurement_problem
-from runtime.messages import Measurement
-from runtime.scenario import SensorModelCfg
-from runtime.sensor_model import SensorModel
+from hysense.coordinator.fusion import TargetBelief, fuse_all, measurement_problem
+from hysense.runtime.messages import Measurement
+from hysense.runtime.scenario import SensorModelCfg
+from hysense.runtime.sensor_model import SensorModel
 
 
 def random_model(rng: np.random.Generator, k: int = 3, m: int = 3, n_lambda: int = 2) -> SensorModel:

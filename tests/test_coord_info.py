@@ -8,9 +8,9 @@ import itertools
 import numpy as np
 import pytest
 
-from coordinator import info
-from runtime.scenario import SensorModelCfg
-from runtime.sensor_model import SensorModel
+from hysense.coordinator import info
+from hysense.runtime.scenario import SensorModelCfg
+from hysense.runtime.sensor_model import SensorModel
 
 PAPER = SensorModel.from_cfg(SensorModelCfg())
 

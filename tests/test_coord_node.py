@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime import keys
-from runtime.bus import Bus, BusConfig
-from runtime.messages import AgentLog, CoordState, Done, KnownMap, Measurement, Plan, Report, Status, Tick
+from hysense.runtime import keys
+from hysense.runtime.bus import Bus, BusConfig
+from hysense.runtime.messages import AgentLog, CoordState, Done, KnownMap, Measurement, Plan, Report, Status, Tick
 from tests.helpers import Children, kill, router, run_id, wait_until
 
 REPO = Path(__file__).resolve().parents[1]
@@ -91,7 +91,7 @@ def ep() -> Iterator[str]:
 
 
 def start_coordinator(kids: Children, ep: str, run: str, inc: int, *extra: str):  # noqa: ANN201
-    return kids.spawn(["-m", "coordinator", "--run", run, "--scenario", str(REPO / "scenarios" / "paper.toml"),
+    return kids.spawn(["-m", "hysense.coordinator", "--run", run, "--scenario", str(REPO / "scenarios" / "paper.toml"),
                        "--seed", "0", "--set", "robots.count=2", "--set", f"world.step_timeout={STEP_TIMEOUT}",
                        "--set", "coordinator.goal=2", "--set", "coordinator.tau=0.999",  # goal reached at k = 4
                        "--connect", ep, "--no-record", "--incarnation", str(inc), *extra])

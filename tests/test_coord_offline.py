@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from coordinator.offline import configure, simulate
-from runtime.scenario import load_scenario
+from hysense.coordinator.offline import configure, simulate
+from hysense.runtime.scenario import load_scenario
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
 

@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator import assign as asg
-from coordinator.core import Coordinator
-from coordinator.fusion import TargetBelief
-from runtime.messages import Measurement, Report
-from runtime.scenario import load_scenario
+from hysense.coordinator import assign as asg
+from hysense.coordinator.core import Coordinator
+from hysense.coordinator.fusion import TargetBelief
+from hysense.runtime.messages import Measurement, Report
+from hysense.runtime.scenario import load_scenario
 
 SURVEY = Path(__file__).resolve().parents[1] / "scenarios" / "survey.toml"
 

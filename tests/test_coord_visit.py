@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator import visit
-from coordinator.fusion import TargetBelief
-from runtime.messages import Measurement
-from runtime.scenario import load_scenario
-from runtime.sensor_model import SensorModel
+from hysense.coordinator import visit
+from hysense.coordinator.fusion import TargetBelief
+from hysense.runtime.messages import Measurement
+from hysense.runtime.scenario import load_scenario
+from hysense.runtime.sensor_model import SensorModel
 
 SURVEY = str(Path(__file__).resolve().parents[1] / "scenarios" / "survey.toml")
 SM = SensorModel.from_cfg(load_scenario(SURVEY, seed=0).sensor_model)

@@ -6,11 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
-from coordinator.core import Coordinator
-from coordinator.viz import CoordViz
-from runtime.messages import Measurement, Report
-from runtime.recording import close_recording, open_recording
-from runtime.scenario import load_scenario
+from hysense.coordinator.core import Coordinator
+from hysense.coordinator.viz import CoordViz
+from hysense.runtime.messages import Measurement, Report
+from hysense.runtime.recording import close_recording, open_recording
+from hysense.runtime.scenario import load_scenario
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
 
@@ -88,7 +88,7 @@ def test_beliefs_are_one_bar_chart_row_per_change(tmp_path: Path) -> None:
     for (_, g), (_, b) in zip(sorted(got), beliefs, strict=True):
         assert np.allclose(g, b)
     # the Beliefs view's bars: a row per change too, each class's bar from the baseline to b·HEIGHT
-    from recorder.beliefs import HEIGHT, STROKE, STROKES
+    from hysense.recorder.beliefs import HEIGHT, STROKE, STROKES
 
     bars = []
     for batch in ents["/coordinator/belief_bars/2"]:

@@ -9,14 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents import frontier as fr
-from agents.log import MeasurementLog
-from coordinator.core import Coordinator
-from coordinator.coverage import CoverageMap, rebuild
-from runtime import coverage as cov
-from runtime import geometry as geo
-from runtime.messages import AgentLog, Coverage, MessageError, ObstacleInfo, Report
-from runtime.scenario import load_scenario
+from hysense.agents import frontier as fr
+from hysense.agents.log import MeasurementLog
+from hysense.coordinator.core import Coordinator
+from hysense.coordinator.coverage import CoverageMap, rebuild
+from hysense.runtime import coverage as cov
+from hysense.runtime import geometry as geo
+from hysense.runtime.messages import AgentLog, Coverage, MessageError, ObstacleInfo, Report
+from hysense.runtime.scenario import load_scenario
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
 OBSTACLES = [geo.rect(8.0, 8.0, 12.0, 11.0), geo.regular_polygon(22.0, 14.0, 2.0, 5), geo.rect(5.0, 20.0, 7.0, 28.0)]

@@ -86,7 +86,7 @@ def _help_commands() -> list[list[str]]:
 def test_help_texts_stand_on_their_own() -> None:
     bad = {}
     for args in _help_commands():
-        r = subprocess.run([sys.executable, "-m", "launch", *args], capture_output=True, text=True, timeout=120,
+        r = subprocess.run([sys.executable, "-m", "hysense.launch", *args], capture_output=True, text=True, timeout=120,
                            cwd=REPO)
         assert r.returncode == 0, (args, r.stderr[-500:])
         text = r.stdout + r.stderr

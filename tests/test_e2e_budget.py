@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from launch.score import correct_and_wrong
+from hysense.launch.score import correct_and_wrong
 from tests import launchkit as lk
 
 pytestmark = pytest.mark.e2e
@@ -38,7 +38,7 @@ def test_a_budget_run_completes_at_the_budget_with_its_score_curve(tmp_path: Pat
     assert curve[-1][4] == pytest.approx(res["entropy"], abs=1e-3)
     assert res["held_ticks"] == 0 and res["invariants"]["no_lost_measurements"]
     # the recording: the launcher's score curve is drawn in the Progress view
-    from recorder.inspect import inspect_rrd
+    from hysense.recorder.inspect import inspect_rrd
 
     info = inspect_rrd(r.out / "run.rrd")
     for path in ("/metrics/score", "/metrics/confirmed", "/metrics/wrong", "/metrics/team_distance"):

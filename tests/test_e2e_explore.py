@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.log import MeasurementLog, log_path
-from coordinator.coverage import rebuild
-from runtime import coverage as cov
-from runtime.scenario import load_scenario
+from hysense.agents.log import MeasurementLog, log_path
+from hysense.coordinator.coverage import rebuild
+from hysense.runtime import coverage as cov
+from hysense.runtime.scenario import load_scenario
 from tests import launchkit as lk
 
 pytestmark = pytest.mark.e2e

@@ -24,10 +24,10 @@ STEADY = ["--set", "world.step_timeout=30"]  # a loaded machine holds no tick (a
 
 
 def test_coord_state_queried_every_tick_keeps_the_trajectory_hash(tmp_path: Path) -> None:
-    from launch.run import free_port
-    from runtime import keys
-    from runtime.bus import Bus, BusConfig
-    from runtime.messages import CoordState, Tick
+    from hysense.launch.run import free_port
+    from hysense.runtime import keys
+    from hysense.runtime.bus import Bus, BusConfig
+    from hysense.runtime.messages import CoordState, Tick
 
     args = [lk.PAPER, "--robots", "3", "--seed", "905", "--no-record", *STEADY]
     plain = lk.run(args, tmp_path, "plain")
@@ -77,7 +77,7 @@ def test_coord_state_queried_every_tick_keeps_the_trajectory_hash(tmp_path: Path
 def test_a_small_fault_soak_loses_nothing(tmp_path: Path) -> None:
     """Three seeds of bench/bench_soak.py: message faults only (against its fault-free run), a
     coordinator kill and an agent kill, each with on-failure restarts."""
-    from bench.bench_soak import one_run, schedule, verdict
+    from hysense.bench.bench_soak import one_run, schedule, verdict
 
     for seed in (910, 911, 912):  # messages, kill coordinator, kill agent (seed mod 5)
         kind, faults, restart = schedule(seed)

@@ -93,7 +93,7 @@ def test_bare_zenoh_client_decodes_ticks_observations_and_plans(tmp_path: Path) 
     """A client with only zenoh and msgpack, following docs/PROTOCOL.md, watches a live run."""
     import zenoh
 
-    from launch.run import free_port
+    from hysense.launch.run import free_port
 
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -170,7 +170,7 @@ def test_bad_input_exits_2_and_starts_nothing(tmp_path: Path) -> None:
     ]
     for args, needle in cases:
         before = set(os.listdir(tmp_path))
-        p = subprocess.run([sys.executable, "-m", "launch", "run", *args, "--out", str(tmp_path / "o")],
+        p = subprocess.run([sys.executable, "-m", "hysense.launch", "run", *args, "--out", str(tmp_path / "o")],
                            cwd=lk.REPO, env=env, capture_output=True, text=True, timeout=60)
         assert p.returncode == 2, (args, p.stderr)
         lines = [x for x in p.stderr.strip().splitlines() if x]

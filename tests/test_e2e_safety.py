@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from agents.log import MeasurementLog, log_path
+from hysense.agents.log import MeasurementLog, log_path
 from tests import launchkit as lk
 
 pytestmark = pytest.mark.e2e

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from launch.score import starting_beliefs, w_count
-from runtime.prior import map_class
-from runtime.scenario import load_scenario
+from hysense.launch.score import starting_beliefs, w_count
+from hysense.runtime.prior import map_class
+from hysense.runtime.scenario import load_scenario
 from tests import launchkit as lk
 
 pytestmark = pytest.mark.e2e

@@ -32,7 +32,7 @@ MATRIX = [
 
 def run(tmp: Path, scenario: str, condition: str, robots: int, seed: int, engine: str) -> dict:
     out = tmp / engine
-    cmd = [sys.executable, "-m", "launch", "run", str(REPO / "scenarios" / scenario), "--condition", condition,
+    cmd = [sys.executable, "-m", "hysense.launch", "run", str(REPO / "scenarios" / scenario), "--condition", condition,
            "--robots", str(robots), "--seed", str(seed), "--engine", engine, "--no-record", "--quiet",
            "--set", "world.step_timeout=30", "--out", str(out)]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=REPO)
@@ -59,7 +59,7 @@ def test_the_local_engine_refuses_what_needs_processes(tmp_path: Path) -> None:
     for extra, named in ((["--fault", "kill:agent:0@5"], "--fault"), (["--secure"], "--secure"),
                          (["--ros2"], "--ros2"), (["--realtime", "2"], "--realtime"),
                          (["--restart", "agent=on-failure"], "--restart"), (["--viewer"], "live viewer")):
-        r = subprocess.run([sys.executable, "-m", "launch", "run", paper, "--engine", "local", "--out",
+        r = subprocess.run([sys.executable, "-m", "hysense.launch", "run", paper, "--engine", "local", "--out",
                             str(tmp_path / "x"), *extra], capture_output=True, text=True, timeout=120, cwd=REPO)
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2 and len(lines) == 1 and named in lines[0] and "--engine local" in lines[0], r.stderr
@@ -68,10 +68,11 @@ def test_the_local_engine_refuses_what_needs_processes(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_a_local_run_records_every_role_as_a_distributed_run_does(tmp_path: Path) -> None:
-    from runtime.recording import iter_records
+    from hysense.runtime.recording import iter_records
 
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "launch", "run", str(REPO / "scenarios" / "paper.toml"), "--robots",
+    r = subprocess.run([sys.executable, "-m", "hysense.launch", "run", str(REPO / "scenarios" / "paper.toml"),
+                        "--robots",
                         "3", "--seed", "0", "--engine", "local", "--quiet", "--out", str(out)],
                        capture_output=True, text=True, timeout=600, cwd=REPO)
     assert r.returncode == 0, r.stderr[-2000:]

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from runtime.keys import check_fault_pattern
+from hysense.runtime.keys import check_fault_pattern
 from tests import launchkit as lk
 from tests.helpers import Children, free_endpoint, run_id
 
@@ -44,7 +44,7 @@ def test_patterns_that_touch_a_key_are_accepted_with_what_they_touch() -> None:
 
 def test_each_refused_spec_exits_2_with_one_line_and_starts_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
-    from launch import cli
+    from hysense.launch import cli
     from tests.helpers import forbid_processes
 
     started = forbid_processes(monkeypatch)
@@ -64,7 +64,7 @@ def test_each_refused_spec_exits_2_with_one_line_and_starts_nothing(tmp_path: Pa
     # the same spec in the scenario's [[faults]] is refused the same way
     scen = tmp_path / "faulty.toml"
     scen.write_text(Path(lk.PAPER).read_text() + '\n[[faults]]\nspec = "drop:hs/**/report:0.1"\n')
-    p = subprocess.run([sys.executable, "-m", "launch", "run", str(scen), "--out", str(tmp_path / "s")],
+    p = subprocess.run([sys.executable, "-m", "hysense.launch", "run", str(scen), "--out", str(tmp_path / "s")],
                        cwd=lk.REPO, env=env, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "prefix" in p.stderr and not (tmp_path / "s").exists(), p.stderr
 
@@ -91,7 +91,7 @@ def test_a_timed_fault_the_mission_ended_before_shows_as_not_injected(tmp_path: 
 
 def test_a_node_started_by_hand_refuses_a_pattern_that_touches_nothing() -> None:
     with Children() as kids:
-        p = kids.spawn(["-m", "world", "--run", run_id(), "--scenario", lk.PAPER, "--connect", free_endpoint(),
+        p = kids.spawn(["-m", "hysense.world", "--run", run_id(), "--scenario", lk.PAPER, "--connect", free_endpoint(),
                         "--no-record", "--fault", "drop:hs/*/robot/*/report:0.1"])
         assert p.wait(30.0) == 2, kids.stderr(p)
         assert "prefix" in kids.stderr(p)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from launch.fleet import FleetError, load_fleet
+from hysense.launch.fleet import FleetError, load_fleet
 from tests import launchkit as lk
 from tests.helpers import Children, child_env, free_port, run_id, wait_until
 
@@ -43,7 +43,7 @@ def write(tmp: Path, text: str | None = None, run: str = "fleet-t", extra: str =
 
 
 def hysense(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "launch", *args], cwd=lk.REPO, capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "hysense.launch", *args], cwd=lk.REPO, capture_output=True, text=True,
                           timeout=timeout, env=dict(os.environ, PYTHONPATH=str(lk.REPO)))
 
 
@@ -150,7 +150,7 @@ def test_a_two_host_fleet_on_loopback_runs_the_same_mission_as_hysense_run(tmp_p
         extra = ["--secure", str(tmp_path / "creds")]
     env = child_env()
     with Children() as kids:
-        procs = {h: kids.spawn(["-m", "launch", "fleet", str(fleet), "--host", h, "--out", str(tmp_path / h),
+        procs = {h: kids.spawn(["-m", "hysense.launch", "fleet", str(fleet), "--host", h, "--out", str(tmp_path / h),
                                 "--quiet", "--no-record", "--timeout", "120", *extra], env=env)
                  for h in ("robots", "base")}
         assert wait_until(lambda: all(p.poll() is not None for p in procs.values()), 150.0, 0.1), \

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pytest
 
-from launch.result import read_persisted_logs
+from hysense.launch.result import read_persisted_logs
 from tests import launchkit as lk
 from tests.helpers import PYTHON, Children, child_env, run_id, wait_until
 from tests.test_netns import ADDR_A, PAPER, PORT, namespaces
@@ -73,18 +73,20 @@ def _fleet(tmp: Path, secure: bool, record: bool) -> dict:
     extra = [] if record else ["--no-record"]
     with namespaces() as ns, Children() as kids:
         if secure:
-            made = subprocess.run([PYTHON, "-m", "launch", "fleet", str(fleet), "--credentials", str(tmp / "creds")],
+            made = subprocess.run([PYTHON, "-m", "hysense.launch", "fleet", str(fleet), "--credentials",
+                                   str(tmp / "creds")],
                                   env=env, capture_output=True, text=True, timeout=60)
             assert made.returncode == 0, made.stderr
             extra += ["--secure", str(tmp / "creds")]
         out = {h: tmp / f"out-{h}" for h in ("base", "robots")}
-        procs = {h: kids.spawn(ns.exec(ns.a if h == "base" else ns.b, PYTHON, "-m", "launch", "fleet", str(fleet),
+        procs = {h: kids.spawn(ns.exec(ns.a if h == "base" else ns.b, PYTHON, "-m", "hysense.launch", "fleet",
+                                       str(fleet),
                                        "--host", h, "--out", str(out[h]), "--quiet", "--timeout", str(LIMIT),
                                        *extra), python=False, env=env)
                  for h in ("base", "robots")}
         impostor = None
         if secure:  # robot 0's credentials, posing as robot 1 with a newer incarnation than the real one
-            impostor = kids.spawn(ns.exec(ns.b, PYTHON, "-m", "agents", "--id", "1", "--run", run,
+            impostor = kids.spawn(ns.exec(ns.b, PYTHON, "-m", "hysense.agents", "--id", "1", "--run", run,
                                           "--scenario", PAPER, "--seed", "1", "--set", f"robots.count={ROBOTS}",
                                           "--set", "world.time_limit=300", "--connect", f"tls/127.0.0.1:{PORT}",
                                           "--zenoh-config", str(tmp / "creds" / "robots" / "agent-0.json5"),
@@ -134,11 +136,12 @@ def _fleet(tmp: Path, secure: bool, record: bool) -> dict:
             assert res["ignored_commands"] == 0, "the impostor's token or commands reached the world"
             assert wait_until(lambda: impostor.poll() is not None, 30.0), kids.stderr(impostor)
         if secure:  # the fleet is secure as a whole: an open client, and an open start of a host, are refused
-            stranger = subprocess.run(ns.exec(ns.b, PYTHON, "-m", "launch.rogue", "--insider", "--run", run,
+            stranger = subprocess.run(ns.exec(ns.b, PYTHON, "-m", "hysense.launch.rogue", "--insider", "--run", run,
                                               "--connect", f"tcp/{ADDR_A}:{PORT}", "--robots", str(ROBOTS)),
                                       env=env, capture_output=True, text=True, timeout=60)
             assert stranger.returncode != 0 and "Unable to connect" in stranger.stderr, stranger.stderr[-2000:]
-            open_host = subprocess.run([PYTHON, "-m", "launch", "fleet", str(fleet), "--host", "robots"], env=env,
+            open_host = subprocess.run([PYTHON, "-m", "hysense.launch", "fleet", str(fleet), "--host", "robots"],
+                                       env=env,
                                        capture_output=True, text=True, timeout=60)
             assert open_host.returncode == 2 and "is secure in a fleet that is open" in open_host.stderr, \
                 open_host.stderr

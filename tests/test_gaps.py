@@ -7,8 +7,8 @@ import threading
 
 import pytest
 
-from runtime.gaps import GapRepair, Outbox, RoundTrip
-from runtime.join import Join
+from hysense.runtime.gaps import GapRepair, Outbox, RoundTrip
+from hysense.runtime.join import Join
 
 
 def wait(b: Join, k: int, participants, timeout: float, stop: threading.Event | None = None,

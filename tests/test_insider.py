@@ -35,7 +35,8 @@ def _with_insider(tmp: Path, tag: str, secure: bool) -> tuple[lk.Run, dict[str, 
         try:
             assert wait_until(lambda: proc.poll() is not None or (_port_open(ep) and (cfg.exists() or not secure)),
                               timeout=60.0, interval=0.05), "the run's router never listened"
-            argv = ["-m", "launch.rogue", "--insider", "--run", run, "--connect", ep, "--robots", "3", "--rate", "4"]
+            argv = ["-m", "hysense.launch.rogue", "--insider", "--run", run, "--connect", ep, "--robots", "3",
+                    "--rate", "4"]
             if secure:
                 argv += ["--zenoh-config", str(cfg), "--puts"]
             ins = kids.spawn(argv)

@@ -21,11 +21,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from recorder.inspect import InspectError, format_report, inspect_rrd
-from recorder.session import render
-from runtime.messages import ObstacleInfo
-from runtime.recording import close_recording, open_recording
-from runtime.records import BeliefRow, Event, ModeChange, WorldFrame, WorldScene
+from hysense.recorder.inspect import InspectError, format_report, inspect_rrd
+from hysense.recorder.session import render
+from hysense.runtime.messages import ObstacleInfo
+from hysense.runtime.recording import close_recording, open_recording
+from hysense.runtime.records import BeliefRow, Event, ModeChange, WorldFrame, WorldScene
 from tests.helpers import REPO, Children, child_env, rerun_exe, run_id, serve_grpc, wait_until
 
 PAPER = REPO / "scenarios" / "paper.toml"
@@ -109,7 +109,7 @@ def test_merged_recording_lists_processes_entities_ticks_and_sorted_events(tmp_p
 
 
 def test_cli_json_and_text(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from recorder.inspect import main
+    from hysense.recorder.inspect import main
 
     run = run_id("insp")
     rrd = _merged(tmp_path, run, ticks=5)
@@ -138,13 +138,13 @@ def test_cli_json_and_text(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     ("/events", "robot 0 joined (incarnation 1)", "other"),
 ])
 def test_event_kinds(entity: str, text: str, kind: str) -> None:
-    from recorder.inspect import KINDS, event_kind
+    from hysense.recorder.inspect import KINDS, event_kind
 
     assert event_kind(entity, text) == kind and kind in KINDS
 
 
 def test_not_a_recording_is_refused_with_status_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from recorder.inspect import main
+    from hysense.recorder.inspect import main
 
     bad = tmp_path / "notes.rrd"
     bad.write_text("not a recording\n")
@@ -160,11 +160,11 @@ def test_not_a_recording_is_refused_with_status_2(tmp_path: Path, capsys: pytest
 
 
 def test_hysense_inspect_runs_the_recorders_command(tmp_path: Path) -> None:
-    """The launcher does not import the recorder: ``hysense inspect`` becomes ``python -m recorder.inspect``."""
+    """The launcher does not import the recorder: ``hysense inspect`` becomes ``python -m hysense.recorder.inspect``."""
     rrd = _merged(tmp_path, run_id("disp"), ticks=5)
 
     def hysense(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run([sys.executable, "-m", "launch", "inspect", *args], cwd=REPO, env=child_env(),
+        return subprocess.run([sys.executable, "-m", "hysense.launch", "inspect", *args], cwd=REPO, env=child_env(),
                               capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
 
     r = hysense(str(rrd), "--json")
@@ -180,8 +180,8 @@ def test_hysense_inspect_runs_the_recorders_command(tmp_path: Path) -> None:
 
 _WRITER = textwrap.dedent("""
     import sys, time
-    from runtime.recording import open_recording
-    from runtime.records import AgentPose
+    from hysense.runtime.recording import open_recording
+    from hysense.runtime.records import AgentPose
     out, run = sys.argv[1], sys.argv[2]
     rec = open_recording(run, "agent", "1", 44, out)
     k = 0
@@ -240,8 +240,8 @@ def test_connect_viewer_streams_to_a_grpc_server(tmp_path: Path) -> None:
     with Children() as kids:
         srv = serve_grpc(kids, port, saved)
         code = textwrap.dedent(f"""
-            from runtime.recording import open_recording, close_recording
-            from runtime.records import AgentPose
+            from hysense.runtime.recording import open_recording, close_recording
+            from hysense.runtime.records import AgentPose
             rec = open_recording({run!r}, "world", "0", 5, None,
                                  connect_viewer="rerun+http://127.0.0.1:{port}/proxy")
             for k in range(25):

@@ -8,7 +8,7 @@ import threading
 
 import pytest
 
-from runtime.join import Join
+from hysense.runtime.join import Join
 
 
 def test_held_join_drains_each_message_once_in_k_then_participant_order_whatever_the_arrival() -> None:

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from engine.api import Mission
-from launch.cli import main as hysense
+from hysense.engine.api import Mission
+from hysense.launch.cli import main as hysense
 
 REPO = Path(__file__).resolve().parent.parent
 PAPER = REPO / "scenarios" / "paper.toml"

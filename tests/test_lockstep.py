@@ -6,9 +6,9 @@ import threading
 
 import pytest
 
-from runtime.gaps import GapRepair
-from runtime.join import Join
-from runtime.lockstep import Pacer
+from hysense.runtime.gaps import GapRepair
+from hysense.runtime.join import Join
+from hysense.runtime.lockstep import Pacer
 
 
 def wait(b: Join, k: int, participants, timeout: float, stop: threading.Event | None = None,

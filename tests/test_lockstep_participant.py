@@ -9,9 +9,9 @@ import time
 
 import pytest
 
-from runtime.gaps import GapRepair, Outbox, RoundTrip
-from runtime.join import Join
-from runtime.lockstep import Peers, Sequencer, Ticks
+from hysense.runtime.gaps import GapRepair, Outbox, RoundTrip
+from hysense.runtime.join import Join
+from hysense.runtime.lockstep import Peers, Sequencer, Ticks
 
 
 def test_peers_newest_incarnation_is_the_live_one_and_older_messages_are_refused() -> None:

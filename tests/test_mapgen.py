@@ -7,9 +7,9 @@ import itertools
 import numpy as np
 import pytest
 
-from runtime import geometry as geo
-from runtime.mapgen import generate_map
-from runtime.scenario import GenerateCfg, ScenarioError, load_scenario
+from hysense.runtime import geometry as geo
+from hysense.runtime.mapgen import generate_map
+from hysense.runtime.scenario import GenerateCfg, ScenarioError, load_scenario
 from tests.helpers import REPO
 
 

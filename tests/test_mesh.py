@@ -15,11 +15,11 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from launch.secure_mesh import ROUTER_CONFIG, make_mesh_credentials, router_user
-from runtime import keys
-from runtime.bus import Bus, BusConfig
-from runtime.messages import Command
-from runtime.zconfig import start_router
+from hysense.launch.secure_mesh import ROUTER_CONFIG, make_mesh_credentials, router_user
+from hysense.runtime import keys
+from hysense.runtime.bus import Bus, BusConfig
+from hysense.runtime.messages import Command
+from hysense.runtime.zconfig import start_router
 from tests.helpers import Children, free_endpoint, run_id, wait_until
 from tests.test_secure import WAIT, Inbox, _port_open, handshake
 
@@ -38,7 +38,8 @@ def mesh(tmp: Path, secure: bool) -> Iterator[tuple[str, str, str, Path | None]]
         eps: dict[str, str] = {}
         for host, connect in (("base", []), ("robots", ["base"])):
             ep = free_endpoint() if cred is None else "tls/" + free_endpoint().split("/", 1)[1]
-            args = ["-m", "runtime.router", "--listen", ep, *[x for h in connect for x in ("--connect", eps[h])]]
+            args = ["-m", "hysense.runtime.router", "--listen", ep, *[x for h in connect for x in ("--connect",
+                                                                                                   eps[h])]]
             if cred is not None:
                 args += ["--zenoh-config", str(cred / host / ROUTER_CONFIG)]
             p = kids.spawn(args)

@@ -17,8 +17,8 @@ import msgspec
 import numpy as np
 import pytest
 
-from runtime import messages as m
-from runtime.messages import ALL_MESSAGES, F32, MessageError
+from hysense.runtime import messages as m
+from hysense.runtime.messages import ALL_MESSAGES, F32, MessageError
 
 KEY = "hs/r1/robot/0/cmd"
 PROTOCOL = Path(__file__).resolve().parent.parent / "docs" / "PROTOCOL.md"

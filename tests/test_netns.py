@@ -164,9 +164,9 @@ def drive(argv: Sequence[str]) -> int:
     ap.add_argument("--robots", type=int, required=True)
     ap.add_argument("--timeout", type=float, required=True)
     a = ap.parse_args(argv)
-    from runtime import keys
-    from runtime.bus import Bus, BusConfig
-    from runtime.messages import AgentLog, Control, CoordState, Done, Tick, Truth
+    from hysense.runtime import keys
+    from hysense.runtime.bus import Bus, BusConfig
+    from hysense.runtime.messages import AgentLog, Control, CoordState, Done, Tick, Truth
 
     out_lock = threading.Lock()
 
@@ -228,8 +228,8 @@ def drive(argv: Sequence[str]) -> int:
 
 
 def test_mission_survives_a_two_second_cut_between_hosts(tmp_path: Path) -> None:
-    from launch.score import lost_measurements
-    from launch.secure import make_credentials
+    from hysense.launch.score import lost_measurements
+    from hysense.launch.secure import make_credentials
 
     run = run_id("netns")
     cred = make_credentials(tmp_path / "secure", run, ROBOTS, [ADDR_A, "127.0.0.1"])  # (the router's names)
@@ -239,7 +239,7 @@ def test_mission_survives_a_two_second_cut_between_hosts(tmp_path: Path) -> None
     local_ep, far_ep = f"tls/127.0.0.1:{PORT}", f"tls/{ADDR_A}:{PORT}"
     with namespaces() as ns, Children() as kids:
         env = child_env()
-        router = kids.spawn(ns.exec(ns.a, PYTHON, "-m", "runtime.router", "--listen", f"tls/0.0.0.0:{PORT}",
+        router = kids.spawn(ns.exec(ns.a, PYTHON, "-m", "hysense.runtime.router", "--listen", f"tls/0.0.0.0:{PORT}",
                                     "--zenoh-config", str(cred / "router-0.json5")), python=False, env=env)
         ready = Lines(router).wait(lambda x: isinstance(x, str) and x.startswith("ready"), 30.0)
         assert ready, f"the router did not start: {kids.stderr(router)}"
@@ -247,10 +247,10 @@ def test_mission_survives_a_two_second_cut_between_hosts(tmp_path: Path) -> None
                                     "--connect", local_ep, "--zenoh-config", str(cred / "launch-0.json5"),
                                     "--robots", str(ROBOTS), "--timeout", "300"), python=False, env=env)
         out = Lines(driver)
-        base = {role: kids.spawn(ns.exec(ns.a, PYTHON, "-m", role, *common, "--connect", local_ep,
+        base = {role: kids.spawn(ns.exec(ns.a, PYTHON, "-m", f"hysense.{role}", *common, "--connect", local_ep,
                                          "--zenoh-config", str(cred / f"{role}-0.json5")),
                                  python=False, env=env) for role in ("world", "coordinator")}
-        agents = [kids.spawn(ns.exec(ns.b, PYTHON, "-m", "agents", "--id", str(i), *common, "--connect", far_ep,
+        agents = [kids.spawn(ns.exec(ns.b, PYTHON, "-m", "hysense.agents", "--id", str(i), *common, "--connect", far_ep,
                                      "--zenoh-config", str(cred / f"agent-{i}.json5")), python=False, env=env)
                   for i in range(ROBOTS)]
         names = {router.pid: "router", driver.pid: "driver", base["world"].pid: "world",

@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator.core import Coordinator
-from launch import cli
-from launch.conditions import CONDITIONS, with_policies
-from runtime import policies
-from runtime.cfgparse import ScenarioError
-from runtime.scenario import load_scenario
+from hysense.coordinator.core import Coordinator
+from hysense.launch import cli
+from hysense.launch.conditions import CONDITIONS, with_policies
+from hysense.runtime import policies
+from hysense.runtime.cfgparse import ScenarioError
+from hysense.runtime.scenario import load_scenario
 from tests.helpers import forbid_processes
 from tests.test_coord_core import report
 
@@ -143,7 +143,7 @@ def load_scenario_from_dict(d: dict, where: Path):  # -> Scenario
 def _greedy_by_rate(c: Coordinator, poses: list[tuple[float, float, float]], offset: float) -> dict[int, list[int]]:
     """The example rule written out on its own: repeatedly the free (robot, target) pair of highest
     V / (d + offset), d the distance from the robot to the target's polygon (0 inside)."""
-    from runtime.geometry import point_polygon_distance
+    from hysense.runtime.geometry import point_polygon_distance
 
     cands = c.reg.candidates()
     def d(p: tuple[float, float, float], j: int) -> float:

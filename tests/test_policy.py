@@ -24,9 +24,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from launch import certs, policy
-from launch.secure import DICTIONARY, ROUTER_FILE, make_credentials, process_config, subject, subjects, username
-from runtime import keys
+from hysense.launch import certs, policy
+from hysense.launch.secure import DICTIONARY, ROUTER_FILE, make_credentials, process_config, subject, subjects, username
+from hysense.runtime import keys
 from tests.helpers import run_id, wait_until
 from tests.test_secure import WAIT, SecureNet, secure_router
 

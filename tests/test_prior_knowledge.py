@@ -10,17 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents import policies
-from agents.value import exploit_key
-from coordinator import assign as asg
-from coordinator.core import Coordinator
-from coordinator.fusion import TargetBelief
-from launch.score import starting_beliefs, w_count
-from runtime import prior as pk
-from runtime.messages import Measurement, Report
-from runtime.scenario import build_scenario, load_scenario, read_raw
-from runtime.sensor_model import SensorModel
-from world.model import MeasurementModel
+from hysense.agents import policies
+from hysense.agents.value import exploit_key
+from hysense.coordinator import assign as asg
+from hysense.coordinator.core import Coordinator
+from hysense.coordinator.fusion import TargetBelief
+from hysense.launch.score import starting_beliefs, w_count
+from hysense.runtime import prior as pk
+from hysense.runtime.messages import Measurement, Report
+from hysense.runtime.scenario import build_scenario, load_scenario, read_raw
+from hysense.runtime.sensor_model import SensorModel
+from hysense.world.model import MeasurementModel
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper.toml"
@@ -240,7 +240,7 @@ def test_greedy_nearest_chases_unmeasured_targets_under_the_measured_rule() -> N
 
 
 def test_classification_gain_is_the_expected_rise_of_a_correct_map_class() -> None:
-    from coordinator import info
+    from hysense.coordinator import info
 
     sm = SensorModel.from_cfg(load_scenario(SURVEY, seed=0).sensor_model)
     acc = sm.table("accurate")

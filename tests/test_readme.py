@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from launch.cli import RECORDER_COMMANDS, build_parser, condition_table
+from hysense.launch.cli import RECORDER_COMMANDS, build_parser, condition_table
 from tests import launchkit
 
 REPO = Path(__file__).resolve().parent.parent
@@ -64,7 +64,7 @@ def test_each_launcher_command_parses(args: list[str], capsys: pytest.CaptureFix
 
 
 def test_view_commands_parse() -> None:
-    from recorder.view import build_parser as view_parser
+    from hysense.recorder.view import build_parser as view_parser
 
     for args in (a for a in COMMANDS if a[0] == "view" and "--help" not in a):
         view_parser().parse_args(args[1:])
@@ -94,7 +94,7 @@ def test_every_cheap_command_exits_0(small_run: Path) -> None:
         for a in args:  # a file the command reads is in the repository (a fresh clone has it)
             if tracked is not None and (REPO / a).is_file():
                 assert a in tracked, f"{' '.join(args)}: {a} is not tracked by git"
-        r = subprocess.run([sys.executable, "-m", "launch", *args], cwd=REPO, capture_output=True, text=True,
+        r = subprocess.run([sys.executable, "-m", "hysense.launch", *args], cwd=REPO, capture_output=True, text=True,
                            timeout=300)
         if r.returncode != 0:
             failed[" ".join(args)] = (r.returncode, r.stderr[-400:])
@@ -111,9 +111,9 @@ def test_the_conditions_table_is_the_one_made_from_conditions() -> None:
 def test_every_condition_says_what_it_is() -> None:
     """A condition named after a policy says what the policy's summary says (the registry's, once); every
     other condition has a note of its own."""
-    from launch.cli import CONDITION_NOTES
-    from launch.conditions import CONDITIONS
-    from runtime.policies import BUILTIN
+    from hysense.launch.cli import CONDITION_NOTES
+    from hysense.launch.conditions import CONDITIONS
+    from hysense.runtime.policies import BUILTIN
 
     own = {p.name for p in BUILTIN if p.summary}
     assert set(CONDITION_NOTES) | (set(CONDITIONS) & own) == set(CONDITIONS)

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pytest
 
-from runtime.messages import Coverage, ObstacleInfo, RobotTruth, Truth
-from runtime.recording import MAGIC, MAX_RECORD, RecordReader, RecordStream, frame, iter_records
-from runtime.records import (
+from hysense.runtime.messages import Coverage, ObstacleInfo, RobotTruth, Truth
+from hysense.runtime.recording import MAGIC, MAX_RECORD, RecordReader, RecordStream, frame, iter_records
+from hysense.runtime.records import (
     RECORD_TYPES,
     AgentPose,
     AssignLine,
@@ -104,8 +104,8 @@ def test_every_record_comes_back_equal(tmp_path: Path) -> None:
 
 
 def test_each_record_type_is_drawn_as_its_entities(tmp_path: Path) -> None:
-    from recorder.inspect import inspect_rrd
-    from recorder.session import render
+    from hysense.recorder.inspect import inspect_rrd
+    from hysense.recorder.session import render
 
     run = run_id("types")
     write_run(tmp_path, run, samples())
@@ -130,7 +130,7 @@ def test_each_record_type_is_drawn_as_its_entities(tmp_path: Path) -> None:
     assert e == want
     # the only transforms: the map's y-up mirror on its trees, and the coverage grid's cell scale, which
     # nothing else is under (the goals are drawn in map coordinates beside it)
-    from recorder.rrd import open_rrd
+    from hysense.recorder.rrd import open_rrd
 
     scaled = {str(ch.entity_path) for ch in open_rrd(tmp_path / "run.rrd").chunks()
               if ch.to_record_batch().schema.get_field_index("Transform3D:scale") >= 0}
@@ -189,8 +189,8 @@ def test_a_corrupt_length_is_not_taken_for_a_cut_tail(tmp_path: Path) -> None:
 
 
 def test_a_bad_record_is_refused_and_named_and_the_others_are_drawn(tmp_path: Path) -> None:
-    from recorder.inspect import inspect_rrd
-    from recorder.session import render
+    from hysense.recorder.inspect import inspect_rrd
+    from hysense.recorder.session import render
 
     run = run_id("bad")
     good = samples()
@@ -220,12 +220,12 @@ def test_a_bad_record_is_refused_and_named_and_the_others_are_drawn(tmp_path: Pa
 
 
 def test_recorder_follows_a_run_and_finishes_when_stdin_closes(tmp_path: Path) -> None:
-    """``python -m recorder DIR --follow``: renders while the files grow (a file that appears later
+    """``python -m hysense.recorder DIR --follow``: renders while the files grow (a file that appears later
     too), and on stdin's end reads the rest, writes run.rrd and prints its summary."""
     run = run_id("follow")
     a = RecordStream(tmp_path / "rrd" / "agent-0-1.hsrec", run, "agent", "0", 1)
     with Children() as kids:
-        p = kids.spawn(["-m", "recorder", str(tmp_path), "--run-id", run, "--follow", "--interval", "0.05"],
+        p = kids.spawn(["-m", "hysense.recorder", str(tmp_path), "--run-id", run, "--follow", "--interval", "0.05"],
                        env=child_env(), stdin=subprocess.PIPE)
         for k in range(30):
             a.write(ModeChange(k, 0.1 * k, 0, f"m{k}", []))
@@ -237,7 +237,7 @@ def test_recorder_follows_a_run_and_finishes_when_stdin_closes(tmp_path: Path) -
         assert p.returncode == 0, kids.stderr(p)
     summary = json.loads(out.decode().strip().splitlines()[-1])
     assert summary["files"] == 2 and summary["records"] == 31 and summary["rrd"] == str(tmp_path / "run.rrd")
-    from recorder.inspect import inspect_rrd
+    from hysense.recorder.inspect import inspect_rrd
 
     info = inspect_rrd(tmp_path / "run.rrd")
     assert info["recording_id"] == run and info["entities"]["/robots/0/mode"] == 30
@@ -248,12 +248,12 @@ def test_recorder_finishes_its_file_on_sigterm(tmp_path: Path) -> None:
     run = run_id("term")
     write_run(tmp_path, run, [Event.of(k, 0.1 * k, f"e{k}") for k in range(5)])
     with Children() as kids:
-        p = kids.spawn(["-m", "recorder", str(tmp_path), "--run-id", run, "--follow"], env=child_env(),
+        p = kids.spawn(["-m", "hysense.recorder", str(tmp_path), "--run-id", run, "--follow"], env=child_env(),
                        stdin=subprocess.PIPE)
         time.sleep(1.0)
         p.send_signal(signal.SIGTERM)
         assert p.wait(120) == 0, kids.stderr(p)
-    from recorder.inspect import inspect_rrd
+    from hysense.recorder.inspect import inspect_rrd
 
     assert inspect_rrd(tmp_path / "run.rrd")["entities"]["/events"] == 5
 
@@ -284,10 +284,10 @@ def test_only_the_recorder_imports_rerun() -> None:
 
 
 def test_hysense_render_runs_the_recorder(tmp_path: Path) -> None:
-    """``hysense render DIR`` becomes ``python -m recorder DIR`` (launch/ does not import recorder/)."""
+    """``hysense render DIR`` becomes ``python -m hysense.recorder DIR`` (launch/ does not import recorder/)."""
     run = run_id("render")
     write_run(tmp_path, run, [Event.of(k, 0.1 * k, f"e{k}") for k in range(3)])
-    r = subprocess.run([sys.executable, "-m", "launch", "render", str(tmp_path), "-o", str(tmp_path / "x.rrd")],
+    r = subprocess.run([sys.executable, "-m", "hysense.launch", "render", str(tmp_path), "-o", str(tmp_path / "x.rrd")],
                        cwd=REPO, capture_output=True, text=True, timeout=120, env=child_env())
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout.strip().splitlines()[-1])

@@ -8,11 +8,11 @@ from __future__ import annotations
 import threading
 import time
 
-from runtime import keys
-from runtime.bus import Bus, BusConfig
-from runtime.gaps import RoundTrip
-from runtime.messages import Command, decoder_of
-from runtime.repair import Fetcher, Sender, serve
+from hysense.runtime import keys
+from hysense.runtime.bus import Bus, BusConfig
+from hysense.runtime.gaps import RoundTrip
+from hysense.runtime.messages import Command, decoder_of
+from hysense.runtime.repair import Fetcher, Sender, serve
 from tests.helpers import router, run_id, wait_until
 
 

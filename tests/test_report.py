@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from recorder import report
-from recorder.report import (
+from hysense.recorder import report
+from hysense.recorder.report import (
     MeasurementRec,
     Track,
     accurate_footprints,
@@ -20,9 +20,9 @@ from recorder.report import (
     read_tracks_rrd,
     target_verdicts,
 )
-from runtime.fov import fov_polygon_world, reduced_fov, to_local
-from runtime.messages import AgentLog, Measurement
-from runtime.scenario import load_scenario
+from hysense.runtime.fov import fov_polygon_world, reduced_fov, to_local
+from hysense.runtime.messages import AgentLog, Measurement
+from hysense.runtime.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parent.parent
 PAPER = REPO / "scenarios" / "paper.toml"
@@ -198,11 +198,11 @@ def test_report_prefers_a_trajectory_file_and_refuses_a_non_run(tmp_path: Path, 
 
 
 def test_hysense_report_runs_the_recorders_command(tmp_path: Path) -> None:
-    """The launcher does not import the recorder: ``hysense report`` becomes ``python -m recorder.report``."""
+    """The launcher does not import the recorder: ``hysense report`` becomes ``python -m hysense.recorder.report``."""
     import subprocess
     import sys
 
-    r = subprocess.run([sys.executable, "-m", "launch", "report", str(tmp_path / "nothing")], cwd=REPO,
+    r = subprocess.run([sys.executable, "-m", "hysense.launch", "report", str(tmp_path / "nothing")], cwd=REPO,
                        capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
     assert r.returncode == 2
     assert r.stderr.strip() == (f"hysense: {tmp_path / 'nothing' / 'result.json'}: missing "
@@ -210,7 +210,7 @@ def test_hysense_report_runs_the_recorders_command(tmp_path: Path) -> None:
 
 
 def test_report_draws_the_covered_area_behind_the_paths(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    from runtime import coverage as cov
+    from hysense.runtime import coverage as cov
 
     rd, _ = _run_dir(tmp_path)
     assert report.main([str(rd), "--out", str(tmp_path / "plain.png")]) == 0

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from launch.result import (
+from hysense.launch.result import (
     EXIT_FAILED,
     EXIT_INVARIANTS,
     EXIT_OK,

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from bridge import cdr, wire
-from bridge import convert as cv
+from hysense.bridge import cdr, wire
+from hysense.bridge import convert as cv
 
 CASES = [(0.0, 0, (0.0, 0.0, 0.0), (0.0, 0.0)), (12.3, 7, (4.5, -1.25, 2.9), (0.75, -0.4)),
          (1e5 + 0.1, 12, (-3.3, 1e-9, -math.pi), (-1.0, 1.5)), (59.99999999, 123, (1.0, 2.0, 7.0), (1e-300, -0.0))]

@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 
 import tests.launchkit as lk
-from bridge import convert as cv
-from bridge import wire
+from hysense.bridge import convert as cv
+from hysense.bridge import wire
 
 pytestmark = pytest.mark.e2e
 
@@ -38,7 +38,7 @@ class RosClient:
     def __init__(self, ep: str, run_id: str):
         import zenoh
 
-        from runtime.messages import Observation, Plan, Report, decoder_of
+        from hysense.runtime.messages import Observation, Plan, Report, decoder_of
 
         self.lock = threading.Lock()
         self.samples: list[tuple[str, bytes, bytes | None]] = []
@@ -123,7 +123,7 @@ class RosClient:
 
 @pytest.fixture(scope="module")
 def ros_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[lk.Run, RosClient]:
-    from launch.run import free_port
+    from hysense.launch.run import free_port
 
     tmp = tmp_path_factory.mktemp("ros2")
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -240,8 +240,8 @@ def test_the_export_opens_with_mcap_rosbags_and_rerun(ros_run: tuple[lk.Run, Ros
     from mcap.reader import make_reader
     from rosbags.rosbag2 import Reader
 
-    from launch.run import rerun_exe
-    from recorder.inspect import inspect_rrd
+    from hysense.launch.run import rerun_exe
+    from hysense.recorder.inspect import inspect_rrd
 
     r, _ = ros_run
     out = tmp_path / "run.mcap"
@@ -294,4 +294,4 @@ def test_the_export_opens_with_mcap_rosbags_and_rerun(ros_run: tuple[lk.Run, Ros
 def lk_cmd() -> list[str]:
     import sys
 
-    return [sys.executable, "-m", "launch"]
+    return [sys.executable, "-m", "hysense.launch"]

@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 import tests.launchkit as lk
-from bridge import convert as cv
-from bridge import wire
+from hysense.bridge import convert as cv
+from hysense.bridge import wire
 
 pytestmark = pytest.mark.e2e
 
@@ -56,7 +56,7 @@ class Follower:
     """Every ROS sample (topic, sequence number, payload) in arrival order, and the run's KnownMaps."""
 
     def __init__(self, session: Any, run_id: str):
-        from runtime.messages import KnownMap, decoder_of
+        from hysense.runtime.messages import KnownMap, decoder_of
 
         self.lock = threading.Lock()
         self.samples: list[tuple[str, int, bytes]] = []
@@ -93,7 +93,7 @@ class Follower:
 def late_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     import zenoh.ext
 
-    from launch.run import free_port
+    from hysense.launch.run import free_port
 
     tmp = tmp_path_factory.mktemp("ros2late")
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -167,7 +167,7 @@ def test_map_covers_the_known_obstacles_and_none_of_the_start_poses(late_run: di
     data = np.asarray(final.data, dtype=np.int8).reshape(h, w)
     assert set(np.unique(data)) <= {-1, 0, 100} and (data == -1).any() and (data == 0).any()
     rng = np.random.default_rng(0)
-    from runtime import geometry as geo
+    from hysense.runtime import geometry as geo
 
     for ob in known.obstacles:  # every point of every known obstacle is in an occupied cell
         poly = np.asarray(ob.polygon, dtype=float)

@@ -19,7 +19,7 @@ pytestmark = [pytest.mark.ros2, pytest.mark.e2e,
 
 
 def test_ros2_cli_sees_the_run(tmp_path: Path) -> None:
-    from launch.run import free_port
+    from hysense.launch.run import free_port
 
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"

@@ -13,9 +13,9 @@ from typing import Any
 import pytest
 
 import tests.launchkit as lk
-from bridge import convert as cv
-from bridge import wire
-from launch.secure import make_credentials, subjects, username
+from hysense.bridge import convert as cv
+from hysense.bridge import wire
+from hysense.launch.secure import make_credentials, subjects, username
 
 pytestmark = pytest.mark.e2e
 
@@ -53,7 +53,7 @@ def _client(cred: Path, ep: str) -> Any:
 def test_a_secure_run_with_the_bridge_publishes_to_a_ros_client_and_its_insiders_hold(tmp_path: Path) -> None:
     import zenoh.ext
 
-    from launch.run import free_port
+    from hysense.launch.run import free_port
 
     ep = f"tls/127.0.0.1:{free_port()}"  # --secure listens with TLS only
     proc, out, run_id = lk.start([lk.PAPER, "--robots", "2", "--secure", "--ros2", "--listen", ep, "--no-record",

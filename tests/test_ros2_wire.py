@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from bridge import convert as cv
-from bridge import wire
+from hysense.bridge import convert as cv
+from hysense.bridge import wire
 
 STRING_HASH = "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
 
@@ -138,8 +138,8 @@ def test_converted_messages_survive_cdr_field_by_field() -> None:
 
 
 def test_the_exports_fan_angles_are_the_worlds() -> None:
-    from runtime.scenario import WideCfg
-    from world.sensors import fan_angles
+    from hysense.runtime.scenario import WideCfg
+    from hysense.world.sensors import fan_angles
 
     wide = WideCfg(fov=2.5, rays=11)
     ours = -wide.fov / 2 + (np.arange(wide.rays) + 0.5) * (wide.fov / wide.rays)  # bridge/mcap_export.py
@@ -147,7 +147,7 @@ def test_the_exports_fan_angles_are_the_worlds() -> None:
 
 
 def test_agent_spec_is_checked() -> None:
-    from bridge.launch import parse_agent_spec
+    from hysense.bridge.launch import parse_agent_spec
 
     assert parse_agent_spec("ros2:1", 3) == 1
     for bad in ("ros2:3", "ros2:", "ros:1", "ros2:-1", "1"):
@@ -156,7 +156,7 @@ def test_agent_spec_is_checked() -> None:
 
 
 def test_bad_ros2_options_exit_2(tmp_path) -> None:
-    from launch.cli import main
+    from hysense.launch.cli import main
     from tests.launchkit import PAPER
 
     assert main(["run", PAPER, "--agent", "ros2:9"]) == 2

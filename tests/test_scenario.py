@@ -13,11 +13,11 @@ from collections import deque
 import numpy as np
 import pytest
 
-from runtime import fov as fovmod
-from runtime import geometry as geo
-from runtime.scenario import ScenarioError, build_scenario, load_scenario, read_raw, valid_keys
+from hysense.runtime import fov as fovmod
+from hysense.runtime import geometry as geo
+from hysense.runtime.scenario import ScenarioError, build_scenario, load_scenario, read_raw, valid_keys
+from hysense.world.sensors import Geometry
 from tests.helpers import REPO
-from world.sensors import Geometry
 
 PAPER = REPO / "scenarios" / "paper.toml"
 RAW = read_raw(PAPER)
@@ -196,7 +196,7 @@ def test_the_doc_lists_every_key_and_no_other():
 
 
 def test_the_doc_defaults_are_the_code_defaults():
-    from runtime import scenario as S
+    from hysense.runtime import scenario as S
 
     classes = dict(S._SECTIONS)  # noqa: SLF001 - the schema itself
     checked = 0

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from runtime import sched
+from hysense.runtime import sched
 from tests.helpers import REPO, Children, child_env, free_endpoint, router, run_id, wait_until
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "SCHED_BATCH") or not Path("/proc/self/task").is_dir(),
@@ -49,7 +49,7 @@ def _in_child(code: str) -> list[str]:
 
 START_A_THREAD = """
 import os, threading
-from runtime import sched
+from hysense.runtime import sched
 ev = threading.Event()
 t = threading.Thread(target=ev.wait, daemon=True); t.start()  # a thread older than apply()
 """
@@ -79,18 +79,18 @@ def test_router_and_node_threads_run_under_sched_batch() -> None:
     """Zenoh's threads start after apply(): in a router and a world node every thread is SCHED_BATCH."""
     ep = free_endpoint()
     with Children() as kids:
-        r = kids.spawn(["-m", "runtime.router", "--listen", ep, "--sched", "batch"])
+        r = kids.spawn(["-m", "hysense.runtime.router", "--listen", ep, "--sched", "batch"])
         assert r.stdout is not None and r.stdout.readline().startswith(b"ready"), kids.stderr(r)
         assert all(p == os.SCHED_BATCH for p in policies(r.pid).values()), policies(r.pid)
         assert len(policies(r.pid)) > 1  # Zenoh's threads are among them
-        w = kids.spawn(["-m", "world", "--run", run_id("sched"), "--scenario", PAPER, "--connect", ep,
+        w = kids.spawn(["-m", "hysense.world", "--run", run_id("sched"), "--scenario", PAPER, "--connect", ep,
                         "--no-record", "--log-level", "INFO"])
         assert wait_until(lambda: "scheduling batch" in kids.stderr(w), 30.0), kids.stderr(w)
         pol = policies(w.pid)
         assert len(pol) > 1 and all(p == os.SCHED_BATCH for p in pol.values()), pol
     mine = os.sched_getscheduler(0)
     with router() as ep2, Children() as kids:  # realtime: as started (as this process runs)
-        w = kids.spawn(["-m", "world", "--run", run_id("sched"), "--scenario", PAPER, "--connect", ep2,
+        w = kids.spawn(["-m", "hysense.world", "--run", run_id("sched"), "--scenario", PAPER, "--connect", ep2,
                         "--no-record", "--log-level", "INFO", "--realtime", "4"], env=child_env())
         assert wait_until(lambda: "scheduling inherited" in kids.stderr(w), 30.0), kids.stderr(w)
         assert all(p == mine for p in policies(w.pid).values())

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from launch.score import lost_measurements
+from hysense.launch.score import lost_measurements
 
 
 def test_lost_counts_held_and_unfused_measurements_of_the_mission_only() -> None:
@@ -19,7 +19,7 @@ def test_lost_counts_held_and_unfused_measurements_of_the_mission_only() -> None
 
 
 def test_unreported_counts_the_missions_measurements_the_coordinator_lacks() -> None:
-    from launch.score import unreported_measurements
+    from hysense.launch.score import unreported_measurements
 
     held = {(0, 0): 3, (0, 1): 9, (1, 0): 11}  # (1, 0) was taken after Done at tick 10
     # the world counts 3 up to tick 10; the coordinator fused two of them and the late one

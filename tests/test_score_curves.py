@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from launch.curves import curve_area, curve_extent, mean_curve, step_values
-from launch.stats import RunRow, holm, row_from_result, summarize
+from hysense.launch.curves import curve_area, curve_extent, mean_curve, step_values
+from hysense.launch.stats import RunRow, holm, row_from_result, summarize
 
 
 def test_the_step_function_holds_each_rows_score_until_the_next() -> None:

@@ -1,6 +1,6 @@
 """``--secure``: certificates, mutual TLS, credentials and the router's filters (docs/SECURITY.md).
 
-A router runs as its own process (``python -m runtime.router``) from the configuration that
+A router runs as its own process (``python -m hysense.runtime.router``) from the configuration that
 ``launch.secure.make_credentials`` writes, on a free loopback ``tls/`` port; sessions join it with the
 generated per-process files, exactly as the nodes do (``Bus`` with ``--zenoh-config``). The role ×
 key × verb table is enumerated in tests/test_policy.py; the insider's mission in tests/test_insider.py.
@@ -25,11 +25,11 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from launch import certs
-from launch.secure import DICTIONARY, ROUTER_FILE, make_credentials, subjects, username
-from runtime import keys
-from runtime.bus import Bus, BusConfig
-from runtime.messages import Command, Tick
+from hysense.launch import certs
+from hysense.launch.secure import DICTIONARY, ROUTER_FILE, make_credentials, subjects, username
+from hysense.runtime import keys
+from hysense.runtime.bus import Bus, BusConfig
+from hysense.runtime.messages import Command, Tick
 from tests import launchkit as lk
 from tests.helpers import Children, free_endpoint, run_id, wait_until
 
@@ -107,7 +107,7 @@ def secure_router(tmp: Path, robots: int = ROBOTS, cred: Path | None = None, run
     with Children() as kids:
         for _ in range(3):  # a port taken between free_endpoint() and bind: try another
             ep = tls(free_endpoint())
-            p = kids.spawn(["-m", "runtime.router", "--listen", ep, "--zenoh-config", str(cred / ROUTER_FILE)])
+            p = kids.spawn(["-m", "hysense.runtime.router", "--listen", ep, "--zenoh-config", str(cred / ROUTER_FILE)])
             if wait_until(lambda p=p, ep=ep: p.poll() is not None or _port_open(ep), timeout=20.0) \
                     and p.poll() is None:
                 break
@@ -383,7 +383,7 @@ def test_the_wire_of_a_secure_run_carries_no_plaintext(net: SecureNet) -> None:
     assert net.run.encode() not in wire and b"known-plaintext" not in wire
     with Children() as kids:
         ep = free_endpoint()
-        p = kids.spawn(["-m", "runtime.router", "--listen", ep])
+        p = kids.spawn(["-m", "hysense.runtime.router", "--listen", ep])
         assert wait_until(lambda: p.poll() is not None or _port_open(ep), timeout=20.0) and p.poll() is None
         open_relay = Relay(ep)
         try:
@@ -425,7 +425,7 @@ def test_secure_mission_completes(tmp_path: Path) -> None:
 
 
 def test_command_line_writes_the_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from launch.secure import main
+    from hysense.launch.secure import main
 
     assert main([str(tmp_path / "c"), "--run", "demo-1", "--robots", "2", "--router-name", "192.0.2.10"]) == 0
     text = capsys.readouterr().out
@@ -445,7 +445,8 @@ def test_a_secure_run_listens_with_tls_only(tmp_path: Path) -> None:
     import subprocess
     import sys
 
-    r = subprocess.run([sys.executable, "-m", "launch", "run", lk.PAPER, "--secure", "--listen", "tcp/127.0.0.1:7447",
+    r = subprocess.run([sys.executable, "-m", "hysense.launch", "run", lk.PAPER, "--secure", "--listen",
+                        "tcp/127.0.0.1:7447",
                         "--out", str(tmp_path / "out")], cwd=lk.REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "expected tls/HOST:PORT" in r.stderr and len(r.stderr.strip().splitlines()) == 1, \
         r.stderr

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from launch.stats import (
+from hysense.launch.stats import (
     RunRow,
     bootstrap_ci,
     bootstrap_ratio_ci,

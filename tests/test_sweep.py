@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from launch import cli, sweep
-from launch.conditions import GREEDY_CAP
-from launch.sweep import CONDITION_SETS, CONDITIONS, Job, build_jobs, resolve_conditions
+from hysense.launch import cli, sweep
+from hysense.launch.conditions import GREEDY_CAP
+from hysense.launch.sweep import CONDITION_SETS, CONDITIONS, Job, build_jobs, resolve_conditions
 
 REPO = Path(__file__).resolve().parent.parent
 PAPER = str(REPO / "scenarios" / "paper.toml")
@@ -296,11 +296,12 @@ def test_a_run_that_overstays_is_stopped_and_reaped(tmp_path: Path, monkeypatch:
 
 def test_runs_execute_a_snapshot_of_the_code(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     code, digest, scen = sweep.snapshot_code(tmp_path / "code", PAPER)
-    assert (code / "launch" / "__main__.py").exists() and (code / "runtime" / "scenario.py").exists()
+    assert (code / "hysense" / "launch" / "__main__.py").exists()
+    assert (code / "hysense" / "runtime" / "scenario.py").exists()
     assert not list(code.rglob("__pycache__"))
     assert scen == code / "scenarios" / "paper.toml" and scen.read_text() == Path(PAPER).read_text()
     # the run executes the copy, not the working tree: mark the copy and look for the mark
-    main = code / "launch" / "__main__.py"
+    main = code / "hysense" / "launch" / "__main__.py"
     main.write_text("print('running the snapshot', flush=True)\n" + main.read_text())
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\n[world]\ndt = -1.0\n')

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from launch import stats
-from launch.stats import RunRow
-from launch.sweep import default_baseline
-from launch.sweep_outputs import prior_differs, write_outputs
+from hysense.launch import stats
+from hysense.launch.stats import RunRow
+from hysense.launch.sweep import default_baseline
+from hysense.launch.sweep_outputs import prior_differs, write_outputs
 
 
 def _rows() -> list[RunRow]:

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from bench import timeline
-from runtime import trace
+from hysense.bench import timeline
+from hysense.runtime import trace
 from tests import launchkit as lk
 
 

@@ -58,7 +58,8 @@ def recorded_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _start_view(run: Path) -> tuple[subprocess.Popen, str]:
     """Start ``hysense view RUN`` on free ports; the process and the URL it printed."""
-    proc = subprocess.Popen([sys.executable, "-m", "launch", "view", str(run), "--web-port", "0", "--grpc-port", "0"],
+    proc = subprocess.Popen([sys.executable, "-m", "hysense.launch", "view", str(run), "--web-port", "0",
+                             "--grpc-port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
                             cwd=launchkit.REPO)
     lines: queue.Queue[str | None] = queue.Queue()
@@ -115,7 +116,7 @@ def test_view_prints_a_loopback_webgl_url_and_the_ssh_recipe(recorded_run: Path)
 
 
 def test_view_refuses_a_missing_run(tmp_path: Path) -> None:
-    r = subprocess.run([sys.executable, "-m", "launch", "view", str(tmp_path / "nope")], capture_output=True,
+    r = subprocess.run([sys.executable, "-m", "hysense.launch", "view", str(tmp_path / "nope")], capture_output=True,
                        text=True, timeout=60, cwd=launchkit.REPO)
     assert r.returncode == 2 and r.stderr.startswith("hysense: ") and len(r.stderr.strip().splitlines()) == 1
 
@@ -166,12 +167,12 @@ def test_map_shown_tells_the_map_from_a_blank_or_error_page() -> None:
 
 
 def test_live_mode_gives_the_launcher_a_loopback_proxy_and_ends_with_its_stdin() -> None:
-    """``hysense run --web-viewer``'s half: ``python -m recorder.view --live`` answers with the gRPC
+    """``hysense run --web-viewer``'s half: ``python -m hysense.recorder.view --live`` answers with the gRPC
     address the run's recorder streams to, listens there on loopback, and ends when the launcher's end
     of its standard input closes (a launcher that dies leaves no server behind)."""
     import socket
 
-    from launch.viewer import spawn_web_viewer
+    from hysense.launch.viewer import spawn_web_viewer
 
     proc, grpc = spawn_web_viewer("127.0.0.1")
     try:

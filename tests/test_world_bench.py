@@ -1,12 +1,12 @@
 """bench/bench_world.py stays runnable: its generated crowd is valid and a tiny run reports its keys
-(no speed is asserted here; the figures come from ``python -m bench.bench_world --json``)."""
+(no speed is asserted here; the figures come from ``python -m hysense.bench.bench_world --json``)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from bench.bench_world import make_scenario, raw_rays, run_world
-from runtime import geometry as geo
+from hysense.bench.bench_world import make_scenario, raw_rays, run_world
+from hysense.runtime import geometry as geo
 
 
 def test_bench_scenario_has_free_starts_and_the_paper_density():

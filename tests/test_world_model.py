@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.stats import chisquare
 
-from runtime.scenario import SensorModelCfg
-from runtime.sensor_model import SensorModel
-from world.model import MeasurementModel
+from hysense.runtime.scenario import SensorModelCfg
+from hysense.runtime.sensor_model import SensorModel
+from hysense.world.model import MeasurementModel
 
 SM = SensorModel.from_cfg(SensorModelCfg())
 INTERVALS = {"wide": 1.0, "accurate": 1.0}

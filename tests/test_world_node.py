@@ -12,9 +12,9 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from runtime import keys
-from runtime.bus import Bus, BusConfig
-from runtime.messages import Command, Control, Done, Observation, Tick, Truth
+from hysense.runtime import keys
+from hysense.runtime.bus import Bus, BusConfig
+from hysense.runtime.messages import Command, Control, Done, Observation, Tick, Truth
 from tests.helpers import REPO, Children, router, run_id, stop, wait_until
 
 PAPER = str(REPO / "scenarios" / "paper.toml")
@@ -64,7 +64,7 @@ def world(*extra: str) -> Iterator[tuple[str, str, Children, object]]:
     """A world process on its own router; every Bus opened meanwhile (``bus``) is closed after."""
     run = run_id("world")
     with router() as ep, Children() as kids:
-        p = kids.spawn(["-m", "world", "--run", run, "--scenario", PAPER, "--connect", ep, "--no-record",
+        p = kids.spawn(["-m", "hysense.world", "--run", run, "--scenario", PAPER, "--connect", ep, "--no-record",
                         "--incarnation", "1", *extra])
         try:
             yield run, ep, kids, p

@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from runtime.scenario import Obstacle, RobotsCfg, Scenario, Target, load_scenario
+from hysense.runtime.scenario import Obstacle, RobotsCfg, Scenario, Target, load_scenario
+from hysense.world.physics import Limits, Physics, track_velocity
 from tests.helpers import REPO
-from world.physics import Limits, Physics, track_velocity
 
 LIM = Limits(v_max=1.0, w_max=1.5, a_max=1.0, alpha_max=4.0, tau_v=0.2)
 

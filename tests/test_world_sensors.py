@@ -10,13 +10,13 @@ import numpy as np
 import pymunk
 import pytest
 
-from runtime import fov as fovmod
-from runtime import geometry as geo
-from runtime.mapgen import generate_map
-from runtime.scenario import GenerateCfg, Obstacle, Scenario, Target, load_scenario
+from hysense.runtime import fov as fovmod
+from hysense.runtime import geometry as geo
+from hysense.runtime.mapgen import generate_map
+from hysense.runtime.scenario import GenerateCfg, Obstacle, Scenario, Target, load_scenario
+from hysense.world.physics import SOLID, Physics
+from hysense.world.sensors import Geometry, fan_angles, pymunk_range_fan, sample_points
 from tests.helpers import REPO
-from world.physics import SOLID, Physics
-from world.sensors import Geometry, fan_angles, pymunk_range_fan, sample_points
 
 BASE = load_scenario(REPO / "scenarios" / "paper.toml")
 GROUND = (0.0, 1.0)
@@ -288,7 +288,7 @@ def test_a_long_oblique_wall_hides_a_target_nearer_than_the_wall_centre():
 def test_pairs_by_numpy_are_the_k_d_trees_pairs_to_the_bit():
     from scipy.spatial import cKDTree
 
-    from world.sensors import close_pairs, cross_pairs
+    from hysense.world.sensors import close_pairs, cross_pairs
 
     rng = np.random.default_rng(5)
     for n, m in ((2, 3), (16, 23), (40, 60), (200, 150)):  # the last is above BRUTE_PAIRS: the trees' path
@@ -310,8 +310,8 @@ def test_pairs_by_numpy_are_the_k_d_trees_pairs_to_the_bit():
 def test_brute_force_and_k_d_tree_candidates_give_the_same_sensing(seed, monkeypatch):
     """The two ways of finding candidate pairs (brute force in the kernel, k-d trees for large
     scenes) give the same CSR lists, and so the same sensing, to the bit; also for a subset of robots."""
-    import world.sensors as sensors
-    from world import kernels
+    import hysense.world.sensors as sensors
+    from hysense.world import kernels
 
     sc = random_scene(seed + 20, n_robots=12)
     ph = Physics(sc)
@@ -337,7 +337,7 @@ def test_brute_force_and_k_d_tree_candidates_give_the_same_sensing(seed, monkeyp
 
 @pytest.mark.parametrize("elevation,apex_forward", [(0.0, 0.0), (-0.3, 0.4), (0.25, -0.2)])
 def test_compiled_cone_test_is_fov_cone_cos_max_to_the_bit(elevation, apex_forward):
-    from world import kernels
+    from hysense.world import kernels
 
     acc = dataclasses.replace(BASE.accurate, elevation=elevation, apex_forward=apex_forward)
     pts = np.random.default_rng(3).uniform(-9.0, 9.0, (4000, 2))

@@ -8,10 +8,10 @@ import hashlib
 import numpy as np
 import pytest
 
-from runtime.messages import Observation, Truth
-from runtime.scenario import load_scenario
+from hysense.runtime.messages import Observation, Truth
+from hysense.runtime.scenario import load_scenario
+from hysense.world.sim import WorldSim, watchdog
 from tests.helpers import REPO
-from world.sim import WorldSim, watchdog
 
 PAPER = REPO / "scenarios" / "paper.toml"
 

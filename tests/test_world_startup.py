@@ -8,8 +8,8 @@ import threading
 import time
 from types import SimpleNamespace
 
-from runtime.bus import Peer
-from world.node import WorldNode
+from hysense.runtime.bus import Peer
+from hysense.world.node import WorldNode
 
 
 class FakeBus:

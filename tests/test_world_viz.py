@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from runtime.recording import close_recording, open_recording
-from runtime.scenario import load_scenario
+from hysense.runtime.recording import close_recording, open_recording
+from hysense.runtime.scenario import load_scenario
+from hysense.world.sim import WorldSim
+from hysense.world.viz import WorldViz
 from tests.helpers import REPO
-from world.sim import WorldSim
-from world.viz import WorldViz
 
 
 def test_recording_holds_the_scene_poses_scans_fovs_and_truth(tmp_path):
@@ -61,7 +61,7 @@ def test_recording_holds_the_scene_poses_scans_fovs_and_truth(tmp_path):
     per_tick = [len(s) for rb in fov for s in rb.column("LineStrips2D:strips").to_pylist()]
     assert per_tick == [1 + len({t.z_range for t in sc.targets})] * 5
     # the report's reader gets the same tracks back
-    from recorder.report import read_tracks_rrd
+    from hysense.recorder.report import read_tracks_rrd
 
     tracks = read_tracks_rrd(path)
     assert set(tracks) == {0, 1, 2}
@@ -71,7 +71,7 @@ def test_recording_holds_the_scene_poses_scans_fovs_and_truth(tmp_path):
 def test_ray_ends_of_buffered_ticks_equal_the_per_tick_computation() -> None:
     """The scan's ray ends, computed by the recorder for a batch of frames at once, equal those of the
     per-tick computation to the bit (a robot that did not sense: its rays end where it stands)."""
-    from recorder.render import _ray_ends
+    from hysense.recorder.render import _ray_ends
 
     rng = np.random.default_rng(0)
     T, N, n = 9, 4, 16

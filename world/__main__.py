@@ -1,8 +1,8 @@
-"""``python -m world ARGS``: the world process (world/node.py)."""
+"""``python -m hysense.world ARGS``: the world process (world/node.py)."""
 
 import sys
 
-from world.node import main
+from hysense.world.node import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -27,9 +27,9 @@ import math
 
 import numpy as np
 
-from runtime.messages import Measurement, Sensor
-from runtime.prior import draw, draw_condition, stream
-from runtime.sensor_model import SENSORS, SensorModel
+from hysense.runtime.messages import Measurement, Sensor
+from hysense.runtime.prior import draw, draw_condition, stream
+from hysense.runtime.sensor_model import SENSORS, SensorModel
 
 STREAM_KEY = 1  # spawn-key branch of the world's (robot, sensor) streams
 _EPS = 1e-9

@@ -41,18 +41,18 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from runtime import keys, trace
-from runtime.bus import Peer, RateLimitedLog
-from runtime.gaps import GapRepair, RoundTrip
-from runtime.join import Join
-from runtime.lockstep import Pacer, Peers
-from runtime.messages import Command, Done, Tick, Truth
-from runtime.node import Node, NodeArgs
-from runtime.records import Level
-from runtime.repair import Fetcher, Sender, serve
-from runtime.scenario import Scenario
-from world.sim import WorldSim, watchdog
-from world.viz import WorldViz
+from hysense.runtime import keys, trace
+from hysense.runtime.bus import Peer, RateLimitedLog
+from hysense.runtime.gaps import GapRepair, RoundTrip
+from hysense.runtime.join import Join
+from hysense.runtime.lockstep import Pacer, Peers
+from hysense.runtime.messages import Command, Done, Tick, Truth
+from hysense.runtime.node import Node, NodeArgs
+from hysense.runtime.records import Level
+from hysense.runtime.repair import Fetcher, Sender, serve
+from hysense.runtime.scenario import Scenario
+from hysense.world.sim import WorldSim, watchdog
+from hysense.world.viz import WorldViz
 
 TIME_MARGIN = 5.0  # s of sim time past world.time_limit before the world stops ticking on its own
 

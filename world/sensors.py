@@ -38,11 +38,11 @@ from typing import Any
 import numpy as np
 import pymunk
 
-from runtime import fov as fovmod
-from runtime import geometry as geo
-from runtime.scenario import AccurateCfg, Scenario, WideCfg
-from world import kernels
-from world.physics import SOLID
+from hysense.runtime import fov as fovmod
+from hysense.runtime import geometry as geo
+from hysense.runtime.scenario import AccurateCfg, Scenario, WideCfg
+from hysense.world import kernels
+from hysense.world.physics import SOLID
 
 INSET = 0.02  # m, sample points at vertices are pulled this far toward the centroid
 

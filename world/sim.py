@@ -15,12 +15,12 @@ from collections.abc import Iterable, Mapping
 
 import numpy as np
 
-from runtime.messages import Measurement, Neighbor, Observation, ObstacleInfo, RobotTruth, TargetInfo, Truth
-from runtime.scenario import Scenario
-from runtime.sensor_model import SensorModel
-from world.model import MeasurementModel
-from world.physics import PAIR_TYPES, Physics
-from world.sensors import Geometry, SenseResult
+from hysense.runtime.messages import Measurement, Neighbor, Observation, ObstacleInfo, RobotTruth, TargetInfo, Truth
+from hysense.runtime.scenario import Scenario
+from hysense.runtime.sensor_model import SensorModel
+from hysense.world.model import MeasurementModel
+from hysense.world.physics import PAIR_TYPES, Physics
+from hysense.world.sensors import Geometry, SenseResult
 
 
 def watchdog(k: int, newest: Mapping[int, tuple[int, float, float]], timeout_ticks: int

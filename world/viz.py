@@ -18,11 +18,11 @@ from typing import Any
 
 import numpy as np
 
-from runtime import fov as fovmod
-from runtime.messages import Measurement, ObstacleInfo, Truth
-from runtime.records import Event, Level, SceneTarget, TruthScene, TruthTarget, WorldFrame, WorldScene
-from runtime.scenario import Scenario
-from world.sensors import fan_angles
+from hysense.runtime import fov as fovmod
+from hysense.runtime.messages import Measurement, ObstacleInfo, Truth
+from hysense.runtime.records import Event, Level, SceneTarget, TruthScene, TruthTarget, WorldFrame, WorldScene
+from hysense.runtime.scenario import Scenario
+from hysense.world.sensors import fan_angles
 
 
 def _points(poly: Any) -> list[tuple[float, float]]:

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from runtime.policies import Policy
+from hysense.runtime.policies import Policy
 
 
 def value_per_metre(coord: Any, robots: list[int], cands: list[int], dist: np.ndarray) -> dict[int, list[int]]:
