@@ -50,6 +50,7 @@ def _in_child(code: str) -> list[str]:
 START_A_THREAD = """
 import os, threading
 from hysense.runtime import sched
+os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # as a shell starts it, whatever ran this test
 ev = threading.Event()
 t = threading.Thread(target=ev.wait, daemon=True); t.start()  # a thread older than apply()
 """
