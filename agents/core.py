@@ -13,10 +13,11 @@ scan, the neighbours (an exploiting one is the plan's ``robot_modes``), the targ
 to this robot (their value as the policy weighs it) and the coverage grid. Nothing else: the same
 inputs give the same command and report, which is what makes a lockstep run repeatable.
 
-When a tick's inputs are complete (:func:`plan_ready`): Plan k−1, the map version it names
+A tick's inputs are complete when Plan k−1 is in with the map version it names
 (``Plan.obstacles_version``) and, exploring by frontier, the coverage version it names
-(``Plan.coverage_version``). The coordinator sends the map and the grid after the plan, so acting on
-the plan alone would make a run depend on timing.
+(``Plan.coverage_version``): :func:`plan_ready`. The plan itself carries the map and the grid when
+they changed, so only a plan that was lost for good leaves the agent behind (the shell then queries
+the map); acting without them would make a run depend on timing.
 """
 
 from __future__ import annotations
