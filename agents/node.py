@@ -1,7 +1,7 @@
 """The agent process of one robot: the bus wired to :class:`agents.core.AgentCore`
 (``python -m hysense.agents --id I …``).
 
-Loop (lockstep): on ``Observation k`` (and, when a coordinator is live and in step, ``Plan k−1``,
+Loop (lockstep): on ``Observation k`` (and, when a coordinator is owed and in step, ``Plan k−1``,
 one declared join (:class:`runtime.join.Join`, exact k) waited on up to world.step_timeout, else the
 last plan is used) → ``AgentCore.act`` → publish ``Command k`` (first: the world's join waits for
 it), THEN ``AgentCore.report`` → ``Report k``. The plan is the agent's whole input from the
@@ -66,6 +66,7 @@ class AgentNode(Node):
         self._coverage: frontier.CoverageView | None = None  # the newest coverage grid (with a plan)
         self._done = False
         self._coord_incs: set[int] = set()
+        self._presume_coordinator = True  # until a plan wait times out with no coordinator ever seen
         self.core: AgentCore | None = None
         self.map_asks = 0  # plans that named a map this agent never got (then asked coord/map for)
         self.t_act = 0.0  # s spent in act(), recording included
@@ -81,7 +82,7 @@ class AgentNode(Node):
         mlog = MeasurementLog(self.robot, path)
         if mlog.reloaded:
             self.log.info("reloaded %d logged items from %s", mlog.reloaded, path)
-        core = AgentCore(sc, self.robot, self.incarnation, mlog)
+        core = AgentCore(sc, self.robot, self.incarnation, mlog, realtime=not self.args.lockstep)
         if self._coord_incs and core.logged():
             core.request_resend()  # a coordinator was seen before the log was loaded (on_peer runs before setup)
         self.core = core
@@ -207,6 +208,8 @@ class AgentNode(Node):
                     if missing:
                         self.log.warning("no plan %d within %.1f s: acting on the last one", obs.k - 1,
                                          self.plans.timeout)
+                        if not self._coord_incs:
+                            self._presume_coordinator = False
                 if self._map_behind:  # (a plan lost for good: never in a run without faults)
                     self.map_asks += 1
                     self.log.warning("tick %d: the plan names map version %d, not received: asking for it",
@@ -216,13 +219,21 @@ class AgentNode(Node):
             finally:
                 self.inbox.done()
 
+    def _coordinator_owed(self) -> bool:
+        """Is a coordinator to plan for us? Its token is live, or none has been seen yet: the world
+        ticks only once *it* sees one, and under load this process's liveliness handler can lag
+        behind that (a lockstep tick acted on without its plan parts from the run's one trajectory,
+        and agents that ran ahead of their coordinator stay ahead). A plan wait that times out
+        before any coordinator was seen ends the presumption (a world that started without one)."""
+        return bool(self.bus.live("coordinator")) or (not self._coord_incs and self._presume_coordinator)
+
     def _coord_participants(self) -> list[str]:
-        return ["coordinator"] if self.bus.live("coordinator") else []
+        return ["coordinator"] if self._coordinator_owed() else []
 
     def _coordinator_in_step(self, k: int) -> bool:
         with self._lock:
             plan = self.plan
-        return in_step(k, plan, bool(self.bus.live("coordinator")))
+        return in_step(k, plan, self._coordinator_owed())
 
     # ------------------------------------------------------------------ one tick
 

@@ -12,9 +12,9 @@ Inputs (Zenoh threads only enqueue; the node's loop does the work):
 Each step k (lockstep: k by k, never skipping one, since the agents wait for Plan k−1, starting from
 the earliest report held; realtime: the newest tick):
 
-1. lockstep: wait for ``Report k`` of every agent live now and live in the world at tick k
-   (``Tick.robots_live``), up to world.step_timeout (then go on without the missing ones, with a
-   warning); realtime: no wait;
+1. lockstep: wait for ``Report k`` of every agent live in the world at tick k
+   (``Tick.robots_live``) and not seen to go (``_reporters``: a token not seen yet is no death), up
+   to world.step_timeout (then go on without the missing ones, with a warning); realtime: no wait;
 2. merge liveliness changes and every queued report; pull the log of an agent whose k jumped (a lost
    report), that just joined, or whose incarnation's log was not pulled yet (its first report came
    before its token);
@@ -77,10 +77,10 @@ class CoordinatorNode(Node):
         self.lockstep = args.lockstep
         self.agents: Peers[int] = Peers()
         self.ticks = Ticks()
-        # every report, held once until merged; lockstep waits for Report k of every agent live now
-        # and live at tick k (timeout and repair are set in setup); a new incarnation's report for
+        # every report, held once until merged; lockstep waits for Report k of every agent not seen
+        # to go and live at tick k (timeout and repair are set in setup); a new incarnation's report for
         # the same k replaces its predecessor's
-        self.reports: Join[int, Report] = Join(self.agents.live, 0.0, stop=self.stop_event, held=True,
+        self.reports: Join[int, Report] = Join(self._reporters, 0.0, stop=self.stop_event, held=True,
                                                policy="exact" if self.lockstep else "latest",
                                                supersedes=lambda old, new: new.incarnation > old.incarnation)
         self.peers: queue.SimpleQueue[tuple[Peer, bool]] = queue.SimpleQueue()
@@ -153,6 +153,17 @@ class CoordinatorNode(Node):
         for their commands, unless its step timeout passes, and an agent reports right after it commands)."""
         return self.ticks.live_at(k + 1) or frozenset()
 
+    def _reporters(self) -> frozenset[int]:
+        """Agents that may owe a report: every robot not seen to go (runtime.lockstep.Peers.not_gone)."""
+        n = self.scenario.robots.count if self.scenario is not None else 0
+        return self.agents.not_gone(range(n)) | self.agents.live()
+
+    def _reporting_at(self, k: int) -> frozenset[int]:
+        """Who owes Report k (with :meth:`_reporters`): the robots live in the world at tick k
+        (``Tick.robots_live``), or, before that Tick is known here, those whose token we see."""
+        at = self.ticks.live_at(k)
+        return self.agents.live() if at is None else frozenset(at)
+
     def on_peer(self, peer: Peer, alive: bool) -> None:
         if peer.role != "agent":
             return
@@ -177,15 +188,19 @@ class CoordinatorNode(Node):
             # k = the last tick planned: every Report up to it was waited for (lockstep) and merged
             return self.core.state(max(self._planned, 0)).encode()
 
-    def _merge_reports(self) -> None:
-        """Merge every queued report into the core (caller holds self._lock); remember gaps.
+    def _merge_reports(self, upto: int | None = None) -> None:
+        """Merge every queued report (with ``upto``: of k ≤ upto) into the core (caller holds
+        self._lock); remember gaps.
 
         In (k, robot) order (the join holds one per (k, robot)), not in order of arrival, which
         depends on timing: the merge order decides the registry's order of new objects and the order
         in which log-likelihoods are summed (floating-point addition does not associate:
         tests/test_coord_core.py shows the bits differ), so the same lockstep run could classify a
-        target a tick apart."""
-        for rep in self.reports.drain():  # (in (k, robot) order)
+        target a tick apart. For the same reason a lockstep step merges nothing of a later k: the
+        reports of tick k can arrive before Tick k itself (the world sends the observations first),
+        and merged while the loop waits for that Tick they would go in before the rest of tick k's,
+        in an order set by timing."""
+        for rep in self.reports.drain(upto):  # (in (k, robot) order)
             if self.core.on_report(rep):
                 self._gaps.add(rep.robot)
 
@@ -236,8 +251,9 @@ class CoordinatorNode(Node):
                 return 0
             return self.core.on_log(lg, recovery=True)
 
-    def _absorb_inputs(self) -> None:
-        """Liveliness changes, then every queued report; logs pulled for joins and gaps."""
+    def _absorb_inputs(self, upto: int | None = None) -> None:
+        """Liveliness changes, then every queued report (with ``upto``: of k ≤ upto; lockstep,
+        :meth:`_merge_reports`); logs pulled for joins and gaps."""
         joins: set[int] = set()
         gone: set[int] = set()
         while True:
@@ -260,7 +276,7 @@ class CoordinatorNode(Node):
                     self.core.on_robot_lost(rid, peer.incarnation)
                     gone.add(rid)
         with self._lock:
-            self._merge_reports()
+            self._merge_reports(upto)
             gaps, self._gaps = self._gaps, set()
             # an incarnation whose log was never pulled (its first report came before its token: the
             # join above did not see it as new), for whatever its predecessor logged and did not report
@@ -308,7 +324,7 @@ class CoordinatorNode(Node):
             newest = self.ticks.wait_newer(last_k, 0.1)  # (None after a short wait: Status goes on)
             now = time.monotonic()
             if newest is None:
-                self._absorb_inputs()
+                self._absorb_inputs(last_k if self.lockstep else None)
                 if now - last_status >= STATUS_PERIOD:
                     last_status = now
                     with self._lock:
@@ -322,12 +338,12 @@ class CoordinatorNode(Node):
                 # report held (all of them from k = 0 on a first start: the world waits for our token).
                 # An agent that was away at tick k (e.g. behind a cut link) got no Observation k: it owes nothing.
                 k = self.reports.step_after(last_k, newest)
-                _, missing = self.reports.wait(k, at=functools.partial(self.ticks.live_at, k))
+                _, missing = self.reports.wait(k, at=functools.partial(self._reporting_at, k))
                 trace.event("reports", k)
                 if missing and not self.stopping:
                     self._ratelog(30, "missing", "tick %d: no report from robot(s) %s within %.1f s; "
                                   "going on without", k, sorted(missing), self.step_timeout)
-            self._absorb_inputs()
+            self._absorb_inputs(k if self.lockstep else None)
             with self._lock:
                 plan = self.core.make_plan(k)
                 done = self.core.done(k)

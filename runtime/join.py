@@ -158,11 +158,17 @@ class Join(Generic[P, T]):
             for old in [j for j in self._by_k if j < k]:
                 del self._by_k[old]
 
-    def drain(self) -> list[T]:
-        """(``held``.) Every message not drained yet, in (k, participant) order (not in order of
-        arrival, which depends on timing), each handed out once; a ``wait`` still counts them."""
+    def drain(self, upto: int | None = None) -> list[T]:
+        """(``held``.) Every message not drained yet (with ``upto``: of k ≤ upto; the later ones stay),
+        in (k, participant) order (not in order of arrival, which depends on timing), each handed out
+        once; a ``wait`` still counts them."""
         with self._cv:
-            items, self._undrained = self._undrained, {}
+            if upto is None:
+                items, self._undrained = self._undrained, {}
+            else:
+                items = {key: m for key, m in self._undrained.items() if key[0] <= upto}
+                for key in items:
+                    del self._undrained[key]
         return [items[key] for key in sorted(items, key=_order)]
 
     def latest(self) -> dict[P, T]:

@@ -113,6 +113,15 @@ class Peers(Generic[P]):
     def live(self) -> frozenset[P]:
         return self._live
 
+    def not_gone(self, expected: Iterable[P]) -> frozenset[P]:
+        """``expected`` less those seen to go: the live ones, and those whose token has not been
+        seen at all yet. Not seeing a token is not a death: under load a process's liveliness
+        handler can run long after another process saw the token (the world ticks once *it* sees
+        every one), and a lockstep step that left such a participant out would go on without its
+        message and part from the run's one trajectory."""
+        with self._lock:
+            return frozenset(p for p in expected if p not in self._newest or p in self._live)
+
     def newest(self, who: P) -> int | None:
         """The newest incarnation seen for ``who`` (alive or not), or None."""
         with self._lock:

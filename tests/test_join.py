@@ -23,6 +23,22 @@ def test_held_join_drains_each_message_once_in_k_then_participant_order_whatever
     assert j.complete(4, at={0, 2}) and not j.complete(4)
 
 
+def test_a_drain_up_to_k_leaves_later_steps_whole_so_their_merge_order_does_not_hang_on_timing() -> None:
+    """The lockstep coordinator drains up to the step it planned: reports of the next tick that come
+    before that Tick (the world sends the observations first) stay, and go out with the rest of their
+    tick, in robot order, however they were split in arrival."""
+    j: Join[int, str] = Join(lambda: {0, 1, 2}, 1.0, held=True)
+    for k, p in ((3, 0), (3, 1), (3, 2), (4, 2)):  # robot 2's Report 4 is in before Tick 4
+        j.offer(k, p, f"{k}/{p}")
+    assert j.drain(upto=3) == ["3/0", "3/1", "3/2"]
+    assert j.drain(upto=3) == []
+    for p in (1, 0):
+        j.offer(4, p, f"4/{p}")
+    assert j.drain(upto=4) == ["4/0", "4/1", "4/2"]  # not 4/2 first
+    j.offer(2, 1, "2/1 late")  # a straggler of a step gone goes out with the next drain
+    assert j.drain(upto=4) == ["2/1 late"] and j.drain() == []
+
+
 def test_held_join_keeps_a_straggler_for_drain_but_not_for_the_step_it_missed() -> None:
     j: Join[int, str] = Join(lambda: {0, 1}, 0.02, held=True)
     j.offer(5, 0, "5/0")

@@ -32,6 +32,31 @@ def test_peers_newest_incarnation_is_the_live_one_and_older_messages_are_refused
     assert p.live() == frozenset()
 
 
+def test_a_token_not_seen_yet_is_not_a_death_so_a_step_still_waits_for_its_message() -> None:
+    """The lockstep coordinator's rule: Report k is owed by every robot live in the world at tick k
+    that this process has not seen go. Its own liveliness handler may not have run yet (under load it
+    lags behind the world's, which ticks once *it* sees every token): a step that left those robots
+    out would plan without their reports and part from the run's one trajectory."""
+    peers: Peers[int] = Peers()
+    assert peers.not_gone(range(3)) == {0, 1, 2}  # nothing seen yet: nobody has gone
+    b: Join[int, str] = Join(lambda: peers.not_gone(range(3)) | peers.live(), timeout=30.0)
+    world_live_at_0 = {0, 1, 2}  # Tick 0's robots_live
+    b.offer(0, 2, "r2")
+    assert not b.complete(0, at=world_live_at_0)  # robots 0 and 1 still owe Report 0, tokens or not
+    threading.Timer(0.05, lambda: (b.offer(0, 0, "r0"), b.offer(0, 1, "r1"))).start()
+    got, missing = b.wait(0, at=world_live_at_0)
+    assert set(got) == {0, 1, 2} and not missing and b.timeouts == 0
+    # a token seen and then gone: that robot is no longer waited for (its death ends the wait)
+    peers.update(1, 1, True)
+    peers.update(1, 1, False)
+    assert peers.not_gone(range(3)) == {0, 2}
+    b.offer(1, 0, "r0")
+    b.offer(1, 2, "r2")
+    assert b.complete(1, at=world_live_at_0)
+    peers.update(1, 2, True)  # ... until a new incarnation appears
+    assert peers.not_gone(range(3)) == {0, 1, 2}
+
+
 def test_barrier_does_not_wait_for_a_late_joiner_and_waits_for_it_from_the_next_step() -> None:
     peers: Peers[int] = Peers()
     for r in (0, 1):
