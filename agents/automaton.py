@@ -91,6 +91,9 @@ class Context:
     detours: DetourCache = dataclasses.field(default_factory=DetourCache)
     fov_vertices: int = 24
     robot: int = 0  # this robot's id (its own goal claims nothing against it)
+    # realtime: how long the world may drive one command before its watchdog stops it (agents.guard);
+    # None in lockstep, where the world waits for every command and one is driven for one tick
+    realtime_hold: float | None = None
     wide: tuple[float, float] = (10.0, math.pi)  # the wide FOV G: (R_G, full angle), for the frontier value
     _free: tuple[object, np.ndarray] | None = None  # (grid spec, map version) → cells outside known obstacles
     # per band: (reduced FOV, its r_far, its separating axes); per polygon object: its bounding disc
@@ -275,7 +278,10 @@ def _in_view(inputs: Inputs, ctx: Context) -> bool:
 def _guard(s: AgentState, events: list[str], inputs: Inputs, ctx: Context, v: float, w: float) -> float:
     """The command's speed through the execution guard (``agents.guard``). When it is lowered the
     committed path is dropped, so that the tree regrows from where the robot actually is."""
-    safe = guarded_speed(inputs.pose, inputs.vel, v, w, ctx.km, ctx.limits, ctx.dt)
+    if ctx.realtime_hold is None:
+        safe = guarded_speed(inputs.pose, inputs.vel, v, w, ctx.km, ctx.limits, ctx.dt)
+    else:
+        safe = guarded_speed(inputs.pose, inputs.vel, v, w, ctx.km, ctx.limits, ctx.realtime_hold, keep_turn=False)
     lowered = safe != v
     if lowered:
         if not s.guarded:

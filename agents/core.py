@@ -33,6 +33,7 @@ import numpy as np
 from hysense.agents import automaton as am
 from hysense.agents import frontier, policies
 from hysense.agents.control import Gains, Limits
+from hysense.agents.guard import command_hold
 from hysense.agents.known_map import KnownMap
 from hysense.agents.log import MeasurementLog, Resend
 from hysense.agents.potential import Neighbour
@@ -78,12 +79,15 @@ def plan_ready(plan: Plan | None, map_version: int, coverage: frontier.CoverageV
 
 class AgentCore:
     """One robot's state and decision (module docstring). ``scenario`` is the agents' view (public:
-    no truth); ``mlog`` the measurement log (a fresh in-memory one by default).
+    no truth); ``mlog`` the measurement log (a fresh in-memory one by default); ``realtime``: the
+    world drives each command until a newer one comes or its watchdog stops it, which the execution
+    guard checks (agents.guard), instead of the lockstep tick.
 
     Thread-safety: :meth:`act` and :meth:`report` are called by one thread at a time; ``lock``
     guards the log, which :meth:`snapshot` reads from any thread."""
 
-    def __init__(self, scenario: Scenario, robot: int, incarnation: int = 0, mlog: MeasurementLog | None = None):
+    def __init__(self, scenario: Scenario, robot: int, incarnation: int = 0, mlog: MeasurementLog | None = None,
+                 realtime: bool = False):
         sc = scenario
         self.robot = int(robot)
         self.incarnation = int(incarnation)
@@ -104,7 +108,8 @@ class AgentCore:
         self.ctx = am.Context(planner=pl, accurate=sc.accurate, gains=Gains.from_cfg(pl),
                               limits=Limits.from_robots(sc.robots), dt=sc.world.dt, radius=sc.robots.radius,
                               km=self.km, rng=np.random.default_rng(seq), policy=policy, waypoints=waypoints,
-                              robot=self.robot, wide=(sc.wide.range, sc.wide.fov))
+                              robot=self.robot, wide=(sc.wide.range, sc.wide.fov),
+                              realtime_hold=command_hold(sc.world.dt, sc.world.command_timeout) if realtime else None)
         self.by_frontier = pl.explore == "frontier"  # then a plan's coverage is waited for like its map
         for t in sc.targets:  # the targets known beforehand: their reduced FOVs now, not on the first ticks
             self.ctx.fov_reach(t.z_range)

@@ -6,14 +6,24 @@ in the world than in the planner's rollout, and the robot cuts the corner where 
 node to the next). Near an obstacle that difference can exceed the margin, and then nothing but this
 guard stands between the robot and a contact.
 
-``guarded_speed`` predicts where the robot goes if it is sent (v_c, w_c) for one tick and then told
-to stop (v_c = 0, w_c kept: it brakes along the arc it was turning on), under the platform's tracking
+``guarded_speed`` predicts where the robot goes if it is sent (v_c, w_c) for as long as the world may
+apply one command and then told to stop, under the platform's tracking
 model (first-order lag τ, accelerations limited to a_max, α_max) integrated in small steps. A
 command passes when every predicted position keeps the clearance of the known map (distance to the
 nearest known obstacle or the boundary less r + margin) at or above ``min(0, c0)``, c0 being the
 clearance where the robot stands: outside the margin it never enters it, inside it never goes
 deeper. Failing that, the speed is lowered (v_c/2, v_c/4) and, if none passes, is 0, which brakes
 as hard as the platform can. Turning in place never changes a disc's clearance, so w_c is kept.
+
+How long the world may apply one command (``hold``), and how it then stops, is the mode's:
+
+- lockstep: one tick. The world waits for Command k before it steps tick k, so the next command is
+  guarded in its turn, and "then stop" is the guard's own assumption: v_c = 0 with w_c kept (it
+  brakes along the arc it was turning on).
+- realtime: the world drives each robot with the newest command it has until that command is over
+  world.command_timeout old, and then its watchdog sends (0, 0). A starved agent's command can thus
+  be driven for ``command_hold`` (timeout ticks + 1) ticks and then stopped by the watchdog, and that
+  is the path checked (``keep_turn`` false: the watchdog zeroes w too).
 """
 
 from __future__ import annotations
@@ -38,10 +48,10 @@ def _lagged(v: float, v_c: float, dt: float, tau: float, acc: float) -> float:
 
 
 def braking_path(pose: tuple[float, float, float], vel: tuple[float, float], v_c: float, w_c: float,
-                 lim: Limits, hold: float, step: float = STEP) -> np.ndarray:
-    """(K, 2) positions passed when (v_c, w_c) is held for ``hold`` s and then v_c = 0 (w_c kept) until
-    the robot stops, integrating (4) with the tracking model of ``lim`` every ``step`` s. The first row
-    is the start."""
+                 lim: Limits, hold: float, step: float = STEP, keep_turn: bool = True) -> np.ndarray:
+    """(K, 2) positions passed when (v_c, w_c) is held for ``hold`` s and then v_c = 0 (w_c kept, or
+    0 too unless ``keep_turn``) until the robot stops, integrating (4) with the tracking model of
+    ``lim`` every ``step`` s. The first row is the start."""
     x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
     v, w = float(vel[0]), float(vel[1])
     t_stop = hold + (abs(v) + abs(v_c)) / (lim.a_max if math.isfinite(lim.a_max) else 1e9) + 6.0 * lim.tau + step
@@ -50,7 +60,7 @@ def braking_path(pose: tuple[float, float, float], vel: tuple[float, float], v_c
     for i in range(n):
         cmd = v_c if i * step < hold - 1e-12 else 0.0
         v = _lagged(v, cmd, step, lim.tau, lim.a_max)
-        w = _lagged(w, w_c, step, lim.tau, lim.alpha_max)
+        w = _lagged(w, w_c if keep_turn or i * step < hold - 1e-12 else 0.0, step, lim.tau, lim.alpha_max)
         v = max(-lim.v_max, min(lim.v_max, v))
         w = max(-lim.w_max, min(lim.w_max, w))
         x += v * step * math.cos(th + 0.5 * w * step)
@@ -72,15 +82,22 @@ def path_clearance(km: KnownMap, pts: np.ndarray, floor: float) -> float:
     return min(float(km.clearance(p)) if lo < floor else float(lo) for p, lo in zip(pts, low, strict=True))
 
 
+def command_hold(dt: float, command_timeout: float) -> float:
+    """How long (s) a realtime world may drive one command: every tick until the watchdog finds it
+    over ``command_timeout`` old (world.sim.watchdog: more than max(1, round(timeout / dt)) ticks)."""
+    return (max(1, round(command_timeout / dt)) + 1) * dt
+
+
 def guarded_speed(pose: tuple[float, float, float], vel: tuple[float, float], v_c: float, w_c: float,
-                  km: KnownMap, lim: Limits, dt: float) -> float:
-    """The speed to send instead of v_c: v_c itself when its braking path keeps the clearance at or
-    above min(0, the clearance here), else the largest of v_c/2, v_c/4 that does, else 0."""
+                  km: KnownMap, lim: Limits, hold: float, keep_turn: bool = True) -> float:
+    """The speed to send instead of v_c: v_c itself when its braking path (held ``hold`` s, module
+    docstring) keeps the clearance at or above min(0, the clearance here), else the largest of v_c/2,
+    v_c/4 that does, else 0."""
     if v_c == 0.0:
         return 0.0
     here = float(km.clearance((pose[0], pose[1])))
     floor = min(0.0, here) - 1e-9
     for s in SCALES:
-        if path_clearance(km, braking_path(pose, vel, s * v_c, w_c, lim, dt), floor) >= floor:
+        if path_clearance(km, braking_path(pose, vel, s * v_c, w_c, lim, hold, keep_turn=keep_turn), floor) >= floor:
             return s * v_c
     return 0.0

@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from hysense.agents.control import Limits, stopping_distance
-from hysense.agents.guard import braking_path, guarded_speed
+from hysense.agents.guard import braking_path, command_hold, guarded_speed
 from hysense.agents.known_map import KnownMap
 from hysense.runtime import geometry as geo
 from hysense.world.physics import Limits as WorldLimits
@@ -97,3 +97,50 @@ def test_closed_loop_full_speed_at_the_box_never_touches_it() -> None:
             else:
                 touched_unguarded += least <= 0.0
     assert touched_unguarded == 30
+
+
+def test_a_starved_agent_in_realtime_is_safe_when_guarded_for_the_watchdogs_hold() -> None:
+    """Realtime: the world drives the newest command it has until it is over world.command_timeout
+    old, then its watchdog stops the robot (0, 0). An agent that gets CPU only every few ticks (a
+    loaded machine) has each command driven that long. Guarded for that hold (``command_hold``), the
+    reckless controller never touches the box from 30 starts; guarded for one tick, as in lockstep,
+    some starts do."""
+    km = _map()
+    dt, sub, timeout = 0.1, 2, 0.3
+    hold = command_hold(dt, timeout)
+    timeout_ticks = round(hold / dt) - 1
+    assert timeout_ticks == 3
+    touched = {"realtime hold": 0, "one tick": 0}
+    rng = np.random.default_rng(11)
+    for _ in range(30):
+        ang = rng.uniform(0, 2 * math.pi)
+        dist = rng.uniform(1.5, 4.0)
+        x, y = 11.0 + (1.0 + dist) * math.cos(ang), 11.0 + (1.0 + dist) * math.sin(ang)
+        th = math.atan2(11.0 - y, 11.0 - x) + rng.uniform(-0.5, 0.5)
+        v0 = rng.uniform(0.0, 1.0)
+        for case in touched:
+            px, py, pth, v, w = x, y, th, v0, 0.0
+            least = math.inf
+            cmd, k_cmd = (0.0, 0.0), 0
+            for k in range(60):
+                if k % (timeout_ticks + 2) == 0:  # the agent gets the CPU: a new command, on this pose
+                    bearing = math.atan2(11.0 - py, 11.0 - px)
+                    err = (bearing - pth + math.pi) % (2 * math.pi) - math.pi
+                    w_c = max(-1.5, min(1.5, 1.5 * err))
+                    if case == "realtime hold":
+                        v_c = guarded_speed((px, py, pth), (v, w), 1.0, w_c, km, LIM, hold, keep_turn=False)
+                    else:
+                        v_c = guarded_speed((px, py, pth), (v, w), 1.0, w_c, km, LIM, dt)
+                    cmd, k_cmd = (v_c, w_c), k
+                v_c, w_c = cmd if k - k_cmd <= timeout_ticks else (0.0, 0.0)  # world.sim.watchdog
+                h = dt / sub
+                for _s in range(sub):
+                    va, wa = track_velocity(np.float64(v), np.float64(w), np.float64(v_c), np.float64(w_c), h, WLIM)
+                    v, w = float(va), float(wa)
+                    px += v * h * math.cos(pth + 0.5 * w * h)
+                    py += v * h * math.sin(pth + 0.5 * w * h)
+                    pth += w * h
+                    least = min(least, _true_clearance(px, py))
+            touched[case] += least <= 0.0
+    assert touched["realtime hold"] == 0
+    assert touched["one tick"] > 0, touched
