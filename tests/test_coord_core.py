@@ -309,14 +309,14 @@ def test_a_late_report_of_a_lost_robot_does_not_revive_it(scenario: Scenario) ->
 
 
 def test_reports_of_a_tick_merge_the_same_whatever_their_order_of_arrival(scenario: Scenario) -> None:
-    """The node merges the reports its join holds in (k, robot) order: the registry and the
-    log-likelihood sums (floating-point addition does not associate) are bit-for-bit the same for
-    every arrival order."""
+    """The node merges the reports its join holds in (k, robot) order (``Intake.merge(join.drain())``):
+    the registry and the log-likelihood sums (floating-point addition does not associate) are
+    bit-for-bit the same for every arrival order."""
     import itertools
-    import types
 
-    from hysense.coordinator.node import CoordinatorNode
+    from hysense.coordinator.recovery import Intake
     from hysense.runtime.join import Join
+    from hysense.runtime.lockstep import Peers
 
     tids = [t.id for t in scenario.targets][:2]
     reps = []
@@ -328,10 +328,10 @@ def test_reports_of_a_tick_merge_the_same_whatever_their_order_of_arrival(scenar
 
     def merged(order: tuple[int, ...]) -> Coordinator:
         core = Coordinator(scenario, incarnation=1)
-        node = types.SimpleNamespace(reports=Join(lambda: range(3), 0.0, held=True), core=core, _gaps=set())
+        join: Join[int, Report] = Join(lambda: range(3), 0.0, held=True)
         for i in order:
-            node.reports.offer(reps[i].k, reps[i].robot, reps[i])
-        CoordinatorNode._merge_reports(node)  # type: ignore[arg-type]
+            join.offer(reps[i].k, reps[i].robot, reps[i])
+        Intake(core, Peers(), lambda r: []).merge(join.drain())
         return core
 
     cores = {order: merged(order) for order in itertools.permutations(range(3))}
