@@ -1,14 +1,11 @@
 """The coordinator process: the bus wired to :class:`coordinator.core.Coordinator`.
 
-Zenoh threads only enqueue: ``robot/*/report`` into a held :class:`runtime.join.Join` (each report
-kept once), ``world/tick`` into :class:`runtime.lockstep.Ticks`, the agents' tokens into
-:class:`runtime.lockstep.Peers` and a queue. The loop steps k by k in lockstep (never skipping one,
-from the earliest report held; realtime: on the newest tick): it waits for Report k of the agents
-that owe it (:meth:`CoordinatorNode._await_reports`), hands the tokens' changes and every report
-held to :class:`coordinator.recovery.Intake` (which reads the logs they call for), and puts what
-:class:`coordinator.step.PlanOut` makes of step k: Plan k, the map and grid when they changed, Done.
-It recovers before it declares its token. docs/INTERNALS.md ("One lockstep tick", "Lockstep") and
-docs/PROTOCOL.md (§4, §5) state the order of a step, the recovery and what each queryable answers.
+Zenoh threads only enqueue (reports into a held :class:`runtime.join.Join`, ticks into ``Ticks``,
+tokens into ``Peers`` and a queue). The loop steps k by k in lockstep (realtime: on the newest
+tick): it waits for Report k of the agents that owe it (:meth:`CoordinatorNode._await_reports`),
+hands tokens and reports to :class:`coordinator.recovery.Intake` (which reads the logs they call
+for) and puts what :class:`coordinator.step.PlanOut` makes of step k. docs/INTERNALS.md ("One
+lockstep tick", "Lockstep") and docs/PROTOCOL.md (§4, §5) state the order, recovery and queryables.
 """
 
 from __future__ import annotations
@@ -46,12 +43,11 @@ class CoordinatorNode(Node):
         super().__init__(args, extra)
         # what the Zenoh handlers touch exists before the bus opens (on_peer runs before setup())
         self._run: str = args.run
-        self.lockstep = args.lockstep
         self.agents: Peers[int] = Peers()
         self.ticks = Ticks()
         # every report, held once until merged; a new incarnation's for the same k replaces its predecessor's
         self.reports: Join[int, Report] = Join(self._owe_now, 0.0, stop=self.stop_event, held=True,
-                                               policy="exact" if self.lockstep else "latest",
+                                               policy="exact" if args.lockstep else "latest",
                                                supersedes=lambda old, new: new.incarnation > old.incarnation)
         self.peers: queue.SimpleQueue[tuple[int, int, bool]] = queue.SimpleQueue()  # (robot, incarnation, alive)
         self._planned = -1  # the last tick a plan was published for
@@ -65,27 +61,27 @@ class CoordinatorNode(Node):
         self.intake = Intake(self.core, self.agents, lambda r: bus.query(keys.log(run, r), AgentLog, LOG_TIMEOUT),
                              self.args.out, self._lock, self.log)
         self.out = PlanOut(self.core, frontier=sc.planner.explore == "frontier")
-        self.done_repeats = Repeats(DONE_REPEATS, DONE_SPACING)
+        self.done = Repeats(DONE_REPEATS, DONE_SPACING)
         self.step_timeout = float(sc.world.step_timeout)
         self._plan_bytes: bytes | None = None
-        self._done_bytes: bytes | None = None
-        self._map_bytes, self._cov_bytes = self.out.map_msg.encode(), self.out.cov_msg.encode()
         self._ratelog = RateLimitedLog(self.log, period=5.0)
         self.viz = CoordViz(self.rec, self.core)
         bus.subscribe(keys.report(run, "*"), Report, self._on_report)
         bus.subscribe(keys.tick(run), Tick, self._on_tick)
-        # gap repair (runtime/gaps.py): a missing Report k is asked of its agent once the others are in
+        # gap repair (runtime/gaps.py): a missing Report k is asked of its agent once the others are in,
+        # at once if it was sent: its agent sent Command k (then Report k), the world ticked k+1 with it live
         self.timer = RoundTrip()
         self.fetcher = Fetcher(bus, self.timer, timeout=self.step_timeout)
         self.reports.repair = GapRepair(self.timer, lambda r, k: self.fetcher.fetch(
-            keys.report(run, r), k, Report.decode, self._on_report), sent=self._ticked_past)
+            keys.report(run, r), k, Report.decode, self._on_report),
+            sent=lambda k: self.ticks.live_at(k + 1) or frozenset())
         self.reports.timeout = self.step_timeout
         # plans are served by k (an agent asks for a lost one), and without k the latest
         self.plan_out = Sender(keys.plan(run), keep=4)
         self._plan_q = serve(bus, keys.plan(run), lambda _key: self.plan_out, latest=lambda: self._plan_bytes)
-        bus.serve(keys.known_map(run), lambda: self._map_bytes)
-        bus.serve(keys.coverage(run), lambda: self._cov_bytes)
-        bus.serve(keys.done(run), lambda: self._done_bytes)
+        bus.serve(keys.known_map(run), lambda: self.out.map_msg)  # (the latest map and grid)
+        bus.serve(keys.coverage(run), lambda: self.out.cov_msg)
+        bus.serve(keys.done(run), lambda: self.done.payload)
         bus.serve(keys.coord_state(run), self._serve_state)
         self.pub_plan, self.pub_map, self.pub_cov, self.pub_done = (
             bus.publisher(key) for key in (keys.plan(run), keys.known_map(run), keys.coverage(run), keys.done(run)))
@@ -95,7 +91,6 @@ class CoordinatorNode(Node):
         total, logs = self.intake.recover(sc.robots.count)
         with self._lock:
             self.out.refresh_map()
-            self._map_bytes = self.out.map_msg.encode()
         self.log.info("recovery: %d measurement(s) from %d agent log(s)", total, logs)
 
     def make_core(self, sc: Scenario) -> Coordinator:
@@ -111,11 +106,7 @@ class CoordinatorNode(Node):
 
     def _on_tick(self, key: str, tick: Tick) -> None:
         self.ticks.offer(tick.k, tick.robots_live)
-        self.reports.poke()  # a barrier still waiting for Report k−1 asks for it now (_ticked_past)
-
-    def _ticked_past(self, k: int) -> frozenset[int]:
-        """Robots that sent Command k, so Report k (sent right after it): the world ticked k+1 with them live."""
-        return self.ticks.live_at(k + 1) or frozenset()
+        self.reports.poke()  # a barrier still waiting for Report k−1 asks for it now (its repair's sent=)
 
     def on_peer(self, peer: Peer, alive: bool) -> None:
         if peer.role == "agent" and peer.id.isdecimal():
@@ -127,14 +118,13 @@ class CoordinatorNode(Node):
         """CoordState, a read: until Done the core as it stands, nothing merged (a merge on Zenoh's thread
         would change the loop's merge order, and a lockstep run's bits); once Done is out, queued reports first."""
         with self._lock:
-            if self._done_bytes is not None:
+            if self.done.payload is not None:
                 self.intake.merge(self.reports.drain())  # (gaps found are left to the loop)
             return self.core.state(max(self._planned, 0)).encode()
 
     # ------------------------------------------------------------------ who owes Report k (only here)
 
-    def _owe_now(self) -> frozenset[int]:
-        """The report join's participants: the agents live now (their tokens)."""
+    def _owe_now(self) -> frozenset[int]:  # the report join's participants: the agents live now (their tokens)
         return self.agents.live()
 
     def _await_reports(self, last_k: int, newest: int) -> int:
@@ -149,46 +139,42 @@ class CoordinatorNode(Node):
                           k, sorted(missing), self.step_timeout)
         return k
 
-
     def loop(self) -> None:
-        self.pub_map.put(self._map_bytes)
-        self.pub_cov.put(self._cov_bytes)
+        self.pub_map.put(self.out.map_msg)
+        self.pub_cov.put(self.out.cov_msg)
         last_k, last_status = -1, 0.0
         while not self.stopping:
             newest = self.ticks.wait_newer(last_k, 0.1)  # (None after a short wait: Status goes on)
             now = time.monotonic()
             status_due = now - last_status >= STATUS_PERIOD
             last_status = now if status_due else last_status
-            k = self._await_reports(last_k, newest) if newest is not None and self.lockstep else newest
+            k = self._await_reports(last_k, newest) if newest is not None and self.args.lockstep else newest
             if self.intake.absorb(self.peers, self.reports.drain).joins:  # tokens, reports, their logs
                 self.out.joined()
             with self._lock:
                 step = self.out.step(k) if k is not None else None
                 status = self.core.status(max(self.core.k, 0) if k is None else k) if status_due else None
-            if step is not None and k is not None:
+            if step is not None:
                 self._send(step)
-                last_k = self._planned = k
+                last_k = self._planned = step.k
             if status is not None:
                 self.pub_status.put(status)
-            if self._done_bytes is not None and self.done_repeats.due(now):
-                self.pub_done.put(self._done_bytes)
+            if (done := self.done.due(now)) is not None:
+                self.pub_done.put(done)
 
     def _send(self, step: StepOut) -> None:
         """Plan k (and the latched map and grid when they changed), Done once known, the events, records."""
-        if step.known_map is not None:
-            self._map_bytes = step.known_map.encode()
         self._plan_bytes = step.sent.encode()
         self.pub_plan.put(self._plan_bytes)
         self.plan_out.sent(step.k, self._plan_bytes)
         trace.event("plan", step.k)
         if step.known_map is not None:
-            self.pub_map.put(self._map_bytes)
+            self.pub_map.put(step.known_map)
         if step.coverage is not None:
-            self._cov_bytes = step.coverage.encode()
-            self.pub_cov.put(self._cov_bytes)
+            self.pub_cov.put(step.coverage)
             self.viz.coverage(step.coverage)  # record
-        if step.done is not None and self._done_bytes is None:
-            self._done_bytes = step.done.encode()
+        if step.done is not None:
+            self.done.hold(step.done)
         for e in step.events:
             self.log.log({"warn": 30, "debug": 10}.get(e.level, 20), "k=%d %s", e.k, e.text)
         self.viz.log_tick(step.k, step.plan, step.events)  # record
@@ -200,8 +186,7 @@ class CoordinatorNode(Node):
         self.plan_out.close()
         self.viz.flush()
         with self._lock:
-            st = self.core.status(max(self.core.k, 0))
-            line = summary(self.core, st, self.fetcher.sent, self.fetcher.replies, self.timer.srtt)
+            st, line = summary(self.core, self.fetcher.sent, self.fetcher.replies, self.timer.srtt)
         try:
             self.pub_status.put(st)
         except Exception as exc:

@@ -7,8 +7,8 @@ plan and the first one after an agent joined carry both in full (:meth:`PlanOut.
 agent's whole input from the coordinator is one message whatever it got before. The map and the
 grid also go out alone on their latched keys when they changed.
 
-:class:`Repeats` is Done's schedule: sent a few times a little apart once known (and kept available
-by query by the shell), since a publication may be lost and Done is sent only once.
+:class:`Repeats` is Done's schedule: put a few times a little apart once known, and kept for its
+queryable, since Done is the one message that is not sent again with every tick.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import dataclasses
 import msgspec
 
 from hysense.coordinator.core import Coordinator, Event
-from hysense.runtime.messages import Coverage, Done, KnownMap, Plan, Status
+from hysense.runtime.messages import Coverage, Done, KnownMap, Message, Plan, Status
 
 
 def plan_with(plan: Plan, known_map: KnownMap | None, coverage: Coverage | None) -> Plan:
@@ -85,26 +85,35 @@ class PlanOut:
 
 
 class Repeats:
-    """Send ``times`` times, at least ``spacing`` seconds apart: :meth:`due` says when."""
+    """A message put ``times`` times, at least ``spacing`` seconds apart, once it is held (:meth:`hold`,
+    the first one held stays), and kept for queries (``payload``): :meth:`due` says when."""
 
     def __init__(self, times: int, spacing: float):
         self.times = times
         self.spacing = spacing
+        self.payload: bytes | None = None
         self.sent = 0
         self._last = -float("inf")
 
-    def due(self, now: float) -> bool:
-        """True (and counted as sent) if a copy is due at ``now``."""
-        if self.sent >= self.times or now - self._last < self.spacing:
-            return False
+    def hold(self, msg: Message) -> None:
+        if self.payload is None:
+            self.payload = msg.encode()
+
+    def due(self, now: float) -> bytes | None:
+        """The payload if a copy is due at ``now`` (it is then counted as sent), else None."""
+        if self.payload is None or self.sent >= self.times or now - self._last < self.spacing:
+            return None
         self.sent += 1
         self._last = now
-        return True
+        return self.payload
 
 
-def summary(core: Coordinator, status: Status, asked: int, answered: int, srtt: float) -> str:
-    """The coordinator's last log line: what it fused, and how, and the reports it asked for."""
-    return (f"final: k={core.k}, {status.classified}/{status.goal} classified, {len(core.reg.measurements)} fused "
-            f"({core.recovered_from} recovered, {core.repaired} repaired, {len(core.after_done)} taken after Done "
-            f"left out), refusion error {core.reg.refusion_error():.2g}; {asked} report(s) asked for ({answered} "
-            f"answered, round trip {1e3 * srtt:.2f} ms)")
+def summary(core: Coordinator, asked: int, answered: int, srtt: float) -> tuple[Status, str]:
+    """The coordinator's last Status and log line: what it fused, and how, and the reports it asked for
+    (``asked``, ``answered``, their smoothed round trip ``srtt`` in s)."""
+    status = core.status(max(core.k, 0))
+    return status, (f"final: k={core.k}, {status.classified}/{status.goal} classified, "
+                    f"{len(core.reg.measurements)} fused ({core.recovered_from} recovered, {core.repaired} repaired, "
+                    f"{len(core.after_done)} taken after Done left out), refusion error "
+                    f"{core.reg.refusion_error():.2g}; {asked} report(s) asked for ({answered} answered, round trip "
+                    f"{1e3 * srtt:.2f} ms)")
