@@ -26,7 +26,7 @@ def scenario() -> Scenario:
 
 
 def meas(robot: int, seq: int, target: int = 0, z: int = 1) -> Measurement:
-    return Measurement(id=(robot, seq), robot=robot, target=target, sensor="accurate", z=z,  # type: ignore[arg-type]
+    return Measurement(id=(robot, seq), robot=robot, target=target, sensor="accurate", z=z,
                        condition=0, k=seq, t=0.1 * seq)
 
 
