@@ -45,7 +45,7 @@ from hysense.runtime import coverage as cov
 from hysense.runtime.fov import reduced_fov
 
 if TYPE_CHECKING:
-    from hysense.runtime.scenario import AccurateCfg, PlannerCfg
+    from hysense.runtime.sections import AccurateCfg, PlannerCfg
 
 EXPLORE, EXPLOIT, IDLE = "explore", "exploit", "idle"
 

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from hysense.runtime.scenario import PlannerCfg, RobotsCfg
+    from hysense.runtime.sections import PlannerCfg, RobotsCfg
 
 Values = np.ndarray | float  # an array, or one value: the control law broadcasts over any shapes
 

@@ -23,7 +23,7 @@ from hysense.agents.known_map import KnownMap
 from hysense.agents.sampler import Milestones, sample_milestones
 
 if TYPE_CHECKING:
-    from hysense.runtime.scenario import PlannerCfg
+    from hysense.runtime.sections import PlannerCfg
 
 ValueFn = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (end poses (N, 3), milestones (N, 2)) -> (N,)
 

@@ -33,7 +33,8 @@ from hysense.coordinator import info  # noqa: E402
 from hysense.coordinator.core import Coordinator  # noqa: E402
 from hysense.coordinator.offline import OfflineResult, configure, simulate  # noqa: E402
 from hysense.runtime.messages import Measurement, Report  # noqa: E402
-from hysense.runtime.scenario import PriorCfg, Scenario, load_scenario  # noqa: E402
+from hysense.runtime.scenario import Scenario, load_scenario  # noqa: E402
+from hysense.runtime.sections import PriorCfg  # noqa: E402
 from hysense.runtime.sensor_model import SensorModel  # noqa: E402
 
 PAPER = REPO / "scenarios" / "paper.toml"

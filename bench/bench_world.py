@@ -28,7 +28,8 @@ from scipy.spatial import cKDTree
 
 from hysense.runtime import geometry as geo
 from hysense.runtime.mapgen import generate_map
-from hysense.runtime.scenario import GenerateCfg, Scenario, load_scenario
+from hysense.runtime.scenario import Scenario, load_scenario
+from hysense.runtime.sections import GenerateCfg
 from hysense.world.physics import SOLID
 from hysense.world.sim import WorldSim
 

@@ -21,7 +21,8 @@ from typing import Any
 from hysense.runtime import keys
 from hysense.runtime.bus import Bus
 from hysense.runtime.messages import AgentLog, Command, Observation, Report
-from hysense.runtime.scenario import RobotsCfg, Scenario, WorldCfg
+from hysense.runtime.scenario import Scenario
+from hysense.runtime.sections import RobotsCfg, WorldCfg
 
 
 class RosAgent:

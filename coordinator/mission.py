@@ -25,7 +25,7 @@ import numpy as np
 from hysense.coordinator import info
 from hysense.coordinator.registry import TargetRecord
 from hysense.runtime.messages import CurveChange, CurveRow
-from hysense.runtime.scenario import MissionCfg
+from hysense.runtime.sections import MissionCfg
 
 TIME_EPS = 1e-9  # s: t = k·dt counts as reaching a limit within float rounding
 StopReason = Literal["goal", "budget", "time_limit"]  # why stop_reason ends a mission (Done's reason)

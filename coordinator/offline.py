@@ -37,7 +37,8 @@ from hysense.runtime import geometry as geo
 from hysense.runtime.cfgparse import ScenarioError, coerce
 from hysense.runtime.messages import Measurement, Report, TargetInfo
 from hysense.runtime.prior import w_count
-from hysense.runtime.scenario import CoordinatorCfg, MissionCfg, Scenario
+from hysense.runtime.scenario import Scenario
+from hysense.runtime.sections import CoordinatorCfg, MissionCfg
 from hysense.runtime.sensor_model import SensorModel
 
 

@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from hysense.runtime.scenario import AccurateCfg
+from hysense.runtime.sections import AccurateCfg
 
 N_VERTICES = 64  # polygon vertices of a reduced FOV
 _BISECT = 60  # bisection steps (far below 1e-9 m)

@@ -16,7 +16,8 @@ import math
 
 import numpy as np
 
-from hysense.runtime.scenario import GenerateCfg, Obstacle, ScenarioError, Target
+from hysense.runtime.scenario import ScenarioError
+from hysense.runtime.sections import GenerateCfg, Obstacle, Target
 
 ATTEMPTS = 2000  # random centres tried per object before giving up
 MIN_GAP = 0.35  # rad, smallest angle between consecutive vertices of an obstacle

@@ -19,7 +19,7 @@ from hysense.runtime import policies
 from hysense.runtime.cfgparse import ScenarioError, coerce
 
 if TYPE_CHECKING:
-    from hysense.runtime.scenario import (
+    from hysense.runtime.sections import (
         AccurateCfg,
         CoordinatorCfg,
         MissionCfg,

@@ -9,7 +9,7 @@ import dataclasses
 
 import numpy as np
 
-from hysense.runtime.scenario import SensorModelCfg
+from hysense.runtime.sections import SensorModelCfg
 
 SENSORS = ("wide", "accurate")
 

@@ -11,7 +11,7 @@ from hysense.agents import automaton as am
 from hysense.agents.value import ctarget_distance
 from hysense.runtime import geometry as geo
 from hysense.runtime.fov import reduced_fov
-from hysense.runtime.scenario import AccurateCfg
+from hysense.runtime.sections import AccurateCfg
 from tests.test_agent_sim import make_bot, run
 
 MAZE = [geo.rect(0, 7.5, 22, 8.5), geo.rect(8, 15.5, 30, 16.5), geo.rect(0, 23.5, 22, 24.5), geo.rect(14, 3, 15, 7.5)]

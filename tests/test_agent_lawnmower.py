@@ -8,7 +8,8 @@ from hysense.agents import policies
 from hysense.agents.automaton import waypoint_index
 from hysense.runtime import geometry as geo
 from hysense.runtime.fov import reduced_fov
-from hysense.runtime.scenario import AccurateCfg, load_scenario
+from hysense.runtime.scenario import load_scenario
+from hysense.runtime.sections import AccurateCfg
 from tests.test_agent_sim import make_bot, run
 
 

@@ -11,7 +11,7 @@ from hysense.agents.known_map import KnownMap
 from hysense.agents.tree import LocalTree, expand
 from hysense.agents.value import explore_value
 from hysense.runtime import geometry as geo
-from hysense.runtime.scenario import PlannerCfg
+from hysense.runtime.sections import PlannerCfg
 
 LIM = Limits(v_max=1.0, w_max=1.5, a_max=1.0, alpha_max=4.0, tau=0.2)
 

@@ -15,7 +15,7 @@ from hysense.agents.control import Gains, Limits, arc_step, track
 from hysense.agents.known_map import KnownMap
 from hysense.agents.potential import Neighbour
 from hysense.runtime import geometry as geo
-from hysense.runtime.scenario import AccurateCfg, PlannerCfg
+from hysense.runtime.sections import AccurateCfg, PlannerCfg
 
 
 def ray_cast(origin: np.ndarray, angles: np.ndarray, polys: list[np.ndarray], size: tuple[float, float],

@@ -17,7 +17,7 @@ from hysense.agents.value import (
 )
 from hysense.runtime import geometry as geo
 from hysense.runtime.fov import reduced_fov
-from hysense.runtime.scenario import AccurateCfg
+from hysense.runtime.sections import AccurateCfg
 
 K = dict(k1=1.0, k2=0.3, e=25.0, f=16.0)
 

@@ -233,7 +233,7 @@ def test_the_curve_replays_to_the_final_beliefs_of_a_random_run() -> None:
 
 def test_stop_reason_of_every_rule() -> None:
     from hysense.coordinator.mission import Progress, stop_reason
-    from hysense.runtime.scenario import MissionCfg
+    from hysense.runtime.sections import MissionCfg
 
     def p(t: float = 1.0, d: float = 5.0, c: int = 0, m: int = 0, n: int = 4, known: bool = True) -> Progress:
         return Progress(t, d, c, m, n, known)

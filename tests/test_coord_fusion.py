@@ -9,7 +9,7 @@ import pytest
 
 from hysense.coordinator.fusion import TargetBelief, fuse_all, measurement_problem
 from hysense.runtime.messages import Measurement
-from hysense.runtime.scenario import SensorModelCfg
+from hysense.runtime.sections import SensorModelCfg
 from hysense.runtime.sensor_model import SensorModel
 
 

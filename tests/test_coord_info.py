@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hysense.coordinator import info
-from hysense.runtime.scenario import SensorModelCfg
+from hysense.runtime.sections import SensorModelCfg
 from hysense.runtime.sensor_model import SensorModel
 
 PAPER = SensorModel.from_cfg(SensorModelCfg())

@@ -11,7 +11,7 @@ import pytest
 
 from hysense.runtime import fov
 from hysense.runtime import geometry as geo
-from hysense.runtime.scenario import AccurateCfg
+from hysense.runtime.sections import AccurateCfg
 
 ACC = AccurateCfg(apex_height=1.0, apex_forward=0.0, elevation=0.0, half_angle=0.45, range=7.0)
 TILTED = AccurateCfg(apex_height=0.8, apex_forward=0.2, elevation=0.35, half_angle=0.4, range=8.0)

@@ -9,7 +9,8 @@ import pytest
 
 from hysense.runtime import geometry as geo
 from hysense.runtime.mapgen import generate_map
-from hysense.runtime.scenario import GenerateCfg, ScenarioError, load_scenario
+from hysense.runtime.scenario import ScenarioError, load_scenario
+from hysense.runtime.sections import GenerateCfg
 from tests.helpers import REPO
 
 

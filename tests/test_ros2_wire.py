@@ -138,7 +138,7 @@ def test_converted_messages_survive_cdr_field_by_field() -> None:
 
 
 def test_the_exports_fan_angles_are_the_worlds() -> None:
-    from hysense.runtime.scenario import WideCfg
+    from hysense.runtime.sections import WideCfg
     from hysense.world.sensors import fan_angles
 
     wide = WideCfg(fov=2.5, rays=11)

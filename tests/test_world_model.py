@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.stats import chisquare
 
-from hysense.runtime.scenario import SensorModelCfg
+from hysense.runtime.sections import SensorModelCfg
 from hysense.runtime.sensor_model import SensorModel
 from hysense.world.model import MeasurementModel
 

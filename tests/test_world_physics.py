@@ -9,7 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from hysense.runtime.scenario import Obstacle, RobotsCfg, Scenario, Target, load_scenario
+from hysense.runtime.scenario import Scenario, load_scenario
+from hysense.runtime.sections import Obstacle, RobotsCfg, Target
 from hysense.world.physics import Limits, Physics, track_velocity
 from tests.helpers import REPO
 

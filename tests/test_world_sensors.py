@@ -13,7 +13,8 @@ import pytest
 from hysense.runtime import fov as fovmod
 from hysense.runtime import geometry as geo
 from hysense.runtime.mapgen import generate_map
-from hysense.runtime.scenario import GenerateCfg, Obstacle, Scenario, Target, load_scenario
+from hysense.runtime.scenario import Scenario, load_scenario
+from hysense.runtime.sections import GenerateCfg, Obstacle, Target
 from hysense.world.physics import SOLID, Physics
 from hysense.world.sensors import Geometry, fan_angles, pymunk_range_fan, sample_points
 from tests.helpers import REPO
