@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from hysense.launch.fleet import FleetError, load_fleet
+from hysense.launch.fleet_plan import FleetError, load_fleet
 from tests import launchkit as lk
 from tests.helpers import Children, child_env, free_port, run_id, wait_until
 
