@@ -26,7 +26,7 @@ neighbours: Zenoh's router-to-router routing carries the run, nothing of ours re
 processes, each a client of the local router, all with the fleet's run id and the scenario resolved
 from the fleet file (every host resolves the same file, seed and overrides to the same scenario: its
 digest is printed by ``--check`` and logged by every host). The host that runs the world is the run's
-launcher, as ``hysense run`` is (it reuses launch.run.Mission): it holds the launcher token, follows
+launcher, as ``hysense run`` is (it reuses launch.mission.Mission): it holds the launcher token, follows
 the mission, collects, scores and writes ``result.json`` and ``run.rrd`` (its own processes'
 recording; every other host renders its own processes' ``run.rrd``), then ends the run with
 ``Control(shutdown)``. Another host waits until its processes have exited, then stops its router.
@@ -72,7 +72,8 @@ from hysense.launch.fleet_plan import (
     load_fleet,
     scenario_digest,
 )
-from hysense.launch.run import Mission, RunOptions, run_mission
+from hysense.launch.mission import Mission
+from hysense.launch.run import RunOptions, run_mission
 
 log = logging.getLogger("hysense.fleet")
 

@@ -27,7 +27,7 @@ log = logging.getLogger("hysense.run")
 
 
 class Launcher(Protocol):
-    """What :func:`build_result` and :func:`score_record` read of a run's launcher (``launch.run.Mission``,
+    """What :func:`build_result` and :func:`score_record` read of a run's launcher (``launch.mission.Mission``,
     or whatever else drives a run and keeps the same account of it)."""
 
     @property

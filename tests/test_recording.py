@@ -262,7 +262,8 @@ def test_only_the_recorder_imports_rerun() -> None:
     """No node, no launcher module imports rerun when it runs; in the source, ``import rerun`` appears
     only under recorder/ (and tests), runtime/ imports nothing of launch/ or recorder/, launch/
     nothing of recorder/."""
-    code = ("import sys, world.node, agents.node, coordinator.node, launch.run, launch.cli, runtime.recording; "
+    code = ("import sys, world.node, agents.node, coordinator.node, launch.run, launch.mission, launch.cli, "
+            "runtime.recording; "
             "print(any(m == 'rerun' or m.startswith('rerun.') for m in sys.modules))")
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120,
                        env=child_env())
