@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from hysense.launch import cli, sweep
+from hysense.launch import cli, sweep, sweep_run
 from hysense.launch.conditions import GREEDY_CAP
 from hysense.launch.sweep import CONDITION_SETS, CONDITIONS, Job, build_jobs, resolve_conditions
 
@@ -221,10 +221,10 @@ def test_resume_skips_finished_runs_and_reruns_the_rest(
         res, completed=False, events=[{"what": "event", "text": "agent-1 (pid 9) exited with code 1"}]
     )
     (rd / "result.json").write_text(json.dumps(crashed))
-    row = sweep.row_for(build_jobs(PAPER, [0], ["random-assignment"], out)[0], 1)
+    row = sweep_run.row_for(build_jobs(PAPER, [0], ["random-assignment"], out)[0], 1)
     assert row.status == "error" and "a process crashed: agent-1" in row.reason
     (rd / "result.json").write_text(json.dumps(dict(crashed, faults=[{"spec": "kill:agent:1@5"}])))
-    assert sweep.row_for(build_jobs(PAPER, [0], ["random-assignment"], out)[0], 1).status == "failed"  # injected
+    assert sweep_run.row_for(build_jobs(PAPER, [0], ["random-assignment"], out)[0], 1).status == "failed"  # injected
     (rd / "result.json").write_text(json.dumps(res))
 
     again = FakeRunner()
@@ -275,22 +275,22 @@ def test_a_refused_run_is_an_error_row(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\n[world]\ndt = -1.0\n')
     job = build_jobs(str(bad), [0], ["info-known"], tmp_path)[0]
-    row = sweep.execute(job, sweep.launch_run)
+    row = sweep_run.execute(job, sweep_run.launch_run)
     assert row.status == "error" and row.exit_code == 2
     assert "world.dt" in row.reason
     assert json.loads((job.run_dir / "sweep.json").read_text())["exit_code"] == 2
-    assert sweep.cached_row(job) is None
+    assert sweep_run.cached_row(job) is None
 
 
 def test_a_run_that_overstays_is_stopped_and_reaped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(sweep, "KILL_GRACE", 2.0)
+    monkeypatch.setattr(sweep_run, "KILL_GRACE", 2.0)
     job = Job("info-known", 0, tmp_path / "r", (), timeout=0.5)
-    code = sweep.launch_run(
+    code = sweep_run.launch_run(
         job, argv=[sys.executable, "-c", "import time; print('working', flush=True); time.sleep(120)"]
     )
     assert code < 0
-    assert not sweep._LIVE  # nothing left behind
-    row = sweep.row_for(job, code)
+    assert not sweep_run._LIVE  # nothing left behind
+    row = sweep_run.row_for(job, code)
     assert row.status == "error" and "signal" in row.reason and "working" in row.reason
 
 
@@ -306,7 +306,7 @@ def test_runs_execute_a_snapshot_of_the_code(tmp_path: Path, monkeypatch: pytest
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\n[world]\ndt = -1.0\n')
     job = build_jobs(str(bad), [0], ["info-known"], tmp_path / "sw", code=code, code_id="x snapshot y")[0]
-    row = sweep.execute(job, sweep.launch_run)
+    row = sweep_run.execute(job, sweep_run.launch_run)
     assert row.status == "error" and row.exit_code == 2
     assert "running the snapshot" in (job.run_dir / "sweep.log").read_text()
     assert json.loads((job.run_dir / "sweep.json").read_text())["code_version"] == "x snapshot y"
@@ -334,10 +334,10 @@ def test_runs_execute_a_snapshot_of_the_code(tmp_path: Path, monkeypatch: pytest
 def test_a_lockstep_run_that_held_a_tick_is_not_a_measurement(tmp_path: Path) -> None:
     job = build_jobs(PAPER, [0], ["info-known"], tmp_path)[0]
     res = dict(fake_result(job), mode="lockstep", held_ticks=0, faults=[])
-    assert sweep._unscored(res) is None
+    assert sweep_run._unscored(res) is None
     res["held_ticks"] = 2
-    assert "held commands" in (sweep._unscored(res) or "")
-    assert sweep._unscored(dict(res, mode="realtime")) is None  # realtime never waits: nothing to hold
+    assert "held commands" in (sweep_run._unscored(res) or "")
+    assert sweep_run._unscored(dict(res, mode="realtime")) is None  # realtime never waits: nothing to hold
 
 
 BUDGET = str(REPO / "scenarios" / "budget.toml")
