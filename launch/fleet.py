@@ -177,7 +177,8 @@ def add_parser(sub: Any) -> None:
 
 
 def cmd_fleet(a: argparse.Namespace) -> int:
-    from hysense.launch.cli import UsageError, print_outcome
+    from hysense.launch.cli import UsageError
+    from hysense.launch.cli_run import print_outcome
 
     try:
         f = load_fleet(a.fleet)

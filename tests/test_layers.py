@@ -19,7 +19,7 @@ ALLOWED = {
     "coordinator": {"runtime"},
     "recorder": {"runtime"},
     "engine": {"runtime", "world", "agents", "coordinator", "launch"},  # the three cores in one process
-    "launch": {"runtime", "bridge", "engine"},  # engine: only for --engine local (launch/cli.py)
+    "launch": {"runtime", "bridge", "engine"},  # engine: only for --engine local (launch/cli_run.py)
     "bridge": {"runtime", "launch", "recorder"},  # recorder: its reader of Rerun files, for the MCAP export
 }
 

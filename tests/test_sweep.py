@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from hysense.launch import cli, sweep, sweep_run
+from hysense.launch import cli, cli_run, sweep, sweep_run
 from hysense.launch.conditions import GREEDY_CAP
 from hysense.launch.sweep import CONDITION_SETS, CONDITIONS, Job, build_jobs, resolve_conditions
 
@@ -121,7 +121,7 @@ def test_conditions_resolve_and_are_valid_run_options(tmp_path: Path) -> None:
             [*([want["set"]] if "set" in want else []), "world.time_limit=60"],  # the sweep's --set last: it wins
             j.run_dir,
         )
-        scen = cli.scenario_from_args(a)  # and the scenario accepts them
+        scen = cli_run.scenario_from_args(a)  # and the scenario accepts them
         assert scen.mission.policy == want["policy"] and scen.robots.count == 2
         assert scen.known_target_ids() == ([] if want["known-targets"] == "none" else list(range(12)))
     # the three paper rows differ only in what Table I varies
@@ -427,7 +427,7 @@ def test_variants_are_conditions_of_the_sweeps_own_on_the_same_seeds(tmp_path: P
     parser = cli.build_parser()
     for j in calls:
         a = parser.parse_args(["run", *j.args])
-        sc = cli.scenario_from_args(a)
+        sc = cli_run.scenario_from_args(a)
         assert a.policy == "greedy-nearest" and (j.run_dir.parent.name == j.condition)
         assert (sc.coordinator.max_reads, sc.coordinator.tau) == {
             "greedy-nearest": (None, 0.95), "cap1": (1, 0.95), "cap3t9": (3, 0.9)}[j.condition]
