@@ -14,10 +14,11 @@ the Ticks, as the launcher does for its progress line.
 Each robot count is run twice, alternating which goes first: ``ours`` as above, and ``raw``, the same
 pattern of puts and waits (Observations and Tick k; Command k then Report k from each agent on
 Observation k and Plan k−1; Plan k once every Report k is in) with bytes of the same sizes (each
-starting with k and the sender's id) through plain Zenoh subscribers, written out here with the
-joins of runtime/join.py and nothing else: no encoding, decoding or validation, no liveliness, no
-repair outboxes. The difference is our codec's, bus layer's and shells' share of the floor; the rest
-is Zenoh's, Python's and the scheduler's.
+starting with k and the sender's id) through plain Zenoh subscribers, written out in
+bench/floor_raw.py with the joins of runtime/join.py and nothing else: no encoding, decoding or
+validation, no liveliness, no repair outboxes. This module starts both and measures them. The
+difference is our codec's, bus layer's and shells' share of the floor; the rest is Zenoh's, Python's
+and the scheduler's.
 
 Every process runs under SCHED_BATCH, as in a lockstep run (runtime/sched.py).
 
@@ -40,7 +41,6 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -49,24 +49,12 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from hysense.runtime import keys, sched  # noqa: E402
+from hysense.bench.floor_raw import KEEP, SCENARIO, STEP_TIMEOUT, raw_subscribe, scenario, start_raw  # noqa: E402
+from hysense.runtime import keys  # noqa: E402
 from hysense.runtime.bus import Bus, BusConfig  # noqa: E402
-from hysense.runtime.join import Join  # noqa: E402
-from hysense.runtime.lockstep import Sequencer, Ticks  # noqa: E402
-from hysense.runtime.messages import Command, Measurement, Report, Tick  # noqa: E402
+from hysense.runtime.messages import Tick  # noqa: E402
 
-SCENARIO = REPO / "scenarios" / "paper.toml"
 CORES = REPO / "bench" / "floor_cores.py"  # (run by its path: with --shells, the shells' tree comes first)
-_KEEP: list[Any] = []
-_STOP = threading.Event()  # a role's loops end (set before its bus closes)
-_LOOPS: list[threading.Thread] = []
-STEP_TIMEOUT = 10.0  # s: a barrier that waits longer than this means a process is gone: the run fails
-
-
-def _scenario(robots: int) -> Any:
-    from hysense.runtime.scenario import load_scenario
-
-    return load_scenario(SCENARIO, seed=1, overrides=[f"robots.count={robots}"])
 
 
 def _thread_ticks(pid: int) -> dict[str, int]:
@@ -89,160 +77,6 @@ def _cpu_ticks(pid: int) -> int:
     with open(f"/proc/{pid}/stat") as fh:
         f = fh.read().rsplit(")", 1)[1].split()
     return int(f[11]) + int(f[12])
-
-
-# ---------------------------------------------------------------------------------------------- roles
-
-def _stamp(k: int, who: int, like: bytes) -> bytes:
-    """(raw) ``like``'s length of bytes that start with k and ``who``: no codec, only the size."""
-    head = k.to_bytes(8, "little", signed=True) + who.to_bytes(4, "little")
-    return head + like[len(head):]
-
-
-def _stamp_of(payload: bytes) -> tuple[int, int]:
-    return int.from_bytes(payload[:8], "little", signed=True), int.from_bytes(payload[8:12], "little")
-
-
-def _raw_subscribe(bus: Bus, key: str, handler: Any) -> None:
-    """(raw) a plain Zenoh subscriber (a callback, as Bus.subscribe declares) handing over (k, who, bytes)."""
-    def on_sample(sample: Any) -> None:
-        payload = sample.payload.to_bytes()
-        handler(*_stamp_of(payload), payload)
-
-    _KEEP.append(bus.session.declare_subscriber(key, on_sample))  # (a dropped subscriber is undeclared)
-
-
-def world(bus: Bus, robots: int, ticks: int) -> None:
-    """(raw) Put the set-up's Observations' bytes again every tick, then Tick k; wait for every Command k."""
-    from hysense.world.sim import WorldSim
-
-    sim = WorldSim(_scenario(robots))
-    obs0 = sim.sense(list(range(robots)))
-    run = bus.run
-    obs_pubs = [bus.publisher(keys.obs(run, r)) for r in range(robots)]
-    tick_pub = bus.publisher(keys.tick(run))
-    everyone = frozenset(range(robots))
-    cmds: Join[int, Any] = Join(lambda: everyone, STEP_TIMEOUT)
-    obs_bytes = [o.encode() for o in obs0]
-    tick_bytes = Tick(k=0, t=0.0, robots_live=list(range(robots))).encode()
-    _raw_subscribe(bus, keys.cmd(run, "*"), lambda k, r, payload: cmds.offer(k, r, payload))
-    print("ready", flush=True)
-    sys.stdin.readline()  # "go": every process is ready
-    for k in range(ticks + 1):
-        for r in range(robots):
-            obs_pubs[r].put(_stamp(k, r, obs_bytes[r]))
-        tick_pub.put(_stamp(k, 0, tick_bytes))
-        if k == ticks:
-            break  # (Tick ``ticks`` marks the end of the last measured tick)
-        _, missing = cmds.wait(k, at=everyone)
-        if missing:
-            raise RuntimeError(f"tick {k}: no command from {sorted(missing)} within {STEP_TIMEOUT} s")
-
-
-def agent(bus: Bus, robot: int) -> None:
-    """(raw) On Observation k and Plan k−1, put Command k and Report k (on whichever thread brings the
-    second, as a Sequencer decides; the loop, here the main thread, takes what is left)."""
-    run = bus.run
-    cmd_pub = bus.publisher(keys.cmd(run, robot))
-    report_pub = bus.publisher(keys.report(run, robot))
-    coordinator = frozenset({"coordinator"})
-    plans: Join[str, Any] = Join(lambda: coordinator, STEP_TIMEOUT, stop=_STOP, keep=8)
-    cmd_like = Command(k=0, robot=robot, incarnation=1, v=0.5, w=0.1).encode()
-    # for its size: a Report with two wide measurements, as the agents' first ones carry
-    seen = [Measurement(id=(robot, i), robot=robot, target=i, sensor="wide", z=0, condition=0, k=0, t=0.0)
-            for i in range(2)]
-    report_like = Report(k=0, robot=robot, incarnation=1, pose=(12.5, 17.25, -2.5), vel=(0.6, 0.1),
-                         mode="explore", distance=0.0, new_obstacles=[], new_targets=[],
-                         measurements=seen).encode()
-
-    def act(ko: tuple[int, Any]) -> None:
-        k, _ = ko
-        plans.release(k - 1)
-        cmd_pub.put(_stamp(k, robot, cmd_like))
-        report_pub.put(_stamp(k, robot, report_like))
-
-    inbox: Sequencer[tuple[int, Any]] = Sequencer(lambda ko: ko[0], lambda k: k == 0 or plans.complete(k - 1),
-                                                  act, lambda: not _STOP.is_set())
-
-    def on_plan(k: int, p: Any) -> None:
-        plans.offer(k, "coordinator", p)
-        inbox.kick()
-
-    _raw_subscribe(bus, keys.obs(run, robot), lambda k, r, payload: inbox.push((k, payload)))
-    _raw_subscribe(bus, keys.plan(run), lambda k, r, payload: on_plan(k, payload))
-    print("ready", flush=True)
-
-    def loop() -> None:  # what no handler acted on (its plan late)
-        while not _STOP.is_set():
-            taken = inbox.take(0.2)
-            if taken is None:
-                continue
-            (k, o), _ = taken
-            try:
-                if k > 0:
-                    plans.wait(k - 1)
-                act((k, o))
-            finally:
-                inbox.done()
-
-    _start(loop)
-
-
-def coordinator(bus: Bus, robots: int) -> None:
-    """(raw) Once every Report k is in, put Plan k's bytes (the null coordinator's plan)."""
-    from hysense.bench.floor_cores import NullCoordinator
-
-    run = bus.run
-    plan_pub = bus.publisher(keys.plan(run))
-    everyone = frozenset(range(robots))
-    reports: Join[int, bool] = Join(lambda: everyone, STEP_TIMEOUT, stop=_STOP)
-    ticks = Ticks()
-    plan_like = NullCoordinator(_scenario(robots)).make_plan(0).encode()
-
-    def loop() -> None:  # follow the Ticks, step by step, each after its Reports
-        last = -1
-        while not _STOP.is_set():
-            newest = ticks.wait_newer(last, 0.1)
-            if newest is None:
-                continue
-            k = reports.step_after(last, newest)
-            _, missing = reports.wait(k)
-            if _STOP.is_set():
-                return
-            if missing:
-                print(f"tick {k}: no report from {sorted(missing)} within {STEP_TIMEOUT} s", file=sys.stderr)
-            plan_pub.put(_stamp(k, 0, plan_like))
-            last = k
-
-    _raw_subscribe(bus, keys.report(run, "*"), lambda k, r, payload: reports.offer(k, r, True))
-    _raw_subscribe(bus, keys.tick(run), lambda k, who, payload: ticks.offer(k, everyone))
-    _start(loop)
-    print("ready", flush=True)
-
-
-def _start(loop: Any) -> None:
-    t = threading.Thread(target=loop, daemon=True)
-    _LOOPS.append(t)
-    t.start()
-
-
-def _role_main(a: argparse.Namespace) -> int:
-    sched.apply("batch")  # as the launcher has every process of a lockstep run do, before Zenoh starts
-    bus = Bus(BusConfig(a.run, connect=[a.connect]), a.role, a.id if a.role == "agent" else 0, 1)
-    try:
-        if a.role == "world":
-            world(bus, a.robots, a.ticks)
-        elif a.role == "agent":
-            agent(bus, int(a.id))
-        else:
-            coordinator(bus, a.robots)
-        sys.stdin.read()  # until the parent closes our stdin (or dies)
-    finally:
-        _STOP.set()
-        for t in _LOOPS:
-            t.join(5.0)
-        bus.close()
-    return 0
 
 
 # --------------------------------------------------------------------------------------------- runner
@@ -282,11 +116,11 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
                 ros_samples[0] += 1
 
             if consumer:
-                _KEEP.append(bus.session.declare_subscriber("0/**", count))
+                KEEP.append(bus.session.declare_subscriber("0/**", count))
             _wait_ros_node(bus)
         if raw:
-            _raw_subscribe(bus, keys.tick(run), lambda k, who, payload: seen.put((k, time.perf_counter())))
-            _start_raw(procs, run, ep, robots, warmup + ticks, env)
+            raw_subscribe(bus, keys.tick(run), lambda k, who, payload: seen.put((k, time.perf_counter())))
+            start_raw(procs, run, ep, robots, warmup + ticks, env)
         else:
             bus.subscribe(keys.tick(run), Tick, lambda key, m: seen.put((m.k, time.perf_counter())))
             # the real shells: the world starts ticking once the coordinator's and every agent's
@@ -326,7 +160,7 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
                                                    for n, v in threads[warmup + ticks].items()
                                                    if v > threads[warmup].get(n, 0)}} if bridge else {})}
     finally:
-        _KEEP.clear()
+        KEEP.clear()
         if bus is not None:
             bus.close()
         for _, p in procs:
@@ -345,30 +179,6 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
                 p.kill()
                 p.wait(5)
         shutil.rmtree(logs, ignore_errors=True)
-
-
-def _start_raw(procs: list[tuple[str, subprocess.Popen]], run: str, ep: str, robots: int, ticks: int,
-               env: dict[str, str]) -> None:
-    """(raw) The roles of this module, then "go" to the world once all of them are ready."""
-    base = [sys.executable, "-m", "hysense.bench.bench_floor", "--run", run, "--connect", ep, "--robots", str(robots),
-            "--ticks", str(ticks)]
-    roles = [("coordinator", ["--role", "coordinator"])] + \
-        [("agent", ["--role", "agent", "--id", str(r)]) for r in range(robots)] + [("world", ["--role", "world"])]
-    started = []
-    for role, extra in roles:
-        p = subprocess.Popen(base + extra, cwd=REPO, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
-        procs.append((role, p))
-        started.append((role, p))
-    for role, p in started:
-        assert p.stdout is not None
-        if p.stdout.readline().strip() != b"ready":
-            raise RuntimeError(f"the {role} did not start (exit {p.poll()})")
-    time.sleep(2.0)  # every subscription matched (the world waited for "go" with its publishers declared;
-    # a Plan 0 put before the agents' plan subscription has matched is lost, and tick 1 stalls)
-    world_p = started[-1][1]
-    assert world_p.stdin is not None
-    world_p.stdin.write(b"go\n")
-    world_p.stdin.flush()
 
 
 def _start_shells(procs: list[tuple[str, subprocess.Popen]], run: str, ep: str, robots: int, time_limit: float,
@@ -448,7 +258,7 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
         ap.error(f"--shells {a.shells}: not a hysense checkout (no world/node.py)")
     if a.ros2_rate is not None and not 0 <= a.ros2_rate <= 1000:
         ap.error(f"--ros2-rate {a.ros2_rate}: expected 0 (every tick) to 1000 Hz")
-    dt = _scenario(1).world.dt
+    dt = scenario(1).world.dt
     res: dict[str, Any] = {}
     raw: dict[str, Any] = {}
     other = "bridge" if a.bridge else "raw"
@@ -487,16 +297,6 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     if argv is None:
         argv = sys.argv[1:]
-    if "--role" in argv:
-        p = argparse.ArgumentParser(prog="python -m hysense.bench.bench_floor --role")
-        p.add_argument("--role", choices=["world", "agent", "coordinator"], required=True)
-        p.add_argument("--id", default="0")
-        p.add_argument("--run", required=True)
-        p.add_argument("--connect", required=True)
-        p.add_argument("--robots", type=int, required=True)
-        p.add_argument("--ticks", type=int, required=True)
-        p.add_argument("--raw", action="store_true")
-        return _role_main(p.parse_args(argv))
     json_out = "--json" in argv
     run(json_out, [x for x in argv if x != "--json"])
     return 0

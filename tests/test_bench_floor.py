@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from hysense.bench import bench_floor
+from hysense.bench import bench_floor, floor_raw
 from hysense.launch.supervisor import pid_alive
 
 
@@ -38,6 +38,6 @@ def test_bad_robot_counts_are_refused() -> None:
 
 def test_a_stamp_carries_k_and_the_sender_in_the_size_of_the_message() -> None:
     like = bytes(range(200))
-    b = bench_floor._stamp(123_456, 15, like)
-    assert len(b) == len(like) and bench_floor._stamp_of(b) == (123_456, 15)
+    b = floor_raw._stamp(123_456, 15, like)
+    assert len(b) == len(like) and floor_raw._stamp_of(b) == (123_456, 15)
     assert b[12:] == like[12:]
