@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tests import test_messages as tm
+from tests import messagekit as mk
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -48,7 +48,7 @@ def test_fresh_processes_decode_every_kind_on_six_threads_without_crashing() -> 
     import pickle
 
     rng = np.random.default_rng(3)
-    payloads = {c.__name__: [tm._instance(c, rng).encode() for _ in range(3)] for c in tm.KINDS}
+    payloads = {c.__name__: [mk.instance(c, rng).encode() for _ in range(3)] for c in mk.KINDS}
     blob = pickle.dumps(payloads)
     for i in range(24):
         r = subprocess.run([sys.executable, "-X", "faulthandler", "-c", CHILD, str(REPO)], input=blob,
