@@ -49,7 +49,8 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from hysense.bench.floor_raw import KEEP, SCENARIO, STEP_TIMEOUT, raw_subscribe, scenario, start_raw  # noqa: E402
+from hysense.bench import floor_raw  # noqa: E402
+from hysense.bench.floor_raw import KEEP, SCENARIO, STEP_TIMEOUT, raw_subscribe, scenario  # noqa: E402
 from hysense.runtime import keys  # noqa: E402
 from hysense.runtime.bus import Bus, BusConfig  # noqa: E402
 from hysense.runtime.messages import Tick  # noqa: E402
@@ -120,7 +121,7 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
             _wait_ros_node(bus)
         if raw:
             raw_subscribe(bus, keys.tick(run), lambda k, who, payload: seen.put((k, time.perf_counter())))
-            start_raw(procs, run, ep, robots, warmup + ticks, env)
+            _start_raw(procs, run, ep, robots, warmup + ticks, env)
         else:
             bus.subscribe(keys.tick(run), Tick, lambda key, m: seen.put((m.k, time.perf_counter())))
             # the real shells: the world starts ticking once the coordinator's and every agent's
@@ -179,6 +180,29 @@ def measure(robots: int, ticks: int, warmup: int, dt: float, raw: bool = False, 
                 p.kill()
                 p.wait(5)
         shutil.rmtree(logs, ignore_errors=True)
+
+def _start_raw(procs: list[tuple[str, subprocess.Popen]], run: str, ep: str, robots: int, ticks: int,
+               env: dict[str, str]) -> None:
+    """(raw) The roles of this module, then "go" to the world once all of them are ready."""
+    base = [sys.executable, "-m", "hysense.bench.bench_floor", "--run", run, "--connect", ep, "--robots", str(robots),
+            "--ticks", str(ticks)]
+    roles = [("coordinator", ["--role", "coordinator"])] + \
+        [("agent", ["--role", "agent", "--id", str(r)]) for r in range(robots)] + [("world", ["--role", "world"])]
+    started = []
+    for role, extra in roles:
+        p = subprocess.Popen(base + extra, cwd=REPO, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        procs.append((role, p))
+        started.append((role, p))
+    for role, p in started:
+        assert p.stdout is not None
+        if p.stdout.readline().strip() != b"ready":
+            raise RuntimeError(f"the {role} did not start (exit {p.poll()})")
+    time.sleep(2.0)  # every subscription matched (the world waited for "go" with its publishers declared;
+    # a Plan 0 put before the agents' plan subscription has matched is lost, and tick 1 stalls)
+    world_p = started[-1][1]
+    assert world_p.stdin is not None
+    world_p.stdin.write(b"go\n")
+    world_p.stdin.flush()
 
 
 def _start_shells(procs: list[tuple[str, subprocess.Popen]], run: str, ep: str, robots: int, time_limit: float,
@@ -297,6 +321,8 @@ def run(json_out: bool, argv: list[str] | None = None) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     if argv is None:
         argv = sys.argv[1:]
+    if "--role" in argv:
+        return floor_raw.main(argv)
     json_out = "--json" in argv
     run(json_out, [x for x in argv if x != "--json"])
     return 0

@@ -1,6 +1,6 @@
 """The raw half of ``bench.bench_floor``: the lockstep pattern of ``hysense run`` written out over plain
-Zenoh, as the floor's baseline. ``python -m hysense.bench.floor_raw --role ROLE …`` is one process of it
-(a world, a coordinator or an agent), started by ``start_raw``.
+Zenoh, as the floor's baseline. Each of its processes (a world, a coordinator or an agent) is
+``python -m hysense.bench.bench_floor --role ROLE …``, which bench_floor starts and hands to ``main`` here.
 
 The same pattern of puts and waits as the real shells (Observations and Tick k; Command k then
 Report k from each agent on Observation k and Plan k−1; Plan k once every Report k is in), with
@@ -14,23 +14,18 @@ bench/bench_floor.py, which runs both and measures them.
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
+from hysense.runtime import keys, sched
+from hysense.runtime.bus import Bus, BusConfig
+from hysense.runtime.join import Join
+from hysense.runtime.lockstep import Sequencer, Ticks
+from hysense.runtime.messages import Command, Measurement, Report, Tick
+
 REPO = Path(__file__).resolve().parent.parent
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
-
-from hysense.runtime import keys, sched  # noqa: E402
-from hysense.runtime.bus import Bus, BusConfig  # noqa: E402
-from hysense.runtime.join import Join  # noqa: E402
-from hysense.runtime.lockstep import Sequencer, Ticks  # noqa: E402
-from hysense.runtime.messages import Command, Measurement, Report, Tick  # noqa: E402
-
 SCENARIO = REPO / "scenarios" / "paper.toml"
 KEEP: list[Any] = []  # the subscribers declared (a dropped subscriber is undeclared)
 _STOP = threading.Event()  # a role's loops end (set before its bus closes)
@@ -198,33 +193,10 @@ def _role_main(a: argparse.Namespace) -> int:
     return 0
 
 
-def start_raw(procs: list[tuple[str, subprocess.Popen]], run: str, ep: str, robots: int, ticks: int,
-               env: dict[str, str]) -> None:
-    """(raw) The roles of this module, then "go" to the world once all of them are ready."""
-    base = [sys.executable, "-m", "hysense.bench.floor_raw", "--run", run, "--connect", ep, "--robots", str(robots),
-            "--ticks", str(ticks)]
-    roles = [("coordinator", ["--role", "coordinator"])] + \
-        [("agent", ["--role", "agent", "--id", str(r)]) for r in range(robots)] + [("world", ["--role", "world"])]
-    started = []
-    for role, extra in roles:
-        p = subprocess.Popen(base + extra, cwd=REPO, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
-        procs.append((role, p))
-        started.append((role, p))
-    for role, p in started:
-        assert p.stdout is not None
-        if p.stdout.readline().strip() != b"ready":
-            raise RuntimeError(f"the {role} did not start (exit {p.poll()})")
-    time.sleep(2.0)  # every subscription matched (the world waited for "go" with its publishers declared;
-    # a Plan 0 put before the agents' plan subscription has matched is lost, and tick 1 stalls)
-    world_p = started[-1][1]
-    assert world_p.stdin is not None
-    world_p.stdin.write(b"go\n")
-    world_p.stdin.flush()
-
 
 def main(argv: list[str] | None = None) -> int:
-    """One raw role (the ``--role`` ``start_raw`` gives), until the parent closes its stdin."""
-    p = argparse.ArgumentParser(prog="python -m hysense.bench.floor_raw")
+    """One raw role (``--role``), until the parent closes its stdin."""
+    p = argparse.ArgumentParser(prog="python -m hysense.bench.bench_floor --role")
     p.add_argument("--role", choices=["world", "agent", "coordinator"], required=True)
     p.add_argument("--id", default="0")
     p.add_argument("--run", required=True)
@@ -234,6 +206,3 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--raw", action="store_true")
     return _role_main(p.parse_args(argv))
 
-
-if __name__ == "__main__":
-    sys.exit(main())
