@@ -24,7 +24,7 @@ def policy_condition(policy: str) -> dict[str, str]:
     return {"policy": policy, "known-targets": "all", "known-obstacles": "all", "assignment": "paper"}
 
 
-# name → the ``hysense run`` options that make it (launch/cli.py; "set" is one ``--set KEY=VALUE``). Every option
+# name → the ``hysense run`` options that make it (launch/cli_run.py; "set" is one ``--set KEY=VALUE``). Every option
 # is explicit, so that a scenario's own defaults cannot leak into a condition.
 CONDITIONS: dict[str, dict[str, str]] = {
     # the paper's Table I (its row 3, two readings: info-flat and explore-only, below)
