@@ -39,6 +39,7 @@ from hysense.agents.log import MeasurementLog, Resend
 from hysense.agents.potential import Neighbour
 from hysense.runtime import geometry as geo
 from hysense.runtime.fov import reduced_fov
+from hysense.runtime.lockstep import PLAN_LAG
 from hysense.runtime.messages import AgentLog, Command, Mode, Observation, Plan, Report
 from hysense.runtime.messages import KnownMap as KnownMapMsg
 from hysense.runtime.scenario import Scenario
@@ -63,7 +64,7 @@ def newer_plan(current: Plan | None, msg: Plan) -> bool:
 def in_step(k: int, plan: Plan | None, coordinator_live: bool) -> bool:
     """Does Observation k wait for Plan k−1? Yes when a coordinator is live and in step: its plans
     are not stale (a coordinator catching up after a restart is not). Observation 0 has no plan."""
-    return k > 0 and coordinator_live and (plan is None or plan.k >= k - 2)
+    return k > 0 and coordinator_live and (plan is None or plan.k >= k - PLAN_LAG)
 
 
 def plan_ready(plan: Plan | None, map_version: int, coverage: frontier.CoverageView | None,

@@ -25,7 +25,7 @@ from hysense.runtime import keys, trace
 from hysense.runtime.bus import Peer, RateLimitedLog
 from hysense.runtime.gaps import GapRepair, RoundTrip
 from hysense.runtime.join import Join
-from hysense.runtime.lockstep import Peers, Ticks
+from hysense.runtime.lockstep import PLAN_LAG, Peers, Ticks
 from hysense.runtime.messages import AgentLog, Report, Tick
 from hysense.runtime.node import Node, NodeArgs, parse_node_args, profiled
 from hysense.runtime.repair import Fetcher, Sender, serve
@@ -138,7 +138,7 @@ class CoordinatorNode(Node):
         """Lockstep: the step k after ``last_k`` (none skipped: the agents wait for Plan k−1; a restart's
         first is the earliest report held), once Report k of the agents that owe it (:meth:`_owe_now`
         and :meth:`_owe_at`) is in, or the step timeout passed without some."""
-        k = self.reports.step_after(last_k, newest)
+        k = self.reports.step_after(last_k, newest, lag=PLAN_LAG)  # (behind by more: nobody waits on us)
         _, missing = self.reports.wait(k, at=functools.partial(self._owe_at, k))
         trace.event("reports", k)
         if missing and not self.stopping:

@@ -246,12 +246,14 @@ class Join(Generic[P, T]):
                         break
                     self._cv.wait(left if stop is None else min(left, 0.05))
 
-    def step_after(self, last: int, newest: int) -> int:
+    def step_after(self, last: int, newest: int, lag: int | None = None) -> int:
         """The step to take after ``last`` (−1: none yet) when the world is at ``newest`` (> last):
         the next one, never skipping a step whose messages others wait on; the first is the earliest
-        k held (a restarted follower starts where its participants are)."""
+        k held (a restarted follower starts where its participants are). With ``lag``: the others
+        wait on this follower only while it is at most ``lag`` steps behind the newest, so one further
+        behind (after a long outage) goes to the newest at once, instead of trailing for good."""
         if last >= 0:
-            return last + 1
+            return newest if lag is not None and newest - last > lag else last + 1
         first = self.earliest()
         return first if first is not None and first < newest else newest
 

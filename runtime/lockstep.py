@@ -24,6 +24,8 @@ import time
 from collections.abc import Callable, Hashable, Iterable
 from typing import Generic, TypeVar
 
+PLAN_LAG = 2  # Observation k waits for Plan k−1 only while the newest plan is at least Plan k−2
+
 T = TypeVar("T")
 P = TypeVar("P", bound=Hashable)
 

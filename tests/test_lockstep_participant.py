@@ -11,7 +11,7 @@ import pytest
 
 from hysense.runtime.gaps import GapRepair, Outbox, RoundTrip
 from hysense.runtime.join import Join
-from hysense.runtime.lockstep import Peers, Sequencer, Ticks
+from hysense.runtime.lockstep import PLAN_LAG, Peers, Sequencer, Ticks
 
 
 def test_peers_newest_incarnation_is_the_live_one_and_older_messages_are_refused() -> None:
@@ -181,6 +181,10 @@ def test_step_after_never_skips_and_a_restarted_follower_starts_at_the_earliest_
     assert b.step_after(-1, 9) == 7  # a restarted coordinator: its agents are at Report 7
     assert b.step_after(-1, 5) == 5  # nothing held before the newest tick
     assert b.step_after(7, 9) == 8  # never skip a step
+    # ... that others wait on: agents wait on a coordinator at most PLAN_LAG steps behind (in_step), so
+    # one further behind (a long outage) goes to the newest tick, where they will wait on it again
+    assert b.step_after(7, 7 + PLAN_LAG, lag=PLAN_LAG) == 8
+    assert b.step_after(7, 8 + PLAN_LAG, lag=PLAN_LAG) == 8 + PLAN_LAG
     empty: Join[int, bool] = Join(lambda: {0}, timeout=0.1)
     assert empty.step_after(-1, 3) == 3
 
