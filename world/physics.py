@@ -31,7 +31,8 @@ import pymunk
 import pymunk.batch as pb
 from pymunk._chipmunk_cffi import lib as _CP  # Chipmunk's C API, as pymunk's own setters call it
 
-from hysense.runtime.scenario import RobotsCfg, Scenario
+from hysense.runtime.scenario import Scenario
+from hysense.runtime.sections import RobotsCfg
 
 # shape categories (ShapeFilter bits) and collision types
 CAT_ROBOT, CAT_OBSTACLE, CAT_TARGET, CAT_BOUNDARY, CAT_SENSOR = 1, 2, 4, 8, 16

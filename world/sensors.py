@@ -40,7 +40,8 @@ import pymunk
 
 from hysense.runtime import fov as fovmod
 from hysense.runtime import geometry as geo
-from hysense.runtime.scenario import AccurateCfg, Scenario, WideCfg
+from hysense.runtime.scenario import Scenario
+from hysense.runtime.sections import AccurateCfg, WideCfg
 from hysense.world import kernels
 from hysense.world.physics import SOLID
 
