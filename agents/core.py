@@ -13,11 +13,10 @@ scan, the neighbours (an exploiting one is the plan's ``robot_modes``), the targ
 to this robot (their value as the policy weighs it) and the coverage grid. Nothing else: the same
 inputs give the same command and report, which is what makes a lockstep run repeatable.
 
-A tick's inputs are complete when Plan k−1 is in with the map version it names
-(``Plan.obstacles_version``) and, exploring by frontier, the coverage version it names
-(``Plan.coverage_version``): :func:`plan_ready`. The plan itself carries the map and the grid when
-they changed, so only a plan that was lost for good leaves the agent behind (the shell then queries
-the map); acting without them would make a run depend on timing.
+A tick's inputs are complete when Plan k−1 is in (docs/INTERNALS.md, "The plan's map"): the plan
+carries the map and the coverage grid it was made with whenever they changed, so only a plan that
+was lost for good leaves the agent without its map (agents/inputs.py; the shell then queries the
+latched map). Acting without them would make a run depend on timing.
 """
 
 from __future__ import annotations
@@ -65,17 +64,6 @@ def in_step(k: int, plan: Plan | None, coordinator_live: bool) -> bool:
     return k > 0 and coordinator_live and (plan is None or plan.k >= k - 2)
 
 
-def plan_ready(plan: Plan | None, map_version: int, coverage: frontier.CoverageView | None,
-               by_frontier: bool) -> bool:
-    """Has what ``plan`` was made with arrived: its map version and, exploring by frontier, its
-    coverage grid version? (No plan: nothing to wait for.)"""
-    if plan is None:
-        return True
-    if by_frontier and (coverage is None or coverage.version < plan.coverage_version):
-        return False
-    return map_version >= plan.obstacles_version
-
-
 class AgentCore:
     """One robot's state and decision (module docstring). ``scenario`` is the agents' view (public:
     no truth); ``mlog`` the measurement log (a fresh in-memory one by default).
@@ -105,7 +93,7 @@ class AgentCore:
                               limits=Limits.from_robots(sc.robots), dt=sc.world.dt, radius=sc.robots.radius,
                               km=self.km, rng=np.random.default_rng(seq), policy=policy, waypoints=waypoints,
                               robot=self.robot, wide=(sc.wide.range, sc.wide.fov))
-        self.by_frontier = pl.explore == "frontier"  # then a plan's coverage is waited for like its map
+        self.by_frontier = pl.explore == "frontier"  # (then a latched coverage grid is asked for with the map)
         for t in sc.targets:  # the targets known beforehand: their reduced FOVs now, not on the first ticks
             self.ctx.fov_reach(t.z_range)
         self.state = am.AgentState()
@@ -132,6 +120,12 @@ class AgentCore:
     def logged(self) -> bool:
         """Does the log hold anything (then a new coordinator is to be re-sent it)?"""
         return bool(len(self.mlog) or self.mlog.obstacles or self.mlog.targets)
+
+    def coordinator_appeared(self, first: bool) -> None:
+        """A coordinator incarnation not seen before: a restarted one (not ``first``) is re-sent the
+        whole log, and so is the first one seen when the log holds something (this agent restarted)."""
+        if not first or self.logged():
+            self.request_resend()
 
     def request_resend(self) -> None:
         """A new coordinator incarnation appeared: re-report the whole log over the next reports."""

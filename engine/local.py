@@ -4,7 +4,7 @@ no bus. :meth:`LocalEngine.tick` is that order written out; the process shells d
 
 1. the world senses: Observation k of every robot (world/node.py ``_publish``);
 2. each agent acts on Observation k with Plan k−1 and the map and coverage grid that plan carries
-   (an agent waits for exactly these: ``agents.core.plan_ready``), giving Command k, then
+   (an agent waits for exactly these: ``agents.inputs.CoordInputs``), giving Command k, then
    Report k. The world takes each Command k as it comes (it acknowledges the measurements the agent
    now holds). Agents do not see each other's tick-k messages, so their order does not matter;
 3. the world steps by dt once it holds every Command k (its barrier), the watchdog applied;

@@ -35,9 +35,9 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 from hysense.runtime import keys, sched, trace
 from hysense.runtime.bus import Bus, BusConfig, Peer
@@ -48,6 +48,7 @@ from hysense.runtime.scenario import Scenario, ScenarioError, load_scenario
 from hysense.runtime.zconfig import endpoints
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_BUS = 0, 1, 2, 3
+T = TypeVar("T")
 
 
 def add_node_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -223,6 +224,20 @@ class Node:
     def sleep(self, seconds: float) -> bool:
         """Sleep up to ``seconds``; True if the node is stopping."""
         return self.stop_event.wait(seconds)
+
+    def profiled_callback(self, fn: Callable[[T], None]) -> Callable[[T], None]:
+        """``fn`` for a Zenoh thread: profiled through ``callback_profiler`` under HYSENSE_PROFILE
+        (cProfile sees the loop's thread only; see :func:`profiled`)."""
+        def run(item: T) -> None:
+            prof = self.callback_profiler
+            if prof is None:
+                return fn(item)
+            prof.enable()
+            try:
+                fn(item)
+            finally:
+                prof.disable()
+        return run
 
     def load_scenario(self) -> Scenario | None:
         if self.args.scenario is None:

@@ -1,5 +1,5 @@
-"""The pure agent core: when a tick's inputs are complete, and what one tick decides and reports
-(driven by the real WorldSim and Coordinator, in this process)."""
+"""The pure agent core: which plan is newer, when a tick waits for its plan, and what one tick
+decides and reports (driven by the real WorldSim and Coordinator, in this process)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from hysense.agents.core import AgentCore, in_step, newer_plan, plan_ready
-from hysense.agents.frontier import view_of
+from hysense.agents.core import AgentCore, in_step, newer_plan
 from hysense.agents.log import MeasurementLog
 from hysense.coordinator.core import Coordinator
 from hysense.runtime.messages import Plan
@@ -38,18 +37,6 @@ def test_in_step_needs_a_live_coordinator_with_fresh_plans_and_never_at_tick_0()
     assert in_step(1, None, True) and not in_step(1, None, False)
     assert in_step(10, plan(8), True) and in_step(10, plan(9), True)
     assert not in_step(10, plan(7), True)  # stale: a coordinator catching up is not waited for
-
-
-def test_plan_ready_waits_for_the_map_and_under_frontier_the_coverage_it_names() -> None:
-    sc = load_scenario(SCEN / "paper.toml", seed=0).public()
-    core = Coordinator(sc)
-    cov = view_of(core.coverage_message(0))  # version 0
-    assert plan_ready(None, -1, None, True)
-    p = plan(1, obstacles_version=2, coverage_version=1)
-    assert not plan_ready(p, 1, cov, False)
-    assert plan_ready(p, 2, cov, False) and plan_ready(p, 3, None, False)
-    assert not plan_ready(p, 2, cov, True) and not plan_ready(p, 2, None, True)  # coverage 0 < 1
-    assert plan_ready(plan(1, obstacles_version=2, coverage_version=0), 2, cov, True)
 
 
 @pytest.fixture(scope="module")
