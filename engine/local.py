@@ -34,10 +34,9 @@ from hysense.agents.log import MeasurementLog, log_path
 from hysense.coordinator.core import Coordinator
 from hysense.runtime.messages import Command, CoordState, Coverage, Done, KnownMap, Observation, Plan, Report, Truth
 from hysense.runtime.scenario import Scenario
-from hysense.world.sim import WorldSim, watchdog
+from hysense.world.sim import WorldSim, drive
 
 INCARNATION = 1  # of every process: the supervisor's first start
-TIME_MARGIN = 5.0  # s of sim time past world.time_limit the world ticks on without a Done (world/node.py)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,8 +68,8 @@ class LocalEngine:
         self.agents = [AgentCore(public, r, INCARNATION, MeasurementLog(r, log_path(out, r) if out else None))
                        for r in range(n)]
         self.viz = viz
-        self.timeout_ticks = max(1, round(sc.world.command_timeout / self.world.dt))
-        self.limit = sc.world.time_limit + TIME_MARGIN
+        self.timeout_ticks = self.world.timeout_ticks
+        self.limit = self.world.t_end  # world.time_limit + its margin: then the world stops ticking
         self.watchdog_stops = 0
         self.done: Done | None = None
         self.plan: Plan | None = None  # Plan k−1
@@ -128,10 +127,8 @@ class LocalEngine:
         newest = {c.robot: (c.k, c.v, c.w) for c in cmds}  # 3
         for r, (v, w) in (actions or {}).items():
             newest[int(r)] = (k, float(v), float(w))
-        applied, stopped = watchdog(k, newest, self.timeout_ticks)
+        applied, stopped = drive(k, newest, self.timeout_ticks, robots, world.n)
         self.watchdog_stops += len(stopped)
-        for r in robots:
-            applied.setdefault(r, (0.0, 0.0))
         world.step(applied)
         contacts = world.physics.take_contacts()
         for rep in sorted(reports, key=lambda r: (r.k, r.robot, r.incarnation)):  # 4

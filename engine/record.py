@@ -10,8 +10,6 @@ import subprocess
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from hysense.agents.core import AgentCore
 from hysense.agents.viz import AgentViz
 from hysense.coordinator.viz import CoordViz
@@ -53,14 +51,9 @@ class Recorders:
         self._joined = [f"agent {core.robot} incarnation {core.incarnation} joined" for core in eng.agents]
 
     def world_tick(self, eng: LocalEngine, k: int) -> None:
-        sim = eng.world
-        res = sim.last
         assert self.world is not None
-        for text in self._joined:
-            self.world.event(k, sim.t, text, "INFO")
+        self.world.sensed(k, eng.world, range(eng.world.n), [("INFO", text) for text in self._joined])
         self._joined = []
-        self.world.tick(k, sim.t, sim.poses(), res.ranges if res else None, np.arange(sim.n, dtype=np.int64),
-                        sim.geom.angles, sim.last_measurements)
 
     def agent_tick(self, core: AgentCore) -> None:
         core.record(self.agents[core.robot])

@@ -1,4 +1,4 @@
-"""The world's start-up wait (WorldNode._wait_everyone): world.startup_timeout counts from the latest
+"""The world's start-up wait (world.fleet.wait_everyone): world.startup_timeout counts from the latest
 process that appeared, so a fleet that starts slowly but steadily is waited for, and one that stalls
 is not waited for forever. A stand-in bus (its live set and wait_live as runtime/bus.py has them)."""
 
@@ -6,10 +6,9 @@ from __future__ import annotations
 
 import threading
 import time
-from types import SimpleNamespace
 
 from hysense.runtime.bus import Peer
-from hysense.world.node import WorldNode
+from hysense.world.fleet import everyone_here, wait_everyone
 
 
 class FakeBus:
@@ -37,12 +36,6 @@ class FakeBus:
             return True
 
 
-def _world(n: int, bus: FakeBus) -> SimpleNamespace:
-    w = SimpleNamespace(n=n, bus=bus, stopping=False, stop_event=threading.Event())
-    w._everyone_here = lambda peers: WorldNode._everyone_here(w, peers)  # type: ignore[arg-type]
-    return w
-
-
 def _arrive(bus: FakeBus, peers: list[Peer], gap: float) -> threading.Thread:
     def go() -> None:
         for p in peers:
@@ -58,7 +51,7 @@ def test_a_fleet_arriving_steadily_is_waited_for_beyond_the_timeout() -> None:
     peers = [Peer("coordinator", "0", 1)] + [Peer("agent", str(i), 1) for i in range(5)]
     t0 = time.monotonic()
     t = _arrive(bus, peers, gap=0.12)  # 0.72 s in all, each one within 0.4 s of the one before
-    assert WorldNode._wait_everyone(_world(5, bus), 0.4) is True  # type: ignore[arg-type]
+    assert wait_everyone(bus, 5, 0.4, threading.Event()) is True
     assert time.monotonic() - t0 >= 0.6
     t.join()
 
@@ -67,7 +60,21 @@ def test_a_fleet_that_stops_arriving_is_not_waited_for_longer_than_the_timeout_a
     bus = FakeBus()
     t = _arrive(bus, [Peer("coordinator", "0", 1), Peer("agent", "0", 1)], gap=0.05)
     t0 = time.monotonic()
-    assert WorldNode._wait_everyone(_world(3, bus), 0.3) is False  # type: ignore[arg-type]
+    assert wait_everyone(bus, 3, 0.3, threading.Event()) is False
     took = time.monotonic() - t0
     assert 0.35 <= took < 2.0, took  # the last one came at 0.1 s; then 0.3 s of nothing
     t.join()
+
+
+def test_everyone_is_the_coordinator_and_an_agent_of_each_robot() -> None:
+    agents = [Peer("agent", str(i), 1) for i in range(3)]
+    assert everyone_here([Peer("coordinator", "0", 1), *agents], 3)
+    assert not everyone_here(agents, 3)  # no coordinator
+    assert not everyone_here([Peer("coordinator", "0", 1), *agents[:2]], 3)  # robot 2's agent missing
+    assert everyone_here([Peer("coordinator", "0", 1), *agents, Peer("agent", "7", 1)], 3)  # (one more is fine)
+
+
+def test_a_stop_ends_the_wait() -> None:
+    stop = threading.Event()
+    stop.set()
+    assert wait_everyone(FakeBus(), 3, 30.0, stop) is False

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import threading
-from collections.abc import Iterable, Mapping
+from collections.abc import Collection, Iterable, Mapping
 
 import numpy as np
 
@@ -21,6 +21,8 @@ from hysense.runtime.sensor_model import SensorModel
 from hysense.world.model import MeasurementModel
 from hysense.world.physics import PAIR_TYPES, Physics
 from hysense.world.sensors import Geometry, SenseResult
+
+TIME_MARGIN = 5.0  # s of sim time past world.time_limit that the world ticks on without a Done
 
 
 def watchdog(k: int, newest: Mapping[int, tuple[int, float, float]], timeout_ticks: int
@@ -40,6 +42,18 @@ def watchdog(k: int, newest: Mapping[int, tuple[int, float, float]], timeout_tic
         else:
             cmds[r] = (v, w)
     return cmds, stopped
+
+
+def drive(k: int, newest: Mapping[int, tuple[int, float, float]], timeout_ticks: int, live: Collection[int],
+          n: int) -> tuple[dict[int, tuple[float, float]], list[int]]:
+    """The (v, w) tick ``k`` applies to each of robots 0 … n−1: its newest command through the
+    :func:`watchdog`, and a stop for a robot whose agent is gone (not in ``live``: it stays in the
+    world as an obstacle) or has sent nothing yet. Also the live robots the watchdog stopped."""
+    cmds, stopped = watchdog(k, newest, timeout_ticks)
+    for r in range(n):
+        if r not in live or r not in cmds:
+            cmds[r] = (0.0, 0.0)
+    return cmds, [r for r in stopped if r in live]  # (one whose agent is gone stops anyway)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,6 +79,8 @@ class WorldSim:
         self.dt = float(scenario.world.dt)
         self.substeps = int(scenario.world.substeps)
         self.n = len(scenario.starts)
+        self.timeout_ticks = max(1, round(scenario.world.command_timeout / self.dt))  # the watchdog's, in ticks
+        self.t_end = float(scenario.world.time_limit) + TIME_MARGIN  # past it the world stops ticking on its own
         self.physics = Physics(scenario)
         self.geom = Geometry(scenario)
         self.model = MeasurementModel(

@@ -14,7 +14,8 @@ call returns at once.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -23,6 +24,9 @@ from hysense.runtime.messages import Measurement, ObstacleInfo, Truth
 from hysense.runtime.records import Event, Level, SceneTarget, TruthScene, TruthTarget, WorldFrame, WorldScene
 from hysense.runtime.scenario import Scenario
 from hysense.world.sensors import fan_angles
+
+if TYPE_CHECKING:
+    from hysense.world.sim import WorldSim
 
 
 def _points(poly: Any) -> list[tuple[float, float]]:
@@ -95,6 +99,16 @@ class WorldViz:
         self.calls += 1
 
     # ------------------------------------------------------------------ per tick
+    def sensed(self, k: int, sim: WorldSim, robots: Sequence[int], events: Iterable[tuple[Level, str]] = ()) -> None:
+        """Tick k as ``sim`` has just sensed it for ``robots``, after ``events`` ((level, text) at k)."""
+        if not self.rec:
+            return
+        for level, text in events:
+            self.event(k, sim.t, text, level)
+        res = sim.last
+        self.tick(k, sim.t, sim.poses(), res.ranges if res else None, np.asarray(robots, dtype=np.int64),
+                  sim.geom.angles, sim.last_measurements)
+
     def tick(self, k: int, t: float, poses: np.ndarray, ranges: np.ndarray | None, robots: np.ndarray | None,
              angles: np.ndarray, measurements: list[Measurement]) -> None:
         """Buffer tick k: poses (N, 3) of every robot; ranges (A, n) of the sensing robots ``robots``
