@@ -71,12 +71,17 @@ class CoordInputs:
 
     # ------------------------------------------------------------------ the join
 
+    def coordinator_owed(self) -> bool:
+        """Is a coordinator to plan for us (its token is live)? The one place that decides it: the
+        join's participants and :meth:`in_step` both ask here."""
+        return bool(self.coordinator_live())
+
     def _participants(self) -> list[str]:
-        return ["coordinator"] if self.coordinator_live() else []
+        return ["coordinator"] if self.coordinator_owed() else []
 
     def in_step(self, k: int) -> bool:
         """Does Observation k wait for Plan k−1 (:func:`agents.core.in_step` on the newest plan)?"""
-        return in_step(k, self.plan, bool(self.coordinator_live()))
+        return in_step(k, self.plan, self.coordinator_owed())
 
     def ready(self, k: int) -> bool:
         """Is everything Observation k waits for here (Plan k−1 of a live coordinator in step, and
@@ -164,6 +169,7 @@ class ShellStats:
     map_asks: int = 0  # plans that named a map never received (then asked coord/map for)
 
     def line(self, ticks: int, tree_updates: int, plan_timeouts: int) -> str:
+        """The teardown's line, with the core's tick and tree-update counts and the plan join's timeouts."""
         return (f"{ticks} ticks: {1e3 * self.t_act / max(ticks, 1):.2f} ms per tick "
                 f"({100 * self.t_viz / max(self.t_act, 1e-9):.0f}% of it Rerun logging), {tree_updates} tree "
                 f"updates, {plan_timeouts} plan waits timed out, {self.map_asks} maps asked for")
