@@ -7,7 +7,6 @@ After :func:`world.fleet.wait_everyone`, for k = 0, 1, …: ``Observation k`` of
 from __future__ import annotations
 
 import argparse
-import math
 import threading
 import time
 from collections.abc import Sequence
@@ -117,7 +116,8 @@ class WorldNode(Node):
                     break
             elif not someone_live(self.bus.live()):  # (lockstep: wait for someone to come back)
                 self.log.warning("tick %d: no agent and no coordinator live: pausing", k)
-                self.bus.wait_live(someone_live, math.inf, stop=self.stop_event)
+                while not self.stopping and not someone_live(self.bus.live()):
+                    self.stop_event.wait(0.05)
                 continue
             live = self.fleet.live()
             self._publish(k, live)
