@@ -82,8 +82,12 @@ def test_a_plan_naming_a_map_never_received_leaves_the_agent_behind_until_a_map_
 
 def test_a_tick_waits_for_plan_k_minus_1_only_from_a_live_coordinator_in_step() -> None:
     live = Live(False)
+    alone = CoordInputs(live, timeout=0.05)
+    # no token seen yet: a coordinator is presumed (the world ticks only once it sees one) ...
+    assert not alone.ready(5)
+    assert not alone.wait(5) and alone.plans.timeouts == 1  # ... until a wait for its plan times out
+    assert alone.ready(6) and alone.wait(6)  # then: no coordinator, nothing to wait for
     ins = CoordInputs(live, timeout=0.05)
-    assert ins.ready(5) and ins.wait(5)  # no coordinator: nothing to wait for
     live.live = True
     assert ins.ready(0)  # Observation 0 has no plan
     assert not ins.ready(1)  # Plan 0 is owed
@@ -96,6 +100,19 @@ def test_a_tick_waits_for_plan_k_minus_1_only_from_a_live_coordinator_in_step() 
     assert ins.ready(4)  # the newest plan is 1: a coordinator that far behind is not waited for
     live.live = False
     assert ins.ready(3)  # gone: the tick goes ahead on the last plan
+
+
+def test_a_coordinator_whose_token_is_not_seen_yet_is_still_waited_for_and_one_seen_to_go_is_not() -> None:
+    """Under load this process's liveliness handler can run after the world saw the coordinator's
+    token and ticked: Observation 1 still waits for Plan 0, and acting on it as soon as Plan 0 comes
+    keeps the run on its one trajectory. Once a coordinator was seen, only a live one is waited for."""
+    live = Live(False)
+    ins = CoordInputs(live, timeout=30.0)
+    assert not ins.ready(1)
+    ins.on_plan(plan(0, known_map=kmap(0)))
+    assert ins.ready(1) and ins.wait(1) and ins.plans.timeouts == 0
+    ins.coordinator_appeared(1)  # its token, seen at last, then gone (killed): not waited for
+    assert ins.ready(3) and ins.wait(3) and ins.plans.timeouts == 0
 
 
 def test_coverage_from_plans_and_from_the_latched_grid(grid: Coverage) -> None:
