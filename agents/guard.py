@@ -47,6 +47,27 @@ def _lagged(v: float, v_c: float, dt: float, tau: float, acc: float) -> float:
     return v + dv
 
 
+def _steps(v: float, v_c: float, lim: Limits, hold: float, step: float) -> int:
+    """How many integration steps :func:`braking_path` takes at most (then the robot has stopped)."""
+    t_stop = hold + (abs(v) + abs(v_c)) / (lim.a_max if math.isfinite(lim.a_max) else 1e9) + 6.0 * lim.tau + step
+    return max(1, int(math.ceil(t_stop / step)))
+
+
+def reach(v: float, v_c: float, lim: Limits, hold: float, step: float = STEP) -> float:
+    """An upper bound (m) on the length of :func:`braking_path`: while v_c is held |v| stays within
+    max(|v|, |v_c|) =: v_m (the lag moves it towards v_c), for at most hold + step; braking from v_m
+    at the rate min(v/τ, a_max) covers v_m·τ when v_m ≤ a_max·τ (a pure lag), else
+    v_m²/(2 a_max) + a_max·τ²/2, and the path's steps (each at the speed it ends with) cover no more
+    than that (a right sum of a falling speed). One more step of v_m is added for rounding."""
+    vm = min(max(abs(v), abs(v_c)), lim.v_max)
+    a, tau = lim.a_max, max(lim.tau, 0.0)
+    if not math.isfinite(a) or vm <= a * tau:
+        brake = vm * tau
+    else:
+        brake = vm * vm / (2.0 * a) + 0.5 * a * tau * tau
+    return vm * (hold + 2.0 * step) + brake
+
+
 def braking_path(pose: tuple[float, float, float], vel: tuple[float, float], v_c: float, w_c: float,
                  lim: Limits, hold: float, step: float = STEP, keep_turn: bool = True) -> np.ndarray:
     """(K, 2) positions passed when (v_c, w_c) is held for ``hold`` s and then v_c = 0 (w_c kept, or
@@ -54,8 +75,7 @@ def braking_path(pose: tuple[float, float, float], vel: tuple[float, float], v_c
     ``lim`` every ``step`` s. The first row is the start."""
     x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
     v, w = float(vel[0]), float(vel[1])
-    t_stop = hold + (abs(v) + abs(v_c)) / (lim.a_max if math.isfinite(lim.a_max) else 1e9) + 6.0 * lim.tau + step
-    n = max(1, int(math.ceil(t_stop / step)))
+    n = _steps(v, v_c, lim, hold, step)
     out = [(x, y)]
     for i in range(n):
         cmd = v_c if i * step < hold - 1e-12 else 0.0
@@ -96,6 +116,11 @@ def guarded_speed(pose: tuple[float, float, float], vel: tuple[float, float], v_
     if v_c == 0.0:
         return 0.0
     here = float(km.clearance((pose[0], pose[1])))
+    # out of reach: the clearance is a distance less a constant, so along the path it falls by at
+    # most the path's length; a robot further from the margin than the path can reach (``reach``)
+    # passes, as the path itself would, without integrating it
+    if here - reach(vel[0], v_c, lim, hold) > 0.0:
+        return v_c
     floor = min(0.0, here) - 1e-9
     for s in SCALES:
         if path_clearance(km, braking_path(pose, vel, s * v_c, w_c, lim, hold, keep_turn=keep_turn), floor) >= floor:

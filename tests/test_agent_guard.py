@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from hysense.agents.control import Limits, stopping_distance
-from hysense.agents.guard import braking_path, command_hold, guarded_speed
+from hysense.agents.guard import braking_path, command_hold, guarded_speed, reach
 from hysense.agents.known_map import KnownMap
 from hysense.runtime import geometry as geo
 from hysense.world.physics import Limits as WorldLimits
@@ -144,3 +144,24 @@ def test_a_starved_agent_in_realtime_is_safe_when_guarded_for_the_watchdogs_hold
             touched[case] += least <= 0.0
     assert touched["realtime hold"] == 0
     assert touched["one tick"] > 0, touched
+
+
+def test_reach_bounds_the_braking_paths_length_from_any_state() -> None:
+    """``reach`` is what lets the guard pass a command without integrating its path; it must bound
+    the path's length for every state, hold and limit (Monte Carlo, 3000 draws), lag and rate limit
+    each alone or together, and be close enough to be of use (within 2x of the longest path drawn)."""
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for _ in range(3000):
+        lim = Limits(v_max=rng.uniform(0.2, 2.0), w_max=1.5, a_max=float(rng.choice([rng.uniform(0.2, 3.0), math.inf])),
+                     alpha_max=4.0, tau=float(rng.choice([0.0, rng.uniform(0.01, 0.5)])))
+        v = rng.uniform(-lim.v_max, lim.v_max)
+        v_c = rng.uniform(-lim.v_max, lim.v_max)
+        hold = float(rng.choice([0.1, 0.4, rng.uniform(0.0, 1.0)]))
+        path = braking_path((0.0, 0.0, rng.uniform(-3, 3)), (v, rng.uniform(-1, 1)), v_c, rng.uniform(-1.5, 1.5),
+                            lim, hold, keep_turn=bool(rng.integers(2)))
+        length = float(np.hypot(*np.diff(path, axis=0).T).sum())
+        bound = reach(v, v_c, lim, hold)
+        assert length <= bound + 1e-9, (lim, v, v_c, hold, length, bound)
+        worst = max(worst, length / bound if bound > 0 else 0.0)
+    assert worst > 0.5
