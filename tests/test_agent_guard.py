@@ -60,6 +60,22 @@ def _true_clearance(x: float, y: float) -> float:
     return float(geo.point_polygon_distance(BOX, np.array([[x, y]]))[0]) - 0.3
 
 
+def _drive(state: tuple[float, float, float, float, float], v_c: float, w_c: float, dt: float, sub: int,
+           least: float) -> tuple[float, float, float, float, float, float]:
+    """One tick of (v_c, w_c) through the world's velocity controller in ``sub`` substeps: the new
+    (x, y, θ, v, w) and the least true clearance met so far."""
+    px, py, pth, v, w = state
+    h = dt / sub
+    for _s in range(sub):
+        va, wa = track_velocity(np.float64(v), np.float64(w), np.float64(v_c), np.float64(w_c), h, WLIM)
+        v, w = float(va), float(wa)
+        px += v * h * math.cos(pth + 0.5 * w * h)
+        py += v * h * math.sin(pth + 0.5 * w * h)
+        pth += w * h
+        least = min(least, _true_clearance(px, py))
+    return px, py, pth, v, w, least
+
+
 def test_closed_loop_full_speed_at_the_box_never_touches_it() -> None:
     """A reckless controller (full speed, steering straight at the box's centre) through the guard,
     integrated with the world's controller at 2 substeps a tick: from 30 random starts around the
@@ -84,14 +100,7 @@ def test_closed_loop_full_speed_at_the_box_never_touches_it() -> None:
                 v_c = 1.0
                 if guarded:
                     v_c = guarded_speed((px, py, pth), (v, w), v_c, w_c, km, LIM, dt)
-                h = dt / sub
-                for _s in range(sub):
-                    va, wa = track_velocity(np.float64(v), np.float64(w), np.float64(v_c), np.float64(w_c), h, WLIM)
-                    v, w = float(va), float(wa)
-                    px += v * h * math.cos(pth + 0.5 * w * h)
-                    py += v * h * math.sin(pth + 0.5 * w * h)
-                    pth += w * h
-                    least = min(least, _true_clearance(px, py))
+                px, py, pth, v, w, least = _drive((px, py, pth, v, w), v_c, w_c, dt, sub, least)
             if guarded:
                 assert least > 0.0, (x, y, th, v0, least)
             else:
@@ -133,14 +142,7 @@ def test_a_starved_agent_in_realtime_is_safe_when_guarded_for_the_watchdogs_hold
                         v_c = guarded_speed((px, py, pth), (v, w), 1.0, w_c, km, LIM, dt)
                     cmd, k_cmd = (v_c, w_c), k
                 v_c, w_c = cmd if k - k_cmd <= timeout_ticks else (0.0, 0.0)  # world.sim.watchdog
-                h = dt / sub
-                for _s in range(sub):
-                    va, wa = track_velocity(np.float64(v), np.float64(w), np.float64(v_c), np.float64(w_c), h, WLIM)
-                    v, w = float(va), float(wa)
-                    px += v * h * math.cos(pth + 0.5 * w * h)
-                    py += v * h * math.sin(pth + 0.5 * w * h)
-                    pth += w * h
-                    least = min(least, _true_clearance(px, py))
+                px, py, pth, v, w, least = _drive((px, py, pth, v, w), v_c, w_c, dt, sub, least)
             touched[case] += least <= 0.0
     assert touched["realtime hold"] == 0
     assert touched["one tick"] > 0, touched
