@@ -278,10 +278,9 @@ def _in_view(inputs: Inputs, ctx: Context) -> bool:
 def _guard(s: AgentState, events: list[str], inputs: Inputs, ctx: Context, v: float, w: float) -> float:
     """The command's speed through the execution guard (``agents.guard``). When it is lowered the
     committed path is dropped, so that the tree regrows from where the robot actually is."""
-    if ctx.realtime_hold is None:
-        safe = guarded_speed(inputs.pose, inputs.vel, v, w, ctx.km, ctx.limits, ctx.dt)
-    else:
-        safe = guarded_speed(inputs.pose, inputs.vel, v, w, ctx.km, ctx.limits, ctx.realtime_hold, keep_turn=False)
+    # lockstep: one tick, then the guard's own stop; realtime: the watchdog's hold and stop (agents.guard)
+    hold, keep_turn = (ctx.dt, True) if ctx.realtime_hold is None else (ctx.realtime_hold, False)
+    safe = guarded_speed(inputs.pose, inputs.vel, v, w, ctx.km, ctx.limits, hold, keep_turn=keep_turn)
     lowered = safe != v
     if lowered:
         if not s.guarded:
