@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import threading
 
+from hysense.runtime import keys
 from hysense.runtime.bus import Bus, BusConfig
+from hysense.runtime.messages import Command
 from tests.helpers import wait_until
 
 
@@ -28,6 +30,15 @@ class Inbox:
     def wait(self, n: int, timeout: float = 5.0) -> bool:
         with self._cv:
             return self._cv.wait_for(lambda: len(self.items) >= n, timeout)
+
+
+def delivers(a: Bus, b: Bus, run: str) -> bool:
+    """Does a Command that ``a`` puts on robot 0's key reach a subscriber on ``b``?"""
+    inbox = Inbox()
+    b.subscribe(keys.cmd(run, 0), Command, inbox)
+    assert subscribed(a, keys.cmd(run, 0))
+    a.put(keys.cmd(run, 0), Command(1, 0, 1, 0.0, 0.0))
+    return inbox.wait(1)
 
 
 def subscribed(pub_bus: Bus, key: str) -> bool:

@@ -60,6 +60,21 @@ def _true_clearance(x: float, y: float) -> float:
     return float(geo.point_polygon_distance(BOX, np.array([[x, y]]))[0]) - 0.3
 
 
+def _start(rng: np.random.Generator) -> tuple[float, float, float, float]:
+    """A random start 1.5–4 m off the box, heading roughly at it, moving at a random speed: (x, y, θ, v)."""
+    ang = rng.uniform(0, 2 * math.pi)
+    dist = rng.uniform(1.5, 4.0)
+    x, y = 11.0 + (1.0 + dist) * math.cos(ang), 11.0 + (1.0 + dist) * math.sin(ang)
+    th = math.atan2(11.0 - y, 11.0 - x) + rng.uniform(-0.5, 0.5)
+    return x, y, th, rng.uniform(0.0, 1.0)
+
+
+def _aim(px: float, py: float, pth: float) -> float:
+    """The reckless controller's turn rate: steer straight at the box's centre."""
+    err = (math.atan2(11.0 - py, 11.0 - px) - pth + math.pi) % (2 * math.pi) - math.pi
+    return max(-1.5, min(1.5, 1.5 * err))
+
+
 def _drive(state: tuple[float, float, float, float, float], v_c: float, w_c: float, dt: float, sub: int,
            least: float) -> tuple[float, float, float, float, float, float]:
     """One tick of (v_c, w_c) through the world's velocity controller in ``sub`` substeps: the new
@@ -85,18 +100,12 @@ def test_closed_loop_full_speed_at_the_box_never_touches_it() -> None:
     dt, sub = 0.1, 2
     touched_unguarded = 0
     for _ in range(30):
-        ang = rng.uniform(0, 2 * math.pi)
-        dist = rng.uniform(1.5, 4.0)
-        x, y = 11.0 + (1.0 + dist) * math.cos(ang), 11.0 + (1.0 + dist) * math.sin(ang)
-        th = math.atan2(11.0 - y, 11.0 - x) + rng.uniform(-0.5, 0.5)
-        v0 = rng.uniform(0.0, 1.0)
+        x, y, th, v0 = _start(rng)
         for guarded in (True, False):
             px, py, pth, v, w = x, y, th, v0, 0.0
             least = math.inf
             for _k in range(60):
-                bearing = math.atan2(11.0 - py, 11.0 - px)
-                err = (bearing - pth + math.pi) % (2 * math.pi) - math.pi
-                w_c = max(-1.5, min(1.5, 1.5 * err))
+                w_c = _aim(px, py, pth)
                 v_c = 1.0
                 if guarded:
                     v_c = guarded_speed((px, py, pth), (v, w), v_c, w_c, km, LIM, dt)
@@ -122,20 +131,14 @@ def test_a_starved_agent_in_realtime_is_safe_when_guarded_for_the_watchdogs_hold
     touched = {"realtime hold": 0, "one tick": 0}
     rng = np.random.default_rng(11)
     for _ in range(30):
-        ang = rng.uniform(0, 2 * math.pi)
-        dist = rng.uniform(1.5, 4.0)
-        x, y = 11.0 + (1.0 + dist) * math.cos(ang), 11.0 + (1.0 + dist) * math.sin(ang)
-        th = math.atan2(11.0 - y, 11.0 - x) + rng.uniform(-0.5, 0.5)
-        v0 = rng.uniform(0.0, 1.0)
+        x, y, th, v0 = _start(rng)
         for case in touched:
             px, py, pth, v, w = x, y, th, v0, 0.0
             least = math.inf
             cmd, k_cmd = (0.0, 0.0), 0
             for k in range(60):
                 if k % (timeout_ticks + 2) == 0:  # the agent gets the CPU: a new command, on this pose
-                    bearing = math.atan2(11.0 - py, 11.0 - px)
-                    err = (bearing - pth + math.pi) % (2 * math.pi) - math.pi
-                    w_c = max(-1.5, min(1.5, 1.5 * err))
+                    w_c = _aim(px, py, pth)
                     if case == "realtime hold":
                         v_c = guarded_speed((px, py, pth), (v, w), 1.0, w_c, km, LIM, hold, keep_turn=False)
                     else:

@@ -16,7 +16,7 @@ from hysense.runtime import keys
 from hysense.runtime.bus import Bus, BusConfig, Peer
 from hysense.runtime.messages import AgentLog, Command, Control, Measurement, ObstacleInfo, TargetInfo
 from hysense.runtime.zconfig import make_zenoh_config
-from tests.buskit import Inbox, open_bus, subscribed
+from tests.buskit import Inbox, delivers, open_bus, subscribed
 from tests.helpers import free_endpoint, router, run_id, wait_until
 
 
@@ -287,11 +287,7 @@ def test_peer_mode_meshes_directly(ep: str) -> None:
     b = open_bus(run, ep, "agent", "1", mode="peer")
     try:
         assert wait_until(lambda: b.session.zid() in list(a.session.info.peers_zid()), timeout=5.0)
-        inbox = Inbox()
-        b.subscribe(keys.cmd(run, 0), Command, inbox)
-        assert subscribed(a, keys.cmd(run, 0))
-        a.put(keys.cmd(run, 0), Command(1, 0, 1, 0.0, 0.0))
-        assert inbox.wait(1)
+        assert delivers(a, b, run)
     finally:
         a.close()
         b.close()

@@ -11,9 +11,9 @@ import pytest
 
 from hysense.runtime import keys
 from hysense.runtime.bus import Peer
-from hysense.runtime.messages import Command, Control
+from hysense.runtime.messages import Control
 from hysense.runtime.node import Node
-from tests.buskit import Inbox, open_bus, subscribed
+from tests.buskit import delivers, open_bus
 from tests.helpers import Children, free_endpoint, router, run_id, stop, wait_until
 
 
@@ -33,11 +33,7 @@ def test_router_process_serves_and_stops_cleanly() -> None:
         assert line.strip() == f"ready {endpoint}", kids.stderr(rp)
         a, b = open_bus(run, endpoint), open_bus(run, endpoint, "world")
         try:
-            inbox = Inbox()
-            b.subscribe(keys.cmd(run, 0), Command, inbox)
-            assert subscribed(a, keys.cmd(run, 0))
-            a.put(keys.cmd(run, 0), Command(1, 0, 1, 0.0, 0.0))
-            assert inbox.wait(1)
+            assert delivers(a, b, run)
         finally:
             a.close()
             b.close()
