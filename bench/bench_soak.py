@@ -77,6 +77,7 @@ def one_run(seed: int, faults: list[str], restart: list[str], robots: int, out: 
         return {"code": code, "error": err.strip().splitlines()[-1:] if err else "no result.json"}
     return {"code": code, "completed": r.get("completed"), "reason": r.get("reason"),
             "lost": r.get("lost_measurements"), "unreported": r.get("unreported_measurements"),
+            "gone": r.get("gone_with_agents"),
             "collisions": r.get("collisions"), "held_ticks": r.get("held_ticks"),
             "hash": r.get("trajectory_hash"), "sim_time": r.get("sim_time"), "wall_time": r.get("wall_time"),
             "lost_sample": r.get("lost_sample"), "failed": [k for k, v in (r.get("invariants") or {}).items()
@@ -122,6 +123,7 @@ def run(json_out: bool = False, argv: list[str] | None = None) -> dict[str, Any]
             rows.append(row)
             r = row["run"]
             print(f"seed {seed} {kind:<16} lost={r.get('lost')} unreported={r.get('unreported')} "
+                  f"gone={r.get('gone')} "
                   f"collisions={r.get('collisions')} held={r.get('held_ticks')} exit={r.get('code')} "
                   f"{'hash=fault-free' if kind == 'messages' and not row['problems'] else ''} "
                   f"{'OK' if not row['problems'] else 'FAIL: ' + '; '.join(row['problems'])}",

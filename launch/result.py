@@ -68,6 +68,7 @@ def build_result(m: Launcher, got: dict[str, Any], wall: float, rrd: Path | None
         correct_and_wrong,
         entropy_bits,
         eta,
+        gone_with_agents,
         lost_ids,
         score,
         score_curve,
@@ -101,7 +102,9 @@ def build_result(m: Launcher, got: dict[str, Any], wall: float, rrd: Path | None
     # the mission's last tick: Done's (the coordinator fuses nothing taken after it), and no later than
     # the truth's (the world reports as things stood at Done's k when it still can, else at its end)
     until = min(truth.k, done.k) if truth is not None and done is not None else (truth.k if truth else None)
-    lost = lost_ids(held, fused, until=until)
+    # went with an agent that died or stopped holding them: not lost by the runtime, named apart
+    gone = gone_with_agents(truth.gone_holding, fused, until) if truth is not None and coord else set()
+    lost = lost_ids(held, fused, until=until) - gone
     budget = s.mission.stop == "budget"
     completed = bool(done is not None and done.reason in ("goal", "budget") and m.fail_reason is None)
     if done is not None and done.reason == "time_limit":
@@ -197,7 +200,11 @@ def build_result(m: Launcher, got: dict[str, Any], wall: float, rrd: Path | None
         "lost_sample": sorted([*i, held[i]] for i in lost)[:20] if coord else None,
         # taken by the world up to Done but never fused: in flight when a process was killed
         "unreported_measurements": unreported_measurements(truth.measurements_wide + truth.measurements_accurate,
-                                                           fused, held, truth.k) if truth and coord else None,
+                                                           fused, held, truth.k, gone) if truth and coord else None,
+        # taken up to Done and sent to a robot whose agent died or stopped before it logged them, with
+        # no incarnation back to be sent them again: lost with the process by the fault, not by the runtime
+        "gone_with_agents": len(gone) if truth and coord else None,
+        "gone_sample": sorted(gone)[:20] if truth and coord else None,
         "refusion_error": coord.refusion_error if coord else None,
         "ignored_commands": truth.ignored_commands if truth else None,
         "watchdog_stops": truth.watchdog_stops if truth else None,
@@ -286,7 +293,7 @@ def exit_status(result: dict[str, Any]) -> int:
 def summary_line(result: dict[str, Any]) -> str:
     """The one line a run ends with: the outcome, the figures, and every count that says the run is
     not what it seems when it is not zero (held ticks, watchdog stops of live robots, lost and
-    unreported measurements, faults not injected, failed invariants)."""
+    unreported measurements, those gone with an agent, faults not injected, failed invariants)."""
     line = (f"{'completed' if result['completed'] else 'FAILED'}: {result['reason']}; "
             f"W1={result['W1']} wrong={result['wrong']} D={result['distance']:.1f} m "
             f"η={result['eta']:.4f} (efficiency, targets per m){_score_part(result)} "
@@ -295,7 +302,8 @@ def summary_line(result: dict[str, Any]) -> str:
     for key, words in (("held_ticks", "held ticks (not the seed's trajectory)"),
                        ("watchdog_stops", "watchdog stops of live robots"),
                        ("lost_measurements", "lost measurements"),
-                       ("unreported_measurements", "unreported measurements")):
+                       ("unreported_measurements", "unreported measurements"),
+                       ("gone_with_agents", "measurements gone with an agent that died or stopped holding them")):
         n = result.get(key)
         if n:
             line += f"; {n} {words}"

@@ -16,8 +16,8 @@ from typing import TYPE_CHECKING, Any
 
 from hysense.runtime.prior import w_count
 
-__all__ = ["CURVE_COLUMNS", "correct_and_wrong", "entropy_bits", "eta", "lost_ids", "lost_measurements", "score",
-           "score_curve", "starting_beliefs", "unreported_measurements", "w_count"]
+__all__ = ["CURVE_COLUMNS", "correct_and_wrong", "entropy_bits", "eta", "gone_with_agents", "lost_ids",
+           "lost_measurements", "score", "score_curve", "starting_beliefs", "unreported_measurements", "w_count"]
 
 if TYPE_CHECKING:
     from hysense.runtime.messages import Coverage
@@ -127,13 +127,27 @@ def lost_measurements(held: Iterable[tuple[int, int]] | Mapping[tuple[int, int],
 
 
 def unreported_measurements(taken: int, fused: Iterable[tuple[int, int]], held: Mapping[tuple[int, int], int],
-                            until: int) -> int:
+                            until: int, gone: Iterable[tuple[int, int]] = ()) -> int:
     """Of the ``taken`` measurements the world counts up to tick ``until`` (Done's k), how many the
     coordinator has not fused: in flight when a process was killed, or in a report that never came.
     A fused measurement an agent logged as taken after ``until`` is not one of them (the world may
-    step past Done before Done reaches it); one whose tick is unknown counts as taken in time."""
-    in_time = sum(1 for i in {(a, b) for a, b in fused} if held.get(i, until) <= until)
-    return taken - in_time
+    step past Done before Done reaches it); one whose tick is unknown counts as taken in time.
+    ``gone`` (taken up to ``until``; :func:`gone_with_agents`) went with an agent that died or stopped
+    before it logged them: those not fused are not counted here, but there."""
+    fused_ids = {(a, b) for a, b in fused}
+    in_time = sum(1 for i in fused_ids if held.get(i, until) <= until)
+    return taken - in_time - len({(a, b) for a, b in gone} - fused_ids)
+
+
+def gone_with_agents(holding: Iterable[tuple[int, int, int]], fused: Iterable[tuple[int, int]],
+                     until: int | None) -> set[tuple[int, int]]:
+    """The ids of the measurements, taken up to tick ``until``, that went to a robot whose agent is gone
+    at the end and that no Command of it acknowledged (``Truth.gone_holding``: (robot, seq, k)), and
+    that the coordinator has not fused. The agent died or stopped before it logged them, and no
+    incarnation of it came back to be sent them again: they went with it, a loss of the fault
+    itself. One it logged after all (a stopped agent continued after the mission) is among them."""
+    fused_ids = {(a, b) for a, b in fused}
+    return {(a, b) for a, b, k in holding if until is None or k <= until} - fused_ids
 
 
 def coverage_share(msg: Coverage | None, scenario: Scenario) -> float | None:

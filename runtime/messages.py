@@ -276,6 +276,10 @@ class Truth(Message, frozen=True):
     ignored_commands: Int  # commands refused for a stale incarnation
     watchdog_stops: Int  # robot-ticks on which the command watchdog stopped a robot (its command was stale)
     held_ticks: Int = 0  # lockstep ticks stepped on held commands after the step timeout (not the seed's run)
+    # (robot, seq, k) of each measurement taken up to k that went to a robot whose agent is gone when the
+    # truth is asked, and that no Command acknowledged: it went with the agent (killed or stopped holding it)
+    gone_holding: Annotated[list[tuple[Int, Int, Int]], Meta(max_length=1_000_000)] = msgspec.field(
+        default_factory=list)
 
 
 class CurveChange(Record, frozen=True):

@@ -98,5 +98,6 @@ def test_a_coordinator_restarted_while_an_agent_is_dead_fuses_what_that_agent_lo
     assert r.result["completed"], r
     held_by_1 = [s for s in (r.result["lost_sample"] or [])]
     assert r.result["lost_measurements"] == 0, held_by_1
-    assert r.result["invariants"]["no_lost_measurements"] == (r.result["unreported_measurements"] == 0)
-    assert r.code == (0 if r.result["unreported_measurements"] == 0 else 3), r
+    # what agent 1 died holding unlogged went with it (gone_with_agents); nothing else is unaccounted for
+    assert r.result["unreported_measurements"] == 0 and r.result["invariants"]["no_lost_measurements"], r.result
+    assert r.code == 0, r

@@ -162,5 +162,10 @@ def test_measurements_go_out_again_until_a_command_acknowledges_them():
         b.step(cmds)
     assert taken[1], "robot 1 measured nothing in 60 ticks: the test shows nothing"
     assert a.unacked(1) == len(taken[1]) and a.unacked(0) == 0
+    # robot 1's agent gone at the end: the truth names what went with it, up to the truth's tick
+    every = sorted((m.id[0], m.id[1], m.k) for m in taken[1])
+    assert a.truth(gone=[1]).gone_holding == every and a.truth(gone=[0]).gone_holding == []
+    early = every[0][2]
+    assert a.truth(gone=[0, 1], at=early).gone_holding == [x for x in every if x[2] <= early]
     a.ack(1, 59)  # its next incarnation commands: all acknowledged
     assert a.unacked(1) == 0 and a.truth().encode() == b.truth().encode()

@@ -93,7 +93,9 @@ class WorldNode(Node):
         """Now, or once Done arrived as things stood at the Done's tick (repeatable; see WorldSim.truth)."""
         with self.sim_lock:
             done = self.done
-            return self.sim.truth(at=done.k if done is not None else None, **self.fleet.counts())
+            live = set(self.fleet.live())
+            return self.sim.truth(at=done.k if done is not None else None,
+                                  gone=[r for r in range(self.sim.n) if r not in live], **self.fleet.counts())
 
     # ------------------------------------------------------------------ the clock
     def loop(self) -> None:

@@ -220,16 +220,23 @@ class WorldSim:
 
     # ------------------------------------------------------------------ truth
     def truth(self, ignored_commands: int = 0, at: int | None = None, watchdog_stops: int = 0,
-              held_ticks: int = 0) -> Truth:
+              held_ticks: int = 0, gone: Iterable[int] = ()) -> Truth:
         """The end-of-run truth: classes, conditions, distances, collisions, trajectory hash.
 
         ``at``: as it stood when observation ``at`` was taken (the tick a ``Done`` names), if that
         tick was sensed; else (and by default) now. In lockstep the world may
         have stepped a tick or two past the coordinator's Done by the time it arrives (how far
-        depends on timing); reporting the truth at the Done's tick keeps a run repeatable."""
+        depends on timing); reporting the truth at the Done's tick keeps a run repeatable.
+
+        ``gone``: the robots whose agent is not live now. The measurements up to the truth's tick that
+        went to one of them and that no Command acknowledged are ``gone_holding``: its agent died or
+        stopped before it logged them, and no incarnation came back for them (:meth:`ack`)."""
         snap = self._snapshots.get(at) if at is not None else None
         if snap is None:
             snap = self.snapshot()
+        with self._ack_lock:
+            holding = sorted((m.id[0], m.id[1], m.k) for r in set(gone) for m in self._unacked.get(r, {}).values()
+                             if m.k <= snap.k)
         robots = [RobotTruth(i, float(snap.distance[i]), dict(zip(PAIR_TYPES, snap.robot_counts[i].tolist(),
                                                                    strict=True)))
                   for i in range(self.n)]
@@ -240,4 +247,5 @@ class WorldSim:
             collisions=dict(zip(PAIR_TYPES, snap.pair_counts.tolist(), strict=True)),
             trajectory_hash=snap.trajectory_hash,
             measurements_wide=snap.measurements[0], measurements_accurate=snap.measurements[1],
-            ignored_commands=int(ignored_commands), watchdog_stops=int(watchdog_stops), held_ticks=int(held_ticks))
+            ignored_commands=int(ignored_commands), watchdog_stops=int(watchdog_stops), held_ticks=int(held_ticks),
+            gone_holding=holding)
