@@ -254,6 +254,8 @@ class Node:
     LAUNCHER_GRACE: ClassVar[float] = 10.0  # s the launcher's token may be gone (a cut link) before we exit
 
     def _on_peer(self, peer: Peer, alive: bool) -> None:
+        if trace.ENABLED:
+            trace.event(f"peer{'+' if alive else '-'}:{peer.role}/{peer.id}", peer.incarnation)
         if peer.role == "launch":
             if alive:
                 self._launcher_seen = True

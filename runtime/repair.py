@@ -29,6 +29,7 @@ from typing import Any, TypeVar
 
 import zenoh
 
+from hysense.runtime import trace
 from hysense.runtime.bus import Bus
 from hysense.runtime.gaps import Outbox, RoundTrip
 from hysense.runtime.messages import MessageError
@@ -62,11 +63,15 @@ class Fetcher:
         """Ask for message ``k`` of ``key`` (a plain key); deliver the answer as ``deliver(key, msg)``.
         The request is ``KEY?k=K`` and nothing else: a query carries no data."""
         t0 = time.monotonic()
+        what = trace.short(key) if trace.ENABLED else ""
+        trace.event("fetch:" + what, k)
 
         def on_reply(reply: zenoh.Reply) -> None:
             ok = reply.ok
             if ok is None:
+                trace.event("fetch-failed:" + what, k)
                 return
+            trace.event("fetched:" + what, k)
             self.timer.observe(time.monotonic() - t0 - _held_s(ok))
             with self._lock:
                 self.replies += 1
@@ -170,6 +175,8 @@ def serve(bus: Bus, key_expr: str, sender_of: Callable[[str], Sender | None],
         if sender is None or k is None:
             _let_go(query)
             return
+        if trace.ENABLED:
+            trace.event("asked:" + trace.short(key), k)
         sender.ask(k, query)
 
     return bus.session.declare_queryable(key_expr, on_query)

@@ -10,7 +10,11 @@ a module constant. Events (see bench/timeline.py for the stretches built from th
   sent), ``cmd/{r}`` (Command k of robot r arrived), ``cmds`` (the barrier let go), ``step``;
 - agent: ``obs`` (Observation k decoded, on the Zenoh thread), ``plan`` (Plan k arrived), ``act``
   (acting on Observation k starts), ``cmd`` (Command k sent), ``report`` (Report k sent);
-- coordinator: ``reports`` (every Report k is in), ``plan`` (Plan k sent).
+- coordinator: ``reports`` (every Report k is in), ``plan`` (Plan k sent);
+- every node: ``peer+:ROLE/ID`` and ``peer-:ROLE/ID`` (a liveliness token appeared or vanished; k is
+  its incarnation), ``fetch:WHAT`` / ``fetched:WHAT`` / ``fetch-failed:WHAT`` (a gap repair's request
+  for message k of ``WHAT``, e.g. ``2/report``, and its answer or an error reply), ``asked:WHAT``
+  (a request for our message k arrived).
 """
 
 from __future__ import annotations
@@ -35,6 +39,11 @@ def event(name: str, k: int) -> None:
             _events.append((time.monotonic_ns(), name, k))
         else:
             dropped += 1
+
+
+def short(key: str) -> str:
+    """The last two levels of a key (``hs/RUN/robot/2/report`` → ``2/report``): an event's name."""
+    return "/".join(key.rsplit("/", 2)[-2:])
 
 
 def dump(role: str, node_id: str) -> Path | None:

@@ -206,3 +206,34 @@ def test_step_timeout_holds_the_last_command_realtime_never_waits_and_the_watchd
         assert tr and tr[0].k >= 25 and tr[0].robots[0].distance > 0.0
         assert tr[0].watchdog_stops > 0 and tr[0].robots[1].distance < 1e-6
         assert coord is not None
+
+
+def test_a_tick_everyone_vanished_from_waits_for_them_instead_of_being_stepped_without():
+    """Every agent's and the coordinator's token vanishes while the world waits for Command k (a
+    router outage looks so to the world): the tick is not stepped without them. Once they are back,
+    it still waits for their Command k (asking for it), and steps on it: no tick is held."""
+    with world("--set", "world.step_timeout=60") as (run, ep, kids, proc):
+        obsbus = bus(run, ep, "rogue", "obs", 1, alive=False)
+        watch = Watcher(obsbus, run, 3)
+        agents = {i: bus(run, ep, "agent", str(i), 1) for i in range(3)}
+        coord = bus(run, ep, "coordinator", "0", 1)
+        for k in range(3):
+            assert watch.next_tick(START if k == 0 else WAIT).k == k
+            watch.wait_obs(k, [0, 1, 2])
+            for i in range(3):
+                cmd(agents[i], run, None, k, i, inc=1)
+        assert watch.next_tick().k == 3
+        watch.wait_obs(3, [0, 1, 2])
+        for b in [coord, *agents.values()]:  # all gone at once, Command 3 not sent
+            b.close()
+        assert wait_until(lambda: "no agent and no coordinator live: pausing" in kids.stderr(proc), WAIT)
+        agents = {i: bus(run, ep, "agent", str(i), 1) for i in range(3)}  # back, the same incarnations
+        coord = bus(run, ep, "coordinator", "0", 1)
+        with pytest.raises(queue.Empty):  # tick 3 waits for Command 3 of robots 0-2
+            watch.next_tick(timeout=1.5)
+        for i in range(3):
+            cmd(agents[i], run, None, 3, i, inc=1)
+        assert watch.next_tick().k == 4
+        tr = obsbus.query(keys.truth(run), Truth, timeout=3.0)
+        assert tr and tr[0].held_ticks == 0 and "holding their last" not in kids.stderr(proc)
+        assert coord is not None

@@ -107,9 +107,14 @@ class Fleet:
 
 def everyone_here(peers: Iterable[Peer], n: int) -> bool:
     """Are the coordinator and the agents of robots 0 … n−1 among ``peers``?"""
+    return all_of(peers, range(n))
+
+
+def all_of(peers: Iterable[Peer], robots: Iterable[int]) -> bool:
+    """Are the coordinator and the agents of ``robots`` among ``peers``?"""
     peers = list(peers)
     agents = {p.id for p in peers if p.role == "agent"}
-    return any(p.role == "coordinator" for p in peers) and all(str(i) in agents for i in range(n))
+    return any(p.role == "coordinator" for p in peers) and all(str(i) in agents for i in robots)
 
 
 def someone_live(peers: Iterable[Peer]) -> bool:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 from hysense.runtime import keys, trace
 from hysense.runtime.bus import Peer, RateLimitedLog
@@ -19,9 +19,11 @@ from hysense.runtime.messages import Command, Done, Tick, Truth
 from hysense.runtime.node import Node, NodeArgs
 from hysense.runtime.repair import Fetcher, Sender, serve
 from hysense.runtime.scenario import Scenario
-from hysense.world.fleet import Fleet, someone_live, wait_everyone
+from hysense.world.fleet import Fleet, all_of, someone_live, wait_everyone
 from hysense.world.sim import WorldSim
 from hysense.world.viz import WorldViz
+
+RESUME_WAIT = 1.0  # s a lockstep world paused by an outage waits, once someone is back, for the others it had
 
 
 class WorldNode(Node):
@@ -110,6 +112,7 @@ class WorldNode(Node):
         self.log.info("tick 0 (%d agents live)", len(self.fleet.live()))
         wall0 = time.monotonic()
         pacer = None if self.args.lockstep else Pacer(self.args.realtime, self.sim.dt, stop=self.stop_event)
+        live = self.fleet.live()
         while not self.stopping and self.done is None and self.sim.t <= self.sim.t_end:
             k = self.sim.k
             if pacer is not None:
@@ -117,9 +120,7 @@ class WorldNode(Node):
                 if self.stopping:
                     break
             elif not someone_live(self.bus.live()):  # (lockstep: wait for someone to come back)
-                self.log.warning("tick %d: no agent and no coordinator live: pausing", k)
-                while not self.stopping and not someone_live(self.bus.live()):
-                    self.stop_event.wait(0.05)
+                self._pause(k, live)
                 continue
             live = self.fleet.live()
             self._publish(k, live)
@@ -142,11 +143,16 @@ class WorldNode(Node):
 
     def _barrier(self, k: int, live: list[int]) -> bool:
         """(Lockstep.) Wait for Command k of the robots observed at k still live (the missing ones hold
-        their last); False: stop ticking (stopping, or Done meanwhile)."""
-        _, missing = self.fleet.cmds.wait(k, at=live)
-        trace.event("cmds", k)
-        if self.stopping or (self.done is not None and missing):
-            return False
+        their last; while nobody is live the tick waits for them instead, :meth:`_pause`); False: stop
+        ticking (stopping, or Done meanwhile)."""
+        while True:
+            got, missing = self.fleet.cmds.wait(k, at=live)
+            trace.event("cmds", k)
+            if self.stopping or (self.done is not None and missing):
+                return False
+            if missing or got.keys() >= set(live) or someone_live(self.bus.live()):
+                break
+            self._pause(k, live)  # every token vanished while we waited: no death, an outage
         if missing:
             self.fleet.held()
             if self.warn(30, "barrier", "tick %d: no command from %s within %.1f s: holding their last",
@@ -154,6 +160,18 @@ class WorldNode(Node):
                 self.viz.event(k, self.sim.t, f"tick {k}: no command from {sorted(missing)}: holding "
                                "their last", "WARN")  # record
         return True
+
+    def _pause(self, k: int, before: Iterable[int]) -> None:
+        """(Lockstep.) No agent and no coordinator is live: the router is gone or our link is cut (each
+        process then sees every token vanish, its own too), not the whole fleet dead, so tick k is not
+        stepped without them. Wait for someone to come back, then up to :data:`RESUME_WAIT` for the
+        coordinator and the agents of ``before`` (each token comes back as its process reconnects),
+        so that tick k is decided by the fleet as it was, not by whoever reconnected first."""
+        self.log.warning("tick %d: no agent and no coordinator live: pausing", k)
+        while not self.stopping and not someone_live(self.bus.live()):
+            self.stop_event.wait(0.05)
+        robots = list(before)
+        self.bus.wait_live(lambda peers: all_of(peers, robots), RESUME_WAIT, stop=self.stop_event)
 
     def _step(self, k: int) -> None:
         """Step the physics by dt with what each robot is to apply (:meth:`Fleet.applied`)."""
