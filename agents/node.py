@@ -133,7 +133,7 @@ class AgentNode(Node):
                 continue
             obs, skipped = taken
             try:
-                if self.args.lockstep and not self.inputs.wait(obs.k):
+                if self.args.lockstep and not self._await_plan(obs.k):
                     self.log.warning("no plan %d within %.1f s: acting on the last one", obs.k - 1,
                                      self.inputs.plans.timeout)
                 wanted = self.inputs.missing_map()  # (a plan lost for good: never in a run without faults)
@@ -144,6 +144,18 @@ class AgentNode(Node):
                 self.act(obs, skipped)
             finally:
                 self.inbox.done()
+
+    def _await_plan(self, k: int) -> bool:
+        """Wait for Plan k−1 if Observation k waits for it; False if it did not come. A coordinator
+        whose token vanished while we waited is waited for through an outage (:meth:`through_outage`):
+        once, so a coordinator really gone costs one tick up to ``RESUME_WAIT``, not every tick."""
+        owed = self.inputs.in_step(k)
+        came = self.inputs.wait(k)
+        if not owed or self.inputs.plans.complete(k - 1) or self.inputs.coordinator_owed():
+            return came
+        if self.through_outage(lambda peers: any(p.role == "coordinator" for p in peers)):
+            return self.inputs.wait(k)
+        return came
 
     # ------------------------------------------------------------------ one tick
 

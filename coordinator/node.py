@@ -139,12 +139,23 @@ class CoordinatorNode(Node):
         first is the earliest report held), once Report k of the agents that owe it (:meth:`_owe_now`
         and :meth:`_owe_at`) is in, or the step timeout passed without some."""
         k = self.reports.step_after(last_k, newest, lag=PLAN_LAG)  # (behind by more: nobody waits on us)
-        _, missing = self.reports.wait(k, at=functools.partial(self._owe_at, k))
+        at = functools.partial(self._owe_at, k)
+        got, missing = self.reports.wait(k, at=at)
+        owed = at()
+        if not missing and not self.stopping and not got.keys() >= owed and self._all_gone(owed):
+            got, missing = self.reports.wait(k, at=at)  # every one owed vanished: an outage, not deaths
         trace.event("reports", k)
         if missing and not self.stopping:
             self._ratelog(30, "missing", "tick %d: no report from robot(s) %s within %.1f s; going on without",
                           k, sorted(missing), self.step_timeout)
         return k
+
+    def _all_gone(self, robots: frozenset[int]) -> bool:
+        """``robots`` (not empty) and no agent at all is live: an outage, or all of them dead. Waits
+        through an outage (:meth:`through_outage`); True if they are back."""
+        if not robots or self.agents.live():
+            return False
+        return self.through_outage(lambda peers: {str(r) for r in robots} <= {p.id for p in peers if p.role == "agent"})
 
     def loop(self) -> None:
         self.pub_map.put(self.out.map_msg)
@@ -156,8 +167,13 @@ class CoordinatorNode(Node):
             status_due = now - last_status >= STATUS_PERIOD
             last_status = now if status_due else last_status
             k = self._await_reports(last_k, newest) if newest is not None and self.args.lockstep else newest
-            # tokens, the reports (lockstep: none of a later tick, which can beat its Tick), their logs
+            # tokens, the reports (lockstep: none of a later tick, which can beat its Tick), their logs;
+            # lockstep: every agent's token vanishing at once is waited through, not taken for deaths
             upto = (last_k if k is None else k) if self.args.lockstep else None
+            if self.args.lockstep:
+                with self._lock:
+                    expected = frozenset(rid for rid, r in self.core.robots.items() if r.live)
+                self._all_gone(expected)
             if self.intake.absorb(self.peers, functools.partial(self.reports.drain, upto)).joins:
                 self.out.joined()
             with self._lock:

@@ -225,6 +225,27 @@ class Node:
         """Sleep up to ``seconds``; True if the node is stopping."""
         return self.stop_event.wait(seconds)
 
+    RESUME_WAIT: ClassVar[float] = 1.0  # s to wait, once connected, for the others of a barrier all of whom vanished
+
+    def through_outage(self, back: Callable[[list[Peer]], bool]) -> bool:
+        """(Lockstep.) Every participant a barrier waited for vanished at once: in an outage (the
+        router gone, our link cut) each process sees every token vanish, its own too, and that is no
+        death. Wait while our own token is gone, then up to :attr:`RESUME_WAIT` for ``back(live
+        peers)``; our own token vanishing meanwhile (its event can come after the others') starts
+        the wait again. True if they are back (False: gone, or stopping)."""
+        me = Peer(self.role, str(self.node_id), self.incarnation)
+        deadline = time.monotonic() + self.RESUME_WAIT
+        while not self.stopping:
+            peers = self.bus.live()
+            if me not in peers:
+                deadline = time.monotonic() + self.RESUME_WAIT
+            elif back(peers):
+                return True
+            elif time.monotonic() >= deadline:
+                return False
+            self.stop_event.wait(0.02)
+        return False
+
     def profiled_callback(self, fn: Callable[[T], None]) -> Callable[[T], None]:
         """``fn`` for a Zenoh thread: profiled through ``callback_profiler`` under HYSENSE_PROFILE
         (cProfile sees the loop's thread only; see :func:`profiled`)."""

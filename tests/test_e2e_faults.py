@@ -47,6 +47,10 @@ def test_process_fault_is_detected_and_recovered(spec: str, tmp_path: Path) -> N
         assert len(procs[("coordinator", "0")]["pids"]) == 2
     elif spec.startswith("kill:router"):
         assert procs[("router", "0")]["restarts"] == 1
+        # an outage is no death: every process waits through it, and the run is the seed's trajectory
+        clean = lk.run([lk.PAPER, "--robots", "3", "--seed", "1", "--no-record"], tmp_path, "clean")
+        assert clean.code == 0, clean
+        assert r.result["trajectory_hash"] == clean.result["trajectory_hash"], r.result["events"]
     else:  # a SIGSTOPped agent is noticed by its lease (about 1 s) and comes back after SIGCONT
         assert 0.3 <= f["detect_latency_s"] <= 3.0, f
         assert procs[("agent", "1")]["exit_code"] == 0

@@ -23,8 +23,6 @@ from hysense.world.fleet import Fleet, all_of, someone_live, wait_everyone
 from hysense.world.sim import WorldSim
 from hysense.world.viz import WorldViz
 
-RESUME_WAIT = 1.0  # s a lockstep world paused by an outage waits, once someone is back, for the others it had
-
 
 class WorldNode(Node):
     role = "world"
@@ -164,14 +162,14 @@ class WorldNode(Node):
     def _pause(self, k: int, before: Iterable[int]) -> None:
         """(Lockstep.) No agent and no coordinator is live: the router is gone or our link is cut (each
         process then sees every token vanish, its own too), not the whole fleet dead, so tick k is not
-        stepped without them. Wait for someone to come back, then up to :data:`RESUME_WAIT` for the
+        stepped without them. Wait for someone to come back, then (:meth:`through_outage`) for the
         coordinator and the agents of ``before`` (each token comes back as its process reconnects),
         so that tick k is decided by the fleet as it was, not by whoever reconnected first."""
         self.log.warning("tick %d: no agent and no coordinator live: pausing", k)
         while not self.stopping and not someone_live(self.bus.live()):
             self.stop_event.wait(0.05)
         robots = list(before)
-        self.bus.wait_live(lambda peers: all_of(peers, robots), RESUME_WAIT, stop=self.stop_event)
+        self.through_outage(lambda peers: all_of(peers, robots))
 
     def _step(self, k: int) -> None:
         """Step the physics by dt with what each robot is to apply (:meth:`Fleet.applied`)."""
