@@ -222,6 +222,13 @@ class Bridge(Node):
             if now >= next_slot:
                 self._slot(now)
                 next_slot = max(next_slot + period, now + 0.5 * period)
+        # what came before the shutdown still goes out (the Done above all, put just before it)
+        with self._cv:
+            events = list(self._events)
+            self._events.clear()
+        for level, name, text in events:
+            self._event(level, name, text)
+        self._slot(time.monotonic())
 
     def _guard(self, what: str, fn: Any) -> None:
         try:
