@@ -52,7 +52,10 @@ class CoordInputs:
         self._behind = False  # the newest plan names a map not received since
         self._coverage: frontier.CoverageView | None = None
         self.coordinators: set[int] = set()  # the coordinator incarnations seen
-        self._presumed = True  # a coordinator is owed before any is seen, until a plan wait times out
+        # a coordinator is owed before any is seen (only by an agent there from tick 0: observed), until
+        # a plan wait times out
+        self._presumed = True
+        self._first_k: int | None = None  # the first observation's k
 
     @property
     def plan(self) -> Plan | None:
@@ -81,6 +84,17 @@ class CoordInputs:
         before any coordinator was seen ends the presumption (a world that started without one).
         The one place that decides it: the join's participants and :meth:`in_step` both ask here."""
         return bool(self.coordinator_live()) or (self._presumed and not self.coordinators)
+
+    def observed(self, k: int) -> None:
+        """Observation k arrived. The presumption of :meth:`coordinator_owed` holds for an agent whose
+        first observation is tick 0: the world ticks 0 only once it sees every token, a coordinator's
+        included. An agent that joins later (a restart) cannot know one is there, and waiting for a
+        plan from one that is not (killed too, and not back yet) would hold the world's tick."""
+        with self._lock:
+            if self._first_k is None:
+                self._first_k = k
+                if k > 0:
+                    self._presumed = False
 
     def _participants(self) -> list[str]:
         return ["coordinator"] if self.coordinator_owed() else []

@@ -77,6 +77,7 @@ class AgentNode(Node):
     def _on_obs(self, key: str, msg: Observation) -> None:
         if msg.robot == self.robot:
             trace.event("obs", msg.k)
+            self.inputs.observed(msg.k)
             self.inbox.push(msg)
 
     def _act_here(self, msg: Observation) -> None:

@@ -189,3 +189,19 @@ def test_shell_stats_line() -> None:
     st = ShellStats(t_act=0.5, t_viz=0.125, map_asks=2)
     assert st.line(100, 40, 3) == ("100 ticks: 5.00 ms per tick (25% of it Rerun logging), 40 tree updates, "
                                    "3 plan waits timed out, 2 maps asked for")
+
+
+def test_an_agent_that_joins_after_tick_0_presumes_no_coordinator() -> None:
+    """The world ticks 0 only once it sees every token, so an agent there from Observation 0 may
+    presume a coordinator it has not seen yet; one restarted later cannot know one is there (it may
+    be dead too, and not back): it waits only for a coordinator whose token it sees."""
+    live = Live(False)
+    late = CoordInputs(live, timeout=30.0)
+    late.observed(140)
+    late.observed(139)  # (a fetched older one changes nothing)
+    assert late.ready(140) and late.wait(140) and late.plans.timeouts == 0
+    live.live = True
+    assert not late.ready(141)  # a coordinator it sees is waited for
+    first = CoordInputs(Live(False), timeout=0.05)
+    first.observed(0)
+    assert not first.ready(1)  # there from tick 0: a coordinator is presumed
