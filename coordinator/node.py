@@ -170,7 +170,7 @@ class CoordinatorNode(Node):
             # tokens, the reports (lockstep: none of a later tick, which can beat its Tick), their logs;
             # lockstep: every agent's token vanishing at once is waited through, not taken for deaths
             upto = (last_k if k is None else k) if self.args.lockstep else None
-            if self.args.lockstep:
+            if self.args.lockstep and not self.agents.live():
                 with self._lock:
                     expected = frozenset(rid for rid, r in self.core.robots.items() if r.live)
                 self._all_gone(expected)
