@@ -214,21 +214,22 @@ class Bridge(Node):
                 left = next_slot - time.monotonic()
                 if not self._events and left > 0:
                     self._cv.wait(min(left, 0.2))
-                events = list(self._events)
-                self._events.clear()
-            for level, name, text in events:
-                self._event(level, name, text)
+            self._flush_events()
             now = time.monotonic()
             if now >= next_slot:
                 self._slot(now)
                 next_slot = max(next_slot + period, now + 0.5 * period)
         # what came before the shutdown still goes out (the Done above all, put just before it)
+        self._flush_events()
+        self._slot(time.monotonic())
+
+    def _flush_events(self) -> None:
+        """Publish the liveliness events queued by :meth:`on_peer`, in order."""
         with self._cv:
             events = list(self._events)
             self._events.clear()
         for level, name, text in events:
             self._event(level, name, text)
-        self._slot(time.monotonic())
 
     def _guard(self, what: str, fn: Any) -> None:
         try:
